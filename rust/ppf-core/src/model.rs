@@ -1,0 +1,326 @@
+//! The PPF model: sampled model points with directions, grouped into appearance models
+//! (views), and the hash table of their point pair features.
+
+use crate::error::{invalid, Result};
+use crate::features::{alpha, alpha_bin, pair_feature, FeatureKind, Quantizer};
+use crate::geometry::{dist2, frame_to_x_axis, is_finite, normalize, RigidF32, Vec3};
+use crate::pointset::voxel_downsample;
+use rayon::prelude::*;
+use std::collections::HashMap;
+use std::f32::consts::TAU;
+
+/// Parameters a model is built with; they are stored in the model file.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ModelParams {
+    /// Surface normals (S2S) or boundary tangent lines (B2B-TL).
+    pub kind: FeatureKind,
+    /// Distance step as a fraction of the diameter: d_dist = tau_d * D (paper: 0.07).
+    pub tau_d: f32,
+    /// Angle step in radians (paper: 3.6 degrees); also the alpha bin width.
+    pub d_angle: f32,
+    /// Voxel size for sampling the model, as a fraction of D (0 = use the points as given).
+    pub sampling_fraction: f32,
+    /// Object diameter D in model units; `None` = computed from the points.
+    pub diameter: Option<f32>,
+}
+
+impl Default for ModelParams {
+    fn default() -> Self {
+        ModelParams {
+            kind: FeatureKind::Surface,
+            tau_d: 0.07,
+            d_angle: 3.6f32.to_radians(),
+            sampling_fraction: 0.04,
+            diameter: None,
+        }
+    }
+}
+
+/// Hash table in compressed rows: for key `keys[i]` the entries are
+/// `entry_ref[starts[i]..starts[i+1]]` (model reference point) and the matching `entry_alpha`.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct HashTable {
+    pub keys: Vec<u32>,
+    pub starts: Vec<u32>,
+    pub entry_ref: Vec<u32>,
+    pub entry_alpha: Vec<f32>,
+    index: HashMap<u32, u32, FastKeyHash>,
+}
+
+/// A multiplicative hasher for u32 keys (std's SipHash is needlessly slow here).
+#[derive(Clone, Copy, Default, Debug)]
+pub struct FastKeyHash;
+
+#[derive(Default)]
+pub struct FastKeyHasher(u64);
+
+impl std::hash::Hasher for FastKeyHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.0 = (self.0.rotate_left(8) ^ b as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        }
+    }
+    fn write_u32(&mut self, i: u32) {
+        self.0 = (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    }
+}
+
+impl std::hash::BuildHasher for FastKeyHash {
+    type Hasher = FastKeyHasher;
+    fn build_hasher(&self) -> FastKeyHasher {
+        FastKeyHasher(0)
+    }
+}
+
+impl HashTable {
+    /// Assembles a table from its compressed rows, checking their consistency.
+    pub fn from_parts(keys: Vec<u32>, starts: Vec<u32>, entry_ref: Vec<u32>, entry_alpha: Vec<f32>, n_points: usize) -> std::result::Result<Self, String> {
+        if starts.len() != keys.len() + 1 || starts.first() != Some(&0) {
+            return Err("hash table rows do not match its keys".into());
+        }
+        if *starts.last().unwrap_or(&0) as usize != entry_ref.len() || entry_ref.len() != entry_alpha.len() {
+            return Err("hash table entries do not match its rows".into());
+        }
+        if starts.windows(2).any(|w| w[0] > w[1]) || keys.windows(2).any(|w| w[0] >= w[1]) {
+            return Err("hash table rows are not ordered".into());
+        }
+        if entry_ref.iter().any(|&r| r as usize >= n_points) {
+            return Err("hash table refers to a point that does not exist".into());
+        }
+        if entry_alpha.iter().any(|a| !a.is_finite()) {
+            return Err("hash table holds a non-finite angle".into());
+        }
+        let index = keys.iter().enumerate().map(|(i, &k)| (k, i as u32)).collect();
+        Ok(HashTable { keys, starts, entry_ref, entry_alpha, index })
+    }
+
+    /// Entries (reference point, alpha_m) stored under `key`.
+    #[inline]
+    pub fn lookup(&self, key: u32) -> (&[u32], &[f32]) {
+        match self.index.get(&key) {
+            Some(&i) => {
+                let (a, b) = (self.starts[i as usize] as usize, self.starts[i as usize + 1] as usize);
+                (&self.entry_ref[a..b], &self.entry_alpha[a..b])
+            }
+            None => (&[], &[]),
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.entry_ref.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.entry_ref.is_empty()
+    }
+}
+
+/// A built model. Poses found with it map model coordinates to scene coordinates.
+#[derive(Clone, Debug)]
+pub struct PpfModel {
+    pub params: ModelParams,
+    /// Diameter D actually used (model units).
+    pub diameter: f32,
+    /// Length unit of the model's coordinates, e.g. "mm".
+    pub units: String,
+    pub points: Vec<Vec3>,
+    /// Unit normal (Surface) or tangent (Boundary) per point.
+    pub directions: Vec<Vec3>,
+    /// Appearance model (view) id of each point; pairs are formed only inside one view.
+    pub point_view: Vec<u32>,
+    pub n_views: u32,
+    pub quantizer: Quantizer,
+    pub alpha_bins: usize,
+    pub table: HashTable,
+    /// Local frame T_g_m of each point (derived, not stored).
+    pub frames: Vec<RigidF32>,
+}
+
+/// Diameter of a point set: the largest distance between two of its points.
+pub fn diameter_of(points: &[Vec3]) -> f32 {
+    points
+        .par_iter()
+        .enumerate()
+        .map(|(i, &p)| points[i + 1..].iter().map(|&q| dist2(p, q)).fold(0.0f32, f32::max))
+        .reduce(|| 0.0, f32::max)
+        .sqrt()
+}
+
+/// Validates points with unit directions and returns the directions normalised.
+pub(crate) fn check_oriented_points(points: &[Vec3], directions: &[Vec3], pname: &'static str, dname: &'static str) -> Result<Vec<Vec3>> {
+    if points.is_empty() {
+        return Err(invalid(pname, "needs at least one point, got none"));
+    }
+    if directions.len() != points.len() {
+        return Err(invalid(dname, format!("needs one direction per point: {} points, {} directions", points.len(), directions.len())));
+    }
+    if let Some(i) = points.iter().position(|p| !is_finite(*p)) {
+        return Err(invalid(pname, format!("point {i} is not finite (NaN or inf); drop invalid points first")));
+    }
+    directions
+        .iter()
+        .enumerate()
+        .map(|(i, &u)| normalize(u).ok_or_else(|| invalid(dname, format!("direction {i} has zero length or is not finite"))))
+        .collect()
+}
+
+impl ModelParams {
+    pub(crate) fn validate(&self) -> Result<()> {
+        if !(self.tau_d.is_finite() && self.tau_d > 0.0 && self.tau_d <= 1.0) {
+            return Err(invalid("tau_d", format!("must be in (0, 1], got {}", self.tau_d)));
+        }
+        let deg = self.d_angle.to_degrees();
+        if !(deg.is_finite() && (0.5..=45.0).contains(&deg)) {
+            return Err(invalid("d_angle", format!("must be between 0.5 and 45 degrees, got {deg}")));
+        }
+        if !(self.sampling_fraction.is_finite() && (0.0..=1.0).contains(&self.sampling_fraction)) {
+            return Err(invalid("sampling_fraction", format!("must be in [0, 1], got {}", self.sampling_fraction)));
+        }
+        if let Some(d) = self.diameter {
+            if !(d.is_finite() && d > 0.0) {
+                return Err(invalid("diameter", format!("must be a positive length, got {d}")));
+            }
+        }
+        Ok(())
+    }
+}
+
+impl PpfModel {
+    /// Builds a model from points with directions. `point_view` names the appearance model of
+    /// each point (`None` = a single view). Each view is voxel-sampled at
+    /// `sampling_fraction * D`; pairs within D are hashed in parallel, only inside one view.
+    /// Entries with the same key, reference point and alpha bin would cast identical votes and
+    /// are stored once.
+    pub fn build(points: &[Vec3], directions: &[Vec3], point_view: Option<&[u32]>, params: ModelParams, units: &str) -> Result<Self> {
+        params.validate()?;
+        let dirs = check_oriented_points(points, directions, "points", "directions")?;
+        if let Some(v) = point_view {
+            if v.len() != points.len() {
+                return Err(invalid("views", format!("needs one view id per point: {} points, {} ids", points.len(), v.len())));
+            }
+        }
+        if units.trim().is_empty() {
+            return Err(invalid("units", "must name a length unit such as \"mm\" or \"m\""));
+        }
+        let views_in: Vec<u32> = point_view.map(|v| v.to_vec()).unwrap_or_else(|| vec![0; points.len()]);
+        let diameter = match params.diameter {
+            Some(d) => d,
+            None => diameter_of(points),
+        };
+        if !(diameter > 0.0) {
+            return Err(invalid("points", "all points coincide: the object has no extent"));
+        }
+        // Sample each view on its own so that every view keeps its own edge points.
+        let mut view_ids: Vec<u32> = views_in.clone();
+        view_ids.sort_unstable();
+        view_ids.dedup();
+        let mut sel_points = Vec::new();
+        let mut sel_dirs = Vec::new();
+        let mut sel_view = Vec::new();
+        for (new_id, &v) in view_ids.iter().enumerate() {
+            let members: Vec<usize> = (0..points.len()).filter(|&i| views_in[i] == v).collect();
+            let mpts: Vec<Vec3> = members.iter().map(|&i| points[i]).collect();
+            let keep: Vec<usize> = if params.sampling_fraction > 0.0 {
+                voxel_downsample(&mpts, params.sampling_fraction * diameter)?
+            } else {
+                (0..mpts.len()).collect()
+            };
+            for k in keep {
+                sel_points.push(mpts[k]);
+                sel_dirs.push(dirs[members[k]]);
+                sel_view.push(new_id as u32);
+            }
+        }
+        let n_views = view_ids.len() as u32;
+        let quantizer = Quantizer::new(params.kind, params.tau_d * diameter, params.d_angle, diameter);
+        let alpha_bins = ((TAU / params.d_angle).round() as usize).max(4);
+        let frames: Vec<RigidF32> = sel_points
+            .iter()
+            .zip(&sel_dirs)
+            .map(|(&p, &u)| RigidF32::from_pose(&frame_to_x_axis(p, u)))
+            .collect();
+        let table = build_table(&sel_points, &sel_dirs, &sel_view, n_views, &frames, params.kind, &quantizer, alpha_bins, diameter);
+        Ok(PpfModel {
+            params,
+            diameter,
+            units: units.to_string(),
+            points: sel_points,
+            directions: sel_dirs,
+            point_view: sel_view,
+            n_views,
+            quantizer,
+            alpha_bins,
+            table,
+            frames,
+        })
+    }
+
+    /// Re-creates a model from stored parts (used by the model file reader).
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn from_parts(params: ModelParams, diameter: f32, units: String, points: Vec<Vec3>, directions: Vec<Vec3>, point_view: Vec<u32>, n_views: u32, table: HashTable) -> Self {
+        let quantizer = Quantizer::new(params.kind, params.tau_d * diameter, params.d_angle, diameter);
+        let alpha_bins = ((TAU / params.d_angle).round() as usize).max(4);
+        let frames = points
+            .iter()
+            .zip(&directions)
+            .map(|(&p, &u)| RigidF32::from_pose(&frame_to_x_axis(p, u)))
+            .collect();
+        PpfModel { params, diameter, units, points, directions, point_view, n_views, quantizer, alpha_bins, table, frames }
+    }
+
+    /// Indices of the points of view `v`.
+    pub fn view_points(&self, v: u32) -> Vec<usize> {
+        (0..self.points.len()).filter(|&i| self.point_view[i] == v).collect()
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn build_table(points: &[Vec3], dirs: &[Vec3], views: &[u32], n_views: u32, frames: &[RigidF32], kind: FeatureKind, q: &Quantizer, alpha_bins: usize, diameter: f32) -> HashTable {
+    let mut members: Vec<Vec<u32>> = vec![Vec::new(); n_views as usize];
+    for (i, &v) in views.iter().enumerate() {
+        members[v as usize].push(i as u32);
+    }
+    let d2 = diameter * diameter;
+    // (key, reference point, alpha bin, alpha) per pair; one Vec per reference point, in order.
+    let mut rows: Vec<(u32, u32, u32, f32)> = (0..points.len())
+        .into_par_iter()
+        .flat_map_iter(|i| {
+            let (p_r, u_r) = (points[i], dirs[i]);
+            let frame = &frames[i];
+            members[views[i] as usize]
+                .iter()
+                .filter(move |&&j| j as usize != i)
+                .filter_map(move |&j| {
+                    let (p_i, u_i) = (points[j as usize], dirs[j as usize]);
+                    if dist2(p_r, p_i) > d2 {
+                        return None;
+                    }
+                    let f = pair_feature(kind, p_r, u_r, p_i, u_i)?;
+                    let key = q.key(&f)?;
+                    let a = alpha(frame, p_i);
+                    Some((key, i as u32, alpha_bin(a, alpha_bins) as u32, a))
+                })
+                .collect::<Vec<_>>()
+        })
+        .collect();
+    // Sorting with the full tuple makes the table independent of thread scheduling.
+    rows.par_sort_unstable_by(|a, b| (a.0, a.1, a.2).cmp(&(b.0, b.1, b.2)).then(a.3.total_cmp(&b.3)));
+    rows.dedup_by(|b, a| a.0 == b.0 && a.1 == b.1 && a.2 == b.2);
+    let mut keys = Vec::new();
+    let mut starts = Vec::new();
+    let mut entry_ref = Vec::with_capacity(rows.len());
+    let mut entry_alpha = Vec::with_capacity(rows.len());
+    for (n, &(k, r, _, a)) in rows.iter().enumerate() {
+        if keys.last() != Some(&k) {
+            keys.push(k);
+            starts.push(n as u32);
+        }
+        entry_ref.push(r);
+        entry_alpha.push(a);
+    }
+    starts.push(rows.len() as u32);
+    HashTable::from_parts(keys, starts, entry_ref, entry_alpha, points.len()).expect("table built consistently")
+}

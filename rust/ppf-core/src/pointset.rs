@@ -1,0 +1,314 @@
+//! Point-set preparation: voxel downsampling, surface normals (organized grids and kNN) and
+//! tangent lines of boundary points.
+
+use crate::error::{invalid, Result};
+use crate::geometry::{cross, dist2, dot, is_finite, normalize, sub, Vec3};
+use crate::spatial::PointTree;
+use nalgebra::{Matrix3, SymmetricEigen, Vector3};
+use rayon::prelude::*;
+
+/// Indices of one representative point per voxel of edge `voxel_size`: the input point nearest
+/// to its voxel's centroid (a real point, so its normal or tangent stays valid). Output order is
+/// the voxels' lexicographic order, which makes it independent of thread count.
+pub fn voxel_downsample(points: &[Vec3], voxel_size: f32) -> Result<Vec<usize>> {
+    if !(voxel_size.is_finite() && voxel_size > 0.0) {
+        return Err(invalid("voxel_size", format!("must be a positive length, got {voxel_size}")));
+    }
+    let mut keyed: Vec<([i64; 3], usize)> = points
+        .iter()
+        .enumerate()
+        .filter(|(_, p)| is_finite(**p))
+        .map(|(i, p)| {
+            let k = [
+                (p[0] / voxel_size).floor() as i64,
+                (p[1] / voxel_size).floor() as i64,
+                (p[2] / voxel_size).floor() as i64,
+            ];
+            (k, i)
+        })
+        .collect();
+    keyed.par_sort_unstable();
+    let mut out = Vec::new();
+    let mut start = 0;
+    while start < keyed.len() {
+        let mut end = start + 1;
+        while end < keyed.len() && keyed[end].0 == keyed[start].0 {
+            end += 1;
+        }
+        let group = &keyed[start..end];
+        let mut c = [0f64; 3];
+        for &(_, i) in group {
+            for a in 0..3 {
+                c[a] += points[i][a] as f64;
+            }
+        }
+        let n = group.len() as f64;
+        let c = [(c[0] / n) as f32, (c[1] / n) as f32, (c[2] / n) as f32];
+        let best = group
+            .iter()
+            .map(|&(_, i)| (dist2(points[i], c), i))
+            .min_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)))
+            .map(|x| x.1)
+            .expect("non-empty group");
+        out.push(best);
+        start = end;
+    }
+    Ok(out)
+}
+
+/// Covariance eigen-decomposition of a set of points (f64 accumulation); eigenvalues ascending.
+fn principal_axes(points: impl Iterator<Item = Vec3> + Clone) -> Option<(Vector3<f64>, Matrix3<f64>)> {
+    let mut n = 0usize;
+    let mut mean = Vector3::zeros();
+    for p in points.clone() {
+        mean += Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+        n += 1;
+    }
+    if n < 2 {
+        return None;
+    }
+    mean /= n as f64;
+    let mut cov = Matrix3::zeros();
+    for p in points {
+        let d = Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64) - mean;
+        cov += d * d.transpose();
+    }
+    let eig = SymmetricEigen::new(cov / n as f64);
+    let mut idx = [0usize, 1, 2];
+    idx.sort_by(|&a, &b| eig.eigenvalues[a].total_cmp(&eig.eigenvalues[b]));
+    let vals = Vector3::new(eig.eigenvalues[idx[0]], eig.eigenvalues[idx[1]], eig.eigenvalues[idx[2]]);
+    let vecs = Matrix3::from_columns(&[
+        eig.eigenvectors.column(idx[0]).into_owned(),
+        eig.eigenvectors.column(idx[1]).into_owned(),
+        eig.eigenvectors.column(idx[2]).into_owned(),
+    ]);
+    Some((vals, vecs))
+}
+
+fn to_vec3(v: &Vector3<f64>) -> Vec3 {
+    [v.x as f32, v.y as f32, v.z as f32]
+}
+
+/// Normal from a neighbourhood by PCA, flipped to face `viewpoint`.
+fn pca_normal(neigh: &[Vec3], centre: Vec3, viewpoint: Vec3) -> Option<Vec3> {
+    if neigh.len() < 3 {
+        return None;
+    }
+    let (vals, vecs) = principal_axes(neigh.iter().copied())?;
+    // A line-like neighbourhood has no defined normal.
+    if vals[1] <= 1e-12 * vals[2].max(1e-30) {
+        return None;
+    }
+    let n = normalize(to_vec3(&vecs.column(0).into_owned()))?;
+    let to_view = sub(viewpoint, centre);
+    Some(if dot(n, to_view) < 0.0 { [-n[0], -n[1], -n[2]] } else { n })
+}
+
+/// Normals of an organized cloud (`rows` x `cols`, row-major, NaN = no data) by PCA over the
+/// `(2 * window + 1)^2` grid neighbourhood, using only neighbours within `max_distance` of the
+/// centre so that depth jumps do not bend the normal. Normals face `viewpoint` (the sensor
+/// origin for sensor-frame clouds). Cells without a normal are NaN.
+pub fn normals_organized(
+    grid: &[Vec3],
+    rows: usize,
+    cols: usize,
+    window: usize,
+    max_distance: f32,
+    viewpoint: Vec3,
+) -> Result<Vec<Vec3>> {
+    if rows.checked_mul(cols) != Some(grid.len()) {
+        return Err(invalid("cloud", format!("expected {rows} x {cols} points, got {}", grid.len())));
+    }
+    if window == 0 {
+        return Err(invalid("window", "must be at least 1"));
+    }
+    if !(max_distance.is_finite() && max_distance > 0.0) {
+        return Err(invalid("max_distance", format!("must be a positive length, got {max_distance}")));
+    }
+    let md2 = max_distance * max_distance;
+    let w = window as isize;
+    let out: Vec<Vec3> = (0..grid.len())
+        .into_par_iter()
+        .map_init(Vec::new, |neigh, idx| {
+            let c = grid[idx];
+            if !is_finite(c) {
+                return [f32::NAN; 3];
+            }
+            let (r, k) = ((idx / cols) as isize, (idx % cols) as isize);
+            neigh.clear();
+            for dr in -w..=w {
+                let rr = r + dr;
+                if rr < 0 || rr >= rows as isize {
+                    continue;
+                }
+                for dc in -w..=w {
+                    let cc = k + dc;
+                    if cc < 0 || cc >= cols as isize {
+                        continue;
+                    }
+                    let p = grid[rr as usize * cols + cc as usize];
+                    if is_finite(p) && dist2(p, c) <= md2 {
+                        neigh.push(p);
+                    }
+                }
+            }
+            pca_normal(neigh, c, viewpoint).unwrap_or([f32::NAN; 3])
+        })
+        .collect();
+    Ok(out)
+}
+
+/// Normals of unorganized points by PCA over the `k` nearest neighbours. With a `viewpoint`
+/// they face it; without one they face away from the centroid (right for closed objects).
+pub fn normals_knn(points: &[Vec3], k: usize, viewpoint: Option<Vec3>) -> Result<Vec<Vec3>> {
+    if k < 3 {
+        return Err(invalid("k", format!("needs at least 3 neighbours, got {k}")));
+    }
+    let tree = PointTree::new(points, "points")?;
+    let n = points.len() as f64;
+    let centroid = points.iter().fold([0f64; 3], |a, p| [a[0] + p[0] as f64, a[1] + p[1] as f64, a[2] + p[2] as f64]);
+    let centroid = [(centroid[0] / n) as f32, (centroid[1] / n) as f32, (centroid[2] / n) as f32];
+    Ok(points
+        .par_iter()
+        .map(|&p| {
+            let neigh: Vec<Vec3> = tree.knn(p, k).into_iter().map(|(i, _)| points[i]).collect();
+            match viewpoint {
+                Some(v) => pca_normal(&neigh, p, v),
+                None => pca_normal(&neigh, p, centroid).map(|n| [-n[0], -n[1], -n[2]]),
+            }
+            .unwrap_or([f32::NAN; 3])
+        })
+        .collect())
+}
+
+/// Parameters of [`tangents`].
+#[derive(Clone, Debug)]
+pub struct TangentParams {
+    /// Neighbours (including the point itself) a line is fitted to.
+    pub k: usize,
+    /// A neighbour supports a line when it lies within this distance of it (length unit).
+    pub inlier_distance: f32,
+    /// Fraction of the `k` neighbours that must support the line, else the point is dropped.
+    pub min_inlier_fraction: f32,
+}
+
+/// Tangent lines of boundary points: for each point a line is fitted robustly to its `k`
+/// nearest neighbours (every neighbour pair proposes a line through the point's neighbourhood,
+/// the one with most inliers wins, then PCA over its inliers); points whose neighbourhood is not
+/// line-like are dropped. Returns the kept indices and their unit tangents, with the sign chosen
+/// so the largest component is positive (a tangent line has no sign; consumers must not depend on it).
+pub fn tangents(points: &[Vec3], params: &TangentParams) -> Result<(Vec<usize>, Vec<Vec3>)> {
+    if params.k < 3 {
+        return Err(invalid("k", format!("needs at least 3 neighbours, got {}", params.k)));
+    }
+    if !(params.inlier_distance.is_finite() && params.inlier_distance > 0.0) {
+        return Err(invalid("inlier_distance", "must be a positive length"));
+    }
+    if !(0.0..=1.0).contains(&params.min_inlier_fraction) {
+        return Err(invalid("min_inlier_fraction", "must be in [0, 1]"));
+    }
+    let tree = PointTree::new(points, "points")?;
+    let tol2 = params.inlier_distance * params.inlier_distance;
+    let needed = ((params.min_inlier_fraction * params.k as f32).ceil() as usize).max(3);
+    let res: Vec<Option<Vec3>> = points
+        .par_iter()
+        .map(|&p| {
+            let neigh: Vec<Vec3> = tree.knn(p, params.k).into_iter().map(|(i, _)| points[i]).collect();
+            if neigh.len() < needed {
+                return None;
+            }
+            let line_dist2 = |a: Vec3, dir: Vec3, q: Vec3| {
+                let d = sub(q, a);
+                let c = cross(d, dir);
+                dot(c, c)
+            };
+            let mut best: Option<(usize, Vec3, Vec3)> = None;
+            for i in 0..neigh.len() {
+                for j in (i + 1)..neigh.len() {
+                    let Some(dir) = normalize(sub(neigh[j], neigh[i])) else { continue };
+                    // The line must pass by the point itself.
+                    if line_dist2(neigh[i], dir, p) > tol2 {
+                        continue;
+                    }
+                    let count = neigh.iter().filter(|&&q| line_dist2(neigh[i], dir, q) <= tol2).count();
+                    if best.as_ref().is_none_or(|b| count > b.0) {
+                        best = Some((count, neigh[i], dir));
+                    }
+                }
+            }
+            let (count, a, dir) = best?;
+            if count < needed {
+                return None;
+            }
+            let inliers: Vec<Vec3> = neigh.iter().copied().filter(|&q| line_dist2(a, dir, q) <= tol2).collect();
+            let (_, vecs) = principal_axes(inliers.iter().copied())?;
+            let t = normalize(to_vec3(&vecs.column(2).into_owned()))?;
+            let big = (0..3).max_by(|&x, &y| t[x].abs().total_cmp(&t[y].abs())).unwrap_or(0);
+            Some(if t[big] < 0.0 { [-t[0], -t[1], -t[2]] } else { t })
+        })
+        .collect();
+    let mut idx = Vec::new();
+    let mut dirs = Vec::new();
+    for (i, t) in res.into_iter().enumerate() {
+        if let Some(t) = t {
+            idx.push(i);
+            dirs.push(t);
+        }
+    }
+    Ok((idx, dirs))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn voxel_downsample_keeps_one_point_per_voxel() {
+        let pts: Vec<Vec3> = (0..1000).map(|i| [(i % 10) as f32 * 0.1, (i / 10 % 10) as f32 * 0.1, (i / 100) as f32 * 0.1]).collect();
+        let idx = voxel_downsample(&pts, 0.5).unwrap();
+        assert_eq!(idx.len(), 8);
+        assert!(voxel_downsample(&pts, 0.0).is_err());
+    }
+
+    #[test]
+    fn organized_plane_normals_face_viewpoint() {
+        let (rows, cols) = (20, 30);
+        let grid: Vec<Vec3> = (0..rows * cols)
+            .map(|i| {
+                let (r, c) = (i / cols, i % cols);
+                if r == 5 && c == 5 {
+                    [f32::NAN; 3]
+                } else {
+                    [c as f32, r as f32, 100.0 + 0.5 * c as f32]
+                }
+            })
+            .collect();
+        let n = normals_organized(&grid, rows, cols, 2, 5.0, [0.0, 0.0, 0.0]).unwrap();
+        let expect = normalize([0.5, 0.0, -1.0]).unwrap();
+        for (i, v) in n.iter().enumerate() {
+            if i == 5 * cols + 5 {
+                assert!(v[0].is_nan());
+            } else {
+                assert!(dot(*v, expect) > 0.9999, "{i}: {v:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn tangents_follow_a_line_and_drop_blobs() {
+        let mut pts: Vec<Vec3> = (0..50).map(|i| [i as f32, 2.0 * i as f32, 0.0]).collect();
+        // A compact blob far away: no line.
+        for i in 0..5 {
+            for j in 0..5 {
+                pts.push([1000.0 + i as f32, 1000.0 + j as f32, 0.0]);
+            }
+        }
+        let (idx, t) = tangents(&pts, &TangentParams { k: 10, inlier_distance: 0.2, min_inlier_fraction: 0.7 }).unwrap();
+        let line = normalize([1.0, 2.0, 0.0]).unwrap();
+        assert!(idx.iter().all(|&i| i < 50));
+        assert!(idx.len() >= 48);
+        for d in t {
+            assert!(dot(d, line).abs() > 0.9999);
+        }
+    }
+}

@@ -1,0 +1,196 @@
+//! Voting: scene reference points pair with their neighbours within D, each pair's key looks up
+//! model pairs, and every match votes for (model reference point, frame sign, alpha bin).
+
+use crate::features::{alpha, alpha_bin, alpha_bin_centre, pair_feature};
+use crate::geometry::{frame_to_x_axis, wrap_angle, Pose, RigidF32, Vec3};
+use crate::model::PpfModel;
+use crate::spatial::PointTree;
+use nalgebra::{Isometry3, UnitQuaternion, Vector3};
+use rayon::prelude::*;
+use std::collections::HashMap;
+use std::f32::consts::TAU;
+
+/// Voting options (the sampling fractions are the paper's P_ref and P_referred).
+#[derive(Clone, Debug, PartialEq)]
+pub struct VotingParams {
+    /// Fraction of scene points used as reference points (P_ref).
+    pub ref_fraction: f32,
+    /// Fraction of the points within D of a reference point it is paired with (P_referred).
+    pub referred_fraction: f32,
+    /// Also look up the neighbouring key on the near side of each bin border (Vidal et al.).
+    pub spread_keys: bool,
+    /// Also vote for the alpha bin next to the one hit, on the side nearer the angle.
+    pub spread_alpha: bool,
+    /// One vote per (key, scene alpha bin) per reference point (Hinterstoisser et al.).
+    pub suppress_duplicate_votes: bool,
+    /// Besides its best cell, a reference point reports cells with at least this fraction of
+    /// the best cell's votes ...
+    pub peak_fraction: f32,
+    /// ... up to this many candidates per reference point.
+    pub max_peaks_per_reference: usize,
+}
+
+impl Default for VotingParams {
+    fn default() -> Self {
+        VotingParams {
+            ref_fraction: 0.2,
+            referred_fraction: 1.0,
+            spread_keys: false,
+            spread_alpha: true,
+            suppress_duplicate_votes: true,
+            peak_fraction: 0.9,
+            max_peaks_per_reference: 3,
+        }
+    }
+}
+
+/// A pose hypothesis from one voting peak.
+#[derive(Clone, Debug)]
+pub struct Candidate {
+    /// Model -> scene.
+    pub pose: Pose,
+    pub votes: u32,
+    pub model_ref: u32,
+    pub view: u32,
+}
+
+/// Indices `i` of `0..n` selected by an even, deterministic stride of `fraction`.
+pub fn fraction_indices(n: usize, fraction: f32) -> impl Iterator<Item = usize> {
+    let f = fraction.clamp(0.0, 1.0) as f64;
+    (0..n).filter(move |&i| ((i + 1) as f64 * f).floor() > (i as f64 * f).floor())
+}
+
+/// The flipped frame of a tangent line: R_y(pi) * T, so that alpha in it is minus alpha in T.
+fn flipped(frame: &Pose) -> Pose {
+    Isometry3::from_parts(Default::default(), UnitQuaternion::from_axis_angle(&Vector3::y_axis(), std::f64::consts::PI)) * frame
+}
+
+struct VoteState {
+    acc: Vec<u32>,
+    touched: Vec<u32>,
+    keys: Vec<u32>,
+    seen: HashMap<u32, u128, crate::model::FastKeyHash>,
+}
+
+/// Votes over the scene and returns the candidates of every reference point, in reference order.
+/// `scene` holds points with unit directions of the same kind as the model.
+pub fn vote(model: &PpfModel, scene: &[Vec3], scene_dirs: &[Vec3], tree: &PointTree, params: &VotingParams) -> Vec<Candidate> {
+    let n_signs = model.params.kind.signs();
+    let n_alpha = model.alpha_bins;
+    let cells = model.points.len() * n_signs * n_alpha;
+    let refs: Vec<usize> = fraction_indices(scene.len(), params.ref_fraction).collect();
+    let radius = model.diameter;
+    let half_bin = TAU / n_alpha as f32;
+    refs.par_iter()
+        .map_init(
+            || VoteState { acc: vec![0; cells], touched: Vec::new(), keys: Vec::new(), seen: HashMap::default() },
+            |st, &r| {
+                let (p_r, u_r) = (scene[r], scene_dirs[r]);
+                let frame_s = frame_to_x_axis(p_r, u_r);
+                let frame_s32 = RigidF32::from_pose(&frame_s);
+                let neigh = tree.within(p_r, radius);
+                st.seen.clear();
+                let m = neigh.len();
+                for k in fraction_indices(m, params.referred_fraction) {
+                    let j = neigh[k];
+                    if j == r {
+                        continue;
+                    }
+                    let Some(f) = pair_feature(model.params.kind, p_r, u_r, scene[j], scene_dirs[j]) else { continue };
+                    if params.spread_keys {
+                        model.quantizer.spread_keys(&f, &mut st.keys);
+                    } else {
+                        st.keys.clear();
+                        st.keys.extend(model.quantizer.key(&f));
+                    }
+                    let a_s = alpha(&frame_s32, scene[j]);
+                    let a_s_bin = alpha_bin(a_s, n_alpha);
+                    for ki in 0..st.keys.len() {
+                        let key = st.keys[ki];
+                        if params.suppress_duplicate_votes {
+                            let mask = st.seen.entry(key).or_insert(0);
+                            let bit = 1u128 << a_s_bin;
+                            if *mask & bit != 0 {
+                                continue;
+                            }
+                            *mask |= bit;
+                        }
+                        let (refs_m, alphas_m) = model.table.lookup(key);
+                        for (&mr, &am) in refs_m.iter().zip(alphas_m) {
+                            for sign in 0..n_signs {
+                                let a = wrap_angle(if sign == 0 { am - a_s } else { -am - a_s });
+                                let b = alpha_bin(a, n_alpha);
+                                let base = (mr as usize * n_signs + sign) * n_alpha;
+                                add_vote(&mut st.acc, &mut st.touched, base + b);
+                                if params.spread_alpha {
+                                    let centre = alpha_bin_centre(b, n_alpha);
+                                    let nb = if a < centre { (b + n_alpha - 1) % n_alpha } else { (b + 1) % n_alpha };
+                                    // Only when the angle is in the outer half of its bin.
+                                    if (a - centre).abs() > 0.25 * half_bin {
+                                        add_vote(&mut st.acc, &mut st.touched, base + nb);
+                                    }
+                                }
+                            }
+                        }
+                    }
+                }
+                let peaks = take_peaks(st, params);
+                peaks
+                    .into_iter()
+                    .map(|(cell, votes)| {
+                        let cell = cell as usize;
+                        let b = cell % n_alpha;
+                        let sign = (cell / n_alpha) % n_signs;
+                        let mr = cell / (n_alpha * n_signs);
+                        let mut frame_m = frame_to_x_axis(model.points[mr], model.directions[mr]);
+                        if sign == 1 {
+                            frame_m = flipped(&frame_m);
+                        }
+                        let a = alpha_bin_centre(b, n_alpha) as f64;
+                        let rx = Isometry3::rotation(Vector3::x() * a);
+                        Candidate { pose: frame_s.inverse() * rx * frame_m, votes, model_ref: mr as u32, view: model.point_view[mr] }
+                    })
+                    .collect::<Vec<_>>()
+            },
+        )
+        .flatten()
+        .collect()
+}
+
+#[inline]
+fn add_vote(acc: &mut [u32], touched: &mut Vec<u32>, cell: usize) {
+    if acc[cell] == 0 {
+        touched.push(cell as u32);
+    }
+    acc[cell] += 1;
+}
+
+/// Best cells of the accumulator, then resets exactly the touched cells.
+fn take_peaks(st: &mut VoteState, params: &VotingParams) -> Vec<(u32, u32)> {
+    let best = st.touched.iter().map(|&c| st.acc[c as usize]).max().unwrap_or(0);
+    let mut out = Vec::new();
+    if best > 0 {
+        let floor = ((params.peak_fraction.clamp(0.0, 1.0) * best as f32).ceil() as u32).max(1);
+        out = st.touched.iter().filter(|&&c| st.acc[c as usize] >= floor).map(|&c| (c, st.acc[c as usize])).collect();
+        out.sort_unstable_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
+        out.truncate(params.max_peaks_per_reference.max(1));
+    }
+    for &c in &st.touched {
+        st.acc[c as usize] = 0;
+    }
+    st.touched.clear();
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fraction_indices_take_the_requested_share() {
+        assert_eq!(fraction_indices(10, 1.0).count(), 10);
+        assert_eq!(fraction_indices(10, 0.5).collect::<Vec<_>>(), vec![1, 3, 5, 7, 9]);
+        assert_eq!(fraction_indices(100, 0.2).count(), 20);
+        assert_eq!(fraction_indices(10, 0.0).count(), 0);
+    }
+}
