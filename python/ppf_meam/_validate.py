@@ -1,0 +1,99 @@
+"""Input validation shared by the public API: clear, typed errors that name the argument."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ._core import InvalidInputError
+
+__all__ = ["InvalidInputError", "as_points", "as_pose", "as_cloud", "positive", "fraction", "as_threads"]
+
+
+def _describe(a: Any) -> str:
+    if isinstance(a, np.ndarray):
+        return f"array of shape {a.shape} and dtype {a.dtype}"
+    return f"{type(a).__name__}"
+
+
+def as_points(a: Any, name: str, *, allow_empty: bool = False, allow_nan: bool = False) -> np.ndarray:
+    """An (N, 3) float32 C-contiguous array, or InvalidInputError naming `name`."""
+    if not isinstance(a, np.ndarray):
+        try:
+            a = np.asarray(a)
+        except Exception as e:  # noqa: BLE001 - anything numpy cannot read is bad input
+            raise InvalidInputError(f"`{name}` must be an (N, 3) array of floats, got {_describe(a)}") from e
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise InvalidInputError(f"`{name}` must be an (N, 3) array of floats, got {_describe(a)}")
+    if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
+        raise InvalidInputError(f"`{name}` must hold floats, got dtype {a.dtype}")
+    if a.shape[0] == 0 and not allow_empty:
+        raise InvalidInputError(f"`{name}` is empty: needs at least one point")
+    out = np.ascontiguousarray(a, dtype=np.float32)
+    if not allow_nan and out.size and not np.isfinite(out).all():
+        bad = int((~np.isfinite(out).all(axis=1)).sum())
+        raise InvalidInputError(f"`{name}` holds {bad} non-finite rows (NaN or inf); drop invalid points first")
+    return out
+
+
+def as_directions(a: Any, name: str, n: int) -> np.ndarray:
+    """Unit-length-able (N, 3) directions matching `n` points."""
+    d = as_points(a, name, allow_empty=n == 0)
+    if d.shape[0] != n:
+        raise InvalidInputError(f"`{name}` needs one direction per point: expected {n} rows, got {d.shape[0]}")
+    lengths = np.linalg.norm(d, axis=1)
+    if n and (lengths < 1e-6).any():
+        raise InvalidInputError(f"`{name}` holds {int((lengths < 1e-6).sum())} zero-length directions (first at row {int(np.argmax(lengths < 1e-6))})")
+    return d
+
+
+def as_cloud(a: Any, name: str) -> np.ndarray:
+    """An organized (H, W, 3) float32 cloud; NaN marks missing data."""
+    if not isinstance(a, np.ndarray) or a.ndim != 3 or a.shape[2] != 3:
+        raise InvalidInputError(f"`{name}` must be an organized (H, W, 3) array, got {_describe(a)}")
+    if not np.issubdtype(a.dtype, np.floating):
+        raise InvalidInputError(f"`{name}` must hold floats (NaN = no data), got dtype {a.dtype}")
+    if a.shape[0] == 0 or a.shape[1] == 0:
+        raise InvalidInputError(f"`{name}` is empty: shape {a.shape}")
+    return np.ascontiguousarray(a, dtype=np.float32)
+
+
+def as_pose(a: Any, name: str) -> np.ndarray:
+    """A 4x4 float64 rigid transform."""
+    m = np.asarray(a, dtype=np.float64) if not isinstance(a, np.ndarray) else a.astype(np.float64)
+    if m.shape != (4, 4):
+        raise InvalidInputError(f"`{name}` must be a 4x4 matrix, got {_describe(m)}")
+    if not np.isfinite(m).all():
+        raise InvalidInputError(f"`{name}` holds NaN or inf")
+    return np.ascontiguousarray(m)
+
+
+def positive(v: Any, name: str) -> float:
+    try:
+        f = float(v)
+    except (TypeError, ValueError) as e:
+        raise InvalidInputError(f"`{name}` must be a positive number, got {v!r}") from e
+    if not (np.isfinite(f) and f > 0):
+        raise InvalidInputError(f"`{name}` must be a positive number, got {v!r}")
+    return f
+
+
+def fraction(v: Any, name: str, *, allow_zero: bool = False) -> float:
+    try:
+        f = float(v)
+    except (TypeError, ValueError) as e:
+        raise InvalidInputError(f"`{name}` must be a number in (0, 1], got {v!r}") from e
+    lo_ok = f >= 0 if allow_zero else f > 0
+    if not (np.isfinite(f) and lo_ok and f <= 1):
+        raise InvalidInputError(f"`{name}` must be in {'[0' if allow_zero else '(0'}, 1], got {v!r}")
+    return f
+
+
+def as_threads(v: Any) -> int:
+    """`None` = all cores (0 for the core); otherwise a positive int."""
+    if v is None:
+        return 0
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+        raise InvalidInputError(f"`num_threads` must be None (all cores) or a positive int, got {v!r}")
+    return int(v)

@@ -1,0 +1,76 @@
+"""The built-in demo: build a model of a built-in part, find it in scenes made on the spot, and
+print pose errors and timings. Needs nothing outside the package."""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .mesh import crease_edges
+from .model import MatchConfig, PPFModel
+from .parts import l_bracket
+from .synthetic import make_oriented_scene, pose_error
+
+__all__ = ["run_demo", "DemoRow"]
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class DemoRow:
+    kind: str
+    scene: int
+    instances: int
+    found: int
+    worst_rotation_deg: float
+    worst_translation: float
+    match_ms: float
+
+
+def _match_to_truth(poses: np.ndarray, truths: np.ndarray, tol_deg: float, tol_t: float) -> list[tuple[float, float]]:
+    """Best error per ground-truth instance among the returned poses (each pose used once)."""
+    used: set[int] = set()
+    errors = []
+    for T in truths:
+        best = None
+        for i, P in enumerate(poses):
+            if i in used:
+                continue
+            r, t = pose_error(P, T)
+            if r <= tol_deg and t <= tol_t and (best is None or t < best[2]):
+                best = (i, r, t)
+        if best is not None:
+            used.add(best[0])
+            errors.append((best[1], best[2]))
+    return errors
+
+
+def run_demo(*, scenes: int = 3, instances: int = 3, seed: int = 0, num_threads: int | None = None) -> list[DemoRow]:
+    """Build surface and boundary models of the built-in L bracket and match synthetic scenes."""
+    mesh = l_bracket()
+    d = float(np.linalg.norm(mesh.extents))
+    rng = np.random.default_rng(seed)
+    edge_p, edge_t = crease_edges(mesh, min_angle_deg=30.0, spacing=0.01 * d)
+    surf_p, face = mesh.sample(6000, return_index=True, seed=seed)
+    surf_n = mesh.face_normals[face]
+    rows: list[DemoRow] = []
+    for kind, (p, n) in (("boundary", (edge_p, edge_t)), ("surface", (surf_p, surf_n))):
+        t0 = time.perf_counter()
+        model = PPFModel.build(p, n, kind=kind, units="mm", diameter=d, num_threads=num_threads)
+        build_ms = (time.perf_counter() - t0) * 1e3
+        print(f"{kind:8s} model: {model.n_points} points, {model.n_entries} table entries, built in {build_ms:.0f} ms")
+        for s in range(scenes):
+            scene = make_oriented_scene(p, n, diameter=d, rng=rng, n_instances=instances, kind=kind, occlusion=0.5 if kind == "boundary" else 0.4)
+            res = model.match(scene.points, scene.directions, MatchConfig(max_results=instances), num_threads=num_threads)
+            errs = _match_to_truth(res.poses, scene.poses, 5.0, 0.05 * d)
+            row = DemoRow(kind, s, instances, len(errs), max((e[0] for e in errs), default=float("nan")), max((e[1] for e in errs), default=float("nan")), res.timings_ms["total"])
+            rows.append(row)
+            print(
+                f"  scene {s}: {scene.n_points:5d} points, found {row.found}/{instances} within 5 deg / 0.05 D, "
+                f"worst error {row.worst_rotation_deg:.2f} deg / {row.worst_translation:.2f} mm, "
+                f"match {row.match_ms:.0f} ms (voting {res.timings_ms['voting']:.0f}, ICP {res.timings_ms['refinement']:.0f})"
+            )
+    return rows

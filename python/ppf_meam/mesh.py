@@ -1,0 +1,381 @@
+"""Mesh loading and crease-edge sampling for boundary/edge point-pair features.
+
+CAD meshes (e.g. the IPD and T-LESS models) are typically exported with one
+vertex per face corner so that every face can carry its own normal: faces
+that share an edge in space do not share vertex *indices*, and trimesh finds
+no adjacency across sharp edges (and reports the mesh as not watertight).
+:func:`crease_edges` therefore merges vertices by position on a private copy
+of the mesh before it looks at edges, so that a flat face split into several
+triangles has adjacent coplanar triangles (dihedral angle ~0, no crease) and
+only genuinely sharp edges, open-mesh boundaries and non-manifold edges are
+returned.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+from pathlib import Path
+from typing import Union
+
+import numpy as np
+import trimesh
+
+__all__ = ["MESH_UNITS", "crease_edge_segments", "crease_edges", "load_mesh"]
+
+logger = logging.getLogger(__name__)
+
+PathLike = Union[str, "os.PathLike[str]"]
+
+#: Length units accepted by :func:`load_mesh`, as millimetres per unit.
+MESH_UNITS: dict[str, float] = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "um": 1e-3, "in": 25.4}
+
+
+def load_mesh(path: PathLike, *, units: str = "mm") -> trimesh.Trimesh:
+    """Load a triangle mesh and scale it to millimetres.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Mesh file in any format trimesh reads (PLY, STL, OBJ, ...).  Scenes
+        with several geometries are concatenated into one mesh.
+    units : {"mm", "cm", "m", "um", "in"}, optional
+        Length unit of the coordinates *stored in the file*; the returned
+        mesh is always in millimetres (e.g. ``units="m"`` for the Stanford
+        bunny multiplies by 1000, ``"mm"`` for IPD / T-LESS leaves it as is).
+
+    Returns
+    -------
+    trimesh.Trimesh
+        The mesh, processed by trimesh's default loader (exactly duplicated
+        vertices with equal normals merged, NaN vertices removed), in mm.
+
+    Raises
+    ------
+    FileNotFoundError
+        If ``path`` does not exist.
+    ValueError
+        If ``path`` is a directory, cannot be read as a mesh, is not a
+        triangle mesh (e.g. a point cloud) or has no faces, or if ``units``
+        is unknown.
+    """
+    if units not in MESH_UNITS:
+        raise ValueError(f"units must be one of {sorted(MESH_UNITS)}, got {units!r}")
+    p = Path(os.fspath(path))
+    if not p.exists():
+        raise FileNotFoundError(f"path: mesh file not found: {str(p)!r}")
+    if not p.is_file():
+        raise ValueError(f"path: not a regular file: {str(p)!r}")
+    try:
+        mesh = trimesh.load(str(p), force="mesh")
+    except Exception as exc:  # trimesh raises many different exception types
+        raise ValueError(f"path: cannot load {str(p)!r} as a mesh: {exc}") from exc
+    if not isinstance(mesh, trimesh.Trimesh):
+        raise ValueError(
+            f"path: {str(p)!r} is not a triangle mesh (trimesh returned {type(mesh).__name__})"
+        )
+    if len(mesh.faces) == 0 or len(mesh.vertices) == 0:
+        kind = "an empty or unreadable mesh"
+        try:
+            raw = trimesh.load(str(p))
+            if isinstance(raw, trimesh.PointCloud):
+                kind = f"a point cloud ({len(raw.vertices)} points, no faces)"
+        except Exception as exc:  # noqa: BLE001 - diagnostics only
+            logger.debug("%s: re-load for diagnostics failed: %s", p, exc)
+        raise ValueError(f"path: {str(p)!r} is {kind}; need a mesh with triangle faces")
+    scale = MESH_UNITS[units]
+    if scale != 1.0:
+        mesh.apply_scale(scale)
+    logger.debug("%s: %d vertices, %d faces (x%g to mm)", p, len(mesh.vertices), len(mesh.faces), scale)
+    return mesh
+
+
+def _clean_copy(mesh: trimesh.Trimesh, merge_digits: int | None) -> trimesh.Trimesh:
+    """Position-merged, degenerate-free, consistently wound copy of ``mesh``."""
+    m = trimesh.Trimesh(
+        vertices=np.asarray(mesh.vertices, dtype=np.float64).copy(),
+        faces=np.asarray(mesh.faces, dtype=np.int64).copy(),
+        process=False,
+    )
+    n_v = len(m.vertices)
+    # merge by position only (ignore normals / uv), so split CAD faces join up
+    m.merge_vertices(merge_tex=True, merge_norm=True, digits_vertex=merge_digits)
+    n_f = len(m.faces)
+    m.update_faces(m.nondegenerate_faces())
+    m.update_faces(m.unique_faces())
+    m.remove_unreferenced_vertices()
+    logger.debug(
+        "crease_edges: merged %d -> %d vertices, dropped %d degenerate/duplicate faces",
+        n_v, len(m.vertices), n_f - len(m.faces),
+    )
+    if len(m.faces) == 0:
+        raise ValueError("mesh has no non-degenerate faces")
+    if not m.is_winding_consistent:
+        logger.info("crease_edges: mesh winding is inconsistent; fixing it on a copy")
+        trimesh.repair.fix_winding(m)
+    return m
+
+
+def crease_edge_segments(
+    mesh: trimesh.Trimesh,
+    *,
+    min_angle_deg: float = 30.0,
+    include_boundary: bool = True,
+    merge_digits: int | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Find the sharp (crease), boundary and non-manifold edges of a mesh.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        Triangle mesh; it is not modified.
+    min_angle_deg : float, optional
+        An edge shared by two faces is a crease if the angle between their
+        face normals exceeds this (0 = coplanar; convex and concave edges
+        alike).  Must lie in ``[0, 180)``.
+    include_boundary : bool, optional
+        Also return edges used by exactly one face (open-mesh boundaries).
+    merge_digits : int, optional
+        Vertices are merged when their coordinates agree after rounding to
+        this many decimals (trimesh's ``digits_vertex``); default: trimesh's
+        merge tolerance (1e-8).
+
+    Returns
+    -------
+    vertices : numpy.ndarray
+        ``(V, 3)`` float64 vertices of the position-merged mesh.
+    edges : numpy.ndarray
+        ``(E, 2)`` int64 vertex-index pairs (``edges[:, 0] < edges[:, 1]``,
+        rows sorted), the selected edges.  Edges used by three or more faces
+        (non-manifold) are always included.
+
+    Raises
+    ------
+    ValueError
+        If ``mesh`` is not a non-empty ``trimesh.Trimesh`` or
+        ``min_angle_deg`` is out of range.
+    """
+    if not isinstance(mesh, trimesh.Trimesh):
+        raise ValueError(f"mesh must be a trimesh.Trimesh, got {type(mesh).__name__}")
+    if len(mesh.faces) == 0:
+        raise ValueError("mesh has no faces")
+    if not (math.isfinite(min_angle_deg) and 0.0 <= min_angle_deg < 180.0):
+        raise ValueError(f"min_angle_deg must be in [0, 180), got {min_angle_deg!r}")
+    try:
+        m = _clean_copy(mesh, merge_digits)
+    except ValueError as exc:
+        raise ValueError(f"mesh: {exc}") from None
+
+    edges_sorted = np.asarray(m.edges_sorted, dtype=np.int64)  # (3F, 2)
+    edges_face = np.asarray(m.edges_face, dtype=np.int64)  # (3F,)
+    uniq, inverse, counts = np.unique(edges_sorted, axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.reshape(-1)
+    selected = np.zeros(len(uniq), dtype=bool)
+    if include_boundary:
+        selected |= counts == 1
+    selected |= counts >= 3
+    # manifold edges: angle between the two face normals
+    two = np.flatnonzero(counts == 2)
+    order = np.argsort(inverse, kind="stable")
+    starts = np.concatenate(([0], np.cumsum(counts)[:-1]))
+    f0 = edges_face[order[starts[two]]]
+    f1 = edges_face[order[starts[two] + 1]]
+    normals = np.asarray(m.face_normals, dtype=np.float64)
+    cosang = np.clip(np.einsum("ij,ij->i", normals[f0], normals[f1]), -1.0, 1.0)
+    angle = np.degrees(np.arccos(cosang))
+    selected[two[angle > min_angle_deg]] = True
+    n_boundary = int((counts == 1).sum())
+    n_nonmanifold = int((counts >= 3).sum())
+    logger.debug(
+        "crease_edges: %d edges: %d creases > %.1f deg, %d boundary%s, %d non-manifold",
+        len(uniq), int((angle > min_angle_deg).sum()), min_angle_deg, n_boundary,
+        "" if include_boundary else " (ignored)", n_nonmanifold,
+    )
+    if n_nonmanifold:
+        logger.info("crease_edges: %d non-manifold edges (>= 3 faces) kept as creases", n_nonmanifold)
+    return np.asarray(m.vertices, dtype=np.float64), uniq[selected]
+
+
+def _chains(edges: np.ndarray, vertices: np.ndarray, max_turn_deg: float) -> list[np.ndarray]:
+    """Split an edge set into vertex chains (polylines), deterministically.
+
+    Chains end at vertices whose edge-degree is not 2 and at degree-2
+    vertices where the polyline turns by more than ``max_turn_deg``.
+    Closed loops without such a vertex are returned with their first vertex
+    repeated at the end.
+    """
+    if len(edges) == 0:
+        return []
+    n_v = int(edges.max()) + 1
+    # adjacency lists in sorted order -> deterministic traversal
+    both = np.concatenate([edges, edges[:, ::-1]])
+    eid = np.concatenate([np.arange(len(edges)), np.arange(len(edges))])
+    order = np.lexsort((both[:, 1], both[:, 0]))
+    both, eid = both[order], eid[order]
+    degree = np.bincount(both[:, 0], minlength=n_v)
+    ptr = np.concatenate(([0], np.cumsum(degree)))
+    nbr = both[:, 1]
+    nbr_e = eid
+
+    is_break = degree != 2
+    deg2 = np.flatnonzero(degree == 2)
+    if len(deg2) and max_turn_deg < 180.0:
+        a = nbr[ptr[deg2]]
+        b = nbr[ptr[deg2] + 1]
+        d_in = vertices[deg2] - vertices[a]
+        d_out = vertices[b] - vertices[deg2]
+        ln = np.linalg.norm(d_in, axis=1) * np.linalg.norm(d_out, axis=1)
+        cos_turn = np.einsum("ij,ij->i", d_in, d_out) / np.where(ln > 0, ln, 1.0)
+        is_break[deg2[cos_turn < math.cos(math.radians(max_turn_deg))]] = True
+
+    used = np.zeros(len(edges), dtype=bool)
+    chains: list[np.ndarray] = []
+
+    def walk(start: int, first_edge: int, first_nbr: int) -> np.ndarray:
+        path = [start, first_nbr]
+        used[first_edge] = True
+        cur = first_nbr
+        while not is_break[cur] and cur != start:
+            nxt = -1
+            for k in range(ptr[cur], ptr[cur + 1]):
+                if not used[nbr_e[k]]:
+                    nxt = k
+                    break
+            if nxt < 0:
+                break
+            used[nbr_e[nxt]] = True
+            cur = int(nbr[nxt])
+            path.append(cur)
+        return np.asarray(path, dtype=np.int64)
+
+    # open chains: start from break vertices in index order
+    for v in np.flatnonzero(is_break & (degree > 0)).tolist():
+        for k in range(ptr[v], ptr[v + 1]):
+            if not used[nbr_e[k]]:
+                chains.append(walk(v, int(nbr_e[k]), int(nbr[k])))
+    # remaining closed loops (all vertices degree 2, no sharp turn)
+    for v in range(n_v):
+        if degree[v] == 0:
+            continue
+        for k in range(ptr[v], ptr[v + 1]):
+            if not used[nbr_e[k]]:
+                chains.append(walk(v, int(nbr_e[k]), int(nbr[k])))
+    return chains
+
+
+def crease_edges(
+    mesh: trimesh.Trimesh,
+    *,
+    min_angle_deg: float = 30.0,
+    spacing: float,
+    include_boundary: bool = True,
+    max_turn_deg: float = 30.0,
+    merge_digits: int | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Sample points and unit tangents along the sharp edges of a mesh.
+
+    The selected edges (see :func:`crease_edge_segments`: creases whose
+    face-normal angle exceeds ``min_angle_deg``, open-mesh boundary edges and
+    non-manifold edges) are joined into polylines ("chains") that end at
+    junctions, free ends and corners (turns sharper than ``max_turn_deg``).
+    Each chain of length ``L`` gets ``n = max(1, ceil(L / spacing))`` samples
+    at arc lengths ``(i + 0.5) * L / n``: uniformly spaced, at most
+    ``spacing`` apart, half a step away from the chain ends (so chains that
+    meet at a corner never produce duplicate points), and at least one
+    sample (the midpoint) per chain however short.  Sampling along chains
+    rather than per mesh edge keeps the density uniform on finely tessellated
+    curved edges (hole rims, gear teeth), where single edges are much shorter
+    than ``spacing``.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        Triangle mesh (not modified).  Vertices are merged by position on a
+        copy first, so CAD meshes with per-face vertices work.
+    min_angle_deg : float, optional
+        Minimum angle between the normals of two adjacent faces for their
+        shared edge to be a crease, in ``[0, 180)``.
+    spacing : float
+        Sampling step along the edges, in mesh units (> 0), e.g.
+        ``0.02 * diameter``.
+    include_boundary : bool, optional
+        Include edges used by only one face (holes / open borders).
+    max_turn_deg : float, optional
+        A chain is split where consecutive edges turn by more than this
+        (``180`` never splits at turns).
+    merge_digits : int, optional
+        Decimal digits for merging vertices by position (default: trimesh's
+        1e-8 tolerance).
+
+    Returns
+    -------
+    points : numpy.ndarray
+        ``(N, 3)`` float32 sample points on the edges.
+    tangents : numpy.ndarray
+        ``(N, 3)`` float32 unit direction of the mesh edge each sample lies
+        on.  The sign is consistent along a chain but otherwise arbitrary:
+        treat ``t`` and ``-t`` as equivalent.
+
+    Notes
+    -----
+    The output is deterministic: chains are traversed from their
+    lowest-index end vertex (in the position-merged mesh) in increasing
+    vertex order, then closed loops from their lowest-index vertex; samples
+    follow in chain order.  Exact duplicate points (possible only with
+    degenerate geometry) are removed, keeping the first.
+
+    Raises
+    ------
+    ValueError
+        If ``mesh`` is not a non-empty ``trimesh.Trimesh``, ``spacing`` is not
+        a positive finite number, or ``min_angle_deg`` / ``max_turn_deg`` is
+        out of range.
+    """
+    try:
+        spacing_f = float(spacing)
+    except (TypeError, ValueError):
+        raise ValueError(f"spacing must be a positive number, got {spacing!r}") from None
+    if not (math.isfinite(spacing_f) and spacing_f > 0.0):
+        raise ValueError(f"spacing must be a positive finite number, got {spacing!r}")
+    if not (math.isfinite(max_turn_deg) and 0.0 <= max_turn_deg <= 180.0):
+        raise ValueError(f"max_turn_deg must be in [0, 180], got {max_turn_deg!r}")
+    vertices, edges = crease_edge_segments(
+        mesh, min_angle_deg=min_angle_deg, include_boundary=include_boundary,
+        merge_digits=merge_digits,
+    )
+    chains = _chains(edges, vertices, max_turn_deg)
+    pts: list[np.ndarray] = []
+    tans: list[np.ndarray] = []
+    for chain in chains:
+        p = vertices[chain]
+        seg = p[1:] - p[:-1]
+        seg_len = np.linalg.norm(seg, axis=1)
+        keep = seg_len > 0
+        if not keep.any():
+            continue
+        p0, seg, seg_len = p[:-1][keep], seg[keep], seg_len[keep]
+        cum = np.concatenate(([0.0], np.cumsum(seg_len)))
+        total = cum[-1]
+        n = max(1, math.ceil(total / spacing_f - 1e-9))
+        s = (np.arange(n, dtype=np.float64) + 0.5) * (total / n)
+        k = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(seg_len) - 1)
+        frac = (s - cum[k]) / seg_len[k]
+        pts.append(p0[k] + frac[:, None] * seg[k])
+        tans.append(seg[k] / seg_len[k][:, None])
+    if not pts:
+        logger.info("crease_edges: no edges sharper than %.1f deg found", min_angle_deg)
+        return np.zeros((0, 3), dtype=np.float32), np.zeros((0, 3), dtype=np.float32)
+    points = np.concatenate(pts).astype(np.float32)
+    tangents = np.concatenate(tans)
+    tangents = (tangents / np.linalg.norm(tangents, axis=1, keepdims=True)).astype(np.float32)
+    _, first = np.unique(points, axis=0, return_index=True)
+    if len(first) < len(points):
+        logger.debug("crease_edges: removed %d exact duplicate samples", len(points) - len(first))
+        first.sort()
+        points, tangents = points[first], tangents[first]
+    logger.debug(
+        "crease_edges: %d edges in %d chains -> %d samples (spacing %g)",
+        len(edges), len(chains), len(points), spacing_f,
+    )
+    return points, tangents

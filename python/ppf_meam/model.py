@@ -1,0 +1,324 @@
+"""Point-pair-feature models: build, save, load, and match against scenes.
+
+A model is built from points with directions: surface normals (``kind="surface"``, Drost's
+S2S features, for point-cloud-only scenes) or boundary tangent lines (``kind="boundary"``,
+PPF-MEAM's B2B-TL features). Points may be grouped into appearance models (views): pairs are
+only formed inside one view, and a voting peak names its view.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from . import _core
+from ._validate import InvalidInputError, as_directions, as_points, as_threads, fraction, positive
+from ._version import __version__
+
+__all__ = ["PPFModel", "MatchConfig", "Detection", "MatchResult", "ModelFileError"]
+
+logger = logging.getLogger(__name__)
+
+ModelFileError = _core.ModelFileError
+
+FeatureKind = Literal["surface", "boundary"]
+
+
+@dataclass(frozen=True)
+class MatchConfig:
+    """How :meth:`PPFModel.match` searches. Lengths are fractions of the model diameter D.
+
+    Attributes
+    ----------
+    ref_fraction : float
+        P_ref: share of the (sampled) scene points used as reference points, (0, 1].
+    referred_fraction : float
+        P_referred: share of the points within D of a reference point it is paired with.
+    spread_keys : bool
+        Also look up the neighbouring feature bin when a value lies near a bin border.
+    spread_alpha : bool
+        Also vote in the neighbouring alpha bin when the angle lies near its bin border.
+    suppress_duplicate_votes : bool
+        One vote per (feature key, scene alpha bin) per reference point.
+    peak_fraction, max_peaks_per_reference
+        Each reference point yields its best accumulator cell and others with at least
+        ``peak_fraction`` of its votes, at most ``max_peaks_per_reference`` in all.
+    scene_sampling_fraction : float
+        Voxel size of the voting scene; 0 = the model's own sampling.
+    refine_sampling_fraction : float
+        Voxel size of the scene used for verification and ICP; 0 = every point.
+    verify_distance : float
+        Verification distance delta: a model point is explained by a scene point this close.
+    max_direction_angle_deg : float
+        ... whose direction agrees within this angle (180 = no check).
+    verify_points : int
+        Model points used per candidate in the first, coarse verification.
+    cluster_translation, cluster_rotation_deg
+        Two candidates are one cluster when closer than both (geodesic rotation angle).
+    max_clusters : int
+        Clusters that go on to instance selection.
+    max_results : int
+        Top K poses returned.
+    min_score : float
+        Poses scoring below are dropped.
+    instance_score_fraction : float
+        After the first instance, further ones must score at least this share of it.
+    refine : bool
+        ICP on the selected poses (point-to-plane for surface models, point-to-point for boundary).
+    icp_max_iterations, icp_distance
+        ICP iteration cap and correspondence distance.
+    """
+
+    ref_fraction: float = 0.2
+    referred_fraction: float = 1.0
+    spread_keys: bool = False
+    spread_alpha: bool = True
+    suppress_duplicate_votes: bool = True
+    peak_fraction: float = 0.9
+    max_peaks_per_reference: int = 3
+    scene_sampling_fraction: float = 0.0
+    refine_sampling_fraction: float = 0.01
+    verify_distance: float = 0.03
+    max_direction_angle_deg: float = 45.0
+    verify_points: int = 200
+    cluster_translation: float = 0.1
+    cluster_rotation_deg: float = 12.0
+    max_clusters: int = 64
+    max_results: int = 5
+    min_score: float = 0.05
+    instance_score_fraction: float = 0.5
+    refine: bool = True
+    icp_max_iterations: int = 30
+    icp_distance: float = 0.05
+
+    def __post_init__(self) -> None:
+        fraction(self.ref_fraction, "ref_fraction")
+        fraction(self.referred_fraction, "referred_fraction")
+        fraction(self.peak_fraction, "peak_fraction", allow_zero=True)
+        fraction(self.scene_sampling_fraction, "scene_sampling_fraction", allow_zero=True)
+        fraction(self.refine_sampling_fraction, "refine_sampling_fraction", allow_zero=True)
+        fraction(self.verify_distance, "verify_distance")
+        fraction(self.min_score, "min_score", allow_zero=True)
+        fraction(self.instance_score_fraction, "instance_score_fraction", allow_zero=True)
+        positive(self.cluster_translation, "cluster_translation")
+        positive(self.icp_distance, "icp_distance")
+        for name in ("max_direction_angle_deg", "cluster_rotation_deg"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and 0 <= v <= 180):
+                raise InvalidInputError(f"`{name}` must be an angle in [0, 180] degrees, got {v!r}")
+        for name in ("max_peaks_per_reference", "verify_points", "max_clusters", "max_results", "icp_max_iterations"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise InvalidInputError(f"`{name}` must be a positive int, got {v!r}")
+
+
+@dataclass(frozen=True)
+class Detection:
+    """One found instance.
+
+    Attributes
+    ----------
+    pose : (4, 4) float64
+        Model -> scene transform.
+    score : float
+        Share of the view's model points explained by scene points (distance and direction),
+        in [0, 1]; stable denominator: the number of model points of that view.
+    votes : int
+        Votes of the best voting peak of the pose's cluster.
+    cluster_votes : int
+        Votes summed over the cluster.
+    view : int
+        Appearance model (view) the pose was found with.
+    icp_fitness, icp_rmse, icp_iterations
+        ICP's outcome (zeros without refinement).
+    """
+
+    pose: np.ndarray = field(repr=False)
+    score: float
+    votes: int
+    cluster_votes: int
+    view: int
+    icp_fitness: float
+    icp_rmse: float
+    icp_iterations: int
+
+
+@dataclass(frozen=True)
+class MatchResult:
+    """Detections best first (possibly none), plus what the search saw and how long it took."""
+
+    detections: tuple[Detection, ...]
+    candidates: int
+    clusters: int
+    scene_points_voting: int
+    timings_ms: dict[str, float]
+
+    def __len__(self) -> int:
+        return len(self.detections)
+
+    def __iter__(self):  # type: ignore[no-untyped-def]
+        return iter(self.detections)
+
+    def __getitem__(self, i: int) -> Detection:
+        return self.detections[i]
+
+    @property
+    def poses(self) -> np.ndarray:
+        """(K, 4, 4) float64 poses, best first."""
+        if not self.detections:
+            return np.zeros((0, 4, 4))
+        return np.stack([d.pose for d in self.detections])
+
+
+class PPFModel:
+    """A point-pair-feature model of one object; immutable once built.
+
+    Build with :meth:`build`, store with :meth:`save`, read with :meth:`load`, find instances
+    with :meth:`match`.
+    """
+
+    __slots__ = ("_m",)
+
+    def __init__(self, native: _core.PpfModel) -> None:
+        if not isinstance(native, _core.PpfModel):
+            raise InvalidInputError("PPFModel is made with PPFModel.build(...) or PPFModel.load(path)")
+        self._m = native
+
+    @classmethod
+    def build(
+        cls,
+        points: np.ndarray,
+        directions: np.ndarray,
+        *,
+        kind: FeatureKind,
+        units: str,
+        views: np.ndarray | None = None,
+        diameter: float | None = None,
+        tau_d: float = 0.07,
+        d_angle_deg: float = 3.6,
+        sampling_fraction: float = 0.04,
+        num_threads: int | None = None,
+    ) -> PPFModel:
+        """Build a model from points with unit directions.
+
+        Parameters
+        ----------
+        points : (N, 3) float
+            Model points in the model frame, in ``units``.
+        directions : (N, 3) float
+            Outward surface normals (``kind="surface"``) or tangent lines (``"boundary"``,
+            sign irrelevant).
+        kind : {"surface", "boundary"}
+        units : str
+            Length unit of the coordinates, e.g. ``"mm"``; scenes must use the same one.
+        views : (N,) int, optional
+            Appearance model (view) of each point; pairs are formed only inside a view.
+            Default: one view.
+        diameter : float, optional
+            Object diameter D (``units``); default: the largest distance between two points.
+        tau_d : float
+            Distance step d_dist = tau_d * D (paper: 0.07).
+        d_angle_deg : float
+            Angle step and alpha bin width in degrees (paper: 3.6).
+        sampling_fraction : float
+            Each view is voxel-sampled at ``sampling_fraction * D`` (0 = use points as given).
+        num_threads : int, optional
+            Worker threads (default all cores); the model is the same for any count.
+        """
+        if kind not in ("surface", "boundary"):
+            raise InvalidInputError(f"`kind` must be \"surface\" or \"boundary\", got {kind!r}")
+        if not isinstance(units, str) or not units.strip():
+            raise InvalidInputError(f"`units` must name a length unit such as \"mm\", got {units!r}")
+        pts = as_points(points, "points")
+        dirs = as_directions(directions, "directions", pts.shape[0])
+        v = None
+        if views is not None:
+            va = np.asarray(views)
+            if va.shape != (pts.shape[0],) or not np.issubdtype(va.dtype, np.integer) or (va.size and va.min() < 0):
+                raise InvalidInputError(f"`views` must be ({pts.shape[0]},) non-negative ints, got shape {va.shape} dtype {va.dtype}")
+            v = np.ascontiguousarray(va, dtype=np.uint32)
+        d = None if diameter is None else positive(diameter, "diameter")
+        native = _core.PpfModel.build(
+            pts, dirs, v, kind, positive(tau_d, "tau_d"), positive(d_angle_deg, "d_angle_deg"),
+            fraction(sampling_fraction, "sampling_fraction", allow_zero=True), d, units,
+            as_threads(num_threads), __version__,
+        )
+        logger.info("built %r", native)
+        return cls(native)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> PPFModel:
+        """Read a model file. Raises ModelFileError for a foreign, damaged or newer file and
+        FileNotFoundError when there is none."""
+        p = Path(path)
+        if not p.is_file():
+            raise FileNotFoundError(f"`path`: no model file at {p}")
+        return cls(_core.PpfModel.load(p))
+
+    def save(self, path: str | os.PathLike[str]) -> None:
+        """Write the model atomically (temporary file beside ``path``, then rename)."""
+        self._m.save(Path(path))
+
+    def match(
+        self,
+        points: np.ndarray,
+        directions: np.ndarray,
+        config: MatchConfig | None = None,
+        *,
+        num_threads: int | None = None,
+    ) -> MatchResult:
+        """Find instances of the model in a scene.
+
+        Parameters
+        ----------
+        points : (N, 3) float
+            Scene points in the model's unit (e.g. valid points of an organized cloud).
+        directions : (N, 3) float
+            Their normals (surface models, facing the sensor) or tangents (boundary models).
+        config : MatchConfig, optional
+        num_threads : int, optional
+            Worker threads (default all cores); the result is the same for any count.
+
+        Returns
+        -------
+        MatchResult
+            Up to ``config.max_results`` detections, best first; empty when nothing is found.
+        """
+        cfg = config or MatchConfig()
+        if not isinstance(cfg, MatchConfig):
+            raise InvalidInputError(f"`config` must be a MatchConfig, got {type(cfg).__name__}")
+        pts = as_points(points, "points")
+        dirs = as_directions(directions, "directions", pts.shape[0])
+        raw = self._m.detect(pts, dirs, **asdict(cfg), num_threads=as_threads(num_threads))
+        dets = tuple(
+            Detection(
+                pose=raw["poses"][i], score=float(raw["scores"][i]), votes=int(raw["votes"][i]),
+                cluster_votes=int(raw["cluster_votes"][i]), view=int(raw["views"][i]),
+                icp_fitness=float(raw["icp_fitness"][i]), icp_rmse=float(raw["icp_rmse"][i]),
+                icp_iterations=int(raw["icp_iterations"][i]),
+            )
+            for i in range(len(raw["scores"]))
+        )
+        return MatchResult(dets, int(raw["candidates"]), int(raw["clusters"]), int(raw["scene_points_voting"]), dict(raw["timings_ms"]))
+
+    kind = property(lambda self: self._m.kind, doc='"surface" or "boundary".')
+    diameter = property(lambda self: self._m.diameter, doc="Diameter D in the model's unit.")
+    units = property(lambda self: self._m.units, doc="Length unit of the model.")
+    tau_d = property(lambda self: self._m.tau_d)
+    d_angle_deg = property(lambda self: self._m.d_angle_deg)
+    sampling_fraction = property(lambda self: self._m.sampling_fraction)
+    n_points = property(lambda self: self._m.n_points, doc="Sampled model points (all views).")
+    n_views = property(lambda self: self._m.n_views)
+    n_entries = property(lambda self: self._m.n_entries, doc="Hash table entries.")
+    library_version = property(lambda self: self._m.library_version, doc="ppf-meam version that built it.")
+    points = property(lambda self: self._m.points, doc="(N, 3) float32 sampled model points.")
+    directions = property(lambda self: self._m.directions, doc="(N, 3) float32 unit directions.")
+    views = property(lambda self: self._m.views, doc="(N,) uint32 view of each point.")
+
+    def __repr__(self) -> str:
+        return repr(self._m).replace("PpfModel", "PPFModel", 1)

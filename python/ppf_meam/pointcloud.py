@@ -1,0 +1,198 @@
+"""Point-set preparation and ICP: voxel sampling, normals, tangent lines, registration.
+
+Shapes: points are (N, 3) float32, organized clouds (H, W, 3) float32 with NaN for no data.
+Lengths are in the caller's unit (millimetres by convention). Heavy work runs in the Rust core
+with the GIL released; ``num_threads=None`` uses every core, and results never depend on it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from . import _core
+from ._validate import (
+    InvalidInputError,
+    as_cloud,
+    as_directions,
+    as_points,
+    as_pose,
+    as_threads,
+    fraction,
+    positive,
+)
+
+__all__ = [
+    "voxel_downsample",
+    "estimate_normals_organized",
+    "estimate_normals",
+    "estimate_tangents",
+    "organized_to_points",
+    "icp",
+    "ICPResult",
+]
+
+
+def voxel_downsample(points: np.ndarray, voxel_size: float, *, num_threads: int | None = None) -> np.ndarray:
+    """Indices of one representative point per voxel of edge ``voxel_size``.
+
+    The representative is the input point nearest its voxel's centroid, so attached normals or
+    tangents stay valid. Non-finite points are skipped. Returns int64 indices in voxel order.
+    """
+    pts = as_points(points, "points", allow_nan=True)
+    return _core.voxel_downsample(pts, positive(voxel_size, "voxel_size"), as_threads(num_threads))
+
+
+def estimate_normals_organized(
+    cloud: np.ndarray,
+    *,
+    max_distance: float,
+    window: int = 2,
+    viewpoint: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    num_threads: int | None = None,
+) -> np.ndarray:
+    """Normals of an organized (H, W, 3) cloud from its grid neighbours.
+
+    PCA over the ``(2 * window + 1)**2`` grid neighbourhood, using only neighbours within
+    ``max_distance`` (length unit) of the centre so normals do not bend over depth jumps.
+    Normals face ``viewpoint`` (the sensor origin, for a cloud in the sensor frame).
+    Returns (H, W, 3) float32 unit normals, NaN where there is no data or no plane.
+    """
+    c = as_cloud(cloud, "cloud")
+    if isinstance(window, bool) or not isinstance(window, (int, np.integer)) or window < 1:
+        raise InvalidInputError(f"`window` must be a positive int, got {window!r}")
+    vp = as_points(np.asarray(viewpoint, dtype=np.float64).reshape(1, 3), "viewpoint")[0]
+    return _core.normals_organized(c, int(window), positive(max_distance, "max_distance"), tuple(float(x) for x in vp), as_threads(num_threads))
+
+
+def estimate_normals(
+    points: np.ndarray,
+    *,
+    k: int = 12,
+    viewpoint: tuple[float, float, float] | None = None,
+    num_threads: int | None = None,
+) -> np.ndarray:
+    """Normals of unorganized points by PCA over the ``k`` nearest neighbours.
+
+    With ``viewpoint`` they face it; without, they face away from the centroid (right for a
+    closed object). Returns (N, 3) float32; NaN where the neighbourhood has no plane.
+    """
+    pts = as_points(points, "points")
+    if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 3:
+        raise InvalidInputError(f"`k` must be an int >= 3, got {k!r}")
+    vp = None if viewpoint is None else tuple(float(x) for x in as_points(np.asarray(viewpoint, dtype=np.float64).reshape(1, 3), "viewpoint")[0])
+    return _core.normals_knn(pts, int(k), vp, as_threads(num_threads))
+
+
+def estimate_tangents(
+    points: np.ndarray,
+    *,
+    inlier_distance: float,
+    k: int = 10,
+    min_inlier_fraction: float = 0.6,
+    num_threads: int | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Tangent lines of boundary points by a robust line fit over the ``k`` nearest neighbours.
+
+    Every pair of neighbours proposes a line through the point's neighbourhood; the line with
+    the most neighbours within ``inlier_distance`` wins and is refined by PCA. Points with fewer
+    than ``min_inlier_fraction * k`` supporting neighbours are dropped (corners, blobs).
+
+    Returns
+    -------
+    indices : (M,) int64
+        Kept points.
+    tangents : (M, 3) float32
+        Unit directions; a tangent line has no sign, and nothing downstream depends on it.
+    """
+    pts = as_points(points, "points")
+    if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 3:
+        raise InvalidInputError(f"`k` must be an int >= 3, got {k!r}")
+    return _core.tangents(
+        pts, int(k), positive(inlier_distance, "inlier_distance"), fraction(min_inlier_fraction, "min_inlier_fraction", allow_zero=True), as_threads(num_threads)
+    )
+
+
+def organized_to_points(cloud: np.ndarray, normals: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+    """Valid points (and their normals) of an organized cloud as (N, 3) arrays.
+
+    A cell is kept when its point is finite and, if ``normals`` are given, its normal too.
+    """
+    c = as_cloud(cloud, "cloud")
+    ok = np.isfinite(c).all(axis=2)
+    if normals is not None:
+        n = as_cloud(normals, "normals")
+        if n.shape != c.shape:
+            raise InvalidInputError(f"`normals` must have the cloud's shape {c.shape}, got {n.shape}")
+        ok &= np.isfinite(n).all(axis=2)
+        return c[ok], n[ok]
+    return c[ok], None
+
+
+@dataclass(frozen=True)
+class ICPResult:
+    """Outcome of :func:`icp`.
+
+    Attributes
+    ----------
+    pose : (4, 4) float64
+        Refined source -> target transform.
+    fitness : float
+        Source points with a correspondence within ``max_correspondence_distance`` / all
+        source points, in [0, 1].
+    inlier_rmse : float
+        RMS distance of those correspondences (length unit).
+    iterations : int
+    converged : bool
+        True when the last update fell below the tolerances before the iteration cap.
+    """
+
+    pose: np.ndarray = field(repr=False)
+    fitness: float
+    inlier_rmse: float
+    iterations: int
+    converged: bool
+
+
+def icp(
+    source: np.ndarray,
+    source_directions: np.ndarray,
+    target: np.ndarray,
+    target_directions: np.ndarray,
+    *,
+    init: np.ndarray | None = None,
+    max_correspondence_distance: float,
+    kind: Literal["surface", "boundary"] = "surface",
+    method: Literal["point_to_point", "point_to_plane"] = "point_to_plane",
+    max_iterations: int = 30,
+    mad_factor: float = 3.0,
+    max_direction_angle_deg: float = 60.0,
+    num_threads: int | None = None,
+) -> ICPResult:
+    """Refine a rigid transform of ``source`` onto ``target`` by iterative closest point.
+
+    Correspondences are kd-tree nearest neighbours within ``max_correspondence_distance``,
+    with directions agreeing within ``max_direction_angle_deg`` (normals for ``kind="surface"``,
+    unsigned tangents for ``"boundary"``; 180 turns the check off), then residuals above
+    median + ``mad_factor`` * 1.4826 * MAD are rejected (0 turns it off). Point-to-plane needs
+    surface normals on the target.
+    """
+    src = as_points(source, "source")
+    src_d = as_directions(source_directions, "source_directions", src.shape[0])
+    tgt = as_points(target, "target")
+    tgt_d = as_directions(target_directions, "target_directions", tgt.shape[0])
+    init_m = np.eye(4) if init is None else as_pose(init, "init")
+    if isinstance(max_iterations, bool) or not isinstance(max_iterations, (int, np.integer)) or max_iterations < 1:
+        raise InvalidInputError(f"`max_iterations` must be a positive int, got {max_iterations!r}")
+    if not (np.isfinite(mad_factor) and mad_factor >= 0):
+        raise InvalidInputError(f"`mad_factor` must be >= 0, got {mad_factor!r}")
+    if not (0 <= max_direction_angle_deg <= 180):
+        raise InvalidInputError(f"`max_direction_angle_deg` must be in [0, 180], got {max_direction_angle_deg!r}")
+    pose, fit, rmse, iters, conv = _core.icp(
+        src, src_d, tgt, tgt_d, init_m, kind, method, int(max_iterations),
+        positive(max_correspondence_distance, "max_correspondence_distance"), float(mad_factor),
+        float(max_direction_angle_deg), as_threads(num_threads),
+    )
+    return ICPResult(pose=pose, fitness=float(fit), inlier_rmse=float(rmse), iterations=int(iters), converged=bool(conv))

@@ -1,0 +1,104 @@
+"""Synthetic scenes made of a model's own points: instances under random poses with noise,
+occlusion and clutter. For demos, tests and benchmarks of the matching engine (the bin
+simulator with rendering is a separate module)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+__all__ = ["SyntheticScene", "random_pose", "make_oriented_scene", "pose_error"]
+
+
+@dataclass(frozen=True)
+class SyntheticScene:
+    """Scene points with directions, and the ground-truth model -> scene pose per instance."""
+
+    points: np.ndarray = field(repr=False)
+    directions: np.ndarray = field(repr=False)
+    poses: np.ndarray = field(repr=False)
+    n_points: int = 0
+
+
+def random_pose(rng: np.random.Generator, translation: np.ndarray) -> np.ndarray:
+    """A uniformly random rotation with the given translation, as a 4x4 float64."""
+    T = np.eye(4)
+    T[:3, :3] = Rotation.random(random_state=rng).as_matrix()
+    T[:3, 3] = translation
+    return T
+
+
+def make_oriented_scene(
+    points: np.ndarray,
+    directions: np.ndarray,
+    *,
+    diameter: float,
+    rng: np.random.Generator,
+    n_instances: int = 3,
+    occlusion: float = 0.5,
+    noise: float = 0.002,
+    direction_noise_deg: float = 2.0,
+    clutter_segments: int = 30,
+    spacing: float | None = None,
+    kind: str = "boundary",
+) -> SyntheticScene:
+    """Place ``n_instances`` copies of the points under random poses, side by side 1.3 D apart.
+
+    Each copy loses the share ``occlusion`` of its points beyond a random plane through its
+    centre, gets Gaussian position noise ``noise * D`` and direction noise; clutter is added
+    as random straight segments (boundary kind: points along them with their direction;
+    surface kind: small random planar patches) sampled at ``spacing`` (default D / 50).
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    dirs = np.asarray(directions, dtype=np.float64)
+    centre = (pts.min(axis=0) + pts.max(axis=0)) / 2
+    spacing = spacing or diameter / 50
+    out_p, out_d, poses = [], [], []
+    for k in range(n_instances):
+        T = random_pose(rng, np.array([1.3 * diameter * k, 0.0, 2.0 * diameter]))
+        R, t = T[:3, :3], T[:3, 3]
+        T[:3, 3] = t - R @ centre  # the copy's centre lands at t
+        p = pts @ R.T + T[:3, 3]
+        d = dirs @ R.T
+        axis = Rotation.random(random_state=rng).apply([1.0, 0.0, 0.0])
+        s = (p - t) @ axis
+        keep = s <= np.quantile(s, 1.0 - occlusion) if occlusion > 0 else np.ones(len(p), bool)
+        p, d = p[keep], d[keep]
+        p = p + rng.normal(0.0, noise * diameter, p.shape)
+        d = d + rng.normal(0.0, np.deg2rad(direction_noise_deg), d.shape)
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        out_p.append(p)
+        out_d.append(d)
+        poses.append(T)
+    lo = np.array([-0.7 * diameter, -0.7 * diameter, 1.3 * diameter])
+    hi = np.array([1.3 * diameter * max(n_instances - 1, 0) + 0.7 * diameter, 0.7 * diameter, 2.7 * diameter])
+    for _ in range(clutter_segments):
+        a = rng.uniform(lo, hi)
+        u = Rotation.random(random_state=rng).apply([1.0, 0.0, 0.0])
+        length = rng.uniform(0.1, 0.5) * diameter
+        n = max(int(length / spacing), 2)
+        s = np.linspace(0.0, length, n)[:, None]
+        if kind == "boundary":
+            out_p.append(a + s * u)
+            out_d.append(np.repeat(u[None], n, axis=0))
+        else:
+            v = np.cross(u, Rotation.random(random_state=rng).apply([0.0, 1.0, 0.0]))
+            v /= np.linalg.norm(v)
+            grid = (s * u)[:, None, :] + (s * v)[None, :, :]
+            normal = np.cross(u, v)
+            out_p.append((a + grid).reshape(-1, 3))
+            out_d.append(np.repeat(normal[None], n * n, axis=0))
+    P = np.concatenate(out_p).astype(np.float32)
+    D = np.concatenate(out_d).astype(np.float32)
+    order = rng.permutation(len(P))
+    return SyntheticScene(points=P[order], directions=D[order], poses=np.stack(poses), n_points=len(P))
+
+
+def pose_error(estimate: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
+    """(geodesic rotation error in degrees, translation error) between two 4x4 poses."""
+    dR = estimate[:3, :3].T @ truth[:3, :3]
+    # Through the quaternion: precise near 0, unlike arccos of the trace.
+    angle = np.degrees(Rotation.from_matrix(dR).magnitude())
+    return float(angle), float(np.linalg.norm(estimate[:3, 3] - truth[:3, 3]))
