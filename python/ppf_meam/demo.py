@@ -12,7 +12,8 @@ import numpy as np
 from .mesh import crease_edges
 from .model import MatchConfig, PPFModel
 from .parts import l_bracket
-from .synthetic import make_oriented_scene, pose_error
+from .evaluation import pose_error
+from .synthetic import make_oriented_scene
 
 __all__ = ["run_demo", "DemoRow"]
 
@@ -63,7 +64,7 @@ def run_demo(*, scenes: int = 3, instances: int = 3, seed: int = 0, num_threads:
         build_ms = (time.perf_counter() - t0) * 1e3
         print(f"{kind:8s} model: {model.n_points} points, {model.n_entries} table entries, built in {build_ms:.0f} ms")
         for s in range(scenes):
-            scene = make_oriented_scene(p, n, diameter=d, rng=rng, n_instances=instances, kind=kind, occlusion=0.5 if kind == "boundary" else 0.4)
+            scene = make_oriented_scene(p, n, diameter=d, rng=rng, n_instances=instances, kind=kind, occlusion=0.5, occluders=3)
             res = model.match(scene.points, scene.directions, MatchConfig(max_results=instances), num_threads=num_threads)
             errs = _match_to_truth(res.poses, scene.poses, 5.0, 0.05 * d)
             row = DemoRow(kind, s, instances, len(errs), max((e[0] for e in errs), default=float("nan")), max((e[1] for e in errs), default=float("nan")), res.timings_ms["total"])

@@ -83,9 +83,9 @@ class MatchConfig:
     max_peaks_per_reference: int = 3
     scene_sampling_fraction: float = 0.0
     refine_sampling_fraction: float = 0.01
-    verify_distance: float = 0.03
-    max_direction_angle_deg: float = 45.0
-    verify_points: int = 200
+    verify_distance: float = 0.01
+    max_direction_angle_deg: float = 15.0
+    verify_points: int = 500
     cluster_translation: float = 0.1
     cluster_rotation_deg: float = 12.0
     max_clusters: int = 64

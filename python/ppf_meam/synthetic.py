@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-__all__ = ["SyntheticScene", "random_pose", "make_oriented_scene", "pose_error"]
+__all__ = ["SyntheticScene", "random_pose", "make_oriented_scene"]
 
 
 @dataclass(frozen=True)
@@ -43,11 +43,13 @@ def make_oriented_scene(
     clutter_segments: int = 30,
     spacing: float | None = None,
     kind: str = "boundary",
+    occluders: int = 1,
 ) -> SyntheticScene:
     """Place ``n_instances`` copies of the points under random poses, side by side 1.3 D apart.
 
-    Each copy loses the share ``occlusion`` of its points beyond a random plane through its
-    centre, gets Gaussian position noise ``noise * D`` and direction noise; clutter is added
+    Each copy loses the share ``occlusion`` of its points: with ``occluders=1`` those beyond a
+    random plane through its centre (one large occluder), otherwise those nearest to
+    ``occluders`` random occluder centres (several smaller ones, as in a pile). It then gets Gaussian position noise ``noise * D`` and direction noise; clutter is added
     as random straight segments (boundary kind: points along them with their direction;
     surface kind: small random planar patches) sampled at ``spacing`` (default D / 50).
     """
@@ -62,8 +64,12 @@ def make_oriented_scene(
         T[:3, 3] = t - R @ centre  # the copy's centre lands at t
         p = pts @ R.T + T[:3, 3]
         d = dirs @ R.T
-        axis = Rotation.random(random_state=rng).apply([1.0, 0.0, 0.0])
-        s = (p - t) @ axis
+        if occluders <= 1:
+            axis = Rotation.random(random_state=rng).apply([1.0, 0.0, 0.0])
+            s = (p - t) @ axis
+        else:
+            centres = p[rng.choice(len(p), size=occluders, replace=False)]
+            s = -np.min(np.linalg.norm(p[:, None, :] - centres[None], axis=2), axis=1)
         keep = s <= np.quantile(s, 1.0 - occlusion) if occlusion > 0 else np.ones(len(p), bool)
         p, d = p[keep], d[keep]
         p = p + rng.normal(0.0, noise * diameter, p.shape)
@@ -94,11 +100,3 @@ def make_oriented_scene(
     D = np.concatenate(out_d).astype(np.float32)
     order = rng.permutation(len(P))
     return SyntheticScene(points=P[order], directions=D[order], poses=np.stack(poses), n_points=len(P))
-
-
-def pose_error(estimate: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
-    """(geodesic rotation error in degrees, translation error) between two 4x4 poses."""
-    dR = estimate[:3, :3].T @ truth[:3, :3]
-    # Through the quaternion: precise near 0, unlike arccos of the trace.
-    angle = np.degrees(Rotation.from_matrix(dR).magnitude())
-    return float(angle), float(np.linalg.norm(estimate[:3, 3] - truth[:3, 3]))

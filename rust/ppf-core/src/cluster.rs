@@ -19,7 +19,8 @@ pub fn greedy_clusters(poses: &[Pose], order: &[usize], rule: &ClusterRule) -> V
     for &i in order {
         let home = clusters.iter_mut().find(|c| {
             let lead = &poses[c[0]];
-            translation_distance(lead, &poses[i]) <= rule.max_translation && rotation_distance(lead, &poses[i]) <= rule.max_rotation
+            translation_distance(lead, &poses[i]) <= rule.max_translation
+                && rotation_distance(lead, &poses[i]) <= rule.max_rotation
         });
         match home {
             Some(c) => c.push(i),
@@ -35,7 +36,11 @@ pub fn mean_pose(poses: &[Pose], weights: &[f64]) -> Option<Pose> {
     if poses.is_empty() || total <= 0.0 {
         return None;
     }
-    let t = poses.iter().zip(weights).fold(Vector3::zeros(), |a, (p, &w)| a + p.translation.vector * w) / total;
+    let t = poses
+        .iter()
+        .zip(weights)
+        .fold(Vector3::zeros(), |a, (p, &w)| a + p.translation.vector * w)
+        / total;
     let qs: Vec<_> = poses.iter().map(|p| p.rotation).collect();
     let q = mean_rotation(&qs, weights)?;
     Some(Isometry3::from_parts(Translation3::from(t), q))
@@ -51,11 +56,20 @@ mod tests {
         let b = Isometry3::new(Vector3::new(0.1, 0.0, 0.0), Vector3::new(0.0, 0.0, 0.52));
         let c = Isometry3::new(Vector3::new(0.0, 0.0, 0.0), Vector3::new(0.0, 0.0, -0.5));
         let poses = vec![a, b, c];
-        let cl = greedy_clusters(&poses, &[0, 1, 2], &ClusterRule { max_translation: 1.0, max_rotation: 0.2 });
+        let cl = greedy_clusters(
+            &poses,
+            &[0, 1, 2],
+            &ClusterRule {
+                max_translation: 1.0,
+                max_rotation: 0.2,
+            },
+        );
         assert_eq!(cl, vec![vec![0, 1], vec![2]]);
         let m = mean_pose(&[a, b], &[1.0, 3.0]).unwrap();
         let r = m.rotation.to_rotation_matrix();
-        let e = (r.matrix().transpose() * r.matrix() - nalgebra::Matrix3::identity()).abs().max();
+        let e = (r.matrix().transpose() * r.matrix() - nalgebra::Matrix3::identity())
+            .abs()
+            .max();
         assert!(e < 1e-12);
         assert!((m.rotation.angle() - 0.515).abs() < 1e-3);
         assert!((m.translation.vector.x - 0.075).abs() < 1e-12);

@@ -45,13 +45,24 @@ impl FeatureKind {
 
 /// The four raw feature values.
 #[inline]
-pub fn pair_feature(kind: FeatureKind, p_r: Vec3, u_r: Vec3, p_i: Vec3, u_i: Vec3) -> Option<[f32; 4]> {
+pub fn pair_feature(
+    kind: FeatureKind,
+    p_r: Vec3,
+    u_r: Vec3,
+    p_i: Vec3,
+    u_i: Vec3,
+) -> Option<[f32; 4]> {
     let d = sub(p_i, p_r);
     let len = norm(d);
-    if !(len > 0.0) {
+    if len.is_nan() || len <= 0.0 {
         return None;
     }
-    let mut f = [len, angle_between(u_r, d), angle_between(u_i, d), angle_between(u_r, u_i)];
+    let mut f = [
+        len,
+        angle_between(u_r, d),
+        angle_between(u_i, d),
+        angle_between(u_r, u_i),
+    ];
     if kind == FeatureKind::Boundary {
         for a in &mut f[1..] {
             *a = a.min(PI - *a);
@@ -72,10 +83,19 @@ pub struct Quantizer {
 impl Quantizer {
     /// `max_dist` is the largest pair distance that will ever be looked up (the diameter).
     pub fn new(kind: FeatureKind, d_dist: f32, d_angle: f32, max_dist: f32) -> Self {
-        let range = if kind == FeatureKind::Boundary { FRAC_PI_2 } else { PI };
+        let range = if kind == FeatureKind::Boundary {
+            FRAC_PI_2
+        } else {
+            PI
+        };
         let angle_bins = ((range / d_angle).ceil() as u32).max(1);
         let dist_bins = ((max_dist / d_dist).floor() as u32 + 1).max(1);
-        Quantizer { d_dist, d_angle, dist_bins, angle_bins }
+        Quantizer {
+            d_dist,
+            d_angle,
+            dist_bins,
+            angle_bins,
+        }
     }
 
     #[inline]
@@ -91,7 +111,8 @@ impl Quantizer {
             return None;
         }
         let a = self.angle_bins;
-        let k = ((d * a + Self::bin(f[1], self.d_angle, a)) * a + Self::bin(f[2], self.d_angle, a)) * a
+        let k = ((d * a + Self::bin(f[1], self.d_angle, a)) * a + Self::bin(f[2], self.d_angle, a))
+            * a
             + Self::bin(f[3], self.d_angle, a);
         Some(k)
     }
@@ -102,7 +123,12 @@ impl Quantizer {
     pub fn spread_keys(&self, f: &[f32; 4], out: &mut Vec<u32>) {
         out.clear();
         let steps = [self.d_dist, self.d_angle, self.d_angle, self.d_angle];
-        let limits = [self.dist_bins, self.angle_bins, self.angle_bins, self.angle_bins];
+        let limits = [
+            self.dist_bins,
+            self.angle_bins,
+            self.angle_bins,
+            self.angle_bins,
+        ];
         let mut options = [[0u32; 2]; 4];
         let mut counts = [1usize; 4];
         for k in 0..4 {
@@ -126,7 +152,10 @@ impl Quantizer {
             for i1 in 0..counts[1] {
                 for i2 in 0..counts[2] {
                     for i3 in 0..counts[3] {
-                        out.push(((options[0][i0] * a + options[1][i1]) * a + options[2][i2]) * a + options[3][i3]);
+                        out.push(
+                            ((options[0][i0] * a + options[1][i1]) * a + options[2][i2]) * a
+                                + options[3][i3],
+                        );
                     }
                 }
             }

@@ -3,7 +3,9 @@
 //! Points and directions are `[f32; 3]` (compact, fast to hash and vote with); poses are
 //! `nalgebra::Isometry3<f64>` so that composed transforms keep their precision.
 
-use nalgebra::{Isometry3, Matrix3, Matrix4, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{
+    Isometry3, Matrix3, Matrix4, Point3, Rotation3, Translation3, UnitQuaternion, Vector3,
+};
 
 /// A 3D point or direction.
 pub type Vec3 = [f32; 3];
@@ -176,18 +178,27 @@ pub fn translation_distance(a: &Pose, b: &Pose) -> f64 {
 
 /// Weighted mean of rotations: quaternions sign-aligned to the first one, summed, renormalised.
 /// (Summing without sign alignment lets q and -q cancel.) Returns `None` for no weight.
-pub fn mean_rotation(rotations: &[UnitQuaternion<f64>], weights: &[f64]) -> Option<UnitQuaternion<f64>> {
+pub fn mean_rotation(
+    rotations: &[UnitQuaternion<f64>],
+    weights: &[f64],
+) -> Option<UnitQuaternion<f64>> {
     let first = rotations.first()?;
     let mut acc = nalgebra::Vector4::zeros();
     for (q, &w) in rotations.iter().zip(weights) {
         let c = q.as_ref().coords;
-        let sign = if c.dot(&first.as_ref().coords) < 0.0 { -1.0 } else { 1.0 };
+        let sign = if c.dot(&first.as_ref().coords) < 0.0 {
+            -1.0
+        } else {
+            1.0
+        };
         acc += c * (sign * w);
     }
     if acc.norm() < 1e-12 {
         return None;
     }
-    Some(UnitQuaternion::from_quaternion(nalgebra::Quaternion::from(acc)))
+    Some(UnitQuaternion::from_quaternion(nalgebra::Quaternion::from(
+        acc,
+    )))
 }
 
 /// Applies a pose to a point (f64 in, f32 out).
@@ -225,7 +236,12 @@ mod tests {
 
     #[test]
     fn frame_turns_direction_onto_x() {
-        for u in [[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.3, -0.4, 0.866], [1.0, 0.0, 0.0]] {
+        for u in [
+            [0.0, 0.0, 1.0],
+            [-1.0, 0.0, 0.0],
+            [0.3, -0.4, 0.866],
+            [1.0, 0.0, 0.0],
+        ] {
             let u = normalize(u).unwrap();
             let p = [1.0, 2.0, 3.0];
             let f = frame_to_x_axis(p, u);
@@ -254,7 +270,9 @@ mod tests {
         let w = vec![1.0; qs.len()];
         let m = mean_rotation(&qs, &w).unwrap();
         let r = m.to_rotation_matrix();
-        let e = (r.matrix().transpose() * r.matrix() - Matrix3::identity()).abs().max();
+        let e = (r.matrix().transpose() * r.matrix() - Matrix3::identity())
+            .abs()
+            .max();
         assert!(e < 1e-12);
         assert!((r.matrix().determinant() - 1.0).abs() < 1e-12);
         assert!(m.angle_to(&base) < 0.05);

@@ -6,7 +6,9 @@ use crate::features::FeatureKind;
 use crate::geometry::{to_v64, Pose, RigidF32, Vec3};
 use crate::scene::SceneCloud;
 use crate::verify::directions_agree;
-use nalgebra::{Isometry3, Matrix3, Matrix6, Rotation3, Translation3, UnitQuaternion, Vector3, Vector6};
+use nalgebra::{
+    Isometry3, Matrix3, Matrix6, Rotation3, Translation3, UnitQuaternion, Vector3, Vector6,
+};
 use rayon::prelude::*;
 
 /// Error metric minimised by ICP.
@@ -70,7 +72,14 @@ struct Match {
     d2: f32,
 }
 
-fn correspondences(src: &[Vec3], src_dirs: &[Vec3], kind: FeatureKind, target: &SceneCloud, pose: &Pose, params: &IcpParams) -> Vec<Match> {
+fn correspondences(
+    src: &[Vec3],
+    src_dirs: &[Vec3],
+    kind: FeatureKind,
+    target: &SceneCloud,
+    pose: &Pose,
+    params: &IcpParams,
+) -> Vec<Match> {
     let t = RigidF32::from_pose(pose);
     let max2 = params.max_correspondence_distance * params.max_correspondence_distance;
     let matches: Vec<Option<Match>> = src
@@ -82,10 +91,22 @@ fn correspondences(src: &[Vec3], src_dirs: &[Vec3], kind: FeatureKind, target: &
             if d2 > max2 {
                 return None;
             }
-            if params.min_direction_cos > -1.0 && !directions_agree(kind, t.rotate(u), target.directions[j], params.min_direction_cos) {
+            if params.min_direction_cos > -1.0
+                && !directions_agree(
+                    kind,
+                    t.rotate(u),
+                    target.directions[j],
+                    params.min_direction_cos,
+                )
+            {
                 return None;
             }
-            Some(Match { src: q, dst: target.points[j], normal: target.directions[j], d2 })
+            Some(Match {
+                src: q,
+                dst: target.points[j],
+                normal: target.directions[j],
+                d2,
+            })
         })
         .collect();
     let mut m: Vec<Match> = matches.into_iter().flatten().collect();
@@ -97,7 +118,8 @@ fn correspondences(src: &[Vec3], src_dirs: &[Vec3], kind: FeatureKind, target: &
         dev.sort_by(f32::total_cmp);
         let mad = dev[dev.len() / 2];
         // The floor keeps an already tight fit from rejecting half of its own inliers.
-        let limit = (med + params.mad_factor * 1.4826 * mad).max(0.1 * params.max_correspondence_distance);
+        let limit =
+            (med + params.mad_factor * 1.4826 * mad).max(0.1 * params.max_correspondence_distance);
         m.retain(|x| x.d2.sqrt() <= limit);
     }
     m
@@ -144,23 +166,43 @@ fn point_to_plane_step(m: &[Match]) -> Option<Pose> {
     }
     let x = a.cholesky()?.solve(&b);
     let rot = UnitQuaternion::from_scaled_axis(Vector3::new(x[0], x[1], x[2]));
-    Some(Isometry3::from_parts(Translation3::new(x[3], x[4], x[5]), rot))
+    Some(Isometry3::from_parts(
+        Translation3::new(x[3], x[4], x[5]),
+        rot,
+    ))
 }
 
 /// Refines `init` (source -> target). Source points carry directions of `kind`; point-to-plane
 /// needs surface normals on the target.
-pub fn icp(src: &[Vec3], src_dirs: &[Vec3], kind: FeatureKind, target: &SceneCloud, init: &Pose, params: &IcpParams) -> Result<IcpResult> {
+pub fn icp(
+    src: &[Vec3],
+    src_dirs: &[Vec3],
+    kind: FeatureKind,
+    target: &SceneCloud,
+    init: &Pose,
+    params: &IcpParams,
+) -> Result<IcpResult> {
     if src.is_empty() {
         return Err(invalid("source", "needs at least one point, got none"));
     }
     if src_dirs.len() != src.len() {
-        return Err(invalid("source_directions", "needs one direction per source point"));
+        return Err(invalid(
+            "source_directions",
+            "needs one direction per source point",
+        ));
     }
     if params.method == IcpMethod::PointToPlane && kind != FeatureKind::Surface {
-        return Err(invalid("method", "point-to-plane needs surface normals; use point-to-point for boundary points"));
+        return Err(invalid(
+            "method",
+            "point-to-plane needs surface normals; use point-to-point for boundary points",
+        ));
     }
-    if !(params.max_correspondence_distance.is_finite() && params.max_correspondence_distance > 0.0) {
-        return Err(invalid("max_correspondence_distance", "must be a positive length"));
+    if !(params.max_correspondence_distance.is_finite() && params.max_correspondence_distance > 0.0)
+    {
+        return Err(invalid(
+            "max_correspondence_distance",
+            "must be a positive length",
+        ));
     }
     let mut pose = *init;
     let mut iterations = 0;
@@ -177,16 +219,31 @@ pub fn icp(src: &[Vec3], src_dirs: &[Vec3], kind: FeatureKind, target: &SceneClo
         };
         let Some(step) = step else { break };
         pose = step * pose;
-        if step.translation.vector.norm() < params.translation_tolerance && step.rotation.angle() < params.rotation_tolerance {
+        if step.translation.vector.norm() < params.translation_tolerance
+            && step.rotation.angle() < params.rotation_tolerance
+        {
             converged = true;
             break;
         }
     }
     // Fitness counts every correspondence within the distance limit, without MAD rejection.
-    let final_params = IcpParams { mad_factor: 0.0, ..params.clone() };
+    let final_params = IcpParams {
+        mad_factor: 0.0,
+        ..params.clone()
+    };
     let m = correspondences(src, src_dirs, kind, target, &pose, &final_params);
-    let rmse = if m.is_empty() { 0.0 } else { (m.iter().map(|x| x.d2 as f64).sum::<f64>() / m.len() as f64).sqrt() as f32 };
-    Ok(IcpResult { pose, fitness: m.len() as f32 / src.len() as f32, inlier_rmse: rmse, iterations, converged })
+    let rmse = if m.is_empty() {
+        0.0
+    } else {
+        (m.iter().map(|x| x.d2 as f64).sum::<f64>() / m.len() as f64).sqrt() as f32
+    };
+    Ok(IcpResult {
+        pose,
+        fitness: m.len() as f32 / src.len() as f32,
+        inlier_rmse: rmse,
+        iterations,
+        converged,
+    })
 }
 
 #[cfg(test)]
@@ -210,7 +267,11 @@ mod tests {
         }
         // Normals from the surface itself via kNN PCA, oriented outwards.
         let n2 = crate::pointset::normals_knn(&p, 10, None).unwrap();
-        let n: Vec<Vec3> = n2.iter().zip(&n).map(|(a, b)| if a[0].is_nan() { *b } else { *a }).collect();
+        let n: Vec<Vec3> = n2
+            .iter()
+            .zip(&n)
+            .map(|(a, b)| if a[0].is_nan() { *b } else { *a })
+            .collect();
         (p, n)
     }
 
@@ -218,17 +279,46 @@ mod tests {
     fn converges_from_ten_degrees_and_five_percent_of_d() {
         let (p, n) = bumpy_sphere();
         let d = 108.0f64;
-        let truth = Isometry3::new(Vector3::new(10.0, -5.0, 300.0), Vector3::new(0.2, 0.4, -0.1));
+        let truth = Isometry3::new(
+            Vector3::new(10.0, -5.0, 300.0),
+            Vector3::new(0.2, 0.4, -0.1),
+        );
         let tp: Vec<Vec3> = p.iter().map(|&x| transform_point(&truth, x)).collect();
-        let tn: Vec<Vec3> = n.iter().map(|&x| normalize(transform_point(&Isometry3::from_parts(Default::default(), truth.rotation), x)).unwrap()).collect();
-        let target = SceneCloud::new(tp, &tn, "target", "target_normals").unwrap();
+        let tn: Vec<Vec3> = n
+            .iter()
+            .map(|&x| {
+                normalize(transform_point(
+                    &Isometry3::from_parts(Default::default(), truth.rotation),
+                    x,
+                ))
+                .unwrap()
+            })
+            .collect();
+        let target =
+            SceneCloud::new(tp, &tn, FeatureKind::Surface, "target", "target_normals").unwrap();
         let axis = Vector3::new(1.0, 2.0, -1.0).normalize();
-        let offset = Isometry3::new(Vector3::new(0.05 * d / 3f64.sqrt(), 0.05 * d / 3f64.sqrt(), 0.05 * d / 3f64.sqrt()), axis * 10f64.to_radians());
+        let offset = Isometry3::new(
+            Vector3::new(
+                0.05 * d / 3f64.sqrt(),
+                0.05 * d / 3f64.sqrt(),
+                0.05 * d / 3f64.sqrt(),
+            ),
+            axis * 10f64.to_radians(),
+        );
         let init = offset * truth;
         for method in [IcpMethod::PointToPoint, IcpMethod::PointToPlane] {
-            let params = IcpParams { method, max_correspondence_distance: 25.0, max_iterations: 60, ..Default::default() };
+            let params = IcpParams {
+                method,
+                max_correspondence_distance: 25.0,
+                max_iterations: 60,
+                ..Default::default()
+            };
             let r = icp(&p, &n, FeatureKind::Surface, &target, &init, &params).unwrap();
-            assert!(rotation_distance(&r.pose, &truth).to_degrees() < 0.2, "{method:?}: {}", rotation_distance(&r.pose, &truth).to_degrees());
+            assert!(
+                rotation_distance(&r.pose, &truth).to_degrees() < 0.2,
+                "{method:?}: {}",
+                rotation_distance(&r.pose, &truth).to_degrees()
+            );
             assert!(translation_distance(&r.pose, &truth) < 0.2, "{method:?}");
             assert!(r.fitness > 0.95);
         }
@@ -237,7 +327,22 @@ mod tests {
     #[test]
     fn point_to_plane_refuses_tangents() {
         let (p, n) = bumpy_sphere();
-        let target = SceneCloud::new(p.clone(), &n, "target", "target_normals").unwrap();
-        assert!(icp(&p, &n, FeatureKind::Boundary, &target, &Pose::identity(), &IcpParams::default()).is_err());
+        let target = SceneCloud::new(
+            p.clone(),
+            &n,
+            FeatureKind::Surface,
+            "target",
+            "target_normals",
+        )
+        .unwrap();
+        assert!(icp(
+            &p,
+            &n,
+            FeatureKind::Boundary,
+            &target,
+            &Pose::identity(),
+            &IcpParams::default()
+        )
+        .is_err());
     }
 }

@@ -77,11 +77,19 @@ impl std::hash::BuildHasher for FastKeyHash {
 
 impl HashTable {
     /// Assembles a table from its compressed rows, checking their consistency.
-    pub fn from_parts(keys: Vec<u32>, starts: Vec<u32>, entry_ref: Vec<u32>, entry_alpha: Vec<f32>, n_points: usize) -> std::result::Result<Self, String> {
+    pub fn from_parts(
+        keys: Vec<u32>,
+        starts: Vec<u32>,
+        entry_ref: Vec<u32>,
+        entry_alpha: Vec<f32>,
+        n_points: usize,
+    ) -> std::result::Result<Self, String> {
         if starts.len() != keys.len() + 1 || starts.first() != Some(&0) {
             return Err("hash table rows do not match its keys".into());
         }
-        if *starts.last().unwrap_or(&0) as usize != entry_ref.len() || entry_ref.len() != entry_alpha.len() {
+        if *starts.last().unwrap_or(&0) as usize != entry_ref.len()
+            || entry_ref.len() != entry_alpha.len()
+        {
             return Err("hash table entries do not match its rows".into());
         }
         if starts.windows(2).any(|w| w[0] > w[1]) || keys.windows(2).any(|w| w[0] >= w[1]) {
@@ -93,8 +101,18 @@ impl HashTable {
         if entry_alpha.iter().any(|a| !a.is_finite()) {
             return Err("hash table holds a non-finite angle".into());
         }
-        let index = keys.iter().enumerate().map(|(i, &k)| (k, i as u32)).collect();
-        Ok(HashTable { keys, starts, entry_ref, entry_alpha, index })
+        let index = keys
+            .iter()
+            .enumerate()
+            .map(|(i, &k)| (k, i as u32))
+            .collect();
+        Ok(HashTable {
+            keys,
+            starts,
+            entry_ref,
+            entry_alpha,
+            index,
+        })
     }
 
     /// Entries (reference point, alpha_m) stored under `key`.
@@ -102,7 +120,10 @@ impl HashTable {
     pub fn lookup(&self, key: u32) -> (&[u32], &[f32]) {
         match self.index.get(&key) {
             Some(&i) => {
-                let (a, b) = (self.starts[i as usize] as usize, self.starts[i as usize + 1] as usize);
+                let (a, b) = (
+                    self.starts[i as usize] as usize,
+                    self.starts[i as usize + 1] as usize,
+                );
                 (&self.entry_ref[a..b], &self.entry_alpha[a..b])
             }
             None => (&[], &[]),
@@ -144,44 +165,104 @@ pub fn diameter_of(points: &[Vec3]) -> f32 {
     points
         .par_iter()
         .enumerate()
-        .map(|(i, &p)| points[i + 1..].iter().map(|&q| dist2(p, q)).fold(0.0f32, f32::max))
+        .map(|(i, &p)| {
+            points[i + 1..]
+                .iter()
+                .map(|&q| dist2(p, q))
+                .fold(0.0f32, f32::max)
+        })
         .reduce(|| 0.0, f32::max)
         .sqrt()
 }
 
-/// Validates points with unit directions and returns the directions normalised.
-pub(crate) fn check_oriented_points(points: &[Vec3], directions: &[Vec3], pname: &'static str, dname: &'static str) -> Result<Vec<Vec3>> {
+/// The sign of a tangent line chosen from the line alone: its largest component positive.
+/// Local frames of the line then do not depend on the sign the caller happened to pass, so a
+/// pair and its tangent-flipped twin vote into exactly the same cells.
+pub fn canonical_line_direction(u: Vec3) -> Vec3 {
+    let big = (0..3)
+        .max_by(|&a, &b| u[a].abs().total_cmp(&u[b].abs()))
+        .unwrap_or(0);
+    if u[big] < 0.0 {
+        [-u[0], -u[1], -u[2]]
+    } else {
+        u
+    }
+}
+
+/// Validates points with unit directions and returns the directions normalised (and, for
+/// tangent lines, with their canonical sign).
+pub(crate) fn check_oriented_points(
+    points: &[Vec3],
+    directions: &[Vec3],
+    pname: &'static str,
+    dname: &'static str,
+    kind: FeatureKind,
+) -> Result<Vec<Vec3>> {
     if points.is_empty() {
         return Err(invalid(pname, "needs at least one point, got none"));
     }
     if directions.len() != points.len() {
-        return Err(invalid(dname, format!("needs one direction per point: {} points, {} directions", points.len(), directions.len())));
+        return Err(invalid(
+            dname,
+            format!(
+                "needs one direction per point: {} points, {} directions",
+                points.len(),
+                directions.len()
+            ),
+        ));
     }
     if let Some(i) = points.iter().position(|p| !is_finite(*p)) {
-        return Err(invalid(pname, format!("point {i} is not finite (NaN or inf); drop invalid points first")));
+        return Err(invalid(
+            pname,
+            format!("point {i} is not finite (NaN or inf); drop invalid points first"),
+        ));
     }
     directions
         .iter()
         .enumerate()
-        .map(|(i, &u)| normalize(u).ok_or_else(|| invalid(dname, format!("direction {i} has zero length or is not finite"))))
+        .map(|(i, &u)| {
+            let u = normalize(u).ok_or_else(|| {
+                invalid(
+                    dname,
+                    format!("direction {i} has zero length or is not finite"),
+                )
+            })?;
+            Ok(if kind == FeatureKind::Boundary {
+                canonical_line_direction(u)
+            } else {
+                u
+            })
+        })
         .collect()
 }
 
 impl ModelParams {
     pub(crate) fn validate(&self) -> Result<()> {
         if !(self.tau_d.is_finite() && self.tau_d > 0.0 && self.tau_d <= 1.0) {
-            return Err(invalid("tau_d", format!("must be in (0, 1], got {}", self.tau_d)));
+            return Err(invalid(
+                "tau_d",
+                format!("must be in (0, 1], got {}", self.tau_d),
+            ));
         }
         let deg = self.d_angle.to_degrees();
         if !(deg.is_finite() && (0.5..=45.0).contains(&deg)) {
-            return Err(invalid("d_angle", format!("must be between 0.5 and 45 degrees, got {deg}")));
+            return Err(invalid(
+                "d_angle",
+                format!("must be between 0.5 and 45 degrees, got {deg}"),
+            ));
         }
         if !(self.sampling_fraction.is_finite() && (0.0..=1.0).contains(&self.sampling_fraction)) {
-            return Err(invalid("sampling_fraction", format!("must be in [0, 1], got {}", self.sampling_fraction)));
+            return Err(invalid(
+                "sampling_fraction",
+                format!("must be in [0, 1], got {}", self.sampling_fraction),
+            ));
         }
         if let Some(d) = self.diameter {
             if !(d.is_finite() && d > 0.0) {
-                return Err(invalid("diameter", format!("must be a positive length, got {d}")));
+                return Err(invalid(
+                    "diameter",
+                    format!("must be a positive length, got {d}"),
+                ));
             }
         }
         Ok(())
@@ -194,24 +275,45 @@ impl PpfModel {
     /// `sampling_fraction * D`; pairs within D are hashed in parallel, only inside one view.
     /// Entries with the same key, reference point and alpha bin would cast identical votes and
     /// are stored once.
-    pub fn build(points: &[Vec3], directions: &[Vec3], point_view: Option<&[u32]>, params: ModelParams, units: &str) -> Result<Self> {
+    pub fn build(
+        points: &[Vec3],
+        directions: &[Vec3],
+        point_view: Option<&[u32]>,
+        params: ModelParams,
+        units: &str,
+    ) -> Result<Self> {
         params.validate()?;
-        let dirs = check_oriented_points(points, directions, "points", "directions")?;
+        let dirs = check_oriented_points(points, directions, "points", "directions", params.kind)?;
         if let Some(v) = point_view {
             if v.len() != points.len() {
-                return Err(invalid("views", format!("needs one view id per point: {} points, {} ids", points.len(), v.len())));
+                return Err(invalid(
+                    "views",
+                    format!(
+                        "needs one view id per point: {} points, {} ids",
+                        points.len(),
+                        v.len()
+                    ),
+                ));
             }
         }
         if units.trim().is_empty() {
-            return Err(invalid("units", "must name a length unit such as \"mm\" or \"m\""));
+            return Err(invalid(
+                "units",
+                "must name a length unit such as \"mm\" or \"m\"",
+            ));
         }
-        let views_in: Vec<u32> = point_view.map(|v| v.to_vec()).unwrap_or_else(|| vec![0; points.len()]);
+        let views_in: Vec<u32> = point_view
+            .map(|v| v.to_vec())
+            .unwrap_or_else(|| vec![0; points.len()]);
         let diameter = match params.diameter {
             Some(d) => d,
             None => diameter_of(points),
         };
-        if !(diameter > 0.0) {
-            return Err(invalid("points", "all points coincide: the object has no extent"));
+        if diameter.is_nan() || diameter <= 0.0 {
+            return Err(invalid(
+                "points",
+                "all points coincide: the object has no extent",
+            ));
         }
         // Sample each view on its own so that every view keeps its own edge points.
         let mut view_ids: Vec<u32> = views_in.clone();
@@ -235,14 +337,29 @@ impl PpfModel {
             }
         }
         let n_views = view_ids.len() as u32;
-        let quantizer = Quantizer::new(params.kind, params.tau_d * diameter, params.d_angle, diameter);
+        let quantizer = Quantizer::new(
+            params.kind,
+            params.tau_d * diameter,
+            params.d_angle,
+            diameter,
+        );
         let alpha_bins = ((TAU / params.d_angle).round() as usize).max(4);
         let frames: Vec<RigidF32> = sel_points
             .iter()
             .zip(&sel_dirs)
             .map(|(&p, &u)| RigidF32::from_pose(&frame_to_x_axis(p, u)))
             .collect();
-        let table = build_table(&sel_points, &sel_dirs, &sel_view, n_views, &frames, params.kind, &quantizer, alpha_bins, diameter);
+        let table = build_table(
+            &sel_points,
+            &sel_dirs,
+            &sel_view,
+            n_views,
+            &frames,
+            params.kind,
+            &quantizer,
+            alpha_bins,
+            diameter,
+        );
         Ok(PpfModel {
             params,
             diameter,
@@ -260,25 +377,63 @@ impl PpfModel {
 
     /// Re-creates a model from stored parts (used by the model file reader).
     #[allow(clippy::too_many_arguments)]
-    pub(crate) fn from_parts(params: ModelParams, diameter: f32, units: String, points: Vec<Vec3>, directions: Vec<Vec3>, point_view: Vec<u32>, n_views: u32, table: HashTable) -> Self {
-        let quantizer = Quantizer::new(params.kind, params.tau_d * diameter, params.d_angle, diameter);
+    pub(crate) fn from_parts(
+        params: ModelParams,
+        diameter: f32,
+        units: String,
+        points: Vec<Vec3>,
+        directions: Vec<Vec3>,
+        point_view: Vec<u32>,
+        n_views: u32,
+        table: HashTable,
+    ) -> Self {
+        let quantizer = Quantizer::new(
+            params.kind,
+            params.tau_d * diameter,
+            params.d_angle,
+            diameter,
+        );
         let alpha_bins = ((TAU / params.d_angle).round() as usize).max(4);
         let frames = points
             .iter()
             .zip(&directions)
             .map(|(&p, &u)| RigidF32::from_pose(&frame_to_x_axis(p, u)))
             .collect();
-        PpfModel { params, diameter, units, points, directions, point_view, n_views, quantizer, alpha_bins, table, frames }
+        PpfModel {
+            params,
+            diameter,
+            units,
+            points,
+            directions,
+            point_view,
+            n_views,
+            quantizer,
+            alpha_bins,
+            table,
+            frames,
+        }
     }
 
     /// Indices of the points of view `v`.
     pub fn view_points(&self, v: u32) -> Vec<usize> {
-        (0..self.points.len()).filter(|&i| self.point_view[i] == v).collect()
+        (0..self.points.len())
+            .filter(|&i| self.point_view[i] == v)
+            .collect()
     }
 }
 
 #[allow(clippy::too_many_arguments)]
-fn build_table(points: &[Vec3], dirs: &[Vec3], views: &[u32], n_views: u32, frames: &[RigidF32], kind: FeatureKind, q: &Quantizer, alpha_bins: usize, diameter: f32) -> HashTable {
+fn build_table(
+    points: &[Vec3],
+    dirs: &[Vec3],
+    views: &[u32],
+    n_views: u32,
+    frames: &[RigidF32],
+    kind: FeatureKind,
+    q: &Quantizer,
+    alpha_bins: usize,
+    diameter: f32,
+) -> HashTable {
     let mut members: Vec<Vec<u32>> = vec![Vec::new(); n_views as usize];
     for (i, &v) in views.iter().enumerate() {
         members[v as usize].push(i as u32);
@@ -307,7 +462,11 @@ fn build_table(points: &[Vec3], dirs: &[Vec3], views: &[u32], n_views: u32, fram
         })
         .collect();
     // Sorting with the full tuple makes the table independent of thread scheduling.
-    rows.par_sort_unstable_by(|a, b| (a.0, a.1, a.2).cmp(&(b.0, b.1, b.2)).then(a.3.total_cmp(&b.3)));
+    rows.par_sort_unstable_by(|a, b| {
+        (a.0, a.1, a.2)
+            .cmp(&(b.0, b.1, b.2))
+            .then(a.3.total_cmp(&b.3))
+    });
     rows.dedup_by(|b, a| a.0 == b.0 && a.1 == b.1 && a.2 == b.2);
     let mut keys = Vec::new();
     let mut starts = Vec::new();
@@ -322,5 +481,6 @@ fn build_table(points: &[Vec3], dirs: &[Vec3], views: &[u32], n_views: u32, fram
         entry_alpha.push(a);
     }
     starts.push(rows.len() as u32);
-    HashTable::from_parts(keys, starts, entry_ref, entry_alpha, points.len()).expect("table built consistently")
+    HashTable::from_parts(keys, starts, entry_ref, entry_alpha, points.len())
+        .expect("table built consistently")
 }

@@ -67,17 +67,24 @@ impl<'a> Reader<'a> {
         Ok(self.take(1)?[0])
     }
     fn u32(&mut self) -> std::result::Result<u32, String> {
-        Ok(u32::from_le_bytes(self.take(4)?.try_into().expect("4 bytes")))
+        Ok(u32::from_le_bytes(
+            self.take(4)?.try_into().expect("4 bytes"),
+        ))
     }
     fn u64(&mut self) -> std::result::Result<u64, String> {
-        Ok(u64::from_le_bytes(self.take(8)?.try_into().expect("8 bytes")))
+        Ok(u64::from_le_bytes(
+            self.take(8)?.try_into().expect("8 bytes"),
+        ))
     }
     fn f32(&mut self) -> std::result::Result<f32, String> {
-        Ok(f32::from_le_bytes(self.take(4)?.try_into().expect("4 bytes")))
+        Ok(f32::from_le_bytes(
+            self.take(4)?.try_into().expect("4 bytes"),
+        ))
     }
     fn str(&mut self) -> std::result::Result<String, String> {
         let n = self.u32()? as usize;
-        String::from_utf8(self.take(n)?.to_vec()).map_err(|_| "holds a string that is not UTF-8 (damaged)".to_string())
+        String::from_utf8(self.take(n)?.to_vec())
+            .map_err(|_| "holds a string that is not UTF-8 (damaged)".to_string())
     }
     /// Length prefix of an array of `elem` bytes each, checked against what is left before
     /// anything is allocated.
@@ -99,7 +106,9 @@ impl<'a> Reader<'a> {
     }
     fn vec3s(&mut self) -> std::result::Result<Vec<Vec3>, String> {
         let n = self.count(12)?;
-        (0..n).map(|_| Ok([self.f32()?, self.f32()?, self.f32()?])).collect()
+        (0..n)
+            .map(|_| Ok([self.f32()?, self.f32()?, self.f32()?]))
+            .collect()
     }
 }
 
@@ -147,7 +156,10 @@ pub fn from_bytes(bytes: &[u8]) -> std::result::Result<(PpfModel, FileInfo), Str
         return Err("is not a ppf-meam model file (wrong magic number)".into());
     }
     if bytes.len() < HEADER_LEN {
-        return Err(format!("is truncated: {} bytes, shorter than the {HEADER_LEN}-byte header", bytes.len()));
+        return Err(format!(
+            "is truncated: {} bytes, shorter than the {HEADER_LEN}-byte header",
+            bytes.len()
+        ));
     }
     let version = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes"));
     if version > FORMAT_VERSION {
@@ -162,7 +174,10 @@ pub fn from_bytes(bytes: &[u8]) -> std::result::Result<(PpfModel, FileInfo), Str
         return Err(if actual < declared {
             format!("is truncated: header declares {declared} payload bytes, file holds {actual}")
         } else {
-            format!("has {} unexpected trailing bytes (damaged)", actual - declared)
+            format!(
+                "has {} unexpected trailing bytes (damaged)",
+                actual - declared
+            )
         });
     }
     let crc = u32::from_le_bytes(bytes[20..24].try_into().expect("4 bytes"));
@@ -170,7 +185,10 @@ pub fn from_bytes(bytes: &[u8]) -> std::result::Result<(PpfModel, FileInfo), Str
     if crc32fast::hash(payload) != crc {
         return Err("is corrupted: its checksum does not match its contents".into());
     }
-    let mut r = Reader { buf: payload, pos: 0 };
+    let mut r = Reader {
+        buf: payload,
+        pos: 0,
+    };
     let library_version = r.str()?;
     let units = r.str()?;
     let kind = FeatureKind::from_code(r.u8()?).ok_or("names an unknown feature kind (damaged)")?;
@@ -181,8 +199,16 @@ pub fn from_bytes(bytes: &[u8]) -> std::result::Result<(PpfModel, FileInfo), Str
     let given_d = r.f32()?;
     let diameter = r.f32()?;
     let n_views = r.u32()?;
-    let params = ModelParams { kind, tau_d, d_angle, sampling_fraction, diameter: has_d.then_some(given_d) };
-    params.validate().map_err(|e| format!("holds invalid build parameters: {e}"))?;
+    let params = ModelParams {
+        kind,
+        tau_d,
+        d_angle,
+        sampling_fraction,
+        diameter: has_d.then_some(given_d),
+    };
+    params
+        .validate()
+        .map_err(|e| format!("holds invalid build parameters: {e}"))?;
     if !(diameter.is_finite() && diameter > 0.0) {
         return Err("holds an invalid diameter (damaged)".into());
     }
@@ -202,18 +228,40 @@ pub fn from_bytes(bytes: &[u8]) -> std::result::Result<(PpfModel, FileInfo), Str
     if r.pos != payload.len() {
         return Err("holds data after the model (damaged)".into());
     }
-    let table = HashTable::from_parts(keys, starts, entry_ref, entry_alpha, points.len()).map_err(|e| format!("{e} (damaged)"))?;
-    let model = PpfModel::from_parts(params, diameter, units, points, directions, point_view, n_views, table);
-    Ok((model, FileInfo { format_version: version, library_version }))
+    let table = HashTable::from_parts(keys, starts, entry_ref, entry_alpha, points.len())
+        .map_err(|e| format!("{e} (damaged)"))?;
+    let model = PpfModel::from_parts(
+        params, diameter, units, points, directions, point_view, n_views, table,
+    );
+    Ok((
+        model,
+        FileInfo {
+            format_version: version,
+            library_version,
+        },
+    ))
 }
 
 /// Writes the model atomically: a temporary file beside `path`, flushed to disk, then renamed.
 pub fn save(model: &PpfModel, path: &Path, library_version: &str) -> Result<()> {
-    let io = |e: std::io::Error| CoreError::Io { path: path.display().to_string(), source: e };
+    let io = |e: std::io::Error| CoreError::Io {
+        path: path.display().to_string(),
+        source: e,
+    };
     let bytes = to_bytes(model, library_version);
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let name = path.file_name().ok_or_else(|| CoreError::ModelFile { path: path.display().to_string(), message: "is not a file path".into() })?;
-    let tmp = dir.join(format!(".{}.tmp-{}", name.to_string_lossy(), std::process::id()));
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let name = path.file_name().ok_or_else(|| CoreError::ModelFile {
+        path: path.display().to_string(),
+        message: "is not a file path".into(),
+    })?;
+    let tmp = dir.join(format!(
+        ".{}.tmp-{}",
+        name.to_string_lossy(),
+        std::process::id()
+    ));
     let result = (|| {
         let mut f = std::fs::File::create(&tmp)?;
         f.write_all(&bytes)?;
@@ -228,6 +276,12 @@ pub fn save(model: &PpfModel, path: &Path, library_version: &str) -> Result<()> 
 
 /// Reads a model file; a damaged, foreign or newer file is a [`CoreError::ModelFile`].
 pub fn load(path: &Path) -> Result<(PpfModel, FileInfo)> {
-    let bytes = std::fs::read(path).map_err(|e| CoreError::Io { path: path.display().to_string(), source: e })?;
-    from_bytes(&bytes).map_err(|message| CoreError::ModelFile { path: path.display().to_string(), message })
+    let bytes = std::fs::read(path).map_err(|e| CoreError::Io {
+        path: path.display().to_string(),
+        source: e,
+    })?;
+    from_bytes(&bytes).map_err(|message| CoreError::ModelFile {
+        path: path.display().to_string(),
+        message,
+    })
 }

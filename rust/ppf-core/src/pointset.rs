@@ -12,7 +12,10 @@ use rayon::prelude::*;
 /// the voxels' lexicographic order, which makes it independent of thread count.
 pub fn voxel_downsample(points: &[Vec3], voxel_size: f32) -> Result<Vec<usize>> {
     if !(voxel_size.is_finite() && voxel_size > 0.0) {
-        return Err(invalid("voxel_size", format!("must be a positive length, got {voxel_size}")));
+        return Err(invalid(
+            "voxel_size",
+            format!("must be a positive length, got {voxel_size}"),
+        ));
     }
     let mut keyed: Vec<([i64; 3], usize)> = points
         .iter()
@@ -57,7 +60,9 @@ pub fn voxel_downsample(points: &[Vec3], voxel_size: f32) -> Result<Vec<usize>> 
 }
 
 /// Covariance eigen-decomposition of a set of points (f64 accumulation); eigenvalues ascending.
-fn principal_axes(points: impl Iterator<Item = Vec3> + Clone) -> Option<(Vector3<f64>, Matrix3<f64>)> {
+fn principal_axes(
+    points: impl Iterator<Item = Vec3> + Clone,
+) -> Option<(Vector3<f64>, Matrix3<f64>)> {
     let mut n = 0usize;
     let mut mean = Vector3::zeros();
     for p in points.clone() {
@@ -76,7 +81,11 @@ fn principal_axes(points: impl Iterator<Item = Vec3> + Clone) -> Option<(Vector3
     let eig = SymmetricEigen::new(cov / n as f64);
     let mut idx = [0usize, 1, 2];
     idx.sort_by(|&a, &b| eig.eigenvalues[a].total_cmp(&eig.eigenvalues[b]));
-    let vals = Vector3::new(eig.eigenvalues[idx[0]], eig.eigenvalues[idx[1]], eig.eigenvalues[idx[2]]);
+    let vals = Vector3::new(
+        eig.eigenvalues[idx[0]],
+        eig.eigenvalues[idx[1]],
+        eig.eigenvalues[idx[2]],
+    );
     let vecs = Matrix3::from_columns(&[
         eig.eigenvectors.column(idx[0]).into_owned(),
         eig.eigenvectors.column(idx[1]).into_owned(),
@@ -101,7 +110,11 @@ fn pca_normal(neigh: &[Vec3], centre: Vec3, viewpoint: Vec3) -> Option<Vec3> {
     }
     let n = normalize(to_vec3(&vecs.column(0).into_owned()))?;
     let to_view = sub(viewpoint, centre);
-    Some(if dot(n, to_view) < 0.0 { [-n[0], -n[1], -n[2]] } else { n })
+    Some(if dot(n, to_view) < 0.0 {
+        [-n[0], -n[1], -n[2]]
+    } else {
+        n
+    })
 }
 
 /// Normals of an organized cloud (`rows` x `cols`, row-major, NaN = no data) by PCA over the
@@ -117,13 +130,19 @@ pub fn normals_organized(
     viewpoint: Vec3,
 ) -> Result<Vec<Vec3>> {
     if rows.checked_mul(cols) != Some(grid.len()) {
-        return Err(invalid("cloud", format!("expected {rows} x {cols} points, got {}", grid.len())));
+        return Err(invalid(
+            "cloud",
+            format!("expected {rows} x {cols} points, got {}", grid.len()),
+        ));
     }
     if window == 0 {
         return Err(invalid("window", "must be at least 1"));
     }
     if !(max_distance.is_finite() && max_distance > 0.0) {
-        return Err(invalid("max_distance", format!("must be a positive length, got {max_distance}")));
+        return Err(invalid(
+            "max_distance",
+            format!("must be a positive length, got {max_distance}"),
+        ));
     }
     let md2 = max_distance * max_distance;
     let w = window as isize;
@@ -162,12 +181,21 @@ pub fn normals_organized(
 /// they face it; without one they face away from the centroid (right for closed objects).
 pub fn normals_knn(points: &[Vec3], k: usize, viewpoint: Option<Vec3>) -> Result<Vec<Vec3>> {
     if k < 3 {
-        return Err(invalid("k", format!("needs at least 3 neighbours, got {k}")));
+        return Err(invalid(
+            "k",
+            format!("needs at least 3 neighbours, got {k}"),
+        ));
     }
     let tree = PointTree::new(points, "points")?;
     let n = points.len() as f64;
-    let centroid = points.iter().fold([0f64; 3], |a, p| [a[0] + p[0] as f64, a[1] + p[1] as f64, a[2] + p[2] as f64]);
-    let centroid = [(centroid[0] / n) as f32, (centroid[1] / n) as f32, (centroid[2] / n) as f32];
+    let centroid = points.iter().fold([0f64; 3], |a, p| {
+        [a[0] + p[0] as f64, a[1] + p[1] as f64, a[2] + p[2] as f64]
+    });
+    let centroid = [
+        (centroid[0] / n) as f32,
+        (centroid[1] / n) as f32,
+        (centroid[2] / n) as f32,
+    ];
     Ok(points
         .par_iter()
         .map(|&p| {
@@ -199,7 +227,10 @@ pub struct TangentParams {
 /// so the largest component is positive (a tangent line has no sign; consumers must not depend on it).
 pub fn tangents(points: &[Vec3], params: &TangentParams) -> Result<(Vec<usize>, Vec<Vec3>)> {
     if params.k < 3 {
-        return Err(invalid("k", format!("needs at least 3 neighbours, got {}", params.k)));
+        return Err(invalid(
+            "k",
+            format!("needs at least 3 neighbours, got {}", params.k),
+        ));
     }
     if !(params.inlier_distance.is_finite() && params.inlier_distance > 0.0) {
         return Err(invalid("inlier_distance", "must be a positive length"));
@@ -213,7 +244,11 @@ pub fn tangents(points: &[Vec3], params: &TangentParams) -> Result<(Vec<usize>, 
     let res: Vec<Option<Vec3>> = points
         .par_iter()
         .map(|&p| {
-            let neigh: Vec<Vec3> = tree.knn(p, params.k).into_iter().map(|(i, _)| points[i]).collect();
+            let neigh: Vec<Vec3> = tree
+                .knn(p, params.k)
+                .into_iter()
+                .map(|(i, _)| points[i])
+                .collect();
             if neigh.len() < needed {
                 return None;
             }
@@ -225,12 +260,17 @@ pub fn tangents(points: &[Vec3], params: &TangentParams) -> Result<(Vec<usize>, 
             let mut best: Option<(usize, Vec3, Vec3)> = None;
             for i in 0..neigh.len() {
                 for j in (i + 1)..neigh.len() {
-                    let Some(dir) = normalize(sub(neigh[j], neigh[i])) else { continue };
+                    let Some(dir) = normalize(sub(neigh[j], neigh[i])) else {
+                        continue;
+                    };
                     // The line must pass by the point itself.
                     if line_dist2(neigh[i], dir, p) > tol2 {
                         continue;
                     }
-                    let count = neigh.iter().filter(|&&q| line_dist2(neigh[i], dir, q) <= tol2).count();
+                    let count = neigh
+                        .iter()
+                        .filter(|&&q| line_dist2(neigh[i], dir, q) <= tol2)
+                        .count();
                     if best.as_ref().is_none_or(|b| count > b.0) {
                         best = Some((count, neigh[i], dir));
                     }
@@ -240,11 +280,21 @@ pub fn tangents(points: &[Vec3], params: &TangentParams) -> Result<(Vec<usize>, 
             if count < needed {
                 return None;
             }
-            let inliers: Vec<Vec3> = neigh.iter().copied().filter(|&q| line_dist2(a, dir, q) <= tol2).collect();
+            let inliers: Vec<Vec3> = neigh
+                .iter()
+                .copied()
+                .filter(|&q| line_dist2(a, dir, q) <= tol2)
+                .collect();
             let (_, vecs) = principal_axes(inliers.iter().copied())?;
             let t = normalize(to_vec3(&vecs.column(2).into_owned()))?;
-            let big = (0..3).max_by(|&x, &y| t[x].abs().total_cmp(&t[y].abs())).unwrap_or(0);
-            Some(if t[big] < 0.0 { [-t[0], -t[1], -t[2]] } else { t })
+            let big = (0..3)
+                .max_by(|&x, &y| t[x].abs().total_cmp(&t[y].abs()))
+                .unwrap_or(0);
+            Some(if t[big] < 0.0 {
+                [-t[0], -t[1], -t[2]]
+            } else {
+                t
+            })
         })
         .collect();
     let mut idx = Vec::new();
@@ -264,7 +314,15 @@ mod tests {
 
     #[test]
     fn voxel_downsample_keeps_one_point_per_voxel() {
-        let pts: Vec<Vec3> = (0..1000).map(|i| [(i % 10) as f32 * 0.1, (i / 10 % 10) as f32 * 0.1, (i / 100) as f32 * 0.1]).collect();
+        let pts: Vec<Vec3> = (0..1000)
+            .map(|i| {
+                [
+                    (i % 10) as f32 * 0.1,
+                    (i / 10 % 10) as f32 * 0.1,
+                    (i / 100) as f32 * 0.1,
+                ]
+            })
+            .collect();
         let idx = voxel_downsample(&pts, 0.5).unwrap();
         assert_eq!(idx.len(), 8);
         assert!(voxel_downsample(&pts, 0.0).is_err());
@@ -303,7 +361,15 @@ mod tests {
                 pts.push([1000.0 + i as f32, 1000.0 + j as f32, 0.0]);
             }
         }
-        let (idx, t) = tangents(&pts, &TangentParams { k: 10, inlier_distance: 0.2, min_inlier_fraction: 0.7 }).unwrap();
+        let (idx, t) = tangents(
+            &pts,
+            &TangentParams {
+                k: 10,
+                inlier_distance: 0.2,
+                min_inlier_fraction: 0.7,
+            },
+        )
+        .unwrap();
         let line = normalize([1.0, 2.0, 0.0]).unwrap();
         assert!(idx.iter().all(|&i| i < 50));
         assert!(idx.len() >= 48);

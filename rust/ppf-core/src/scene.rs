@@ -1,6 +1,7 @@
 //! A scene prepared for matching: points with unit directions and their kd-tree.
 
 use crate::error::Result;
+use crate::features::FeatureKind;
 use crate::geometry::Vec3;
 use crate::model::check_oriented_points;
 use crate::spatial::PointTree;
@@ -13,11 +14,22 @@ pub struct SceneCloud {
 }
 
 impl SceneCloud {
-    /// Validates and indexes; directions are normalised, zero-length ones are refused.
-    pub fn new(points: Vec<Vec3>, directions: &[Vec3], pname: &'static str, dname: &'static str) -> Result<Self> {
-        let directions = check_oriented_points(&points, directions, pname, dname)?;
+    /// Validates and indexes; directions are normalised (tangent lines get their canonical
+    /// sign), zero-length ones are refused.
+    pub fn new(
+        points: Vec<Vec3>,
+        directions: &[Vec3],
+        kind: FeatureKind,
+        pname: &'static str,
+        dname: &'static str,
+    ) -> Result<Self> {
+        let directions = check_oriented_points(&points, directions, pname, dname, kind)?;
         let tree = PointTree::new(&points, pname)?;
-        Ok(SceneCloud { points, directions, tree })
+        Ok(SceneCloud {
+            points,
+            directions,
+            tree,
+        })
     }
 
     /// The subset at `indices`.
@@ -25,7 +37,11 @@ impl SceneCloud {
         let points: Vec<Vec3> = indices.iter().map(|&i| self.points[i]).collect();
         let directions: Vec<Vec3> = indices.iter().map(|&i| self.directions[i]).collect();
         let tree = PointTree::new(&points, pname)?;
-        Ok(SceneCloud { points, directions, tree })
+        Ok(SceneCloud {
+            points,
+            directions,
+            tree,
+        })
     }
 
     pub fn len(&self) -> usize {

@@ -77,7 +77,11 @@ mod tests {
         let pts: Vec<Vec3> = (0..500)
             .map(|i| {
                 let f = i as f32;
-                [(f * 0.37).sin() * 10.0, (f * 0.11).cos() * 10.0, (f * 0.07).sin() * 5.0]
+                [
+                    (f * 0.37).sin() * 10.0,
+                    (f * 0.11).cos() * 10.0,
+                    (f * 0.07).sin() * 5.0,
+                ]
             })
             .collect();
         let tree = PointTree::new(&pts, "points").unwrap();
@@ -90,7 +94,10 @@ mod tests {
         brute.sort_by(|a, b| a.1.total_cmp(&b.1));
         assert_eq!(tree.nearest(q).0, brute[0].0);
         let k = tree.knn(q, 7);
-        assert_eq!(k.iter().map(|x| x.0).collect::<Vec<_>>(), brute[..7].iter().map(|x| x.0).collect::<Vec<_>>());
+        assert_eq!(
+            k.iter().map(|x| x.0).collect::<Vec<_>>(),
+            brute[..7].iter().map(|x| x.0).collect::<Vec<_>>()
+        );
         let w = tree.within(q, 4.0);
         let mut bw: Vec<usize> = brute.iter().filter(|x| x.1 <= 16.0).map(|x| x.0).collect();
         bw.sort();

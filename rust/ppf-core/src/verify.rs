@@ -28,7 +28,15 @@ pub fn directions_agree(kind: FeatureKind, a: Vec3, b: Vec3, min_cos: f32) -> bo
 /// Score in [0, 1]: matched points / `points.len()`, where `points` indexes model points. A scene
 /// point marked in `explained` does not count (multi-instance rescoring). When `matched_out` is
 /// given, the matched scene indices are appended to it.
-pub fn score(model: &PpfModel, points: &[usize], pose: &Pose, scene: &SceneCloud, rule: &VerifyRule, explained: Option<&[bool]>, mut matched_out: Option<&mut Vec<usize>>) -> f32 {
+pub fn score(
+    model: &PpfModel,
+    points: &[usize],
+    pose: &Pose,
+    scene: &SceneCloud,
+    rule: &VerifyRule,
+    explained: Option<&[bool]>,
+    mut matched_out: Option<&mut Vec<usize>>,
+) -> f32 {
     if points.is_empty() {
         return 0.0;
     }
@@ -44,7 +52,14 @@ pub fn score(model: &PpfModel, points: &[usize], pose: &Pose, scene: &SceneCloud
         if explained.is_some_and(|e| e[j]) {
             continue;
         }
-        if rule.min_direction_cos > -1.0 && !directions_agree(model.params.kind, t.rotate(model.directions[i]), scene.directions[j], rule.min_direction_cos) {
+        if rule.min_direction_cos > -1.0
+            && !directions_agree(
+                model.params.kind,
+                t.rotate(model.directions[i]),
+                scene.directions[j],
+                rule.min_direction_cos,
+            )
+        {
             continue;
         }
         hits += 1;

@@ -62,7 +62,10 @@ pub fn fraction_indices(n: usize, fraction: f32) -> impl Iterator<Item = usize> 
 
 /// The flipped frame of a tangent line: R_y(pi) * T, so that alpha in it is minus alpha in T.
 fn flipped(frame: &Pose) -> Pose {
-    Isometry3::from_parts(Default::default(), UnitQuaternion::from_axis_angle(&Vector3::y_axis(), std::f64::consts::PI)) * frame
+    Isometry3::from_parts(
+        Default::default(),
+        UnitQuaternion::from_axis_angle(&Vector3::y_axis(), std::f64::consts::PI),
+    ) * frame
 }
 
 struct VoteState {
@@ -74,7 +77,13 @@ struct VoteState {
 
 /// Votes over the scene and returns the candidates of every reference point, in reference order.
 /// `scene` holds points with unit directions of the same kind as the model.
-pub fn vote(model: &PpfModel, scene: &[Vec3], scene_dirs: &[Vec3], tree: &PointTree, params: &VotingParams) -> Vec<Candidate> {
+pub fn vote(
+    model: &PpfModel,
+    scene: &[Vec3],
+    scene_dirs: &[Vec3],
+    tree: &PointTree,
+    params: &VotingParams,
+) -> Vec<Candidate> {
     let n_signs = model.params.kind.signs();
     let n_alpha = model.alpha_bins;
     let cells = model.points.len() * n_signs * n_alpha;
@@ -83,7 +92,12 @@ pub fn vote(model: &PpfModel, scene: &[Vec3], scene_dirs: &[Vec3], tree: &PointT
     let half_bin = TAU / n_alpha as f32;
     refs.par_iter()
         .map_init(
-            || VoteState { acc: vec![0; cells], touched: Vec::new(), keys: Vec::new(), seen: HashMap::default() },
+            || VoteState {
+                acc: vec![0; cells],
+                touched: Vec::new(),
+                keys: Vec::new(),
+                seen: HashMap::default(),
+            },
             |st, &r| {
                 let (p_r, u_r) = (scene[r], scene_dirs[r]);
                 let frame_s = frame_to_x_axis(p_r, u_r);
@@ -96,7 +110,11 @@ pub fn vote(model: &PpfModel, scene: &[Vec3], scene_dirs: &[Vec3], tree: &PointT
                     if j == r {
                         continue;
                     }
-                    let Some(f) = pair_feature(model.params.kind, p_r, u_r, scene[j], scene_dirs[j]) else { continue };
+                    let Some(f) =
+                        pair_feature(model.params.kind, p_r, u_r, scene[j], scene_dirs[j])
+                    else {
+                        continue;
+                    };
                     if params.spread_keys {
                         model.quantizer.spread_keys(&f, &mut st.keys);
                     } else {
@@ -124,7 +142,11 @@ pub fn vote(model: &PpfModel, scene: &[Vec3], scene_dirs: &[Vec3], tree: &PointT
                                 add_vote(&mut st.acc, &mut st.touched, base + b);
                                 if params.spread_alpha {
                                     let centre = alpha_bin_centre(b, n_alpha);
-                                    let nb = if a < centre { (b + n_alpha - 1) % n_alpha } else { (b + 1) % n_alpha };
+                                    let nb = if a < centre {
+                                        (b + n_alpha - 1) % n_alpha
+                                    } else {
+                                        (b + 1) % n_alpha
+                                    };
                                     // Only when the angle is in the outer half of its bin.
                                     if (a - centre).abs() > 0.25 * half_bin {
                                         add_vote(&mut st.acc, &mut st.touched, base + nb);
@@ -148,7 +170,12 @@ pub fn vote(model: &PpfModel, scene: &[Vec3], scene_dirs: &[Vec3], tree: &PointT
                         }
                         let a = alpha_bin_centre(b, n_alpha) as f64;
                         let rx = Isometry3::rotation(Vector3::x() * a);
-                        Candidate { pose: frame_s.inverse() * rx * frame_m, votes, model_ref: mr as u32, view: model.point_view[mr] }
+                        Candidate {
+                            pose: frame_s.inverse() * rx * frame_m,
+                            votes,
+                            model_ref: mr as u32,
+                            view: model.point_view[mr],
+                        }
                     })
                     .collect::<Vec<_>>()
             },
@@ -167,11 +194,21 @@ fn add_vote(acc: &mut [u32], touched: &mut Vec<u32>, cell: usize) {
 
 /// Best cells of the accumulator, then resets exactly the touched cells.
 fn take_peaks(st: &mut VoteState, params: &VotingParams) -> Vec<(u32, u32)> {
-    let best = st.touched.iter().map(|&c| st.acc[c as usize]).max().unwrap_or(0);
+    let best = st
+        .touched
+        .iter()
+        .map(|&c| st.acc[c as usize])
+        .max()
+        .unwrap_or(0);
     let mut out = Vec::new();
     if best > 0 {
         let floor = ((params.peak_fraction.clamp(0.0, 1.0) * best as f32).ceil() as u32).max(1);
-        out = st.touched.iter().filter(|&&c| st.acc[c as usize] >= floor).map(|&c| (c, st.acc[c as usize])).collect();
+        out = st
+            .touched
+            .iter()
+            .filter(|&&c| st.acc[c as usize] >= floor)
+            .map(|&c| (c, st.acc[c as usize]))
+            .collect();
         out.sort_unstable_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
         out.truncate(params.max_peaks_per_reference.max(1));
     }
@@ -189,7 +226,10 @@ mod tests {
     #[test]
     fn fraction_indices_take_the_requested_share() {
         assert_eq!(fraction_indices(10, 1.0).count(), 10);
-        assert_eq!(fraction_indices(10, 0.5).collect::<Vec<_>>(), vec![1, 3, 5, 7, 9]);
+        assert_eq!(
+            fraction_indices(10, 0.5).collect::<Vec<_>>(),
+            vec![1, 3, 5, 7, 9]
+        );
         assert_eq!(fraction_indices(100, 0.2).count(), 20);
         assert_eq!(fraction_indices(10, 0.0).count(), 0);
     }

@@ -2,9 +2,14 @@
 //! every piece of heavy work, core errors mapped to Python exceptions.
 
 use numpy::ndarray::{Array1, Array2, Array3};
-use numpy::{IntoPyArray, PyArray1, PyArray2, PyArray3, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3};
+use numpy::{
+    IntoPyArray, PyArray1, PyArray2, PyArray3, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3,
+};
 use ppf_core::geometry::{pose_from_matrix, pose_to_matrix};
-use ppf_core::{CoreError, FeatureKind, IcpMethod, IcpParams, MatchParams, ModelParams, PpfModel, SceneCloud, Vec3, VotingParams};
+use ppf_core::{
+    CoreError, FeatureKind, IcpMethod, IcpParams, MatchParams, ModelParams, PpfModel, SceneCloud,
+    Vec3, VotingParams,
+};
 use pyo3::create_exception;
 use pyo3::exceptions::{PyOSError, PyValueError};
 use pyo3::prelude::*;
@@ -12,8 +17,18 @@ use pyo3::types::PyDict;
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex, OnceLock};
 
-create_exception!(_core, InvalidInputError, PyValueError, "An argument has the wrong shape, type, range or content.");
-create_exception!(_core, ModelFileError, PyValueError, "A model file is not a ppf-meam model, is damaged, or is from a newer version.");
+create_exception!(
+    _core,
+    InvalidInputError,
+    PyValueError,
+    "An argument has the wrong shape, type, range or content."
+);
+create_exception!(
+    _core,
+    ModelFileError,
+    PyValueError,
+    "A model file is not a ppf-meam model, is damaged, or is from a newer version."
+);
 
 fn to_py(e: CoreError) -> PyErr {
     match e {
@@ -30,13 +45,27 @@ fn bad(argument: &str, message: impl std::fmt::Display) -> PyErr {
 /// A rayon pool per thread count, built once: results never depend on the count, only speed.
 fn with_pool<R: Send>(num_threads: usize, f: impl FnOnce() -> R + Send) -> PyResult<R> {
     static POOLS: OnceLock<Mutex<HashMap<usize, Arc<rayon::ThreadPool>>>> = OnceLock::new();
-    let n = if num_threads == 0 { std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1) } else { num_threads };
+    let n = if num_threads == 0 {
+        std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1)
+    } else {
+        num_threads
+    };
     let pool = {
-        let mut pools = POOLS.get_or_init(Default::default).lock().map_err(|_| PyValueError::new_err("thread pool registry poisoned"))?;
+        let mut pools = POOLS
+            .get_or_init(Default::default)
+            .lock()
+            .map_err(|_| PyValueError::new_err("thread pool registry poisoned"))?;
         match pools.get(&n) {
             Some(p) => p.clone(),
             None => {
-                let p = Arc::new(rayon::ThreadPoolBuilder::new().num_threads(n).build().map_err(|e| bad("num_threads", e))?);
+                let p = Arc::new(
+                    rayon::ThreadPoolBuilder::new()
+                        .num_threads(n)
+                        .build()
+                        .map_err(|e| bad("num_threads", e))?,
+                );
                 pools.insert(n, p.clone());
                 p
             }
@@ -48,7 +77,10 @@ fn with_pool<R: Send>(num_threads: usize, f: impl FnOnce() -> R + Send) -> PyRes
 fn points_of(a: &PyReadonlyArray2<f32>, name: &str) -> PyResult<Vec<Vec3>> {
     let v = a.as_array();
     if v.ncols() != 3 {
-        return Err(bad(name, format!("expected shape (N, 3), got {:?}", v.shape())));
+        return Err(bad(
+            name,
+            format!("expected shape (N, 3), got {:?}", v.shape()),
+        ));
     }
     Ok(v.rows().into_iter().map(|r| [r[0], r[1], r[2]]).collect())
 }
@@ -61,7 +93,10 @@ fn kind_of(kind: &str) -> PyResult<FeatureKind> {
     match kind {
         "surface" => Ok(FeatureKind::Surface),
         "boundary" => Ok(FeatureKind::Boundary),
-        other => Err(bad("kind", format!("expected \"surface\" or \"boundary\", got {other:?}"))),
+        other => Err(bad(
+            "kind",
+            format!("expected \"surface\" or \"boundary\", got {other:?}"),
+        )),
     }
 }
 
@@ -75,7 +110,10 @@ fn kind_name(kind: FeatureKind) -> &'static str {
 fn pose_of(a: &PyReadonlyArray2<f64>, name: &str) -> PyResult<ppf_core::Pose> {
     let v = a.as_array();
     if v.shape() != [4, 4] {
-        return Err(bad(name, format!("expected a 4x4 matrix, got shape {:?}", v.shape())));
+        return Err(bad(
+            name,
+            format!("expected a 4x4 matrix, got shape {:?}", v.shape()),
+        ));
     }
     let m: [[f64; 4]; 4] = std::array::from_fn(|i| std::array::from_fn(|j| v[(i, j)]));
     pose_from_matrix(&m, 1e-4).ok_or_else(|| bad(name, "is not a rigid transform (rotation block must be orthonormal with det +1, last row 0 0 0 1)"))
@@ -116,24 +154,45 @@ impl PyPpfModel {
         let pts = points_of(&points, "points")?;
         let dirs = points_of(&directions, "directions")?;
         let views: Option<Vec<u32>> = views.map(|v| v.as_array().to_vec());
-        let params = ModelParams { kind: kind_of(kind)?, tau_d, d_angle: d_angle_deg.to_radians(), sampling_fraction, diameter };
+        let params = ModelParams {
+            kind: kind_of(kind)?,
+            tau_d,
+            d_angle: d_angle_deg.to_radians(),
+            sampling_fraction,
+            diameter,
+        };
         let units = units.to_string();
-        let model = py.detach(|| with_pool(num_threads, || PpfModel::build(&pts, &dirs, views.as_deref(), params, &units)))?.map_err(to_py)?;
-        Ok(PyPpfModel { inner: Arc::new(model), library_version })
+        let model = py
+            .detach(|| {
+                with_pool(num_threads, || {
+                    PpfModel::build(&pts, &dirs, views.as_deref(), params, &units)
+                })
+            })?
+            .map_err(to_py)?;
+        Ok(PyPpfModel {
+            inner: Arc::new(model),
+            library_version,
+        })
     }
 
     /// Reads a model file; damaged, foreign or newer files raise ModelFileError.
     #[staticmethod]
     fn load(py: Python<'_>, path: std::path::PathBuf) -> PyResult<Self> {
-        let (model, info) = py.detach(|| ppf_core::model_file::load(&path)).map_err(to_py)?;
-        Ok(PyPpfModel { inner: Arc::new(model), library_version: info.library_version })
+        let (model, info) = py
+            .detach(|| ppf_core::model_file::load(&path))
+            .map_err(to_py)?;
+        Ok(PyPpfModel {
+            inner: Arc::new(model),
+            library_version: info.library_version,
+        })
     }
 
     /// Writes the model atomically (temporary file + rename).
     fn save(&self, py: Python<'_>, path: std::path::PathBuf) -> PyResult<()> {
         let m = self.inner.clone();
         let v = self.library_version.clone();
-        py.detach(|| ppf_core::model_file::save(&m, &path, &v)).map_err(to_py)
+        py.detach(|| ppf_core::model_file::save(&m, &path, &v))
+            .map_err(to_py)
     }
 
     #[getter]
@@ -231,7 +290,15 @@ impl PyPpfModel {
         let pts = points_of(&points, "points")?;
         let dirs = points_of(&directions, "directions")?;
         let params = MatchParams {
-            voting: VotingParams { ref_fraction, referred_fraction, spread_keys, spread_alpha, suppress_duplicate_votes, peak_fraction, max_peaks_per_reference },
+            voting: VotingParams {
+                ref_fraction,
+                referred_fraction,
+                spread_keys,
+                spread_alpha,
+                suppress_duplicate_votes,
+                peak_fraction,
+                max_peaks_per_reference,
+            },
             scene_sampling_fraction,
             refine_sampling_fraction,
             verify_distance,
@@ -248,28 +315,63 @@ impl PyPpfModel {
             icp_distance,
         };
         let model = self.inner.clone();
-        let out = py.detach(|| with_pool(num_threads, || ppf_core::detect(&model, &pts, &dirs, &params)))?.map_err(to_py)?;
+        let out = py
+            .detach(|| {
+                with_pool(num_threads, || {
+                    ppf_core::detect(&model, &pts, &dirs, &params)
+                })
+            })?
+            .map_err(to_py)?;
         let n = out.detections.len();
         let mut poses = Array3::<f64>::zeros((n, 4, 4));
         for (k, d) in out.detections.iter().enumerate() {
-            poses.index_axis_mut(numpy::ndarray::Axis(0), k).assign(&pose_array(&d.pose));
+            poses
+                .index_axis_mut(numpy::ndarray::Axis(0), k)
+                .assign(&pose_array(&d.pose));
         }
         let dict = PyDict::new(py);
         dict.set_item("poses", poses.into_pyarray(py))?;
-        let col = |f: &dyn Fn(&ppf_core::Detection) -> f64| Array1::from_iter(out.detections.iter().map(f));
+        let col = |f: &dyn Fn(&ppf_core::Detection) -> f64| {
+            Array1::from_iter(out.detections.iter().map(f))
+        };
         dict.set_item("scores", col(&|d| d.score as f64).into_pyarray(py))?;
-        dict.set_item("votes", Array1::from_iter(out.detections.iter().map(|d| d.votes as i64)).into_pyarray(py))?;
-        dict.set_item("cluster_votes", Array1::from_iter(out.detections.iter().map(|d| d.cluster_votes as i64)).into_pyarray(py))?;
-        dict.set_item("views", Array1::from_iter(out.detections.iter().map(|d| d.view as i64)).into_pyarray(py))?;
-        dict.set_item("icp_fitness", col(&|d| d.icp_fitness as f64).into_pyarray(py))?;
+        dict.set_item(
+            "votes",
+            Array1::from_iter(out.detections.iter().map(|d| d.votes as i64)).into_pyarray(py),
+        )?;
+        dict.set_item(
+            "cluster_votes",
+            Array1::from_iter(out.detections.iter().map(|d| d.cluster_votes as i64))
+                .into_pyarray(py),
+        )?;
+        dict.set_item(
+            "views",
+            Array1::from_iter(out.detections.iter().map(|d| d.view as i64)).into_pyarray(py),
+        )?;
+        dict.set_item(
+            "icp_fitness",
+            col(&|d| d.icp_fitness as f64).into_pyarray(py),
+        )?;
         dict.set_item("icp_rmse", col(&|d| d.icp_rmse as f64).into_pyarray(py))?;
-        dict.set_item("icp_iterations", Array1::from_iter(out.detections.iter().map(|d| d.icp_iterations as i64)).into_pyarray(py))?;
+        dict.set_item(
+            "icp_iterations",
+            Array1::from_iter(out.detections.iter().map(|d| d.icp_iterations as i64))
+                .into_pyarray(py),
+        )?;
         dict.set_item("candidates", out.candidates)?;
         dict.set_item("clusters", out.clusters)?;
         dict.set_item("scene_points_voting", out.scene_points_voting)?;
         let t = &out.timings;
         let timings = PyDict::new(py);
-        for (k, v) in [("prepare", t.prepare_ms), ("voting", t.voting_ms), ("verification", t.verification_ms), ("clustering", t.clustering_ms), ("selection", t.selection_ms), ("refinement", t.refinement_ms), ("total", t.total_ms)] {
+        for (k, v) in [
+            ("prepare", t.prepare_ms),
+            ("voting", t.voting_ms),
+            ("verification", t.verification_ms),
+            ("clustering", t.clustering_ms),
+            ("selection", t.selection_ms),
+            ("refinement", t.refinement_ms),
+            ("total", t.total_ms),
+        ] {
             timings.set_item(k, v)?;
         }
         dict.set_item("timings_ms", timings)?;
@@ -295,43 +397,103 @@ impl PyPpfModel {
 /// Indices of one representative point per voxel.
 #[pyfunction]
 #[pyo3(signature = (points, voxel_size, num_threads))]
-fn voxel_downsample<'py>(py: Python<'py>, points: PyReadonlyArray2<f32>, voxel_size: f32, num_threads: usize) -> PyResult<Bound<'py, PyArray1<i64>>> {
+fn voxel_downsample<'py>(
+    py: Python<'py>,
+    points: PyReadonlyArray2<f32>,
+    voxel_size: f32,
+    num_threads: usize,
+) -> PyResult<Bound<'py, PyArray1<i64>>> {
     let pts = points_of(&points, "points")?;
-    let idx = py.detach(|| with_pool(num_threads, || ppf_core::pointset::voxel_downsample(&pts, voxel_size)))?.map_err(to_py)?;
+    let idx = py
+        .detach(|| {
+            with_pool(num_threads, || {
+                ppf_core::pointset::voxel_downsample(&pts, voxel_size)
+            })
+        })?
+        .map_err(to_py)?;
     Ok(Array1::from_iter(idx.into_iter().map(|i| i as i64)).into_pyarray(py))
 }
 
 /// Normals of an organized (H, W, 3) cloud; NaN where none.
 #[pyfunction]
 #[pyo3(signature = (cloud, window, max_distance, viewpoint, num_threads))]
-fn normals_organized<'py>(py: Python<'py>, cloud: PyReadonlyArray3<f32>, window: usize, max_distance: f32, viewpoint: [f32; 3], num_threads: usize) -> PyResult<Bound<'py, PyArray3<f32>>> {
+fn normals_organized<'py>(
+    py: Python<'py>,
+    cloud: PyReadonlyArray3<f32>,
+    window: usize,
+    max_distance: f32,
+    viewpoint: [f32; 3],
+    num_threads: usize,
+) -> PyResult<Bound<'py, PyArray3<f32>>> {
     let v = cloud.as_array();
     let (h, w, c) = v.dim();
     if c != 3 {
-        return Err(bad("cloud", format!("expected shape (H, W, 3), got {:?}", v.shape())));
+        return Err(bad(
+            "cloud",
+            format!("expected shape (H, W, 3), got {:?}", v.shape()),
+        ));
     }
     let grid: Vec<Vec3> = v.rows().into_iter().map(|r| [r[0], r[1], r[2]]).collect();
-    let n = py.detach(|| with_pool(num_threads, || ppf_core::pointset::normals_organized(&grid, h, w, window, max_distance, viewpoint)))?.map_err(to_py)?;
+    let n = py
+        .detach(|| {
+            with_pool(num_threads, || {
+                ppf_core::pointset::normals_organized(&grid, h, w, window, max_distance, viewpoint)
+            })
+        })?
+        .map_err(to_py)?;
     Ok(Array3::from_shape_fn((h, w, 3), |(i, j, k)| n[i * w + j][k]).into_pyarray(py))
 }
 
 /// Normals of unorganized points by kNN PCA.
 #[pyfunction]
 #[pyo3(signature = (points, k, viewpoint, num_threads))]
-fn normals_knn<'py>(py: Python<'py>, points: PyReadonlyArray2<f32>, k: usize, viewpoint: Option<[f32; 3]>, num_threads: usize) -> PyResult<Bound<'py, PyArray2<f32>>> {
+fn normals_knn<'py>(
+    py: Python<'py>,
+    points: PyReadonlyArray2<f32>,
+    k: usize,
+    viewpoint: Option<[f32; 3]>,
+    num_threads: usize,
+) -> PyResult<Bound<'py, PyArray2<f32>>> {
     let pts = points_of(&points, "points")?;
-    let n = py.detach(|| with_pool(num_threads, || ppf_core::pointset::normals_knn(&pts, k, viewpoint)))?.map_err(to_py)?;
+    let n = py
+        .detach(|| {
+            with_pool(num_threads, || {
+                ppf_core::pointset::normals_knn(&pts, k, viewpoint)
+            })
+        })?
+        .map_err(to_py)?;
     Ok(vecs_to_array(&n).into_pyarray(py))
 }
+
+/// (kept indices, unit tangents).
+type TangentsOut<'py> = (Bound<'py, PyArray1<i64>>, Bound<'py, PyArray2<f32>>);
+/// (pose 4x4, fitness, inlier_rmse, iterations, converged).
+type IcpOut<'py> = (Bound<'py, PyArray2<f64>>, f32, f32, usize, bool);
 
 /// Tangent lines of boundary points: (kept indices, unit tangents).
 #[pyfunction]
 #[pyo3(signature = (points, k, inlier_distance, min_inlier_fraction, num_threads))]
-fn tangents<'py>(py: Python<'py>, points: PyReadonlyArray2<f32>, k: usize, inlier_distance: f32, min_inlier_fraction: f32, num_threads: usize) -> PyResult<(Bound<'py, PyArray1<i64>>, Bound<'py, PyArray2<f32>>)> {
+fn tangents<'py>(
+    py: Python<'py>,
+    points: PyReadonlyArray2<f32>,
+    k: usize,
+    inlier_distance: f32,
+    min_inlier_fraction: f32,
+    num_threads: usize,
+) -> PyResult<TangentsOut<'py>> {
     let pts = points_of(&points, "points")?;
-    let params = ppf_core::pointset::TangentParams { k, inlier_distance, min_inlier_fraction };
-    let (idx, t) = py.detach(|| with_pool(num_threads, || ppf_core::pointset::tangents(&pts, &params)))?.map_err(to_py)?;
-    Ok((Array1::from_iter(idx.into_iter().map(|i| i as i64)).into_pyarray(py), vecs_to_array(&t).into_pyarray(py)))
+    let params = ppf_core::pointset::TangentParams {
+        k,
+        inlier_distance,
+        min_inlier_fraction,
+    };
+    let (idx, t) = py
+        .detach(|| with_pool(num_threads, || ppf_core::pointset::tangents(&pts, &params)))?
+        .map_err(to_py)?;
+    Ok((
+        Array1::from_iter(idx.into_iter().map(|i| i as i64)).into_pyarray(py),
+        vecs_to_array(&t).into_pyarray(py),
+    ))
 }
 
 /// ICP of source onto target; returns (pose 4x4, fitness, inlier_rmse, iterations, converged).
@@ -352,7 +514,7 @@ fn icp<'py>(
     mad_factor: f32,
     max_direction_angle_deg: f32,
     num_threads: usize,
-) -> PyResult<(Bound<'py, PyArray2<f64>>, f32, f32, usize, bool)> {
+) -> PyResult<IcpOut<'py>> {
     let src = points_of(&source, "source")?;
     let src_dirs = points_of(&source_directions, "source_directions")?;
     let tgt = points_of(&target, "target")?;
@@ -362,19 +524,41 @@ fn icp<'py>(
     let method = match method {
         "point_to_point" => IcpMethod::PointToPoint,
         "point_to_plane" => IcpMethod::PointToPlane,
-        other => return Err(bad("method", format!("expected \"point_to_point\" or \"point_to_plane\", got {other:?}"))),
+        other => {
+            return Err(bad(
+                "method",
+                format!("expected \"point_to_point\" or \"point_to_plane\", got {other:?}"),
+            ))
+        }
     };
-    let min_cos = if max_direction_angle_deg >= 180.0 { -1.0 } else { max_direction_angle_deg.to_radians().cos() };
-    let params = IcpParams { method, max_iterations, max_correspondence_distance, mad_factor, min_direction_cos: min_cos, ..Default::default() };
+    let min_cos = if max_direction_angle_deg >= 180.0 {
+        -1.0
+    } else {
+        max_direction_angle_deg.to_radians().cos()
+    };
+    let params = IcpParams {
+        method,
+        max_iterations,
+        max_correspondence_distance,
+        mad_factor,
+        min_direction_cos: min_cos,
+        ..Default::default()
+    };
     let r = py
         .detach(|| {
             with_pool(num_threads, || {
-                let scene = SceneCloud::new(tgt, &tgt_dirs, "target", "target_directions")?;
+                let scene = SceneCloud::new(tgt, &tgt_dirs, kind, "target", "target_directions")?;
                 ppf_core::icp(&src, &src_dirs, kind, &scene, &init, &params)
             })
         })?
         .map_err(to_py)?;
-    Ok((pose_array(&r.pose).into_pyarray(py), r.fitness, r.inlier_rmse, r.iterations, r.converged))
+    Ok((
+        pose_array(&r.pose).into_pyarray(py),
+        r.fitness,
+        r.inlier_rmse,
+        r.iterations,
+        r.converged,
+    ))
 }
 
 #[pymodule]

@@ -1,0 +1,127 @@
+"""Native module of ppf-meam (Rust, pyo3). Use the documented wrappers in ppf_meam instead."""
+
+from os import PathLike
+from typing import Any, final
+
+import numpy as np
+import numpy.typing as npt
+
+__all__ = [
+    "MODEL_FORMAT_VERSION",
+    "InvalidInputError",
+    "ModelFileError",
+    "PpfModel",
+    "icp",
+    "normals_knn",
+    "normals_organized",
+    "tangents",
+    "voxel_downsample",
+]
+
+MODEL_FORMAT_VERSION: int
+
+class InvalidInputError(ValueError): ...
+class ModelFileError(ValueError): ...
+
+@final
+class PpfModel:
+    @staticmethod
+    def build(
+        points: npt.NDArray[np.float32],
+        directions: npt.NDArray[np.float32],
+        views: npt.NDArray[np.uint32] | None,
+        kind: str,
+        tau_d: float,
+        d_angle_deg: float,
+        sampling_fraction: float,
+        diameter: float | None,
+        units: str,
+        num_threads: int,
+        library_version: str,
+    ) -> PpfModel: ...
+    @staticmethod
+    def load(path: str | PathLike[str]) -> PpfModel: ...
+    def save(self, path: str | PathLike[str]) -> None: ...
+    @property
+    def kind(self) -> str: ...
+    @property
+    def diameter(self) -> float: ...
+    @property
+    def units(self) -> str: ...
+    @property
+    def tau_d(self) -> float: ...
+    @property
+    def d_angle_deg(self) -> float: ...
+    @property
+    def sampling_fraction(self) -> float: ...
+    @property
+    def n_points(self) -> int: ...
+    @property
+    def n_views(self) -> int: ...
+    @property
+    def n_entries(self) -> int: ...
+    @property
+    def n_keys(self) -> int: ...
+    @property
+    def library_version(self) -> str: ...
+    @property
+    def format_version(self) -> int: ...
+    @property
+    def points(self) -> npt.NDArray[np.float32]: ...
+    @property
+    def directions(self) -> npt.NDArray[np.float32]: ...
+    @property
+    def views(self) -> npt.NDArray[np.uint32]: ...
+    def detect(
+        self,
+        points: npt.NDArray[np.float32],
+        directions: npt.NDArray[np.float32],
+        *,
+        ref_fraction: float,
+        referred_fraction: float,
+        spread_keys: bool,
+        spread_alpha: bool,
+        suppress_duplicate_votes: bool,
+        peak_fraction: float,
+        max_peaks_per_reference: int,
+        scene_sampling_fraction: float,
+        refine_sampling_fraction: float,
+        verify_distance: float,
+        max_direction_angle_deg: float,
+        verify_points: int,
+        cluster_translation: float,
+        cluster_rotation_deg: float,
+        max_clusters: int,
+        max_results: int,
+        min_score: float,
+        instance_score_fraction: float,
+        refine: bool,
+        icp_max_iterations: int,
+        icp_distance: float,
+        num_threads: int,
+    ) -> dict[str, Any]: ...
+
+def voxel_downsample(points: npt.NDArray[np.float32], voxel_size: float, num_threads: int) -> npt.NDArray[np.int64]: ...
+def normals_organized(
+    cloud: npt.NDArray[np.float32], window: int, max_distance: float, viewpoint: tuple[float, float, float], num_threads: int
+) -> npt.NDArray[np.float32]: ...
+def normals_knn(
+    points: npt.NDArray[np.float32], k: int, viewpoint: tuple[float, float, float] | None, num_threads: int
+) -> npt.NDArray[np.float32]: ...
+def tangents(
+    points: npt.NDArray[np.float32], k: int, inlier_distance: float, min_inlier_fraction: float, num_threads: int
+) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float32]]: ...
+def icp(
+    source: npt.NDArray[np.float32],
+    source_directions: npt.NDArray[np.float32],
+    target: npt.NDArray[np.float32],
+    target_directions: npt.NDArray[np.float32],
+    init: npt.NDArray[np.float64],
+    kind: str,
+    method: str,
+    max_iterations: int,
+    max_correspondence_distance: float,
+    mad_factor: float,
+    max_direction_angle_deg: float,
+    num_threads: int,
+) -> tuple[npt.NDArray[np.float64], float, float, int, bool]: ...

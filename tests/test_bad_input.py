@@ -1,0 +1,166 @@
+"""Bad input gets a clear, typed error naming the argument; damaged model files are refused."""
+
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+import pytest
+
+import ppf_meam as pm
+from ppf_meam import InvalidInputError, ModelFileError
+from ppf_meam.mesh import crease_edges
+from ppf_meam.parts import l_bracket
+
+
+@pytest.fixture(scope="module")
+def model_and_points():
+    mesh = l_bracket()
+    p, t = crease_edges(mesh, min_angle_deg=30.0, spacing=2.0)
+    return pm.PPFModel.build(p, t, kind="boundary", units="mm"), p, t
+
+
+@pytest.fixture(scope="module")
+def model_file(tmp_path_factory, model_and_points):
+    path = tmp_path_factory.mktemp("models") / "bracket.ppfm"
+    model_and_points[0].save(path)
+    return path
+
+
+def test_invalid_input_error_is_a_value_error():
+    assert issubclass(InvalidInputError, ValueError) and issubclass(ModelFileError, ValueError)
+
+
+@pytest.mark.parametrize(
+    "points, directions, argument",
+    [
+        (np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32), "points"),
+        (np.full((10, 3), np.nan, np.float32), np.ones((10, 3), np.float32), "points"),
+        (np.zeros((10, 2), np.float32), np.ones((10, 3), np.float32), "points"),
+        (np.zeros((10, 3, 1), np.float32), np.ones((10, 3), np.float32), "points"),
+        (np.array([["a", "b", "c"]]), np.ones((1, 3), np.float32), "points"),
+        (np.ones((10, 3), np.float32), np.ones((9, 3), np.float32), "directions"),
+        (np.ones((10, 3), np.float32), np.zeros((10, 3), np.float32), "directions"),
+        ("not an array", np.ones((1, 3), np.float32), "points"),
+    ],
+)
+def test_bad_scenes_and_models_name_the_argument(model_and_points, points, directions, argument):
+    model = model_and_points[0]
+    with pytest.raises(InvalidInputError, match=f"`{argument}`"):
+        model.match(points, directions)
+    with pytest.raises(InvalidInputError, match=f"`{argument}`"):
+        pm.PPFModel.build(points, directions, kind="boundary", units="mm")
+
+
+def test_bad_build_parameters(model_and_points):
+    _, p, t = model_and_points
+    for kwargs, arg in [
+        (dict(kind="edges"), "kind"),
+        (dict(units=""), "units"),
+        (dict(tau_d=0.0), "tau_d"),
+        (dict(tau_d=-1.0), "tau_d"),
+        (dict(d_angle_deg=0.01), "d_angle"),
+        (dict(diameter=-5.0), "diameter"),
+        (dict(sampling_fraction=2.0), "sampling_fraction"),
+        (dict(views=np.zeros(3, np.int64)), "views"),
+        (dict(num_threads=0), "num_threads"),
+    ]:
+        full = dict(kind="boundary", units="mm") | kwargs
+        with pytest.raises(InvalidInputError, match=arg):
+            pm.PPFModel.build(p, t, **full)
+
+
+def test_all_points_identical_is_refused():
+    p = np.ones((20, 3), np.float32)
+    with pytest.raises(InvalidInputError, match="extent"):
+        pm.PPFModel.build(p, np.tile([1.0, 0, 0], (20, 1)), kind="boundary", units="mm")
+
+
+def test_bad_match_config():
+    for kwargs in [dict(ref_fraction=0.0), dict(ref_fraction=1.5), dict(max_results=0), dict(verify_distance=-1.0), dict(cluster_rotation_deg=200.0)]:
+        with pytest.raises(InvalidInputError, match=next(iter(kwargs))):
+            pm.MatchConfig(**kwargs)
+
+
+def test_bad_point_set_calls():
+    with pytest.raises(InvalidInputError, match="cloud"):
+        pm.estimate_normals_organized(np.zeros((10, 3), np.float32), max_distance=1.0)
+    with pytest.raises(InvalidInputError, match="cloud"):
+        pm.estimate_normals_organized(np.zeros((4, 4, 3), np.int32), max_distance=1.0)
+    # An all-NaN organized cloud is valid input with no normals, not a crash.
+    n = pm.estimate_normals_organized(np.full((4, 5, 3), np.nan, np.float32), max_distance=1.0)
+    assert n.shape == (4, 5, 3) and np.isnan(n).all()
+    pts, _ = pm.organized_to_points(np.full((4, 5, 3), np.nan, np.float32))
+    assert pts.shape == (0, 3)
+    with pytest.raises(InvalidInputError, match="voxel_size"):
+        pm.voxel_downsample(np.ones((3, 3), np.float32), 0.0)
+    with pytest.raises(InvalidInputError, match="k"):
+        pm.estimate_tangents(np.ones((3, 3), np.float32), inlier_distance=1.0, k=1)
+    with pytest.raises(InvalidInputError, match="init"):
+        pm.icp(np.ones((3, 3)), np.ones((3, 3)), np.ones((3, 3)), np.ones((3, 3)), init=np.eye(3), max_correspondence_distance=1.0)
+    bad_rot = np.eye(4)
+    bad_rot[0, 0] = 2.0
+    with pytest.raises(InvalidInputError, match="init"):
+        pm.icp(np.ones((3, 3)), np.ones((3, 3)), np.ones((3, 3)), np.ones((3, 3)), init=bad_rot, max_correspondence_distance=1.0)
+    with pytest.raises(InvalidInputError, match="method"):
+        pm.icp(np.ones((3, 3)), np.ones((3, 3)), np.ones((3, 3)), np.ones((3, 3)), kind="boundary", method="point_to_plane", max_correspondence_distance=1.0)
+
+
+def test_round_trip_keeps_the_model(model_and_points, model_file):
+    model, p, t = model_and_points
+    loaded = pm.PPFModel.load(model_file)
+    assert repr(loaded) == repr(model)
+    np.testing.assert_array_equal(loaded.points, model.points)
+    assert loaded.units == "mm" and loaded.library_version == pm.__version__
+    a = model.match(p, t)
+    b = loaded.match(p, t)
+    np.testing.assert_array_equal(a.poses, b.poses)
+
+
+def test_save_is_atomic_and_leaves_no_temporary_files(model_and_points, tmp_path):
+    model = model_and_points[0]
+    target = tmp_path / "m.ppfm"
+    target.write_bytes(b"old contents")
+    model.save(target)
+    assert [x.name for x in tmp_path.iterdir()] == ["m.ppfm"]
+    pm.PPFModel.load(target)
+    with pytest.raises(OSError):
+        model.save(tmp_path / "missing-dir" / "m.ppfm")
+
+
+def test_truncated_files_are_refused_at_every_tenth(model_file, tmp_path):
+    data = model_file.read_bytes()
+    for k in range(10):
+        cut = tmp_path / f"cut{k}.ppfm"
+        cut.write_bytes(data[: len(data) * k // 10])
+        with pytest.raises(ModelFileError, match="truncated|not a ppf-meam model"):
+            pm.PPFModel.load(cut)
+
+
+def test_flipped_bytes_are_refused(model_file, tmp_path):
+    data = bytearray(model_file.read_bytes())
+    rng = np.random.default_rng(0)
+    for pos in list(rng.integers(24, len(data), 20)) + [24, len(data) - 1]:
+        bad = bytearray(data)
+        bad[pos] ^= 0xFF
+        f = tmp_path / "flipped.ppfm"
+        f.write_bytes(bytes(bad))
+        with pytest.raises(ModelFileError, match="corrupted"):
+            pm.PPFModel.load(f)
+
+
+def test_wrong_magic_newer_version_and_missing_file(model_file, tmp_path):
+    data = model_file.read_bytes()
+    f = tmp_path / "foreign.ppfm"
+    f.write_bytes(b"PLY\n" + data[4:])
+    with pytest.raises(ModelFileError, match="not a ppf-meam model"):
+        pm.PPFModel.load(f)
+    newer = data[:8] + struct.pack("<I", 99) + data[12:]
+    f.write_bytes(newer)
+    with pytest.raises(ModelFileError, match="newer ppf-meam"):
+        pm.PPFModel.load(f)
+    f.write_bytes(data + b"\0\0")
+    with pytest.raises(ModelFileError, match="trailing"):
+        pm.PPFModel.load(f)
+    with pytest.raises(FileNotFoundError, match="path"):
+        pm.PPFModel.load(tmp_path / "nothing-here.ppfm")

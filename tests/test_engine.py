@@ -1,0 +1,121 @@
+"""Engine behaviour on synthetic data made from the built-in part: tangent signs, threads,
+multi-instance, empty results, the typed stub."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import ppf_meam as pm
+from ppf_meam.evaluation import pose_error
+from ppf_meam.mesh import crease_edges
+from ppf_meam.parts import l_bracket
+from ppf_meam.synthetic import make_oriented_scene, random_pose
+
+
+@pytest.fixture(scope="module")
+def bracket_edges():
+    mesh = l_bracket()
+    d = float(np.linalg.norm(mesh.extents))
+    p, t = crease_edges(mesh, min_angle_deg=30.0, spacing=0.01 * d)
+    return p, t, d
+
+
+def test_flipped_tangents_vote_for_the_same_pose(bracket_edges):
+    p, t, d = bracket_edges
+    model = pm.PPFModel.build(p, t, kind="boundary", units="mm", diameter=d)
+    rng = np.random.default_rng(3)
+    T = random_pose(rng, np.array([10.0, -20.0, 300.0]))
+    scene_p = (p @ T[:3, :3].T + T[:3, 3]).astype(np.float32)
+    scene_t = (t @ T[:3, :3].T).astype(np.float32)
+    flip = np.where(rng.random(len(scene_t)) < 0.5, -1.0, 1.0).astype(np.float32)[:, None]
+    cfg = pm.MatchConfig(refine=False, max_results=1)
+    a = model.match(scene_p, scene_t, cfg)
+    b = model.match(scene_p, scene_t * flip, cfg)
+    c = model.match(scene_p, -scene_t, cfg)
+    for r in (a, b, c):
+        rot, trans = pose_error(r[0].pose, T)
+        assert rot < 3.0 and trans < 0.02 * d
+    # Same votes, same pose: the sign of a tangent line carries no information.
+    assert a[0].votes == b[0].votes == c[0].votes
+    np.testing.assert_allclose(a[0].pose, b[0].pose, atol=1e-9)
+    np.testing.assert_allclose(a[0].pose, c[0].pose, atol=1e-9)
+
+
+def test_several_instances_are_found_and_threads_do_not_change_them(bracket_edges):
+    p, t, d = bracket_edges
+    model = pm.PPFModel.build(p, t, kind="boundary", units="mm", diameter=d)
+    scene = make_oriented_scene(p, t, diameter=d, rng=np.random.default_rng(7), n_instances=3, occlusion=0.5, occluders=3, clutter_segments=40)
+    r1 = model.match(scene.points, scene.directions, num_threads=1)
+    r2 = model.match(scene.points, scene.directions, num_threads=2)
+    np.testing.assert_array_equal(r1.poses, r2.poses)
+    for T in scene.poses:
+        errs = [pose_error(det.pose, T) for det in r1]
+        assert any(e[0] < 3.0 and e[1] < 0.02 * d for e in errs), errs
+    assert set(r1.timings_ms) >= {"voting", "verification", "clustering", "refinement", "total"}
+
+
+def test_model_build_is_independent_of_threads(bracket_edges):
+    p, t, d = bracket_edges
+    a = pm.PPFModel.build(p, t, kind="boundary", units="mm", num_threads=1)
+    b = pm.PPFModel.build(p, t, kind="boundary", units="mm", num_threads=2)
+    assert a.diameter == b.diameter and a.n_entries == b.n_entries
+    np.testing.assert_array_equal(a.points, b.points)
+
+
+def test_nothing_found_is_an_empty_result(bracket_edges):
+    p, t, d = bracket_edges
+    model = pm.PPFModel.build(p, t, kind="boundary", units="mm", diameter=d)
+    rng = np.random.default_rng(0)
+    # A scene of unrelated, scattered points far apart: no pair lies within D.
+    far = rng.uniform(-1, 1, (50, 3)).astype(np.float32) * 100 * d
+    dirs = rng.normal(size=(50, 3)).astype(np.float32)
+    res = model.match(far, dirs)
+    assert len(res) == 0 and res.poses.shape == (0, 4, 4)
+
+
+def test_views_keep_pairs_apart(bracket_edges):
+    p, t, d = bracket_edges
+    keep = pm.voxel_downsample(p, 0.04 * d)
+    p, t = p[keep], t[keep]
+    one = pm.PPFModel.build(p, t, kind="boundary", units="mm", diameter=d, sampling_fraction=0.0)
+    half = (np.arange(len(p)) % 2).astype(np.int64)
+    two = pm.PPFModel.build(p, t, kind="boundary", units="mm", diameter=d, views=half, sampling_fraction=0.0)
+    assert two.n_views == 2 and one.n_views == 1 and two.n_points == one.n_points == len(p)
+    assert set(np.unique(two.views)) == {0, 1}
+    # Pairs only inside a view: about half the entries of one view over all points.
+    assert 0.35 * one.n_entries < two.n_entries < 0.65 * one.n_entries
+
+
+def test_voxel_downsample_and_knn_normals():
+    rng = np.random.default_rng(1)
+    pts = rng.uniform(0, 10, (2000, 3)).astype(np.float32)
+    pts[:, 2] = 5.0
+    idx = pm.voxel_downsample(pts, 1.0)
+    assert 50 < len(idx) <= 100 and len(set(idx.tolist())) == len(idx)
+    n = pm.estimate_normals(pts, k=10, viewpoint=(0.0, 0.0, 100.0))
+    assert np.all(n[:, 2] > 0.999)
+
+
+def test_tangents_of_a_noisy_circle_are_perpendicular_to_the_radius():
+    a = np.linspace(0, 2 * np.pi, 400, endpoint=False)
+    pts = np.stack([50 * np.cos(a), 50 * np.sin(a), np.zeros_like(a)], axis=1).astype(np.float32)
+    pts += np.random.default_rng(2).normal(0, 0.05, pts.shape).astype(np.float32)
+    idx, tan = pm.estimate_tangents(pts, inlier_distance=0.3, k=8)
+    assert len(idx) > 380
+    radial = pts[idx] / np.linalg.norm(pts[idx], axis=1, keepdims=True)
+    assert np.median(np.abs(np.sum(radial * tan, axis=1))) < 0.05
+
+
+def test_native_stub_matches_the_module():
+    r = subprocess.run([sys.executable, "-m", "mypy.stubtest", "ppf_meam._core"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_demo_cli_runs_and_finds_everything():
+    r = subprocess.run([sys.executable, "-m", "ppf_meam.cli", "demo", "--scenes", "1", "--instances", "2", "--json"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "found 4 of 4 instances" in r.stdout
