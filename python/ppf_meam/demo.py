@@ -64,8 +64,14 @@ def run_demo(*, scenes: int = 3, instances: int = 3, seed: int = 0, num_threads:
         build_ms = (time.perf_counter() - t0) * 1e3
         print(f"{kind:8s} model: {model.n_points} points, {model.n_entries} table entries, built in {build_ms:.0f} ms")
         for s in range(scenes):
-            scene = make_oriented_scene(p, n, diameter=d, rng=rng, n_instances=instances, kind=kind, occlusion=0.5, occluders=3)
-            res = model.match(scene.points, scene.directions, MatchConfig(max_results=instances), num_threads=num_threads)
+            scene = make_oriented_scene(
+                p, n, diameter=d, rng=rng, n_instances=instances, kind=kind, occlusion=0.5, occluders=3,
+                clutter_segments=30 if kind == "boundary" else 10,
+            )
+            # Flat faces make many surface pairs share a key; a coarser voting scene keeps
+            # the surface demo quick (the boundary model needs no such help).
+            cfg = MatchConfig(max_results=instances, scene_sampling_fraction=0.0 if kind == "boundary" else 0.06)
+            res = model.match(scene.points, scene.directions, cfg, num_threads=num_threads)
             errs = _match_to_truth(res.poses, scene.poses, 5.0, 0.05 * d)
             row = DemoRow(kind, s, instances, len(errs), max((e[0] for e in errs), default=float("nan")), max((e[1] for e in errs), default=float("nan")), res.timings_ms["total"])
             rows.append(row)
