@@ -337,18 +337,8 @@ impl PpfModel {
             }
         }
         let n_views = view_ids.len() as u32;
-        let quantizer = Quantizer::new(
-            params.kind,
-            params.tau_d * diameter,
-            params.d_angle,
-            diameter,
-        );
-        let alpha_bins = ((TAU / params.d_angle).round() as usize).max(4);
-        let frames: Vec<RigidF32> = sel_points
-            .iter()
-            .zip(&sel_dirs)
-            .map(|(&p, &u)| RigidF32::from_pose(&frame_to_x_axis(p, u)))
-            .collect();
+        let (quantizer, alpha_bins, frames) =
+            derived_parts(&params, diameter, &sel_points, &sel_dirs);
         let table = build_table(
             &sel_points,
             &sel_dirs,
@@ -387,18 +377,8 @@ impl PpfModel {
         n_views: u32,
         table: HashTable,
     ) -> Self {
-        let quantizer = Quantizer::new(
-            params.kind,
-            params.tau_d * diameter,
-            params.d_angle,
-            diameter,
-        );
-        let alpha_bins = ((TAU / params.d_angle).round() as usize).max(4);
-        let frames = points
-            .iter()
-            .zip(&directions)
-            .map(|(&p, &u)| RigidF32::from_pose(&frame_to_x_axis(p, u)))
-            .collect();
+        let (quantizer, alpha_bins, frames) =
+            derived_parts(&params, diameter, &points, &directions);
         PpfModel {
             params,
             diameter,
@@ -420,6 +400,29 @@ impl PpfModel {
             .filter(|&i| self.point_view[i] == v)
             .collect()
     }
+}
+
+/// What a model derives from its parameters and points instead of storing: the quantizer,
+/// the alpha bin count and each point's local frame.
+fn derived_parts(
+    params: &ModelParams,
+    diameter: f32,
+    points: &[Vec3],
+    dirs: &[Vec3],
+) -> (Quantizer, usize, Vec<RigidF32>) {
+    let quantizer = Quantizer::new(
+        params.kind,
+        params.tau_d * diameter,
+        params.d_angle,
+        diameter,
+    );
+    let alpha_bins = ((TAU / params.d_angle).round() as usize).max(4);
+    let frames = points
+        .iter()
+        .zip(dirs)
+        .map(|(&p, &u)| RigidF32::from_pose(&frame_to_x_axis(p, u)))
+        .collect();
+    (quantizer, alpha_bins, frames)
 }
 
 #[allow(clippy::too_many_arguments)]
