@@ -33,7 +33,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "demo":
         from .demo import run_demo
 
-        rows = run_demo(scenes=args.scenes, instances=args.instances, seed=args.seed, num_threads=args.threads)
+        rows = run_demo(scenes=args.scenes, instances=args.instances, seed=args.seed, num_threads=args.threads, report=print)
         if args.json:
             print(json.dumps([asdict(r) for r in rows], indent=1))
         found = sum(r.found for r in rows)

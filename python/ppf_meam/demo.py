@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -49,8 +50,13 @@ def _match_to_truth(poses: np.ndarray, truths: np.ndarray, tol_deg: float, tol_t
     return errors
 
 
-def run_demo(*, scenes: int = 3, instances: int = 3, seed: int = 0, num_threads: int | None = None) -> list[DemoRow]:
-    """Build surface and boundary models of the built-in L bracket and match synthetic scenes."""
+def run_demo(
+    *, scenes: int = 3, instances: int = 3, seed: int = 0, num_threads: int | None = None, report: Callable[[str], None] = logger.info
+) -> list[DemoRow]:
+    """Build surface and boundary models of the built-in L bracket and match synthetic scenes.
+
+    Each line of the human-readable account goes to ``report`` (the log by default; the CLI
+    prints it)."""
     mesh = l_bracket()
     d = float(np.linalg.norm(mesh.extents))
     rng = np.random.default_rng(seed)
@@ -62,7 +68,7 @@ def run_demo(*, scenes: int = 3, instances: int = 3, seed: int = 0, num_threads:
         t0 = time.perf_counter()
         model = PPFModel.build(p, n, kind=kind, units="mm", diameter=d, num_threads=num_threads)
         build_ms = (time.perf_counter() - t0) * 1e3
-        print(f"{kind:8s} model: {model.n_points} points, {model.n_entries} table entries, built in {build_ms:.0f} ms")
+        report(f"{kind:8s} model: {model.n_points} points, {model.n_entries} table entries, built in {build_ms:.0f} ms")
         for s in range(scenes):
             scene = make_oriented_scene(
                 p, n, diameter=d, rng=rng, n_instances=instances, kind=kind, occlusion=0.5, occluders=3,
@@ -75,7 +81,7 @@ def run_demo(*, scenes: int = 3, instances: int = 3, seed: int = 0, num_threads:
             errs = _match_to_truth(res.poses, scene.poses, 5.0, 0.05 * d)
             row = DemoRow(kind, s, instances, len(errs), max((e[0] for e in errs), default=float("nan")), max((e[1] for e in errs), default=float("nan")), res.timings_ms["total"])
             rows.append(row)
-            print(
+            report(
                 f"  scene {s}: {scene.n_points:5d} points, found {row.found}/{instances} within 5 deg / 0.05 D, "
                 f"worst error {row.worst_rotation_deg:.2f} deg / {row.worst_translation:.2f} mm, "
                 f"match {row.match_ms:.0f} ms (voting {res.timings_ms['voting']:.0f}, ICP {res.timings_ms['refinement']:.0f})"
