@@ -11,6 +11,7 @@ __all__ = [
     "InvalidInputError",
     "ModelFileError",
     "PpfModel",
+    "RayScene",
     "icp",
     "normals_knn",
     "normals_organized",
@@ -125,3 +126,20 @@ def icp(
     max_direction_angle_deg: float,
     num_threads: int,
 ) -> tuple[npt.NDArray[np.float64], float, float, int, bool]: ...
+
+@final
+class RayScene:
+    def __init__(
+        self, vertices: npt.NDArray[np.float32], triangles: npt.NDArray[np.uint32], instances: npt.NDArray[np.uint32], num_threads: int
+    ) -> None: ...
+    def cast(
+        self, origins: npt.NDArray[np.float32], directions: npt.NDArray[np.float32], max_distance: float, num_threads: int
+    ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32], npt.NDArray[np.int32], npt.NDArray[np.int64]]: ...
+    def occluded(
+        self, origins: npt.NDArray[np.float32], directions: npt.NDArray[np.float32], distances: npt.NDArray[np.float32], num_threads: int
+    ) -> npt.NDArray[np.bool_]: ...
+    def crossings(
+        self, origins: npt.NDArray[np.float32], directions: npt.NDArray[np.float32], instance: int, num_threads: int
+    ) -> npt.NDArray[np.uint32]: ...
+    @property
+    def n_triangles(self) -> int: ...

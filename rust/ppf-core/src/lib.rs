@@ -32,6 +32,7 @@ pub mod icp;
 pub mod model;
 pub mod model_file;
 pub mod pointset;
+pub mod raycast;
 pub mod scene;
 pub mod spatial;
 pub mod verify;

@@ -561,9 +561,136 @@ fn icp<'py>(
     ))
 }
 
+/// Triangles tagged with instance ids, for ray casting (rendering, sensors, shadows, piling).
+#[pyclass(frozen, module = "ppf_meam._core", name = "RayScene")]
+struct PyRayScene {
+    inner: Arc<ppf_core::raycast::RayScene>,
+}
+
+/// (distance (N,), normal (N, 3), instance (N,), triangle (N,)).
+type CastOut<'py> = (
+    Bound<'py, PyArray1<f32>>,
+    Bound<'py, PyArray2<f32>>,
+    Bound<'py, PyArray1<i32>>,
+    Bound<'py, PyArray1<i64>>,
+);
+
+#[pymethods]
+impl PyRayScene {
+    #[new]
+    #[pyo3(signature = (vertices, triangles, instances, num_threads))]
+    fn new(
+        py: Python<'_>,
+        vertices: PyReadonlyArray2<f32>,
+        triangles: PyReadonlyArray2<u32>,
+        instances: PyReadonlyArray1<u32>,
+        num_threads: usize,
+    ) -> PyResult<Self> {
+        let v = points_of(&vertices, "vertices")?;
+        let t = triangles.as_array();
+        if t.ncols() != 3 {
+            return Err(bad(
+                "triangles",
+                format!("expected shape (T, 3), got {:?}", t.shape()),
+            ));
+        }
+        let tris: Vec<[u32; 3]> = t.rows().into_iter().map(|r| [r[0], r[1], r[2]]).collect();
+        let inst = instances.as_array().to_vec();
+        let scene = py
+            .detach(|| {
+                with_pool(num_threads, || {
+                    ppf_core::raycast::RayScene::new(&v, &tris, inst)
+                })
+            })?
+            .map_err(to_py)?;
+        Ok(PyRayScene {
+            inner: Arc::new(scene),
+        })
+    }
+
+    /// First hits of rays; misses have distance inf, instance -1, triangle -1.
+    #[pyo3(signature = (origins, directions, max_distance, num_threads))]
+    fn cast<'py>(
+        &self,
+        py: Python<'py>,
+        origins: PyReadonlyArray2<f32>,
+        directions: PyReadonlyArray2<f32>,
+        max_distance: f32,
+        num_threads: usize,
+    ) -> PyResult<CastOut<'py>> {
+        let o = points_of(&origins, "origins")?;
+        let d = points_of(&directions, "directions")?;
+        let s = self.inner.clone();
+        let hits = py
+            .detach(|| with_pool(num_threads, || s.cast(&o, &d, max_distance)))?
+            .map_err(to_py)?;
+        let dist = Array1::from_iter(hits.iter().map(|h| h.distance));
+        let normal = Array2::from_shape_fn((hits.len(), 3), |(i, j)| hits[i].normal[j]);
+        let inst = Array1::from_iter(hits.iter().map(|h| h.instance));
+        let tri = Array1::from_iter(hits.iter().map(|h| {
+            if h.instance < 0 {
+                -1
+            } else {
+                h.triangle as i64
+            }
+        }));
+        Ok((
+            dist.into_pyarray(py),
+            normal.into_pyarray(py),
+            inst.into_pyarray(py),
+            tri.into_pyarray(py),
+        ))
+    }
+
+    /// Whether each segment (origin, direction, length) meets a triangle.
+    #[pyo3(signature = (origins, directions, distances, num_threads))]
+    fn occluded<'py>(
+        &self,
+        py: Python<'py>,
+        origins: PyReadonlyArray2<f32>,
+        directions: PyReadonlyArray2<f32>,
+        distances: PyReadonlyArray1<f32>,
+        num_threads: usize,
+    ) -> PyResult<Bound<'py, PyArray1<bool>>> {
+        let o = points_of(&origins, "origins")?;
+        let d = points_of(&directions, "directions")?;
+        let m = distances.as_array().to_vec();
+        let s = self.inner.clone();
+        let occ = py
+            .detach(|| with_pool(num_threads, || s.occluded(&o, &d, &m)))?
+            .map_err(to_py)?;
+        Ok(Array1::from_vec(occ).into_pyarray(py))
+    }
+
+    /// Surface crossings of instance `instance` along each ray (odd = inside a closed mesh).
+    #[pyo3(signature = (origins, directions, instance, num_threads))]
+    fn crossings<'py>(
+        &self,
+        py: Python<'py>,
+        origins: PyReadonlyArray2<f32>,
+        directions: PyReadonlyArray2<f32>,
+        instance: u32,
+        num_threads: usize,
+    ) -> PyResult<Bound<'py, PyArray1<u32>>> {
+        let o = points_of(&origins, "origins")?;
+        let d = points_of(&directions, "directions")?;
+        let s = self.inner.clone();
+        let c = py
+            .detach(|| with_pool(num_threads, || s.crossings(&o, &d, instance)))?
+            .map_err(to_py)?;
+        Ok(Array1::from_vec(c).into_pyarray(py))
+    }
+
+    #[getter]
+    fn n_triangles(&self) -> usize {
+        self.inner.n_triangles()
+    }
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyPpfModel>()?;
+    m.add_class::<PyRayScene>()?;
     m.add_function(wrap_pyfunction!(voxel_downsample, m)?)?;
     m.add_function(wrap_pyfunction!(normals_organized, m)?)?;
     m.add_function(wrap_pyfunction!(normals_knn, m)?)?;
