@@ -1,0 +1,218 @@
+"""Simulated datasets on disk, in a BOP-like layout, and their reader.
+
+::
+
+    DIR/dataset.json                 what made it: part, units (mm), light knobs, seed, count
+    DIR/models/part.ply              the part's mesh (mm)
+    DIR/scenes/000000/camera.json    2D camera and 3D sensor: K, dist, size; T_cam_sensor
+    DIR/scenes/000000/gt.json        per instance: T_sensor_model, T_cam_model (4x4, model ->
+                                     frame), visib_sensor, visib_camera (visible fractions)
+    DIR/scenes/000000/image_A.png    8-bit gray camera image per light condition
+    DIR/scenes/000000/cloud.npy      organized float32 (H, W, 3) cloud, sensor frame, NaN = none
+    DIR/scenes/000000/mask_camera.png, mask_sensor.png
+                                     uint16 instance masks: 0 = no part, i + 1 = instance i
+
+Each scene folder is written to a temporary folder and renamed, so a scene is there whole or
+not at all; ``dataset.json`` is written last.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import trimesh
+
+from .._validate import InvalidInputError
+from .render import LIGHT_CONDITIONS
+from .scene import SimulatedScene
+
+__all__ = ["SceneRecord", "simulate_dataset", "write_scene", "write_dataset_info", "load_scene", "SimDataset", "DATASET_FORMAT"]
+
+logger = logging.getLogger(__name__)
+
+DATASET_FORMAT = "ppf-meam-sim/1"
+
+
+def _cam_json(c) -> dict:
+    return {"K": c.K.tolist(), "dist": c.dist.tolist(), "width": c.width, "height": c.height}
+
+
+def write_scene(root: str | os.PathLike[str], index: int, scene: SimulatedScene) -> Path:
+    """Write one scene under ``root/scenes/{index:06d}`` atomically; returns its folder."""
+    root = Path(root)
+    final = root / "scenes" / f"{index:06d}"
+    tmp = root / "scenes" / f".{index:06d}.tmp-{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    try:
+        rig = scene.rig
+        cam = {"camera": _cam_json(rig.camera), "sensor": _cam_json(rig.sensor), "T_cam_sensor": rig.T_cam_sensor.tolist(), "units": "mm"}
+        (tmp / "camera.json").write_text(json.dumps(cam, indent=1))
+        gt = [
+            {
+                "instance": i,
+                "T_sensor_model": scene.T_sensor_model[i].tolist(),
+                "T_cam_model": scene.T_cam_model[i].tolist(),
+                "visib_sensor": float(scene.visib_sensor[i]),
+                "visib_camera": float(scene.visib_camera[i]),
+            }
+            for i in range(len(scene.T_sensor_model))
+        ]
+        (tmp / "gt.json").write_text(json.dumps(gt, indent=1))
+        for name, img in scene.images.items():
+            if not cv2.imwrite(str(tmp / f"image_{name}.png"), img):
+                raise OSError(f"could not write image_{name}.png in {tmp}")
+        np.save(tmp / "cloud.npy", scene.cloud)
+        for name, m in (("mask_camera", scene.mask_camera), ("mask_sensor", scene.mask_sensor)):
+            cv2.imwrite(str(tmp / f"{name}.png"), (m + 1).astype(np.uint16))
+        if final.exists():
+            shutil.rmtree(final)
+        tmp.rename(final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return final
+
+
+def write_dataset_info(root: str | os.PathLike[str], *, part: trimesh.Trimesh, part_name: str, n_scenes: int, seed: int, lights: Iterable[str], n_parts: int, material: str) -> None:
+    """Write the part mesh and ``dataset.json`` (last, atomically)."""
+    root = Path(root)
+    (root / "models").mkdir(parents=True, exist_ok=True)
+    part.export(root / "models" / "part.ply")
+    info = {
+        "format": DATASET_FORMAT,
+        "part": part_name,
+        "units": "mm",
+        "scenes": n_scenes,
+        "parts_per_scene": n_parts,
+        "seed": seed,
+        "material": material,
+        "lights": {k: list(LIGHT_CONDITIONS[k]) for k in lights},
+    }
+    tmp = root / f".dataset.json.tmp-{os.getpid()}"
+    tmp.write_text(json.dumps(info, indent=1))
+    tmp.replace(root / "dataset.json")
+
+
+@dataclass(frozen=True)
+class SceneRecord:
+    """One scene read back. Images by light condition; poses model -> sensor / camera."""
+
+    images: dict[str, np.ndarray] = field(repr=False)
+    cloud: np.ndarray = field(repr=False)
+    camera_K: np.ndarray = field(repr=False)
+    camera_dist: np.ndarray = field(repr=False)
+    sensor_K: np.ndarray = field(repr=False)
+    T_cam_sensor: np.ndarray = field(repr=False)
+    T_sensor_model: np.ndarray = field(repr=False)
+    T_cam_model: np.ndarray = field(repr=False)
+    visib_sensor: np.ndarray = field(repr=False)
+    visib_camera: np.ndarray = field(repr=False)
+    mask_camera: np.ndarray = field(repr=False)
+    mask_sensor: np.ndarray = field(repr=False)
+    path: Path
+
+
+def load_scene(folder: str | os.PathLike[str]) -> SceneRecord:
+    """Read a scene folder written by :func:`write_scene`."""
+    f = Path(folder)
+    if not (f / "gt.json").is_file() or not (f / "camera.json").is_file():
+        raise FileNotFoundError(f"`folder`: {f} is not a simulated scene (no gt.json / camera.json)")
+    try:
+        cam = json.loads((f / "camera.json").read_text())
+        gt = json.loads((f / "gt.json").read_text())
+    except json.JSONDecodeError as e:
+        raise InvalidInputError(f"`folder`: damaged scene metadata in {f}: {e}") from e
+    images = {}
+    for p in sorted(f.glob("image_*.png")):
+        img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+        if img is None:
+            raise InvalidInputError(f"`folder`: damaged image {p}")
+        images[p.stem.split("_", 1)[1]] = img
+    masks = {}
+    for name in ("mask_camera", "mask_sensor"):
+        m = cv2.imread(str(f / f"{name}.png"), cv2.IMREAD_UNCHANGED)
+        if m is None:
+            raise InvalidInputError(f"`folder`: missing or damaged {name}.png in {f}")
+        masks[name] = m.astype(np.int32) - 1
+    stack = lambda key: np.array([g[key] for g in gt], dtype=np.float64).reshape(-1, 4, 4)  # noqa: E731
+    return SceneRecord(
+        images=images,
+        cloud=np.load(f / "cloud.npy"),
+        camera_K=np.array(cam["camera"]["K"]),
+        camera_dist=np.array(cam["camera"]["dist"]),
+        sensor_K=np.array(cam["sensor"]["K"]),
+        T_cam_sensor=np.array(cam["T_cam_sensor"]),
+        T_sensor_model=stack("T_sensor_model"),
+        T_cam_model=stack("T_cam_model"),
+        visib_sensor=np.array([g["visib_sensor"] for g in gt]),
+        visib_camera=np.array([g["visib_camera"] for g in gt]),
+        mask_camera=masks["mask_camera"],
+        mask_sensor=masks["mask_sensor"],
+        path=f,
+    )
+
+
+class SimDataset:
+    """A simulated dataset folder: ``len(ds)`` scenes, ``ds[i]`` a :class:`SceneRecord`,
+    ``ds.info`` the ``dataset.json`` contents, ``ds.part_mesh()`` the part."""
+
+    def __init__(self, root: str | os.PathLike[str]) -> None:
+        self.root = Path(root)
+        info = self.root / "dataset.json"
+        if not info.is_file():
+            raise FileNotFoundError(f"`root`: no dataset.json in {self.root} (not a simulated dataset, or still being written)")
+        self.info = json.loads(info.read_text())
+        if self.info.get("format") != DATASET_FORMAT:
+            raise InvalidInputError(f"`root`: {self.root} holds format {self.info.get('format')!r}, expected {DATASET_FORMAT!r}")
+        self._scenes = sorted(p for p in (self.root / "scenes").iterdir() if p.is_dir() and not p.name.startswith("."))
+
+    def __len__(self) -> int:
+        return len(self._scenes)
+
+    def __getitem__(self, i: int) -> SceneRecord:
+        return load_scene(self._scenes[i])
+
+    def part_mesh(self) -> trimesh.Trimesh:
+        return trimesh.load(self.root / "models" / "part.ply", force="mesh")
+
+
+def simulate_dataset(
+    part: trimesh.Trimesh,
+    out: str | os.PathLike[str],
+    *,
+    part_name: str,
+    scenes: int,
+    parts_per_scene: int = 12,
+    lights: tuple[str, ...] = ("A", "B", "C", "D"),
+    seed: int = 0,
+    material: str = "resin",
+    num_threads: int = 0,
+    progress: bool | None = None,
+) -> SimDataset:
+    """Simulate ``scenes`` bins of ``part`` (mm) into ``out``; deterministic for a seed
+    whatever the thread count (scene i draws from ``default_rng([seed, i])``). ``progress``:
+    a progress bar on stderr (None = only when stderr is a terminal)."""
+    from tqdm import tqdm
+
+    from .scene import default_rig, simulate_scene
+
+    if isinstance(scenes, bool) or not isinstance(scenes, int) or scenes < 1:
+        raise InvalidInputError(f"`scenes` must be a positive int, got {scenes!r}")
+    root = Path(out)
+    root.mkdir(parents=True, exist_ok=True)
+    rig = default_rig()
+    for i in tqdm(range(scenes), desc="simulating", unit="scene", disable=None if progress is None else not progress):
+        sc = simulate_scene(part, parts_per_scene, rng=np.random.default_rng([seed, i]), lights=lights, material=material, rig=rig, num_threads=num_threads)
+        write_scene(root, i, sc)
+    write_dataset_info(root, part=part, part_name=part_name, n_scenes=scenes, seed=seed, lights=lights, n_parts=parts_per_scene, material=material)
+    return SimDataset(root)

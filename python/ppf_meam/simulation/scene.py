@@ -1,0 +1,130 @@
+"""One simulated bin-picking scene: a pile, a 3D sensor's cloud and a 2D camera's images under
+several light conditions, with ground truth."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import trimesh
+
+from .._validate import InvalidInputError
+from .camera import Camera, look_at
+from .pile import BIN_INSTANCE, Bin, Pile, drop_parts, ray_scene
+from .render import LIGHT_CONDITIONS, MATERIALS, Material, SensorParams, light_terms, render_geometry, render_image, render_sensor_cloud
+
+__all__ = ["Rig", "SimulatedScene", "default_rig", "simulate_scene", "visible_fractions"]
+
+
+@dataclass(frozen=True)
+class Rig:
+    """The cell: a 3D sensor and a 2D camera above the bin (world mm, z up)."""
+
+    sensor: Camera
+    camera: Camera
+    sensor_params: SensorParams = SensorParams()
+
+    @property
+    def T_cam_sensor(self) -> np.ndarray:
+        """Maps sensor coordinates to camera coordinates."""
+        return self.camera.T_cam_world @ self.sensor.T_world_cam
+
+
+def default_rig(*, height: float = 1000.0, camera_offset: float = 60.0) -> Rig:
+    """Sensor 640 x 512 looking straight down from ``height`` mm; a 1280 x 1024 camera with
+    mild lens distortion mounted ``camera_offset`` mm beside it, aimed at the bin centre."""
+    s_K = np.array([[780.0, 0.0, 319.5], [0.0, 780.0, 255.5], [0.0, 0.0, 1.0]])
+    sensor = Camera(s_K, np.zeros(5), 640, 512, look_at(np.array([0.0, 0.0, height]), np.zeros(3), up=np.array([0.0, 1.0, 0.0])))
+    c_K = np.array([[1700.0, 0.0, 641.3], [0.0, 1700.0, 509.2], [0.0, 0.0, 1.0]])
+    dist = np.array([-0.08, 0.05, 0.0005, -0.0003, 0.0])
+    camera = Camera(c_K, dist, 1280, 1024, look_at(np.array([camera_offset, 0.0, height]), np.zeros(3), up=np.array([0.0, 1.0, 0.0])))
+    return Rig(sensor, camera)
+
+
+@dataclass(frozen=True)
+class SimulatedScene:
+    """Everything one scene produces. Poses map model -> sensor and model -> camera."""
+
+    images: dict[str, np.ndarray] = field(repr=False)
+    cloud: np.ndarray = field(repr=False)
+    mask_camera: np.ndarray = field(repr=False)
+    mask_sensor: np.ndarray = field(repr=False)
+    T_sensor_model: np.ndarray = field(repr=False)
+    T_cam_model: np.ndarray = field(repr=False)
+    visib_camera: np.ndarray = field(repr=False)
+    visib_sensor: np.ndarray = field(repr=False)
+    rig: Rig = field(repr=False)
+    pile: Pile = field(repr=False)
+
+
+def visible_fractions(scene, pile: Pile, camera: Camera, *, samples: int = 600, num_threads: int = 0) -> np.ndarray:
+    """Per instance: of its surface samples that the camera would see with the part alone,
+    the share not hidden by anything else (BOP's visible fraction, by ray casting)."""
+    eye = camera.T_world_cam[:3, 3]
+    out = np.zeros(pile.n_parts)
+    pts0, face = trimesh.sample.sample_surface_even(pile.part, samples, seed=0)
+    for i in range(pile.n_parts):
+        T = pile.poses[i]
+        p = pts0 @ T[:3, :3].T + T[:3, 3]
+        n = pile.part.face_normals[face] @ T[:3, :3].T
+        to_eye = eye - p
+        dist = np.linalg.norm(to_eye, axis=1)
+        u = to_eye / dist[:, None]
+        facing = np.sum(n * u, axis=1) > 0.05
+        m = pile.part_mesh(i)
+        alone = ray_scene(m.vertices, m.faces, np.zeros(len(m.faces)), num_threads)
+        start = (p + n * 0.02).astype(np.float32)
+        seen_alone = facing & ~alone.occluded(start, u.astype(np.float32), (dist - 1).astype(np.float32), num_threads)
+        seen = seen_alone & ~scene.occluded(start, u.astype(np.float32), (dist - 1).astype(np.float32), num_threads)
+        out[i] = seen.sum() / max(seen_alone.sum(), 1)
+    return out
+
+
+def simulate_scene(
+    part: trimesh.Trimesh,
+    n_parts: int,
+    *,
+    rng: np.random.Generator,
+    lights: tuple[str, ...] = ("A", "B", "C", "D"),
+    material: str = "resin",
+    rig: Rig | None = None,
+    bin: Bin | None = None,
+    num_threads: int = 0,
+) -> SimulatedScene:
+    """Drop ``n_parts`` parts into the bin and render the sensor cloud and one camera image
+    per light condition (names from ``LIGHT_CONDITIONS``)."""
+    unknown = [x for x in lights if x not in LIGHT_CONDITIONS]
+    if unknown or not lights:
+        raise InvalidInputError(f"`lights` must name conditions among {sorted(LIGHT_CONDITIONS)}, got {list(lights)!r}")
+    if material not in MATERIALS:
+        raise InvalidInputError(f"`material` must be one of {sorted(MATERIALS)}, got {material!r}")
+    rig = rig or default_rig()
+    pile = drop_parts(part, n_parts, rng=rng, bin=bin, num_threads=num_threads)
+    verts, tris, inst = pile.world_triangles()
+    world = ray_scene(verts, tris, inst, num_threads)
+    cloud, sensor_geom = render_sensor_cloud(world, rig.sensor, rng=rng, params=rig.sensor_params, num_threads=num_threads)
+    cam_geom = render_geometry(world, rig.camera, num_threads=num_threads)
+    mats: dict[int, Material] = {i: MATERIALS[material] for i in range(pile.n_parts)}
+    mats[BIN_INSTANCE] = MATERIALS["bin"]
+    terms = light_terms(world, cam_geom, mats, num_threads=num_threads)
+    images = {c: render_image(terms, LIGHT_CONDITIONS[c], rng=rng) for c in lights}
+
+    def mask(g):
+        m = g.instance.copy()
+        m[m == BIN_INSTANCE] = -1
+        return m
+
+    T_sensor_world = rig.sensor.T_cam_world
+    T_cam_world = rig.camera.T_cam_world
+    return SimulatedScene(
+        images=images,
+        cloud=cloud,
+        mask_camera=mask(cam_geom),
+        mask_sensor=mask(sensor_geom),
+        T_sensor_model=np.einsum("ij,njk->nik", T_sensor_world, pile.poses),
+        T_cam_model=np.einsum("ij,njk->nik", T_cam_world, pile.poses),
+        visib_camera=visible_fractions(world, pile, rig.camera, num_threads=num_threads),
+        visib_sensor=visible_fractions(world, pile, rig.sensor, num_threads=num_threads),
+        rig=rig,
+        pile=pile,
+    )

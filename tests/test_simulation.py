@@ -1,0 +1,170 @@
+"""The bin simulator: exact geometry, calibrated projection, lights, piles, determinism."""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+
+import numpy as np
+import pytest
+import trimesh
+
+from ppf_meam import InvalidInputError
+from ppf_meam.parts import l_bracket
+from ppf_meam.simulation import Bin, Camera, PileError, default_rig, drop_parts, look_at, simulate_scene
+from ppf_meam.simulation.dataset import SimDataset, simulate_dataset
+from ppf_meam.simulation.pile import ray_scene
+from ppf_meam.simulation.render import render_geometry
+
+
+def down_camera(x: float = 0.0, height: float = 1000.0, fx: float = 1700.0, dist=(0, 0, 0, 0, 0)) -> Camera:
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])  # looking straight down, image y = world -y
+    T[:3, 3] = [x, 0.0, height]
+    K = np.array([[fx, 0, 319.5], [0, fx, 239.5], [0, 0, 1.0]])
+    return Camera(K, np.array(dist, float), 640, 480, T)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return simulate_scene(l_bracket(), 10, rng=np.random.default_rng(5), num_threads=2)
+
+
+def test_plane_depth_is_exact():
+    plane = trimesh.Trimesh([[-2000, -2000, 0], [2000, -2000, 0], [2000, 2000, 0], [-2000, 2000, 0]], [[0, 1, 2], [0, 2, 3]])
+    rs = ray_scene(plane.vertices, plane.faces, np.zeros(2))
+    for cam in (down_camera(height=1000.0), down_camera(height=812.5, dist=(-0.1, 0.05, 0.001, -0.001, 0.0))):
+        g = render_geometry(rs, cam)
+        assert np.isfinite(g.depth).all()
+        assert np.abs(g.depth - cam.T_world_cam[2, 3]).max() < 0.01
+        assert np.abs(g.points[..., 2]).max() < 0.01
+
+
+def test_extrinsic_offset_moves_pixels_as_predicted():
+    # A thin plate, so that no side face widens the silhouette of the offset view.
+    box = trimesh.creation.box(extents=(20, 20, 0.02))
+    rs = ray_scene(box.vertices, box.faces, np.zeros(len(box.faces)))
+    a, b = down_camera(0.0), down_camera(60.0)
+    ca = np.argwhere(render_geometry(rs, a).instance == 0).mean(axis=0)
+    cb = np.argwhere(render_geometry(rs, b).instance == 0).mean(axis=0)
+    # 1000 mm away: a camera moved +60 mm in x sees it 60 * fx / 1000 px further left.
+    assert abs((cb[1] - ca[1]) - (-60.0 * 1700.0 / 1000.0)) < 1.0
+    assert abs(cb[0] - ca[0]) < 0.5
+    # Camera.project agrees with the rendering.
+    uv, z = b.project(np.array([[0.0, 0.0, 0.0]]))
+    assert abs(uv[0, 0] - cb[1]) < 1.0 and abs(z[0] - 1000.0) < 1e-6
+
+
+def test_model_points_project_onto_their_instance_mask(scene):
+    part = scene.pile.part
+    pts, face = trimesh.sample.sample_surface_even(part, 3000, seed=1)
+    normals = part.face_normals[face]
+    K, dist = scene.rig.camera.K, scene.rig.camera.dist
+    import cv2
+
+    verts, tris, inst = scene.pile.world_triangles()
+    world = ray_scene(verts, tris, inst)
+    eye = scene.rig.camera.T_world_cam[:3, 3]
+    hits = total = 0
+    for i, T in enumerate(scene.pile.poses):
+        p = pts @ T[:3, :3].T + T[:3, 3]
+        n = normals @ T[:3, :3].T
+        to = eye - p
+        d = np.linalg.norm(to, axis=1)
+        u = to / d[:, None]
+        visible = (np.sum(n * u, axis=1) > 0.2) & ~world.occluded((p + n * 0.05).astype(np.float32), u.astype(np.float32), (d - 1).astype(np.float32), 0)
+        Tc = scene.T_cam_model[i]
+        pc = pts[visible] @ Tc[:3, :3].T + Tc[:3, 3]
+        uv, _ = cv2.projectPoints(pc, np.zeros(3), np.zeros(3), K, dist)
+        uv = np.round(uv.reshape(-1, 2)).astype(int)
+        ok = (uv[:, 0] >= 0) & (uv[:, 0] < 1280) & (uv[:, 1] >= 0) & (uv[:, 1] < 1024)
+        m = scene.mask_camera[uv[ok, 1], uv[ok, 0]]
+        hits += int((m == i).sum())
+        total += int(ok.sum())
+    assert total > 1000
+    assert hits / total > 0.95, hits / total
+
+
+def test_images_darken_from_a_to_d(scene):
+    means = [scene.images[c].mean() for c in "ABCD"]
+    assert means[0] > means[1] > means[2] > means[3], means
+    assert 60 < means[0] < 200
+    assert all(img.dtype == np.uint8 and img.shape == (1024, 1280) for img in scene.images.values())
+
+
+def test_sensor_cloud_is_organized_with_missing_data(scene):
+    c = scene.cloud
+    assert c.shape == (512, 640, 3) and c.dtype == np.float32
+    valid = np.isfinite(c).all(axis=2)
+    assert 0.5 < valid.mean() < 0.999  # shadows and steep faces leave holes
+    # Sensor frame: z is the distance along the optical axis, about 1000 mm to the floor.
+    assert 800 < np.nanmedian(c[..., 2]) < 1020
+
+
+def test_no_two_parts_interpenetrate(scene):
+    pile = scene.pile
+    pts, face = trimesh.sample.sample_surface_even(pile.part, 800, seed=2)
+    inward = -pile.part.face_normals[face]
+    for i in range(pile.n_parts):
+        T = pile.poses[i]
+        p = (pts + inward * 0.3) @ T[:3, :3].T + T[:3, 3]
+        for j in range(pile.n_parts):
+            if i == j:
+                continue
+            m = pile.part_mesh(j)
+            if np.any(p.max(axis=0) < m.bounds[0]) or np.any(p.min(axis=0) > m.bounds[1]):
+                continue
+            rs = ray_scene(m.vertices, m.faces, np.zeros(len(m.faces)))
+            c = rs.crossings(p.astype(np.float32), np.tile(np.float32([0.3, 0.5, 0.81]), (len(p), 1)), 0, 0)
+            assert (c % 2 == 0).all(), f"part {i} is inside part {j} at {int((c % 2 == 1).sum())} samples"
+
+
+def test_parts_rest_in_the_bin(scene):
+    z = np.array([scene.pile.part_mesh(i).bounds[0, 2] for i in range(scene.pile.n_parts)])
+    assert (z > -0.01).all()
+    assert (scene.visib_camera >= 0).all() and (scene.visib_camera <= 1).all() and scene.visib_camera.max() > 0.9
+
+
+def _digest(root) -> dict[str, str]:
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_same_seed_same_bytes_whatever_the_threads(tmp_path):
+    a = simulate_dataset(l_bracket(), tmp_path / "a", part_name="l_bracket", scenes=2, parts_per_scene=4, lights=("A", "C"), seed=3, num_threads=1)
+    b = simulate_dataset(l_bracket(), tmp_path / "b", part_name="l_bracket", scenes=2, parts_per_scene=4, lights=("A", "C"), seed=3, num_threads=2)
+    da, db = _digest(a.root), _digest(b.root)
+    assert da == db and len(da) >= 2 * 6 + 2
+    rec = a[1]
+    assert set(rec.images) == {"A", "C"} and rec.cloud.shape == (512, 640, 3)
+    assert rec.T_sensor_model.shape == (4, 4, 4) and np.allclose(rec.T_cam_model[0], rec.T_cam_sensor @ rec.T_sensor_model[0])
+    c = simulate_dataset(l_bracket(), tmp_path / "c", part_name="l_bracket", scenes=1, parts_per_scene=4, lights=("A",), seed=4, num_threads=2)
+    assert _digest(c.root)["scenes/000000/image_A.png"] != da["scenes/000000/image_A.png"]
+
+
+def test_a_pile_that_cannot_fit_says_so():
+    with pytest.raises(PileError, match="placed"):
+        drop_parts(l_bracket(), 40, rng=np.random.default_rng(0), bin=Bin(inner_width=100, inner_depth=100, wall_height=30))
+    with pytest.raises(PileError, match="does not fit"):
+        drop_parts(l_bracket(), 1, rng=np.random.default_rng(0), bin=Bin(inner_width=20, inner_depth=20))
+
+
+def test_bad_simulator_input():
+    with pytest.raises(InvalidInputError, match="n_parts"):
+        drop_parts(l_bracket(), 0, rng=np.random.default_rng(0))
+    with pytest.raises(InvalidInputError, match="part"):
+        drop_parts(trimesh.Trimesh(), 3, rng=np.random.default_rng(0))
+    with pytest.raises(InvalidInputError, match="lights"):
+        simulate_scene(l_bracket(), 2, rng=np.random.default_rng(0), lights=("Z",))
+    with pytest.raises(InvalidInputError, match="K"):
+        Camera(np.zeros((3, 3)), np.zeros(5), 10, 10, np.eye(4))
+    with pytest.raises(InvalidInputError, match="wall_height"):
+        Bin(wall_height=-1)
+    with pytest.raises(FileNotFoundError, match="root"):
+        SimDataset("/nonexistent/dataset")
+
+
+def test_default_rig_extrinsic_is_a_few_cm():
+    rig = default_rig()
+    t = np.linalg.norm(rig.T_cam_sensor[:3, 3])
+    assert 30 < t < 100
+    assert np.allclose(look_at(np.array([0, 0, 1.0]), np.zeros(3), up=np.array([0, 1.0, 0]))[:3, 2], [0, 0, -1])
