@@ -187,6 +187,7 @@ def _summary(rows: list[dict], n_scans: int) -> dict:
 def run(data: Path) -> dict:
     pm, datasets, pose_error, cv2 = _import_libs()
     cv2.setNumThreads(THREADS)
+    load_before = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
 
     mesh = data / "reconstruction" / "bun_zipper.ply"
     conf = data / "data" / "bun.conf"
@@ -299,6 +300,7 @@ def run(data: Path) -> dict:
         settings=dict(
             threads=THREADS, cpus=sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
             python=platform.python_version(), numpy=np.__version__, ppf_meam_version=pm.__version__, opencv_version=cv2.__version__,
+            load_average_1min=dict(before=load_before, after=os.getloadavg()[0] if hasattr(os, "getloadavg") else None),
             data=str(data), model_vertices=int(len(mp)), model_diameter_m=D,
             tolerance=dict(rot_deg=ROT_TOL_DEG, trans_D=TRANS_TOL_D),
             ppf_meam=dict(kind="surface", sampling_fraction=float(model.sampling_fraction), tau_d=float(model.tau_d),
@@ -363,6 +365,9 @@ def _fmt_table(out: dict) -> str:
     title = (f"Stanford bunny, {ours['scans']} real range scans, {st['threads']} threads on CPUs {st['cpus']} "
              f"(ppf-meam {st['ppf_meam_version']}, OpenCV {st['opencv_version']}); normals (shared, in end-to-end): "
              f"median {out['normals']['median_s'] * 1e3:.0f} ms/scan")
+    la = st["load_average_1min"]
+    if la["before"] is not None:
+        title += f"\n1-min load average before/after: {la['before']:.2f}/{la['after']:.2f} (other work on these CPUs skews the times)"
     text = [title, "", fmt(header), fmt(["-" * w for w in widths]), *map(fmt, lines)]
     errs = [f"{k}: {e}" for k in names for e in m[k]["errors"]]
     if errs:

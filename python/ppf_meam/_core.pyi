@@ -129,9 +129,9 @@ def icp(
 
 @final
 class RayScene:
-    def __init__(
-        self, vertices: npt.NDArray[np.float32], triangles: npt.NDArray[np.uint32], instances: npt.NDArray[np.uint32], num_threads: int
-    ) -> None: ...
+    def __new__(
+        cls, vertices: npt.NDArray[np.float32], triangles: npt.NDArray[np.uint32], instances: npt.NDArray[np.uint32], num_threads: int
+    ) -> RayScene: ...
     def cast(
         self, origins: npt.NDArray[np.float32], directions: npt.NDArray[np.float32], max_distance: float, num_threads: int
     ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32], npt.NDArray[np.int32], npt.NDArray[np.int64]]: ...

@@ -185,13 +185,17 @@ class SensorParams:
     The cloud is in the left camera's frame; the right camera sits ``baseline`` mm along +x
     and the projector half-way. A point is missing (NaN) where the right camera or the
     projector cannot see it, or where the surface is steeper than ``max_incidence_deg`` to
-    the view. Depth is smoothed over ``smoothing_mm`` (lateral resolution: features of a few
-    mm vanish) and gets Gaussian noise of ``noise_mm_at_1m * (z / 1 m)^2``.
+    the view. Like a stereo matcher's correlation window, depth is averaged over a Gaussian
+    window of ``smoothing_mm`` (lateral resolution: features of a few mm vanish) and a pixel
+    has a value when at least ``min_window_support`` of its window does (holes smaller than
+    the window close, larger shadows stay); then Gaussian noise of
+    ``noise_mm_at_1m * (z / 1 m)^2``.
     """
 
     baseline: float = 100.0
     max_incidence_deg: float = 75.0
-    smoothing_mm: float = 2.5
+    smoothing_mm: float = 4.0
+    min_window_support: float = 0.6
     noise_mm_at_1m: float = 0.15
 
 
@@ -226,7 +230,7 @@ def render_sensor_cloud(scene, sensor_camera: Camera, *, rng: np.random.Generato
         num = cv2.GaussianBlur(np.nan_to_num(depth).astype(np.float32), (0, 0), sigma_px)
         den = cv2.GaussianBlur(m, (0, 0), sigma_px)
         with np.errstate(invalid="ignore", divide="ignore"):
-            depth = np.where(m > 0, num / np.maximum(den, 1e-6), np.nan)
+            depth = np.where(den >= params.min_window_support, num / np.maximum(den, 1e-6), np.nan)
     depth = depth + rng.normal(0.0, 1.0, depth.shape) * params.noise_mm_at_1m * (np.nan_to_num(depth) / 1000.0) ** 2
     dirs_cam = sensor_camera.pixel_directions()
     cloud = dirs_cam * (depth / dirs_cam[..., 2])[..., None]
