@@ -26,11 +26,12 @@ def main(part_name: str = "ridged_plate", out: str = "docs/simulated_pile.png") 
     vis = cv2.applyColorMap((255 * (1 - np.nan_to_num(depth, nan=1.0))).astype(np.uint8), cv2.COLORMAP_VIRIDIS)
     vis[~np.isfinite(z)] = 0
     tiles.append((cv2.resize(vis, (448, 358), interpolation=cv2.INTER_NEAREST), "3D sensor depth (black: no data)"))
+    edges = np.hstack([cv2.Canny(sc.images[c], 50, 100) for c in "AC"])
+    tiles.append((cv2.cvtColor(cv2.resize(edges, (448, 358), interpolation=cv2.INTER_AREA), cv2.COLOR_GRAY2BGR), "Canny 50/100 of A | of C"))
     for img, label in tiles:
         cv2.putText(img, label, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 1, cv2.LINE_AA)
-    blank = np.zeros_like(tiles[0][0])
     row1 = np.hstack([tiles[0][0], tiles[1][0], tiles[2][0]])
-    row2 = np.hstack([tiles[3][0], tiles[4][0], blank])
+    row2 = np.hstack([tiles[3][0], tiles[4][0], tiles[5][0]])
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(out, np.vstack([row1, row2]))
 

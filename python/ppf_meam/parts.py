@@ -115,8 +115,8 @@ def _rect_partition_with_holes(
     ``(i0, i1, j0, j1, centre, loop)`` owns the block of cells ``us[i0]..us[i1] x vs[j0]..vs[j1]``
     and is bounded by ``loop``: an (m, 2) counter-clockwise convex polygon around ``centre``,
     strictly inside that block. Each loop point gets an *anchor* on the block's border: its
-    radial projection from ``centre``, or an existing border vertex closer than a fraction of
-    the loop spacing (no slivers). With ``max_dv``, intermediate loops are placed evenly on
+    radial projection from ``centre``, or an existing border vertex closer than a third of
+    the spacing of those projections (no slivers). With ``max_dv``, intermediate loops are placed evenly on
     the segments from the loop points to their anchors, as many as needed for no step to
     span more than ``max_dv`` in v (this matters when the plane is later bent onto a
     cylinder about the u axis, where v measures the bend). The outermost loop is stitched
@@ -161,10 +161,14 @@ def _rect_partition_with_holes(
         d = arr[ids_a] - [(u0 + u1) / 2.0, (v0 + v1) / 2.0]
         return ids_a[np.argsort(np.arctan2(d[:, 1], d[:, 0]), kind="stable")]
 
-    def anchors(centre: np.ndarray, loop: np.ndarray, box: tuple[float, float, float, float], min_gap: float) -> np.ndarray:
-        """One border vertex per loop point: its radial projection, or a vertex already near it."""
+    def anchors(centre: np.ndarray, loop: np.ndarray, box: tuple[float, float, float, float]) -> np.ndarray:
+        """One border vertex per loop point: its radial projection, or a vertex already near it.
+
+        "Near" is a third of the distance to the neighbouring projections, so the anchors
+        keep the loop's order around the border and no sliver is made.
+        """
         u0, u1, v0, v1 = box
-        out = []
+        hits = []
         for p in loop:
             d = (p - centre) / np.hypot(*(p - centre))
             cand = []
@@ -180,10 +184,16 @@ def _rect_partition_with_holes(
             q = centre + t * d
             lo, hi = (v0, v1) if axis == 0 else (u0, u1)
             s = float(np.clip(q[1 - axis], lo, hi))  # position along the side
+            hits.append((axis, value, s, (value, s) if axis == 0 else (s, value)))
+        xy = np.array([h[3] for h in hits])
+        spacing = np.minimum(np.linalg.norm(xy - np.roll(xy, 1, axis=0), axis=1), np.linalg.norm(xy - np.roll(xy, -1, axis=0), axis=1))
+        out = []
+        for (axis, value, s, _xy), gap in zip(hits, spacing / 3.0):
+            lo, hi = (v0, v1) if axis == 0 else (u0, u1)
             arr = np.asarray(pts)
             line = [k for k in (on_u if axis == 0 else on_v).get(value, []) if lo <= arr[k, 1 - axis] <= hi]
             dist = [abs(arr[k, 1 - axis] - s) for k in line]
-            if dist and min(dist) < min_gap:
+            if dist and min(dist) < gap:
                 out.append(line[int(np.argmin(dist))])
             else:
                 out.append(add(value, s, True, False) if axis == 0 else add(s, value, False, True))
@@ -202,8 +212,7 @@ def _rect_partition_with_holes(
     boxes = [(float(us[i0]), float(us[i1]), float(vs[j0]), float(vs[j1])) for i0, i1, j0, j1, _c, _l in holes]
     anchor_ids = []
     for (*_ij, centre, loop), box in zip(holes, boxes):
-        perimeter = 2.0 * (box[1] - box[0] + box[3] - box[2])
-        anchor_ids.append(anchors(np.asarray(centre, dtype=np.float64), np.asarray(loop, dtype=np.float64), box, 0.35 * perimeter / len(loop)))
+        anchor_ids.append(anchors(np.asarray(centre, dtype=np.float64), np.asarray(loop, dtype=np.float64), box))
 
     faces: list[np.ndarray] = []
     for box, lid, anc in zip(boxes, loop_ids, anchor_ids):
