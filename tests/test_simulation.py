@@ -224,3 +224,30 @@ def test_ridges_show_in_the_image_but_not_in_the_sensor_depth():
     assert outline_in_depth > 0.6, outline_in_depth
     # And the same fixed Canny thresholds lose the ridges in the dark.
     assert in_image_c < 0.5 * in_image_a, (in_image_c, in_image_a)
+
+
+def test_simulate_cli_writes_a_readable_dataset(tmp_path):
+    import subprocess
+    import sys
+
+    out = tmp_path / "bins"
+    r = subprocess.run(
+        [sys.executable, "-m", "ppf_meam.cli", "simulate", "--part", "drilled_block", "--scenes", "1", "--parts", "3", "--lights", "A,D", "--out", str(out), "--seed", "2"],
+        capture_output=True, text=True, timeout=600,
+    )
+    assert r.returncode == 0, r.stderr
+    ds = SimDataset(out)
+    assert len(ds) == 1 and ds.info["part"] == "drilled_block" and set(ds[0].images) == {"A", "D"}
+    assert ds.part_mesh().is_watertight
+    mesh = tmp_path / "part.stl"
+    l_bracket().export(mesh)
+    r = subprocess.run([sys.executable, "-m", "ppf_meam.cli", "simulate", "--part", str(mesh), "--out", str(tmp_path / "x")], capture_output=True, text=True)
+    assert r.returncode == 2 and "--units" in r.stderr
+
+
+def test_open_meshes_are_warned_about(caplog):
+    open_box = trimesh.creation.box(extents=(30, 20, 10))
+    open_box.update_faces(np.arange(len(open_box.faces)) != 0)
+    with caplog.at_level(logging.WARNING):
+        drop_parts(open_box, 1, rng=np.random.default_rng(0))
+    assert "not watertight" in caplog.text

@@ -135,6 +135,8 @@ def drop_parts(
         raise InvalidInputError("`part` must be a non-empty trimesh.Trimesh")
     if isinstance(n_parts, bool) or not isinstance(n_parts, (int, np.integer)) or n_parts < 1:
         raise InvalidInputError(f"`n_parts` must be a positive int, got {n_parts!r}")
+    if not part.is_watertight:
+        logger.warning("the part mesh is not watertight: contacts and visible fractions may be off where it has holes")
     bin = bin or Bin()
     bin_mesh = bin.mesh()
     part_samples = _samples(part, samples, seed=int(rng.integers(2**31)))
