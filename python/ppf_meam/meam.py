@@ -1,0 +1,144 @@
+"""Multiple edge appearance models (MEAM) of a CAD part: one edge model per viewpoint.
+
+For each viewpoint on a sphere around the part, the part is rendered (ray casting) and the
+edges that view shows are extracted: silhouette pixels, depth discontinuities and creases
+where the surface normal turns by more than ``crease_angle_deg`` between neighbouring pixels.
+Their 3D points (model frame) are voxel-sampled, tangent lines are fitted, and the points of
+each view become one appearance model: B2B-TL pairs are only formed inside a view.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+
+from ._validate import InvalidInputError
+from .model import PPFModel
+from .pointcloud import estimate_tangents, voxel_downsample
+from .simulation.camera import Camera, look_at
+from .simulation.pile import ray_scene
+from .simulation.render import render_geometry
+
+__all__ = ["MEAMParams", "view_directions", "view_edge_points", "build_meam_model"]
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class MEAMParams:
+    """How MEAM models are built.
+
+    Attributes
+    ----------
+    n_views : int
+        Viewpoints, spread evenly over the sphere (Fibonacci lattice).
+    image_size : int
+        Square render size in pixels; the part fills about 80 % of it.
+    crease_angle_deg : float
+        Normal turn between neighbouring pixels that makes a crease edge.
+    depth_jump_fraction : float
+        Depth step between neighbouring pixels, as a fraction of D, that makes a depth edge.
+    sampling_fraction : float
+        Voxel size of each view's edge points, fraction of D.
+    tangent_k, tangent_inlier_fraction
+        Tangent fit: neighbours, and inlier distance as a fraction of the voxel size.
+    """
+
+    n_views: int = 26
+    image_size: int = 200
+    crease_angle_deg: float = 30.0
+    depth_jump_fraction: float = 0.02
+    sampling_fraction: float = 0.02
+    tangent_k: int = 8
+    tangent_inlier_fraction: float = 0.5
+
+
+def view_directions(n: int) -> np.ndarray:
+    """(n, 3) unit vectors from the part towards the cameras, evenly over the sphere."""
+    i = np.arange(n) + 0.5
+    z = 1 - 2 * i / n
+    r = np.sqrt(1 - z * z)
+    phi = np.pi * (1 + 5**0.5) * i
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+
+
+def _edge_mask(depth: np.ndarray, normals: np.ndarray, jump: float, crease_cos: float) -> np.ndarray:
+    hit = np.isfinite(depth)
+    edge = np.zeros_like(hit)
+    for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        a = (slice(0, depth.shape[0] - dy), slice(max(0, -dx), depth.shape[1] - max(0, dx)))
+        b = (slice(dy, None), slice(max(0, dx), depth.shape[1] - max(0, -dx) if dx < 0 else None))
+        ha, hb = hit[a], hit[b]
+        silhouette = ha != hb
+        both = ha & hb
+        with np.errstate(invalid="ignore"):
+            step = both & (np.abs(depth[a] - depth[b]) > jump)
+            crease = both & (np.sum(normals[a] * normals[b], axis=-1) < crease_cos)
+        # Mark the nearer (or the only) pixel of each edge pair.
+        mark_a = (silhouette & ha) | (step & (depth[a] < depth[b])) | crease
+        mark_b = (silhouette & hb) | (step & (depth[b] < depth[a]))
+        edge[a] |= mark_a
+        edge[b] |= mark_b
+    return edge & hit
+
+
+def view_edge_points(mesh: trimesh.Trimesh, direction: np.ndarray, params: MEAMParams, *, diameter: float, num_threads: int = 0) -> np.ndarray:
+    """Model-frame 3D points of the edges the part shows from ``direction`` (unit, from the
+    part's bounding-box centre towards the camera)."""
+    centre = mesh.bounds.mean(axis=0)
+    dist = 4.0 * diameter
+    f = 0.8 * params.image_size / 2 * dist / (diameter / 2)
+    c = (params.image_size - 1) / 2
+    K = np.array([[f, 0, c], [0, f, c], [0, 0, 1.0]])
+    up = np.array([0.0, 0.0, 1.0]) if abs(direction[2]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    cam = Camera(K, np.zeros(5), params.image_size, params.image_size, look_at(centre + direction * dist, centre, up=up))
+    scene = ray_scene(mesh.vertices, mesh.faces, np.zeros(len(mesh.faces)), num_threads)
+    g = render_geometry(scene, cam, num_threads=num_threads)
+    edge = _edge_mask(g.depth, g.normals, params.depth_jump_fraction * diameter, np.cos(np.deg2rad(params.crease_angle_deg)))
+    return g.points[edge].astype(np.float64)
+
+
+def build_meam_model(
+    mesh: trimesh.Trimesh,
+    *,
+    units: str = "mm",
+    diameter: float | None = None,
+    params: MEAMParams | None = None,
+    tau_d: float = 0.07,
+    d_angle_deg: float = 3.6,
+    num_threads: int | None = None,
+    progress: bool | None = None,
+) -> PPFModel:
+    """A boundary (B2B-TL) model with one appearance model per viewpoint (see module doc)."""
+    from tqdm import tqdm
+
+    params = params or MEAMParams()
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise InvalidInputError("`mesh` must be a non-empty trimesh.Trimesh")
+    if params.n_views < 1:
+        raise InvalidInputError(f"`n_views` must be at least 1, got {params.n_views}")
+    d = float(diameter) if diameter is not None else float(np.linalg.norm(mesh.extents))
+    threads = 0 if num_threads is None else int(num_threads)
+    voxel = params.sampling_fraction * d
+    pts, tans, views = [], [], []
+    dirs = view_directions(params.n_views)
+    for v in tqdm(range(params.n_views), desc="edge appearance models", unit="view", disable=None if progress is None else not progress):
+        p = view_edge_points(mesh, dirs[v], params, diameter=d, num_threads=threads)
+        if len(p) < 3:
+            continue
+        p = p[voxel_downsample(p, voxel, num_threads=num_threads)]
+        if len(p) < params.tangent_k:
+            continue
+        idx, t = estimate_tangents(p, inlier_distance=params.tangent_inlier_fraction * voxel, k=params.tangent_k, num_threads=num_threads)
+        pts.append(p[idx])
+        tans.append(t)
+        views.append(np.full(len(idx), v, dtype=np.int64))
+    if not pts:
+        raise InvalidInputError("`mesh` shows no edges from any viewpoint (is it degenerate?)")
+    return PPFModel.build(
+        np.concatenate(pts), np.concatenate(tans), kind="boundary", units=units, views=np.concatenate(views),
+        diameter=d, tau_d=tau_d, d_angle_deg=d_angle_deg, sampling_fraction=0.0, num_threads=num_threads,
+    )

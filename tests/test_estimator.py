@@ -1,0 +1,88 @@
+"""PPF-MEAM front end: MEAM models from CAD renders, boundary points, the estimator."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ppf_meam import InvalidInputError
+from ppf_meam.estimator import CannyEdges, PoseEstimator, Scene, boundary_points
+from ppf_meam.evaluation import pose_error
+from ppf_meam.meam import MEAMParams, build_meam_model, view_directions
+from ppf_meam.parts import builtin_part
+from ppf_meam.simulation.camera import Camera, look_at
+from ppf_meam.simulation.pile import ray_scene
+from ppf_meam.simulation.render import MATERIALS, LightRig, light_terms, render_geometry, render_image
+
+
+@pytest.fixture(scope="module")
+def bracket_model():
+    part = builtin_part("l_bracket")
+    return part, build_meam_model(part, num_threads=2)
+
+
+def render_alone(part, direction, *, distance=500.0, K=None):
+    centre = part.bounds.mean(axis=0)
+    K = K if K is not None else np.array([[1200.0, 0, 319.5], [0, 1200.0, 239.5], [0, 0, 1]])
+    T_world_cam = look_at(centre + direction * distance, centre, up=np.array([0, 0, 1.0]) if abs(direction[2]) < 0.9 else np.array([0, 1.0, 0]))
+    cam = Camera(K, np.zeros(5), 640, 480, T_world_cam)
+    rs = ray_scene(part.vertices, part.faces, np.zeros(len(part.faces)))
+    g = render_geometry(rs, cam)
+    # Lights beside the camera, whichever side of the part it looks from.
+    eye, x_axis = T_world_cam[:3, 3], T_world_cam[:3, 0]
+    rig = LightRig(left=tuple(eye - 300 * x_axis), right=tuple(eye + 300 * x_axis), reference_distance=distance)
+    img = render_image(light_terms(rs, g, {0: MATERIALS["resin"]}, rig=rig), (6, 24), rng=np.random.default_rng(0))
+    T_cam_world = np.linalg.inv(T_world_cam)
+    cloud = (g.points.reshape(-1, 3) @ T_cam_world[:3, :3].T + T_cam_world[:3, 3]).reshape(480, 640, 3).astype(np.float32)
+    return img, cloud, K, T_cam_world
+
+
+def test_meam_has_one_appearance_model_per_view(bracket_model):
+    _, model = bracket_model
+    assert model.kind == "boundary" and model.n_views == MEAMParams().n_views
+    assert len(np.unique(model.views)) == model.n_views
+    d = view_directions(50)
+    assert np.allclose(np.linalg.norm(d, axis=1), 1) and abs(d.mean(axis=0)).max() < 0.05
+
+
+@pytest.mark.parametrize("view", range(0, 26, 3))
+def test_a_scene_rendered_from_a_model_view_returns_that_pose(bracket_model, view):
+    part, model = bracket_model
+    img, cloud, K, truth = render_alone(part, view_directions(MEAMParams().n_views)[view])
+    est = PoseEstimator(model, edges=CannyEdges(), num_threads=2).estimate(Scene(img, cloud, K))
+    assert len(est) >= 1
+    rot, trans = pose_error(est.poses_sensor[0], truth)
+    assert rot < 2.0 and trans < 0.02 * model.diameter, (rot, trans)
+    assert {"edges", "boundary", "tangents", "match.total"} <= set(est.timings_ms)
+
+
+def test_offset_camera_boundary_agrees_with_registered_case(bracket_model):
+    part, _ = bracket_model
+    img, cloud, K, _ = render_alone(part, view_directions(26)[3])
+    scene = Scene(img, cloud, K)
+    edges = CannyEdges()(scene.gray())
+    reg = boundary_points(scene, edges)
+    # The same cloud handed over as if from a separate sensor with an identity-but-explicit
+    # calibration path (projection + z-buffer) must pick (almost) the same points.
+    shifted = Scene(img, cloud, K, dist=np.array([1e-12, 0, 0, 0, 0]))
+    proj = boundary_points(shifted, edges, band_px=0)
+    assert len(reg) > 100
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(reg).query(proj)
+    assert np.mean(d < 1e-3) > 0.95 and abs(len(proj) - len(reg)) < 0.1 * len(reg)
+
+
+def test_bad_scenes_are_refused(bracket_model):
+    part, model = bracket_model
+    img, cloud, K, _ = render_alone(part, view_directions(26)[0])
+    with pytest.raises(InvalidInputError, match="all NaN"):
+        Scene(img, np.full_like(cloud, np.nan), K)
+    with pytest.raises(InvalidInputError, match="differ in size"):
+        Scene(img, cloud[::2, ::2], K)
+    with pytest.raises(InvalidInputError, match="`K`"):
+        Scene(img, cloud, np.zeros((3, 3)))
+    with pytest.raises(InvalidInputError, match="image"):
+        Scene(img.astype(np.int32), cloud, K)
+    with pytest.raises(InvalidInputError, match="model is in"):
+        PoseEstimator(model).estimate(Scene(img, cloud / 1000, K, units="m"))
