@@ -172,7 +172,7 @@ def test_default_rig_extrinsic_is_a_few_cm():
 
 def test_ridges_show_in_the_image_but_not_in_the_sensor_depth():
     """The paper's Object 1 effect: 3 mm ridges are edges in the well-lit 2D image, but the
-    3D sensor's depth hardly jumps there, while the plate's outline does jump."""
+    3D sensor measures little of their height, while it measures the parts' surfaces well."""
     import cv2
 
     from ppf_meam.mesh import crease_edges
@@ -183,47 +183,66 @@ def test_ridges_show_in_the_image_but_not_in_the_sensor_depth():
     p, _ = crease_edges(part, min_angle_deg=30.0, spacing=0.5)
     top = part.bounds[1, 2]
     ridge = p[np.abs(p[:, 2] - top) < 1e-3]
-    outline = p[(np.abs(p[:, 2] - (top - 3.0)) < 1e-3) & ((np.abs(p[:, 0]) > 29.9) | (np.abs(p[:, 1]) > 19.9))]
     verts, tris, inst = sc.pile.world_triangles()
     world = ray_scene(verts, tris, inst)
 
-    def visible_pixels(points, camera):
+    def seen(points_model, camera, T):
+        w = points_model @ T[:3, :3].T + T[:3, 3]
         eye = camera.T_world_cam[:3, 3]
-        out = []
-        for T in sc.pile.poses:
-            w = points @ T[:3, :3].T + T[:3, 3]
-            to = eye - w
-            d = np.linalg.norm(to, axis=1)
-            seen = ~world.occluded(w.astype(np.float32), (to / d[:, None]).astype(np.float32), (d - 1.0).astype(np.float32), 0)
-            # Offset along the view ray: edge points sit on the surface they bound.
-            uv, _ = camera.project(w[seen] + (to / d[:, None])[seen] * 0.3)
-            out.append(np.round(uv).astype(int))
-        uv = np.concatenate(out)
-        ok = (uv[:, 0] >= 0) & (uv[:, 0] < camera.width) & (uv[:, 1] >= 0) & (uv[:, 1] < camera.height)
-        return uv[ok]
+        to = eye - w
+        d = np.linalg.norm(to, axis=1)
+        ok = ~world.occluded((w + to / d[:, None] * 0.3).astype(np.float32), (to / d[:, None]).astype(np.float32), (d - 1.0).astype(np.float32), 0)
+        return w[ok]
 
-    kernel = np.ones((5, 5), np.uint8)  # +-2 px tolerance
-    edges_a = cv2.dilate(cv2.Canny(sc.images["A"], 50, 100), kernel) > 0
-    edges_c = cv2.dilate(cv2.Canny(sc.images["C"], 50, 100), kernel) > 0
-    # Depth discontinuities: second differences above 1 mm (about 3x the depth noise; first
-    # differences would flag every tilted part), or missing data.
-    z = np.pad(sc.cloud[..., 2].astype(np.float64), 1, mode="edge")
-    d2 = np.maximum(np.abs(z[:-2, 1:-1] - 2 * z[1:-1, 1:-1] + z[2:, 1:-1]), np.abs(z[1:-1, :-2] - 2 * z[1:-1, 1:-1] + z[1:-1, 2:]))
-    disc = cv2.dilate(((np.nan_to_num(d2) > 1.0) | ~np.isfinite(z[1:-1, 1:-1])).astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    # 2D: ridge edges on Canny edges (+-2 px) of A, and far fewer under C.
+    kernel = np.ones((5, 5), np.uint8)
+    hits = {}
+    for light in "AC":
+        edges = cv2.dilate(cv2.Canny(sc.images[light], 50, 100), kernel) > 0
+        uv = np.concatenate([sc.rig.camera.project(seen(ridge, sc.rig.camera, T))[0] for T in sc.pile.poses])
+        uv = np.round(uv).astype(int)
+        ok = (uv[:, 0] >= 0) & (uv[:, 0] < 1280) & (uv[:, 1] >= 0) & (uv[:, 1] < 1024)
+        hits[light] = edges[uv[ok, 1], uv[ok, 0]].mean()
+        assert ok.sum() > 200
+    assert hits["A"] > 0.7, hits
+    assert hits["C"] < 0.5 * hits["A"], hits
 
-    r_cam = visible_pixels(ridge, sc.rig.camera)
-    r_sen = visible_pixels(ridge, sc.rig.sensor)
-    o_sen = visible_pixels(outline, sc.rig.sensor)
-    assert len(r_cam) > 200 and len(r_sen) > 50 and len(o_sen) > 50
-    in_image_a = edges_a[r_cam[:, 1], r_cam[:, 0]].mean()
-    in_image_c = edges_c[r_cam[:, 1], r_cam[:, 0]].mean()
-    in_depth = disc[r_sen[:, 1], r_sen[:, 0]].mean()
-    outline_in_depth = disc[o_sen[:, 1], o_sen[:, 0]].mean()
-    assert in_image_a > 0.7, in_image_a
-    assert in_depth < 0.35, in_depth
-    assert outline_in_depth > 0.6, outline_in_depth
-    # And the same fixed Canny thresholds lose the ridges in the dark.
-    assert in_image_c < 0.5 * in_image_a, (in_image_c, in_image_a)
+    # 3D: the measured ridge height, as a share of the true 3 mm, at visible ridge-top edges.
+    sensor = sc.rig.sensor
+    T_s = sensor.T_cam_world
+    ratios = []
+    for T in sc.pile.poses:
+        n_w = T[:3, :3] @ np.array([0.0, 0.0, 1.0])
+        if n_w[2] < 0.5:  # plates lying face-down or on edge show no ridge-top to the sensor
+            continue
+        pts = seen(ridge, sensor, T)
+        uv, _ = sensor.project(pts)
+        uv = np.round(uv).astype(int)
+        ok = (uv[:, 0] >= 0) & (uv[:, 0] < sensor.width) & (uv[:, 1] >= 0) & (uv[:, 1] < sensor.height)
+        pts, uv = pts[ok], uv[ok]
+        z_meas = sc.cloud[uv[:, 1], uv[:, 0], 2]
+        ps = pts @ T_s[:3, :3].T + T_s[:3, 3]
+        n_s = T_s[:3, :3] @ n_w
+        ray = ps / np.linalg.norm(ps, axis=1, keepdims=True)
+        base = ps - 3.0 * n_s
+        t_plane = (base @ n_s) / (ray @ n_s)
+        z_plane = t_plane * ray[:, 2]
+        good = np.isfinite(z_meas)
+        ratios.append(((z_plane - z_meas) / (z_plane - ps[:, 2]))[good])
+    r = np.concatenate(ratios)
+    assert len(r) > 50
+    assert np.median(r) < 0.35, np.median(r)
+    # The surfaces themselves: cloud points of each part lie on its true surface.
+    from scipy.spatial import cKDTree
+
+    dists = []
+    for i, T in enumerate(sc.T_sensor_model):
+        on = (sc.mask_sensor == i) & np.isfinite(sc.cloud).all(axis=2)
+        if on.sum() < 20:
+            continue
+        surf, _ = trimesh.sample.sample_surface_even(part, 20000, seed=0)
+        dists.append(cKDTree(surf @ T[:3, :3].T + T[:3, 3]).query(sc.cloud[on])[0])
+    assert np.median(np.concatenate(dists)) < 1.0
 
 
 def test_simulate_cli_writes_a_readable_dataset(tmp_path):
