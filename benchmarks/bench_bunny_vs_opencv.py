@@ -38,8 +38,8 @@ OpenCV parameters and why
   values of OpenCV's own sample (``ppf_load_match.cpp``). OpenCV samples the model on a grid of
   ``int(1/0.05) = 20`` cells per bounding-box axis: 1,324 model points, close to ppf-meam's
   1,183 (0.04 D voxels). ``relativeSamplingStep=0.025`` (40 cells per axis) gives 5,394 model
-  points, i.e. 16.6x as many pairs; its training alone took far longer than this benchmark's
-  10-minute budget on one core, so it is not used.
+  points, i.e. 16.6x as many pairs; its training had not finished after 23 minutes (1.4 GB
+  resident) on one core, far beyond this benchmark's 10-minute budget, so it is not used.
 * Scene sampling. ``match(scene, relativeSceneSampleStep, relativeSceneDistance)`` quantizes the
   scene on a grid of ``int(1/relativeSceneDistance)`` cells per axis of the *scene's own*
   bounding box, not the model's. To give the scene the model's absolute sampling step, the cell
