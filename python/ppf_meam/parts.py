@@ -5,8 +5,10 @@ millimetres, centred on the centre of its axis-aligned bounding box, and built
 deterministically (the same vertices and faces on every call) from numpy and
 trimesh alone: no boolean engine is needed. Flat faces are split into coplanar
 triangles only (their edges have a dihedral angle of 0), and curved surfaces are
-faceted finely enough (``segments >= 16``, i.e. <= 22.5 deg between neighbouring
-facets) that only the part's real crease edges exceed a 30 deg dihedral angle.
+faceted finely enough (cylinders of :func:`pipe_tee` with ``segments >= 32``, i.e.
+<= 11.25 deg between neighbouring facets; hole walls of :func:`drilled_block` with
+``segments >= 16``) that only the part's real crease edges (the edges that
+:func:`ppf_meam.mesh.crease_edges` samples) exceed a 30 deg dihedral angle.
 
 :data:`BUILTIN_PARTS` maps a name to a constructor with default sizes;
 :func:`builtin_part` builds one by name.
@@ -44,10 +46,10 @@ def _length(func: str, name: str, value: object) -> float:
     return float(value)
 
 
-def _segments(func: str, value: object) -> int:
-    """Circle resolution: an int >= 16 (<= 22.5 deg per facet), a multiple of 4, at most 256."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not (16 <= int(value) <= 256) or int(value) % 4:
-        raise ValueError(f"{func}: `segments` must be an integer multiple of 4 in [16, 256], got {value!r}")
+def _segments(func: str, value: object, minimum: int) -> int:
+    """Circle resolution: a multiple of 4 in ``[minimum, 256]``."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not (minimum <= int(value) <= 256) or int(value) % 4:
+        raise ValueError(f"{func}: `segments` must be an integer multiple of 4 in [{minimum}, 256], got {value!r}")
     return int(value)
 
 
@@ -72,8 +74,8 @@ def _box_lattice_solid(xs: np.ndarray, ys: np.ndarray, zs: np.ndarray, occupied:
     vid = np.arange((nx + 1) * (ny + 1) * (nz + 1)).reshape(nx + 1, ny + 1, nz + 1)
     pad = np.pad(occupied, 1, constant_values=False)
     quads = []
-    # For each axis: the four corners of a face at lattice index (a, b, c), ordered so that
-    # the right-hand normal points along +axis.
+    # For each axis: the four corners of the face at lattice index (i, j, k) normal to it,
+    # ordered so that the right-hand normal points along +axis.
     corners = {
         0: lambda i, j, k: (vid[i, j, k], vid[i, j + 1, k], vid[i, j + 1, k + 1], vid[i, j, k + 1]),
         1: lambda i, j, k: (vid[i, j, k], vid[i, j, k + 1], vid[i + 1, j, k + 1], vid[i + 1, j, k]),
@@ -91,8 +93,7 @@ def _box_lattice_solid(xs: np.ndarray, ys: np.ndarray, zs: np.ndarray, occupied:
                 quads.append(q if sign > 0 else q[::-1])
     q = np.array(quads, dtype=np.int64)
     faces = np.concatenate([q[:, [0, 1, 2]], q[:, [0, 2, 3]]])
-    gx, gy, gz = np.meshgrid(xs, ys, zs, indexing="ij")
-    vertices = np.column_stack([gx.ravel(), gy.ravel(), gz.ravel()])
+    vertices = np.stack(np.meshgrid(xs, ys, zs, indexing="ij"), axis=-1).reshape(-1, 3)
     mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
     mesh.remove_unreferenced_vertices()
     return mesh
@@ -116,8 +117,8 @@ def _rect_partition_with_holes(
     and is bounded by ``loop``: an (m, 2) counter-clockwise convex polygon around ``centre``,
     strictly inside that block. Each loop point gets an *anchor* on the block's border: its
     radial projection from ``centre``, or an existing border vertex closer than a third of
-    the spacing of those projections (no slivers). With ``max_dv``, intermediate loops are placed evenly on
-    the segments from the loop points to their anchors, as many as needed for no step to
+    the spacing of those projections (no slivers). With ``max_dv``, intermediate loops are
+    placed evenly on the segments from the loop points to their anchors, as many as needed for no step to
     span more than ``max_dv`` in v (this matters when the plane is later bent onto a
     cylinder about the u axis, where v measures the bend). The outermost loop is stitched
     to the border vertex by vertex, and every free cell is split into two triangles, or
@@ -140,7 +141,7 @@ def _rect_partition_with_holes(
         return k
 
     nu, nv = len(us) - 1, len(vs) - 1
-    owner = -np.ones((nu, nv), dtype=np.int64)
+    owner: np.ndarray = -np.ones((nu, nv), dtype=np.int64)
     for h, (i0, i1, j0, j1, _c, _l) in enumerate(holes):
         if not (0 <= i0 < i1 <= nu and 0 <= j0 < j1 <= nv) or (owner[i0:i1, j0:j1] >= 0).any():
             raise AssertionError("hole cells must be disjoint blocks of the grid")
@@ -218,7 +219,7 @@ def _rect_partition_with_holes(
     for box, lid, anc in zip(boxes, loop_ids, anchor_ids):
         arr = np.asarray(pts)
         inner = lid
-        rings = 0 if max_dv is None else max(0, int(math.ceil(np.abs(arr[anc, 1] - arr[lid, 1]).max() / max_dv)) - 1)
+        rings = 0 if max_dv is None else max(0, math.ceil(float(np.abs(arr[anc, 1] - arr[lid, 1]).max()) / max_dv) - 1)
         for s in np.arange(1, rings + 1) / (rings + 1):
             blend = (1.0 - s) * arr[lid] + s * arr[anc]
             ring = np.array([add(float(u), float(v)) for u, v in blend], dtype=np.int64)
@@ -256,6 +257,15 @@ def _rect_partition_with_holes(
     return pts_arr, tri, loop_ids
 
 
+def _breakpoints(values: Sequence[float], tol: float = 1e-6) -> np.ndarray:
+    """Sorted distinct values, those within ``tol`` (mm) of a smaller kept one dropped (no slivers)."""
+    out: list[float] = []
+    for v in sorted(values):
+        if not out or v - out[-1] > tol:
+            out.append(v)
+    return np.array(out, dtype=np.float64)
+
+
 def _orient(faces: np.ndarray, vertices: np.ndarray, direction: np.ndarray) -> np.ndarray:
     """``faces`` reversed if the normal of the first one points against ``direction``."""
     a, b, c = vertices[faces[0]]
@@ -284,22 +294,23 @@ def l_bracket(*, long_arm: float = 80.0, short_arm: float = 50.0, width: float =
     Returns
     -------
     trimesh.Trimesh
-        12 triangles; volume ``(long_arm + short_arm - width) * width * thickness`` mm^3.
+        20 triangles; volume ``(long_arm + short_arm - width) * width * thickness`` mm^3.
 
     Raises
     ------
     ValueError
         If a size is not positive or an arm is not longer than ``width``.
     """
-    if not (long_arm > width and short_arm > width and width > 0 and thickness > 0):
-        raise ValueError("l_bracket: arms must be longer than `width`, and all sizes positive")
-    a, b, w = long_arm, short_arm, width
+    f = "l_bracket"
+    a, b = _length(f, "long_arm", long_arm), _length(f, "short_arm", short_arm)
+    w, t = _length(f, "width", width), _length(f, "thickness", thickness)
+    for name, arm in (("long_arm", a), ("short_arm", b)):
+        if arm <= w:
+            raise ValueError(f"{f}: `{name}` must be longer than `width` = {w:g} mm, got {arm:g}")
     outline = np.array([[0, 0], [a, 0], [a, w], [w, w], [w, b], [0, b]], dtype=np.float64)
     # Two rectangles of the L, two triangles each (counter-clockwise).
     faces = np.array([[0, 1, 2], [0, 2, 3], [0, 3, 4], [0, 4, 5]])
-    mesh = trimesh.creation.extrude_triangulation(outline, faces, thickness)
-    mesh.apply_translation(-mesh.bounds.mean(axis=0))
-    return mesh
+    return _centred(trimesh.creation.extrude_triangulation(outline, faces, t))
 
 
 def _ridge_rectangles(length: float, width: float, ridge_width: float) -> list[tuple[float, float, float, float]]:
@@ -373,7 +384,7 @@ def ridged_plate(
     xs = np.unique(np.array([-L / 2, L / 2] + [x for r in ridges for x in r[:2]]))
     ys = np.unique(np.array([-W / 2, W / 2] + [y for r in ridges for y in r[2:]]))
     zs = np.array([0.0, t, t + h])
-    occ = np.zeros((len(xs) - 1, len(ys) - 1, 2), dtype=bool)
+    occ: np.ndarray = np.zeros((len(xs) - 1, len(ys) - 1, 2), dtype=bool)
     occ[:, :, 0] = True
     cx, cy = (xs[:-1] + xs[1:]) / 2, (ys[:-1] + ys[1:]) / 2
     for x0, x1, y0, y1 in ridges:
@@ -473,7 +484,7 @@ def pipe_tee(
     main_diameter : float, optional
         Outer diameter of the main pipe, in mm.
     main_length : float, optional
-        Length of the main pipe, in mm; greater than ``branch_diameter``.
+        Length of the main pipe, in mm; at least ``1.25 * branch_diameter``.
     branch_diameter : float, optional
         Outer diameter of the branch, in mm; at most ``0.9 * main_diameter`` (a reducing
         tee: equal diameters would make the two surfaces meet in a singular curve).
@@ -484,12 +495,12 @@ def pipe_tee(
         Pipe wall thickness in mm (less than ``branch_diameter / 2``), or ``None`` for a
         solid part.
     segments : int, optional
-        Sides of every circle: a multiple of 4 in [16, 256].
+        Sides of every circle (facets of every cylinder): a multiple of 4 in [32, 256].
 
     Returns
     -------
     trimesh.Trimesh
-        Watertight mesh (about 2000 triangles hollow, 1000 solid with the defaults).
+        Watertight mesh (2324 triangles hollow, 1266 solid with the defaults).
 
     Raises
     ------
@@ -499,11 +510,11 @@ def pipe_tee(
     f = "pipe_tee"
     D, Lm = _length(f, "main_diameter", main_diameter), _length(f, "main_length", main_length)
     d, H = _length(f, "branch_diameter", branch_diameter), _length(f, "branch_length", branch_length)
-    n = _segments(f, segments)
+    n = _segments(f, segments, 32)
     if d > 0.9 * D:
         raise ValueError(f"{f}: `branch_diameter` must be at most 0.9 * main_diameter = {0.9 * D:g} mm, got {branch_diameter!r}")
-    if Lm <= d:
-        raise ValueError(f"{f}: `main_length` must exceed branch_diameter = {d:g} mm, got {main_length!r}")
+    if Lm < 1.25 * d:
+        raise ValueError(f"{f}: `main_length` must be at least 1.25 * branch_diameter = {1.25 * d:g} mm, got {main_length!r}")
     if H <= D / 2:
         raise ValueError(f"{f}: `branch_length` must exceed main_diameter / 2 = {D / 2:g} mm, got {branch_length!r}")
     R, r = D / 2, d / 2
@@ -532,12 +543,13 @@ def pipe_tee(
         pieces_f.append(if_[:, ::-1] + off)  # the bore's surface faces the axis
         allv = np.concatenate(pieces_v)
         for key, normal in (("x-", [-1.0, 0, 0]), ("x+", [1.0, 0, 0]), ("top", [0, 0, 1.0])):
-            o, i = rings[key], irings[key] + off
+            o: np.ndarray = rings[key]
+            b: np.ndarray = irings[key] + off
             if key == "top":
-                o, i = np.append(o, o[0]), np.append(i, i[0])
-            if len(o) != len(i):
+                o, b = np.append(o, o[0]), np.append(b, b[0])
+            if len(o) != len(b):
                 raise AssertionError("end rings of the outer and inner surfaces differ")
-            strip = np.concatenate([np.column_stack([o[:-1], o[1:], i[1:]]), np.column_stack([o[:-1], i[1:], i[:-1]])])
+            strip = np.concatenate([np.column_stack([o[:-1], o[1:], b[1:]]), np.column_stack([o[:-1], b[1:], b[:-1]])])
             pieces_f.append(_orient(strip, allv, np.array(normal)))
     mesh = trimesh.Trimesh(vertices=np.concatenate(pieces_v), faces=np.concatenate(pieces_f), process=True)
     mesh.remove_unreferenced_vertices()
@@ -590,7 +602,7 @@ def drilled_block(
     """
     f = "drilled_block"
     L, W, H = _length(f, "length", length), _length(f, "width", width), _length(f, "height", height)
-    n = _segments(f, segments)
+    n = _segments(f, segments, 16)
     try:
         hole_list = [tuple(h) for h in holes]
     except TypeError:
@@ -627,17 +639,18 @@ def drilled_block(
     for idx, (x, y, r) in enumerate(parsed):
         m = min(0.35 * r, edge[idx] / 2, float(sep[idx].min()) / 3)
         cells.append((x - r - m, x + r + m, y - r - m, y + r + m))
-    us = np.unique(np.array([-L / 2, L / 2] + [c for cell in cells for c in cell[:2]]))
-    vs = np.unique(np.array([-W / 2, W / 2] + [c for cell in cells for c in cell[2:]]))
+    us = _breakpoints([-L / 2, L / 2] + [c for cell in cells for c in cell[:2]])
+    vs = _breakpoints([-W / 2, W / 2] + [c for cell in cells for c in cell[2:]])
     theta = 2.0 * np.pi * np.arange(n) / n
     spec = []
     for (x, y, r), (u0, u1, v0, v1) in zip(parsed, cells):
         loop = np.column_stack([x + r * np.cos(theta), y + r * np.sin(theta)])
-        idx = lambda arr, val: int(np.flatnonzero(arr == val)[0])  # noqa: E731 - exact breakpoints
-        spec.append((idx(us, u0), idx(us, u1), idx(vs, v0), idx(vs, v1), np.array([x, y]), loop))
+        at_u = [int(np.argmin(np.abs(us - c))) for c in (u0, u1)]
+        at_v = [int(np.argmin(np.abs(vs - c))) for c in (v0, v1)]
+        spec.append((at_u[0], at_u[1], at_v[0], at_v[1], np.array([x, y]), loop))
     pts, tri, _loops = _rect_partition_with_holes(us, vs, spec)
     used = np.unique(tri)
-    remap = np.full(len(pts), -1, dtype=np.int64)
+    remap: np.ndarray = np.full(len(pts), -1, dtype=np.int64)
     remap[used] = np.arange(len(used))
     mesh = trimesh.creation.extrude_triangulation(pts[used], remap[tri], H)
     return _centred(mesh)
