@@ -17,6 +17,7 @@ __all__ = [
     "normals_organized",
     "tangents",
     "voxel_downsample",
+    "window_average_depth",
 ]
 
 MODEL_FORMAT_VERSION: int
@@ -108,6 +109,9 @@ def normals_organized(
 ) -> npt.NDArray[np.float32]: ...
 def normals_knn(
     points: npt.NDArray[np.float32], k: int, viewpoint: tuple[float, float, float] | None, num_threads: int
+) -> npt.NDArray[np.float32]: ...
+def window_average_depth(
+    depth: npt.NDArray[np.float32], sigma_px: float, step: float, min_support: float, num_threads: int
 ) -> npt.NDArray[np.float32]: ...
 def tangents(
     points: npt.NDArray[np.float32], k: int, inlier_distance: float, min_inlier_fraction: float, num_threads: int

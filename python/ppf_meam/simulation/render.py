@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from .. import _core
 from .._validate import InvalidInputError
 from .camera import Camera
 
@@ -107,12 +108,15 @@ def render_geometry(scene, camera: Camera, *, num_threads: int = 0) -> Geometry:
 
 
 def _shadowed(scene, points: np.ndarray, normals: np.ndarray, light: np.ndarray, num_threads: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(unit direction to light, distance, occluded) for surface points."""
+    """(unit direction to light, distance, occluded) for surface points; a surface facing
+    away from the light is in its own shadow and casts no ray."""
     to = light[None, :] - points
     r = np.linalg.norm(to, axis=1)
     u = to / r[:, None]
-    start = points + normals * 0.02  # off the surface so it does not shadow itself
-    occ = scene.occluded(start.astype(np.float32), u.astype(np.float32), (r - 0.05).astype(np.float32), num_threads)
+    occ = np.einsum("ij,ij->i", normals, u) <= 0
+    lit = np.flatnonzero(~occ)
+    start = points[lit] + normals[lit] * 0.02  # off the surface so it does not shadow itself
+    occ[lit] = scene.occluded(start.astype(np.float32), u[lit].astype(np.float32), (r[lit] - 0.05).astype(np.float32), num_threads)
     return u, r, occ
 
 
@@ -187,7 +191,8 @@ class SensorParams:
     projector cannot see it, or where the surface is steeper than ``max_incidence_deg`` to
     the view. Like a stereo matcher's correlation window, depth is averaged over a Gaussian
     window of ``smoothing_mm`` (lateral resolution: features of a few mm vanish) across the
-    neighbours within ``surface_step_mm`` of the centre's tangent plane (part outlines, with larger
+    neighbours within ``surface_step_mm`` of the centre's tangent plane (from its direct
+    neighbours on the same surface; part outlines, with larger
     steps, stay sharp); a hole pixel gets a value when at least ``min_window_support`` of its
     window has data (holes smaller than the window close, larger shadows stay); then noise of
     ``noise_mm_at_1m * (z / 1 m)^2``.
@@ -199,43 +204,6 @@ class SensorParams:
     min_window_support: float = 0.6
     surface_step_mm: float = 15.0
     noise_mm_at_1m: float = 0.15
-
-
-def _window_average(depth: np.ndarray, sigma_px: float, step: float, min_support: float) -> np.ndarray:
-    """Same-surface normalised Gaussian average of a depth map with NaN holes; a neighbour
-    belongs to the centre's surface when within ``step`` of its tangent plane."""
-    r = int(np.ceil(2 * sigma_px))
-    valid = np.isfinite(depth)
-    h, w = depth.shape
-    zp = np.pad(np.where(valid, depth, 0.0), r)
-    vp = np.pad(valid.astype(np.float64), r)
-    # Holes are judged against the plain window average, surfaces against their own depth.
-    plain_num = np.zeros((h, w))
-    plain_den = np.zeros((h, w))
-    total = 0.0
-    offsets = [(dy, dx, np.exp(-(dy * dy + dx * dx) / (2 * sigma_px**2))) for dy in range(-r, r + 1) for dx in range(-r, r + 1)]
-    for dy, dx, ws in offsets:
-        zs = zp[r + dy : r + dy + h, r + dx : r + dx + w]
-        vs = vp[r + dy : r + dy + h, r + dx : r + dx + w]
-        plain_num += ws * vs * zs
-        plain_den += ws * vs
-        total += ws
-    plain = plain_num / np.maximum(plain_den, 1e-12)
-    centre = np.where(valid, depth, plain)
-    # Neighbours are compared with the local tangent plane (slope of the plain average), so
-    # tilted surfaces count as one surface across the whole window.
-    gy, gx = np.gradient(np.where(plain_den > 0, plain, np.nan))
-    gy, gx = np.nan_to_num(gy), np.nan_to_num(gx)
-    num = np.zeros((h, w))
-    den = np.zeros((h, w))
-    for dy, dx, ws in offsets:
-        zs = zp[r + dy : r + dy + h, r + dx : r + dx + w]
-        vs = vp[r + dy : r + dy + h, r + dx : r + dx + w]
-        same = vs * (np.abs(zs - (centre + gy * dy + gx * dx)) <= step)
-        num += ws * same * zs
-        den += ws * same
-    ok = valid | (plain_den / total >= min_support)
-    return np.where(ok & (den > 0), num / np.maximum(den, 1e-12), np.nan)
 
 
 def render_sensor_cloud(scene, sensor_camera: Camera, *, rng: np.random.Generator, params: SensorParams | None = None, num_threads: int = 0) -> tuple[np.ndarray, Geometry]:
@@ -267,7 +235,9 @@ def render_sensor_cloud(scene, sensor_camera: Camera, *, rng: np.random.Generato
     z_typ = float(np.nanmedian(depth)) if np.isfinite(depth).any() else 1000.0
     sigma_px = params.smoothing_mm * fx / z_typ
     if sigma_px > 0.3:
-        depth = _window_average(depth, sigma_px, params.surface_step_mm, params.min_window_support)
+        depth = _core.window_average_depth(
+            np.ascontiguousarray(depth, dtype=np.float32), float(sigma_px), params.surface_step_mm, params.min_window_support, num_threads
+        ).astype(np.float64)
     depth = depth + rng.normal(0.0, 1.0, depth.shape) * params.noise_mm_at_1m * (np.nan_to_num(depth) / 1000.0) ** 2
     dirs_cam = sensor_camera.pixel_directions()
     cloud = dirs_cam * (depth / dirs_cam[..., 2])[..., None]

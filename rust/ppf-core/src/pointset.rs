@@ -378,3 +378,136 @@ mod tests {
         }
     }
 }
+
+/// Same-surface normalised Gaussian average of a depth map (`rows` x `cols`, NaN = no data),
+/// the lateral resolution of a window-matching 3D sensor: each pixel averages the neighbours
+/// within `2 * sigma_px` whose depth lies within `step` of its local tangent plane (slope from
+/// its direct neighbours on the same surface), weighted by a Gaussian of `sigma_px`. A pixel without data gets
+/// a value when at least `min_support` of its window (Gaussian weight) has data.
+pub fn window_average_depth(
+    depth: &[f32],
+    rows: usize,
+    cols: usize,
+    sigma_px: f32,
+    step: f32,
+    min_support: f32,
+) -> Result<Vec<f32>> {
+    if rows.checked_mul(cols) != Some(depth.len()) {
+        return Err(invalid(
+            "depth",
+            format!("expected {rows} x {cols} values, got {}", depth.len()),
+        ));
+    }
+    if !(sigma_px.is_finite() && sigma_px > 0.0 && step.is_finite() && step > 0.0) {
+        return Err(invalid("sigma_px", "sigma_px and step must be positive"));
+    }
+    let r = (2.0 * sigma_px).ceil() as isize;
+    let mut kernel = Vec::new();
+    let mut total = 0.0f64;
+    for dy in -r..=r {
+        for dx in -r..=r {
+            let w = (-((dy * dy + dx * dx) as f64) / (2.0 * (sigma_px as f64).powi(2))).exp();
+            kernel.push((dy, dx, w));
+            total += w;
+        }
+    }
+    let at = |y: isize, x: isize| -> Option<f64> {
+        if y < 0 || x < 0 || y >= rows as isize || x >= cols as isize {
+            return None;
+        }
+        let v = depth[y as usize * cols + x as usize];
+        v.is_finite().then_some(v as f64)
+    };
+    // Pass 1: plain window average and its support.
+    let plain: Vec<(f64, f64)> = (0..rows * cols)
+        .into_par_iter()
+        .map(|i| {
+            let (y, x) = ((i / cols) as isize, (i % cols) as isize);
+            let (mut num, mut den) = (0.0, 0.0);
+            for &(dy, dx, w) in &kernel {
+                if let Some(v) = at(y + dy, x + dx) {
+                    num += w * v;
+                    den += w;
+                }
+            }
+            (if den > 0.0 { num / den } else { f64::NAN }, den)
+        })
+        .collect();
+    let step = step as f64;
+    // Slope from the direct neighbours that lie on the centre's surface: central difference
+    // when both do, one-sided when one does, flat otherwise.
+    let slope = |y: isize, x: isize, centre: f64, dy: isize, dx: isize| -> f64 {
+        let near = |v: Option<f64>| v.filter(|v| (v - centre).abs() <= step);
+        match (near(at(y - dy, x - dx)), near(at(y + dy, x + dx))) {
+            (Some(a), Some(b)) => (b - a) / 2.0,
+            (None, Some(b)) => b - centre,
+            (Some(a), None) => centre - a,
+            (None, None) => 0.0,
+        }
+    };
+    Ok((0..rows * cols)
+        .into_par_iter()
+        .map(|i| {
+            let (y, x) = ((i / cols) as isize, (i % cols) as isize);
+            let own = depth[i];
+            let (p, support) = plain[i];
+            if !own.is_finite() && support / total < min_support as f64 {
+                return f32::NAN;
+            }
+            let centre = if own.is_finite() { own as f64 } else { p };
+            if !centre.is_finite() {
+                return f32::NAN;
+            }
+            let (gy, gx) = (slope(y, x, centre, 1, 0), slope(y, x, centre, 0, 1));
+            let (mut num, mut den) = (0.0, 0.0);
+            for &(dy, dx, w) in &kernel {
+                if let Some(v) = at(y + dy, x + dx) {
+                    if (v - (centre + gy * dy as f64 + gx * dx as f64)).abs() <= step {
+                        num += w * v;
+                        den += w;
+                    }
+                }
+            }
+            if den > 0.0 {
+                (num / den) as f32
+            } else {
+                f32::NAN
+            }
+        })
+        .collect())
+}
+
+#[cfg(test)]
+mod window_tests {
+    use super::*;
+
+    #[test]
+    fn window_average_blurs_a_thin_ridge_but_keeps_a_big_step() {
+        let (rows, cols) = (40, 60);
+        let d: Vec<f32> = (0..rows * cols)
+            .map(|i| {
+                let x = i % cols;
+                let base = if x < 30 { 1000.0 } else { 950.0 };
+                if x == 15 || x == 16 {
+                    base - 3.0
+                } else if i / cols == 5 && x == 45 {
+                    f32::NAN
+                } else {
+                    base
+                }
+            })
+            .collect();
+        let out = window_average_depth(&d, rows, cols, 3.0, 15.0, 0.6).unwrap();
+        let row = 20 * cols;
+        assert!(
+            1000.0 - out[row + 15] < 1.5,
+            "ridge kept {}",
+            1000.0 - out[row + 15]
+        );
+        assert!((out[row + 28] - 1000.0).abs() < 0.01 && (out[row + 31] - 950.0).abs() < 0.01);
+        assert!(
+            (out[5 * cols + 45] - 950.0).abs() < 0.01,
+            "small hole closes"
+        );
+    }
+}

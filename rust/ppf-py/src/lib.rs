@@ -444,6 +444,32 @@ fn normals_organized<'py>(
     Ok(Array3::from_shape_fn((h, w, 3), |(i, j, k)| n[i * w + j][k]).into_pyarray(py))
 }
 
+/// Same-surface Gaussian window average of a depth map (sensor lateral resolution).
+#[pyfunction]
+#[pyo3(signature = (depth, sigma_px, step, min_support, num_threads))]
+fn window_average_depth<'py>(
+    py: Python<'py>,
+    depth: PyReadonlyArray2<f32>,
+    sigma_px: f32,
+    step: f32,
+    min_support: f32,
+    num_threads: usize,
+) -> PyResult<Bound<'py, PyArray2<f32>>> {
+    let v = depth.as_array();
+    let (h, w) = v.dim();
+    let d: Vec<f32> = v.iter().copied().collect();
+    let out = py
+        .detach(|| {
+            with_pool(num_threads, || {
+                ppf_core::pointset::window_average_depth(&d, h, w, sigma_px, step, min_support)
+            })
+        })?
+        .map_err(to_py)?;
+    Ok(Array2::from_shape_vec((h, w), out)
+        .map_err(|e| bad("depth", e))?
+        .into_pyarray(py))
+}
+
 /// Normals of unorganized points by kNN PCA.
 #[pyfunction]
 #[pyo3(signature = (points, k, viewpoint, num_threads))]
@@ -694,6 +720,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(voxel_downsample, m)?)?;
     m.add_function(wrap_pyfunction!(normals_organized, m)?)?;
     m.add_function(wrap_pyfunction!(normals_knn, m)?)?;
+    m.add_function(wrap_pyfunction!(window_average_depth, m)?)?;
     m.add_function(wrap_pyfunction!(tangents, m)?)?;
     m.add_function(wrap_pyfunction!(icp, m)?)?;
     m.add("InvalidInputError", m.py().get_type::<InvalidInputError>())?;
