@@ -270,3 +270,19 @@ def test_open_meshes_are_warned_about(caplog):
     with caplog.at_level(logging.WARNING):
         drop_parts(open_box, 1, rng=np.random.default_rng(0))
     assert "not watertight" in caplog.text
+
+
+@pytest.mark.parametrize("rel, units", [("ipd_models/models/obj_000004.ply", "mm"), ("tless_models/obj_05.stl", "mm")])
+def test_cad_models_from_the_shared_data_can_be_piled_and_rendered(rel, units):
+    from ppf_meam.mesh import load_mesh
+
+    from .conftest import data_dir
+
+    folder, name = rel.split("/", 1)
+    mesh = load_mesh(data_dir(folder) / name, units=units)
+    sc = simulate_scene(mesh, 4, rng=np.random.default_rng(0), lights=("A",), num_threads=2)
+    assert sc.pile.n_parts == 4
+    for i in range(4):
+        if sc.visib_camera[i] > 0.1:
+            assert (sc.mask_camera == i).any()
+    assert np.isfinite(sc.cloud).all(axis=2).mean() > 0.5
