@@ -201,7 +201,7 @@ class PPFModel:
         diameter: float | None = None,
         tau_d: float = 0.07,
         d_angle_deg: float = 3.6,
-        sampling_fraction: float = 0.04,
+        sampling_fraction: float | None = None,
         num_threads: int | None = None,
     ) -> PPFModel:
         """Build a model from points with unit directions.
@@ -225,8 +225,10 @@ class PPFModel:
             Distance step d_dist = tau_d * D (paper: 0.07).
         d_angle_deg : float
             Angle step and alpha bin width in degrees (paper: 3.6).
-        sampling_fraction : float
+        sampling_fraction : float, optional
             Each view is voxel-sampled at ``sampling_fraction * D`` (0 = use points as given).
+            Default 0.04 for surface models and 0.02 for boundary models (edge points lie on
+            lines, so a finer sampling costs far fewer points than on a surface).
         num_threads : int, optional
             Worker threads (default all cores); the model is the same for any count.
         """
@@ -243,6 +245,8 @@ class PPFModel:
                 raise InvalidInputError(f"`views` must be ({pts.shape[0]},) non-negative ints, got shape {va.shape} dtype {va.dtype}")
             v = np.ascontiguousarray(va, dtype=np.uint32)
         d = None if diameter is None else positive(diameter, "diameter")
+        if sampling_fraction is None:
+            sampling_fraction = 0.04 if kind == "surface" else 0.02
         native = _core.PpfModel.build(
             pts, dirs, v, kind, positive(tau_d, "tau_d"), positive(d_angle_deg, "d_angle_deg"),
             fraction(sampling_fraction, "sampling_fraction", allow_zero=True), d, units,
