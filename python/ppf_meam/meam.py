@@ -85,9 +85,10 @@ def _edge_mask(depth: np.ndarray, normals: np.ndarray, jump: float, crease_cos: 
     return edge & hit
 
 
-def view_edge_points(mesh: trimesh.Trimesh, direction: np.ndarray, params: MEAMParams, *, diameter: float, num_threads: int = 0) -> np.ndarray:
+def view_edge_points(mesh: trimesh.Trimesh, direction: np.ndarray, params: MEAMParams, *, diameter: float, scene=None, num_threads: int = 0) -> np.ndarray:
     """Model-frame 3D points of the edges the part shows from ``direction`` (unit, from the
-    part's bounding-box centre towards the camera)."""
+    part's bounding-box centre towards the camera). ``scene``: the mesh's ray-casting scene,
+    when the caller already has one."""
     centre = mesh.bounds.mean(axis=0)
     dist = 4.0 * diameter
     f = 0.8 * params.image_size / 2 * dist / (diameter / 2)
@@ -95,7 +96,8 @@ def view_edge_points(mesh: trimesh.Trimesh, direction: np.ndarray, params: MEAMP
     K = np.array([[f, 0, c], [0, f, c], [0, 0, 1.0]])
     up = np.array([0.0, 0.0, 1.0]) if abs(direction[2]) < 0.9 else np.array([0.0, 1.0, 0.0])
     cam = Camera(K, np.zeros(5), params.image_size, params.image_size, look_at(centre + direction * dist, centre, up=up))
-    scene = ray_scene(mesh.vertices, mesh.faces, np.zeros(len(mesh.faces)), num_threads)
+    if scene is None:
+        scene = ray_scene(mesh.vertices, mesh.faces, np.zeros(len(mesh.faces)), num_threads)
     g = render_geometry(scene, cam, num_threads=num_threads)
     edge = _edge_mask(g.depth, g.normals, params.depth_jump_fraction * diameter, np.cos(np.deg2rad(params.crease_angle_deg)))
     return g.points[edge].astype(np.float64)
@@ -125,8 +127,9 @@ def build_meam_model(
     voxel = params.sampling_fraction * d
     pts, tans, views = [], [], []
     dirs = view_directions(params.n_views)
+    scene = ray_scene(mesh.vertices, mesh.faces, np.zeros(len(mesh.faces)), threads)
     for v in tqdm(range(params.n_views), desc="edge appearance models", unit="view", disable=None if progress is None else not progress):
-        p = view_edge_points(mesh, dirs[v], params, diameter=d, num_threads=threads)
+        p = view_edge_points(mesh, dirs[v], params, diameter=d, scene=scene, num_threads=threads)
         if len(p) < 3:
             continue
         p = p[voxel_downsample(p, voxel, num_threads=num_threads)]
