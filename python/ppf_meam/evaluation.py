@@ -1,14 +1,16 @@
-"""Pose errors, with the object's symmetries taken into account (BOP conventions)."""
+"""Pose errors and pose correctness, with the object's symmetries taken into account (BOP
+conventions: MSSD, symmetries from ``models_info``)."""
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-__all__ = ["pose_error", "symmetry_transforms", "symmetric_pose_error"]
+__all__ = ["pose_error", "symmetry_transforms", "symmetric_pose_error", "mssd", "PoseScore", "score_poses"]
 
 
 def pose_error(estimate: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
@@ -51,3 +53,72 @@ def symmetric_pose_error(estimate: np.ndarray, truth: np.ndarray, symmetries: Se
         if e[0] < best[0]:
             best = e
     return best
+
+
+def mssd(estimate: np.ndarray, truth: np.ndarray, points: np.ndarray, symmetries: Sequence[np.ndarray] | np.ndarray | None = None) -> float:
+    """BOP's maximum symmetry-aware surface distance: min over symmetries S of the largest
+    distance between ``points`` under ``estimate`` and under ``truth @ S``."""
+    pts = np.asarray(points, dtype=np.float64)
+    pe = pts @ estimate[:3, :3].T + estimate[:3, 3]
+    syms = [np.eye(4)] if symmetries is None else symmetries
+    best = np.inf
+    for S in syms:
+        T = truth @ S
+        pt = pts @ T[:3, :3].T + T[:3, 3]
+        best = min(best, float(np.linalg.norm(pe - pt, axis=1).max()))
+    return best
+
+
+@dataclass(frozen=True)
+class PoseScore:
+    """Correctness of one scene's output poses.
+
+    ``true_positives`` / ``outputs`` is the paper's success rate; ``recall`` counts instances
+    at least ``min_visibility`` visible that some output pose matched."""
+
+    true_positives: int
+    outputs: int
+    recalled: int
+    visible_instances: int
+    matched: tuple[int, ...]
+
+    @property
+    def success_rate(self) -> float:
+        return self.true_positives / self.outputs if self.outputs else 0.0
+
+    @property
+    def recall(self) -> float:
+        return self.recalled / self.visible_instances if self.visible_instances else 0.0
+
+
+def score_poses(
+    estimates: np.ndarray,
+    truths: np.ndarray,
+    points: np.ndarray,
+    diameter: float,
+    *,
+    symmetries: Sequence[np.ndarray] | np.ndarray | None = None,
+    visibility: np.ndarray | None = None,
+    threshold: float = 0.1,
+    min_visibility: float = 0.5,
+) -> PoseScore:
+    """Match output poses (best first) to ground-truth instances: a pose is a true positive
+    when its MSSD to a not yet matched instance is below ``threshold * diameter`` (the nearest
+    such instance is taken). ``matched[k]`` is the instance of pose k, or -1."""
+    matched: list[int] = []
+    used: set[int] = set()
+    for P in estimates:
+        errs = [(mssd(P, T, points, symmetries), i) for i, T in enumerate(truths) if i not in used]
+        ok = [e for e in errs if e[0] < threshold * diameter]
+        if ok:
+            i = min(ok)[1]
+            used.add(i)
+            matched.append(i)
+        else:
+            matched.append(-1)
+    vis = np.ones(len(truths)) if visibility is None else np.asarray(visibility)
+    visible = {i for i in range(len(truths)) if vis[i] >= min_visibility}
+    return PoseScore(
+        true_positives=sum(m >= 0 for m in matched), outputs=len(matched),
+        recalled=len(visible & used), visible_instances=len(visible), matched=tuple(matched),
+    )
