@@ -188,19 +188,23 @@ class PoseEstimator:
         d = self.model.diameter
         cfg = self.config
         pts = boundary_points(scene, edges, band_px=cfg.band_px)
-        empty = np.zeros((0, 4, 4))
+
+        def nothing(points: np.ndarray) -> Estimate:
+            empty = np.zeros((0, 4, 4))
+            return Estimate(empty, empty, MatchResult((), 0, 0, 0, {}), t, edges, points)
+
         t["boundary"] = (time.perf_counter() - t0) * 1e3
         if len(pts) < cfg.tangent_k:
-            return Estimate(empty, empty, MatchResult((), 0, 0, 0, {}), t, edges, pts)
+            return nothing(pts)
         t0 = time.perf_counter()
         voxel = cfg.sampling_fraction * d
         pts = pts[voxel_downsample(pts, voxel, num_threads=self.num_threads)]
         if len(pts) < cfg.tangent_k:
-            return Estimate(empty, empty, MatchResult((), 0, 0, 0, {}), t, edges, pts)
+            return nothing(pts)
         idx, tan = estimate_tangents(pts, inlier_distance=cfg.tangent_inlier_fraction * voxel, k=cfg.tangent_k, num_threads=self.num_threads)
         t["tangents"] = (time.perf_counter() - t0) * 1e3
         if len(idx) < 2:
-            return Estimate(empty, empty, MatchResult((), 0, 0, 0, {}), t, edges, pts)
+            return nothing(pts)
         res = self.model.match(pts[idx], tan, cfg.match, num_threads=self.num_threads)
         for k, v in res.timings_ms.items():
             t[f"match.{k}"] = v

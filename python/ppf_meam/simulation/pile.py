@@ -148,6 +148,7 @@ def drop_parts(
     for k in range(n_parts):
         verts, tris, inst = Pile(bin, part, np.array(poses).reshape(-1, 4, 4)).world_triangles()
         world = ray_scene(verts, tris, inst, num_threads)
+        below = np.concatenate(pile_samples)  # the pile does not change between attempts
         placed = False
         for _ in range(max_attempts):
             R = Rotation.random(random_state=rng).as_matrix()
@@ -159,7 +160,7 @@ def drop_parts(
                 raise PileError(f"the part ({hi - lo} mm in this orientation) does not fit between the bin walls")
             x = rng.uniform(-free_x / 2, free_x / 2) - (lo[0] + hi[0]) / 2
             y = rng.uniform(-free_y / 2, free_y / 2) - (lo[1] + hi[1]) / 2
-            top = max(float(np.concatenate(pile_samples)[:, 2].max()), bin.wall_height)
+            top = max(float(below[:, 2].max()), bin.wall_height)
             z = top - lo[2] + 10.0
             start = local + np.array([x, y, z])
             T = np.eye(4)
@@ -172,7 +173,6 @@ def drop_parts(
             pm = part.copy()
             pm.apply_transform(T)
             alone = ray_scene(pm.vertices, pm.faces, np.zeros(len(pm.faces)), num_threads)
-            below = np.concatenate(pile_samples)
             d_up, _, hit_up, _ = alone.cast(below.astype(np.float32), np.broadcast_to(-down, below.shape).astype(np.float32), 1e9, num_threads)
             if (hit_up >= 0).any():
                 gap = min(gap, float(d_up[hit_up >= 0].min()))

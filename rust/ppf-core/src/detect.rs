@@ -3,13 +3,14 @@
 use crate::cluster::{greedy_clusters, mean_pose, ClusterRule};
 use crate::error::{invalid, Result};
 use crate::features::FeatureKind;
-use crate::geometry::{Pose, RigidF32, Vec3};
+use crate::geometry::{Pose, Vec3};
 use crate::icp::{icp, IcpMethod, IcpParams};
 use crate::model::PpfModel;
 use crate::pointset::voxel_downsample;
 use crate::scene::SceneCloud;
 use crate::verify::{even_subset, score, VerifyRule};
 use crate::voting::{vote, VotingParams};
+use rayon::prelude::*;
 use std::time::Instant;
 
 /// Matching options. Lengths are fractions of the model diameter D unless named otherwise.
@@ -250,7 +251,6 @@ pub fn detect(
         .iter()
         .map(|v| even_subset(v, params.verify_points))
         .collect();
-    use rayon::prelude::*;
     let scores: Vec<f32> = cands
         .par_iter()
         .map(|c| {
@@ -427,10 +427,4 @@ pub fn detect(
     out.detections = dets;
     out.timings.total_ms = ms(t_all);
     Ok(out)
-}
-
-/// Points of `model` transformed by `pose` (for drawing and checks).
-pub fn transformed_model_points(model: &PpfModel, pose: &Pose) -> Vec<Vec3> {
-    let t = RigidF32::from_pose(pose);
-    model.points.iter().map(|&p| t.apply(p)).collect()
 }

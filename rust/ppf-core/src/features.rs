@@ -6,7 +6,7 @@
 //! flipped give the same key. The reference frame still depends on the sign of u_r; voting covers
 //! both signs (see `voting`), which is equivalent to storing every model pair for both signs.
 
-use crate::geometry::{angle_between, dot, norm, sub, wrap_angle, RigidF32, Vec3};
+use crate::geometry::{angle_between, norm, sub, wrap_angle, RigidF32, Vec3};
 use std::f32::consts::{FRAC_PI_2, PI, TAU};
 
 /// Which directions a point carries.
@@ -161,11 +161,6 @@ impl Quantizer {
             }
         }
     }
-
-    /// Number of distinct keys.
-    pub fn key_count(&self) -> u64 {
-        self.dist_bins as u64 * (self.angle_bins as u64).pow(3)
-    }
 }
 
 /// Alpha of a pair: the rotation about +x that brings the partner, expressed in the reference
@@ -187,11 +182,6 @@ pub fn alpha_bin(a: f32, bins: usize) -> usize {
 #[inline]
 pub fn alpha_bin_centre(b: usize, bins: usize) -> f32 {
     -PI + (b as f32 + 0.5) * TAU / bins as f32
-}
-
-/// Unit direction check used when features are built.
-pub fn is_unit(u: Vec3) -> bool {
-    (dot(u, u) - 1.0).abs() < 1e-3
 }
 
 #[cfg(test)]
