@@ -11,6 +11,11 @@ from dataclasses import asdict
 from ._version import __version__
 
 
+def _part_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--part", required=True, help="built-in part name or a mesh file (STL/PLY/OBJ; give --units)")
+    p.add_argument("--units", default=None, help="length unit of a mesh file: mm, cm, m, um or in")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="ppf-meam", description="6D pose estimation of parts in bins (DLED PPF-MEAM).")
     parser.add_argument("--version", action="version", version=__version__)
@@ -36,8 +41,7 @@ def main(argv: list[str] | None = None) -> int:
         "A 6/24, B 6/0, C 0/1, D 0/0.25), with ground-truth poses, visible fractions and instance masks, "
         "into a BOP-like folder (see README).",
     )
-    sim.add_argument("--part", required=True, help="built-in part name or a mesh file (STL/PLY/OBJ; give --units)")
-    sim.add_argument("--units", default=None, help="length unit of a mesh file: mm, cm, m, um or in")
+    _part_arguments(sim)
     sim.add_argument("--scenes", type=int, default=10, help="number of scenes (default 10)")
     sim.add_argument("--parts", type=int, default=12, help="parts per scene (default 12)")
     sim.add_argument("--lights", default="A,B,C,D", help="light conditions, comma-separated (default A,B,C,D)")
@@ -45,6 +49,36 @@ def main(argv: list[str] | None = None) -> int:
     sim.add_argument("--out", required=True, help="output folder")
     sim.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     sim.add_argument("--threads", type=int, default=None, help="worker threads (default: all cores)")
+    build = sub.add_parser(
+        "build",
+        help="build a MEAM boundary model of a part and save it",
+        description="Renders the part from --views viewpoints spread over the sphere, takes each view's "
+        "silhouette, depth-jump and crease edges as one edge appearance model, and stores their B2B-TL "
+        "pairs in one hash table (DESIGN.md §3.2). Lengths in mm.",
+    )
+    _part_arguments(build)
+    build.add_argument("--views", type=int, default=26, help="viewpoints (default 26)")
+    build.add_argument("--out", required=True, help="model file to write (e.g. part.ppfm)")
+    build.add_argument("--threads", type=int, default=None, help="worker threads (default: all cores)")
+    ev = sub.add_parser(
+        "evaluate",
+        help="estimate poses in a simulated dataset and report the paper's success rate per light",
+        description="Runs PPF-MEAM on every scene of DATASET (written by `ppf-meam simulate`) under each light "
+        "condition with each edge detector, scores the top --top poses (true positive: symmetry-aware MSSD "
+        "below 0.1 D to a distinct instance), and writes results.json, results.md (a table shaped like the "
+        "paper's), summary.png and, with --overlays, one picture per scene with the poses in rank colours "
+        "(red, green, blue, yellow, magenta).",
+    )
+    ev.add_argument("dataset", help="dataset folder")
+    ev.add_argument("--model", default=None, help="model file from `ppf-meam build` (default: build one from the dataset's part)")
+    ev.add_argument("--edges", default="canny", help="edge detectors, comma-separated: canny (default canny)")
+    ev.add_argument("--lights", default=None, help="light conditions, comma-separated (default: all in the dataset)")
+    ev.add_argument("--top", type=int, default=5, help="poses per scene (default 5, as the paper)")
+    ev.add_argument("--scenes", type=int, default=None, help="use only the first N scenes")
+    ev.add_argument("--out", required=True, help="folder for the results")
+    ev.add_argument("--overlays", action="store_true", help="write an overlay picture per scene")
+    ev.add_argument("--threads", type=int, default=None, help="worker threads (default: all cores)")
+    ev.add_argument("--json", action="store_true", help="print the table cells as JSON")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING)
     if args.command == "demo":
@@ -57,10 +91,9 @@ def main(argv: list[str] | None = None) -> int:
         total = sum(r.instances for r in rows)
         print(f"found {found} of {total} instances")
         return 0
-    if args.command == "simulate":
+    if args.command in ("simulate", "build"):
         from .mesh import load_mesh
         from .parts import BUILTIN_PARTS, builtin_part
-        from .simulation.dataset import simulate_dataset
 
         if args.part in BUILTIN_PARTS:
             part = builtin_part(args.part)
@@ -68,6 +101,18 @@ def main(argv: list[str] | None = None) -> int:
             if args.units is None:
                 parser.error(f"--part {args.part!r} is not a built-in part ({', '.join(sorted(BUILTIN_PARTS))}); for a mesh file give its --units")
             part = load_mesh(args.part, units=args.units)
+    if args.command == "build":
+        from .meam import MEAMParams, build_meam_model
+
+        model = build_meam_model(part, params=MEAMParams(n_views=args.views), num_threads=args.threads)
+        model.save(args.out)
+        print(f"{args.part}: {model.n_points} points in {model.n_views} views, {model.n_entries} table entries -> {args.out}")
+        return 0
+    if args.command == "evaluate":
+        return _evaluate(args, parser)
+    if args.command == "simulate":
+        from .simulation.dataset import simulate_dataset
+
         ds = simulate_dataset(
             part, args.out, part_name=args.part, scenes=args.scenes, parts_per_scene=args.parts,
             lights=tuple(x.strip() for x in args.lights.split(",") if x.strip()), seed=args.seed,
@@ -76,6 +121,34 @@ def main(argv: list[str] | None = None) -> int:
         print(f"wrote {len(ds)} scenes to {ds.root}")
         return 0
     return 2
+
+
+def _evaluate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from .estimator import CannyEdges
+    from .evaluate import evaluate_dataset, write_report
+    from .meam import build_meam_model
+    from .model import PPFModel
+    from .simulation.dataset import SimDataset
+
+    ds = SimDataset(args.dataset)
+    known = {"canny": CannyEdges}
+    names = [x.strip() for x in args.edges.split(",") if x.strip()]
+    unknown = [x for x in names if x not in known]
+    if unknown or not names:
+        parser.error(f"--edges: unknown detector(s) {unknown}; choose from {sorted(known)}")
+    model = PPFModel.load(args.model) if args.model else build_meam_model(ds.part_mesh(), num_threads=args.threads)
+    lights = [x.strip() for x in args.lights.split(",")] if args.lights else None
+    scenes = range(min(args.scenes, len(ds))) if args.scenes else None
+    report = evaluate_dataset(
+        ds, model, detectors={n: known[n]() for n in names}, lights=lights, top_k=args.top, scenes=scenes,
+        overlay_dir=f"{args.out}/overlays" if args.overlays else None, num_threads=args.threads,
+    )
+    paths = write_report([report], args.out)
+    print(report.to_markdown())
+    if args.json:
+        print(json.dumps(report.to_json()["cells"], indent=1))
+    print(f"wrote {', '.join(str(p) for p in paths.values())}")
+    return 0
 
 
 if __name__ == "__main__":

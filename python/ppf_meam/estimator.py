@@ -5,19 +5,55 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Protocol
 
 import cv2
 import numpy as np
 
-from ._validate import InvalidInputError
+from ._validate import InvalidInputError, as_directions, as_points
 from .model import MatchConfig, MatchResult, PPFModel
-from .pointcloud import estimate_tangents, voxel_downsample
+from .pointcloud import dominant_planes, estimate_normals_organized, estimate_tangents, icp, voxel_downsample
 
-__all__ = ["Scene", "EdgeDetector", "CannyEdges", "boundary_points", "EstimatorConfig", "Estimate", "PoseEstimator"]
+__all__ = ["RegionOfInterest", "Scene", "EdgeDetector", "CannyEdges", "boundary_points", "EstimatorConfig", "Estimate", "PoseEstimator"]
 
 logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class RegionOfInterest:
+    """A box in the sensor frame, e.g. the inside of the bin: only points in it are searched.
+
+    ``T_sensor_roi`` (4x4) places the box's centre and axes in the sensor frame;
+    ``half_extents`` (3,) are its half sizes along those axes, in the scene's units. Set it a
+    few millimetres inside the bin's walls and above its floor so that they drop out."""
+
+    T_sensor_roi: np.ndarray = field(repr=False)
+    half_extents: np.ndarray
+
+    def __post_init__(self) -> None:
+        T = np.asarray(self.T_sensor_roi, dtype=np.float64)
+        if T.shape != (4, 4) or not np.allclose(T[:3, :3].T @ T[:3, :3], np.eye(3), atol=1e-6):
+            raise InvalidInputError("`T_sensor_roi` must be a 4x4 rigid transform")
+        h = np.asarray(self.half_extents, dtype=np.float64).ravel()
+        if h.shape != (3,) or not (np.isfinite(h).all() and (h > 0).all()):
+            raise InvalidInputError(f"`half_extents` must be 3 positive lengths, got {self.half_extents!r}")
+        object.__setattr__(self, "T_sensor_roi", T)
+        object.__setattr__(self, "half_extents", h)
+
+    @classmethod
+    def from_json(cls, d: dict) -> RegionOfInterest:
+        return cls(np.array(d["T_sensor_roi"]), np.array(d["half_extents"]))
+
+    def to_json(self) -> dict:
+        return {"T_sensor_roi": self.T_sensor_roi.tolist(), "half_extents": self.half_extents.tolist()}
+
+    def contains(self, points: np.ndarray) -> np.ndarray:
+        """Boolean mask of the (..., 3) points inside the box (NaN points are outside)."""
+        T = np.linalg.inv(self.T_sensor_roi)
+        with np.errstate(invalid="ignore"):
+            local = points @ T[:3, :3].T + T[:3, 3]
+            return np.all(np.abs(local) <= self.half_extents, axis=-1)
 
 
 @dataclass(frozen=True)
@@ -32,6 +68,7 @@ class Scene:
     T_cam_sensor : (4, 4) maps sensor coordinates to camera coordinates (identity when the
         cloud is registered to the image)
     units : length unit of the cloud, e.g. "mm"
+    roi : optional :class:`RegionOfInterest` (the bin's inside); points outside are ignored
     """
 
     image: np.ndarray = field(repr=False)
@@ -40,6 +77,7 @@ class Scene:
     dist: np.ndarray = field(default_factory=lambda: np.zeros(5), repr=False)
     T_cam_sensor: np.ndarray = field(default_factory=lambda: np.eye(4), repr=False)
     units: str = "mm"
+    roi: RegionOfInterest | None = None
 
     def __post_init__(self) -> None:
         img = self.image
@@ -61,6 +99,8 @@ class Scene:
         d = np.asarray(self.dist, dtype=np.float64).ravel()
         if d.shape != (5,):
             raise InvalidInputError(f"`dist` must hold 5 coefficients, got {d.shape}")
+        if self.roi is not None and not isinstance(self.roi, RegionOfInterest):
+            raise InvalidInputError(f"`roi` must be a RegionOfInterest or None, got {type(self.roi).__name__}")
         if self.registered and c.shape[:2] != img.shape[:2]:
             raise InvalidInputError(f"`cloud` {c.shape[:2]} and `image` {img.shape[:2]} differ in size but no calibration (T_cam_sensor) relates them")
         object.__setattr__(self, "K", K)
@@ -99,54 +139,115 @@ class CannyEdges:
         return cv2.Canny(gray, self.low, self.high) > 0
 
 
-def boundary_points(scene: Scene, edges: np.ndarray, *, band_px: int | None = None, depth_tolerance: float = 0.01) -> np.ndarray:
+def boundary_points(scene: Scene, edges: np.ndarray, *, band_px: int | None = None, depth_tolerance: float | None = None) -> np.ndarray:
     """3D points (sensor frame) of the cloud that lie on edge pixels and are seen by the camera.
 
     Registered clouds: the points at edge pixels. Otherwise every valid point is projected into
-    the image (with distortion); points hidden behind nearer ones at the same pixel (z-buffer,
-    ``depth_tolerance`` relative) are dropped; the rest are kept when they land within
-    ``band_px`` of an edge pixel (default: the image pixels per cloud pixel, at least 1).
+    the image (with distortion) and kept when it lands within ``band_px`` of an edge pixel
+    (default: the image pixels per cloud pixel, at least 1). Either way a point is kept only
+    when it is the foreground there: no point nearer the camera by more than ``depth_tolerance``
+    (cloud units; default 1 % of its depth) lands within ``band_px`` of it. So an edge pixel on
+    a part's outline takes the part's points, not the floor's just beside it.
     """
     if edges.shape != scene.image.shape[:2] or edges.dtype != bool:
         raise InvalidInputError(f"`edges` must be a boolean map of the image's size {scene.image.shape[:2]}, got {edges.shape} {edges.dtype}")
     cloud = scene.cloud.astype(np.float32)
-    valid = np.isfinite(cloud).all(axis=2)
-    if scene.registered:
-        return cloud[valid & edges]
-    pts = cloud[valid].astype(np.float64)
-    T = scene.T_cam_sensor
-    pc = pts @ T[:3, :3].T + T[:3, 3]
-    front = pc[:, 2] > 0
-    pts, pc = pts[front], pc[front]
-    uv, _ = cv2.projectPoints(pc.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), scene.K, scene.dist)
-    uv = np.round(uv.reshape(-1, 2)).astype(np.int64)
     h, w = edges.shape
-    inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
-    pts, pc, uv = pts[inside], pc[inside], uv[inside]
-    if band_px is None:
-        ratio = max(h / cloud.shape[0], w / cloud.shape[1])
-        band_px = max(1, int(np.ceil(ratio)))
-    flat = uv[:, 1] * w + uv[:, 0]
+    if scene.registered:
+        valid = np.isfinite(cloud).all(axis=2).reshape(-1)
+        flat = np.flatnonzero(valid)
+        pts = cloud.reshape(-1, 3)[flat].astype(np.float64)
+        depth = pts[:, 2]
+        band_px = 0 if band_px is None else band_px
+    else:
+        pts = cloud[np.isfinite(cloud).all(axis=2)].astype(np.float64)
+        T = scene.T_cam_sensor
+        pc = pts @ T[:3, :3].T + T[:3, 3]
+        front = pc[:, 2] > 0
+        pts, pc = pts[front], pc[front]
+        uv, _ = cv2.projectPoints(pc.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), scene.K, scene.dist)
+        uv = np.round(uv.reshape(-1, 2)).astype(np.int64)
+        inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+        pts, depth, uv = pts[inside], pc[inside, 2], uv[inside]
+        flat = uv[:, 1] * w + uv[:, 0]
+        if band_px is None:
+            band_px = max(1, int(np.ceil(max(h / cloud.shape[0], w / cloud.shape[1]))))
+    tol = 0.01 * depth if depth_tolerance is None else float(depth_tolerance)
     zbuf = np.full(h * w, np.inf)
-    np.minimum.at(zbuf, flat, pc[:, 2])
-    # A point is seen when nothing nearer projects to its pixel's neighbourhood.
-    zmin = cv2.erode(zbuf.reshape(h, w).astype(np.float32), np.ones((2 * band_px + 1,) * 2, np.uint8)).reshape(-1)
-    seen = pc[:, 2] <= zmin[flat] * (1 + depth_tolerance)
-    band = cv2.dilate(edges.astype(np.uint8), np.ones((2 * band_px + 1,) * 2, np.uint8)).reshape(-1) > 0
+    np.minimum.at(zbuf, flat, depth)
+    window = np.ones((2 * band_px + 1,) * 2, np.uint8)
+    zmin = cv2.erode(zbuf.reshape(h, w).astype(np.float32), window).reshape(-1)
+    seen = depth <= zmin[flat] + tol
+    band = cv2.dilate(edges.astype(np.uint8), window).reshape(-1) > 0
     return pts[seen & band[flat]].astype(np.float32)
+
+
+@dataclass(frozen=True)
+class SurfaceRefinement:
+    """Second-stage ICP of the part's surface onto the cloud, and the score it gives.
+
+    Edge points pin a pose down only across their lines; the surface around them fixes the
+    rest (a slide along a straight edge, a tilt about it). Each of the best
+    ``candidate_factor * K`` poses is refined point-to-plane from the part's surface samples
+    that face the sensor: first within ``coarse_distance``, then within ``fine_distance``
+    (fractions of D). The final score is ``(1 - surface_weight) * edge score + surface_weight *
+    surface fitness`` (fitness: share of those samples with a scene point within
+    ``fine_distance``); poses that converge onto the same instance are merged. A refinement
+    that moves a pose by more than ``max_shift`` (fraction of D) or ``max_turn_deg`` is not
+    taken.
+    """
+
+    candidate_factor: int = 3
+    sampling_fraction: float = 0.015
+    coarse_distance: float = 0.05
+    fine_distance: float = 0.015
+    surface_weight: float = 0.5
+    normal_window: int = 2
+    max_shift: float = 0.15
+    max_turn_deg: float = 20.0
 
 
 @dataclass(frozen=True)
 class EstimatorConfig:
     """Scene-side settings of :class:`PoseEstimator` (lengths as fractions of D).
 
-    ``match`` carries the paper's P_ref / P_referred and the rest of the matching options."""
+    Attributes
+    ----------
+    match : MatchConfig
+        The paper's P_ref / P_referred and the rest of the matching options.
+    sampling_fraction : float
+        Voxel size of the scene's boundary points.
+    tangent_k, tangent_inlier_fraction
+        Tangent fit: neighbours, and inlier distance as a fraction of the voxel size.
+    band_px : int or None
+        Image pixels around an edge pixel that count as on it (None: see :func:`boundary_points`).
+    foreground_tolerance : float
+        A boundary point is kept only when nothing within ``band_px`` is nearer the camera by
+        more than this (fraction of D): outline pixels take the part, not the floor behind it.
+    background_planes : int
+        Planes holding at least ``plane_min_fraction`` of the cloud (the bin floor, the ground)
+        are removed before anything else, up to this many; 0 (default) keeps every point. For
+        scenes without a region of interest; with one, the ROI already leaves the bin out and a
+        big face of a part could pass for a plane.
+    plane_distance_fraction, plane_min_fraction
+        Plane inlier distance (fraction of D) and the smallest share of the cloud a removed
+        plane holds.
+    surface : SurfaceRefinement or None
+        Surface ICP and scoring, used when the estimator has the part's surface; None = off.
+    """
 
-    match: MatchConfig = MatchConfig(ref_fraction=0.2, referred_fraction=0.2)
+    # P_ref 0.2 / P_referred 0.2 as the paper's Object 4. Sensor edges lie 1–3 mm off the
+    # true outline, so verification takes 0.03 D and features look into neighbouring bins.
+    match: MatchConfig = MatchConfig(ref_fraction=0.2, referred_fraction=0.2, verify_distance=0.03, spread_keys=True)
     sampling_fraction: float = 0.02
     tangent_k: int = 8
     tangent_inlier_fraction: float = 0.5
     band_px: int | None = None
+    foreground_tolerance: float = 0.03
+    background_planes: int = 0
+    plane_distance_fraction: float = 0.03
+    plane_min_fraction: float = 0.1
+    surface: SurfaceRefinement | None = SurfaceRefinement()
 
 
 @dataclass(frozen=True)
@@ -164,16 +265,98 @@ class Estimate:
         return len(self.poses_sensor)
 
 
-class PoseEstimator:
-    """PPF-MEAM: ``PoseEstimator(model, edges=CannyEdges()).estimate(scene)``."""
+def _surface_samples(surface, diameter: float) -> tuple[np.ndarray, np.ndarray]:
+    import trimesh
 
-    def __init__(self, model: PPFModel, *, edges: EdgeDetector | None = None, config: EstimatorConfig | None = None, num_threads: int | None = None) -> None:
+    if isinstance(surface, trimesh.Trimesh):
+        if len(surface.faces) == 0:
+            raise InvalidInputError("`surface` mesh has no faces")
+        # Even spacing of about 1.5 % of D over the whole surface.
+        n = int(np.clip(surface.area / (0.015 * diameter) ** 2, 500, 20000))
+        pts, face = trimesh.sample.sample_surface_even(surface, n, seed=0)
+        return pts.astype(np.float32), surface.face_normals[face].astype(np.float32)
+    try:
+        pts, nrm = surface
+    except (TypeError, ValueError):
+        raise InvalidInputError(f"`surface` must be a trimesh.Trimesh or (points, normals), got {type(surface).__name__}") from None
+    pts = as_points(pts, "surface points")
+    return pts, as_directions(nrm, "surface normals", len(pts))
+
+
+class PoseEstimator:
+    """PPF-MEAM: ``PoseEstimator(model, edges=CannyEdges(), surface=mesh).estimate(scene)``.
+
+    ``surface``: the part's mesh (a trimesh.Trimesh in the model's frame and units) or
+    ``(points, normals)`` samples of it; with it, poses are refined and scored on the surface
+    too (:class:`SurfaceRefinement`)."""
+
+    def __init__(
+        self, model: PPFModel, *, edges: EdgeDetector | None = None, config: EstimatorConfig | None = None, surface=None, num_threads: int | None = None
+    ) -> None:
         if not isinstance(model, PPFModel) or model.kind != "boundary":
             raise InvalidInputError("`model` must be a boundary PPFModel (e.g. from ppf_meam.meam.build_meam_model)")
         self.model = model
         self.edges = edges or CannyEdges()
         self.config = config or EstimatorConfig()
         self.num_threads = num_threads
+        self.surface = None if surface is None else _surface_samples(surface, model.diameter)
+
+    def _without_background(self, scene: Scene) -> Scene:
+        """The scene with the points of its largest planes (bin floor, ground) set to NaN."""
+        cfg = self.config
+        flat = scene.cloud.reshape(-1, 3)
+        valid = np.flatnonzero(np.isfinite(flat).all(axis=1))
+        on = dominant_planes(flat[valid], distance=cfg.plane_distance_fraction * self.model.diameter, min_fraction=cfg.plane_min_fraction, max_planes=cfg.background_planes)
+        if not on.any() or on.all():
+            return scene
+        cloud = scene.cloud.copy()
+        cloud.reshape(-1, 3)[valid[on]] = np.nan
+        return replace(scene, cloud=cloud)
+
+    def _refine_on_surface(self, scene: Scene, res: MatchResult, sr: SurfaceRefinement, k_out: int) -> MatchResult:
+        from .evaluation import pose_error
+
+        d = self.model.diameter
+        normals = estimate_normals_organized(scene.cloud, max_distance=sr.coarse_distance * d, window=sr.normal_window, num_threads=self.num_threads)
+        ok = np.isfinite(scene.cloud).all(axis=2) & np.isfinite(normals).all(axis=2)
+        spts, snrm = scene.cloud[ok], normals[ok]
+        keep = voxel_downsample(spts, sr.sampling_fraction * d, num_threads=self.num_threads)
+        spts, snrm = spts[keep], snrm[keep]
+        mpts, mnrm = self.surface
+        refined = []
+        for det in res.detections:
+            T = det.pose
+            p = mpts @ T[:3, :3].T + T[:3, 3]
+            n = mnrm @ T[:3, :3].T
+            facing = np.sum(n * p, axis=1) < 0  # the sensor sits at the origin of its frame
+            if facing.sum() < 10 or len(spts) < 10:
+                refined.append((det.score * (1 - sr.surface_weight), replace(det, score=det.score * (1 - sr.surface_weight))))
+                continue
+            src, src_n = mpts[facing], mnrm[facing]
+            coarse = icp(src, src_n, spts, snrm, init=T, max_correspondence_distance=sr.coarse_distance * d, method="point_to_point", num_threads=self.num_threads)
+            start = coarse.pose
+            moved_r, moved_t = pose_error(start, T)
+            if moved_t > sr.max_shift * d or moved_r > sr.max_turn_deg:
+                # Point-to-plane can slide off along a lone face: keep the voted pose then.
+                start = T
+            fine = icp(src, src_n, spts, snrm, init=start, max_correspondence_distance=sr.fine_distance * d, max_iterations=10, num_threads=self.num_threads)
+            moved_r, moved_t = pose_error(fine.pose, T)
+            if moved_t > sr.max_shift * d or moved_r > sr.max_turn_deg:
+                refined.append((det.score * (1 - sr.surface_weight), replace(det, score=det.score * (1 - sr.surface_weight))))
+                continue
+            score = (1 - sr.surface_weight) * det.score + sr.surface_weight * fine.fitness
+            refined.append((score, replace(det, pose=fine.pose, score=float(score), icp_fitness=fine.fitness, icp_rmse=fine.inlier_rmse, icp_iterations=coarse.iterations + fine.iterations)))
+        refined.sort(key=lambda x: -x[0])
+        kept: list = []
+        for score, det in refined:
+            if score < self.config.match.min_score:
+                continue
+            if any(pose_error(det.pose, o.pose)[1] < 0.1 * d and pose_error(det.pose, o.pose)[0] < 12.0 for o in kept):
+                continue
+            kept.append(det)
+            if len(kept) == k_out:
+                break
+        return replace(res, detections=tuple(kept))
 
     def estimate(self, scene: Scene) -> Estimate:
         if not isinstance(scene, Scene):
@@ -187,11 +370,21 @@ class PoseEstimator:
         t0 = time.perf_counter()
         d = self.model.diameter
         cfg = self.config
-        pts = boundary_points(scene, edges, band_px=cfg.band_px)
 
         def nothing(points: np.ndarray) -> Estimate:
             empty = np.zeros((0, 4, 4))
             return Estimate(empty, empty, MatchResult((), 0, 0, 0, {}), t, edges, points)
+
+        if scene.roi is not None:
+            inside = scene.roi.contains(scene.cloud)
+            if not inside.any():
+                return nothing(np.zeros((0, 3), np.float32))
+            scene = replace(scene, cloud=np.where(inside[..., None], scene.cloud, np.float32(np.nan)).astype(np.float32))
+        if cfg.background_planes > 0:
+            scene = self._without_background(scene)
+        t["background"] = (time.perf_counter() - t0) * 1e3
+        t0 = time.perf_counter()
+        pts = boundary_points(scene, edges, band_px=cfg.band_px, depth_tolerance=cfg.foreground_tolerance * d)
 
         t["boundary"] = (time.perf_counter() - t0) * 1e3
         if len(pts) < cfg.tangent_k:
@@ -205,8 +398,15 @@ class PoseEstimator:
         t["tangents"] = (time.perf_counter() - t0) * 1e3
         if len(idx) < 2:
             return nothing(pts)
-        res = self.model.match(pts[idx], tan, cfg.match, num_threads=self.num_threads)
+        surface = cfg.surface if self.surface is not None else None
+        k_out = cfg.match.max_results
+        mcfg = cfg.match if surface is None else replace(cfg.match, max_results=k_out * surface.candidate_factor)
+        res = self.model.match(pts[idx], tan, mcfg, num_threads=self.num_threads)
         for k, v in res.timings_ms.items():
             t[f"match.{k}"] = v
+        if surface is not None and len(res):
+            t0 = time.perf_counter()
+            res = self._refine_on_surface(scene, res, surface, k_out)
+            t["surface"] = (time.perf_counter() - t0) * 1e3
         poses = res.poses
         return Estimate(poses, np.einsum("ij,njk->nik", scene.T_cam_sensor, poses), res, t, edges, pts[idx])

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-__all__ = ["pose_error", "symmetry_transforms", "symmetric_pose_error", "mssd", "PoseScore", "score_poses"]
+__all__ = ["pose_error", "symmetry_transforms", "symmetric_pose_error", "mssd", "SuccessRates", "PoseScore", "score_poses"]
 
 
 def pose_error(estimate: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
@@ -69,8 +69,26 @@ def mssd(estimate: np.ndarray, truth: np.ndarray, points: np.ndarray, symmetries
     return best
 
 
+class SuccessRates:
+    """The paper's success rate and the recall, for anything that counts ``true_positives``,
+    ``outputs``, ``recalled`` and ``visible_instances``; 0 when the denominator is 0."""
+
+    true_positives: int
+    outputs: int
+    recalled: int
+    visible_instances: int
+
+    @property
+    def success_rate(self) -> float:
+        return self.true_positives / self.outputs if self.outputs else 0.0
+
+    @property
+    def recall(self) -> float:
+        return self.recalled / self.visible_instances if self.visible_instances else 0.0
+
+
 @dataclass(frozen=True)
-class PoseScore:
+class PoseScore(SuccessRates):
     """Correctness of one scene's output poses.
 
     ``true_positives`` / ``outputs`` is the paper's success rate; ``recall`` counts instances
@@ -81,14 +99,6 @@ class PoseScore:
     recalled: int
     visible_instances: int
     matched: tuple[int, ...]
-
-    @property
-    def success_rate(self) -> float:
-        return self.true_positives / self.outputs if self.outputs else 0.0
-
-    @property
-    def recall(self) -> float:
-        return self.recalled / self.visible_instances if self.visible_instances else 0.0
 
 
 def score_poses(

@@ -110,7 +110,7 @@ def build_meam_model(
     diameter: float | None = None,
     params: MEAMParams | None = None,
     tau_d: float = 0.07,
-    d_angle_deg: float = 3.6,
+    d_angle_deg: float = 7.2,
     num_threads: int | None = None,
     progress: bool | None = None,
 ) -> PPFModel:

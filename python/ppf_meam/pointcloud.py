@@ -30,6 +30,7 @@ __all__ = [
     "estimate_normals",
     "estimate_tangents",
     "organized_to_points",
+    "dominant_planes",
     "icp",
     "ICPResult",
 ]
@@ -154,6 +155,47 @@ class ICPResult:
     inlier_rmse: float
     iterations: int
     converged: bool
+
+
+def dominant_planes(
+    points: np.ndarray, *, distance: float, min_fraction: float = 0.1, max_planes: int = 2, iterations: int = 200, sample: int = 8000, seed: int = 0
+) -> np.ndarray:
+    """Boolean mask of the points on the largest planes (a bin's floor, the ground beside it).
+
+    RANSAC: planes are taken largest first while one holds at least ``min_fraction`` of all
+    points within ``distance``; at most ``max_planes``. Each plane is refit by least squares
+    on its inliers. Deterministic for a ``seed`` (it draws from its own generator).
+    """
+    pts = as_points(points, "points", allow_empty=True).astype(np.float64)
+    dist = positive(distance, "distance")
+    frac = fraction(min_fraction, "min_fraction")
+    on_plane = np.zeros(len(pts), dtype=bool)
+    rng = np.random.default_rng(seed)
+    for _ in range(max_planes):
+        rest = np.flatnonzero(~on_plane)
+        if len(rest) < max(3, frac * len(pts)):
+            break
+        sub = pts[rest[rng.choice(len(rest), size=min(sample, len(rest)), replace=False)]]
+        tri = sub[rng.integers(0, len(sub), size=(iterations, 3))]
+        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        norm = np.linalg.norm(n, axis=1)
+        good = norm > 1e-12
+        if not good.any():
+            break
+        n, p0 = n[good] / norm[good, None], tri[good, 0]
+        support = (np.abs(sub @ n.T - np.sum(p0 * n, axis=1)) < dist).sum(axis=0)
+        best = int(np.argmax(support))
+        normal, origin = n[best], p0[best]
+        inl = np.abs((pts[rest] - origin) @ normal) < dist
+        # Least-squares refit on the inliers: centroid and smallest principal axis.
+        q = pts[rest[inl]]
+        origin = q.mean(axis=0)
+        normal = np.linalg.eigh(np.cov((q - origin).T))[1][:, 0]
+        inl = np.abs((pts[rest] - origin) @ normal) < dist
+        if inl.sum() < frac * len(pts):
+            break
+        on_plane[rest[inl]] = True
+    return on_plane
 
 
 def icp(

@@ -4,7 +4,8 @@
 
     DIR/dataset.json                 what made it: part, units (mm), light knobs, seed, count
     DIR/models/part.ply              the part's mesh (mm)
-    DIR/scenes/000000/camera.json    2D camera and 3D sensor: K, dist, size; T_cam_sensor
+    DIR/scenes/000000/camera.json    2D camera and 3D sensor: K, dist, size; T_cam_sensor; roi
+                                     (the bin's inside: T_sensor_roi, half_extents)
     DIR/scenes/000000/gt.json        per instance: T_sensor_model, T_cam_model (4x4, model ->
                                      frame), visib_sensor, visib_camera (visible fractions)
     DIR/scenes/000000/image_A.png    8-bit gray camera image per light condition
@@ -31,8 +32,9 @@ import numpy as np
 import trimesh
 
 from .._validate import InvalidInputError
+from ..estimator import RegionOfInterest
 from .render import LIGHT_CONDITIONS
-from .scene import SimulatedScene
+from .scene import SimulatedScene, bin_roi
 
 __all__ = ["SceneRecord", "simulate_dataset", "write_scene", "write_dataset_info", "load_scene", "SimDataset", "DATASET_FORMAT"]
 
@@ -55,7 +57,11 @@ def write_scene(root: str | os.PathLike[str], index: int, scene: SimulatedScene)
     tmp.mkdir(parents=True)
     try:
         rig = scene.rig
-        cam = {"camera": _cam_json(rig.camera), "sensor": _cam_json(rig.sensor), "T_cam_sensor": rig.T_cam_sensor.tolist(), "units": "mm"}
+        roi = bin_roi(scene.pile.bin, rig.sensor.T_cam_world)
+        cam = {
+            "camera": _cam_json(rig.camera), "sensor": _cam_json(rig.sensor), "T_cam_sensor": rig.T_cam_sensor.tolist(), "units": "mm",
+            "roi": roi.to_json(),
+        }
         (tmp / "camera.json").write_text(json.dumps(cam, indent=1))
         gt = [
             {
@@ -120,6 +126,7 @@ class SceneRecord:
     mask_camera: np.ndarray = field(repr=False)
     mask_sensor: np.ndarray = field(repr=False)
     path: Path
+    roi: RegionOfInterest | None = None
 
 
 def load_scene(folder: str | os.PathLike[str]) -> SceneRecord:
@@ -159,6 +166,7 @@ def load_scene(folder: str | os.PathLike[str]) -> SceneRecord:
         mask_camera=masks["mask_camera"],
         mask_sensor=masks["mask_sensor"],
         path=f,
+        roi=RegionOfInterest.from_json(cam["roi"]) if "roi" in cam else None,
     )
 
 

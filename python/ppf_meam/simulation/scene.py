@@ -57,6 +57,18 @@ class SimulatedScene:
     pile: Pile = field(repr=False)
 
 
+def bin_roi(bin: Bin, T_sensor_world: np.ndarray, *, margin: float = 3.0, headroom: float = 50.0):
+    """The bin's inside as a sensor-frame :class:`~ppf_meam.estimator.RegionOfInterest`: ``margin``
+    mm inside the walls and above the floor, up to ``headroom`` mm above the rim."""
+    from ..estimator import RegionOfInterest
+
+    lo = np.array([-bin.inner_width / 2 + margin, -bin.inner_depth / 2 + margin, margin])
+    hi = np.array([bin.inner_width / 2 - margin, bin.inner_depth / 2 - margin, bin.wall_height + headroom])
+    T_world_roi = np.eye(4)
+    T_world_roi[:3, 3] = (lo + hi) / 2
+    return RegionOfInterest(T_sensor_world @ T_world_roi, (hi - lo) / 2)
+
+
 def visible_fractions(scene, pile: Pile, camera: Camera, *, samples: int = 600, num_threads: int = 0) -> np.ndarray:
     """Per instance: of its surface samples that the camera would see with the part alone,
     the share not hidden by anything else (BOP's visible fraction, by ray casting)."""

@@ -1,0 +1,249 @@
+"""``ppf-meam evaluate``: run an estimator over a simulated dataset, light by light, and report
+the paper's figures (success rate = true positives / output poses, recall of instances at least
+50 % visible, time per scene) as tables shaped like the paper's Tables I–IV, in JSON and
+Markdown, with an overlay picture per scene and a summary plot.
+
+Correctness is automatic (DESIGN.md §4): a pose is a true positive when its symmetry-aware MSSD
+to a distinct ground-truth instance is below 0.1 D (:func:`ppf_meam.evaluation.score_poses`).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import trimesh
+
+from ._validate import InvalidInputError
+from .estimator import EdgeDetector, Estimate, PoseEstimator, Scene
+from .evaluation import SuccessRates, score_poses
+from .model import PPFModel
+
+__all__ = ["RANK_COLOURS_BGR", "SceneResult", "Cell", "EvaluationReport", "evaluate_dataset", "draw_overlay", "summary_plot"]
+
+logger = logging.getLogger(__name__)
+
+#: The paper's rank colours, best pose first: red, green, blue, yellow, magenta (OpenCV BGR).
+RANK_COLOURS_BGR: tuple[tuple[int, int, int], ...] = ((0, 0, 255), (0, 200, 0), (255, 0, 0), (0, 255, 255), (255, 0, 255))
+
+
+@dataclass(frozen=True)
+class SceneResult:
+    """One scene under one light with one edge detector."""
+
+    scene: int
+    light: str
+    detector: str
+    true_positives: int
+    outputs: int
+    recalled: int
+    visible_instances: int
+    time_ms: float
+    timings_ms: dict[str, float] = field(repr=False)
+    matched: tuple[int, ...] = field(repr=False)
+    scores: tuple[float, ...] = field(repr=False)
+
+
+@dataclass(frozen=True)
+class Cell(SuccessRates):
+    """Totals of one (detector, light) cell of the table."""
+
+    detector: str
+    light: str
+    scenes: int
+    true_positives: int
+    outputs: int
+    recalled: int
+    visible_instances: int
+    median_time_ms: float
+
+
+@dataclass(frozen=True)
+class EvaluationReport:
+    """All scene results of one part, and the table they make."""
+
+    part: str
+    diameter: float
+    top_k: int
+    results: tuple[SceneResult, ...]
+
+    def cells(self) -> list[Cell]:
+        keys = list(dict.fromkeys((r.detector, r.light) for r in self.results))
+        out = []
+        for det, light in keys:
+            rs = [r for r in self.results if r.detector == det and r.light == light]
+            out.append(
+                Cell(
+                    det, light, len(rs), sum(r.true_positives for r in rs), sum(r.outputs for r in rs),
+                    sum(r.recalled for r in rs), sum(r.visible_instances for r in rs), float(np.median([r.time_ms for r in rs])),
+                )
+            )
+        return out
+
+    def to_json(self) -> dict:
+        return {
+            "part": self.part,
+            "diameter": self.diameter,
+            "top_k": self.top_k,
+            "cells": [asdict(c) | {"success_rate": c.success_rate, "recall": c.recall} for c in self.cells()],
+            "scenes": [asdict(r) for r in self.results],
+        }
+
+    def to_markdown(self) -> str:
+        """The paper's table: one row per edge detector, one column per light condition."""
+        cells = self.cells()
+        lights = list(dict.fromkeys(c.light for c in cells))
+        dets = list(dict.fromkeys(c.detector for c in cells))
+        by = {(c.detector, c.light): c for c in cells}
+        head = f"**{self.part}** (top {self.top_k} poses per scene; success rate = TP / output poses; recall of instances >= 50 % visible; median time per scene)\n\n"
+        lines = ["| method | " + " | ".join(f"light {x}" for x in lights) + " |", "|---|" + "---|" * len(lights)]
+        for d in dets:
+            row = []
+            for x in lights:
+                c = by.get((d, x))
+                row.append("" if c is None else f"{100 * c.success_rate:.1f} % ({c.true_positives}/{c.outputs}), recall {100 * c.recall:.0f} %, {c.median_time_ms:.0f} ms")
+            lines.append(f"| {d} | " + " | ".join(row) + " |")
+        return head + "\n".join(lines) + "\n"
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_bytes(data)
+    tmp.replace(path)
+
+
+def draw_overlay(image: np.ndarray, mesh: trimesh.Trimesh, poses_camera: np.ndarray, K: np.ndarray, dist: np.ndarray, *, thickness: int = 2) -> np.ndarray:
+    """The image (BGR) with each pose's projected model outline drawn in its rank colour."""
+    out = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR) if image.ndim == 2 else image.copy()
+    h, w = out.shape[:2]
+    # Worst rank first, so the best pose is drawn on top.
+    for rank in range(min(len(poses_camera), len(RANK_COLOURS_BGR)) - 1, -1, -1):
+        T = poses_camera[rank]
+        pc = mesh.vertices @ T[:3, :3].T + T[:3, 3]
+        if (pc[:, 2] <= 0).any():
+            continue
+        uv, _ = cv2.projectPoints(pc.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K, dist)
+        uv = uv.reshape(-1, 2)
+        mask = np.zeros((h, w), np.uint8)
+        tri = np.round(uv[mesh.faces] * 4).astype(np.int32)  # 2 fractional bits
+        # One call per triangle: fillPoly over many overlapping ones would cut holes (even-odd).
+        for t in tri:
+            cv2.fillConvexPoly(mask, t, 255, lineType=cv2.LINE_8, shift=2)
+        contours, _ = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+        cv2.drawContours(out, contours, -1, RANK_COLOURS_BGR[rank], thickness, lineType=cv2.LINE_AA)
+    return out
+
+
+def summary_plot(reports: Sequence[EvaluationReport], *, width: int = 900, bar_height: int = 320) -> np.ndarray:
+    """A bar chart (BGR image) of success rate per part x light, one bar colour per detector."""
+    cells = [(r.part, c) for r in reports for c in r.cells()]
+    dets = list(dict.fromkeys(c.detector for _, c in cells))
+    groups = list(dict.fromkeys((p, c.light) for p, c in cells))
+    colours = [(60, 60, 220), (60, 170, 60), (200, 120, 40), (40, 200, 220)]
+    margin_l, margin_b, top = 60, 90, 40
+    img = np.full((bar_height + margin_b + top, width, 3), 255, np.uint8)
+    plot_w = width - margin_l - 20
+    gw = plot_w / max(1, len(groups))
+    bw = gw * 0.8 / max(1, len(dets))
+    for pct in range(0, 101, 20):
+        y = int(top + bar_height * (1 - pct / 100))
+        cv2.line(img, (margin_l, y), (width - 20, y), (220, 220, 220), 1)
+        cv2.putText(img, f"{pct}%", (5, y + 5), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    by = {(p, c.light, c.detector): c for p, c in cells}
+    for g, (part, light) in enumerate(groups):
+        x0 = margin_l + g * gw + gw * 0.1
+        for k, det in enumerate(dets):
+            c = by.get((part, light, det))
+            if c is None:
+                continue
+            y = int(top + bar_height * (1 - c.success_rate))
+            cv2.rectangle(img, (int(x0 + k * bw), y), (int(x0 + (k + 1) * bw) - 2, top + bar_height), colours[k % len(colours)], -1)
+        cv2.putText(img, light, (int(margin_l + g * gw + gw / 2 - 5), top + bar_height + 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+        if g == 0 or groups[g - 1][0] != part:
+            cv2.putText(img, part, (int(margin_l + g * gw), top + bar_height + 40), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    for k, det in enumerate(dets):
+        x = margin_l + 10 + k * 180
+        cv2.rectangle(img, (x, top + bar_height + 58), (x + 14, top + bar_height + 72), colours[k % len(colours)], -1)
+        cv2.putText(img, det, (x + 20, top + bar_height + 71), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(img, "success rate (TP / output poses)", (margin_l, 25), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 0), 1, cv2.LINE_AA)
+    return img
+
+
+def evaluate_dataset(
+    dataset,
+    model: PPFModel,
+    *,
+    detectors: Mapping[str, EdgeDetector],
+    lights: Sequence[str] | None = None,
+    part: str | None = None,
+    symmetries: np.ndarray | None = None,
+    top_k: int = 5,
+    estimator_config=None,
+    overlay_dir: str | os.PathLike[str] | None = None,
+    scenes: Sequence[int] | None = None,
+    num_threads: int | None = None,
+    progress: bool | None = None,
+) -> EvaluationReport:
+    """Estimate every scene of ``dataset`` (a :class:`~ppf_meam.simulation.SimDataset`) under
+    each light with each edge detector and score the top ``top_k`` poses.
+
+    ``lights``: the conditions to use (default: all the dataset has). ``overlay_dir``: write
+    ``{detector}_{light}_{scene:06d}.png`` there, the top poses drawn in rank colours.
+    """
+    from dataclasses import replace
+
+    from tqdm import tqdm
+
+    from .estimator import EstimatorConfig
+
+    if not detectors:
+        raise InvalidInputError("`detectors` must name at least one edge detector")
+    if len(dataset) == 0:
+        raise InvalidInputError(f"`dataset` {dataset.root} has no scenes")
+    lights = list(lights) if lights is not None else list(dataset.info.get("lights", []))
+    mesh = dataset.part_mesh()
+    points = np.asarray(mesh.sample(2000, seed=0)) if len(mesh.faces) else mesh.vertices
+    cfg = estimator_config or EstimatorConfig()
+    cfg = replace(cfg, match=replace(cfg.match, max_results=top_k))
+    estimators = {name: PoseEstimator(model, edges=det, config=cfg, surface=mesh, num_threads=num_threads) for name, det in detectors.items()}
+    out_dir = Path(overlay_dir) if overlay_dir is not None else None
+    if out_dir is not None:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    results = []
+    indices = list(scenes) if scenes is not None else list(range(len(dataset)))
+    for i in tqdm(indices, desc="evaluating", unit="scene", disable=None if progress is None else not progress):
+        rec = dataset[i]
+        missing = [x for x in lights if x not in rec.images]
+        if missing:
+            raise InvalidInputError(f"`lights`: scene {i} of {dataset.root} has no image for {missing} (it has {sorted(rec.images)})")
+        for light in lights:
+            scene = Scene(rec.images[light], rec.cloud, rec.camera_K, rec.camera_dist, rec.T_cam_sensor, units="mm", roi=rec.roi)
+            for name, est in estimators.items():
+                e: Estimate = est.estimate(scene)
+                s = score_poses(e.poses_sensor, rec.T_sensor_model, points, model.diameter, symmetries=symmetries, visibility=rec.visib_sensor)
+                total = float(sum(v for k, v in e.timings_ms.items() if not k.startswith("match.")) + e.timings_ms.get("match.total", 0.0))
+                results.append(
+                    SceneResult(i, light, name, s.true_positives, s.outputs, s.recalled, s.visible_instances, total, dict(e.timings_ms), s.matched,
+                                tuple(float(d.score) for d in e.match.detections))
+                )
+                if out_dir is not None:
+                    png = cv2.imencode(".png", draw_overlay(rec.images[light], mesh, e.poses_camera, rec.camera_K, rec.camera_dist))[1]
+                    _write_atomic(out_dir / f"{name}_{light}_{i:06d}.png", png.tobytes())
+    return EvaluationReport(part or str(dataset.info.get("part", "part")), model.diameter, top_k, tuple(results))
+
+
+def write_report(reports: Sequence[EvaluationReport], out: str | os.PathLike[str]) -> dict[str, Path]:
+    """``results.json``, ``results.md`` and ``summary.png`` in ``out`` (each written atomically)."""
+    root = Path(out)
+    root.mkdir(parents=True, exist_ok=True)
+    paths = {"json": root / "results.json", "markdown": root / "results.md", "plot": root / "summary.png"}
+    _write_atomic(paths["json"], json.dumps([r.to_json() for r in reports], indent=1).encode())
+    _write_atomic(paths["markdown"], "\n".join(r.to_markdown() for r in reports).encode())
+    _write_atomic(paths["plot"], cv2.imencode(".png", summary_plot(reports))[1].tobytes())
+    return paths

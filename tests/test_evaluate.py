@@ -1,0 +1,109 @@
+"""`ppf-meam evaluate`: the estimator on simulated bins, scored, tabled and drawn."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from ppf_meam import InvalidInputError
+from ppf_meam.cli import main
+from ppf_meam.estimator import CannyEdges, PoseEstimator, RegionOfInterest, Scene
+from ppf_meam.evaluate import RANK_COLOURS_BGR, draw_overlay, evaluate_dataset, write_report
+from ppf_meam.evaluation import score_poses
+from ppf_meam.meam import build_meam_model
+from ppf_meam.parts import builtin_part
+from ppf_meam.simulation.dataset import SimDataset, simulate_dataset
+
+
+@pytest.fixture(scope="module")
+def bin_dataset(tmp_path_factory):
+    part = builtin_part("l_bracket")
+    root = tmp_path_factory.mktemp("bins")
+    ds = simulate_dataset(part, root, part_name="l_bracket", scenes=2, parts_per_scene=8, lights=("A", "D"), seed=3, num_threads=2, progress=False)
+    return ds, build_meam_model(part, num_threads=2)
+
+
+def test_top_poses_in_a_simulated_bin_are_mostly_right(bin_dataset):
+    ds, model = bin_dataset
+    rec = ds[0]
+    assert rec.roi is not None
+    scene = Scene(rec.images["A"], rec.cloud, rec.camera_K, rec.camera_dist, rec.T_cam_sensor, roi=rec.roi)
+    est = PoseEstimator(model, surface=ds.part_mesh(), num_threads=2).estimate(scene)
+    assert 1 <= len(est) <= 5
+    pts = ds.part_mesh().sample(1000, seed=0)
+    s = score_poses(est.poses_sensor, rec.T_sensor_model, pts, model.diameter, visibility=rec.visib_sensor)
+    # The best pose must be a true positive and most of the five must be.
+    assert s.matched[0] >= 0 and s.true_positives >= 3, s
+    scores = [d.score for d in est.match.detections]
+    assert scores == sorted(scores, reverse=True) and all(0 <= x <= 1 for x in scores)
+    assert np.allclose(est.poses_camera[0], rec.T_cam_sensor @ est.poses_sensor[0])
+    assert "surface" in est.timings_ms
+
+
+def test_roi_outside_the_cloud_gives_an_empty_result(bin_dataset):
+    ds, model = bin_dataset
+    rec = ds[0]
+    far = np.eye(4)
+    far[2, 3] = -5000.0  # behind the sensor
+    scene = Scene(rec.images["A"], rec.cloud, rec.camera_K, rec.camera_dist, rec.T_cam_sensor, roi=RegionOfInterest(far, [10.0, 10.0, 10.0]))
+    est = PoseEstimator(model, num_threads=2).estimate(scene)
+    assert len(est) == 0 and est.poses_sensor.shape == (0, 4, 4)
+    with pytest.raises(InvalidInputError, match="half_extents"):
+        RegionOfInterest(np.eye(4), [1.0, -1.0, 1.0])
+    with pytest.raises(InvalidInputError, match="roi"):
+        Scene(rec.images["A"], rec.cloud, rec.camera_K, rec.camera_dist, rec.T_cam_sensor, roi=(0, 0))
+
+
+def test_evaluation_report_tables_and_pictures(bin_dataset, tmp_path):
+    ds, model = bin_dataset
+    rep = evaluate_dataset(ds, model, detectors={"canny": CannyEdges()}, top_k=3, overlay_dir=tmp_path / "ov", num_threads=2, progress=False)
+    assert {(r.light, r.scene) for r in rep.results} == {("A", 0), ("A", 1), ("D", 0), ("D", 1)}
+    cells = {c.light: c for c in rep.cells()}
+    a = cells["A"]
+    assert a.outputs <= 2 * 3 and a.true_positives == sum(r.true_positives for r in rep.results if r.light == "A")
+    assert a.success_rate > 0.5, rep.to_markdown()
+    # Under the darkest light the fixed Canny thresholds see (almost) nothing: fewer right poses.
+    assert cells["D"].true_positives < a.true_positives
+    paths = write_report([rep], tmp_path / "out")
+    data = json.loads(paths["json"].read_text())
+    assert data[0]["part"] == "l_bracket" and len(data[0]["scenes"]) == 4
+    md = paths["markdown"].read_text()
+    assert "| canny |" in md and "light A" in md and "light D" in md
+    assert cv2.imread(str(paths["plot"])) is not None
+    ov = cv2.imread(str(tmp_path / "ov" / "canny_A_000000.png"))
+    assert ov.shape == (*ds[0].images["A"].shape, 3)
+    # The best pose is drawn in red: pure red pixels exist only where a contour was drawn.
+    red = np.all(ov == RANK_COLOURS_BGR[0], axis=2)
+    assert red.sum() > 100
+
+
+def test_overlay_draws_each_rank_in_its_colour(bin_dataset):
+    ds, _ = bin_dataset
+    rec = ds[0]
+    img = np.zeros_like(rec.images["A"])
+    out = draw_overlay(img, ds.part_mesh(), rec.T_cam_model[:5], rec.camera_K, rec.camera_dist)
+    for colour in RANK_COLOURS_BGR[: min(5, len(rec.T_cam_model))]:
+        assert np.all(out == colour, axis=2).sum() > 50, colour
+
+
+def test_cli_evaluate_writes_results(bin_dataset, tmp_path, capsys):
+    ds, model = bin_dataset
+    model_file = tmp_path / "m.ppfm"
+    model.save(model_file)
+    assert main(["evaluate", str(ds.root), "--model", str(model_file), "--lights", "A", "--scenes", "1", "--top", "2", "--out", str(tmp_path / "r"), "--threads", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "light A" in out and (tmp_path / "r" / "results.md").is_file()
+    with pytest.raises(SystemExit):
+        main(["evaluate", str(ds.root), "--edges", "sobel", "--out", str(tmp_path / "r2")])
+
+
+def test_missing_light_is_a_clear_error(bin_dataset):
+    ds, model = bin_dataset
+    with pytest.raises(InvalidInputError, match="no image for"):
+        evaluate_dataset(ds, model, detectors={"canny": CannyEdges()}, lights=["B"], progress=False)
+    with pytest.raises(InvalidInputError, match="detectors"):
+        evaluate_dataset(ds, model, detectors={}, progress=False)
+    assert isinstance(SimDataset(ds.root), SimDataset)
