@@ -116,6 +116,6 @@ def test_native_stub_matches_the_module():
 
 
 def test_demo_cli_runs_and_finds_everything():
-    r = subprocess.run([sys.executable, "-m", "ppf_meam.cli", "demo", "--scenes", "1", "--instances", "2", "--json"], capture_output=True, text=True, timeout=600)
+    r = subprocess.run([sys.executable, "-m", "ppf_meam.cli", "engine-demo", "--scenes", "1", "--instances", "2", "--json"], capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout + r.stderr
     assert "found 4 of 4 instances" in r.stdout

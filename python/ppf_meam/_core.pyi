@@ -16,6 +16,7 @@ __all__ = [
     "normals_knn",
     "normals_organized",
     "tangents",
+    "thin_edges",
     "voxel_downsample",
     "window_average_depth",
 ]
@@ -130,6 +131,7 @@ def icp(
     max_direction_angle_deg: float,
     num_threads: int,
 ) -> tuple[npt.NDArray[np.float64], float, float, int, bool]: ...
+def thin_edges(image: npt.NDArray[np.uint8] | npt.NDArray[np.bool_]) -> npt.NDArray[np.bool_]: ...
 
 @final
 class RayScene:

@@ -21,9 +21,24 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--version", action="version", version=__version__)
     parser.add_argument("-v", "--verbose", action="store_true", help="log progress to stderr")
     sub = parser.add_subparsers(dest="command", required=True)
-    demo = sub.add_parser(
+    bdemo = sub.add_parser(
         "demo",
-        help="build a model of a built-in part and find it in synthetic scenes",
+        help="the main job on built-in data: simulated bins, MEAM model, poses under lights A/B/C",
+        description="Simulates a few bins of a built-in part (default: the ridged plate, like the paper's "
+        "Object 1), builds its MEAM model, estimates poses with DLED and with Canny under lights A, B and C, "
+        "prints the paper's success-rate table and writes results and overlay pictures into --out. "
+        "Needs no data files.",
+    )
+    bdemo.add_argument("--part", default="ridged_plate", help="built-in part (default ridged_plate)")
+    bdemo.add_argument("--scenes", type=int, default=3, help="bins to simulate (default 3)")
+    bdemo.add_argument("--parts", type=int, default=10, help="parts per bin (default 10)")
+    bdemo.add_argument("--lights", default="A,B,C", help="light conditions (default A,B,C)")
+    bdemo.add_argument("--out", default="ppf-meam-demo", help="output folder (default ./ppf-meam-demo)")
+    bdemo.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    bdemo.add_argument("--threads", type=int, default=None, help="worker threads (default: all cores)")
+    demo = sub.add_parser(
+        "engine-demo",
+        help="the matching engine alone on point sets with known poses",
         description="Builds boundary (B2B-TL) and surface (S2S) models of the built-in L bracket (mm), "
         "matches scenes of several instances with 50%% occlusion, noise and clutter, and prints "
         "pose errors (true pose known) and timings. Needs no data files.",
@@ -71,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     ev.add_argument("dataset", help="dataset folder")
     ev.add_argument("--model", default=None, help="model file from `ppf-meam build` (default: build one from the dataset's part)")
-    ev.add_argument("--edges", default="canny", help="edge detectors, comma-separated: canny (default canny)")
+    ev.add_argument("--edges", default="canny", help="edge detectors, comma-separated: dled, canny (default canny)")
     ev.add_argument("--lights", default=None, help="light conditions, comma-separated (default: all in the dataset)")
     ev.add_argument("--top", type=int, default=5, help="poses per scene (default 5, as the paper)")
     ev.add_argument("--scenes", type=int, default=None, help="use only the first N scenes")
@@ -82,9 +97,20 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING)
     if args.command == "demo":
-        from .demo import run_demo
+        from .demo import run_bin_demo
+        from .parts import BUILTIN_PARTS
 
-        rows = run_demo(scenes=args.scenes, instances=args.instances, seed=args.seed, num_threads=args.threads, report=print)
+        if args.part not in BUILTIN_PARTS:
+            parser.error(f"--part must be a built-in part ({', '.join(sorted(BUILTIN_PARTS))}), got {args.part!r}")
+        run_bin_demo(
+            args.out, part=args.part, scenes=args.scenes, parts_per_scene=args.parts, lights=tuple(x.strip() for x in args.lights.split(",") if x.strip()),
+            seed=args.seed, num_threads=args.threads, report=print,
+        )
+        return 0
+    if args.command == "engine-demo":
+        from .demo import run_engine_demo
+
+        rows = run_engine_demo(scenes=args.scenes, instances=args.instances, seed=args.seed, num_threads=args.threads, report=print)
         if args.json:
             print(json.dumps([asdict(r) for r in rows], indent=1))
         found = sum(r.found for r in rows)
@@ -124,6 +150,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _evaluate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from .dled import DLED
     from .estimator import CannyEdges
     from .evaluate import evaluate_dataset, write_report
     from .meam import build_meam_model
@@ -131,7 +158,7 @@ def _evaluate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from .simulation.dataset import SimDataset
 
     ds = SimDataset(args.dataset)
-    known = {"canny": CannyEdges}
+    known = {"canny": CannyEdges, "dled": DLED}
     names = [x.strip() for x in args.edges.split(",") if x.strip()]
     unknown = [x for x in names if x not in known]
     if unknown or not names:

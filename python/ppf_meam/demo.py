@@ -1,5 +1,10 @@
-"""The built-in demo: build a model of a built-in part, find it in scenes made on the spot, and
-print pose errors and timings. Needs nothing outside the package."""
+"""The built-in demos. Need nothing outside the package.
+
+- :func:`run_bin_demo` (``ppf-meam demo``): simulate a few bins of a built-in part, build its
+  MEAM model, estimate poses under lights A / B / C with DLED and with Canny, print the paper's
+  table and write the overlays.
+- :func:`run_engine_demo` (``ppf-meam engine-demo``): the matching engine alone, S2S and
+  B2B-TL, on point sets with known poses (no rendering)."""
 
 from __future__ import annotations
 
@@ -16,7 +21,7 @@ from .parts import l_bracket
 from .evaluation import pose_error
 from .synthetic import make_oriented_scene
 
-__all__ = ["run_demo", "DemoRow"]
+__all__ = ["run_bin_demo", "run_engine_demo", "DemoRow"]
 
 logger = logging.getLogger(__name__)
 
@@ -50,7 +55,7 @@ def _match_to_truth(poses: np.ndarray, truths: np.ndarray, tol_deg: float, tol_t
     return errors
 
 
-def run_demo(
+def run_engine_demo(
     *, scenes: int = 3, instances: int = 3, seed: int = 0, num_threads: int | None = None, report: Callable[[str], None] = logger.info
 ) -> list[DemoRow]:
     """Build surface and boundary models of the built-in L bracket and match synthetic scenes.
@@ -87,3 +92,45 @@ def run_demo(
                 f"match {row.match_ms:.0f} ms (voting {res.timings_ms['voting']:.0f}, ICP {res.timings_ms['refinement']:.0f})"
             )
     return rows
+
+
+def run_bin_demo(
+    out: str,
+    *,
+    part: str = "ridged_plate",
+    scenes: int = 3,
+    parts_per_scene: int = 10,
+    lights: tuple[str, ...] = ("A", "B", "C"),
+    seed: int = 0,
+    num_threads: int | None = None,
+    report: Callable[[str], None] = logger.info,
+):
+    """Simulate ``scenes`` bins of a built-in part into ``out``/dataset, build its MEAM model,
+    evaluate DLED and Canny under ``lights`` and write results and overlays to ``out``.
+    Returns the :class:`~ppf_meam.evaluate.EvaluationReport`."""
+    from pathlib import Path
+
+    from .dled import DLED, default_model_path
+    from .estimator import CannyEdges
+    from .evaluate import evaluate_dataset, write_report
+    from .meam import build_meam_model
+    from .parts import builtin_part
+    from .simulation.dataset import simulate_dataset
+
+    root = Path(out)
+    mesh = builtin_part(part)
+    t0 = time.perf_counter()
+    ds = simulate_dataset(mesh, root / "dataset", part_name=part, scenes=scenes, parts_per_scene=parts_per_scene, lights=lights, seed=seed, num_threads=num_threads or 0)
+    report(f"simulated {scenes} bins of {parts_per_scene} x {part} under lights {', '.join(lights)} in {time.perf_counter() - t0:.0f} s -> {ds.root}")
+    t0 = time.perf_counter()
+    model = build_meam_model(mesh, num_threads=num_threads)
+    report(f"MEAM model: {model.n_views} views, {model.n_points} edge points, {model.n_entries} table entries, built in {time.perf_counter() - t0:.1f} s")
+    detectors: dict = {}
+    if default_model_path().is_file():
+        detectors["DLED PPF-MEAM"] = DLED(num_threads=num_threads)
+    detectors["PPF-MEAM (Canny)"] = CannyEdges()
+    rep = evaluate_dataset(ds, model, detectors=detectors, lights=lights, part=part, overlay_dir=root / "overlays", num_threads=num_threads)
+    paths = write_report([rep], root)
+    report(rep.to_markdown())
+    report(f"results: {paths['markdown']}, {paths['json']}, {paths['plot']}; overlays (poses in rank colours red, green, blue, yellow, magenta): {root / 'overlays'}")
+    return rep

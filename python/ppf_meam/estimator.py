@@ -192,7 +192,9 @@ class SurfaceRefinement:
     that face the sensor: first within ``coarse_distance``, then within ``fine_distance``
     (fractions of D). The final score is ``(1 - surface_weight) * edge score + surface_weight *
     surface fitness`` (fitness: share of those samples with a scene point within
-    ``fine_distance``); poses that converge onto the same instance are merged. A refinement
+    ``fine_distance``) and the edge score is taken again at the refined pose. Of poses whose
+    part centres lie within ``same_place`` (fraction of D) of each other only the best is
+    kept: two parts cannot fill one place. A refinement
     that moves a pose by more than ``max_shift`` (fraction of D) or ``max_turn_deg`` is not
     taken.
     """
@@ -205,6 +207,10 @@ class SurfaceRefinement:
     normal_window: int = 2
     max_shift: float = 0.15
     max_turn_deg: float = 20.0
+    same_place: float = 0.15
+    edge_tolerance_px: float = 2.0
+    flip_margin: float = 0.05
+    rounds: int = 2
 
 
 @dataclass(frozen=True)
@@ -283,6 +289,21 @@ def _surface_samples(surface, diameter: float) -> tuple[np.ndarray, np.ndarray]:
     return pts, as_directions(nrm, "surface normals", len(pts))
 
 
+def _principal_flips(points: np.ndarray) -> list[np.ndarray]:
+    """Half turns about the principal axes through the centroid (model frame): the poses that
+    look most like the true one (a plate turned over or end for end)."""
+    c = points.mean(axis=0)
+    axes = np.linalg.eigh(np.cov((points - c).T))[1].T
+    out = []
+    for a in axes:
+        R = 2 * np.outer(a, a) - np.eye(3)  # rotation by pi about a
+        F = np.eye(4)
+        F[:3, :3] = R
+        F[:3, 3] = c - R @ c
+        out.append(F)
+    return out
+
+
 class PoseEstimator:
     """PPF-MEAM: ``PoseEstimator(model, edges=CannyEdges(), surface=mesh).estimate(scene)``.
 
@@ -300,6 +321,15 @@ class PoseEstimator:
         self.config = config or EstimatorConfig()
         self.num_threads = num_threads
         self.surface = None if surface is None else _surface_samples(surface, model.diameter)
+        self._points, self._views = model.points.astype(np.float32), model.views.astype(np.int64)
+        self._directions = model.directions.astype(np.float32)
+        # MEAM numbers its views along meam.view_directions(n_views); the box centre is
+        # where they look from.
+        from .meam import view_directions
+
+        self._view_dirs = view_directions(model.n_views) if model.n_views > 1 else np.zeros((1, 3))
+        self._centre = (self._points.min(axis=0) + self._points.max(axis=0)) / 2
+        self._flips = _principal_flips(self._points)
 
     def _without_background(self, scene: Scene) -> Scene:
         """The scene with the points of its largest planes (bin floor, ground) set to NaN."""
@@ -313,7 +343,34 @@ class PoseEstimator:
         cloud.reshape(-1, 3)[valid[on]] = np.nan
         return replace(scene, cloud=cloud)
 
-    def _refine_on_surface(self, scene: Scene, res: MatchResult, sr: SurfaceRefinement, k_out: int) -> MatchResult:
+    def _seen_view(self, T_viewer_model: np.ndarray) -> int:
+        """The appearance model whose viewpoint is nearest to a viewer at the origin."""
+        if len(self._view_dirs) == 1:
+            return 0
+        look = -T_viewer_model[:3, :3].T @ T_viewer_model[:3, 3] - self._centre
+        return int(np.argmax(self._view_dirs @ (look / max(np.linalg.norm(look), 1e-12))))
+
+    def _image_edge_score(self, pose: np.ndarray, scene: Scene, edge_distance: np.ndarray, tolerance_px: float) -> float:
+        """Share of the part's edge points seen from the camera at ``pose`` (those of the
+        appearance model whose viewpoint is nearest the camera's) that project within
+        ``tolerance_px`` of an edge pixel. In the image, not in 3D: the camera sees thin
+        features (ridges) sharply that the sensor's depth blurs."""
+        T = scene.T_cam_sensor @ pose
+        p = self._points[self._views == self._seen_view(T)]
+        pc = p @ T[:3, :3].T + T[:3, 3]
+        front = pc[:, 2] > 0
+        if not front.any():
+            return 0.0
+        uv, _ = cv2.projectPoints(pc[front].reshape(-1, 1, 3), np.zeros(3), np.zeros(3), scene.K, scene.dist)
+        uv = np.round(uv.reshape(-1, 2)).astype(np.int64)
+        h, w = edge_distance.shape
+        inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+        near = edge_distance[uv[inside, 1], uv[inside, 0]] <= tolerance_px
+        return float(np.count_nonzero(near) / max(1, len(p)))
+
+    def _refine_on_surface(
+        self, scene: Scene, res: MatchResult, edges: np.ndarray, boundary: np.ndarray, tangents: np.ndarray, sr: SurfaceRefinement, k_out: int
+    ) -> MatchResult:
         from .evaluation import pose_error
 
         d = self.model.diameter
@@ -322,36 +379,64 @@ class PoseEstimator:
         spts, snrm = scene.cloud[ok], normals[ok]
         keep = voxel_downsample(spts, sr.sampling_fraction * d, num_threads=self.num_threads)
         spts, snrm = spts[keep], snrm[keep]
+        # Distance (px) of every image pixel to the nearest edge pixel.
+        edge_distance = cv2.distanceTransform(np.where(edges, 0, 255).astype(np.uint8), cv2.DIST_L2, 3)
         mpts, mnrm = self.surface
+
+        def polish(T0: np.ndarray, coarse: bool) -> tuple[np.ndarray, float, float, int]:
+            """Surface ICP (point to point first when ``coarse``, then point to plane) and
+            boundary ICP in turn; a step that moves the pose too far from ``T0`` is not taken."""
+            T, fitness, rmse, iters = T0, 0.0, 0.0, 0
+
+            def close(P: np.ndarray) -> bool:
+                r, t = pose_error(P, T0)
+                return t <= sr.max_shift * d and r <= sr.max_turn_deg
+
+            for round_ in range(sr.rounds):
+                p = mpts @ T[:3, :3].T + T[:3, 3]
+                facing = np.sum((mnrm @ T[:3, :3].T) * p, axis=1) < 0  # the sensor is at the origin
+                if facing.sum() >= 10 and len(spts) >= 10:
+                    src, src_n = mpts[facing], mnrm[facing]
+                    start = T
+                    if coarse and round_ == 0:
+                        c = icp(src, src_n, spts, snrm, init=T, max_correspondence_distance=sr.coarse_distance * d, method="point_to_point", num_threads=self.num_threads)
+                        start = c.pose if close(c.pose) else T
+                        iters += c.iterations
+                    f = icp(src, src_n, spts, snrm, init=start, max_correspondence_distance=sr.fine_distance * d, max_iterations=10, num_threads=self.num_threads)
+                    if close(f.pose):
+                        T, fitness, rmse, iters = f.pose, f.fitness, f.inlier_rmse, iters + f.iterations
+                # The outline pins what the surface leaves free (a flat part's in-plane pose).
+                sel = self._views == self._seen_view(T)
+                if sel.sum() >= 10 and len(boundary) >= 10:
+                    b = icp(self._points[sel], self._directions[sel], boundary, tangents, init=T, max_correspondence_distance=self.config.match.verify_distance * d,
+                            kind="boundary", method="point_to_point", max_iterations=10, max_direction_angle_deg=30.0, num_threads=self.num_threads)
+                    if close(b.pose):
+                        T, iters = b.pose, iters + b.iterations
+            return T, fitness, rmse, iters
+
         refined = []
         for det in res.detections:
-            T = det.pose
-            p = mpts @ T[:3, :3].T + T[:3, 3]
-            n = mnrm @ T[:3, :3].T
-            facing = np.sum(n * p, axis=1) < 0  # the sensor sits at the origin of its frame
-            if facing.sum() < 10 or len(spts) < 10:
-                refined.append((det.score * (1 - sr.surface_weight), replace(det, score=det.score * (1 - sr.surface_weight))))
-                continue
-            src, src_n = mpts[facing], mnrm[facing]
-            coarse = icp(src, src_n, spts, snrm, init=T, max_correspondence_distance=sr.coarse_distance * d, method="point_to_point", num_threads=self.num_threads)
-            start = coarse.pose
-            moved_r, moved_t = pose_error(start, T)
-            if moved_t > sr.max_shift * d or moved_r > sr.max_turn_deg:
-                # Point-to-plane can slide off along a lone face: keep the voted pose then.
-                start = T
-            fine = icp(src, src_n, spts, snrm, init=start, max_correspondence_distance=sr.fine_distance * d, max_iterations=10, num_threads=self.num_threads)
-            moved_r, moved_t = pose_error(fine.pose, T)
-            if moved_t > sr.max_shift * d or moved_r > sr.max_turn_deg:
-                refined.append((det.score * (1 - sr.surface_weight), replace(det, score=det.score * (1 - sr.surface_weight))))
-                continue
-            score = (1 - sr.surface_weight) * det.score + sr.surface_weight * fine.fitness
-            refined.append((score, replace(det, pose=fine.pose, score=float(score), icp_fitness=fine.fitness, icp_rmse=fine.inlier_rmse, icp_iterations=coarse.iterations + fine.iterations)))
-        refined.sort(key=lambda x: -x[0])
+            T, fitness, rmse, iters = polish(det.pose, True)
+            # Edges are scored again at the refined pose, in the image: two hypotheses for one
+            # instance (a plate and its 180-degree flip, alike in outline and surface) differ
+            # in the thin features only the camera resolves.
+            edge = self._image_edge_score(T, scene, edge_distance, sr.edge_tolerance_px)
+            for F in self._flips:
+                Tf, ff, rf, it_f = polish(T @ F, False)
+                ef = self._image_edge_score(Tf, scene, edge_distance, sr.edge_tolerance_px)
+                if ef > edge + sr.flip_margin:
+                    T, edge, fitness, rmse, iters = Tf, ef, ff, rf, iters + it_f
+            score = (1 - sr.surface_weight) * edge + sr.surface_weight * fitness
+            refined.append(replace(det, pose=T, score=float(score), icp_fitness=float(fitness), icp_rmse=float(rmse), icp_iterations=int(iters)))
+        refined.sort(key=lambda x: -x.score)
+        centre = self._points.mean(axis=0)
         kept: list = []
-        for score, det in refined:
-            if score < self.config.match.min_score:
+        for det in refined:
+            if det.score < self.config.match.min_score:
                 continue
-            if any(pose_error(det.pose, o.pose)[1] < 0.1 * d and pose_error(det.pose, o.pose)[0] < 12.0 for o in kept):
+            c = det.pose[:3, :3] @ centre + det.pose[:3, 3]
+            # One instance per place: parts cannot interpenetrate.
+            if any(np.linalg.norm(c - (o.pose[:3, :3] @ centre + o.pose[:3, 3])) < sr.same_place * d for o in kept):
                 continue
             kept.append(det)
             if len(kept) == k_out:
@@ -400,13 +485,14 @@ class PoseEstimator:
             return nothing(pts)
         surface = cfg.surface if self.surface is not None else None
         k_out = cfg.match.max_results
-        mcfg = cfg.match if surface is None else replace(cfg.match, max_results=k_out * surface.candidate_factor)
+        # With surface refinement the match hands on more candidates and lets the rescoring choose.
+        mcfg = cfg.match if surface is None else replace(cfg.match, max_results=k_out * surface.candidate_factor, instance_score_fraction=0.0)
         res = self.model.match(pts[idx], tan, mcfg, num_threads=self.num_threads)
         for k, v in res.timings_ms.items():
             t[f"match.{k}"] = v
         if surface is not None and len(res):
             t0 = time.perf_counter()
-            res = self._refine_on_surface(scene, res, surface, k_out)
+            res = self._refine_on_surface(scene, res, edges, pts[idx], tan, surface, k_out)
             t["surface"] = (time.perf_counter() - t0) * 1e3
         poses = res.poses
         return Estimate(poses, np.einsum("ij,njk->nik", scene.T_cam_sensor, poses), res, t, edges, pts[idx])

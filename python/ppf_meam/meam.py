@@ -113,8 +113,12 @@ def build_meam_model(
     d_angle_deg: float = 7.2,
     num_threads: int | None = None,
     progress: bool | None = None,
+    merged: bool = False,
 ) -> PPFModel:
-    """A boundary (B2B-TL) model with one appearance model per viewpoint (see module doc)."""
+    """A boundary (B2B-TL) model with one appearance model per viewpoint (see module doc).
+
+    ``merged=True`` builds the baseline MEAM is measured against instead: every view's edge
+    points pooled, resampled and paired as one appearance model."""
     from tqdm import tqdm
 
     params = params or MEAMParams()
@@ -141,6 +145,13 @@ def build_meam_model(
         views.append(np.full(len(idx), v, dtype=np.int64))
     if not pts:
         raise InvalidInputError("`mesh` shows no edges from any viewpoint (is it degenerate?)")
+    if merged:
+        p = np.concatenate(pts)
+        p = p[voxel_downsample(p, voxel, num_threads=num_threads)]
+        idx, t = estimate_tangents(p, inlier_distance=params.tangent_inlier_fraction * voxel, k=params.tangent_k, num_threads=num_threads)
+        return PPFModel.build(
+            p[idx], t, kind="boundary", units=units, diameter=d, tau_d=tau_d, d_angle_deg=d_angle_deg, sampling_fraction=0.0, num_threads=num_threads
+        )
     return PPFModel.build(
         np.concatenate(pts), np.concatenate(tans), kind="boundary", units=units, views=np.concatenate(views),
         diameter=d, tau_d=tau_d, d_angle_deg=d_angle_deg, sampling_fraction=0.0, num_threads=num_threads,

@@ -35,6 +35,7 @@ pub mod pointset;
 pub mod raycast;
 pub mod scene;
 pub mod spatial;
+pub mod thinning;
 pub mod verify;
 pub mod voting;
 

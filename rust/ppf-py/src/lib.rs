@@ -3,7 +3,8 @@
 
 use numpy::ndarray::{Array1, Array2, Array3};
 use numpy::{
-    IntoPyArray, PyArray1, PyArray2, PyArray3, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3,
+    IntoPyArray, PyArray1, PyArray2, PyArray3, PyArrayDescrMethods, PyArrayMethods,
+    PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3, PyUntypedArray, PyUntypedArrayMethods,
 };
 use ppf_core::geometry::{pose_from_matrix, pose_to_matrix};
 use ppf_core::{
@@ -587,6 +588,71 @@ fn icp<'py>(
     ))
 }
 
+/// Hilditch thinning (8-connectivity) of a binary (H, W) image, uint8 (non-zero = foreground)
+/// or bool, to one-pixel-wide 8-connected skeletons; returns a bool (H, W) array.
+#[pyfunction]
+#[pyo3(signature = (image))]
+fn thin_edges<'py>(
+    py: Python<'py>,
+    image: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyArray2<bool>>> {
+    let arr = image.cast::<PyUntypedArray>().map_err(|_| {
+        let found = image
+            .get_type()
+            .name()
+            .map_or_else(|_| "an unknown type".to_string(), |n| n.to_string());
+        bad(
+            "image",
+            format!("expected a numpy array of shape (H, W) and dtype uint8 or bool, got {found}"),
+        )
+    })?;
+    let shape = arr.shape().to_vec();
+    if shape.len() != 2 {
+        return Err(bad(
+            "image",
+            format!("expected shape (H, W), got {shape:?}"),
+        ));
+    }
+    if shape.contains(&0) {
+        return Err(bad("image", format!("is empty (shape {shape:?})")));
+    }
+    // A bool array is read through a uint8 view: numpy may hold bytes other than 0 and 1 in a
+    // bool array, which would be undefined behaviour as Rust `bool`; non-zero is foreground.
+    let dtype = arr.dtype();
+    let bytes = if dtype.is_equiv_to(&numpy::dtype::<u8>(py)) {
+        image.clone()
+    } else if dtype.is_equiv_to(&numpy::dtype::<bool>(py)) {
+        image.call_method1("view", (numpy::dtype::<u8>(py),))?
+    } else {
+        return Err(bad(
+            "image",
+            format!("expected dtype uint8 or bool, got {dtype}"),
+        ));
+    };
+    let a = bytes
+        .cast::<PyArray2<u8>>()
+        .map_err(|e| bad("image", e))?
+        .try_readonly()
+        .map_err(|e| bad("image", e))?;
+    let v = a.as_array();
+    let (h, w) = v.dim();
+    let out = match v.as_slice() {
+        // C-contiguous: read straight from the caller's buffer, without a copy.
+        Some(s) => py.detach(|| ppf_core::thinning::hilditch(s, w, h)),
+        None => {
+            let copy: Vec<u8> = v.iter().copied().collect();
+            py.detach(|| ppf_core::thinning::hilditch(&copy, w, h))
+        }
+    }
+    .map_err(to_py)?;
+    Ok(Array2::from_shape_vec(
+        (shape[0], shape[1]),
+        out.into_iter().map(|v| v != 0).collect(),
+    )
+    .map_err(|e| bad("image", e))?
+    .into_pyarray(py))
+}
+
 /// Triangles tagged with instance ids, for ray casting (rendering, sensors, shadows, piling).
 #[pyclass(frozen, module = "ppf_meam._core", name = "RayScene")]
 struct PyRayScene {
@@ -723,6 +789,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(window_average_depth, m)?)?;
     m.add_function(wrap_pyfunction!(tangents, m)?)?;
     m.add_function(wrap_pyfunction!(icp, m)?)?;
+    m.add_function(wrap_pyfunction!(thin_edges, m)?)?;
     m.add("InvalidInputError", m.py().get_type::<InvalidInputError>())?;
     m.add("ModelFileError", m.py().get_type::<ModelFileError>())?;
     m.add("MODEL_FORMAT_VERSION", ppf_core::model_file::FORMAT_VERSION)?;

@@ -1,0 +1,104 @@
+"""The paper's Tables I–IV on simulated bins: success rate (TP / output poses), recall and time
+per scene for each built-in part under each light, plus MEAM against a single merged edge
+model, model build times, and the estimate's per-stage times without edge detection.
+
+    python benchmarks/bench_paper_table.py [--scenes 20] [--parts-per-scene 12] [--lights A,B,C,D]
+        [--detectors canny] [--cache /tmp/ppf-meam-bins] [--out bench-results] [--threads 2]
+
+Datasets are simulated once into --cache (seed 2026 + part index) and reused.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ppf_meam.estimator import CannyEdges
+from ppf_meam.evaluate import evaluate_dataset, write_report
+from ppf_meam.meam import build_meam_model
+from ppf_meam.parts import BUILTIN_PARTS, builtin_part
+from ppf_meam.simulation.dataset import SimDataset, simulate_dataset
+
+PAPER_PARTS = ("ridged_plate", "l_bracket", "pipe_tee", "drilled_block")
+
+
+def detectors(names: list[str]) -> dict:
+    out = {}
+    for n in names:
+        if n == "canny":
+            out[n] = CannyEdges()
+        elif n == "dled":
+            from ppf_meam.dled import DLED
+
+            out[n] = DLED()
+        else:
+            raise SystemExit(f"unknown detector {n!r}")
+    return out
+
+
+def stage_medians(report, light: str) -> dict[str, float]:
+    rows = [r.timings_ms for r in report.results if r.light == light]
+    keys = sorted({k for r in rows for k in r})
+    return {k: float(np.median([r.get(k, 0.0) for r in rows])) for k in keys}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scenes", type=int, default=20)
+    ap.add_argument("--parts-per-scene", type=int, default=12)
+    ap.add_argument("--lights", default="A,B,C,D")
+    ap.add_argument("--detectors", default="canny")
+    ap.add_argument("--parts", default=",".join(PAPER_PARTS))
+    ap.add_argument("--cache", default="/tmp/ppf-meam-bins")
+    ap.add_argument("--out", default="bench-results")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--no-merged", action="store_true", help="skip the merged-model comparison")
+    args = ap.parse_args()
+    lights = args.lights.split(",")
+    dets = detectors(args.detectors.split(","))
+    reports, merged_rows = [], []
+    for k, name in enumerate(args.parts.split(",")):
+        if name not in BUILTIN_PARTS:
+            raise SystemExit(f"unknown part {name!r}")
+        part = builtin_part(name)
+        root = Path(args.cache) / f"{name}_{args.scenes}x{args.parts_per_scene}"
+        try:
+            ds = SimDataset(root)
+        except FileNotFoundError:
+            ds = simulate_dataset(part, root, part_name=name, scenes=args.scenes, parts_per_scene=args.parts_per_scene, seed=2026 + k, num_threads=args.threads)
+        t0 = time.perf_counter()
+        model = build_meam_model(part, num_threads=args.threads)
+        build_s = time.perf_counter() - t0
+        rep = evaluate_dataset(ds, model, detectors=dets, lights=lights, part=name, num_threads=args.threads)
+        reports.append(rep)
+        print(rep.to_markdown())
+        print(f"{name}: MEAM build {build_s:.1f} s ({model.n_views} views, {model.n_points} points, {model.n_entries} entries)")
+        st = stage_medians(rep, lights[0])
+        no_edges = sum(v for key, v in st.items() if key in ("background", "boundary", "tangents", "surface")) + st.get("match.total", 0.0)
+        print(f"{name}: estimate without edge detection, median per stage under {lights[0]} (ms): "
+              + ", ".join(f"{key} {v:.0f}" for key, v in st.items()) + f"; sum without edges {no_edges:.0f}")
+        if not args.no_merged:
+            t0 = time.perf_counter()
+            merged = build_meam_model(part, num_threads=args.threads, merged=True)
+            mbuild = time.perf_counter() - t0
+            first = next(iter(dets))
+            mrep = evaluate_dataset(ds, merged, detectors={first: dets[first]}, lights=[lights[0]], part=name, num_threads=args.threads)
+            c_meam = next(c for c in rep.cells() if c.light == lights[0] and c.detector == first)
+            c_merged = mrep.cells()[0]
+            v_meam = stage_medians(rep, lights[0]).get("match.voting", 0.0)
+            v_merged = stage_medians(mrep, lights[0]).get("match.voting", 0.0)
+            merged_rows.append((name, c_meam, c_merged, v_meam, v_merged, build_s, mbuild))
+    out = write_report(reports, args.out)
+    print(f"wrote {', '.join(str(p) for p in out.values())}")
+    if merged_rows:
+        print("\n| part | MEAM success | merged success | MEAM voting ms | merged voting ms | MEAM build s | merged build s |")
+        print("|---|---|---|---|---|---|---|")
+        for name, a, b, va, vb, ba, bb in merged_rows:
+            print(f"| {name} | {100 * a.success_rate:.1f} % ({a.true_positives}/{a.outputs}) | {100 * b.success_rate:.1f} % ({b.true_positives}/{b.outputs}) | {va:.0f} | {vb:.0f} | {ba:.1f} | {bb:.1f} |")
+
+
+if __name__ == "__main__":
+    main()

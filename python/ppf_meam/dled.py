@@ -1,0 +1,110 @@
+"""DLED: the learned edge detector at run time (onnxruntime on the CPU, then Hilditch thinning).
+
+The network (trained by ``training/``, exported to ONNX) maps a gray image / 255 to an edge
+probability per pixel. Here the image is padded to the network's stride, the output cropped,
+binarised at ``threshold`` (the paper's e_thre, 30 / 255) and thinned to one-pixel lines by the
+8-connectivity Hilditch algorithm in the Rust core. Same interface as
+:class:`~ppf_meam.estimator.CannyEdges`: ``DLED()(gray) -> bool edge map``.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from . import _core
+from ._core import ModelFileError
+from ._validate import InvalidInputError, as_threads
+
+__all__ = ["DLED", "default_model_path", "thin_edges"]
+
+logger = logging.getLogger(__name__)
+
+#: The network shipped in the package (see ``models/dled_compact.md``, its model card).
+DEFAULT_MODEL = "dled_compact.onnx"
+
+
+def default_model_path() -> Path:
+    """Path of the trained network that ships with the package."""
+    return Path(str(resources.files("ppf_meam") / "models" / DEFAULT_MODEL))
+
+
+def thin_edges(edges: np.ndarray) -> np.ndarray:
+    """One-pixel-wide, 8-connected skeleton of a binary (H, W) map (Hilditch, 8-connectivity:
+    diagonal lines survive). ``edges``: bool or uint8 (non-zero = edge). Returns bool."""
+    return _core.thin_edges(edges)
+
+
+class DLED:
+    """Edge detection with the trained network.
+
+    Parameters
+    ----------
+    model_path : path to an ONNX file from ``ppf-meam-train export`` (default: the shipped one)
+    threshold : float
+        e_thre: a pixel is an edge when the network's probability exceeds it (default 30 / 255).
+    thin : bool
+        Hilditch-thin the binarised map (default True, as the paper).
+    num_threads : int or None
+        onnxruntime intra-op threads (None: all cores). It shares the cores with the Rust
+        core's pool, which runs after it, never at the same time.
+    """
+
+    def __init__(self, model_path: str | os.PathLike[str] | None = None, *, threshold: float = 30 / 255, thin: bool = True, num_threads: int | None = None) -> None:
+        import onnxruntime as ort
+
+        path = Path(model_path) if model_path is not None else default_model_path()
+        if not path.is_file():
+            raise ModelFileError(f"`model_path`: no ONNX file at {path}")
+        if not (isinstance(threshold, (int, float)) and 0 < threshold < 1):
+            raise InvalidInputError(f"`threshold` must lie in (0, 1), got {threshold!r}")
+        opts = ort.SessionOptions()
+        threads = as_threads(num_threads) or (os.cpu_count() or 1)
+        opts.intra_op_num_threads = threads
+        opts.inter_op_num_threads = 1
+        opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        try:
+            self._session = ort.InferenceSession(str(path), sess_options=opts, providers=["CPUExecutionProvider"])
+        except Exception as e:  # onnxruntime raises its own exception types for damaged files
+            raise ModelFileError(f"`model_path`: {path} is not a loadable ONNX model ({type(e).__name__}: {e})") from None
+        inputs, outputs = self._session.get_inputs(), self._session.get_outputs()
+        if len(inputs) != 1 or len(outputs) < 1 or len(inputs[0].shape) != 4:
+            raise ModelFileError(f"`model_path`: {path} does not take one (N, 1, H, W) image")
+        self._input, self._output = inputs[0].name, outputs[0].name
+        meta = self._session.get_modelmeta().custom_metadata_map
+        self.stride = int(meta.get("stride", 8))
+        self.variant = meta.get("variant", "unknown")
+        self.path = path
+        self.threshold = float(threshold)
+        self.thin = bool(thin)
+        self.num_threads = threads
+
+    def __repr__(self) -> str:
+        return f"DLED(variant={self.variant!r}, stride={self.stride}, threshold={self.threshold:.3f}, thin={self.thin}, path={str(self.path)!r})"
+
+    def probability(self, gray: np.ndarray) -> np.ndarray:
+        """The network's edge probability (H, W) float32 in [0, 1] for a gray image."""
+        if not isinstance(gray, np.ndarray) or gray.ndim != 2 or gray.size == 0:
+            raise InvalidInputError(f"`gray` must be a non-empty (H, W) gray image, got {getattr(gray, 'shape', type(gray))}")
+        if gray.dtype == np.uint8:
+            x = gray.astype(np.float32) / 255.0
+        elif np.issubdtype(gray.dtype, np.floating):
+            x = np.clip(gray.astype(np.float32), 0.0, 1.0)
+        else:
+            raise InvalidInputError(f"`gray` must be uint8 or float in [0, 1], got dtype {gray.dtype}")
+        h, w = x.shape
+        s = self.stride
+        ph, pw = (-h) % s, (-w) % s
+        if ph or pw:
+            # Reflect so the border does not look like an edge to the network.
+            x = np.pad(x, ((0, ph), (0, pw)), mode="reflect" if min(h, w) > max(ph, pw) else "edge")
+        out = self._session.run([self._output], {self._input: x[None, None]})[0]
+        return np.ascontiguousarray(out[0, 0, :h, :w], dtype=np.float32)
+
+    def __call__(self, gray: np.ndarray) -> np.ndarray:
+        edges = self.probability(gray) > self.threshold
+        return thin_edges(edges) if self.thin else edges
