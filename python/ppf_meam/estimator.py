@@ -184,19 +184,28 @@ def boundary_points(scene: Scene, edges: np.ndarray, *, band_px: int | None = No
 
 @dataclass(frozen=True)
 class SurfaceRefinement:
-    """Second-stage ICP of the part's surface onto the cloud, and the score it gives.
+    """Second stage: refine the voted poses on the surface and the outline, rescore them in
+    the image, and keep one per place.
 
-    Edge points pin a pose down only across their lines; the surface around them fixes the
-    rest (a slide along a straight edge, a tilt about it). Each of the best
-    ``candidate_factor * K`` poses is refined point-to-plane from the part's surface samples
-    that face the sensor: first within ``coarse_distance``, then within ``fine_distance``
-    (fractions of D). The final score is ``(1 - surface_weight) * edge score + surface_weight *
-    surface fitness`` (fitness: share of those samples with a scene point within
-    ``fine_distance``) and the edge score is taken again at the refined pose. Of poses whose
-    part centres lie within ``same_place`` (fraction of D) of each other only the best is
-    kept: two parts cannot fill one place. A refinement
-    that moves a pose by more than ``max_shift`` (fraction of D) or ``max_turn_deg`` is not
-    taken.
+    Edge points pin a pose down only across their lines; the surface fixes the rest (a slide
+    along a straight edge, a tilt about it), and the outline pins what the surface leaves free
+    (a flat part's pose in its plane). Each of the best ``candidate_factor * K`` poses goes
+    through ``rounds`` of: ICP of the part's surface samples that face the sensor onto the
+    cloud (point to point within ``coarse_distance`` first, then point to plane within
+    ``fine_distance``; fractions of D), then ICP of the seen view's edge points onto the
+    scene's boundary points. A step that moves the pose more than ``max_shift`` (fraction of
+    D) or ``max_turn_deg`` from where it started is not taken.
+
+    Then the pose is scored in the image: the share of the seen view's edge points that
+    project within ``edge_tolerance_px`` of an edge pixel (the camera resolves thin features,
+    such as ridges, that the sensor's depth blurs). Its half turns about the part's principal
+    axes (a plate turned over or end for end, alike in outline and surface) are refined and
+    scored too, and one replaces the pose when it scores ``flip_margin`` better.
+
+    Final score: ``(1 - surface_weight) * image edge score + surface_weight * surface
+    fitness`` (fitness: share of the facing samples with a scene point within
+    ``fine_distance``), in [0, 1]. Of poses whose part centres lie within ``same_place``
+    (fraction of D) only the best is kept: two parts cannot fill one place.
     """
 
     candidate_factor: int = 3
