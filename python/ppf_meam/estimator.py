@@ -359,23 +359,50 @@ class PoseEstimator:
         look = -T_viewer_model[:3, :3].T @ T_viewer_model[:3, 3] - self._centre
         return int(np.argmax(self._view_dirs @ (look / max(np.linalg.norm(look), 1e-12))))
 
-    def _image_edge_score(self, pose: np.ndarray, scene: Scene, edge_distance: np.ndarray, tolerance_px: float) -> float:
-        """Share of the part's edge points seen from the camera at ``pose`` (those of the
-        appearance model whose viewpoint is nearest the camera's) that project within
-        ``tolerance_px`` of an edge pixel. In the image, not in 3D: the camera sees thin
-        features (ridges) sharply that the sensor's depth blurs."""
+    def _image_edge_score(self, pose: np.ndarray, scene: Scene, edges: np.ndarray, edge_distance: np.ndarray, tolerance_px: float) -> float:
+        """How well the part at ``pose`` explains the image's edges, in [0, 1]: the mean of
+
+        - the share of the seen view's edge points (the appearance model whose viewpoint is
+          nearest the camera's) that project within ``tolerance_px`` of an edge pixel, and
+        - the share of edge pixels inside the part's projected outline (its convex hull, less
+          a border band) that lie within ``tolerance_px`` of a projected model edge point.
+
+        The second term is what tells a plate lying ridges up from one turned over: both
+        explain the outline, but only one explains the ridges seen on its face. In the image,
+        not in 3D: the camera resolves thin features that the sensor's depth blurs."""
         T = scene.T_cam_sensor @ pose
         p = self._points[self._views == self._seen_view(T)]
         pc = p @ T[:3, :3].T + T[:3, 3]
         front = pc[:, 2] > 0
-        if not front.any():
+        if front.sum() < 3:
             return 0.0
         uv, _ = cv2.projectPoints(pc[front].reshape(-1, 1, 3), np.zeros(3), np.zeros(3), scene.K, scene.dist)
         uv = np.round(uv.reshape(-1, 2)).astype(np.int64)
         h, w = edge_distance.shape
         inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
-        near = edge_distance[uv[inside, 1], uv[inside, 0]] <= tolerance_px
-        return float(np.count_nonzero(near) / max(1, len(p)))
+        if inside.sum() < 3:
+            return 0.0
+        uv = uv[inside]
+        precision = np.count_nonzero(edge_distance[uv[:, 1], uv[:, 0]] <= tolerance_px) / max(1, len(p))
+        # Coverage inside the outline, on a crop around the projection.
+        pad = int(np.ceil(tolerance_px)) + 2
+        x0, y0 = max(0, uv[:, 0].min() - pad), max(0, uv[:, 1].min() - pad)
+        x1, y1 = min(w, uv[:, 0].max() + pad + 1), min(h, uv[:, 1].max() + pad + 1)
+        local = (uv - [x0, y0]).astype(np.int32)
+        hull = np.zeros((y1 - y0, x1 - x0), np.uint8)
+        cv2.fillConvexPoly(hull, cv2.convexHull(local.reshape(-1, 1, 2)), 1)
+        band = 2 * pad + 1
+        hull = cv2.erode(hull, np.ones((band, band), np.uint8))
+        interior = edges[y0:y1, x0:x1] & (hull > 0)
+        n_interior = int(interior.sum())
+        if n_interior == 0:
+            return float(precision)
+        drawn = np.zeros_like(hull)
+        drawn[local[:, 1], local[:, 0]] = 1
+        k = 2 * int(np.ceil(tolerance_px)) + 1
+        explained = cv2.dilate(drawn, np.ones((k, k), np.uint8)) > 0
+        coverage = np.count_nonzero(interior & explained) / n_interior
+        return float(0.5 * (precision + coverage))
 
     def _refine_on_surface(
         self, scene: Scene, res: MatchResult, edges: np.ndarray, boundary: np.ndarray, tangents: np.ndarray, sr: SurfaceRefinement, k_out: int
@@ -429,10 +456,10 @@ class PoseEstimator:
             # Edges are scored again at the refined pose, in the image: two hypotheses for one
             # instance (a plate and its 180-degree flip, alike in outline and surface) differ
             # in the thin features only the camera resolves.
-            edge = self._image_edge_score(T, scene, edge_distance, sr.edge_tolerance_px)
+            edge = self._image_edge_score(T, scene, edges, edge_distance, sr.edge_tolerance_px)
             for F in self._flips:
                 Tf, ff, rf, it_f = polish(T @ F, False)
-                ef = self._image_edge_score(Tf, scene, edge_distance, sr.edge_tolerance_px)
+                ef = self._image_edge_score(Tf, scene, edges, edge_distance, sr.edge_tolerance_px)
                 if ef > edge + sr.flip_margin:
                     T, edge, fitness, rmse, iters = Tf, ef, ff, rf, iters + it_f
             score = (1 - sr.surface_weight) * edge + sr.surface_weight * fitness

@@ -1,0 +1,91 @@
+"""DLED at run time: the shipped network, padding, threshold, thinning, and bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ppf_meam import InvalidInputError, ModelFileError
+from ppf_meam.dled import DLED, default_model_path, thin_edges
+from ppf_meam.estimator import CannyEdges
+from ppf_meam.parts import builtin_part
+from ppf_meam.simulation.scene import simulate_scene
+
+
+@pytest.fixture(scope="module")
+def pile_images():
+    sc = simulate_scene(builtin_part("ridged_plate"), 6, rng=np.random.default_rng(11), lights=("A", "C"), num_threads=2)
+    return sc.images
+
+
+@pytest.fixture(scope="module")
+def dled():
+    return DLED(num_threads=2)
+
+
+def test_the_default_model_ships_with_the_package(dled):
+    assert default_model_path().is_file()
+    assert default_model_path().stat().st_size < 2_000_000
+    assert dled.stride >= 1 and "compact" in dled.variant
+    assert "DLED(" in repr(dled)
+
+
+def test_edges_are_thin_and_follow_the_well_lit_canny(dled, pile_images):
+    a = pile_images["A"]
+    e = dled(a)
+    assert e.shape == a.shape and e.dtype == bool
+    assert 0.002 < e.mean() < 0.2
+    # Thinned: no 2x2 block of edge pixels survives along simple strokes (allow crossings).
+    blocks = e[:-1, :-1] & e[1:, :-1] & e[:-1, 1:] & e[1:, 1:]
+    assert blocks.sum() < 0.01 * e.sum()
+    # Most DLED edge pixels lie within 2 px of a Canny edge of the well-lit image.
+    import cv2
+
+    canny = CannyEdges()(a)
+    near = cv2.dilate(canny.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    assert near[e].mean() > 0.6
+
+
+def test_dark_light_keeps_edges_where_fixed_canny_loses_them(dled, pile_images):
+    import cv2
+
+    gt = cv2.dilate(CannyEdges()(pile_images["A"]).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    canny_c = CannyEdges()(pile_images["C"])
+    dled_c = dled(pile_images["C"])
+    # Recall of the well-lit edges under light C: the network keeps far more of them.
+    thin_gt = CannyEdges()(pile_images["A"])
+    near_d = cv2.dilate(dled_c.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    near_c = cv2.dilate(canny_c.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    assert near_d[thin_gt].mean() > near_c[thin_gt].mean() + 0.2
+    assert dled_c.any() and gt[dled_c].mean() > 0.5
+
+
+def test_odd_sizes_and_float_input_are_padded_and_cropped(dled, pile_images):
+    a = pile_images["A"][:301, :517]
+    p = dled.probability(a)
+    assert p.shape == a.shape and p.dtype == np.float32 and 0 <= p.min() and p.max() <= 1
+    assert np.allclose(dled.probability(a.astype(np.float32) / 255), p, atol=1e-5)
+    unthinned = DLED(thin=False, num_threads=1)(a)
+    assert np.array_equal(thin_edges(unthinned), dled(a))
+
+
+def test_thread_count_does_not_change_the_edges(pile_images):
+    a = pile_images["C"]
+    assert np.array_equal(DLED(num_threads=1)(a), DLED(num_threads=2)(a))
+
+
+def test_bad_model_files_and_images_are_refused(tmp_path, dled):
+    with pytest.raises(ModelFileError, match="model_path"):
+        DLED(tmp_path / "missing.onnx")
+    bad = tmp_path / "bad.onnx"
+    bad.write_bytes(default_model_path().read_bytes()[:500])
+    with pytest.raises(ModelFileError, match="not a loadable ONNX"):
+        DLED(bad)
+    with pytest.raises(InvalidInputError, match="threshold"):
+        DLED(threshold=1.5)
+    with pytest.raises(InvalidInputError, match="gray"):
+        dled(np.zeros((10, 10, 3), np.uint8))
+    with pytest.raises(InvalidInputError, match="dtype"):
+        dled(np.zeros((10, 10), np.int32))
+    with pytest.raises(InvalidInputError, match="gray"):
+        dled(np.zeros((0, 10), np.uint8))
