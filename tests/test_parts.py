@@ -10,6 +10,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from ppf_meam.parts import (
+    BUILTIN_SYMMETRIES,
     BUILTIN_PARTS,
     builtin_part,
     drilled_block,
@@ -285,3 +286,20 @@ def test_drilled_block_creases_are_box_edges_and_hole_rims():
 def test_drilled_block_bad_input(kw, name):
     with pytest.raises(ValueError, match=name):
         drilled_block(**kw)
+
+
+@pytest.mark.parametrize("name", sorted(BUILTIN_SYMMETRIES))
+def test_declared_symmetries_are_the_parts_half_turns(name):
+    mesh = builtin_part(name)
+    samples = mesh.sample(4000, seed=0)
+    tree = cKDTree(mesh.sample(40000, seed=1))
+    declared = [np.asarray(m).reshape(4, 4) for m in BUILTIN_SYMMETRIES[name]]
+    for S in declared:
+        d, _ = tree.query(samples @ S[:3, :3].T + S[:3, 3])
+        assert d.max() < 1.0, (name, d.max())
+    # Every half turn about a coordinate axis that maps the part onto itself is declared.
+    for axis in np.eye(3):
+        R = 2 * np.outer(axis, axis) - np.eye(3)
+        d, _ = tree.query(samples @ R.T)
+        if d.max() < 1.0:
+            assert any(np.allclose(S[:3, :3], R) for S in declared), (name, axis)

@@ -22,7 +22,7 @@ import trimesh
 
 from ._validate import InvalidInputError
 from .estimator import EdgeDetector, Estimate, PoseEstimator, Scene
-from .evaluation import SuccessRates, score_poses
+from .evaluation import SuccessRates, score_poses, symmetry_transforms
 from .model import PPFModel
 
 __all__ = ["RANK_COLOURS_BGR", "SceneResult", "Cell", "EvaluationReport", "evaluate_dataset", "draw_overlay", "summary_plot"]
@@ -193,7 +193,9 @@ def evaluate_dataset(
     """Estimate every scene of ``dataset`` (a :class:`~ppf_meam.simulation.SimDataset`) under
     each light with each edge detector and score the top ``top_k`` poses.
 
-    ``lights``: the conditions to use (default: all the dataset has). ``overlay_dir``: write
+    ``lights``: the conditions to use (default: all the dataset has). ``symmetries``: the
+    part's (S, 4, 4) symmetry transforms (default: from the dataset's ``dataset.json``).
+    ``overlay_dir``: write
     ``{detector}_{light}_{scene:06d}.png`` there, the top poses drawn in rank colours.
     """
     from dataclasses import replace
@@ -209,6 +211,8 @@ def evaluate_dataset(
     lights = list(lights) if lights is not None else list(dataset.info.get("lights", []))
     mesh = dataset.part_mesh()
     points = np.asarray(mesh.sample(2000, seed=0)) if len(mesh.faces) else mesh.vertices
+    if symmetries is None:
+        symmetries = symmetry_transforms(dataset.info)
     cfg = estimator_config or EstimatorConfig()
     cfg = replace(cfg, match=replace(cfg.match, max_results=top_k))
     estimators = {name: PoseEstimator(model, edges=det, config=cfg, surface=mesh, num_threads=num_threads) for name, det in detectors.items()}

@@ -24,6 +24,7 @@ import numpy as np
 import trimesh
 
 __all__ = [
+    "BUILTIN_SYMMETRIES",
     "BUILTIN_PARTS",
     "builtin_part",
     "drilled_block",
@@ -662,6 +663,16 @@ BUILTIN_PARTS: dict[str, Callable[[], trimesh.Trimesh]] = {
     "l_bracket": l_bracket,
     "pipe_tee": pipe_tee,
     "drilled_block": drilled_block,
+}
+
+#: Discrete symmetries of the built-in parts at their default sizes, as BOP's
+#: ``symmetries_discrete`` (flattened 4x4 model -> model transforms, identity left out). The
+#: pipe tee is the same after a half turn about its branch (z) axis; the others have none.
+BUILTIN_SYMMETRIES: dict[str, list[list[float]]] = {
+    "ridged_plate": [],
+    "l_bracket": [],
+    "pipe_tee": [[-1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0]],
+    "drilled_block": [],
 }
 
 

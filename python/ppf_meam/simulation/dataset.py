@@ -2,7 +2,8 @@
 
 ::
 
-    DIR/dataset.json                 what made it: part, units (mm), light knobs, seed, count
+    DIR/dataset.json                 what made it: part, units (mm), light knobs, seed, count,
+                                     symmetries_discrete (BOP style, built-in parts)
     DIR/models/part.ply              the part's mesh (mm)
     DIR/scenes/000000/camera.json    2D camera and 3D sensor: K, dist, size; T_cam_sensor; roi
                                      (the bin's inside: T_sensor_roi, half_extents)
@@ -32,6 +33,7 @@ import numpy as np
 import trimesh
 
 from .._validate import InvalidInputError
+from ..parts import BUILTIN_SYMMETRIES
 from ..estimator import RegionOfInterest
 from .render import LIGHT_CONDITIONS
 from .scene import SimulatedScene, bin_roi
@@ -103,6 +105,8 @@ def write_dataset_info(root: str | os.PathLike[str], *, part: trimesh.Trimesh, p
         "seed": seed,
         "material": material,
         "lights": {k: list(LIGHT_CONDITIONS[k]) for k in lights},
+        # BOP-style symmetries of built-in parts, so evaluation knows them.
+        "symmetries_discrete": BUILTIN_SYMMETRIES.get(part_name, []),
     }
     tmp = root / f".dataset.json.tmp-{os.getpid()}"
     tmp.write_text(json.dumps(info, indent=1))
