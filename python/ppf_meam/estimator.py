@@ -418,11 +418,22 @@ class PoseEstimator:
         # Distance (px) of every image pixel to the nearest edge pixel.
         edge_distance = cv2.distanceTransform(np.where(edges, 0, 255).astype(np.uint8), cv2.DIST_L2, 3)
         mpts, mnrm = self.surface
+        from scipy.spatial import cKDTree
+
+        surface_tree, boundary_tree = cKDTree(spts), cKDTree(boundary)
+        # Far enough for every correspondence of a pose within max_shift of its start.
+        reach = (0.5 + sr.max_shift + sr.coarse_distance) * d + float(np.linalg.norm(self._points - self._centre, axis=1).max())
 
         def polish(T0: np.ndarray, coarse: bool) -> tuple[np.ndarray, float, float, int]:
             """Surface ICP (point to point first when ``coarse``, then point to plane) and
             boundary ICP in turn; a step that moves the pose too far from ``T0`` is not taken."""
             T, fitness, rmse, iters = T0, 0.0, 0.0, 0
+            # ICP builds a kd-tree of its target per call: hand it only the scene near the part.
+            c0 = T0[:3, :3] @ self._centre + T0[:3, 3]
+            near_s = surface_tree.query_ball_point(c0, reach)
+            near_b = boundary_tree.query_ball_point(c0, reach)
+            spts_n, snrm_n = spts[near_s], snrm[near_s]
+            bpts_n, btan_n = boundary[near_b], tangents[near_b]
 
             def close(P: np.ndarray) -> bool:
                 r, t = pose_error(P, T0)
@@ -431,20 +442,20 @@ class PoseEstimator:
             for round_ in range(sr.rounds):
                 p = mpts @ T[:3, :3].T + T[:3, 3]
                 facing = np.sum((mnrm @ T[:3, :3].T) * p, axis=1) < 0  # the sensor is at the origin
-                if facing.sum() >= 10 and len(spts) >= 10:
+                if facing.sum() >= 10 and len(spts_n) >= 10:
                     src, src_n = mpts[facing], mnrm[facing]
                     start = T
                     if coarse and round_ == 0:
-                        c = icp(src, src_n, spts, snrm, init=T, max_correspondence_distance=sr.coarse_distance * d, method="point_to_point", num_threads=self.num_threads)
+                        c = icp(src, src_n, spts_n, snrm_n, init=T, max_correspondence_distance=sr.coarse_distance * d, method="point_to_point", num_threads=self.num_threads)
                         start = c.pose if close(c.pose) else T
                         iters += c.iterations
-                    f = icp(src, src_n, spts, snrm, init=start, max_correspondence_distance=sr.fine_distance * d, max_iterations=10, num_threads=self.num_threads)
+                    f = icp(src, src_n, spts_n, snrm_n, init=start, max_correspondence_distance=sr.fine_distance * d, max_iterations=10, num_threads=self.num_threads)
                     if close(f.pose):
                         T, fitness, rmse, iters = f.pose, f.fitness, f.inlier_rmse, iters + f.iterations
                 # The outline pins what the surface leaves free (a flat part's in-plane pose).
                 sel = self._views == self._seen_view(T)
-                if sel.sum() >= 10 and len(boundary) >= 10:
-                    b = icp(self._points[sel], self._directions[sel], boundary, tangents, init=T, max_correspondence_distance=self.config.match.verify_distance * d,
+                if sel.sum() >= 10 and len(bpts_n) >= 10:
+                    b = icp(self._points[sel], self._directions[sel], bpts_n, btan_n, init=T, max_correspondence_distance=self.config.match.verify_distance * d,
                             kind="boundary", method="point_to_point", max_iterations=10, max_direction_angle_deg=30.0, num_threads=self.num_threads)
                     if close(b.pose):
                         T, iters = b.pose, iters + b.iterations
