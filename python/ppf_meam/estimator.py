@@ -199,8 +199,9 @@ class SurfaceRefinement:
     Then the pose is scored in the image: the share of the seen view's edge points that
     project within ``edge_tolerance_px`` of an edge pixel (the camera resolves thin features,
     such as ridges, that the sensor's depth blurs). Its half turns about the part's principal
-    axes (a plate turned over or end for end, alike in outline and surface) are refined and
-    scored too, and one replaces the pose when it scores ``flip_margin`` better.
+    axes (a plate turned over or end for end, alike in outline and surface) are scored too;
+    the best of them, unless it trails by more than ``flip_margin``, is refined and replaces
+    the pose when it then scores ``flip_margin`` better.
 
     Final score: ``(1 - surface_weight) * image edge score + surface_weight * surface
     fitness`` (fitness: share of the facing samples with a scene point within
@@ -468,8 +469,11 @@ class PoseEstimator:
             # instance (a plate and its 180-degree flip, alike in outline and surface) differ
             # in the thin features only the camera resolves.
             edge = self._image_edge_score(T, scene, edges, edge_distance, sr.edge_tolerance_px)
-            for F in self._flips:
-                Tf, ff, rf, it_f = polish(T @ F, False)
+            # Only the most promising half turn is refined (refining is the costly part).
+            raw = [(self._image_edge_score(T @ F, scene, edges, edge_distance, sr.edge_tolerance_px), k) for k, F in enumerate(self._flips)]
+            best_raw, k = max(raw) if raw else (0.0, -1)
+            if k >= 0 and best_raw > edge - sr.flip_margin:
+                Tf, ff, rf, it_f = polish(T @ self._flips[k], False)
                 ef = self._image_edge_score(Tf, scene, edges, edge_distance, sr.edge_tolerance_px)
                 if ef > edge + sr.flip_margin:
                     T, edge, fitness, rmse, iters = Tf, ef, ff, rf, iters + it_f
