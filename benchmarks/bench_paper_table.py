@@ -3,7 +3,7 @@ per scene for each built-in part under each light, plus MEAM against a single me
 model, model build times, and the estimate's per-stage times without edge detection.
 
     python benchmarks/bench_paper_table.py [--scenes 20] [--parts-per-scene 12] [--lights A,B,C,D]
-        [--detectors canny] [--cache /tmp/ppf-meam-bins] [--out bench-results] [--threads 2]
+        [--detectors canny,dled] [--evaluate-scenes N] [--cache /tmp/ppf-meam-bins] [--out bench-results] [--threads 2]
 
 Datasets are simulated once into --cache (seed 2026 + part index) and reused.
 """
@@ -56,6 +56,7 @@ def main() -> None:
     ap.add_argument("--out", default="bench-results")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--no-merged", action="store_true", help="skip the merged-model comparison")
+    ap.add_argument("--evaluate-scenes", type=int, default=None, help="evaluate only the first N scenes of each dataset")
     args = ap.parse_args()
     lights = args.lights.split(",")
     dets = detectors(args.detectors.split(","))
@@ -72,7 +73,8 @@ def main() -> None:
         t0 = time.perf_counter()
         model = build_meam_model(part, num_threads=args.threads)
         build_s = time.perf_counter() - t0
-        rep = evaluate_dataset(ds, model, detectors=dets, lights=lights, part=name, num_threads=args.threads)
+        only = range(min(args.evaluate_scenes, len(ds))) if args.evaluate_scenes else None
+        rep = evaluate_dataset(ds, model, detectors=dets, lights=lights, part=name, scenes=only, num_threads=args.threads)
         reports.append(rep)
         print(rep.to_markdown())
         print(f"{name}: MEAM build {build_s:.1f} s ({model.n_views} views, {model.n_points} points, {model.n_entries} entries)")
@@ -85,7 +87,7 @@ def main() -> None:
             merged = build_meam_model(part, num_threads=args.threads, merged=True)
             mbuild = time.perf_counter() - t0
             first = next(iter(dets))
-            mrep = evaluate_dataset(ds, merged, detectors={first: dets[first]}, lights=[lights[0]], part=name, num_threads=args.threads)
+            mrep = evaluate_dataset(ds, merged, detectors={first: dets[first]}, lights=[lights[0]], part=name, scenes=only, num_threads=args.threads)
             c_meam = next(c for c in rep.cells() if c.light == lights[0] and c.detector == first)
             c_merged = mrep.cells()[0]
             v_meam = stage_medians(rep, lights[0]).get("match.voting", 0.0)

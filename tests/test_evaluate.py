@@ -107,3 +107,13 @@ def test_missing_light_is_a_clear_error(bin_dataset):
     with pytest.raises(InvalidInputError, match="detectors"):
         evaluate_dataset(ds, model, detectors={}, progress=False)
     assert isinstance(SimDataset(ds.root), SimDataset)
+
+
+def test_bin_demo_writes_its_table_and_overlays(tmp_path):
+    from ppf_meam.demo import run_bin_demo
+
+    lines: list[str] = []
+    rep = run_bin_demo(str(tmp_path), scenes=1, parts_per_scene=4, lights=("A",), num_threads=2, report=lines.append)
+    assert {r.detector for r in rep.results} == {"DLED PPF-MEAM", "PPF-MEAM (Canny)"}
+    assert (tmp_path / "results.md").is_file() and len(list((tmp_path / "overlays").glob("*.png"))) == 2
+    assert any("light A" in x for x in lines)

@@ -1,0 +1,51 @@
+"""Time an exported edge model in onnxruntime (CPU, explicit thread counts)."""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["BenchResult", "bench_onnx"]
+
+
+@dataclass(frozen=True)
+class BenchResult:
+    """Milliseconds per frame: the minimum and the median over ``runs`` timed runs."""
+
+    model: str
+    height: int
+    width: int
+    threads: int
+    runs: int
+    min_ms: float
+    median_ms: float
+
+    def __str__(self) -> str:
+        return (
+            f"{os.path.basename(self.model)}: {self.width}x{self.height} frame, {self.threads} thread(s): "
+            f"min {self.min_ms:.2f} ms, median {self.median_ms:.2f} ms over {self.runs} runs"
+        )
+
+
+def bench_onnx(path: str | os.PathLike[str], *, height: int = 1024, width: int = 1280, threads: int = 2, runs: int = 30, warmup: int = 5) -> BenchResult:
+    """Run the model ``warmup + runs`` times on a random ``(1, 1, height, width)`` frame."""
+    import onnxruntime as ort
+
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = threads
+    so.inter_op_num_threads = 1
+    so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    sess = ort.InferenceSession(os.fspath(path), so, providers=["CPUExecutionProvider"])
+    x = np.random.default_rng(0).random((1, 1, height, width), dtype=np.float32)
+    name = sess.get_inputs()[0].name
+    for _ in range(warmup):
+        sess.run(None, {name: x})
+    times = []
+    for _ in range(runs):
+        t = time.perf_counter()
+        sess.run(None, {name: x})
+        times.append((time.perf_counter() - t) * 1000.0)
+    return BenchResult(os.fspath(path), height, width, threads, runs, float(np.min(times)), float(np.median(times)))

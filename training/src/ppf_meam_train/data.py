@@ -1,0 +1,238 @@
+"""Training data: image sets on disk, their ground truth, and a torch dataset of random crops.
+
+An *image set* is one scene shot under several lights: one well-lit image and darker shots of the
+same view. Ground truth is the Canny edge map of the well-lit image with fixed thresholds
+(:data:`GT_CANNY_LOW`, :data:`GT_CANNY_HIGH`: ``cv2.Canny(gray, 50, 100)``, the runtime's
+``CannyEdges`` defaults), reused for every darker shot of the set, as in DLED (Liu et al. 2019).
+
+Two layouts are read (:func:`load_image_sets` tells them apart):
+
+Captured sets::
+
+    DIR/<set>/bright.png        the well-lit image (light name "bright")
+    DIR/<set>/dark_<name>.png   darker shots of the same view (light name "dark_<name>")
+
+    8- or 16-bit, gray or colour (converted to gray; 16-bit scaled by 1/257); .png, .jpg, .jpeg,
+    .tif, .tiff or .bmp. Every image of a set must have the same size.
+
+Simulated datasets (``ppf_meam.simulation.simulate_dataset``)::
+
+    DIR/dataset.json
+    DIR/scenes/<NNNNNN>/image_<L>.png   L = A, B, C, D; A is the well-lit one
+
+A folder whose sub-folders are simulated datasets (``DIR/<name>/dataset.json``) is read as all of
+them. Nothing here imports ``ppf_meam``: the runtime package is not needed to read its datasets.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from .augment import DarkenConfig, darken, random_crop, random_flip
+
+__all__ = [
+    "GT_CANNY_LOW",
+    "GT_CANNY_HIGH",
+    "IMAGE_SUFFIXES",
+    "ImageSet",
+    "ground_truth",
+    "load_image_sets",
+    "CropDataset",
+    "to_input",
+]
+
+logger = logging.getLogger(__name__)
+
+#: Hysteresis thresholds of the ground-truth Canny (3x3 Sobel, L1 gradient, 8-bit image).
+GT_CANNY_LOW = 50
+GT_CANNY_HIGH = 100
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
+SIM_BRIGHT_LIGHT = "A"
+
+
+def ground_truth(bright: np.ndarray) -> np.ndarray:
+    """Edge map (uint8, 0 or 255) of a well-lit 8-bit gray image: ``cv2.Canny(gray, 50, 100)``."""
+    return cv2.Canny(bright, GT_CANNY_LOW, GT_CANNY_HIGH)
+
+
+@dataclass(frozen=True)
+class ImageSet:
+    """One view under several lights. ``shots`` maps light name -> 2-D uint8 image (the bright
+    one included, under ``bright``); ``edges`` is the ground truth (uint8, 0 or 255)."""
+
+    name: str
+    bright: str
+    shots: dict[str, np.ndarray] = field(repr=False)
+    edges: np.ndarray = field(repr=False)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.edges.shape  # type: ignore[return-value]
+
+    @property
+    def lights(self) -> list[str]:
+        return sorted(self.shots)
+
+    @staticmethod
+    def from_shots(name: str, bright: str, shots: dict[str, np.ndarray]) -> "ImageSet":
+        if bright not in shots:
+            raise ValueError(f"image set {name}: no well-lit shot {bright!r} among {sorted(shots)}")
+        shapes = {k: v.shape for k, v in shots.items()}
+        if len(set(shapes.values())) != 1:
+            raise ValueError(f"image set {name}: shots differ in size: {shapes}")
+        return ImageSet(name, bright, shots, ground_truth(shots[bright]))
+
+
+def read_gray(path: str | os.PathLike[str]) -> np.ndarray:
+    """An image file as 2-D uint8 gray (colour converted, 16-bit scaled by 1/257)."""
+    img = cv2.imread(os.fspath(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise ValueError(f"cannot read image {path}")
+    if img.ndim == 3:
+        code = cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY
+        img = cv2.cvtColor(img, code)
+    if img.dtype == np.uint16:
+        img = np.clip(np.rint(img / 257.0), 0, 255).astype(np.uint8)
+    if img.dtype != np.uint8:
+        raise ValueError(f"image {path}: expected 8- or 16-bit, got {img.dtype}")
+    return img
+
+
+def _image_files(folder: Path) -> list[Path]:
+    return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
+
+
+def _is_captured_set(folder: Path) -> bool:
+    return folder.is_dir() and any(p.stem == "bright" for p in _image_files(folder))
+
+
+def _load_captured(root: Path) -> list[ImageSet]:
+    sets = []
+    for folder in sorted(p for p in root.iterdir() if _is_captured_set(p)):
+        shots = {}
+        for p in _image_files(folder):
+            if p.stem != "bright" and not p.stem.startswith("dark_"):
+                continue  # anything else in the folder (notes, masks) is not a shot
+            if p.stem in shots:
+                raise ValueError(f"image set {folder}: two files for light {p.stem!r}")
+            shots[p.stem] = read_gray(p)
+        sets.append(ImageSet.from_shots(f"{root.name}/{folder.name}", "bright", shots))
+    return sets
+
+
+def _load_simulated(root: Path, lights: tuple[str, ...] | None) -> list[ImageSet]:
+    info = json.loads((root / "dataset.json").read_text())
+    if not str(info.get("format", "")).startswith("ppf-meam-sim/"):
+        raise ValueError(f"{root}: dataset.json has format {info.get('format')!r}, not a ppf-meam simulated dataset")
+    sets = []
+    for folder in sorted(p for p in (root / "scenes").iterdir() if p.is_dir() and not p.name.startswith(".")):
+        shots = {}
+        for p in sorted(folder.glob("image_*.png")):
+            light = p.stem.split("_", 1)[1]
+            if lights is None or light in lights or light == SIM_BRIGHT_LIGHT:
+                shots[light] = read_gray(p)
+        sets.append(ImageSet.from_shots(f"{root.name}/{folder.name}", SIM_BRIGHT_LIGHT, shots))
+    return sets
+
+
+def load_image_sets(paths: list[str | os.PathLike[str]] | str | os.PathLike[str], *, lights: tuple[str, ...] | None = None) -> list[ImageSet]:
+    """Read every image set under ``paths`` (captured or simulated layouts, see the module
+    docstring). ``lights`` keeps only those light names (the well-lit one is always read, for
+    the ground truth). Raises ``ValueError`` for a folder that holds neither layout."""
+    if isinstance(paths, (str, os.PathLike)):
+        paths = [paths]
+    sets: list[ImageSet] = []
+    for p in map(Path, paths):
+        if not p.is_dir():
+            raise ValueError(f"data folder {p} does not exist")
+        if (p / "dataset.json").is_file():
+            found = _load_simulated(p, lights)
+        else:
+            sims = sorted(c for c in p.iterdir() if (c / "dataset.json").is_file())
+            found = [s for c in sims for s in _load_simulated(c, lights)] if sims else _load_captured(p)
+        if not found:
+            raise ValueError(
+                f"data folder {p}: no image sets (expected <set>/bright.png + <set>/dark_*.png, or a simulated dataset with dataset.json)"
+            )
+        if lights is not None:
+            found = [ImageSet(s.name, s.bright, {k: v for k, v in s.shots.items() if k in lights}, s.edges) for s in found]
+        sets.extend(found)
+    logger.info("read %d image sets from %s", len(sets), ", ".join(map(str, paths)))
+    return sets
+
+
+def to_input(gray: np.ndarray) -> np.ndarray:
+    """Network input from an 8-bit gray image: float32 ``gray / 255`` (same shape)."""
+    return gray.astype(np.float32) * np.float32(1.0 / 255.0)
+
+
+class CropDataset(Dataset):
+    """Random crops of image sets for training; item ``i`` is ``(input, target)``, each a
+    float32 tensor ``(1, crop, crop)``: input = gray / 255, target = edges / 255 (0 or 1).
+
+    One epoch visits every (set, light) pair and ``synthetic`` darkened copies of every set's
+    well-lit image (:func:`~ppf_meam_train.augment.darken`), ``repeats`` times. Crop position,
+    flips and darkening of item ``i`` in epoch ``e`` come from ``default_rng([seed, e, i])``, so
+    a run is reproducible whatever the worker count and resumes exactly: call
+    :meth:`set_epoch` before each epoch.
+    """
+
+    def __init__(
+        self,
+        sets: list[ImageSet],
+        *,
+        crop: int = 256,
+        repeats: int = 1,
+        synthetic: int = 2,
+        darken_config: DarkenConfig = DarkenConfig(),
+        flips: bool = True,
+        seed: int = 0,
+    ) -> None:
+        if not sets:
+            raise ValueError("`sets` is empty: no training images")
+        if crop < 8 or repeats < 1 or synthetic < 0:
+            raise ValueError(f"`crop` must be >= 8, `repeats` >= 1, `synthetic` >= 0; got {crop}, {repeats}, {synthetic}")
+        self.sets = sets
+        self.crop = crop
+        self.darken_config = darken_config
+        self.flips = flips
+        self.seed = seed
+        self.epoch = 0
+        items: list[tuple[int, str | None]] = []
+        for k, s in enumerate(sets):
+            items += [(k, light) for light in s.lights]
+            items += [(k, None)] * synthetic  # None: darkened copy of the well-lit shot
+        self.items = items * repeats
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def sample(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """Item ``i`` as uint8 arrays ``(gray, edges)`` of shape ``(crop, crop)``."""
+        rng = np.random.default_rng([self.seed, self.epoch, i])
+        k, light = self.items[i]
+        s = self.sets[k]
+        img, gt = random_crop((s.shots[s.bright if light is None else light], s.edges), self.crop, rng)
+        if light is None:
+            img = darken(np.ascontiguousarray(img), rng, self.darken_config)
+        if self.flips:
+            img, gt = random_flip((img, gt), rng)
+        return np.ascontiguousarray(img), np.ascontiguousarray(gt)
+
+    def __getitem__(self, i: int) -> tuple[torch.Tensor, torch.Tensor]:
+        img, gt = self.sample(i)
+        x = torch.from_numpy(to_input(img))[None]
+        y = torch.from_numpy((gt > 0).astype(np.float32))[None]
+        return x, y

@@ -1,0 +1,144 @@
+"""ONNX export of a trained edge network, and a parity check against onnxruntime.
+
+The exported model has one input ``image``: ``(N, 1, H, W)`` float32 gray / 255 in [0, 1], and one
+output ``edges``: ``(N, 1, H, W)`` float32 edge probability in [0, 1]. N, H and W are dynamic; H
+and W must be multiples of the ``stride`` stored in the model's metadata (pad, run, crop back).
+``metadata_props`` also name the ``variant``, the network's ``net_config`` (JSON), the
+``training_command``, the suggested binarisation ``threshold`` (DLED's 30 / 255) and the
+``ground_truth`` rule it was trained on.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from . import __version__
+from .metrics import E_THRE
+from .nets import EdgeNet
+
+__all__ = ["DEFAULT_OPSET", "export_onnx", "export_checkpoint", "onnx_parity", "read_metadata"]
+
+logger = logging.getLogger(__name__)
+
+DEFAULT_OPSET = 18
+INPUT_NAME = "image"
+OUTPUT_NAME = "edges"
+
+
+def _torch_export(net: EdgeNet, path: Path, opset: int) -> None:
+    s = net.stride
+    x = torch.zeros(1, 1, 4 * s, 5 * s)
+    h, w = torch.export.Dim("h_blocks", min=1), torch.export.Dim("w_blocks", min=1)
+    shapes = {"x": {0: torch.export.Dim("batch", min=1), 2: s * h, 3: s * w}}
+    # The exporter logs every pass (and missing optional torchvision ops) at INFO / WARNING.
+    quiet = [logging.getLogger(n) for n in ("torch.onnx", "onnxscript", "onnx_ir")]
+    levels = [q.level for q in quiet]
+    for q in quiet:
+        q.setLevel(logging.ERROR)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            torch.onnx.export(
+                net, (x,), os.fspath(path), input_names=[INPUT_NAME], output_names=[OUTPUT_NAME], opset_version=opset,
+                dynamic_shapes=shapes, dynamo=True, external_data=False, verbose=False,
+            )
+    finally:
+        for q, lv in zip(quiet, levels):
+            q.setLevel(lv)
+
+
+def export_onnx(net: EdgeNet, out: str | os.PathLike[str], *, opset: int = DEFAULT_OPSET, metadata: dict[str, Any] | None = None) -> Path:
+    """Export ``net`` (moved to CPU, eval mode) to ``out`` atomically; returns the path.
+
+    ``metadata`` entries are added to ``metadata_props`` (values converted with ``str``)."""
+    import onnx
+
+    if opset < 17:
+        raise ValueError(f"`opset` must be >= 17, got {opset}")
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
+    net = net.cpu().eval()
+    try:
+        _torch_export(net, tmp, opset)
+        model = onnx.load(os.fspath(tmp))
+        props = {
+            "variant": net.variant,
+            "stride": str(net.stride),
+            "net_config": json.dumps(net.config(), sort_keys=True),
+            "threshold": f"{E_THRE:.6f}",
+            "input": f"{INPUT_NAME}: (N, 1, H, W) float32 gray / 255, H and W multiples of stride",
+            "output": f"{OUTPUT_NAME}: (N, 1, H, W) float32 edge probability",
+            "ground_truth": "cv2.Canny(well-lit gray, 50, 100), reused for darker shots",
+            "producer": f"ppf-meam-train {__version__}",
+            **{k: str(v) for k, v in (metadata or {}).items()},
+        }
+        del model.metadata_props[:]
+        for k, v in props.items():
+            model.metadata_props.add(key=k, value=v)
+        model.producer_name = "ppf-meam-train"
+        model.producer_version = __version__
+        onnx.checker.check_model(model)
+        onnx.save(model, os.fspath(tmp))
+        os.replace(tmp, out)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+        data = tmp.with_name(tmp.name + ".data")
+        if data.exists():
+            data.unlink()
+    logger.info("exported %s (%s, stride %d, opset %d): %.0f KB", out, net.variant, net.stride, opset, out.stat().st_size / 1024)
+    return out
+
+
+def export_checkpoint(checkpoint: str | os.PathLike[str], out: str | os.PathLike[str], *, opset: int = DEFAULT_OPSET, extra: dict[str, Any] | None = None) -> Path:
+    """Export the network of a training checkpoint, with its training command and history
+    (epochs, loss) in the metadata."""
+    from .train import load_checkpoint
+
+    net, ckpt = load_checkpoint(checkpoint)
+    cfg = ckpt.get("config", {})
+    meta = {
+        "training_command": ckpt.get("command") or "(not recorded)",
+        "epochs": ckpt.get("epoch", ""),
+        "loss": cfg.get("loss", ""),
+        **(extra or {}),
+    }
+    return export_onnx(net, out, opset=opset, metadata=meta)
+
+
+def read_metadata(path: str | os.PathLike[str]) -> dict[str, str]:
+    """The ``metadata_props`` of an ONNX file as a dict."""
+    import onnx
+
+    return {p.key: p.value for p in onnx.load(os.fspath(path), load_external_data=False).metadata_props}
+
+
+def onnx_parity(net: EdgeNet, path: str | os.PathLike[str], *, shapes: tuple[tuple[int, int, int, int], ...] = ((1, 1, 64, 96), (2, 1, 40, 56)), seed: int = 0, threads: int = 1) -> float:
+    """Largest absolute difference between torch and onnxruntime outputs on random inputs of
+    the given shapes (each H, W a multiple of the stride)."""
+    import onnxruntime as ort
+
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = threads
+    sess = ort.InferenceSession(os.fspath(path), so, providers=["CPUExecutionProvider"])
+    rng = np.random.default_rng(seed)
+    net = net.cpu().eval()
+    worst = 0.0
+    for shape in shapes:
+        x = rng.random(shape, dtype=np.float32)
+        with torch.no_grad():
+            ref = net(torch.from_numpy(x)).numpy()
+        got = sess.run([OUTPUT_NAME], {INPUT_NAME: x})[0]
+        if got.shape != ref.shape:
+            raise AssertionError(f"onnxruntime output shape {got.shape} differs from torch {ref.shape}")
+        worst = max(worst, float(np.abs(got - ref).max()))
+    return worst

@@ -1,0 +1,88 @@
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from _synth import synthetic_shots, write_captured
+from ppf_meam_train.data import GT_CANNY_HIGH, GT_CANNY_LOW, ground_truth, load_image_sets
+
+
+def _fake_sim(root, n_scenes=2, seed=0, lights=("A", "C")):
+    rng = np.random.default_rng(seed)
+    (root / "scenes").mkdir(parents=True)
+    for i in range(n_scenes):
+        d = root / "scenes" / f"{i:06d}"
+        d.mkdir()
+        shots = synthetic_shots(rng, darks=len(lights) - 1)
+        for light, img in zip(lights, shots.values()):
+            cv2.imwrite(str(d / f"image_{light}.png"), img)
+    # A half-written scene (the simulator's temporary folder) must be skipped.
+    (root / "scenes" / ".000009.tmp-1").mkdir()
+    (root / "dataset.json").write_text(json.dumps({"format": "ppf-meam-sim/1", "part": "fake", "scenes": n_scenes}))
+    return root
+
+
+def test_ground_truth_is_fixed_canny():
+    assert (GT_CANNY_LOW, GT_CANNY_HIGH) == (50, 100)
+    img = synthetic_shots(np.random.default_rng(0))["bright"]
+    assert np.array_equal(ground_truth(img), cv2.Canny(img, 50, 100))
+
+
+def test_reads_captured_layout(tmp_path):
+    root = write_captured(tmp_path / "cap", 3, darks=2)
+    (root / "set00" / "notes.txt").write_text("ignored")
+    cv2.imwrite(str(root / "set00" / "mask.png"), np.zeros((64, 96), np.uint8))  # not a shot
+    # Colour and 16-bit shots are converted to 8-bit gray.
+    img = cv2.imread(str(root / "set01" / "dark_0.png"), cv2.IMREAD_GRAYSCALE)
+    (root / "set01" / "dark_0.png").unlink()
+    cv2.imwrite(str(root / "set01" / "dark_0.png"), cv2.cvtColor(img, cv2.COLOR_GRAY2BGR))
+    cv2.imwrite(str(root / "set01" / "dark_16.tif"), img.astype(np.uint16) * 257)
+    sets = load_image_sets(root)
+    assert [s.name for s in sets] == ["cap/set00", "cap/set01", "cap/set02"]
+    assert sets[0].lights == ["bright", "dark_0", "dark_1"]
+    assert sets[1].lights == ["bright", "dark_0", "dark_1", "dark_16"]
+    for s in sets:
+        assert s.bright == "bright"
+        assert np.array_equal(s.edges, cv2.Canny(s.shots["bright"], 50, 100))
+        assert all(v.dtype == np.uint8 and v.shape == (64, 96) for v in s.shots.values())
+    assert np.array_equal(sets[1].shots["dark_16"], img) and np.array_equal(sets[1].shots["dark_0"], img)
+
+
+def test_reads_simulated_layout_and_parent_folder(tmp_path):
+    a = _fake_sim(tmp_path / "sims" / "a", 2, seed=1)
+    _fake_sim(tmp_path / "sims" / "b", 1, seed=2, lights=("A", "B", "C"))
+    sets = load_image_sets(a)
+    assert len(sets) == 2 and all(s.bright == "A" and s.lights == ["A", "C"] for s in sets)
+    assert np.array_equal(sets[0].edges, cv2.Canny(sets[0].shots["A"], 50, 100))
+    both = load_image_sets(tmp_path / "sims")
+    assert [s.name for s in both] == ["a/000000", "a/000001", "b/000000"]
+    # Light selection keeps the truth from A even when A itself is not used as input.
+    only_c = load_image_sets(tmp_path / "sims", lights=("C",))
+    assert all(s.lights == ["C"] for s in only_c)
+    assert np.array_equal(only_c[0].edges, sets[0].edges)
+
+
+def test_rejects_folders_without_sets(tmp_path):
+    with pytest.raises(ValueError, match="no image sets"):
+        load_image_sets(tmp_path)
+    with pytest.raises(ValueError, match="does not exist"):
+        load_image_sets(tmp_path / "missing")
+    bad = tmp_path / "bad"
+    (bad / "s").mkdir(parents=True)
+    cv2.imwrite(str(bad / "s" / "bright.png"), np.zeros((8, 8), np.uint8))
+    cv2.imwrite(str(bad / "s" / "dark_1.png"), np.zeros((8, 9), np.uint8))
+    with pytest.raises(ValueError, match="differ in size"):
+        load_image_sets(bad)
+
+
+def test_reads_real_simulator_output(tmp_path):
+    pytest.importorskip("ppf_meam.simulation.dataset", reason="the runtime package ppf-meam is not installed")
+    from ppf_meam.parts import builtin_part
+    from ppf_meam.simulation.dataset import simulate_dataset
+
+    simulate_dataset(builtin_part("l_bracket"), tmp_path / "sim", part_name="l_bracket", scenes=1, parts_per_scene=3, lights=("A", "C"), seed=0, progress=False)
+    (s,) = load_image_sets(tmp_path / "sim")
+    assert s.lights == ["A", "C"] and s.shots["A"].shape == (1024, 1280)
+    assert s.shots["C"].mean() < s.shots["A"].mean()
+    assert 0.001 < (s.edges > 0).mean() < 0.2

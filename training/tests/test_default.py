@@ -1,0 +1,38 @@
+import json
+
+import pytest
+
+import ppf_meam_train.default as default
+from _synth import write_captured
+
+
+@pytest.fixture
+def tiny_recipe(monkeypatch, tmp_path):
+    """make-default with two small captured folders instead of the simulator, and a tiny run."""
+    folders = {
+        default.TRAIN_SPEC: write_captured(tmp_path / "src" / "train", 3, seed=5),
+        default.VAL_SPEC: write_captured(tmp_path / "src" / "val", 1, seed=6),
+        default.TEST_SPEC: write_captured(tmp_path / "src" / "test", 1, seed=7),
+    }
+    monkeypatch.setattr(default, "make_sim_data", lambda out, spec, **kw: [folders[spec]])
+    monkeypatch.setattr(default, "RECIPE", {**default.RECIPE, "epochs": 2, "crop": 32, "repeats": 1, "val_every": 1})
+    import ppf_meam_train.bench as bench
+
+    real = bench.bench_onnx
+    monkeypatch.setattr(bench, "bench_onnx", lambda path, **kw: real(path, height=64, width=64, runs=2, warmup=1, threads=1))
+    return tmp_path / "work"
+
+
+def test_make_default_writes_model_card_and_reuses_the_run(tiny_recipe, tmp_path):
+    m = default.make_default(tiny_recipe, model_out=tmp_path / "models", threads=1, progress=False, command="ppf-meam-train make-default --out W")
+    assert m["epochs_done"] == 2 and m["parity_max_abs_diff"] < 1e-4
+    assert sorted(m["test"]) == ["canny", "canny-auto", "canny-auto-blur", "dled"]
+    assert sorted(m["validation_last_epoch"]) == ["bright", "dark_0", "dark_1"]
+    card = (tmp_path / "models" / "dled_compact.md").read_text()
+    assert "ppf-meam-train make-default --out W" in card and "| dled | bright |" in card
+    assert (tmp_path / "models" / "dled_compact.onnx").stat().st_size > 10_000
+    assert json.loads((tiny_recipe / "metrics.json").read_text())["size_bytes"] == m["size_bytes"]
+    before = (tiny_recipe / "run" / "checkpoint.pt").stat().st_mtime_ns
+    again = default.make_default(tiny_recipe, threads=1, progress=False)
+    assert again["epochs_done"] == 2 and (tiny_recipe / "run" / "checkpoint.pt").stat().st_mtime_ns == before  # not retrained
+    assert again["seconds"]["train"] == pytest.approx(m["seconds"]["train"])

@@ -1,0 +1,63 @@
+import json
+
+import numpy as np
+import onnx
+import onnxruntime as ort
+import pytest
+import torch
+
+from _synth import write_captured
+from ppf_meam_train.cli import main
+from ppf_meam_train.export import export_onnx, onnx_parity, read_metadata
+from ppf_meam_train.nets import build_net
+
+
+def _perturbed_compact():
+    torch.manual_seed(0)
+    net = build_net("compact")
+    with torch.no_grad():
+        for p in net.parameters():
+            p.add_(0.1 * torch.randn_like(p))  # non-zero biases and gains, not just the init
+    return net.eval()
+
+
+def test_export_parity_dynamic_shapes_and_metadata(tmp_path):
+    net = _perturbed_compact()
+    path = export_onnx(net, tmp_path / "m.onnx", metadata={"training_command": "ppf-meam-train train x"})
+    assert onnx_parity(net, path, shapes=((1, 1, 64, 96), (2, 1, 40, 56), (1, 1, 128, 8))) < 1e-4
+    model = onnx.load(str(path))
+    assert [i.name for i in model.graph.input] == ["image"] and [o.name for o in model.graph.output] == ["edges"]
+    dims = model.graph.input[0].type.tensor_type.shape.dim
+    assert dims[1].dim_value == 1 and all(d.dim_param for d in (dims[0], dims[2], dims[3]))
+    assert max(o.version for o in model.opset_import if o.domain in ("", "ai.onnx")) >= 17
+    meta = read_metadata(path)
+    assert meta["variant"] == "compact" and meta["stride"] == "8" and meta["training_command"] == "ppf-meam-train train x"
+    assert json.loads(meta["net_config"]) == net.config()
+    assert not list(tmp_path.glob(".*"))
+    # Outputs are probabilities.
+    y = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"]).run(None, {"image": np.random.rand(1, 1, 16, 16).astype(np.float32)})[0]
+    assert y.dtype == np.float32 and 0 <= y.min() and y.max() <= 1
+    with pytest.raises(ValueError, match="opset"):
+        export_onnx(net, tmp_path / "old.onnx", opset=13)
+
+
+def test_cli_train_export_evaluate(tmp_path, capsys):
+    data = write_captured(tmp_path / "data", 4, seed=3)
+    val = write_captured(tmp_path / "val", 1, seed=4)
+    out = tmp_path / "run"
+    rc = main(["train", str(data), "--val", str(val), "--out", str(out), "--epochs", "1", "--crop", "32", "--batch", "2",
+               "--loss", "bce+dice", "--optimizer", "adam", "--width", "8", "--no-progress"])
+    assert rc == 0 and (out / "checkpoint.pt").is_file() and (out / "best.pt").is_file()
+    onnx_path = tmp_path / "m.onnx"
+    assert main(["export", str(out / "best.pt"), str(onnx_path)]) == 0  # includes the parity check
+    meta = read_metadata(onnx_path)
+    assert meta["training_command"].startswith("ppf-meam-train train ") and "--loss bce+dice" in meta["training_command"]
+    assert meta["loss"] == "bce+dice" and meta["epochs"] == "1" and json.loads(meta["net_config"])["width"] == 8
+    capsys.readouterr()
+    assert main(["evaluate", str(val), "--onnx", str(onnx_path), "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert sorted(res) == ["canny", "canny-auto", "canny-auto-blur", "dled"]
+    assert sorted(res["canny"]) == ["bright", "dark_0", "dark_1"]
+    # The fixed Canny on the well-lit shot is the ground truth itself.
+    assert res["canny"]["bright"]["1"]["f"] == pytest.approx(1.0)
+    assert main(["export", str(tmp_path / "missing.pt"), str(tmp_path / "x.onnx")]) == 2

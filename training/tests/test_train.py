@@ -1,0 +1,93 @@
+import json
+
+import pytest
+import torch
+
+from _synth import synthetic_sets
+from ppf_meam_train.data import CropDataset
+from ppf_meam_train.losses import LOSSES, get_loss
+from ppf_meam_train.nets import build_net
+from ppf_meam_train.train import TrainConfig, load_checkpoint, train
+
+
+def _fixed_batch(sets, n=16, crop=32):
+    ds = CropDataset(sets, crop=crop, synthetic=1, seed=99)
+    xs, ys = zip(*(ds[i] for i in range(n)))
+    return torch.stack(xs), torch.stack(ys)
+
+
+def _loss_of(net, loss, batch):
+    with torch.no_grad():
+        return float(get_loss(loss)(net.logits(batch[0]), batch[1]))
+
+
+@pytest.mark.parametrize("loss", sorted(LOSSES))
+def test_losses_are_finite_and_zero_at_truth(loss):
+    t = (torch.rand(2, 1, 16, 16) > 0.9).float()
+    perfect = (t * 2 - 1) * 30  # logits far on the right side
+    worst = -perfect
+    fn = get_loss(loss)
+    assert torch.isfinite(fn(perfect, t)) and float(fn(perfect, t)) < 0.05 < float(fn(worst, t))
+
+
+@pytest.mark.parametrize(
+    "loss,optimizer,lr,epochs",
+    [("mse", "adadelta", None, 2), ("bce+dice", "adam", 5e-3, 4)],
+    ids=["paper-defaults", "bce+dice-adam"],
+)
+def test_a_few_steps_lower_the_loss(tmp_path, tiny_sets, loss, optimizer, lr, epochs):
+    cfg = TrainConfig(data=("unused",), out=str(tmp_path), epochs=epochs, batch=4, loss=loss, optimizer=optimizer, lr=lr, crop=32, repeats=4, val_every=0, seed=3, progress=False)
+    batch = _fixed_batch(tiny_sets)
+    torch.manual_seed(cfg.seed)
+    before = _loss_of(build_net("compact"), loss, batch)  # train() builds the same initial net from the seed
+    net = train(cfg, train_sets=tiny_sets, val_sets=[])
+    after = _loss_of(net, loss, batch)
+    assert after < 0.9 * before, (before, after)
+    log = [json.loads(line) for line in (tmp_path / "log.jsonl").read_text().splitlines()]
+    assert [r["epoch"] for r in log] == list(range(1, epochs + 1))
+
+
+def test_validation_logs_f_per_light(tmp_path, tiny_sets):
+    cfg = TrainConfig(data=("unused",), out=str(tmp_path), epochs=1, batch=4, loss="bce", optimizer="adam", crop=32, repeats=2, seed=0, progress=False)
+    train(cfg, train_sets=tiny_sets[:6], val_sets=tiny_sets[6:])
+    (rec,) = [json.loads(line) for line in (tmp_path / "log.jsonl").read_text().splitlines()]
+    assert sorted(rec["val"]) == ["bright", "dark_0", "dark_1"]
+    for per in rec["val"].values():
+        assert sorted(per) == ["1", "2", "3"] and all(0 <= v["f"] <= 1 for v in per.values())
+    assert (tmp_path / "best.pt").is_file() and (tmp_path / "config.json").is_file()
+
+
+def test_resume_continues_exactly(tmp_path, tiny_sets):
+    common = dict(data=("unused",), batch=2, loss="bce", optimizer="adam", lr=1e-3, crop=32, repeats=1, val_every=0, seed=7, progress=False)
+    straight = train(TrainConfig(out=str(tmp_path / "a"), epochs=2, **common), train_sets=tiny_sets, val_sets=[])
+    train(TrainConfig(out=str(tmp_path / "b"), epochs=1, **common), train_sets=tiny_sets, val_sets=[])
+    _, first = load_checkpoint(tmp_path / "b" / "checkpoint.pt")
+    assert first["epoch"] == 1 and len(first["history"]) == 1
+    resumed = train(TrainConfig(out=str(tmp_path / "b"), epochs=2, resume="auto", **common), train_sets=tiny_sets, val_sets=[])
+    for (k, a), b in zip(straight.state_dict().items(), resumed.state_dict().values()):
+        assert torch.equal(a, b), k
+    net, ckpt = load_checkpoint(tmp_path / "b" / "checkpoint.pt")
+    assert ckpt["epoch"] == 2 and len(ckpt["history"]) == 2 and ckpt["optimizer"]["state"]
+    assert not list((tmp_path / "b").glob(".*tmp*"))  # atomic writes leave no temporaries
+    # A checkpoint of another network shape is refused, not silently loaded.
+    with pytest.raises(ValueError, match="network"):
+        train(TrainConfig(out=str(tmp_path / "b"), epochs=3, resume="auto", net_kwargs={"width": 8}, **common), train_sets=tiny_sets, val_sets=[])
+
+
+def test_checkpoint_errors(tmp_path):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="checkpoint"):
+        load_checkpoint(bad)
+    torch.save({"something": 1}, tmp_path / "foreign.pt")
+    with pytest.raises(ValueError, match="not a ppf-meam-train"):
+        load_checkpoint(tmp_path / "foreign.pt")
+
+
+def test_config_round_trips_through_json(tmp_path):
+    cfg = TrainConfig(data=("a", "b"), out="o", val=("v",), lights=("A", "C"), net_kwargs={"width": 8})
+    assert TrainConfig.from_json(json.loads(json.dumps(cfg.to_json()))) == cfg
+    with pytest.raises(ValueError, match="optimizer"):
+        TrainConfig(data=("a",), out="o", optimizer="sgd")
+    with pytest.raises(ValueError, match="stride"):
+        train(TrainConfig(data=("a",), out=str(tmp_path), crop=30), train_sets=synthetic_sets(1), val_sets=[])
