@@ -6,7 +6,7 @@ import torch
 
 sys.path.insert(0, os.path.dirname(__file__))
 
-from _synth import synthetic_sets  # noqa: E402
+from _synth import synthetic_sets
 
 # Two cores are shared with the rest of the test session; one torch thread keeps timings stable.
 torch.set_num_threads(1)

@@ -6,9 +6,10 @@ import sys
 import torch
 
 sys.path.insert(0, os.path.dirname(__file__))
-from _synth import synthetic_sets  # noqa: E402
-from ppf_meam_train.nets import build_net  # noqa: E402
-from ppf_meam_train.train import TrainConfig, train  # noqa: E402
+from _synth import synthetic_sets
+
+from ppf_meam_train.nets import build_net
+from ppf_meam_train.train import TrainConfig, train
 
 out = sys.argv[1]
 torch.set_num_threads(1)

@@ -49,7 +49,7 @@ def test_crop_dataset_ranges_dtypes_and_alignment():
     rng = np.random.default_rng(0)
     img = rng.integers(0, 2, size=(48, 64), dtype=np.uint8) * 255
     # Ground truth set to the bright image itself, so input and target must match pixel for pixel.
-    s = ImageSet("t", "bright", {"bright": img, "dark_0": (img // 8).astype(np.uint8)}, img.copy())
+    s = ImageSet("t", "bright", {"bright": img, "dark_0": (img // 8).astype(np.uint8)}, img, img.copy())
     ds = CropDataset([s], crop=32, synthetic=3, repeats=2, seed=5)
     assert len(ds) == 2 * (2 + 3)
     for e in (0, 1):

@@ -3,9 +3,9 @@ import json
 import cv2
 import numpy as np
 import pytest
-
 from _synth import synthetic_shots, write_captured
-from ppf_meam_train.data import GT_CANNY_HIGH, GT_CANNY_LOW, ground_truth, load_image_sets
+
+from ppf_meam_train.data import GT_CANNY_HIGH, GT_CANNY_LOW, CropDataset, ground_truth, load_image_sets
 
 
 def _fake_sim(root, n_scenes=2, seed=0, lights=("A", "C")):
@@ -60,7 +60,10 @@ def test_reads_simulated_layout_and_parent_folder(tmp_path):
     # Light selection keeps the truth from A even when A itself is not used as input.
     only_c = load_image_sets(tmp_path / "sims", lights=("C",))
     assert all(s.lights == ["C"] for s in only_c)
-    assert np.array_equal(only_c[0].edges, sets[0].edges)
+    assert np.array_equal(only_c[0].edges, sets[0].edges) and np.array_equal(only_c[0].reference, sets[0].shots["A"])
+    # Darkened copies of the well-lit image still work when A itself is not an input.
+    ds = CropDataset(only_c, crop=32, synthetic=1)
+    assert [ds.items[i][1] for i in range(len(ds))][:2] == ["C", None] and ds[1][0].shape == (1, 32, 32)
 
 
 def test_rejects_folders_without_sets(tmp_path):

@@ -1,9 +1,9 @@
 import json
 
 import pytest
-
-import ppf_meam_train.default as default
 from _synth import write_captured
+
+from ppf_meam_train import default
 
 
 @pytest.fixture
@@ -16,10 +16,11 @@ def tiny_recipe(monkeypatch, tmp_path):
     }
     monkeypatch.setattr(default, "make_sim_data", lambda out, spec, **kw: [folders[spec]])
     monkeypatch.setattr(default, "RECIPE", {**default.RECIPE, "epochs": 2, "crop": 32, "repeats": 1, "val_every": 1})
-    import ppf_meam_train.bench as bench
+    from ppf_meam_train import bench
 
     real = bench.bench_onnx
     monkeypatch.setattr(bench, "bench_onnx", lambda path, **kw: real(path, height=64, width=64, runs=2, warmup=1, threads=1))
+    monkeypatch.setattr(default.time, "sleep", lambda s: None)
     return tmp_path / "work"
 
 

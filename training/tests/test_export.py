@@ -5,8 +5,8 @@ import onnx
 import onnxruntime as ort
 import pytest
 import torch
-
 from _synth import write_captured
+
 from ppf_meam_train.cli import main
 from ppf_meam_train.export import export_onnx, onnx_parity, read_metadata
 from ppf_meam_train.nets import build_net

@@ -2,8 +2,8 @@ import json
 
 import pytest
 import torch
-
 from _synth import synthetic_sets
+
 from ppf_meam_train.data import CropDataset
 from ppf_meam_train.losses import LOSSES, get_loss
 from ppf_meam_train.nets import build_net
@@ -66,7 +66,7 @@ def test_resume_continues_exactly(tmp_path, tiny_sets):
     resumed = train(TrainConfig(out=str(tmp_path / "b"), epochs=2, resume="auto", **common), train_sets=tiny_sets, val_sets=[])
     for (k, a), b in zip(straight.state_dict().items(), resumed.state_dict().values()):
         assert torch.equal(a, b), k
-    net, ckpt = load_checkpoint(tmp_path / "b" / "checkpoint.pt")
+    _, ckpt = load_checkpoint(tmp_path / "b" / "checkpoint.pt")
     assert ckpt["epoch"] == 2 and len(ckpt["history"]) == 2 and ckpt["optimizer"]["state"]
     assert not list((tmp_path / "b").glob(".*tmp*"))  # atomic writes leave no temporaries
     # A checkpoint of another network shape is refused, not silently loaded.

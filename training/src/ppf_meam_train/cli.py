@@ -117,7 +117,12 @@ def _cmd_evaluate(a: argparse.Namespace) -> int:
         from .train import load_checkpoint, predict
 
         net, _ = load_checkpoint(a.checkpoint)
-        methods["dled-torch"] = lambda g: (lambda e: e if a.no_thinning else thin(e))(binarize(predict(net, g), a.threshold))
+
+        def dled_torch(gray):
+            e = binarize(predict(net, gray), a.threshold)
+            return e if a.no_thinning else thin(e)
+
+        methods["dled-torch"] = dled_torch
     if not a.no_baselines:
         methods.update(BASELINES)
     if not methods:
@@ -152,7 +157,7 @@ def build_parser() -> argparse.ArgumentParser:
         "(ppf-meam simulate; light A is the well-lit one). Ground truth: Canny(well-lit, 50, 100). Under torchrun "
         "(WORLD_SIZE set) every process trains its share with DistributedDataParallel; rank 0 writes OUT."))
     t.add_argument("data", nargs="+", help="training data folders")
-    t.add_argument("--val", nargs="*", default=(), help="validation data folders (F-score per light each epoch)")
+    t.add_argument("--val", nargs="+", default=(), help="validation data folders (F-score per light each epoch); put DATA before it")
     t.add_argument("--out", required=True, help="output folder: checkpoint.pt, best.pt, log.jsonl, config.json")
     t.add_argument("--resume", nargs="?", const="auto", default=None, metavar="CKPT", help="continue from CKPT (default OUT/checkpoint.pt)")
     _add_train_options(t)

@@ -40,13 +40,13 @@ from torch.utils.data import Dataset
 from .augment import DarkenConfig, darken, random_crop, random_flip
 
 __all__ = [
-    "GT_CANNY_LOW",
     "GT_CANNY_HIGH",
+    "GT_CANNY_LOW",
     "IMAGE_SUFFIXES",
+    "CropDataset",
     "ImageSet",
     "ground_truth",
     "load_image_sets",
-    "CropDataset",
     "to_input",
 ]
 
@@ -66,12 +66,14 @@ def ground_truth(bright: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class ImageSet:
-    """One view under several lights. ``shots`` maps light name -> 2-D uint8 image (the bright
-    one included, under ``bright``); ``edges`` is the ground truth (uint8, 0 or 255)."""
+    """One view under several lights. ``shots`` maps light name -> 2-D uint8 image (the shots
+    used as inputs); ``reference`` is the well-lit image (light ``bright``, kept even when that
+    light is not among the inputs) and ``edges`` its ground truth (uint8, 0 or 255)."""
 
     name: str
     bright: str
     shots: dict[str, np.ndarray] = field(repr=False)
+    reference: np.ndarray = field(repr=False)
     edges: np.ndarray = field(repr=False)
 
     @property
@@ -83,13 +85,13 @@ class ImageSet:
         return sorted(self.shots)
 
     @staticmethod
-    def from_shots(name: str, bright: str, shots: dict[str, np.ndarray]) -> "ImageSet":
+    def from_shots(name: str, bright: str, shots: dict[str, np.ndarray]) -> ImageSet:
         if bright not in shots:
             raise ValueError(f"image set {name}: no well-lit shot {bright!r} among {sorted(shots)}")
         shapes = {k: v.shape for k, v in shots.items()}
         if len(set(shapes.values())) != 1:
             raise ValueError(f"image set {name}: shots differ in size: {shapes}")
-        return ImageSet(name, bright, shots, ground_truth(shots[bright]))
+        return ImageSet(name, bright, shots, shots[bright], ground_truth(shots[bright]))
 
 
 def read_gray(path: str | os.PathLike[str]) -> np.ndarray:
@@ -164,7 +166,7 @@ def load_image_sets(paths: list[str | os.PathLike[str]] | str | os.PathLike[str]
                 f"data folder {p}: no image sets (expected <set>/bright.png + <set>/dark_*.png, or a simulated dataset with dataset.json)"
             )
         if lights is not None:
-            found = [ImageSet(s.name, s.bright, {k: v for k, v in s.shots.items() if k in lights}, s.edges) for s in found]
+            found = [ImageSet(s.name, s.bright, {k: v for k, v in s.shots.items() if k in lights}, s.reference, s.edges) for s in found]
         sets.extend(found)
     logger.info("read %d image sets from %s", len(sets), ", ".join(map(str, paths)))
     return sets
@@ -211,6 +213,8 @@ class CropDataset(Dataset):
         for k, s in enumerate(sets):
             items += [(k, light) for light in s.lights]
             items += [(k, None)] * synthetic  # None: darkened copy of the well-lit shot
+        if not items:
+            raise ValueError("no training crops: the image sets have no shots of the chosen lights and `synthetic` is 0")
         self.items = items * repeats
 
     def set_epoch(self, epoch: int) -> None:
@@ -224,7 +228,7 @@ class CropDataset(Dataset):
         rng = np.random.default_rng([self.seed, self.epoch, i])
         k, light = self.items[i]
         s = self.sets[k]
-        img, gt = random_crop((s.shots[s.bright if light is None else light], s.edges), self.crop, rng)
+        img, gt = random_crop((s.reference if light is None else s.shots[light], s.edges), self.crop, rng)
         if light is None:
             img = darken(np.ascontiguousarray(img), rng, self.darken_config)
         if self.flips:

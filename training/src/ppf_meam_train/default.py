@@ -14,7 +14,9 @@
    ``WORK/metrics.json``;
 5. with ``--model-out``, copy the model and card there.
 
-The same package versions and thread count give the same data and the same training run.
+The same package versions and thread count give the same data and the same training run (the
+simulated data is the same whatever the thread count; the training run is not, as floating-point
+sums are split differently between threads).
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ from typing import Any
 
 from .simdata import DEFAULT_PARTS, SimSpec, make_sim_data
 
-__all__ = ["TRAIN_SPEC", "VAL_SPEC", "TEST_SPEC", "RECIPE", "make_default"]
+__all__ = ["RECIPE", "TEST_SPEC", "TRAIN_SPEC", "VAL_SPEC", "make_default"]
 
 logger = logging.getLogger(__name__)
 
@@ -103,7 +105,11 @@ def make_default(out: str | os.PathLike[str], *, model_out: str | os.PathLike[st
     res = evaluate_methods(test_sets, {"dled": OnnxEdgeModel(model, threads=threads), **BASELINES}, tol)
     res_nothin = evaluate_methods(test_sets, {"dled": OnnxEdgeModel(model, threads=threads, thinning=False)}, tol)
     load = os.getloadavg()[0]
-    speed = min((bench_onnx(model, threads=threads) for _ in range(3)), key=lambda b: b.min_ms)
+    rounds = []
+    for _ in range(5):  # on a shared machine the best round is the one least disturbed
+        rounds.append(bench_onnx(model, threads=threads))
+        time.sleep(1.0)
+    speed = min(rounds, key=lambda b: b.min_ms)
     history = ck["history"]
     metrics = {
         "model": model.name,
@@ -152,7 +158,7 @@ def _same_run(checkpoint: Path, cfg: Any) -> bool:
     except Exception:  # noqa: BLE001 - a damaged checkpoint is simply not reused
         return False
     ignore = ("command", "progress", "resume")
-    plain = lambda d: {k: v for k, v in json.loads(json.dumps(d)).items() if k not in ignore}  # noqa: E731 - tuples -> lists
+    plain = lambda d: {k: v for k, v in json.loads(json.dumps(d)).items() if k not in ignore}
     return plain(old) == plain(cfg.to_json())
 
 
@@ -179,7 +185,7 @@ of the down / flat / up-convolution family (Simo-Serra et al. 2016). Written by
 
 Network: `{json.dumps(m['net'])}`, {m['parameters']:,} parameters, {m['size_bytes'] / 1024:.0f} KB.
 onnxruntime, {ms['threads']} threads, one 1280 x 1024 frame: {ms['min']:.1f} ms (min), {ms['median']:.1f} ms
-(median of 30; best of 3 rounds), on {m['machine']} (1-minute load average {ms['load_average_1min']:.1f} when
+(median of 30; the best of 5 rounds), on {m['machine']} (1-minute load average {ms['load_average_1min']:.1f} when
 timed: other work on the machine slows it). torch vs onnxruntime max abs difference: {m['parity_max_abs_diff']:.1e}.
 
 ## Data

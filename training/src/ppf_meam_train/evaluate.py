@@ -25,7 +25,7 @@ import numpy as np
 from .data import ImageSet, to_input
 from .metrics import E_THRE, EdgeCounts, binarize, canny_auto, canny_fixed, edge_counts, thin
 
-__all__ = ["OnnxEdgeModel", "evaluate_methods", "format_table", "results_to_json", "BASELINES"]
+__all__ = ["BASELINES", "OnnxEdgeModel", "evaluate_methods", "format_table", "results_to_json"]
 
 EdgeFn = Callable[[np.ndarray], np.ndarray]
 BASELINES: dict[str, EdgeFn] = {

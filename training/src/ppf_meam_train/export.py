@@ -24,7 +24,7 @@ from . import __version__
 from .metrics import E_THRE
 from .nets import EdgeNet
 
-__all__ = ["DEFAULT_OPSET", "export_onnx", "export_checkpoint", "onnx_parity", "read_metadata"]
+__all__ = ["DEFAULT_OPSET", "export_checkpoint", "export_onnx", "onnx_parity", "read_metadata"]
 
 logger = logging.getLogger(__name__)
 

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-__all__ = ["E_THRE", "EdgeCounts", "edge_counts", "thin", "binarize", "canny_fixed", "canny_auto"]
+__all__ = ["E_THRE", "EdgeCounts", "binarize", "canny_auto", "canny_fixed", "edge_counts", "thin"]
 
 #: DLED's binarisation threshold of the network output (probability).
 E_THRE = 30.0 / 255.0
@@ -33,7 +33,7 @@ class EdgeCounts:
     gt_matched: int = 0
     gt_total: int = 0
 
-    def __iadd__(self, other: "EdgeCounts") -> "EdgeCounts":
+    def __iadd__(self, other: EdgeCounts) -> EdgeCounts:
         self.pred_matched += other.pred_matched
         self.pred_total += other.pred_total
         self.gt_matched += other.gt_matched

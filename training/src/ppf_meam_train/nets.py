@@ -30,7 +30,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-__all__ = ["EdgeNet", "PaperNet", "CompactNet", "VARIANTS", "build_net", "pad_to_stride", "count_parameters"]
+__all__ = ["VARIANTS", "CompactNet", "EdgeNet", "PaperNet", "build_net", "count_parameters", "pad_to_stride"]
 
 
 class EdgeNet(nn.Module):

@@ -43,7 +43,7 @@ from .losses import get_loss
 from .metrics import E_THRE, EdgeCounts, binarize, edge_counts, thin
 from .nets import EdgeNet, build_net, pad_to_stride
 
-__all__ = ["TrainConfig", "train", "predict", "evaluate_sets", "load_checkpoint", "save_checkpoint", "CHECKPOINT_FORMAT"]
+__all__ = ["CHECKPOINT_FORMAT", "TrainConfig", "evaluate_sets", "load_checkpoint", "predict", "save_checkpoint", "train"]
 
 logger = logging.getLogger(__name__)
 
@@ -122,7 +122,7 @@ class TrainConfig:
         return d
 
     @staticmethod
-    def from_json(d: dict[str, Any]) -> "TrainConfig":
+    def from_json(d: dict[str, Any]) -> TrainConfig:
         d = dict(d)
         dk = d.pop("darken", None)
         for k in ("data", "val"):
