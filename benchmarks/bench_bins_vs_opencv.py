@@ -85,11 +85,12 @@ def main() -> None:
             s = score_poses(poses, rec.T_sensor_model, eval_pts, d, symmetries=syms, visibility=rec.visib_sensor)
             tp += s.true_positives
             outputs += s.outputs
+        print(f"{name}: OpenCV {tp}/{outputs} right, {np.median(times):.0f} ms per scene (training {train_s:.1f} s)", flush=True)
         ours = build_meam_model(mesh, num_threads=2)
         rep = evaluate_dataset(ds, ours, detectors={"canny": CannyEdges()}, lights=["A"], scenes=range(n), num_threads=2, progress=False)
         c = rep.cells()[0]
         rows.append((name, n, tp, outputs, float(np.median(times)), train_s, c))
-        print(f"{name}: OpenCV {tp}/{outputs}, {np.median(times):.0f} ms per scene (training {train_s:.1f} s); ppf-meam {c.true_positives}/{c.outputs}, {c.median_time_ms:.0f} ms", flush=True)
+        print(f"{name}: ppf-meam {c.true_positives}/{c.outputs} right, {c.median_time_ms:.0f} ms per scene", flush=True)
     print("\n| part | scenes | OpenCV PPF3DDetector success | OpenCV ms / scene | OpenCV training s | ppf-meam PPF-MEAM (Canny, A) success | ppf-meam ms / scene |")
     print("|---|---|---|---|---|---|---|")
     for name, n, tp, out, ms, tr, c in rows:
