@@ -24,12 +24,11 @@ def main(argv: list[str] | None = None) -> int:
     bdemo = sub.add_parser(
         "demo",
         help="the main job on built-in data: simulated bins, MEAM model, poses under lights A/B/C",
-        description="Simulates a few bins of a built-in part (default: the ridged plate, like the paper's "
-        "Object 1), builds its MEAM model, estimates poses with DLED and with Canny under lights A, B and C, "
+        description="Simulates a few bins of a built-in part (default: the L bracket), builds its MEAM model, estimates poses with DLED and with Canny under lights A, B and C, "
         "prints the paper's success-rate table and writes results and overlay pictures into --out. "
         "Needs no data files.",
     )
-    bdemo.add_argument("--part", default="ridged_plate", help="built-in part (default ridged_plate)")
+    bdemo.add_argument("--part", default="l_bracket", help="built-in part: l_bracket (default), ridged_plate, pipe_tee, drilled_block")
     bdemo.add_argument("--scenes", type=int, default=3, help="bins to simulate (default 3)")
     bdemo.add_argument("--parts", type=int, default=10, help="parts per bin (default 10)")
     bdemo.add_argument("--lights", default="A,B,C", help="light conditions (default A,B,C)")

@@ -97,7 +97,7 @@ def run_engine_demo(
 def run_bin_demo(
     out: str,
     *,
-    part: str = "ridged_plate",
+    part: str = "l_bracket",
     scenes: int = 3,
     parts_per_scene: int = 10,
     lights: tuple[str, ...] = ("A", "B", "C"),
