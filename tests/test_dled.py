@@ -89,3 +89,5 @@ def test_bad_model_files_and_images_are_refused(tmp_path, dled):
         dled(np.zeros((10, 10), np.int32))
     with pytest.raises(InvalidInputError, match="gray"):
         dled(np.zeros((0, 10), np.uint8))
+    with pytest.raises(InvalidInputError, match="NaN"):
+        dled(np.full((16, 16), np.nan, np.float32))

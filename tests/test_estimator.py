@@ -84,5 +84,7 @@ def test_bad_scenes_are_refused(bracket_model):
         Scene(img, cloud, np.zeros((3, 3)))
     with pytest.raises(InvalidInputError, match="image"):
         Scene(img.astype(np.int32), cloud, K)
+    with pytest.raises(InvalidInputError, match="NaN"):
+        Scene(np.full(img.shape, np.nan), cloud, K)
     with pytest.raises(InvalidInputError, match="model is in"):
         PoseEstimator(model).estimate(Scene(img, cloud / 1000, K, units="m"))

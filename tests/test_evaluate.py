@@ -106,6 +106,8 @@ def test_missing_light_is_a_clear_error(bin_dataset):
         evaluate_dataset(ds, model, detectors={"canny": CannyEdges()}, lights=["B"], progress=False)
     with pytest.raises(InvalidInputError, match="detectors"):
         evaluate_dataset(ds, model, detectors={}, progress=False)
+    with pytest.raises(InvalidInputError, match="top_k"):
+        evaluate_dataset(ds, model, detectors={"canny": CannyEdges()}, top_k=0, progress=False)
     assert isinstance(SimDataset(ds.root), SimDataset)
 
 

@@ -93,6 +93,8 @@ class DLED:
         if gray.dtype == np.uint8:
             x = gray.astype(np.float32) / 255.0
         elif np.issubdtype(gray.dtype, np.floating):
+            if not np.isfinite(gray).all():
+                raise InvalidInputError("`gray` holds NaN or infinite values")
             x = np.clip(gray.astype(np.float32), 0.0, 1.0)
         else:
             raise InvalidInputError(f"`gray` must be uint8 or float in [0, 1], got dtype {gray.dtype}")

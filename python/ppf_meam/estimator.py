@@ -10,10 +10,14 @@ from typing import Protocol
 
 import cv2
 import numpy as np
+import trimesh
+from scipy.spatial import cKDTree
 
 from ._validate import InvalidInputError, as_directions, as_points
+from .evaluation import pose_error
+from .meam import view_directions
 from .model import MatchConfig, MatchResult, PPFModel
-from .pointcloud import dominant_planes, estimate_normals_organized, estimate_tangents, icp, voxel_downsample
+from .pointcloud import dominant_planes, estimate_normals_organized, icp, sample_edge_points, voxel_downsample
 
 __all__ = ["RegionOfInterest", "Scene", "EdgeDetector", "CannyEdges", "boundary_points", "EstimatorConfig", "Estimate", "PoseEstimator"]
 
@@ -85,6 +89,8 @@ class Scene:
             raise InvalidInputError(f"`image` must be (H, W) gray or (H, W, 3) colour, got {getattr(img, 'shape', type(img))}")
         if img.dtype != np.uint8 and not np.issubdtype(img.dtype, np.floating):
             raise InvalidInputError(f"`image` must be uint8 or float in [0, 1], got dtype {img.dtype}")
+        if img.dtype != np.uint8 and not np.isfinite(img).all():
+            raise InvalidInputError("`image` holds NaN or infinite values")
         c = self.cloud
         if not isinstance(c, np.ndarray) or c.ndim != 3 or c.shape[2] != 3 or not np.issubdtype(c.dtype, np.floating):
             raise InvalidInputError(f"`cloud` must be an organized (H, W, 3) float array, got {getattr(c, 'shape', type(c))}")
@@ -282,8 +288,6 @@ class Estimate:
 
 
 def _surface_samples(surface, diameter: float) -> tuple[np.ndarray, np.ndarray]:
-    import trimesh
-
     if isinstance(surface, trimesh.Trimesh):
         if len(surface.faces) == 0:
             raise InvalidInputError("`surface` mesh has no faces")
@@ -335,8 +339,6 @@ class PoseEstimator:
         self._directions = model.directions.astype(np.float32)
         # MEAM numbers its views along meam.view_directions(n_views); the box centre is
         # where they look from.
-        from .meam import view_directions
-
         self._view_dirs = view_directions(model.n_views) if model.n_views > 1 else np.zeros((1, 3))
         self._centre = (self._points.min(axis=0) + self._points.max(axis=0)) / 2
         self._flips = _principal_flips(self._points)
@@ -408,8 +410,6 @@ class PoseEstimator:
     def _refine_on_surface(
         self, scene: Scene, res: MatchResult, edges: np.ndarray, boundary: np.ndarray, tangents: np.ndarray, sr: SurfaceRefinement, k_out: int
     ) -> MatchResult:
-        from .evaluation import pose_error
-
         d = self.model.diameter
         normals = estimate_normals_organized(scene.cloud, max_distance=sr.coarse_distance * d, window=sr.normal_window, num_threads=self.num_threads)
         ok = np.isfinite(scene.cloud).all(axis=2) & np.isfinite(normals).all(axis=2)
@@ -419,8 +419,6 @@ class PoseEstimator:
         # Distance (px) of every image pixel to the nearest edge pixel.
         edge_distance = cv2.distanceTransform(np.where(edges, 0, 255).astype(np.uint8), cv2.DIST_L2, 3)
         mpts, mnrm = self.surface
-        from scipy.spatial import cKDTree
-
         surface_tree, boundary_tree = cKDTree(spts), cKDTree(boundary)
         # Far enough for every correspondence of a pose within max_shift of its start.
         reach = (0.5 + sr.max_shift + sr.coarse_distance) * d + float(np.linalg.norm(self._points - self._centre, axis=1).max())
@@ -480,16 +478,17 @@ class PoseEstimator:
             score = (1 - sr.surface_weight) * edge + sr.surface_weight * fitness
             refined.append(replace(det, pose=T, score=float(score), icp_fitness=float(fitness), icp_rmse=float(rmse), icp_iterations=int(iters)))
         refined.sort(key=lambda x: -x.score)
-        centre = self._points.mean(axis=0)
         kept: list = []
+        places: list[np.ndarray] = []
         for det in refined:
             if det.score < self.config.match.min_score:
                 continue
-            c = det.pose[:3, :3] @ centre + det.pose[:3, 3]
+            c = det.pose[:3, :3] @ self._centre + det.pose[:3, 3]
             # One instance per place: parts cannot interpenetrate.
-            if any(np.linalg.norm(c - (o.pose[:3, :3] @ centre + o.pose[:3, 3])) < sr.same_place * d for o in kept):
+            if any(np.linalg.norm(c - q) < sr.same_place * d for q in places):
                 continue
             kept.append(det)
+            places.append(c)
             if len(kept) == k_out:
                 break
         return replace(res, detections=tuple(kept))
@@ -526,24 +525,20 @@ class PoseEstimator:
         if len(pts) < cfg.tangent_k:
             return nothing(pts)
         t0 = time.perf_counter()
-        voxel = cfg.sampling_fraction * d
-        pts = pts[voxel_downsample(pts, voxel, num_threads=self.num_threads)]
-        if len(pts) < cfg.tangent_k:
-            return nothing(pts)
-        idx, tan = estimate_tangents(pts, inlier_distance=cfg.tangent_inlier_fraction * voxel, k=cfg.tangent_k, num_threads=self.num_threads)
+        pts, tan = sample_edge_points(pts, cfg.sampling_fraction * d, k=cfg.tangent_k, inlier_fraction=cfg.tangent_inlier_fraction, num_threads=self.num_threads)
         t["tangents"] = (time.perf_counter() - t0) * 1e3
-        if len(idx) < 2:
+        if len(pts) < 2:
             return nothing(pts)
         surface = cfg.surface if self.surface is not None else None
         k_out = cfg.match.max_results
         # With surface refinement the match hands on more candidates and lets the rescoring choose.
         mcfg = cfg.match if surface is None else replace(cfg.match, max_results=k_out * surface.candidate_factor, instance_score_fraction=0.0)
-        res = self.model.match(pts[idx], tan, mcfg, num_threads=self.num_threads)
+        res = self.model.match(pts, tan, mcfg, num_threads=self.num_threads)
         for k, v in res.timings_ms.items():
             t[f"match.{k}"] = v
         if surface is not None and len(res):
             t0 = time.perf_counter()
-            res = self._refine_on_surface(scene, res, edges, pts[idx], tan, surface, k_out)
+            res = self._refine_on_surface(scene, res, edges, pts, tan, surface, k_out)
             t["surface"] = (time.perf_counter() - t0) * 1e3
         poses = res.poses
-        return Estimate(poses, np.einsum("ij,njk->nik", scene.T_cam_sensor, poses), res, t, edges, pts[idx])
+        return Estimate(poses, np.einsum("ij,njk->nik", scene.T_cam_sensor, poses), res, t, edges, pts)

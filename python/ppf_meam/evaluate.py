@@ -13,15 +13,16 @@ import json
 import logging
 import os
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import cv2
 import numpy as np
 import trimesh
 
+from ._atomic import write_bytes_atomic
 from ._validate import InvalidInputError
-from .estimator import EdgeDetector, Estimate, PoseEstimator, Scene
+from .estimator import EdgeDetector, Estimate, EstimatorConfig, PoseEstimator, Scene
 from .evaluation import SuccessRates, score_poses, symmetry_transforms
 from .model import PPFModel
 
@@ -112,12 +113,6 @@ class EvaluationReport:
         return head + "\n".join(lines) + "\n"
 
 
-def _write_atomic(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_bytes(data)
-    tmp.replace(path)
-
-
 def draw_overlay(image: np.ndarray, mesh: trimesh.Trimesh, poses_camera: np.ndarray, K: np.ndarray, dist: np.ndarray, *, thickness: int = 2) -> np.ndarray:
     """The image (BGR) with each pose's projected model outline drawn in its rank colour."""
     out = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR) if image.ndim == 2 else image.copy()
@@ -198,14 +193,12 @@ def evaluate_dataset(
     ``overlay_dir``: write
     ``{detector}_{light}_{scene:06d}.png`` there, the top poses drawn in rank colours.
     """
-    from dataclasses import replace
-
     from tqdm import tqdm
-
-    from .estimator import EstimatorConfig
 
     if not detectors:
         raise InvalidInputError("`detectors` must name at least one edge detector")
+    if isinstance(top_k, bool) or not isinstance(top_k, int) or top_k < 1:
+        raise InvalidInputError(f"`top_k` must be a positive int, got {top_k!r}")
     if len(dataset) == 0:
         raise InvalidInputError(f"`dataset` {dataset.root} has no scenes")
     lights = list(lights) if lights is not None else list(dataset.info.get("lights", []))
@@ -238,7 +231,7 @@ def evaluate_dataset(
                 )
                 if out_dir is not None:
                     png = cv2.imencode(".png", draw_overlay(rec.images[light], mesh, e.poses_camera, rec.camera_K, rec.camera_dist))[1]
-                    _write_atomic(out_dir / f"{name}_{light}_{i:06d}.png", png.tobytes())
+                    write_bytes_atomic(out_dir / f"{name}_{light}_{i:06d}.png", png.tobytes())
     return EvaluationReport(part or str(dataset.info.get("part", "part")), model.diameter, top_k, tuple(results))
 
 
@@ -247,7 +240,7 @@ def write_report(reports: Sequence[EvaluationReport], out: str | os.PathLike[str
     root = Path(out)
     root.mkdir(parents=True, exist_ok=True)
     paths = {"json": root / "results.json", "markdown": root / "results.md", "plot": root / "summary.png"}
-    _write_atomic(paths["json"], json.dumps([r.to_json() for r in reports], indent=1).encode())
-    _write_atomic(paths["markdown"], "\n".join(r.to_markdown() for r in reports).encode())
-    _write_atomic(paths["plot"], cv2.imencode(".png", summary_plot(reports))[1].tobytes())
+    write_bytes_atomic(paths["json"], json.dumps([r.to_json() for r in reports], indent=1).encode())
+    write_bytes_atomic(paths["markdown"], "\n".join(r.to_markdown() for r in reports).encode())
+    write_bytes_atomic(paths["plot"], cv2.imencode(".png", summary_plot(reports))[1].tobytes())
     return paths

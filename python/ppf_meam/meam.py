@@ -17,7 +17,7 @@ import trimesh
 
 from ._validate import InvalidInputError
 from .model import PPFModel
-from .pointcloud import estimate_tangents, voxel_downsample
+from .pointcloud import sample_edge_points
 from .simulation.camera import Camera, look_at
 from .simulation.pile import ray_scene
 from .simulation.render import render_geometry
@@ -129,28 +129,26 @@ def build_meam_model(
     d = float(diameter) if diameter is not None else float(np.linalg.norm(mesh.extents))
     threads = 0 if num_threads is None else int(num_threads)
     voxel = params.sampling_fraction * d
+
+    def sample(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return sample_edge_points(p, voxel, k=params.tangent_k, inlier_fraction=params.tangent_inlier_fraction, num_threads=num_threads)
+
     pts, tans, views = [], [], []
     dirs = view_directions(params.n_views)
     scene = ray_scene(mesh.vertices, mesh.faces, np.zeros(len(mesh.faces)), threads)
     for v in tqdm(range(params.n_views), desc="edge appearance models", unit="view", disable=None if progress is None else not progress):
-        p = view_edge_points(mesh, dirs[v], params, diameter=d, scene=scene, num_threads=threads)
-        if len(p) < 3:
+        p, t = sample(view_edge_points(mesh, dirs[v], params, diameter=d, scene=scene, num_threads=threads))
+        if len(p) == 0:
             continue
-        p = p[voxel_downsample(p, voxel, num_threads=num_threads)]
-        if len(p) < params.tangent_k:
-            continue
-        idx, t = estimate_tangents(p, inlier_distance=params.tangent_inlier_fraction * voxel, k=params.tangent_k, num_threads=num_threads)
-        pts.append(p[idx])
+        pts.append(p)
         tans.append(t)
-        views.append(np.full(len(idx), v, dtype=np.int64))
+        views.append(np.full(len(p), v, dtype=np.int64))
     if not pts:
         raise InvalidInputError("`mesh` shows no edges from any viewpoint (is it degenerate?)")
     if merged:
-        p = np.concatenate(pts)
-        p = p[voxel_downsample(p, voxel, num_threads=num_threads)]
-        idx, t = estimate_tangents(p, inlier_distance=params.tangent_inlier_fraction * voxel, k=params.tangent_k, num_threads=num_threads)
+        p, t = sample(np.concatenate(pts))
         return PPFModel.build(
-            p[idx], t, kind="boundary", units=units, diameter=d, tau_d=tau_d, d_angle_deg=d_angle_deg, sampling_fraction=0.0, num_threads=num_threads
+            p, t, kind="boundary", units=units, diameter=d, tau_d=tau_d, d_angle_deg=d_angle_deg, sampling_fraction=0.0, num_threads=num_threads
         )
     return PPFModel.build(
         np.concatenate(pts), np.concatenate(tans), kind="boundary", units=units, views=np.concatenate(views),

@@ -29,6 +29,7 @@ __all__ = [
     "estimate_normals_organized",
     "estimate_normals",
     "estimate_tangents",
+    "sample_edge_points",
     "organized_to_points",
     "dominant_planes",
     "icp",
@@ -114,6 +115,23 @@ def estimate_tangents(
     return _core.tangents(
         pts, int(k), positive(inlier_distance, "inlier_distance"), fraction(min_inlier_fraction, "min_inlier_fraction", allow_zero=True), as_threads(num_threads)
     )
+
+
+def sample_edge_points(
+    points: np.ndarray, voxel_size: float, *, k: int = 8, inlier_fraction: float = 0.5, num_threads: int | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Edge points as B2B-TL wants them: one per voxel of ``voxel_size``, each with its tangent
+    line (neighbours ``k``, line inlier distance ``inlier_fraction * voxel_size``).
+
+    Returns ``(points, tangents)`` of the kept points; both empty when fewer than ``k`` points
+    survive the voxel grid."""
+    pts = as_points(points, "points", allow_empty=True)
+    if len(pts):
+        pts = pts[voxel_downsample(pts, voxel_size, num_threads=num_threads)]
+    if len(pts) < k:
+        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32)
+    idx, tan = estimate_tangents(pts, inlier_distance=inlier_fraction * voxel_size, k=k, num_threads=num_threads)
+    return pts[idx], tan
 
 
 def organized_to_points(cloud: np.ndarray, normals: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:

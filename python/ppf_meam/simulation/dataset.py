@@ -32,6 +32,7 @@ import cv2
 import numpy as np
 import trimesh
 
+from .._atomic import write_bytes_atomic
 from .._validate import InvalidInputError
 from ..parts import BUILTIN_SYMMETRIES
 from ..estimator import RegionOfInterest
@@ -108,9 +109,7 @@ def write_dataset_info(root: str | os.PathLike[str], *, part: trimesh.Trimesh, p
         # BOP-style symmetries of built-in parts, so evaluation knows them.
         "symmetries_discrete": BUILTIN_SYMMETRIES.get(part_name, []),
     }
-    tmp = root / f".dataset.json.tmp-{os.getpid()}"
-    tmp.write_text(json.dumps(info, indent=1))
-    tmp.replace(root / "dataset.json")
+    write_bytes_atomic(root / "dataset.json", json.dumps(info, indent=1).encode())
 
 
 @dataclass(frozen=True)
