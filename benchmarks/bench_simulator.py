@@ -51,7 +51,7 @@ def main() -> None:
         t["light terms"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         for c in "ABCD":
-            render_image(terms, LIGHT_CONDITIONS[c], rng=rng)
+            render_image(terms, LIGHT_CONDITIONS[c], rng=rng, num_threads=args.threads)
         t["4 images"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         visible_fractions(world, pile, rig.camera, num_threads=args.threads)

@@ -1,6 +1,7 @@
 """Native module of ppf-meam (Rust, pyo3). Use the documented wrappers in ppf_meam instead."""
 
 from os import PathLike
+from collections.abc import Sequence
 from typing import Any, final
 
 import numpy as np
@@ -12,6 +13,7 @@ __all__ = [
     "ModelFileError",
     "PpfModel",
     "RayScene",
+    "expose",
     "icp",
     "normals_knn",
     "normals_organized",
@@ -133,6 +135,10 @@ def icp(
 ) -> tuple[npt.NDArray[np.float64], float, float, int, bool]: ...
 def thin_edges(image: npt.NDArray[np.uint8] | npt.NDArray[np.bool_]) -> npt.NDArray[np.bool_]: ...
 
+def expose(
+    radiance: npt.NDArray[np.float32], electrons_per_unit: float, read_noise_electrons: float, gain: float, seed: int, num_threads: int
+) -> npt.NDArray[np.uint8]: ...
+
 @final
 class RayScene:
     def __new__(
@@ -141,6 +147,24 @@ class RayScene:
     def cast(
         self, origins: npt.NDArray[np.float32], directions: npt.NDArray[np.float32], max_distance: float, num_threads: int
     ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32], npt.NDArray[np.int32], npt.NDArray[np.int64]]: ...
+    def cast_from(
+        self, origin: Sequence[float], directions: npt.NDArray[np.float32], max_distance: float, num_threads: int
+    ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32], npt.NDArray[np.int32], npt.NDArray[np.int64]]: ...
+    def occluded_from(
+        self, eye: Sequence[float], targets: npt.NDArray[np.float32], tolerance: float, num_threads: int
+    ) -> npt.NDArray[np.bool_]: ...
+    def point_light_radiance(
+        self,
+        light: Sequence[float],
+        reference_distance: float,
+        irradiance_per_unit: float,
+        points: npt.NDArray[np.float32],
+        normals: npt.NDArray[np.float32],
+        view_dirs: npt.NDArray[np.float32],
+        material: npt.NDArray[np.uint32],
+        materials: npt.NDArray[np.float32],
+        num_threads: int,
+    ) -> npt.NDArray[np.float32]: ...
     def occluded(
         self, origins: npt.NDArray[np.float32], directions: npt.NDArray[np.float32], distances: npt.NDArray[np.float32], num_threads: int
     ) -> npt.NDArray[np.bool_]: ...

@@ -96,11 +96,20 @@ class Camera:
         distortion removed (computed once per camera, read-only)."""
         return self._pixel_directions
 
-    def rays_world(self) -> tuple[np.ndarray, np.ndarray]:
-        """(origins (N, 3), directions (N, 3)) of all pixel rays in the world frame, row-major."""
-        d = self.pixel_directions().reshape(-1, 3) @ self.T_world_cam[:3, :3].T
+    @cached_property
+    def _rays_world(self) -> tuple[np.ndarray, np.ndarray]:
+        # einsum, not @: numpy's BLAS would start its own threads beside the caller's pool.
+        d = np.einsum("nj,ij->ni", self.pixel_directions().reshape(-1, 3), self.T_world_cam[:3, :3])
         o = np.broadcast_to(self.T_world_cam[:3, 3], d.shape)
-        return np.ascontiguousarray(o, dtype=np.float32), np.ascontiguousarray(d, dtype=np.float32)
+        o, d = np.ascontiguousarray(o, dtype=np.float32), np.ascontiguousarray(d, dtype=np.float32)
+        o.setflags(write=False)
+        d.setflags(write=False)
+        return o, d
+
+    def rays_world(self) -> tuple[np.ndarray, np.ndarray]:
+        """(origins (N, 3), directions (N, 3)) float32 of all pixel rays in the world frame,
+        row-major (computed once per camera, read-only)."""
+        return self._rays_world
 
     def project(self, points_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Pixel coordinates (N, 2) (with distortion) and depths z (N,) of world points."""

@@ -8,6 +8,7 @@ gain and noise stay fixed across conditions, as on a real cell where nobody re-t
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import cv2
@@ -93,31 +94,17 @@ class Geometry:
 def render_geometry(scene, camera: Camera, *, num_threads: int = 0) -> Geometry:
     """Cast every pixel ray of ``camera`` into ``scene`` (a ``ppf_meam._core.RayScene``)."""
     o, d = camera.rays_world()
-    dist, normal, inst, _ = scene.cast(o, d, 1e9, num_threads)
+    # All pixel rays start at the camera centre: the z-buffer path gives the ray cast's answers.
+    dist, normal, inst, _ = scene.cast_from(o[0], d, 1e9, num_threads)
     h, w = camera.height, camera.width
-    hit = inst >= 0
-    pts = o + d * np.where(hit, dist, np.nan)[:, None]
-    zc = (d @ camera.T_world_cam[:3, 2]) * np.where(hit, dist, np.nan)
+    dist[inst < 0] = np.nan  # misses come back at infinity; NaN marks "no surface" below
     return Geometry(
-        depth=zc.reshape(h, w).astype(np.float32),
-        points=pts.reshape(h, w, 3).astype(np.float32),
-        normals=np.where(hit[:, None], normal, np.nan).reshape(h, w, 3).astype(np.float32),
-        instance=inst.reshape(h, w).astype(np.int32),
+        depth=(dist.reshape(h, w) * camera.pixel_directions()[..., 2]).astype(np.float32),
+        points=(o[0] + d * dist[:, None]).reshape(h, w, 3),
+        normals=normal.reshape(h, w, 3),
+        instance=inst.reshape(h, w),
         view_dirs=d.reshape(h, w, 3),
     )
-
-
-def _shadowed(scene, points: np.ndarray, normals: np.ndarray, light: np.ndarray, num_threads: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(unit direction to light, distance, occluded) for surface points; a surface facing
-    away from the light is in its own shadow and casts no ray."""
-    to = light[None, :] - points
-    r = np.linalg.norm(to, axis=1)
-    u = to / r[:, None]
-    occ = np.einsum("ij,ij->i", normals, u) <= 0
-    lit = np.flatnonzero(~occ)
-    start = points[lit] + normals[lit] * 0.02  # off the surface so it does not shadow itself
-    occ[lit] = scene.occluded(start.astype(np.float32), u[lit].astype(np.float32), (r[lit] - 0.05).astype(np.float32), num_threads)
-    return u, r, occ
 
 
 @dataclass(frozen=True)
@@ -145,41 +132,36 @@ def light_terms(
     id -> material (others get ``default_material``)."""
     rig = rig or LightRig()
     h, w = geometry.depth.shape
-    hit = geometry.instance.reshape(-1) >= 0
-    terms = [np.zeros(h * w), np.zeros(h * w)]
-    ambient = np.zeros(h * w)
-    if hit.any():
-        p = geometry.points.reshape(-1, 3)[hit].astype(np.float64)
-        n = geometry.normals.reshape(-1, 3)[hit].astype(np.float64)
-        v = -geometry.view_dirs.reshape(-1, 3)[hit]
-        inst = geometry.instance.reshape(-1)[hit]
-        albedo = np.full(len(p), default_material.albedo)
-        spec = np.full(len(p), default_material.specular)
-        shin = np.full(len(p), default_material.shininess)
-        for i, m in materials.items():
-            sel = inst == i
-            albedo[sel], spec[sel], shin[sel] = m.albedo, m.specular, m.shininess
-        ambient[hit] = albedo * rig.ambient
-        for k, pos in enumerate((rig.left, rig.right)):
-            u, r, occ = _shadowed(scene, p, n, np.asarray(pos, dtype=np.float64), num_threads)
-            e = np.clip(np.sum(n * u, axis=1), 0, None) * (rig.reference_distance / r) ** 2 / rig.full_scale_knob
-            e[occ] = 0.0
-            half = u + v
-            half /= np.linalg.norm(half, axis=1, keepdims=True)
-            terms[k][hit] = albedo * e + spec * e * np.clip(np.sum(n * half, axis=1), 0, None) ** shin
+    instance = geometry.instance.reshape(-1)
+    # Material index per pixel through a lookup over instance ids (-1 = no hit, row 0).
+    ids = np.flatnonzero(np.bincount(instance + 1)[1:])
+    table = np.array([dataclasses.astuple(default_material)] + [dataclasses.astuple(materials.get(int(i), default_material)) for i in ids], dtype=np.float32)
+    lookup = np.zeros(int(instance.max(initial=-1)) + 2, dtype=np.uint32)
+    lookup[ids + 1] = np.arange(1, len(ids) + 1, dtype=np.uint32)
+    material = lookup[instance + 1]
+    ambient = np.where(instance >= 0, table[material, 0] * np.float32(rig.ambient), np.float32(0.0))
+    points, normals, view_dirs = (np.ascontiguousarray(a.reshape(-1, 3), dtype=np.float32) for a in (geometry.points, geometry.normals, geometry.view_dirs))
+    terms = [
+        scene.point_light_radiance(pos, rig.reference_distance, 1.0 / rig.full_scale_knob, points, normals, view_dirs, material, table, num_threads)
+        for pos in (rig.left, rig.right)
+    ]
     return LightTerms(terms[0].reshape(h, w), terms[1].reshape(h, w), ambient.reshape(h, w))
 
 
-def render_image(terms: LightTerms, knobs: tuple[float, float], *, rng: np.random.Generator, imaging: ImagingParams | None = None) -> np.ndarray:
+def render_image(
+    terms: LightTerms, knobs: tuple[float, float], *, rng: np.random.Generator, imaging: ImagingParams | None = None, num_threads: int = 0
+) -> np.ndarray:
     """8-bit gray image with the lights set to ``knobs`` (left, right): radiance -> electrons
-    with Poisson shot noise and Gaussian read noise -> gain -> 8-bit quantisation."""
+    with Poisson shot noise and Gaussian read noise -> gain -> 8-bit quantisation (in the Rust
+    core, one random stream per row of a seed drawn from ``rng``)."""
     imaging = imaging or ImagingParams()
     if len(knobs) != 2 or min(knobs) < 0:
         raise InvalidInputError(f"`knobs` must be two non-negative luminance values (left, right), got {knobs!r}")
-    radiance = terms.ambient + knobs[0] * terms.left + knobs[1] * terms.right
-    electrons = rng.poisson(np.clip(radiance, 0, None) * imaging.electrons_per_unit).astype(np.float64)
-    electrons += rng.normal(0.0, imaging.read_noise_electrons, electrons.shape)
-    return np.clip(np.round(electrons * imaging.gain), 0, 255).astype(np.uint8)
+    radiance = terms.ambient + np.float32(knobs[0]) * terms.left + np.float32(knobs[1]) * terms.right
+    seed = int(rng.integers(0, 2**63))
+    return _core.expose(
+        np.ascontiguousarray(radiance, dtype=np.float32), imaging.electrons_per_unit, imaging.read_noise_electrons, imaging.gain, seed, num_threads
+    )
 
 
 @dataclass(frozen=True)
@@ -211,22 +193,23 @@ def render_sensor_cloud(scene, sensor_camera: Camera, *, rng: np.random.Generato
     params = params or SensorParams()
     g = render_geometry(scene, sensor_camera, num_threads=num_threads)
     h, w = g.depth.shape
-    valid = g.instance.reshape(-1) >= 0
-    pts = g.points.reshape(-1, 3).astype(np.float64)
-    nrm = g.normals.reshape(-1, 3).astype(np.float64)
+    pts = g.points.reshape(-1, 3)
+    nrm = g.normals.reshape(-1, 3)
     T = sensor_camera.T_world_cam
     right = T[:3, 3] + T[:3, 0] * params.baseline
     projector = T[:3, 3] + T[:3, 0] * params.baseline / 2
     cos_max = np.cos(np.deg2rad(params.max_incidence_deg))
-    view = g.view_dirs.reshape(-1, 3)
-    steep = np.sum(nrm * -view, axis=1) < cos_max
-    valid &= ~np.nan_to_num(steep, nan=True)
-    idx = np.flatnonzero(valid)
+    # Seen by the left camera at a usable angle (NaN normals = no surface compare False).
+    valid = np.einsum("ij,ij->i", nrm, -g.view_dirs.reshape(-1, 3)) >= cos_max
     for eye in (right, projector):
-        u, _, occ = _shadowed(scene, pts[idx], nrm[idx], eye, num_threads)
-        bad = occ | (np.sum(nrm[idx] * u, axis=1) < cos_max)
-        valid[idx[bad]] = False
+        # Seen by the right camera and lit by the projector: at a usable angle, not occluded.
         idx = np.flatnonzero(valid)
+        to_eye = eye.astype(np.float32) - pts[idx]
+        cos = np.einsum("ij,ij->i", nrm[idx], to_eye) / np.linalg.norm(to_eye, axis=1)
+        valid[idx[cos < cos_max]] = False
+        idx = idx[cos >= cos_max]
+        # The last 0.05 mm before the point is its own surface, not an occluder.
+        valid[idx[scene.occluded_from(eye, np.ascontiguousarray(pts[idx]), 0.05, num_threads)]] = False
     depth = np.where(valid, g.depth.reshape(-1), np.nan).reshape(h, w)
     # Lateral resolution: depth averaged over a Gaussian window, but only over neighbours on
     # the same surface (within ``surface_step_mm`` of the centre's tangent plane): small

@@ -119,7 +119,7 @@ def simulate_scene(
     mats: dict[int, Material] = {i: MATERIALS[material] for i in range(pile.n_parts)}
     mats[BIN_INSTANCE] = MATERIALS["bin"]
     terms = light_terms(world, cam_geom, mats, num_threads=num_threads)
-    images = {c: render_image(terms, LIGHT_CONDITIONS[c], rng=rng) for c in lights}
+    images = {c: render_image(terms, LIGHT_CONDITIONS[c], rng=rng, num_threads=num_threads) for c in lights}
 
     def mask(g):
         m = g.instance.copy()

@@ -402,15 +402,11 @@ pub fn window_average_depth(
         return Err(invalid("sigma_px", "sigma_px and step must be positive"));
     }
     let r = (2.0 * sigma_px).ceil() as isize;
-    let mut kernel = Vec::new();
-    let mut total = 0.0f64;
-    for dy in -r..=r {
-        for dx in -r..=r {
-            let w = (-((dy * dy + dx * dx) as f64) / (2.0 * (sigma_px as f64).powi(2))).exp();
-            kernel.push((dy, dx, w));
-            total += w;
-        }
-    }
+    // The Gaussian is separable: w(dy, dx) = g(dy) g(dx).
+    let g: Vec<f64> = (-r..=r)
+        .map(|d| (-((d * d) as f64) / (2.0 * (sigma_px as f64).powi(2))).exp())
+        .collect();
+    let total: f64 = g.iter().sum::<f64>().powi(2);
     let at = |y: isize, x: isize| -> Option<f64> {
         if y < 0 || x < 0 || y >= rows as isize || x >= cols as isize {
             return None;
@@ -418,17 +414,36 @@ pub fn window_average_depth(
         let v = depth[y as usize * cols + x as usize];
         v.is_finite().then_some(v as f64)
     };
-    // Pass 1: plain window average and its support.
+    // Pass 1: plain window average and its support, as two 1-D passes over (value, weight).
+    let along_rows: Vec<(f64, f64)> = (0..rows * cols)
+        .into_par_iter()
+        .map(|i| {
+            let (y, x) = (i / cols, (i % cols) as isize);
+            let row = &depth[y * cols..(y + 1) * cols];
+            let (lo, hi) = ((x - r).max(0), (x + r).min(cols as isize - 1));
+            let (mut num, mut den) = (0.0, 0.0);
+            for xx in lo..=hi {
+                let v = row[xx as usize];
+                if v.is_finite() {
+                    let w = g[(xx - x + r) as usize];
+                    num += w * v as f64;
+                    den += w;
+                }
+            }
+            (num, den)
+        })
+        .collect();
     let plain: Vec<(f64, f64)> = (0..rows * cols)
         .into_par_iter()
         .map(|i| {
-            let (y, x) = ((i / cols) as isize, (i % cols) as isize);
+            let (y, x) = ((i / cols) as isize, i % cols);
+            let (lo, hi) = ((y - r).max(0), (y + r).min(rows as isize - 1));
             let (mut num, mut den) = (0.0, 0.0);
-            for &(dy, dx, w) in &kernel {
-                if let Some(v) = at(y + dy, x + dx) {
-                    num += w * v;
-                    den += w;
-                }
+            for yy in lo..=hi {
+                let (n, d) = along_rows[yy as usize * cols + x];
+                let w = g[(yy - y + r) as usize];
+                num += w * n;
+                den += w * d;
             }
             (if den > 0.0 { num / den } else { f64::NAN }, den)
         })
@@ -445,6 +460,36 @@ pub fn window_average_depth(
             (None, None) => 0.0,
         }
     };
+    // Depth range (min, max) of the valid values in each window, by two 1-D passes.
+    let range_rows: Vec<(f32, f32)> = (0..rows * cols)
+        .into_par_iter()
+        .map(|i| {
+            let (y, x) = (i / cols, (i % cols) as isize);
+            let row = &depth[y * cols + (x - r).max(0) as usize
+                ..=y * cols + (x + r).min(cols as isize - 1) as usize];
+            row.iter()
+                .filter(|v| v.is_finite())
+                .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &v| {
+                    (lo.min(v), hi.max(v))
+                })
+        })
+        .collect();
+    let window_range = |y: isize, x: isize| -> f32 {
+        let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+        for yy in (y - r).max(0)..=(y + r).min(rows as isize - 1) {
+            let (a, b) = range_rows[yy as usize * cols + x as usize];
+            lo = lo.min(a);
+            hi = hi.max(b);
+        }
+        hi - lo
+    };
+    // Pass 2: the same window over the neighbours within `step` of the centre's tangent plane.
+    const HOLE: f32 = 1e30;
+    let filled: Vec<f32> = depth
+        .iter()
+        .map(|&v| if v.is_finite() { v } else { HOLE })
+        .collect();
+    let g32: Vec<f32> = g.iter().map(|&w| w as f32).collect();
     Ok((0..rows * cols)
         .into_par_iter()
         .map(|i| {
@@ -459,17 +504,37 @@ pub fn window_average_depth(
                 return f32::NAN;
             }
             let (gy, gx) = (slope(y, x, centre, 1, 0), slope(y, x, centre, 0, 1));
-            let (mut num, mut den) = (0.0, 0.0);
-            for &(dy, dx, w) in &kernel {
-                if let Some(v) = at(y + dy, x + dx) {
-                    if (v - (centre + gy * dy as f64 + gx * dx as f64)).abs() <= step {
-                        num += w * v;
-                        den += w;
-                    }
+            // When no value in the window can leave the plane band (the centre is one of
+            // them), every valid neighbour counts and the answer is the plain average.
+            if own.is_finite()
+                && (window_range(y, x) as f64) + (gx.abs() + gy.abs()) * r as f64 <= step
+            {
+                return p as f32;
+            }
+            let (x_lo, x_hi) = (
+                (x - r).max(0) as usize,
+                (x + r).min(cols as isize - 1) as usize,
+            );
+            // f32 and branch-free (the compiler vectorises it); holes hold a far sentinel, so
+            // they fail the plane test and add 0 * finite.
+            let (centre32, gx32, step32) = (centre as f32, gx as f32, step as f32);
+            let (mut num, mut den) = (0.0f32, 0.0f32);
+            for yy in (y - r).max(0)..=(y + r).min(rows as isize - 1) {
+                let dy = yy - y;
+                let wy = g32[(dy + r) as usize];
+                let row = &filled[yy as usize * cols + x_lo..=yy as usize * cols + x_hi];
+                let gxs = &g32[(x_lo as isize - x + r) as usize..];
+                let plane0 = centre32 + gy as f32 * dy as f32 + gx32 * (x_lo as isize - x) as f32;
+                for (k, (&v, &wx)) in row.iter().zip(gxs).enumerate() {
+                    let plane = plane0 + gx32 * k as f32;
+                    let keep = ((v - plane).abs() <= step32) as u32 as f32;
+                    let w = wy * wx * keep;
+                    num += w * v;
+                    den += w;
                 }
             }
             if den > 0.0 {
-                (num / den) as f32
+                num / den
             } else {
                 f32::NAN
             }

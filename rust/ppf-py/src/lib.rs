@@ -83,6 +83,12 @@ fn points_of(a: &PyReadonlyArray2<f32>, name: &str) -> PyResult<Vec<Vec3>> {
             format!("expected shape (N, 3), got {:?}", v.shape()),
         ));
     }
+    if a.is_c_contiguous() {
+        if let Ok(flat) = a.as_slice() {
+            // Row-major: a straight copy, far faster than walking rows for large clouds.
+            return Ok(flat.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect());
+        }
+    }
     Ok(v.rows().into_iter().map(|r| [r[0], r[1], r[2]]).collect())
 }
 
@@ -471,6 +477,39 @@ fn window_average_depth<'py>(
         .into_pyarray(py))
 }
 
+/// 8-bit camera image of a radiance image: Poisson shot noise, Gaussian read noise, gain,
+/// rounding; one random stream per row of `seed`.
+#[pyfunction]
+#[pyo3(signature = (radiance, electrons_per_unit, read_noise_electrons, gain, seed, num_threads))]
+fn expose<'py>(
+    py: Python<'py>,
+    radiance: PyReadonlyArray2<f32>,
+    electrons_per_unit: f32,
+    read_noise_electrons: f32,
+    gain: f32,
+    seed: u64,
+    num_threads: usize,
+) -> PyResult<Bound<'py, PyArray2<u8>>> {
+    let v = radiance.as_array();
+    let (h, w) = v.dim();
+    let r: Vec<f32> = v.iter().copied().collect();
+    let exposure = ppf_core::shading::Exposure {
+        electrons_per_unit,
+        read_noise_electrons,
+        gain,
+    };
+    let out = py
+        .detach(|| {
+            with_pool(num_threads, || {
+                ppf_core::shading::expose(&r, w, &exposure, seed)
+            })
+        })?
+        .map_err(to_py)?;
+    Ok(Array2::from_shape_vec((h, w), out)
+        .map_err(|e| bad("radiance", e))?
+        .into_pyarray(py))
+}
+
 /// Normals of unorganized points by kNN PCA.
 #[pyfunction]
 #[pyo3(signature = (points, k, viewpoint, num_threads))]
@@ -667,6 +706,25 @@ type CastOut<'py> = (
     Bound<'py, PyArray1<i64>>,
 );
 
+fn cast_out<'py>(py: Python<'py>, hits: &[ppf_core::raycast::Hit]) -> CastOut<'py> {
+    let dist = Array1::from_iter(hits.iter().map(|h| h.distance));
+    let normal = Array2::from_shape_fn((hits.len(), 3), |(i, j)| hits[i].normal[j]);
+    let inst = Array1::from_iter(hits.iter().map(|h| h.instance));
+    let tri = Array1::from_iter(hits.iter().map(|h| {
+        if h.instance < 0 {
+            -1
+        } else {
+            h.triangle as i64
+        }
+    }));
+    (
+        dist.into_pyarray(py),
+        normal.into_pyarray(py),
+        inst.into_pyarray(py),
+        tri.into_pyarray(py),
+    )
+}
+
 #[pymethods]
 impl PyRayScene {
     #[new]
@@ -716,22 +774,109 @@ impl PyRayScene {
         let hits = py
             .detach(|| with_pool(num_threads, || s.cast(&o, &d, max_distance)))?
             .map_err(to_py)?;
-        let dist = Array1::from_iter(hits.iter().map(|h| h.distance));
-        let normal = Array2::from_shape_fn((hits.len(), 3), |(i, j)| hits[i].normal[j]);
-        let inst = Array1::from_iter(hits.iter().map(|h| h.instance));
-        let tri = Array1::from_iter(hits.iter().map(|h| {
-            if h.instance < 0 {
-                -1
-            } else {
-                h.triangle as i64
-            }
-        }));
-        Ok((
-            dist.into_pyarray(py),
-            normal.into_pyarray(py),
-            inst.into_pyarray(py),
-            tri.into_pyarray(py),
-        ))
+        Ok(cast_out(py, &hits))
+    }
+
+    /// First hits of rays sharing one origin (a camera's pixel rays): the same answers as
+    /// `cast`, found through a z-buffer around the origin (much faster for many rays).
+    #[pyo3(signature = (origin, directions, max_distance, num_threads))]
+    fn cast_from<'py>(
+        &self,
+        py: Python<'py>,
+        origin: [f32; 3],
+        directions: PyReadonlyArray2<f32>,
+        max_distance: f32,
+        num_threads: usize,
+    ) -> PyResult<CastOut<'py>> {
+        let d = points_of(&directions, "directions")?;
+        let s = self.inner.clone();
+        let hits = py
+            .detach(|| with_pool(num_threads, || s.cast_from_point(origin, &d, max_distance)))?
+            .map_err(to_py)?;
+        Ok(cast_out(py, &hits))
+    }
+
+    /// Whether anything lies between `eye` and each target point, ignoring the last
+    /// `tolerance` before the target (shadow tests towards a light or a second camera).
+    #[pyo3(signature = (eye, targets, tolerance, num_threads))]
+    fn occluded_from<'py>(
+        &self,
+        py: Python<'py>,
+        eye: [f32; 3],
+        targets: PyReadonlyArray2<f32>,
+        tolerance: f32,
+        num_threads: usize,
+    ) -> PyResult<Bound<'py, PyArray1<bool>>> {
+        let t = points_of(&targets, "targets")?;
+        let s = self.inner.clone();
+        let occ = py
+            .detach(|| with_pool(num_threads, || s.occluded_from_point(eye, &t, tolerance)))?
+            .map_err(to_py)?;
+        Ok(Array1::from_vec(occ).into_pyarray(py))
+    }
+
+    /// Radiance per unit of light power at the pixels' surface points lit by a point light
+    /// (Lambert plus Blinn-Phong, inverse-square fall-off, cast shadows); non-finite points
+    /// get 0. `materials` rows are (albedo, specular, shininess), indexed by `material`.
+    #[pyo3(signature = (light, reference_distance, irradiance_per_unit, points, normals, view_dirs, material, materials, num_threads))]
+    #[allow(clippy::too_many_arguments)]
+    fn point_light_radiance<'py>(
+        &self,
+        py: Python<'py>,
+        light: [f32; 3],
+        reference_distance: f32,
+        irradiance_per_unit: f32,
+        points: PyReadonlyArray2<f32>,
+        normals: PyReadonlyArray2<f32>,
+        view_dirs: PyReadonlyArray2<f32>,
+        material: PyReadonlyArray1<u32>,
+        materials: PyReadonlyArray2<f32>,
+        num_threads: usize,
+    ) -> PyResult<Bound<'py, PyArray1<f32>>> {
+        let p = points_of(&points, "points")?;
+        let n = points_of(&normals, "normals")?;
+        let v = points_of(&view_dirs, "view_dirs")?;
+        let m: Vec<u32> = material.as_array().iter().copied().collect();
+        let table = materials.as_array();
+        if table.ncols() != 3 {
+            return Err(bad(
+                "materials",
+                format!(
+                    "expected rows of (albedo, specular, shininess), got shape {:?}",
+                    table.shape()
+                ),
+            ));
+        }
+        let table: Vec<ppf_core::shading::Material> = table
+            .rows()
+            .into_iter()
+            .map(|r| ppf_core::shading::Material {
+                albedo: r[0],
+                specular: r[1],
+                shininess: r[2],
+            })
+            .collect();
+        let s = self.inner.clone();
+        let light = ppf_core::shading::PointLight {
+            position: light,
+            reference_distance,
+            irradiance_per_unit,
+        };
+        let out = py
+            .detach(|| {
+                with_pool(num_threads, || {
+                    let surface = ppf_core::shading::Surface {
+                        points: &p,
+                        normals: &n,
+                        view_dirs: &v,
+                        material: &m,
+                        materials: &table,
+                    };
+                    ppf_core::shading::point_light_radiance(&s, &light, &surface)
+                })
+            })?
+            .map_err(to_py)?;
+        Ok(Array1::from_vec(out).into_pyarray(py))
     }
 
     /// Whether each segment (origin, direction, length) meets a triangle.
@@ -790,6 +935,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(tangents, m)?)?;
     m.add_function(wrap_pyfunction!(icp, m)?)?;
     m.add_function(wrap_pyfunction!(thin_edges, m)?)?;
+    m.add_function(wrap_pyfunction!(expose, m)?)?;
     m.add("InvalidInputError", m.py().get_type::<InvalidInputError>())?;
     m.add("ModelFileError", m.py().get_type::<ModelFileError>())?;
     m.add("MODEL_FORMAT_VERSION", ppf_core::model_file::FORMAT_VERSION)?;
