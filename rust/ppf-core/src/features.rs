@@ -178,6 +178,18 @@ pub fn alpha_bin(a: f32, bins: usize) -> usize {
     b.rem_euclid(bins as isize) as usize
 }
 
+/// Alpha bin of any angle `a` (no need to wrap it first) and where in the bin it lies, from 0
+/// (its lower edge) to 1: the voting inner loop's form of [`alpha_bin`].
+#[inline]
+pub fn alpha_bin_position(a: f32, bins: usize) -> (usize, f32) {
+    let pos = (a + PI) / TAU * bins as f32;
+    let floor = pos.floor();
+    (
+        (floor as isize).rem_euclid(bins as isize) as usize,
+        pos - floor,
+    )
+}
+
 /// Centre of alpha bin `b`.
 #[inline]
 pub fn alpha_bin_centre(b: usize, bins: usize) -> f32 {

@@ -1,14 +1,13 @@
 //! Voting: scene reference points pair with their neighbours within D, each pair's key looks up
 //! model pairs, and every match votes for (model reference point, frame sign, alpha bin).
 
-use crate::features::{alpha, alpha_bin, alpha_bin_centre, pair_feature};
-use crate::geometry::{frame_to_x_axis, wrap_angle, Pose, RigidF32, Vec3};
+use crate::features::{alpha, alpha_bin, alpha_bin_centre, alpha_bin_position, pair_feature};
+use crate::geometry::{frame_to_x_axis, Pose, RigidF32, Vec3};
 use crate::model::PpfModel;
 use crate::spatial::PointTree;
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 use rayon::prelude::*;
 use std::collections::HashMap;
-use std::f32::consts::TAU;
 
 /// Voting options (the sampling fractions are the paper's P_ref and P_referred).
 #[derive(Clone, Debug, PartialEq)]
@@ -69,7 +68,9 @@ fn flipped(frame: &Pose) -> Pose {
 }
 
 struct VoteState {
-    acc: Vec<u32>,
+    /// Votes per (model point, frame sign, alpha bin) cell: u16 halves the memory the
+    /// scattered increments touch (the accumulator of a MEAM model spans megabytes).
+    acc: Vec<u16>,
     touched: Vec<u32>,
     keys: Vec<u32>,
     seen: HashMap<u32, u128, crate::model::FastKeyHash>,
@@ -89,7 +90,6 @@ pub fn vote(
     let cells = model.points.len() * n_signs * n_alpha;
     let refs: Vec<usize> = fraction_indices(scene.len(), params.ref_fraction).collect();
     let radius = model.diameter;
-    let half_bin = TAU / n_alpha as f32;
     refs.par_iter()
         .map_init(
             || VoteState {
@@ -136,21 +136,21 @@ pub fn vote(
                         let (refs_m, alphas_m) = model.table.lookup(key);
                         for (&mr, &am) in refs_m.iter().zip(alphas_m) {
                             for sign in 0..n_signs {
-                                let a = wrap_angle(if sign == 0 { am - a_s } else { -am - a_s });
-                                let b = alpha_bin(a, n_alpha);
+                                // am and a_s lie in [-pi, pi): the difference needs no wrap,
+                                // the bin index wraps.
+                                let a = if sign == 0 { am - a_s } else { -am - a_s };
+                                let (b, frac) = alpha_bin_position(a, n_alpha);
                                 let base = (mr as usize * n_signs + sign) * n_alpha;
                                 add_vote(&mut st.acc, &mut st.touched, base + b);
-                                if params.spread_alpha {
-                                    let centre = alpha_bin_centre(b, n_alpha);
-                                    let nb = if a < centre {
+                                // Also the neighbouring bin when the angle is in the outer
+                                // half of its bin, on the side it is nearer to.
+                                if params.spread_alpha && (frac - 0.5).abs() > 0.25 {
+                                    let nb = if frac < 0.5 {
                                         (b + n_alpha - 1) % n_alpha
                                     } else {
                                         (b + 1) % n_alpha
                                     };
-                                    // Only when the angle is in the outer half of its bin.
-                                    if (a - centre).abs() > 0.25 * half_bin {
-                                        add_vote(&mut st.acc, &mut st.touched, base + nb);
-                                    }
+                                    add_vote(&mut st.acc, &mut st.touched, base + nb);
                                 }
                             }
                         }
@@ -185,11 +185,11 @@ pub fn vote(
 }
 
 #[inline]
-fn add_vote(acc: &mut [u32], touched: &mut Vec<u32>, cell: usize) {
+fn add_vote(acc: &mut [u16], touched: &mut Vec<u32>, cell: usize) {
     if acc[cell] == 0 {
         touched.push(cell as u32);
     }
-    acc[cell] += 1;
+    acc[cell] = acc[cell].saturating_add(1);
 }
 
 /// Best cells of the accumulator, then resets exactly the touched cells.
@@ -197,7 +197,7 @@ fn take_peaks(st: &mut VoteState, params: &VotingParams) -> Vec<(u32, u32)> {
     let best = st
         .touched
         .iter()
-        .map(|&c| st.acc[c as usize])
+        .map(|&c| st.acc[c as usize] as u32)
         .max()
         .unwrap_or(0);
     let mut out = Vec::new();
@@ -206,8 +206,8 @@ fn take_peaks(st: &mut VoteState, params: &VotingParams) -> Vec<(u32, u32)> {
         out = st
             .touched
             .iter()
-            .filter(|&&c| st.acc[c as usize] >= floor)
-            .map(|&c| (c, st.acc[c as usize]))
+            .filter(|&&c| st.acc[c as usize] as u32 >= floor)
+            .map(|&c| (c, st.acc[c as usize] as u32))
             .collect();
         out.sort_unstable_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
         out.truncate(params.max_peaks_per_reference.max(1));
@@ -222,6 +222,17 @@ fn take_peaks(st: &mut VoteState, params: &VotingParams) -> Vec<(u32, u32)> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn alpha_bins_of_unwrapped_differences_match_the_wrapped_ones() {
+        use crate::geometry::wrap_angle;
+        for i in 0..2000 {
+            let a = -6.28 + 12.56 * i as f32 / 2000.0 + 1e-4;
+            let (b, frac) = alpha_bin_position(a, 50);
+            assert_eq!(b, alpha_bin(wrap_angle(a), 50), "{a}");
+            assert!((0.0..1.0).contains(&frac));
+        }
+    }
 
     #[test]
     fn fraction_indices_take_the_requested_share() {
