@@ -226,8 +226,9 @@ mod tests {
     #[test]
     fn alpha_bins_of_unwrapped_differences_match_the_wrapped_ones() {
         use crate::geometry::wrap_angle;
+        use std::f32::consts::TAU;
         for i in 0..2000 {
-            let a = -6.28 + 12.56 * i as f32 / 2000.0 + 1e-4;
+            let a = -0.999 * TAU + 1.998 * TAU * i as f32 / 2000.0;
             let (b, frac) = alpha_bin_position(a, 50);
             assert_eq!(b, alpha_bin(wrap_angle(a), 50), "{a}");
             assert!((0.0..1.0).contains(&frac));

@@ -31,13 +31,14 @@ import time
 from pathlib import Path
 from typing import Any
 
+from .augment import DarkenConfig
 from .simdata import DEFAULT_PARTS, SimSpec, make_sim_data
 
 __all__ = ["RECIPE", "TEST_SPEC", "TRAIN_SPEC", "VAL_SPEC", "make_default"]
 
 logger = logging.getLogger(__name__)
 
-TRAIN_SPEC = SimSpec(scenes=5, seed=1000)
+TRAIN_SPEC = SimSpec(scenes=8, seed=1000)
 VAL_SPEC = SimSpec(scenes=2, seed=2000)
 #: Scenes never looked at while the recipe was chosen (the validation scenes were).
 TEST_SPEC = SimSpec(scenes=2, seed=3000)
@@ -47,7 +48,7 @@ MODEL_NAME = "dled_compact"
 RECIPE: dict[str, Any] = dict(
     variant="compact",
     net_kwargs={},
-    epochs=120,
+    epochs=160,
     batch=4,
     loss="bce+dice",
     optimizer="adam",
@@ -55,7 +56,9 @@ RECIPE: dict[str, Any] = dict(
     lr_schedule="cosine",
     crop=256,
     repeats=4,
-    synthetic=2,
+    synthetic=4,
+    # Down to 1/120 of light A's exposure: light C is about 1/25 of A, D about 1/100.
+    darken=DarkenConfig(exposure=(1.0 / 120.0, 1.0)),
     seed=0,
     val_every=20,
     # One torch thread: on a shared 2-core machine two OpenMP threads stall whenever another
