@@ -40,6 +40,32 @@ def test_plane_depth_is_exact():
         assert np.abs(g.points[..., 2]).max() < 0.01
 
 
+def test_z_buffer_rendering_agrees_with_bvh_ray_casting():
+    """Camera rays and shadow rays share an origin, so the renderer resolves them through a
+    z-buffer of the scene; it must give the per-ray BVH cast's answers."""
+    from ppf_meam.parts import pipe_tee
+
+    pile = drop_parts(pipe_tee(), 8, rng=np.random.default_rng(3), num_threads=2)
+    world = ray_scene(*pile.world_triangles(), 2)
+    cam = default_rig().sensor
+    o, d = cam.rays_world()
+    fast = world.cast_from(o[0], d, 1e9, 2)
+    slow = world.cast(o, d, 1e9, 2)
+    same = (fast[2] == slow[2]) & (np.nan_to_num(np.abs(fast[0] - slow[0]), nan=0.0, posinf=1e9) < 0.01)
+    assert same.mean() > 0.999, same.mean()
+    both = same & (fast[2] >= 0)
+    assert np.median(np.abs(np.sum(fast[1][both] * slow[1][both], axis=1))) > 0.9999
+    hit = fast[2] >= 0
+    points = np.ascontiguousarray((o[0] + d * fast[0][:, None])[hit], dtype=np.float32)
+    light = np.array([600.0, 0.0, 900.0], np.float32)
+    towards = points - light
+    length = np.linalg.norm(towards, axis=1)
+    shadow_fast = world.occluded_from(light, points, 0.05, 2)
+    shadow_slow = world.occluded(np.ascontiguousarray(np.broadcast_to(light, points.shape)), (towards / length[:, None]).astype(np.float32), (length - 0.05).astype(np.float32), 2)
+    assert 0.05 < shadow_slow.mean() < 0.95
+    assert (shadow_fast == shadow_slow).mean() > 0.999
+
+
 def test_extrinsic_offset_moves_pixels_as_predicted():
     # A thin plate, so that no side face widens the silhouette of the offset view.
     box = trimesh.creation.box(extents=(20, 20, 0.02))
