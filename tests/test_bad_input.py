@@ -82,6 +82,14 @@ def test_bad_match_config():
             pm.MatchConfig(**kwargs)
 
 
+def test_bad_surface_refinement():
+    from ppf_meam.estimator import SurfaceRefinement
+
+    for kwargs in [dict(max_icp_points=0), dict(candidate_factor=0), dict(rounds=1.5)]:
+        with pytest.raises(InvalidInputError, match=next(iter(kwargs))):
+            SurfaceRefinement(**kwargs)
+
+
 def test_bad_point_set_calls():
     with pytest.raises(InvalidInputError, match="cloud"):
         pm.estimate_normals_organized(np.zeros((10, 3), np.float32), max_distance=1.0)

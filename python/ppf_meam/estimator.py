@@ -209,6 +209,8 @@ class SurfaceRefinement:
     the best of them, unless it trails by more than ``flip_margin``, is refined and replaces
     the pose when it then scores ``flip_margin`` better.
 
+    Surface ICP uses at most ``max_icp_points`` of the facing samples (an even share).
+
     Final score: ``(1 - surface_weight) * image edge score + surface_weight * surface
     fitness`` (fitness: share of the facing samples with a scene point within
     ``fine_distance``), in [0, 1]. Of poses whose part centres lie within ``same_place``
@@ -227,6 +229,13 @@ class SurfaceRefinement:
     edge_tolerance_px: float = 2.0
     flip_margin: float = 0.05
     rounds: int = 2
+    max_icp_points: int = 1000
+
+    def __post_init__(self) -> None:
+        for name in ("candidate_factor", "rounds", "max_icp_points"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise InvalidInputError(f"SurfaceRefinement `{name}` must be a positive int, got {v!r}")
 
 
 @dataclass(frozen=True)
@@ -442,7 +451,10 @@ class PoseEstimator:
                 p = mpts @ T[:3, :3].T + T[:3, 3]
                 facing = np.sum((mnrm @ T[:3, :3].T) * p, axis=1) < 0  # the sensor is at the origin
                 if facing.sum() >= 10 and len(spts_n) >= 10:
-                    src, src_n = mpts[facing], mnrm[facing]
+                    # An even, deterministic share of the facing samples is plenty for ICP.
+                    chosen = np.flatnonzero(facing)
+                    chosen = chosen[:: max(1, -(-len(chosen) // sr.max_icp_points))]
+                    src, src_n = mpts[chosen], mnrm[chosen]
                     start = T
                     if coarse and round_ == 0:
                         c = icp(src, src_n, spts_n, snrm_n, init=T, max_correspondence_distance=sr.coarse_distance * d, method="point_to_point", num_threads=self.num_threads)
