@@ -1,0 +1,88 @@
+"""Where the wrong poses of a simulated bin come from: the voting or the second stage.
+
+For each scene (light A, Canny) it prints how many of the voted candidates handed to the
+second stage are right, how many of the final top poses are right, and for every wrong top
+pose: its MSSD to the nearest instance, the instance whose centre is nearest (its visible
+fraction, centre distance and rotation error), and the score that instance's true pose gets
+when put through the same second stage (higher than the wrong pose's: a search problem; lower:
+a scoring problem).
+
+    python benchmarks/diag_pose_failures.py DATASET [--scenes 6] [--light A] [--threads 2]
+
+DATASET: a simulated dataset folder (e.g. from `ppf-meam simulate` or the bench_paper_table
+cache, /tmp/ppf-meam-bins/pipe_tee_20x12).
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+
+import numpy as np
+
+from ppf_meam.estimator import CannyEdges, PoseEstimator, Scene
+from ppf_meam.evaluation import mssd, symmetric_pose_error, symmetry_transforms
+from ppf_meam.meam import build_meam_model
+from ppf_meam.simulation.dataset import SimDataset
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("dataset")
+    ap.add_argument("--scenes", type=int, default=6)
+    ap.add_argument("--light", default="A")
+    ap.add_argument("--threads", type=int, default=2)
+    args = ap.parse_args()
+    ds = SimDataset(args.dataset)
+    mesh = ds.part_mesh()
+    model = build_meam_model(mesh, num_threads=args.threads)
+    points = np.asarray(mesh.sample(2000, seed=0))
+    symmetries = symmetry_transforms(ds.info)
+    diameter = model.diameter
+    est = PoseEstimator(model, edges=CannyEdges(), surface=mesh, num_threads=args.threads)
+    # Keep what the second stage was given, to rescore true poses through it.
+    seen: dict = {}
+    second_stage = est._refine_on_surface
+
+    def recording(scene, res, edges, boundary, tangents, sr, k_out):
+        seen.update(scene=scene, res=res, edges=edges, boundary=boundary, tangents=tangents, sr=sr)
+        return second_stage(scene, res, edges, boundary, tangents, sr, k_out)
+
+    est._refine_on_surface = recording
+    centre = mesh.centroid
+    totals = {"candidates": 0, "right candidates": 0, "top": 0, "right top": 0}
+    for i in range(min(args.scenes, len(ds))):
+        rec = ds[i]
+        truths = rec.T_sensor_model
+        scene = Scene(rec.images[args.light], rec.cloud, rec.camera_K, rec.camera_dist, rec.T_cam_sensor, units="mm", roi=rec.roi)
+        e = est.estimate(scene)
+
+        def right(P: np.ndarray) -> bool:
+            return min(mssd(P, T, points, symmetries) for T in truths) < 0.1 * diameter
+
+        cands = seen["res"].detections if seen else ()
+        n_right_c = sum(right(d.pose) for d in cands)
+        n_right = sum(right(P) for P in e.poses_sensor)
+        for k, v in (("candidates", len(cands)), ("right candidates", n_right_c), ("top", len(e)), ("right top", n_right)):
+            totals[k] += v
+        print(f"scene {i}: right candidates {n_right_c}/{len(cands)}, right top poses {n_right}/{len(e)}")
+        for d in e.match.detections:
+            if right(d.pose):
+                continue
+            err = min(mssd(d.pose, T, points, symmetries) for T in truths) / diameter
+            c = d.pose[:3, :3] @ centre + d.pose[:3, 3]
+            dc = [np.linalg.norm(c - (T[:3, :3] @ centre + T[:3, 3])) for T in truths]
+            j = int(np.argmin(dc))
+            rot, _ = symmetric_pose_error(d.pose, truths[j], symmetries)
+            fake = replace(seen["res"], detections=(replace(d, pose=truths[j]),))
+            g = second_stage(seen["scene"], fake, seen["edges"], seen["boundary"], seen["tangents"], seen["sr"], 1)
+            true_score = g.detections[0].score if len(g.detections) else float("nan")
+            print(
+                f"  wrong: score {d.score:.3f}, MSSD {err:.2f} D; nearest instance {j} (visible {rec.visib_sensor[j]:.2f}) "
+                f"centre {dc[j] / diameter:.2f} D away, turned {rot:.0f} deg; its true pose rescored {true_score:.3f}"
+            )
+    print(totals)
+
+
+if __name__ == "__main__":
+    main()
