@@ -32,6 +32,16 @@ pub struct Hit {
     pub instance: i32,
 }
 
+/// What the z-buffer's candidates say about a ray.
+enum CandidateHit {
+    /// The first hit: distance and triangle.
+    At(f32, u32),
+    /// Only the BVH can tell (sub-cell geometry, or a hit that a sliver in front may hide).
+    Unsure,
+    /// No triangle near the ray at all.
+    Nothing,
+}
+
 const MISS: Hit = Hit {
     distance: f32::INFINITY,
     normal: [f32::NAN; 3],
@@ -209,7 +219,7 @@ impl RayScene {
             return Err(invalid("origin", "must be finite"));
         }
         let dirs = unit_directions(directions)?;
-        Ok(self.first_hits_from(origin, &dirs, |_| max_distance))
+        Ok(self.first_hits_from(origin, &dirs, max_distance))
     }
 
     /// Whether anything lies between `eye` and each of `targets`, ignoring the last
@@ -257,67 +267,53 @@ impl RayScene {
             .par_iter()
             .zip(&lengths)
             .map(|(&d, &l)| {
-                if l.is_nan() || l <= 0.0 {
-                    return false;
-                }
-                let candidates = map.candidates(d);
-                let mut any_hit = false;
-                for &t in candidates.ids() {
-                    if let Some(dist) = self.prepared[t as usize].hit(eye, d) {
-                        if dist < l {
-                            return true;
-                        }
-                        any_hit = true;
+                // Occluded = the first hit comes before the target's own surface.
+                l > 0.0
+                    && match self.nearest_candidate_hit(&map, eye, d) {
+                        CandidateHit::At(dist, _) => dist < l,
+                        CandidateHit::Unsure => self.cast_one(eye, d, l).instance >= 0,
+                        CandidateHit::Nothing => false,
                     }
-                }
-                if any_hit && candidates.hit_may_be_hidden(&map, d, l) {
-                    return self.cast_one(eye, d, l).instance >= 0;
-                }
-                // Triangles nearby but none hit: geometry finer than a cell; ask the BVH.
-                !any_hit && !candidates.ids().is_empty() && self.cast_one(eye, d, l).instance >= 0
             })
             .collect())
     }
 
-    fn first_hits_from(
-        &self,
-        origin: Vec3,
-        dirs: &[Vec3],
-        max_distance: impl Fn(usize) -> f32 + Sync,
-    ) -> Vec<Hit> {
+    fn first_hits_from(&self, origin: Vec3, dirs: &[Vec3], max_distance: f32) -> Vec<Hit> {
         let Some(map) = CandidateMap::build(&self.vertices, &self.triangles, origin, dirs) else {
             return dirs
                 .par_iter()
-                .enumerate()
-                .map(|(i, &d)| self.cast_one(origin, d, max_distance(i)))
+                .map(|&d| self.cast_one(origin, d, max_distance))
                 .collect();
         };
         dirs.par_iter()
-            .enumerate()
-            .map(|(i, &d)| {
-                let candidates = map.candidates(d);
-                let limit = max_distance(i);
-                let mut best: Option<(f32, u32)> = None;
-                for &t in candidates.ids() {
-                    if let Some(dist) = self.prepared[t as usize].hit(origin, d) {
-                        if best.is_none_or(|(b, bt)| dist < b || (dist == b && t < bt)) {
-                            best = Some((dist, t));
-                        }
-                    }
-                }
-                match best {
-                    // Behind an outline: a sliver in front may lie between the cell centres.
-                    Some((dist, _)) if candidates.hit_may_be_hidden(&map, d, dist) => {
-                        self.cast_one(origin, d, limit)
-                    }
-                    Some((dist, t)) if dist <= limit => self.hit_on(t, dist, d),
-                    Some(_) => MISS,
-                    // Triangles nearby but none hit: geometry finer than a cell; ask the BVH.
-                    None if !candidates.ids().is_empty() => self.cast_one(origin, d, limit),
-                    None => MISS,
-                }
+            .map(|&d| match self.nearest_candidate_hit(&map, origin, d) {
+                CandidateHit::At(dist, t) if dist <= max_distance => self.hit_on(t, dist, d),
+                CandidateHit::At(..) | CandidateHit::Nothing => MISS,
+                CandidateHit::Unsure => self.cast_one(origin, d, max_distance),
             })
             .collect()
+    }
+
+    /// The first hit of ray `(origin, d)` among the triangles the z-buffer stores around it,
+    /// or that only the BVH can tell.
+    fn nearest_candidate_hit(&self, map: &CandidateMap, origin: Vec3, d: Vec3) -> CandidateHit {
+        let candidates = map.candidates(d);
+        let mut best: Option<(f32, u32)> = None;
+        for &t in candidates.ids() {
+            if let Some(dist) = self.prepared[t as usize].hit(origin, d) {
+                if best.is_none_or(|(b, bt)| dist < b || (dist == b && t < bt)) {
+                    best = Some((dist, t));
+                }
+            }
+        }
+        match best {
+            // Behind an outline: a sliver in front may lie between the cell centres.
+            Some((dist, _)) if candidates.hit_may_be_hidden(map, d, dist) => CandidateHit::Unsure,
+            Some((dist, t)) => CandidateHit::At(dist, t),
+            // Triangles nearby but none hit: geometry finer than a cell.
+            None if !candidates.ids().is_empty() => CandidateHit::Unsure,
+            None => CandidateHit::Nothing,
+        }
     }
 
     fn hit_on(&self, triangle: u32, distance: f32, d: Vec3) -> Hit {
