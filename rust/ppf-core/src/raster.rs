@@ -3,10 +3,12 @@
 //!
 //! Casting a million rays through a BVH costs ~1 s on two cores; rasterising the scene once
 //! onto a grid of directions around the common origin costs a few tens of ms. Each ray then
-//! takes the triangles stored in the 2 x 2 grid cells whose centres surround its direction as
-//! candidates and intersects them exactly, so depths and normals are those of the ray cast, not of the grid.
-//! A ray whose neighbourhood holds triangles but none of them hits (geometry finer than a
-//! cell) falls back to the BVH; only sub-cell geometry that wins no cell can be missed.
+//! takes the triangles stored in the 2 x 2 grid cells whose centres surround its direction (the
+//! 3 x 3 around it where those differ) as candidates and intersects them exactly, so depths and
+//! normals are those of the ray cast, not of the grid. The caller ([`crate::raycast`]) asks the
+//! BVH instead when the neighbourhood holds triangles but none is hit (geometry finer than a
+//! cell), or when the hit lies clearly behind the nearest depth stored around the ray (a sliver
+//! in front may fall between cell centres).
 
 use crate::geometry::{cross, dot, sub, Vec3};
 use rayon::prelude::*;
@@ -142,30 +144,34 @@ struct ScreenTriangle {
     offset: f32,
 }
 
-/// Keeps the part of a triangle (frame coordinates) in front of z = `near`; 0, 1 or 2 triangles.
-fn clip_near(t: [Vec3; 3], near: f32) -> Vec<[Vec3; 3]> {
-    let inside: Vec<bool> = t.iter().map(|p| p[2] >= near).collect();
-    let n_in = inside.iter().filter(|&&b| b).count();
-    if n_in == 3 {
-        return vec![t];
+/// Keeps the part of a triangle (frame coordinates) in front of z = `near`: 0, 1 or 2
+/// triangles, the first `n` of the array (no allocation: this runs for every triangle).
+fn clip_near(t: [Vec3; 3], near: f32) -> ([[Vec3; 3]; 2], usize) {
+    let inside = t.map(|p| p[2] >= near);
+    match inside.iter().filter(|&&b| b).count() {
+        3 => return ([t, t], 1),
+        0 => return ([t, t], 0),
+        _ => {}
     }
-    if n_in == 0 {
-        return vec![];
-    }
-    let mut poly: Vec<Vec3> = Vec::with_capacity(4);
+    // One plane cuts a triangle into a triangle or a quad (at most 4 corners).
+    let mut poly = [[0.0f32; 3]; 4];
+    let mut n = 0;
     for i in 0..3 {
         let (a, b) = (t[i], t[(i + 1) % 3]);
         if inside[i] {
-            poly.push(a);
+            poly[n] = a;
+            n += 1;
         }
         if inside[i] != inside[(i + 1) % 3] {
             let s = (near - a[2]) / (b[2] - a[2]);
-            poly.push([a[0] + s * (b[0] - a[0]), a[1] + s * (b[1] - a[1]), near]);
+            poly[n] = [a[0] + s * (b[0] - a[0]), a[1] + s * (b[1] - a[1]), near];
+            n += 1;
         }
     }
-    (1..poly.len() - 1)
-        .map(|i| [poly[0], poly[i], poly[i + 1]])
-        .collect()
+    (
+        [[poly[0], poly[1], poly[2]], [poly[0], poly[2], poly[3]]],
+        n - 2,
+    )
 }
 
 impl CandidateMap {
@@ -197,16 +203,14 @@ impl CandidateMap {
                 let normal = cross(sub(tri[1], tri[0]), sub(tri[2], tri[0]));
                 let offset = dot(normal, tri[0]);
                 let g = &grid;
-                clip_near(tri, near)
-                    .into_iter()
-                    .map(move |c| ScreenTriangle {
-                        id: id as u32,
-                        corners: c.map(|p| {
-                            [(p[0] / p[2] - g.x0) / g.cell, (p[1] / p[2] - g.y0) / g.cell]
-                        }),
-                        normal,
-                        offset,
-                    })
+                let (parts, n) = clip_near(tri, near);
+                parts.into_iter().take(n).map(move |c| ScreenTriangle {
+                    id: id as u32,
+                    corners: c
+                        .map(|p| [(p[0] / p[2] - g.x0) / g.cell, (p[1] / p[2] - g.y0) / g.cell]),
+                    normal,
+                    offset,
+                })
             })
             .collect();
         // Bin triangles by the bands of rows they touch; bands are then filled in parallel,
@@ -439,5 +443,24 @@ impl PreparedTriangle {
         }
         let t = dot(self.e2, q) * inv;
         (t > 0.0).then_some(t)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn clipping_at_the_near_plane_keeps_the_front_part() {
+        let t = [[0.0, 0.0, 1.0], [1.0, 0.0, 1.0], [0.0, 1.0, -1.0]];
+        let (parts, n) = clip_near(t, 0.5);
+        assert_eq!(n, 2, "one corner behind: a quad, two triangles");
+        assert!(parts[..n].iter().flatten().all(|p| p[2] >= 0.5 - 1e-6));
+        let t = [[0.0, 0.0, 1.0], [1.0, 0.0, -1.0], [0.0, 1.0, -1.0]];
+        let (parts, n) = clip_near(t, 0.5);
+        assert_eq!(n, 1, "two corners behind: one triangle");
+        assert!(parts[0].iter().all(|p| p[2] >= 0.5 - 1e-6));
+        assert_eq!(clip_near(t.map(|p| [p[0], p[1], -2.0]), 0.5).1, 0);
+        assert_eq!(clip_near(t.map(|p| [p[0], p[1], 2.0]), 0.5).1, 1);
     }
 }
