@@ -163,6 +163,7 @@ class RayScene:
         view_dirs: npt.NDArray[np.float32],
         material: npt.NDArray[np.uint32],
         materials: npt.NDArray[np.float32],
+        own_surface_tolerance: float,
         num_threads: int,
     ) -> npt.NDArray[np.float32]: ...
     def occluded(

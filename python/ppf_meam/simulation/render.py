@@ -24,6 +24,7 @@ __all__ = [
     "MATERIALS",
     "LightRig",
     "LIGHT_CONDITIONS",
+    "OWN_SURFACE_MM",
     "ImagingParams",
     "SensorParams",
     "render_geometry",
@@ -32,6 +33,10 @@ __all__ = [
     "light_terms",
     "render_sensor_cloud",
 ]
+
+#: Shadow rays (to a light, the sensor's second camera, its projector) ignore this much (mm)
+#: before the surface point: that is the point's own surface, not an occluder.
+OWN_SURFACE_MM = 0.05
 
 #: Left/right luminance knob values per light condition.
 LIGHT_CONDITIONS: dict[str, tuple[float, float]] = {"A": (6.0, 24.0), "B": (6.0, 0.0), "C": (0.0, 1.0), "D": (0.0, 0.25)}
@@ -142,7 +147,9 @@ def light_terms(
     ambient = np.where(instance >= 0, table[material, 0] * np.float32(rig.ambient), np.float32(0.0))
     points, normals, view_dirs = (np.ascontiguousarray(a.reshape(-1, 3), dtype=np.float32) for a in (geometry.points, geometry.normals, geometry.view_dirs))
     terms = [
-        scene.point_light_radiance(pos, rig.reference_distance, 1.0 / rig.full_scale_knob, points, normals, view_dirs, material, table, num_threads)
+        scene.point_light_radiance(
+            pos, rig.reference_distance, 1.0 / rig.full_scale_knob, points, normals, view_dirs, material, table, OWN_SURFACE_MM, num_threads
+        )
         for pos in (rig.left, rig.right)
     ]
     return LightTerms(terms[0].reshape(h, w), terms[1].reshape(h, w), ambient.reshape(h, w))
@@ -208,8 +215,7 @@ def render_sensor_cloud(scene, sensor_camera: Camera, *, rng: np.random.Generato
         cos = np.einsum("ij,ij->i", nrm[idx], to_eye) / np.linalg.norm(to_eye, axis=1)
         valid[idx[cos < cos_max]] = False
         idx = idx[cos >= cos_max]
-        # The last 0.05 mm before the point is its own surface, not an occluder.
-        valid[idx[scene.occluded_from(eye, np.ascontiguousarray(pts[idx]), 0.05, num_threads)]] = False
+        valid[idx[scene.occluded_from(eye, np.ascontiguousarray(pts[idx]), OWN_SURFACE_MM, num_threads)]] = False
     depth = np.where(valid, g.depth.reshape(-1), np.nan).reshape(h, w)
     # Lateral resolution: depth averaged over a Gaussian window, but only over neighbours on
     # the same surface (within ``surface_step_mm`` of the centre's tangent plane): small

@@ -14,9 +14,6 @@ use rayon::prelude::*;
 /// approximation above (setting up a Poisson sampler per pixel costs more than the sample).
 const EXACT_POISSON_BELOW: f64 = 64.0;
 
-/// Shadow rays ignore this much (scene units) before the surface point, its own surface.
-const SELF_SHADOW_TOLERANCE: f32 = 0.05;
-
 /// Lambertian albedo plus a Blinn-Phong specular lobe.
 #[derive(Clone, Copy, Debug)]
 pub struct Material {
@@ -78,10 +75,12 @@ pub struct PointLight {
 
 /// Radiance towards the camera at each surface point for one unit of the light's power:
 /// `albedo * E + specular * E * max(n . h, 0)^shininess`, zero in cast or attached shadow.
+/// Shadow rays ignore the last `own_surface_tolerance` (scene units) before the point.
 pub fn point_light_radiance(
     scene: &RayScene,
     light: &PointLight,
     surface: &Surface<'_>,
+    own_surface_tolerance: f32,
 ) -> Result<Vec<f32>> {
     surface.check()?;
     if !is_finite(light.position) {
@@ -121,7 +120,7 @@ pub fn point_light_radiance(
         .filter(|&i| unshadowed[i] > 0.0)
         .collect();
     let targets: Vec<Vec3> = lit.par_iter().map(|&i| surface.points[i]).collect();
-    let shadowed = scene.occluded_from_point(light.position, &targets, SELF_SHADOW_TOLERANCE)?;
+    let shadowed = scene.occluded_from_point(light.position, &targets, own_surface_tolerance)?;
     let mut radiance = unshadowed;
     for (&i, &s) in lit.iter().zip(&shadowed) {
         if s {
@@ -241,7 +240,7 @@ mod tests {
             reference_distance: 10.0,
             irradiance_per_unit: 1.0,
         };
-        let r = point_light_radiance(&scene, &light, &s).unwrap();
+        let r = point_light_radiance(&scene, &light, &s, 0.05).unwrap();
         assert_eq!(r[0], 0.0, "under the blocker");
         let d2 = 125.0f32; // 5^2 + 10^2
         let expect = 0.5 * (10.0 / d2.sqrt()) * (100.0 / d2);
@@ -256,7 +255,7 @@ mod tests {
             material: &[0, 0, 1, 0],
             ..s
         };
-        assert!(point_light_radiance(&scene, &light, &bad).is_err());
+        assert!(point_light_radiance(&scene, &light, &bad, 0.05).is_err());
     }
 
     #[test]

@@ -816,9 +816,10 @@ impl PyRayScene {
     }
 
     /// Radiance per unit of light power at the pixels' surface points lit by a point light
-    /// (Lambert plus Blinn-Phong, inverse-square fall-off, cast shadows); non-finite points
-    /// get 0. `materials` rows are (albedo, specular, shininess), indexed by `material`.
-    #[pyo3(signature = (light, reference_distance, irradiance_per_unit, points, normals, view_dirs, material, materials, num_threads))]
+    /// (Lambert plus Blinn-Phong, inverse-square fall-off, cast shadows that ignore the last
+    /// `own_surface_tolerance` before the point); non-finite points get 0. `materials` rows
+    /// are (albedo, specular, shininess), indexed by `material`.
+    #[pyo3(signature = (light, reference_distance, irradiance_per_unit, points, normals, view_dirs, material, materials, own_surface_tolerance, num_threads))]
     #[allow(clippy::too_many_arguments)]
     fn point_light_radiance<'py>(
         &self,
@@ -831,6 +832,7 @@ impl PyRayScene {
         view_dirs: PyReadonlyArray2<f32>,
         material: PyReadonlyArray1<u32>,
         materials: PyReadonlyArray2<f32>,
+        own_surface_tolerance: f32,
         num_threads: usize,
     ) -> PyResult<Bound<'py, PyArray1<f32>>> {
         let p = points_of(&points, "points")?;
@@ -872,7 +874,12 @@ impl PyRayScene {
                         material: &m,
                         materials: &table,
                     };
-                    ppf_core::shading::point_light_radiance(&s, &light, &surface)
+                    ppf_core::shading::point_light_radiance(
+                        &s,
+                        &light,
+                        &surface,
+                        own_surface_tolerance,
+                    )
                 })
             })?
             .map_err(to_py)?;
