@@ -5,8 +5,10 @@ Per built-in part, one bin (12 parts, seed 3000 + part index) is
 rendered once; the ground truth is ``Canny(image_A, 50, 100)``. The "ceiling" detector sees the
 scene under light B, C or D without any noise, rescaled to light A's mean brightness, and runs
 the same Canny: what it misses are edges that exist only under A's lighting (the left light's
-shadows and shading). F at 2 px, as in the model card.
+shadows and shading). F at 2 px with the model card's matching
+(``ppf_meam_train.metrics.edge_counts``), counts summed over the parts for the mean.
 
+    pip install ./training .
     python benchmarks/bench_edge_ceiling.py [--parts 12] [--threads 2]
 """
 
@@ -18,20 +20,10 @@ import cv2
 import numpy as np
 
 from ppf_meam.parts import BUILTIN_PARTS, builtin_part
+from ppf_meam_train.metrics import EdgeCounts, edge_counts
 from ppf_meam.simulation.pile import BIN_INSTANCE, drop_parts, ray_scene
 from ppf_meam.simulation.render import LIGHT_CONDITIONS, MATERIALS, ImagingParams, light_terms, render_geometry, render_image
 from ppf_meam.simulation.scene import default_rig
-
-
-def f_score(pred: np.ndarray, truth: np.ndarray, tolerance_px: float = 2.0) -> float:
-    """F of edge pixels: a pixel matches when the other map has one within the tolerance."""
-    if not pred.any() or not truth.any():
-        return 0.0
-    to_truth = cv2.distanceTransform(np.where(truth, 0, 255).astype(np.uint8), cv2.DIST_L2, 3)
-    to_pred = cv2.distanceTransform(np.where(pred, 0, 255).astype(np.uint8), cv2.DIST_L2, 3)
-    p = float((to_truth[pred] <= tolerance_px).mean())
-    r = float((to_pred[truth] <= tolerance_px).mean())
-    return 2 * p * r / (p + r) if p + r else 0.0
 
 
 def main() -> None:
@@ -41,7 +33,7 @@ def main() -> None:
     args = ap.parse_args()
     rig, imaging = default_rig(), ImagingParams()
     lights = [c for c in LIGHT_CONDITIONS if c != "A"]
-    table = []
+    totals = {c: EdgeCounts() for c in lights}
     for k, name in enumerate(BUILTIN_PARTS):
         rng = np.random.default_rng(3000 + k)
         pile = drop_parts(builtin_part(name), args.parts, rng=rng, num_threads=args.threads)
@@ -60,11 +52,11 @@ def main() -> None:
         for c in lights:
             r = radiance(c) * (radiance("A").mean() / radiance(c).mean())
             clean = np.clip(np.round(r * dn_per_radiance), 0, 255).astype(np.uint8)
-            scores.append(f_score(cv2.Canny(clean, 50, 100) > 0, truth))
-        table.append(scores)
+            counts = edge_counts(cv2.Canny(clean, 50, 100) > 0, truth, (2.0,))[2.0]
+            totals[c] += counts
+            scores.append(counts.f)
         print(f"{name:14s} " + "  ".join(f"{c} {s:.3f}" for c, s in zip(lights, scores)), flush=True)
-    mean = np.mean(table, axis=0)
-    print(f"{'mean':14s} " + "  ".join(f"{c} {s:.3f}" for c, s in zip(lights, mean)))
+    print(f"{'all':14s} " + "  ".join(f"{c} {totals[c].f:.3f}" for c in lights))
     print("(light A scores 1 by construction: its Canny is the ground truth)")
 
 
