@@ -167,6 +167,10 @@ def test_wrong_magic_newer_version_and_missing_file(model_file, tmp_path):
     f.write_bytes(newer)
     with pytest.raises(ModelFileError, match="newer ppf-meam"):
         pm.PPFModel.load(f)
+    older = data[:8] + struct.pack("<I", 1) + data[12:]
+    f.write_bytes(older)
+    with pytest.raises(ModelFileError, match="model format 1.*rebuild the model"):
+        pm.PPFModel.load(f)
     f.write_bytes(data + b"\0\0")
     with pytest.raises(ModelFileError, match="trailing"):
         pm.PPFModel.load(f)

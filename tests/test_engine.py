@@ -43,6 +43,12 @@ def test_flipped_tangents_vote_for_the_same_pose(bracket_edges):
     assert a[0].votes == b[0].votes == c[0].votes
     np.testing.assert_allclose(a[0].pose, b[0].pose, atol=1e-9)
     np.testing.assert_allclose(a[0].pose, c[0].pose, atol=1e-9)
+    # Voting both frame signs for every match (the sign-blind rule) finds the same pose; its
+    # extra votes come from other model pairs whose mirrored frame happens to agree.
+    both = model.match(scene_p, scene_t * flip, pm.MatchConfig(refine=False, max_results=1, sign_tolerance_deg=90.0))
+    assert both[0].votes >= b[0].votes
+    rot, trans = pose_error(both[0].pose, T)
+    assert rot < 3.0 and trans < 0.02 * d
 
 
 def test_several_instances_are_found_and_threads_do_not_change_them(bracket_edges):

@@ -89,6 +89,7 @@ class PpfModel:
         suppress_duplicate_votes: bool,
         peak_fraction: float,
         max_peaks_per_reference: int,
+        sign_tolerance_deg: float,
         scene_sampling_fraction: float,
         refine_sampling_fraction: float,
         verify_distance: float,

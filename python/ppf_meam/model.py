@@ -48,6 +48,11 @@ class MatchConfig:
     peak_fraction, max_peaks_per_reference
         Each reference point yields its best accumulator cell and others with at least
         ``peak_fraction`` of its votes, at most ``max_peaks_per_reference`` in all.
+    sign_tolerance_deg : float
+        Boundary models: a pair orients its reference tangent line towards its partner, and
+        a match votes only for the frame sign the scene and model pair agree on, unless either
+        line is within this angle (degrees) of perpendicular to the pair; then it votes for
+        both signs. 90 = always both.
     scene_sampling_fraction : float
         Voxel size of the voting scene; 0 = the model's own sampling.
     refine_sampling_fraction : float
@@ -81,6 +86,7 @@ class MatchConfig:
     suppress_duplicate_votes: bool = True
     peak_fraction: float = 0.9
     max_peaks_per_reference: int = 3
+    sign_tolerance_deg: float = 10.0
     scene_sampling_fraction: float = 0.0
     refine_sampling_fraction: float = 0.01
     verify_distance: float = 0.01
@@ -111,6 +117,9 @@ class MatchConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and 0 <= v <= 180):
                 raise InvalidInputError(f"`{name}` must be an angle in [0, 180] degrees, got {v!r}")
+        v = self.sign_tolerance_deg
+        if isinstance(v, bool) or not (isinstance(v, (int, float)) and 0 <= v <= 90):
+            raise InvalidInputError(f"`sign_tolerance_deg` must be an angle in [0, 90] degrees, got {v!r}")
         for name in ("max_peaks_per_reference", "verify_points", "max_clusters", "max_results", "icp_max_iterations"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:

@@ -126,6 +126,12 @@ impl MatchParams {
         )?;
         frac("peak_fraction", self.voting.peak_fraction, 0.0, 1.0)?;
         frac(
+            "sign_tolerance_deg",
+            self.voting.sign_tolerance_deg,
+            0.0,
+            90.0,
+        )?;
+        frac(
             "scene_sampling_fraction",
             self.scene_sampling_fraction,
             0.0,

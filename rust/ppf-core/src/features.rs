@@ -178,16 +178,21 @@ pub fn alpha_bin(a: f32, bins: usize) -> usize {
     b.rem_euclid(bins as isize) as usize
 }
 
-/// Alpha bin of any angle `a` (no need to wrap it first) and where in the bin it lies, from 0
-/// (its lower edge) to 1: the voting inner loop's form of [`alpha_bin`].
+/// Alpha bin of an angle `a` in (-3 pi, 3 pi) (a difference of two wrapped angles needs no
+/// wrapping first) and where in the bin it lies, from 0 (its lower edge) to 1: the voting
+/// inner loop's form of [`alpha_bin`]. Shifted by a full turn so that truncation is the floor
+/// (`floor` is a libm call on baseline x86-64) and the bin needs no division.
 #[inline]
 pub fn alpha_bin_position(a: f32, bins: usize) -> (usize, f32) {
-    let pos = (a + PI) / TAU * bins as f32;
-    let floor = pos.floor();
-    (
-        (floor as isize).rem_euclid(bins as isize) as usize,
-        pos - floor,
-    )
+    debug_assert!(a.abs() < 3.0 * PI, "{a}");
+    let pos = (a + PI) / TAU * bins as f32 + bins as f32;
+    let whole = pos as usize;
+    // whole < 3 bins: two subtractions instead of a division.
+    let mut b = whole;
+    while b >= bins {
+        b -= bins;
+    }
+    (b, pos - whole as f32)
 }
 
 /// Centre of alpha bin `b`.

@@ -3,7 +3,9 @@
 
 use crate::error::{invalid, Result};
 use crate::features::{alpha, alpha_bin, pair_feature, FeatureKind, Quantizer};
-use crate::geometry::{dist2, frame_to_x_axis, is_finite, normalize, RigidF32, Vec3};
+use crate::geometry::{
+    dist2, dot, frame_to_x_axis, is_finite, norm, normalize, sub, RigidF32, Vec3,
+};
 use crate::pointset::voxel_downsample;
 use rayon::prelude::*;
 use std::collections::HashMap;
@@ -37,14 +39,39 @@ impl Default for ModelParams {
 }
 
 /// Hash table in compressed rows: for key `keys[i]` the entries are
-/// `entry_ref[starts[i]..starts[i+1]]` (model reference point) and the matching `entry_alpha`.
+/// `entry_ref[starts[i]..starts[i+1]]` (model reference point) and the matching `entry_alpha`
+/// and `entry_cos`.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct HashTable {
     pub keys: Vec<u32>,
     pub starts: Vec<u32>,
     pub entry_ref: Vec<u32>,
     pub entry_alpha: Vec<f32>,
+    /// cos(u_r, d) of the pair with the reference point's stored direction, times 127: its sign
+    /// tells which sign of a tangent line the pair's geometry picks (see [`pair_orientation`]).
+    pub entry_cos: Vec<i8>,
     index: HashMap<u32, u32, FastKeyHash>,
+}
+
+/// One model pair as the table stores it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Entry {
+    pub model_ref: u32,
+    pub alpha: f32,
+    pub cos: i8,
+}
+
+/// cos(u_r, d) of a pair in the table's i8 form: the pair's own orientation of the reference
+/// tangent line. A tangent line u_r has no sign, but the pair does: the sign that points
+/// towards the partner (cos >= 0). A scene pair and the model pair it matches agree on it, so
+/// each match needs to vote for one frame sign only, except where u_r is nearly perpendicular
+/// to d and noise may turn the sign over.
+#[inline]
+pub fn pair_orientation(u_r: Vec3, p_r: Vec3, p_i: Vec3) -> i8 {
+    let d = sub(p_i, p_r);
+    let len = norm(d);
+    let c = if len > 0.0 { dot(u_r, d) / len } else { 0.0 };
+    (c.clamp(-1.0, 1.0) * 127.0).round() as i8
 }
 
 /// A multiplicative hasher for u32 keys (std's SipHash is needlessly slow here).
@@ -82,6 +109,7 @@ impl HashTable {
         starts: Vec<u32>,
         entry_ref: Vec<u32>,
         entry_alpha: Vec<f32>,
+        entry_cos: Vec<i8>,
         n_points: usize,
     ) -> std::result::Result<Self, String> {
         if starts.len() != keys.len() + 1 || starts.first() != Some(&0) {
@@ -89,6 +117,7 @@ impl HashTable {
         }
         if *starts.last().unwrap_or(&0) as usize != entry_ref.len()
             || entry_ref.len() != entry_alpha.len()
+            || entry_ref.len() != entry_cos.len()
         {
             return Err("hash table entries do not match its rows".into());
         }
@@ -111,22 +140,27 @@ impl HashTable {
             starts,
             entry_ref,
             entry_alpha,
+            entry_cos,
             index,
         })
     }
 
-    /// Entries (reference point, alpha_m) stored under `key`.
+    /// Entries (reference point, alpha_m, cos) stored under `key`.
     #[inline]
-    pub fn lookup(&self, key: u32) -> (&[u32], &[f32]) {
+    pub fn lookup(&self, key: u32) -> (&[u32], &[f32], &[i8]) {
         match self.index.get(&key) {
             Some(&i) => {
                 let (a, b) = (
                     self.starts[i as usize] as usize,
                     self.starts[i as usize + 1] as usize,
                 );
-                (&self.entry_ref[a..b], &self.entry_alpha[a..b])
+                (
+                    &self.entry_ref[a..b],
+                    &self.entry_alpha[a..b],
+                    &self.entry_cos[a..b],
+                )
             }
-            None => (&[], &[]),
+            None => (&[], &[], &[]),
         }
     }
 
@@ -442,8 +476,8 @@ fn build_table(
         members[v as usize].push(i as u32);
     }
     let d2 = diameter * diameter;
-    // (key, reference point, alpha bin, alpha) per pair; one Vec per reference point, in order.
-    let mut rows: Vec<(u32, u32, u32, f32)> = (0..points.len())
+    // (key, reference point, alpha bin, alpha, cos) per pair; one Vec per reference point, in order.
+    let mut rows: Vec<(u32, u32, u32, f32, i8)> = (0..points.len())
         .into_par_iter()
         .flat_map_iter(|i| {
             let (p_r, u_r) = (points[i], dirs[i]);
@@ -459,31 +493,42 @@ fn build_table(
                     let f = pair_feature(kind, p_r, u_r, p_i, u_i)?;
                     let key = q.key(&f)?;
                     let a = alpha(frame, p_i);
-                    Some((key, i as u32, alpha_bin(a, alpha_bins) as u32, a))
+                    let c = pair_orientation(u_r, p_r, p_i);
+                    Some((key, i as u32, alpha_bin(a, alpha_bins) as u32, a, c))
                 })
                 .collect::<Vec<_>>()
         })
         .collect();
     // Sorting with the full tuple makes the table independent of thread scheduling.
     rows.par_sort_unstable_by(|a, b| {
-        (a.0, a.1, a.2)
-            .cmp(&(b.0, b.1, b.2))
+        (a.0, a.1, a.2, a.4 < 0)
+            .cmp(&(b.0, b.1, b.2, b.4 < 0))
             .then(a.3.total_cmp(&b.3))
+            .then(a.4.cmp(&b.4))
     });
-    rows.dedup_by(|b, a| a.0 == b.0 && a.1 == b.1 && a.2 == b.2);
+    rows.dedup_by(|b, a| a.0 == b.0 && a.1 == b.1 && a.2 == b.2 && (a.4 < 0) == (b.4 < 0));
     let mut keys = Vec::new();
     let mut starts = Vec::new();
     let mut entry_ref = Vec::with_capacity(rows.len());
     let mut entry_alpha = Vec::with_capacity(rows.len());
-    for (n, &(k, r, _, a)) in rows.iter().enumerate() {
+    let mut entry_cos = Vec::with_capacity(rows.len());
+    for (n, &(k, r, _, a, c)) in rows.iter().enumerate() {
         if keys.last() != Some(&k) {
             keys.push(k);
             starts.push(n as u32);
         }
         entry_ref.push(r);
         entry_alpha.push(a);
+        entry_cos.push(c);
     }
     starts.push(rows.len() as u32);
-    HashTable::from_parts(keys, starts, entry_ref, entry_alpha, points.len())
-        .expect("table built consistently")
+    HashTable::from_parts(
+        keys,
+        starts,
+        entry_ref,
+        entry_alpha,
+        entry_cos,
+        points.len(),
+    )
+    .expect("table built consistently")
 }

@@ -13,7 +13,7 @@ use std::path::Path;
 
 pub const MAGIC: &[u8; 8] = b"PPFMEAM\x1a";
 /// Format version written by this library; files with a larger version are refused.
-pub const FORMAT_VERSION: u32 = 1;
+pub const FORMAT_VERSION: u32 = 2;
 const HEADER_LEN: usize = 8 + 4 + 8 + 4;
 
 struct Writer(Vec<u8>);
@@ -42,6 +42,10 @@ impl Writer {
     fn f32s(&mut self, v: &[f32]) {
         self.u64(v.len() as u64);
         v.iter().for_each(|&x| self.f32(x));
+    }
+    fn i8s(&mut self, v: &[i8]) {
+        self.u64(v.len() as u64);
+        v.iter().for_each(|&x| self.u8(x as u8));
     }
     fn vec3s(&mut self, v: &[Vec3]) {
         self.u64(v.len() as u64);
@@ -104,6 +108,10 @@ impl<'a> Reader<'a> {
         let n = self.count(4)?;
         (0..n).map(|_| self.f32()).collect()
     }
+    fn i8s(&mut self) -> std::result::Result<Vec<i8>, String> {
+        let n = self.count(1)?;
+        Ok(self.take(n)?.iter().map(|&b| b as i8).collect())
+    }
     fn vec3s(&mut self) -> std::result::Result<Vec<Vec3>, String> {
         let n = self.count(12)?;
         (0..n)
@@ -133,6 +141,7 @@ pub fn to_bytes(model: &PpfModel, library_version: &str) -> Vec<u8> {
     w.u32s(&model.table.starts);
     w.u32s(&model.table.entry_ref);
     w.f32s(&model.table.entry_alpha);
+    w.i8s(&model.table.entry_cos);
     let payload = w.0;
     let mut out = Vec::with_capacity(HEADER_LEN + payload.len());
     out.extend_from_slice(MAGIC);
@@ -167,6 +176,9 @@ pub fn from_bytes(bytes: &[u8]) -> std::result::Result<(PpfModel, FileInfo), Str
     }
     if version == 0 {
         return Err("declares model format 0, which does not exist (damaged)".into());
+    }
+    if version < FORMAT_VERSION {
+        return Err(format!("was written in model format {version}, whose hash table lacks the pair orientations this version votes with (format {FORMAT_VERSION}): rebuild the model from its mesh"));
     }
     let declared = u64::from_le_bytes(bytes[12..20].try_into().expect("8 bytes"));
     let actual = (bytes.len() - HEADER_LEN) as u64;
@@ -225,11 +237,19 @@ pub fn from_bytes(bytes: &[u8]) -> std::result::Result<(PpfModel, FileInfo), Str
     let starts = r.u32s()?;
     let entry_ref = r.u32s()?;
     let entry_alpha = r.f32s()?;
+    let entry_cos = r.i8s()?;
     if r.pos != payload.len() {
         return Err("holds data after the model (damaged)".into());
     }
-    let table = HashTable::from_parts(keys, starts, entry_ref, entry_alpha, points.len())
-        .map_err(|e| format!("{e} (damaged)"))?;
+    let table = HashTable::from_parts(
+        keys,
+        starts,
+        entry_ref,
+        entry_alpha,
+        entry_cos,
+        points.len(),
+    )
+    .map_err(|e| format!("{e} (damaged)"))?;
     let model = PpfModel::from_parts(
         params, diameter, units, points, directions, point_view, n_views, table,
     );

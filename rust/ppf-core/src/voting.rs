@@ -3,7 +3,7 @@
 
 use crate::features::{alpha, alpha_bin, alpha_bin_centre, alpha_bin_position, pair_feature};
 use crate::geometry::{frame_to_x_axis, Pose, RigidF32, Vec3};
-use crate::model::PpfModel;
+use crate::model::{pair_orientation, PpfModel};
 use crate::spatial::PointTree;
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 use rayon::prelude::*;
@@ -27,6 +27,19 @@ pub struct VotingParams {
     pub peak_fraction: f32,
     /// ... up to this many candidates per reference point.
     pub max_peaks_per_reference: usize,
+    /// Tangent lines (boundary models): a pair orients its reference line towards its partner,
+    /// and a match votes only for the frame sign on which the scene and model pair agree,
+    /// unless either pair's line is within this angle (degrees) of perpendicular to the pair,
+    /// where noise may turn the orientation over; then it votes for both signs. 90 = always
+    /// both (the sign-blind rule).
+    pub sign_tolerance_deg: f32,
+}
+
+impl VotingParams {
+    /// [`VotingParams::sign_tolerance_deg`] in the i8 cosine units of the table.
+    fn sign_limit(&self) -> i16 {
+        (127.0 * self.sign_tolerance_deg.clamp(0.0, 90.0).to_radians().sin()).round() as i16
+    }
 }
 
 impl Default for VotingParams {
@@ -39,6 +52,7 @@ impl Default for VotingParams {
             suppress_duplicate_votes: true,
             peak_fraction: 0.9,
             max_peaks_per_reference: 3,
+            sign_tolerance_deg: 10.0,
         }
     }
 }
@@ -90,6 +104,7 @@ pub fn vote(
     let cells = model.points.len() * n_signs * n_alpha;
     let refs: Vec<usize> = fraction_indices(scene.len(), params.ref_fraction).collect();
     let radius = model.diameter;
+    let sign_limit = params.sign_limit();
     refs.par_iter()
         .map_init(
             || VoteState {
@@ -123,6 +138,8 @@ pub fn vote(
                     }
                     let a_s = alpha(&frame_s32, scene[j]);
                     let a_s_bin = alpha_bin(a_s, n_alpha);
+                    let c_s = pair_orientation(u_r, p_r, scene[j]);
+                    let scene_unsure = (c_s as i16).abs() < sign_limit;
                     for ki in 0..st.keys.len() {
                         let key = st.keys[ki];
                         if params.suppress_duplicate_votes {
@@ -133,9 +150,18 @@ pub fn vote(
                             }
                             *mask |= bit;
                         }
-                        let (refs_m, alphas_m) = model.table.lookup(key);
-                        for (&mr, &am) in refs_m.iter().zip(alphas_m) {
-                            for sign in 0..n_signs {
+                        let (refs_m, alphas_m, cos_m) = model.table.lookup(key);
+                        for ((&mr, &am), &cm) in refs_m.iter().zip(alphas_m).zip(cos_m) {
+                            // Sign 0: the model's stored direction goes with the scene's.
+                            let signs = if n_signs == 1 {
+                                0..1
+                            } else if scene_unsure || (cm as i16).abs() < sign_limit {
+                                0..2
+                            } else {
+                                let s = ((cm < 0) != (c_s < 0)) as usize;
+                                s..s + 1
+                            };
+                            for sign in signs {
                                 // am and a_s lie in [-pi, pi): the difference needs no wrap,
                                 // the bin index wraps.
                                 let a = if sign == 0 { am - a_s } else { -am - a_s };
