@@ -62,7 +62,10 @@ def test_bad_build_parameters(model_and_points):
         (dict(d_angle_deg=0.01), "d_angle"),
         (dict(diameter=-5.0), "diameter"),
         (dict(sampling_fraction=2.0), "sampling_fraction"),
-        (dict(views=np.zeros(3, np.int64)), "views"),
+        (dict(views=np.zeros(3, np.int64), view_directions=np.eye(3)), "views"),
+        (dict(views=np.zeros(len(p), np.int64)), "view_directions"),
+        (dict(views=np.arange(len(p)) % 2, view_directions=np.eye(3)[:1]), "view_directions"),
+        (dict(views=np.zeros(len(p), np.int64), view_directions=np.zeros((1, 3))), "view_directions"),
         (dict(num_threads=0), "num_threads"),
     ]:
         full = dict(kind="boundary", units="mm") | kwargs

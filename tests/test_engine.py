@@ -87,13 +87,45 @@ def test_views_keep_pairs_apart(bracket_edges):
     p, t, d = bracket_edges
     keep = pm.voxel_downsample(p, 0.04 * d)
     p, t = p[keep], t[keep]
+    up_down = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, -1.0]])
     one = pm.PPFModel.build(p, t, kind="boundary", units="mm", diameter=d, sampling_fraction=0.0)
     half = (np.arange(len(p)) % 2).astype(np.int64)
-    two = pm.PPFModel.build(p, t, kind="boundary", units="mm", diameter=d, views=half, sampling_fraction=0.0)
+    two = pm.PPFModel.build(p, t, kind="boundary", units="mm", diameter=d, views=half, view_directions=up_down, sampling_fraction=0.0)
     assert two.n_views == 2 and one.n_views == 1 and two.n_points == one.n_points == len(p)
-    assert set(np.unique(two.views)) == {0, 1}
+    np.testing.assert_array_equal(two.view_points(1), np.flatnonzero(half == 1))
     # Pairs only inside a view: about half the entries of one view over all points.
     assert 0.35 * one.n_entries < two.n_entries < 0.65 * one.n_entries
+    # The seen view is the one on the sensor's side: the part 300 mm in front of the sensor
+    # (looking along +z) shows the sensor its -z side, and turned over its +z side.
+    T = np.eye(4)
+    T[2, 3] = 300.0
+    assert two.seen_view(T) == 1
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    assert two.seen_view(T) == 0
+
+
+def test_a_place_several_views_show_is_one_point_with_its_pairs_stored_once(bracket_edges, tmp_path):
+    p, t, d = bracket_edges
+    dirs = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
+    solo = pm.PPFModel.build(p, t, kind="boundary", units="mm", diameter=d)
+    # Two views that show every point (jittered within a fraction of the voxel) and a third
+    # that shows a half: the points, and all pairs, are those of one view.
+    rng = np.random.default_rng(0)
+    jitter = rng.uniform(-1e-4, 1e-4, p.shape) * d
+    q = np.concatenate([p, p + jitter, p[: len(p) // 2]]).astype(np.float32)
+    views = np.repeat([0, 1, 2], [len(p), len(p), len(p) // 2])
+    multi = pm.PPFModel.build(q, np.concatenate([t, t, t[: len(p) // 2]]), kind="boundary", units="mm", diameter=d, views=views, view_directions=dirs)
+    assert abs(multi.n_points - solo.n_points) <= 0.02 * solo.n_points
+    same = pm.PPFModel.build(multi.points, multi.directions, kind="boundary", units="mm", diameter=d, sampling_fraction=0.0)
+    assert multi.n_entries == same.n_entries
+    assert len(multi.view_points(0)) == multi.n_points and len(multi.view_points(2)) < 0.6 * multi.n_points
+    # The model file keeps the views.
+    multi.save(tmp_path / "multi.ppfm")
+    back = pm.PPFModel.load(tmp_path / "multi.ppfm")
+    assert back.n_views == 3 and back.n_entries == multi.n_entries
+    np.testing.assert_array_equal(back.view_directions, multi.view_directions)
+    for v in range(3):
+        np.testing.assert_array_equal(back.view_points(v), multi.view_points(v))
 
 
 def test_voxel_downsample_and_knn_normals():

@@ -40,7 +40,10 @@ def render_alone(part, direction, *, distance=500.0, K=None):
 def test_meam_has_one_appearance_model_per_view(bracket_model):
     _, model = bracket_model
     assert model.kind == "boundary" and model.n_views == MEAMParams().n_views
-    assert len(np.unique(model.views)) == model.n_views
+    assert all(len(model.view_points(v)) > 0 for v in range(model.n_views))
+    np.testing.assert_allclose(model.view_directions, view_directions(model.n_views), atol=1e-6)
+    # A place several views show is one model point: fewer points than the views hold together.
+    assert sum(len(model.view_points(v)) for v in range(model.n_views)) > 2 * model.n_points
     d = view_directions(50)
     assert np.allclose(np.linalg.norm(d, axis=1), 1) and abs(d.mean(axis=0)).max() < 0.05
 

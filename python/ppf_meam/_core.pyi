@@ -35,6 +35,7 @@ class PpfModel:
         points: npt.NDArray[np.float32],
         directions: npt.NDArray[np.float32],
         views: npt.NDArray[np.uint32] | None,
+        view_directions: npt.NDArray[np.float32] | None,
         kind: str,
         tau_d: float,
         d_angle_deg: float,
@@ -76,7 +77,9 @@ class PpfModel:
     @property
     def directions(self) -> npt.NDArray[np.float32]: ...
     @property
-    def views(self) -> npt.NDArray[np.uint32]: ...
+    def view_directions(self) -> npt.NDArray[np.float32]: ...
+    def view_points(self, view: int) -> npt.NDArray[np.uint32]: ...
+    def seen_view(self, pose: npt.NDArray[np.float64]) -> int: ...
     def detect(
         self,
         points: npt.NDArray[np.float32],

@@ -15,7 +15,6 @@ from scipy.spatial import cKDTree
 
 from ._validate import InvalidInputError, as_directions, as_points
 from .evaluation import pose_error
-from .meam import view_directions
 from .model import MatchConfig, MatchResult, PPFModel
 from .pointcloud import dominant_planes, estimate_normals_organized, icp, sample_edge_points, voxel_downsample
 
@@ -344,11 +343,9 @@ class PoseEstimator:
         self.config = config or EstimatorConfig()
         self.num_threads = num_threads
         self.surface = None if surface is None else _surface_samples(surface, model.diameter)
-        self._points, self._views = model.points.astype(np.float32), model.views.astype(np.int64)
+        self._points = model.points.astype(np.float32)
         self._directions = model.directions.astype(np.float32)
-        # MEAM numbers its views along meam.view_directions(n_views); the box centre is
-        # where they look from.
-        self._view_dirs = view_directions(model.n_views) if model.n_views > 1 else np.zeros((1, 3))
+        self._view_points = [model.view_points(v) for v in range(model.n_views)]
         self._centre = (self._points.min(axis=0) + self._points.max(axis=0)) / 2
         self._flips = _principal_flips(self._points)
 
@@ -364,12 +361,9 @@ class PoseEstimator:
         cloud.reshape(-1, 3)[valid[on]] = np.nan
         return replace(scene, cloud=cloud)
 
-    def _seen_view(self, T_viewer_model: np.ndarray) -> int:
-        """The appearance model whose viewpoint is nearest to a viewer at the origin."""
-        if len(self._view_dirs) == 1:
-            return 0
-        look = -T_viewer_model[:3, :3].T @ T_viewer_model[:3, 3] - self._centre
-        return int(np.argmax(self._view_dirs @ (look / max(np.linalg.norm(look), 1e-12))))
+    def _seen_points(self, T_viewer_model: np.ndarray) -> np.ndarray:
+        """Ids of the model points of the appearance model a viewer at the origin sees."""
+        return self._view_points[self.model.seen_view(T_viewer_model)]
 
     def _image_edge_score(self, pose: np.ndarray, scene: Scene, edges: np.ndarray, edge_distance: np.ndarray, tolerance_px: float) -> float:
         """How well the part at ``pose`` explains the image's edges, in [0, 1]: the mean of
@@ -383,7 +377,7 @@ class PoseEstimator:
         explain the outline, but only one explains the ridges seen on its face. In the image,
         not in 3D: the camera resolves thin features that the sensor's depth blurs."""
         T = scene.T_cam_sensor @ pose
-        p = self._points[self._views == self._seen_view(T)]
+        p = self._points[self._seen_points(T)]
         pc = p @ T[:3, :3].T + T[:3, 3]
         front = pc[:, 2] > 0
         if front.sum() < 3:
@@ -464,8 +458,8 @@ class PoseEstimator:
                     if close(f.pose):
                         T, fitness, rmse, iters = f.pose, f.fitness, f.inlier_rmse, iters + f.iterations
                 # The outline pins what the surface leaves free (a flat part's in-plane pose).
-                sel = self._views == self._seen_view(T)
-                if sel.sum() >= 10 and len(bpts_n) >= 10:
+                sel = self._seen_points(T)
+                if len(sel) >= 10 and len(bpts_n) >= 10:
                     b = icp(self._points[sel], self._directions[sel], bpts_n, btan_n, init=T, max_correspondence_distance=self.config.match.verify_distance * d,
                             kind="boundary", method="point_to_point", max_iterations=10, max_direction_angle_deg=30.0, num_threads=self.num_threads)
                     if close(b.pose):

@@ -4,7 +4,10 @@ For each viewpoint on a sphere around the part, the part is rendered (ray castin
 edges that view shows are extracted: silhouette pixels, depth discontinuities and creases
 where the surface normal turns by more than ``crease_angle_deg`` between neighbouring pixels.
 Their 3D points (model frame) are voxel-sampled, tangent lines are fitted, and the points of
-each view become one appearance model: B2B-TL pairs are only formed inside a view.
+each view become one appearance model: B2B-TL pairs are only formed between points that share
+a view. All views are sampled on one voxel grid, and the views' points in one voxel are one
+model point: a place several views show has one accumulator row, and a pair several views show
+is stored once (the model is no bigger than a merged one, and votes faster).
 """
 
 from __future__ import annotations
@@ -40,7 +43,9 @@ class MEAMParams:
     crease_angle_deg : float
         Normal turn between neighbouring pixels that makes a crease edge.
     depth_jump_fraction : float
-        Depth step between neighbouring pixels, as a fraction of D, that makes a depth edge.
+        Depth step between neighbouring pixels, as a fraction of D, that makes a depth edge
+        (when the step also leaves the surface by half of it: a face seen at a grazing angle
+        is not an edge).
     sampling_fraction : float
         Voxel size of each view's edge points, fraction of D.
     tangent_k, tangent_inlier_fraction
@@ -65,7 +70,7 @@ def view_directions(n: int) -> np.ndarray:
     return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
 
 
-def _edge_mask(depth: np.ndarray, normals: np.ndarray, jump: float, crease_cos: float) -> np.ndarray:
+def _edge_mask(depth: np.ndarray, normals: np.ndarray, points: np.ndarray, jump: float, crease_cos: float) -> np.ndarray:
     hit = np.isfinite(depth)
     edge = np.zeros_like(hit)
     for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
@@ -75,7 +80,11 @@ def _edge_mask(depth: np.ndarray, normals: np.ndarray, jump: float, crease_cos: 
         silhouette = ha != hb
         both = ha & hb
         with np.errstate(invalid="ignore"):
-            step = both & (np.abs(depth[a] - depth[b]) > jump)
+            # A depth step is an edge only where it leaves the surface: on a face seen at a
+            # grazing angle neighbouring pixels differ much in depth, but along the face.
+            gap = points[a] - points[b]
+            off = np.maximum(np.abs(np.sum(normals[a] * gap, axis=-1)), np.abs(np.sum(normals[b] * gap, axis=-1)))
+            step = both & (np.abs(depth[a] - depth[b]) > jump) & (off > jump / 2)
             crease = both & (np.sum(normals[a] * normals[b], axis=-1) < crease_cos)
         # Mark the nearer (or the only) pixel of each edge pair.
         mark_a = (silhouette & ha) | (step & (depth[a] < depth[b])) | crease
@@ -99,7 +108,7 @@ def view_edge_points(mesh: trimesh.Trimesh, direction: np.ndarray, params: MEAMP
     if scene is None:
         scene = ray_scene(mesh.vertices, mesh.faces, np.zeros(len(mesh.faces)), num_threads)
     g = render_geometry(scene, cam, num_threads=num_threads)
-    edge = _edge_mask(g.depth, g.normals, params.depth_jump_fraction * diameter, np.cos(np.deg2rad(params.crease_angle_deg)))
+    edge = _edge_mask(g.depth, g.normals, g.points, params.depth_jump_fraction * diameter, np.cos(np.deg2rad(params.crease_angle_deg)))
     return g.points[edge].astype(np.float64)
 
 
@@ -150,7 +159,9 @@ def build_meam_model(
         return PPFModel.build(
             p, t, kind="boundary", units=units, diameter=d, tau_d=tau_d, d_angle_deg=d_angle_deg, sampling_fraction=0.0, num_threads=num_threads
         )
+    # Each view was sampled on the same voxel grid: the build keeps one point per voxel, shared
+    # by every view that shows it, and pairs only points that share a view.
     return PPFModel.build(
-        np.concatenate(pts), np.concatenate(tans), kind="boundary", units=units, views=np.concatenate(views),
-        diameter=d, tau_d=tau_d, d_angle_deg=d_angle_deg, sampling_fraction=0.0, num_threads=num_threads,
+        np.concatenate(pts), np.concatenate(tans), kind="boundary", units=units, views=np.concatenate(views), view_directions=dirs,
+        diameter=d, tau_d=tau_d, d_angle_deg=d_angle_deg, sampling_fraction=params.sampling_fraction, num_threads=num_threads,
     )

@@ -86,7 +86,7 @@ class MatchConfig:
     suppress_duplicate_votes: bool = True
     peak_fraction: float = 0.9
     max_peaks_per_reference: int = 3
-    sign_tolerance_deg: float = 10.0
+    sign_tolerance_deg: float = 5.0
     scene_sampling_fraction: float = 0.0
     refine_sampling_fraction: float = 0.01
     verify_distance: float = 0.01
@@ -207,6 +207,7 @@ class PPFModel:
         kind: FeatureKind,
         units: str,
         views: np.ndarray | None = None,
+        view_directions: np.ndarray | None = None,
         diameter: float | None = None,
         tau_d: float = 0.07,
         d_angle_deg: float = 3.6,
@@ -226,8 +227,11 @@ class PPFModel:
         units : str
             Length unit of the coordinates, e.g. ``"mm"``; scenes must use the same one.
         views : (N,) int, optional
-            Appearance model (view) of each point; pairs are formed only inside a view.
-            Default: one view.
+            Appearance model (view) of each point; pairs are formed only between points that
+            share a view. Default: one view.
+        view_directions : (V, 3) float, optional
+            With ``views``: the direction (model frame) from the part towards the camera of
+            each view id. A pose's verification uses the view seen from the sensor's side.
         diameter : float, optional
             Object diameter D (``units``); default: the largest distance between two points.
         tau_d : float
@@ -235,7 +239,8 @@ class PPFModel:
         d_angle_deg : float
             Angle step and alpha bin width in degrees (paper: 3.6).
         sampling_fraction : float, optional
-            Each view is voxel-sampled at ``sampling_fraction * D`` (0 = use points as given).
+            The points are voxel-sampled at ``sampling_fraction * D`` (0 = use points as
+            given); points of several views in one voxel become one model point in all of them.
             Default 0.04 for surface models and 0.02 for boundary models (edge points lie on
             lines, so a finer sampling costs far fewer points than on a surface).
         num_threads : int, optional
@@ -253,11 +258,21 @@ class PPFModel:
             if va.shape != (pts.shape[0],) or not np.issubdtype(va.dtype, np.integer) or (va.size and va.min() < 0):
                 raise InvalidInputError(f"`views` must be ({pts.shape[0]},) non-negative ints, got shape {va.shape} dtype {va.dtype}")
             v = np.ascontiguousarray(va, dtype=np.uint32)
+            if view_directions is None:
+                raise InvalidInputError("`view_directions` must be given with `views`: one (3,) direction per view id")
+            vd = np.asarray(view_directions, dtype=np.float64)
+            if vd.ndim != 2 or vd.shape[1] != 3 or (va.size and vd.shape[0] <= va.max()):
+                raise InvalidInputError(f"`view_directions` must be (V, 3) with a row for every view id (largest {va.max() if va.size else 0}), got shape {vd.shape}")
+            vd = np.ascontiguousarray(vd, dtype=np.float32)
+        elif view_directions is not None:
+            raise InvalidInputError("`view_directions` needs `views`")
+        else:
+            vd = None
         d = None if diameter is None else positive(diameter, "diameter")
         if sampling_fraction is None:
             sampling_fraction = 0.04 if kind == "surface" else 0.02
         native = _core.PpfModel.build(
-            pts, dirs, v, kind, positive(tau_d, "tau_d"), positive(d_angle_deg, "d_angle_deg"),
+            pts, dirs, v, vd, kind, positive(tau_d, "tau_d"), positive(d_angle_deg, "d_angle_deg"),
             fraction(sampling_fraction, "sampling_fraction", allow_zero=True), d, units,
             as_threads(num_threads), __version__,
         )
@@ -325,13 +340,22 @@ class PPFModel:
     tau_d = property(lambda self: self._m.tau_d)
     d_angle_deg = property(lambda self: self._m.d_angle_deg)
     sampling_fraction = property(lambda self: self._m.sampling_fraction)
-    n_points = property(lambda self: self._m.n_points, doc="Sampled model points (all views).")
+    n_points = property(lambda self: self._m.n_points, doc="Sampled model points (each once, however many views show it).")
     n_views = property(lambda self: self._m.n_views)
     n_entries = property(lambda self: self._m.n_entries, doc="Hash table entries.")
     library_version = property(lambda self: self._m.library_version, doc="ppf-meam version that built it.")
     points = property(lambda self: self._m.points, doc="(N, 3) float32 sampled model points.")
     directions = property(lambda self: self._m.directions, doc="(N, 3) float32 unit directions.")
-    views = property(lambda self: self._m.views, doc="(N,) uint32 view of each point.")
+    view_directions = property(lambda self: self._m.view_directions, doc="(V, 3) float32 direction from the part towards each view's camera.")
+
+    def view_points(self, view: int) -> np.ndarray:
+        """Ids (into :attr:`points`) of the points view ``view`` shows, ascending."""
+        return self._m.view_points(int(view))
+
+    def seen_view(self, T_viewer_model: np.ndarray) -> int:
+        """The view whose camera direction is nearest to a viewer at the origin of the frame
+        ``T_viewer_model`` (4x4) maps the model into: the sensor for a model -> sensor pose."""
+        return int(self._m.seen_view(np.ascontiguousarray(T_viewer_model, dtype=np.float64)))
 
     def __repr__(self) -> str:
         return repr(self._m).replace("PpfModel", "PPFModel", 1)

@@ -252,7 +252,7 @@ pub fn detect(
             min_cos
         },
     };
-    let view_pts: Vec<Vec<usize>> = (0..model.n_views).map(|v| model.view_points(v)).collect();
+    let view_pts: Vec<Vec<usize>> = (0..model.n_views()).map(|v| model.view_points(v)).collect();
     let coarse_pts: Vec<Vec<usize>> = view_pts
         .iter()
         .map(|v| even_subset(v, params.verify_points))
@@ -429,6 +429,15 @@ pub fn detect(
         dets.push(det);
     }
     dets.sort_by(|a, b| b.score.total_cmp(&a.score).then(b.votes.cmp(&a.votes)));
+    // Two hypotheses that ICP brought to one pose are one instance: keep the better.
+    let final_poses: Vec<Pose> = dets.iter().map(|x| x.pose).collect();
+    let order: Vec<usize> = (0..dets.len()).collect();
+    let mut keep = vec![false; dets.len()];
+    for c in greedy_clusters(&final_poses, &order, &crule) {
+        keep[c[0]] = true;
+    }
+    let mut kept = keep.iter();
+    dets.retain(|_| *kept.next().expect("one flag per detection"));
     out.timings.refinement_ms = ms(t);
     out.detections = dets;
     out.timings.total_ms = ms(t_all);

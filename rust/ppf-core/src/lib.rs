@@ -46,6 +46,6 @@ pub use error::{CoreError, Result};
 pub use features::FeatureKind;
 pub use geometry::{Pose, Vec3};
 pub use icp::{icp, IcpMethod, IcpParams, IcpResult};
-pub use model::{ModelParams, PpfModel};
+pub use model::{ModelParams, PpfModel, ViewSpec};
 pub use scene::SceneCloud;
 pub use voting::VotingParams;

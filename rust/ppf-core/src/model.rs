@@ -4,9 +4,9 @@
 use crate::error::{invalid, Result};
 use crate::features::{alpha, alpha_bin, pair_feature, FeatureKind, Quantizer};
 use crate::geometry::{
-    dist2, dot, frame_to_x_axis, is_finite, norm, normalize, sub, RigidF32, Vec3,
+    dist2, dot, frame_to_x_axis, is_finite, norm, normalize, sub, Pose, RigidF32, Vec3,
 };
-use crate::pointset::voxel_downsample;
+use crate::pointset::voxel_groups;
 use rayon::prelude::*;
 use std::collections::HashMap;
 use std::f32::consts::TAU;
@@ -181,17 +181,32 @@ pub struct PpfModel {
     pub diameter: f32,
     /// Length unit of the model's coordinates, e.g. "mm".
     pub units: String,
+    /// The model's points: one per voxel of the sampling grid, however many views show it.
     pub points: Vec<Vec3>,
     /// Unit normal (Surface) or tangent (Boundary) per point.
     pub directions: Vec<Vec3>,
-    /// Appearance model (view) id of each point; pairs are formed only inside one view.
-    pub point_view: Vec<u32>,
-    pub n_views: u32,
+    /// Points each appearance model (view) shows, ascending ids. Pairs are formed only between
+    /// points that share a view; a pair several views show is stored once.
+    pub views: Vec<Vec<u32>>,
+    /// Unit direction from `centre` towards each view's camera (model frame); zero for a model
+    /// of one unnamed view.
+    pub view_directions: Vec<Vec3>,
+    /// Centre of the points' bounding box, where the views look at (derived, not stored).
+    pub centre: Vec3,
     pub quantizer: Quantizer,
     pub alpha_bins: usize,
     pub table: HashTable,
     /// Local frame T_g_m of each point (derived, not stored).
     pub frames: Vec<RigidF32>,
+}
+
+/// Which appearance model (view) each input point belongs to, and where each view looks from.
+#[derive(Clone, Copy, Debug)]
+pub struct ViewSpec<'a> {
+    /// View id of each point.
+    pub point_view: &'a [u32],
+    /// Direction (model frame) from the part towards each view's camera, indexed by view id.
+    pub directions: &'a [Vec3],
 }
 
 /// Diameter of a point set: the largest distance between two of its points.
@@ -312,21 +327,40 @@ impl PpfModel {
     pub fn build(
         points: &[Vec3],
         directions: &[Vec3],
-        point_view: Option<&[u32]>,
+        views: Option<ViewSpec>,
         params: ModelParams,
         units: &str,
     ) -> Result<Self> {
         params.validate()?;
         let dirs = check_oriented_points(points, directions, "points", "directions", params.kind)?;
-        if let Some(v) = point_view {
-            if v.len() != points.len() {
+        if let Some(v) = views {
+            if v.point_view.len() != points.len() {
                 return Err(invalid(
                     "views",
                     format!(
                         "needs one view id per point: {} points, {} ids",
                         points.len(),
-                        v.len()
+                        v.point_view.len()
                     ),
+                ));
+            }
+            if let Some(&id) = v
+                .point_view
+                .iter()
+                .find(|&&id| id as usize >= v.directions.len())
+            {
+                return Err(invalid(
+                    "views",
+                    format!(
+                        "view id {id} has no direction ({} view directions given)",
+                        v.directions.len()
+                    ),
+                ));
+            }
+            if v.directions.iter().any(|&u| normalize(u).is_none()) {
+                return Err(invalid(
+                    "view_directions",
+                    "every view direction must be finite and non-zero",
                 ));
             }
         }
@@ -336,9 +370,6 @@ impl PpfModel {
                 "must name a length unit such as \"mm\" or \"m\"",
             ));
         }
-        let views_in: Vec<u32> = point_view
-            .map(|v| v.to_vec())
-            .unwrap_or_else(|| vec![0; points.len()]);
         let diameter = match params.diameter {
             Some(d) => d,
             None => diameter_of(points),
@@ -349,35 +380,47 @@ impl PpfModel {
                 "all points coincide: the object has no extent",
             ));
         }
-        // Sample each view on its own so that every view keeps its own edge points.
-        let mut view_ids: Vec<u32> = views_in.clone();
-        view_ids.sort_unstable();
-        view_ids.dedup();
-        let mut sel_points = Vec::new();
-        let mut sel_dirs = Vec::new();
-        let mut sel_view = Vec::new();
-        for (new_id, &v) in view_ids.iter().enumerate() {
-            let members: Vec<usize> = (0..points.len()).filter(|&i| views_in[i] == v).collect();
-            let mpts: Vec<Vec3> = members.iter().map(|&i| points[i]).collect();
-            let keep: Vec<usize> = if params.sampling_fraction > 0.0 {
-                voxel_downsample(&mpts, params.sampling_fraction * diameter)?
-            } else {
-                (0..mpts.len()).collect()
-            };
-            for k in keep {
-                sel_points.push(mpts[k]);
-                sel_dirs.push(dirs[members[k]]);
-                sel_view.push(new_id as u32);
+        // One model point per voxel of all views' points together: the views' copies of one
+        // place on the part become one point (its accumulator row and its pairs are shared).
+        let (keep, point_of): (Vec<usize>, Vec<u32>) = if params.sampling_fraction > 0.0 {
+            voxel_groups(points, params.sampling_fraction * diameter)?
+        } else {
+            (
+                (0..points.len()).collect(),
+                (0..points.len() as u32).collect(),
+            )
+        };
+        let sel_points: Vec<Vec3> = keep.iter().map(|&i| points[i]).collect();
+        let sel_dirs: Vec<Vec3> = keep.iter().map(|&i| dirs[i]).collect();
+        let (members, view_directions) = match views {
+            None => (vec![(0..sel_points.len() as u32).collect()], vec![[0.0; 3]]),
+            Some(v) => {
+                // Views without points are dropped; the rest keep their order.
+                let mut ids = v.point_view.to_vec();
+                ids.sort_unstable();
+                ids.dedup();
+                let mut members = vec![Vec::new(); ids.len()];
+                for (i, &id) in v.point_view.iter().enumerate() {
+                    let slot = ids.binary_search(&id).expect("id listed");
+                    members[slot].push(point_of[i]);
+                }
+                for m in &mut members {
+                    m.sort_unstable();
+                    m.dedup();
+                }
+                let dirs = ids
+                    .iter()
+                    .map(|&id| normalize(v.directions[id as usize]).expect("checked"))
+                    .collect();
+                (members, dirs)
             }
-        }
-        let n_views = view_ids.len() as u32;
-        let (quantizer, alpha_bins, frames) =
+        };
+        let (quantizer, alpha_bins, frames, centre) =
             derived_parts(&params, diameter, &sel_points, &sel_dirs);
         let table = build_table(
             &sel_points,
             &sel_dirs,
-            &sel_view,
-            n_views,
+            &members,
             &frames,
             params.kind,
             &quantizer,
@@ -390,8 +433,9 @@ impl PpfModel {
             units: units.to_string(),
             points: sel_points,
             directions: sel_dirs,
-            point_view: sel_view,
-            n_views,
+            views: members,
+            view_directions,
+            centre,
             quantizer,
             alpha_bins,
             table,
@@ -407,11 +451,11 @@ impl PpfModel {
         units: String,
         points: Vec<Vec3>,
         directions: Vec<Vec3>,
-        point_view: Vec<u32>,
-        n_views: u32,
+        views: Vec<Vec<u32>>,
+        view_directions: Vec<Vec3>,
         table: HashTable,
     ) -> Self {
-        let (quantizer, alpha_bins, frames) =
+        let (quantizer, alpha_bins, frames, centre) =
             derived_parts(&params, diameter, &points, &directions);
         PpfModel {
             params,
@@ -419,8 +463,9 @@ impl PpfModel {
             units,
             points,
             directions,
-            point_view,
-            n_views,
+            views,
+            view_directions,
+            centre,
             quantizer,
             alpha_bins,
             table,
@@ -428,22 +473,46 @@ impl PpfModel {
         }
     }
 
+    pub fn n_views(&self) -> u32 {
+        self.views.len() as u32
+    }
+
     /// Indices of the points of view `v`.
     pub fn view_points(&self, v: u32) -> Vec<usize> {
-        (0..self.points.len())
-            .filter(|&i| self.point_view[i] == v)
-            .collect()
+        self.views[v as usize].iter().map(|&i| i as usize).collect()
+    }
+
+    /// The view whose camera direction is nearest to that of a viewer at the origin of the
+    /// frame `pose` maps the model into (the sensor, for a model -> sensor pose).
+    pub fn seen_view(&self, pose: &Pose) -> u32 {
+        if self.views.len() == 1 {
+            return 0;
+        }
+        let eye = pose.inverse_transform_point(&nalgebra::Point3::origin());
+        let look = [
+            eye.x as f32 - self.centre[0],
+            eye.y as f32 - self.centre[1],
+            eye.z as f32 - self.centre[2],
+        ];
+        let mut best = (f32::NEG_INFINITY, 0);
+        for (v, &u) in self.view_directions.iter().enumerate() {
+            let c = dot(u, look);
+            if c > best.0 {
+                best = (c, v as u32);
+            }
+        }
+        best.1
     }
 }
 
 /// What a model derives from its parameters and points instead of storing: the quantizer,
-/// the alpha bin count and each point's local frame.
+/// the alpha bin count, each point's local frame and the points' bounding-box centre.
 fn derived_parts(
     params: &ModelParams,
     diameter: f32,
     points: &[Vec3],
     dirs: &[Vec3],
-) -> (Quantizer, usize, Vec<RigidF32>) {
+) -> (Quantizer, usize, Vec<RigidF32>, Vec3) {
     let quantizer = Quantizer::new(
         params.kind,
         params.tau_d * diameter,
@@ -456,24 +525,37 @@ fn derived_parts(
         .zip(dirs)
         .map(|(&p, &u)| RigidF32::from_pose(&frame_to_x_axis(p, u)))
         .collect();
-    (quantizer, alpha_bins, frames)
+    let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
+    for p in points {
+        for a in 0..3 {
+            lo[a] = lo[a].min(p[a]);
+            hi[a] = hi[a].max(p[a]);
+        }
+    }
+    let centre = [
+        (lo[0] + hi[0]) / 2.0,
+        (lo[1] + hi[1]) / 2.0,
+        (lo[2] + hi[2]) / 2.0,
+    ];
+    (quantizer, alpha_bins, frames, centre)
 }
 
 #[allow(clippy::too_many_arguments)]
 fn build_table(
     points: &[Vec3],
     dirs: &[Vec3],
-    views: &[u32],
-    n_views: u32,
+    views: &[Vec<u32>],
     frames: &[RigidF32],
     kind: FeatureKind,
     q: &Quantizer,
     alpha_bins: usize,
     diameter: f32,
 ) -> HashTable {
-    let mut members: Vec<Vec<u32>> = vec![Vec::new(); n_views as usize];
-    for (i, &v) in views.iter().enumerate() {
-        members[v as usize].push(i as u32);
+    let mut views_of: Vec<Vec<u32>> = vec![Vec::new(); points.len()];
+    for (v, members) in views.iter().enumerate() {
+        for &i in members {
+            views_of[i as usize].push(v as u32);
+        }
     }
     let d2 = diameter * diameter;
     // (key, reference point, alpha bin, alpha, cos) per pair; one Vec per reference point, in order.
@@ -482,10 +564,23 @@ fn build_table(
         .flat_map_iter(|i| {
             let (p_r, u_r) = (points[i], dirs[i]);
             let frame = &frames[i];
-            members[views[i] as usize]
-                .iter()
-                .filter(move |&&j| j as usize != i)
-                .filter_map(move |&j| {
+            // Every point that shares a view with i, once.
+            let partners: Vec<u32> = match views_of[i].as_slice() {
+                [v] => views[*v as usize].clone(),
+                several => {
+                    let mut all: Vec<u32> = several
+                        .iter()
+                        .flat_map(|&v| views[v as usize].iter().copied())
+                        .collect();
+                    all.sort_unstable();
+                    all.dedup();
+                    all
+                }
+            };
+            partners
+                .into_iter()
+                .filter(move |&j| j as usize != i)
+                .filter_map(move |j| {
                     let (p_i, u_i) = (points[j as usize], dirs[j as usize]);
                     if dist2(p_r, p_i) > d2 {
                         return None;

@@ -2,7 +2,8 @@
 //!
 //! Layout: magic `PPFMEAM\x1a` (8 bytes) | format version u32 | payload length u64 |
 //! CRC-32 of the payload u32 | payload. The payload holds the library version, units, build
-//! parameters, the sampled points with directions and views, and the hash table.
+//! parameters, the sampled points with directions, each view's camera direction and points
+//! (compressed rows), and the hash table with each entry's pair orientation.
 
 use crate::error::{CoreError, Result};
 use crate::features::FeatureKind;
@@ -133,10 +134,15 @@ pub fn to_bytes(model: &PpfModel, library_version: &str) -> Vec<u8> {
     w.u8(p.diameter.is_some() as u8);
     w.f32(p.diameter.unwrap_or(0.0));
     w.f32(model.diameter);
-    w.u32(model.n_views);
     w.vec3s(&model.points);
     w.vec3s(&model.directions);
-    w.u32s(&model.point_view);
+    w.vec3s(&model.view_directions);
+    let mut starts = vec![0u32];
+    for v in &model.views {
+        starts.push(starts.last().expect("non-empty") + v.len() as u32);
+    }
+    w.u32s(&starts);
+    w.u32s(&model.views.concat());
     w.u32s(&model.table.keys);
     w.u32s(&model.table.starts);
     w.u32s(&model.table.entry_ref);
@@ -210,7 +216,6 @@ pub fn from_bytes(bytes: &[u8]) -> std::result::Result<(PpfModel, FileInfo), Str
     let has_d = r.u8()? != 0;
     let given_d = r.f32()?;
     let diameter = r.f32()?;
-    let n_views = r.u32()?;
     let params = ModelParams {
         kind,
         tau_d,
@@ -226,12 +231,30 @@ pub fn from_bytes(bytes: &[u8]) -> std::result::Result<(PpfModel, FileInfo), Str
     }
     let points = r.vec3s()?;
     let directions = r.vec3s()?;
-    let point_view = r.u32s()?;
-    if directions.len() != points.len() || point_view.len() != points.len() || points.is_empty() {
+    let view_directions = r.vec3s()?;
+    let view_starts = r.u32s()?;
+    let view_members = r.u32s()?;
+    if directions.len() != points.len() || points.is_empty() {
         return Err("holds point arrays of different lengths (damaged)".into());
     }
-    if point_view.iter().any(|&v| v >= n_views) {
-        return Err("refers to a view that does not exist (damaged)".into());
+    if view_directions.is_empty()
+        || view_starts.len() != view_directions.len() + 1
+        || view_starts[0] != 0
+        || view_starts.windows(2).any(|w| w[0] > w[1])
+        || *view_starts.last().expect("non-empty") as usize != view_members.len()
+    {
+        return Err("holds views that do not match their directions (damaged)".into());
+    }
+    let views: Vec<Vec<u32>> = view_starts
+        .windows(2)
+        .map(|w| view_members[w[0] as usize..w[1] as usize].to_vec())
+        .collect();
+    if views.iter().any(|v| {
+        v.windows(2).any(|w| w[0] >= w[1]) || v.last().is_some_and(|&i| i as usize >= points.len())
+    }) {
+        return Err(
+            "refers to a point that does not exist or lists one twice in a view (damaged)".into(),
+        );
     }
     let keys = r.u32s()?;
     let starts = r.u32s()?;
@@ -251,7 +274,14 @@ pub fn from_bytes(bytes: &[u8]) -> std::result::Result<(PpfModel, FileInfo), Str
     )
     .map_err(|e| format!("{e} (damaged)"))?;
     let model = PpfModel::from_parts(
-        params, diameter, units, points, directions, point_view, n_views, table,
+        params,
+        diameter,
+        units,
+        points,
+        directions,
+        views,
+        view_directions,
+        table,
     );
     Ok((
         model,

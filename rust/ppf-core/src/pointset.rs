@@ -11,6 +11,12 @@ use rayon::prelude::*;
 /// to its voxel's centroid (a real point, so its normal or tangent stays valid). Output order is
 /// the voxels' lexicographic order, which makes it independent of thread count.
 pub fn voxel_downsample(points: &[Vec3], voxel_size: f32) -> Result<Vec<usize>> {
+    Ok(voxel_groups(points, voxel_size)?.0)
+}
+
+/// [`voxel_downsample`]'s representatives, and for every input point the position of its
+/// voxel's representative in that list (`u32::MAX` for a non-finite point).
+pub fn voxel_groups(points: &[Vec3], voxel_size: f32) -> Result<(Vec<usize>, Vec<u32>)> {
     if !(voxel_size.is_finite() && voxel_size > 0.0) {
         return Err(invalid(
             "voxel_size",
@@ -32,6 +38,7 @@ pub fn voxel_downsample(points: &[Vec3], voxel_size: f32) -> Result<Vec<usize>> 
         .collect();
     keyed.par_sort_unstable();
     let mut out = Vec::new();
+    let mut group_of = vec![u32::MAX; points.len()];
     let mut start = 0;
     while start < keyed.len() {
         let mut end = start + 1;
@@ -44,6 +51,7 @@ pub fn voxel_downsample(points: &[Vec3], voxel_size: f32) -> Result<Vec<usize>> 
             for a in 0..3 {
                 c[a] += points[i][a] as f64;
             }
+            group_of[i] = out.len() as u32;
         }
         let n = group.len() as f64;
         let c = [(c[0] / n) as f32, (c[1] / n) as f32, (c[2] / n) as f32];
@@ -56,7 +64,7 @@ pub fn voxel_downsample(points: &[Vec3], voxel_size: f32) -> Result<Vec<usize>> 
         out.push(best);
         start = end;
     }
-    Ok(out)
+    Ok((out, group_of))
 }
 
 /// Covariance eigen-decomposition of a set of points (f64 accumulation); eigenvalues ascending.

@@ -52,7 +52,7 @@ impl Default for VotingParams {
             suppress_duplicate_votes: true,
             peak_fraction: 0.9,
             max_peaks_per_reference: 3,
-            sign_tolerance_deg: 10.0,
+            sign_tolerance_deg: 5.0,
         }
     }
 }
@@ -196,11 +196,12 @@ pub fn vote(
                         }
                         let a = alpha_bin_centre(b, n_alpha) as f64;
                         let rx = Isometry3::rotation(Vector3::x() * a);
+                        let pose = frame_s.inverse() * rx * frame_m;
                         Candidate {
-                            pose: frame_s.inverse() * rx * frame_m,
+                            view: model.seen_view(&pose),
+                            pose,
                             votes,
                             model_ref: mr as u32,
-                            view: model.point_view[mr],
                         }
                     })
                     .collect::<Vec<_>>()

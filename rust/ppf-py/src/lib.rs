@@ -9,7 +9,7 @@ use numpy::{
 use ppf_core::geometry::{pose_from_matrix, pose_to_matrix};
 use ppf_core::{
     CoreError, FeatureKind, IcpMethod, IcpParams, MatchParams, ModelParams, PpfModel, SceneCloud,
-    Vec3, VotingParams,
+    Vec3, ViewSpec, VotingParams,
 };
 use pyo3::create_exception;
 use pyo3::exceptions::{PyOSError, PyValueError};
@@ -142,13 +142,14 @@ struct PyPpfModel {
 impl PyPpfModel {
     /// Builds a model; see `ppf_meam.PPFModel.build` for the documented front.
     #[staticmethod]
-    #[pyo3(signature = (points, directions, views, kind, tau_d, d_angle_deg, sampling_fraction, diameter, units, num_threads, library_version))]
+    #[pyo3(signature = (points, directions, views, view_directions, kind, tau_d, d_angle_deg, sampling_fraction, diameter, units, num_threads, library_version))]
     #[allow(clippy::too_many_arguments)]
     fn build(
         py: Python<'_>,
         points: PyReadonlyArray2<f32>,
         directions: PyReadonlyArray2<f32>,
         views: Option<PyReadonlyArray1<u32>>,
+        view_directions: Option<PyReadonlyArray2<f32>>,
         kind: &str,
         tau_d: f32,
         d_angle_deg: f32,
@@ -161,6 +162,16 @@ impl PyPpfModel {
         let pts = points_of(&points, "points")?;
         let dirs = points_of(&directions, "directions")?;
         let views: Option<Vec<u32>> = views.map(|v| v.as_array().to_vec());
+        let view_dirs = match (&views, view_directions) {
+            (Some(_), Some(d)) => Some(points_of(&d, "view_directions")?),
+            (None, None) => None,
+            _ => {
+                return Err(bad(
+                    "view_directions",
+                    "give `views` and `view_directions` together (or neither)",
+                ))
+            }
+        };
         let params = ModelParams {
             kind: kind_of(kind)?,
             tau_d,
@@ -172,7 +183,13 @@ impl PyPpfModel {
         let model = py
             .detach(|| {
                 with_pool(num_threads, || {
-                    PpfModel::build(&pts, &dirs, views.as_deref(), params, &units)
+                    let spec = views.as_deref().zip(view_dirs.as_deref()).map(
+                        |(point_view, directions)| ViewSpec {
+                            point_view,
+                            directions,
+                        },
+                    );
+                    PpfModel::build(&pts, &dirs, spec, params, &units)
                 })
             })?
             .map_err(to_py)?;
@@ -232,7 +249,7 @@ impl PyPpfModel {
     }
     #[getter]
     fn n_views(&self) -> u32 {
-        self.inner.n_views
+        self.inner.n_views()
     }
     #[getter]
     fn n_entries(&self) -> usize {
@@ -259,8 +276,26 @@ impl PyPpfModel {
         vecs_to_array(&self.inner.directions).into_pyarray(py)
     }
     #[getter]
-    fn views<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<u32>> {
-        Array1::from_vec(self.inner.point_view.clone()).into_pyarray(py)
+    fn view_directions<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f32>> {
+        vecs_to_array(&self.inner.view_directions).into_pyarray(py)
+    }
+    /// Ids of the points view `view` shows, ascending.
+    fn view_points<'py>(&self, py: Python<'py>, view: u32) -> PyResult<Bound<'py, PyArray1<u32>>> {
+        let v = self.inner.views.get(view as usize).ok_or_else(|| {
+            bad(
+                "view",
+                format!(
+                    "must be below the model's {} views, got {view}",
+                    self.inner.views.len()
+                ),
+            )
+        })?;
+        Ok(Array1::from_vec(v.clone()).into_pyarray(py))
+    }
+    /// The view whose camera direction is nearest to a viewer at the origin of the frame
+    /// `pose` (4x4, model -> that frame) maps the model into.
+    fn seen_view(&self, pose: PyReadonlyArray2<f64>) -> PyResult<u32> {
+        Ok(self.inner.seen_view(&pose_of(&pose, "pose")?))
     }
 
     /// Finds the model in a scene; returns a dict of arrays (see `ppf_meam.PPFModel.match`).
@@ -393,7 +428,7 @@ impl PyPpfModel {
             "PpfModel(kind={:?}, points={}, views={}, entries={}, diameter={:.4} {}, tau_d={}, d_angle={:.2} deg)",
             kind_name(m.params.kind),
             m.points.len(),
-            m.n_views,
+            m.n_views(),
             m.table.len(),
             m.diameter,
             m.units,
