@@ -26,6 +26,13 @@ from ppf_meam.meam import build_meam_model
 from ppf_meam.simulation.dataset import SimDataset
 
 
+def _rotation_axis(R: np.ndarray) -> np.ndarray:
+    """Unit axis of a rotation matrix (any unit vector for the identity)."""
+    w, v = np.linalg.eig(R)
+    a = np.real(v[:, np.argmin(np.abs(w - 1))])
+    return a / np.linalg.norm(a) * (1 if a[np.argmax(np.abs(a))] > 0 else -1)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("dataset")
@@ -77,9 +84,16 @@ def main() -> None:
             fake = replace(seen["res"], detections=(replace(d, pose=truths[j]),))
             g = second_stage(seen["scene"], fake, seen["edges"], seen["boundary"], seen["tangents"], seen["sr"], 1)
             true_score = g.detections[0].score if len(g.detections) else float("nan")
+            # The turn's axis in the model frame, and whether the instance shows the sensor its
+            # model +z side (a plate's ridges, say).
+            axis = _rotation_axis(truths[j][:3, :3].T @ d.pose[:3, :3])
+            up = truths[j][:3, :3] @ [0.0, 0.0, 1.0]
+            towards = -(truths[j][:3, :3] @ centre + truths[j][:3, 3])
+            facing = float(up @ towards / np.linalg.norm(towards))
             print(
                 f"  wrong: score {d.score:.3f}, MSSD {err:.2f} D; nearest instance {j} (visible {rec.visib_sensor[j]:.2f}) "
-                f"centre {dc[j] / diameter:.2f} D away, turned {rot:.0f} deg; its true pose rescored {true_score:.3f}"
+                f"centre {dc[j] / diameter:.2f} D away, turned {rot:.0f} deg about model axis {np.round(axis, 2).tolist()}; "
+                f"its +z faces the sensor by {facing:+.2f}; its true pose rescored {true_score:.3f}"
             )
     print(totals)
 

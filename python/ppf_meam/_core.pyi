@@ -135,6 +135,8 @@ def icp(
     max_correspondence_distance: float,
     mad_factor: float,
     max_direction_angle_deg: float,
+    translation_tolerance: float,
+    rotation_tolerance_deg: float,
     num_threads: int,
 ) -> tuple[npt.NDArray[np.float64], float, float, int, bool]: ...
 def thin_edges(image: npt.NDArray[np.uint8] | npt.NDArray[np.bool_]) -> npt.NDArray[np.bool_]: ...

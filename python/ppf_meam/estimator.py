@@ -208,7 +208,9 @@ class SurfaceRefinement:
     the best of them, unless it trails by more than ``flip_margin``, is refined and replaces
     the pose when it then scores ``flip_margin`` better.
 
-    Surface ICP uses at most ``max_icp_points`` of the facing samples (an even share).
+    Surface ICP uses at most ``max_icp_points`` of the facing samples (an even share). Every
+    ICP here stops once a step moves the part less than ``icp_tolerance * D`` and turns it less
+    than ``icp_tolerance`` radians.
 
     Final score: ``(1 - surface_weight) * image edge score + surface_weight * surface
     fitness`` (fitness: share of the facing samples with a scene point within
@@ -229,8 +231,11 @@ class SurfaceRefinement:
     flip_margin: float = 0.05
     rounds: int = 2
     max_icp_points: int = 1000
+    icp_tolerance: float = 1e-4
 
     def __post_init__(self) -> None:
+        if isinstance(self.icp_tolerance, bool) or not isinstance(self.icp_tolerance, (int, float)) or not (0 <= self.icp_tolerance < 1):
+            raise InvalidInputError(f"SurfaceRefinement `icp_tolerance` must be in [0, 1), got {self.icp_tolerance!r}")
         for name in ("candidate_factor", "rounds", "max_icp_points"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
@@ -267,8 +272,9 @@ class EstimatorConfig:
     """
 
     # P_ref 0.2 / P_referred 0.2 as the paper's Object 4. Sensor edges lie 1–3 mm off the
-    # true outline, so verification takes 0.03 D and features look into neighbouring bins.
-    match: MatchConfig = MatchConfig(ref_fraction=0.2, referred_fraction=0.2, verify_distance=0.03, spread_keys=True)
+    # true outline, so verification takes 0.03 D. Looking features up in neighbouring bins
+    # (spread_keys) costs 2-4x the voting time and gained nothing on the simulated bins.
+    match: MatchConfig = MatchConfig(ref_fraction=0.2, referred_fraction=0.2, verify_distance=0.03)
     sampling_fraction: float = 0.02
     tangent_k: int = 8
     tangent_inlier_fraction: float = 0.5
@@ -426,6 +432,8 @@ class PoseEstimator:
         # Far enough for every correspondence of a pose within max_shift of its start.
         reach = (0.5 + sr.max_shift + sr.coarse_distance) * d + float(np.linalg.norm(self._points - self._centre, axis=1).max())
 
+        stop = {"translation_tolerance": sr.icp_tolerance * d, "rotation_tolerance_deg": float(np.degrees(sr.icp_tolerance))}
+
         def polish(T0: np.ndarray, coarse: bool) -> tuple[np.ndarray, float, float, int]:
             """Surface ICP (point to point first when ``coarse``, then point to plane) and
             boundary ICP in turn; a step that moves the pose too far from ``T0`` is not taken."""
@@ -451,17 +459,17 @@ class PoseEstimator:
                     src, src_n = mpts[chosen], mnrm[chosen]
                     start = T
                     if coarse and round_ == 0:
-                        c = icp(src, src_n, spts_n, snrm_n, init=T, max_correspondence_distance=sr.coarse_distance * d, method="point_to_point", num_threads=self.num_threads)
+                        c = icp(src, src_n, spts_n, snrm_n, init=T, max_correspondence_distance=sr.coarse_distance * d, method="point_to_point", num_threads=self.num_threads, **stop)
                         start = c.pose if close(c.pose) else T
                         iters += c.iterations
-                    f = icp(src, src_n, spts_n, snrm_n, init=start, max_correspondence_distance=sr.fine_distance * d, max_iterations=10, num_threads=self.num_threads)
+                    f = icp(src, src_n, spts_n, snrm_n, init=start, max_correspondence_distance=sr.fine_distance * d, max_iterations=10, num_threads=self.num_threads, **stop)
                     if close(f.pose):
                         T, fitness, rmse, iters = f.pose, f.fitness, f.inlier_rmse, iters + f.iterations
                 # The outline pins what the surface leaves free (a flat part's in-plane pose).
                 sel = self._seen_points(T)
                 if len(sel) >= 10 and len(bpts_n) >= 10:
                     b = icp(self._points[sel], self._directions[sel], bpts_n, btan_n, init=T, max_correspondence_distance=self.config.match.verify_distance * d,
-                            kind="boundary", method="point_to_point", max_iterations=10, max_direction_angle_deg=30.0, num_threads=self.num_threads)
+                            kind="boundary", method="point_to_point", max_iterations=10, max_direction_angle_deg=30.0, num_threads=self.num_threads, **stop)
                     if close(b.pose):
                         T, iters = b.pose, iters + b.iterations
             return T, fitness, rmse, iters

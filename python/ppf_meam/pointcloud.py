@@ -229,6 +229,8 @@ def icp(
     max_iterations: int = 30,
     mad_factor: float = 3.0,
     max_direction_angle_deg: float = 60.0,
+    translation_tolerance: float = 1e-6,
+    rotation_tolerance_deg: float = 1e-4,
     num_threads: int | None = None,
 ) -> ICPResult:
     """Refine a rigid transform of ``source`` onto ``target`` by iterative closest point.
@@ -237,7 +239,9 @@ def icp(
     with directions agreeing within ``max_direction_angle_deg`` (normals for ``kind="surface"``,
     unsigned tangents for ``"boundary"``; 180 turns the check off), then residuals above
     median + ``mad_factor`` * 1.4826 * MAD are rejected (0 turns it off). Point-to-plane needs
-    surface normals on the target.
+    surface normals on the target. It stops after ``max_iterations`` or when an update moves
+    less than ``translation_tolerance`` (the points' unit) and turns less than
+    ``rotation_tolerance_deg``.
     """
     src = as_points(source, "source")
     src_d = as_directions(source_directions, "source_directions", src.shape[0])
@@ -250,9 +254,12 @@ def icp(
         raise InvalidInputError(f"`mad_factor` must be >= 0, got {mad_factor!r}")
     if not (0 <= max_direction_angle_deg <= 180):
         raise InvalidInputError(f"`max_direction_angle_deg` must be in [0, 180], got {max_direction_angle_deg!r}")
+    for name, v in (("translation_tolerance", translation_tolerance), ("rotation_tolerance_deg", rotation_tolerance_deg)):
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.floating)) or not (np.isfinite(v) and v >= 0):
+            raise InvalidInputError(f"`{name}` must be a length or angle >= 0, got {v!r}")
     pose, fit, rmse, iters, conv = _core.icp(
         src, src_d, tgt, tgt_d, init_m, kind, method, int(max_iterations),
         positive(max_correspondence_distance, "max_correspondence_distance"), float(mad_factor),
-        float(max_direction_angle_deg), as_threads(num_threads),
+        float(max_direction_angle_deg), float(translation_tolerance), float(rotation_tolerance_deg), as_threads(num_threads),
     )
     return ICPResult(pose=pose, fitness=float(fit), inlier_rmse=float(rmse), iterations=int(iters), converged=bool(conv))

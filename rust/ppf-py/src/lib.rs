@@ -601,7 +601,7 @@ fn tangents<'py>(
 
 /// ICP of source onto target; returns (pose 4x4, fitness, inlier_rmse, iterations, converged).
 #[pyfunction]
-#[pyo3(signature = (source, source_directions, target, target_directions, init, kind, method, max_iterations, max_correspondence_distance, mad_factor, max_direction_angle_deg, num_threads))]
+#[pyo3(signature = (source, source_directions, target, target_directions, init, kind, method, max_iterations, max_correspondence_distance, mad_factor, max_direction_angle_deg, translation_tolerance, rotation_tolerance_deg, num_threads))]
 #[allow(clippy::too_many_arguments)]
 fn icp<'py>(
     py: Python<'py>,
@@ -616,6 +616,8 @@ fn icp<'py>(
     max_correspondence_distance: f32,
     mad_factor: f32,
     max_direction_angle_deg: f32,
+    translation_tolerance: f64,
+    rotation_tolerance_deg: f64,
     num_threads: usize,
 ) -> PyResult<IcpOut<'py>> {
     let src = points_of(&source, "source")?;
@@ -645,7 +647,8 @@ fn icp<'py>(
         max_correspondence_distance,
         mad_factor,
         min_direction_cos: min_cos,
-        ..Default::default()
+        translation_tolerance,
+        rotation_tolerance: rotation_tolerance_deg.to_radians(),
     };
     let r = py
         .detach(|| {
