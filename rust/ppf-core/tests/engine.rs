@@ -105,3 +105,40 @@ fn flipped_tangents_give_identical_votes_and_pose() {
     }
     assert!(rotation_distance(&base.detections[0].pose, &truth).to_degrees() < 3.0);
 }
+
+#[test]
+fn views_share_their_points_and_the_seen_view_follows_the_pose() {
+    use ppf_core::model_file::{from_bytes, to_bytes};
+    use ppf_core::ViewSpec;
+    let (p, t) = frame_edges();
+    let params = ModelParams {
+        kind: FeatureKind::Boundary,
+        sampling_fraction: 0.03,
+        ..Default::default()
+    };
+    let one = PpfModel::build(&p, &t, None, params.clone(), "mm").unwrap();
+    // Two views that both show every point: the same points and the same table as one view.
+    let pp: Vec<Vec3> = p.iter().chain(&p).copied().collect();
+    let tt: Vec<Vec3> = t.iter().chain(&t).copied().collect();
+    let ids: Vec<u32> = (0..pp.len()).map(|i| (i >= p.len()) as u32).collect();
+    let dirs = [[0.0, 0.0, 1.0], [0.0, 0.0, -1.0]];
+    let spec = ViewSpec {
+        point_view: &ids,
+        directions: &dirs,
+    };
+    let two = PpfModel::build(&pp, &tt, Some(spec), params, "mm").unwrap();
+    assert_eq!(two.points, one.points);
+    assert_eq!(two.table, one.table);
+    assert_eq!(two.views.len(), 2);
+    assert_eq!(two.views[0], two.views[1]);
+    // The part 300 mm in front of the sensor (along +z) shows it its -z side.
+    let ahead = Isometry3::translation(0.0, 0.0, 300.0);
+    assert_eq!(two.seen_view(&ahead), 1);
+    let turned = ahead * Isometry3::rotation(Vector3::x() * std::f64::consts::PI);
+    assert_eq!(two.seen_view(&turned), 0);
+    // The file keeps the views.
+    let (back, _) = from_bytes(&to_bytes(&two, "test")).unwrap();
+    assert_eq!(back.views, two.views);
+    assert_eq!(back.view_directions, two.view_directions);
+    assert_eq!(back.table, two.table);
+}
