@@ -91,3 +91,30 @@ def test_bad_scenes_are_refused(bracket_model):
         Scene(np.full(img.shape, np.nan), cloud, K)
     with pytest.raises(InvalidInputError, match="model is in"):
         PoseEstimator(model).estimate(Scene(img, cloud / 1000, K, units="m"))
+
+
+def test_two_poses_that_fill_one_space_are_one_instance(bracket_model):
+    from ppf_meam.estimator import SurfaceRefinement
+    from ppf_meam.model import Detection
+
+    part, model = bracket_model
+    est = PoseEstimator(model, surface=part)
+    d = model.diameter
+    pts = est.surface[0]
+    # The part's longest axis: a copy slid 0.2 D along it keeps most of its surface where
+    # the first one's is (centres apart by more than same_place), one slid a whole D does not.
+    c = pts.mean(axis=0)
+    axis = np.linalg.eigh(np.cov((pts - c).T))[1][:, -1]
+
+    def at(shift: float, score: float) -> Detection:
+        T = np.eye(4)
+        T[:3, 3] = [0.0, 0.0, 500.0] + shift * d * axis
+        return Detection(T, score, 10, 10, 0, 0.0, 0.0, 0)
+
+    sr = SurfaceRefinement()
+    kept = est._one_per_place([at(0.0, 0.9), at(0.2, 0.8), at(1.0, 0.7)], sr, 5)
+    assert [k.score for k in kept] == [0.9, 0.7]
+    # Without the shape rule the slid copy stays: only the centre distance applies.
+    loose = est._one_per_place([at(0.0, 0.9), at(0.2, 0.8), at(1.0, 0.7)], SurfaceRefinement(same_shape=0.0), 5)
+    assert [k.score for k in loose] == [0.9, 0.8, 0.7]
+    assert len(est._one_per_place([at(0.0, 0.9), at(1.0, 0.7)], sr, 1)) == 1

@@ -215,7 +215,9 @@ class SurfaceRefinement:
     Final score: ``(1 - surface_weight) * image edge score + surface_weight * surface
     fitness`` (fitness: share of the facing samples with a scene point within
     ``fine_distance``), in [0, 1]. Of poses whose part centres lie within ``same_place``
-    (fraction of D) only the best is kept: two parts cannot fill one place.
+    (fraction of D), or whose surfaces lie within a mean distance of ``same_shape`` (fraction
+    of D, the distance ADD-S measures) of each other, only the best is kept: two parts cannot
+    fill one place.
     """
 
     candidate_factor: int = 3
@@ -227,6 +229,7 @@ class SurfaceRefinement:
     max_shift: float = 0.15
     max_turn_deg: float = 20.0
     same_place: float = 0.15
+    same_shape: float = 0.1
     edge_tolerance_px: float = 2.0
     flip_margin: float = 0.05
     rounds: int = 2
@@ -234,8 +237,10 @@ class SurfaceRefinement:
     icp_tolerance: float = 1e-4
 
     def __post_init__(self) -> None:
-        if isinstance(self.icp_tolerance, bool) or not isinstance(self.icp_tolerance, (int, float)) or not (0 <= self.icp_tolerance < 1):
-            raise InvalidInputError(f"SurfaceRefinement `icp_tolerance` must be in [0, 1), got {self.icp_tolerance!r}")
+        for name in ("icp_tolerance", "same_place", "same_shape"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0 <= v < 1):
+                raise InvalidInputError(f"SurfaceRefinement `{name}` must be a fraction in [0, 1), got {v!r}")
         for name in ("candidate_factor", "rounds", "max_icp_points"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
@@ -492,20 +497,36 @@ class PoseEstimator:
             score = (1 - sr.surface_weight) * edge + sr.surface_weight * fitness
             refined.append(replace(det, pose=T, score=float(score), icp_fitness=float(fitness), icp_rmse=float(rmse), icp_iterations=int(iters)))
         refined.sort(key=lambda x: -x.score)
+        return replace(res, detections=self._one_per_place(refined, sr, k_out))
+
+    def _one_per_place(self, ranked: list, sr: SurfaceRefinement, k_out: int) -> tuple:
+        """The best ``k_out`` of ``ranked`` (best first) scoring at least ``min_score``, no
+        two of them in one place (see :class:`SurfaceRefinement`)."""
+        d = self.model.diameter
+        mpts = self.surface[0]
         kept: list = []
         places: list[np.ndarray] = []
-        for det in refined:
+        shapes: list = []
+        # About 500 of the surface samples stand for the part's shape.
+        probe = mpts[:: max(1, len(mpts) // 500)]
+        for det in ranked:
             if det.score < self.config.match.min_score:
                 continue
             c = det.pose[:3, :3] @ self._centre + det.pose[:3, 3]
             # One instance per place: parts cannot interpenetrate.
             if any(np.linalg.norm(c - q) < sr.same_place * d for q in places):
                 continue
+            # ... nor fill one space: a pose whose surface lies on a kept one's (a part and its
+            # half-turned twin) is that instance again.
+            here = probe @ det.pose[:3, :3].T + det.pose[:3, 3]
+            if any(float(np.mean(t.query(here)[0])) < sr.same_shape * d for t in shapes):
+                continue
             kept.append(det)
             places.append(c)
+            shapes.append(cKDTree(here))
             if len(kept) == k_out:
                 break
-        return replace(res, detections=tuple(kept))
+        return tuple(kept)
 
     def estimate(self, scene: Scene) -> Estimate:
         if not isinstance(scene, Scene):
