@@ -108,6 +108,9 @@ def test_missing_light_is_a_clear_error(bin_dataset):
         evaluate_dataset(ds, model, detectors={}, progress=False)
     with pytest.raises(InvalidInputError, match="top_k"):
         evaluate_dataset(ds, model, detectors={"canny": CannyEdges()}, top_k=0, progress=False)
+    other = build_meam_model(builtin_part("pipe_tee"), num_threads=2, progress=False)
+    with pytest.raises(InvalidInputError, match="does not fit the dataset's part"):
+        evaluate_dataset(ds, other, detectors={"canny": CannyEdges()}, progress=False)
     assert isinstance(SimDataset(ds.root), SimDataset)
 
 

@@ -203,6 +203,14 @@ def evaluate_dataset(
         raise InvalidInputError(f"`dataset` {dataset.root} has no scenes")
     lights = list(lights) if lights is not None else list(dataset.info.get("lights", []))
     mesh = dataset.part_mesh()
+    # A model of another part (or of this part in another frame) would give an all-wrong table
+    # that looks like a detection failure: its points must span the part's box.
+    span = model.points.max(axis=0) - model.points.min(axis=0)
+    if np.any(np.abs(span - mesh.extents) > 0.1 * mesh.extents.max()):
+        raise InvalidInputError(
+            f"`model` does not fit the dataset's part: its points span {np.round(span, 1).tolist()} {model.units}, "
+            f"the part {np.round(mesh.extents, 1).tolist()} (built from another part, or in another frame?)"
+        )
     points = np.asarray(mesh.sample(2000, seed=0)) if len(mesh.faces) else mesh.vertices
     if symmetries is None:
         symmetries = symmetry_transforms(dataset.info)
