@@ -1,6 +1,8 @@
 """The paper's Tables I–IV on simulated bins: success rate (TP / output poses), recall and time
 per scene for each built-in part under each light, plus MEAM against a single merged edge
-model, model build times, and the estimate's per-stage times without edge detection.
+model, model build times, the estimate's per-stage times without edge detection, and how right
+the poses are whose turn margin (how much better they explain the image than their best half
+turn) is at least 0.15.
 
     python benchmarks/bench_paper_table.py [--scenes 20] [--parts-per-scene 12] [--lights A,B,C,D]
         [--detectors canny,dled] [--evaluate-scenes N] [--cache /tmp/ppf-meam-bins] [--out bench-results] [--threads 2]
@@ -23,6 +25,8 @@ from ppf_meam.parts import BUILTIN_PARTS, builtin_part
 from ppf_meam.simulation.dataset import SimDataset, simulate_dataset
 
 PAPER_PARTS = ("ridged_plate", "l_bracket", "pipe_tee", "drilled_block")
+#: Poses whose turn margin (Detection.turn_margin) reaches this are reported apart.
+TURN_MARGIN = 0.15
 
 
 def detectors(names: list[str]) -> dict:
@@ -37,6 +41,10 @@ def detectors(names: list[str]) -> dict:
         else:
             raise SystemExit(f"unknown detector {n!r}")
     return out
+
+
+def share_right(right: np.ndarray, selected: np.ndarray) -> str:
+    return f"{100 * right[selected].mean():.0f} %" if selected.any() else "-"
 
 
 def stage_medians(report, light: str) -> dict[str, float]:
@@ -82,6 +90,15 @@ def main() -> None:
         no_edges = sum(v for key, v in st.items() if key in ("background", "boundary", "tangents", "surface")) + st.get("match.total", 0.0)
         print(f"{name}: estimate without edge detection, median per stage under {lights[0]} (ms): "
               + ", ".join(f"{key} {v:.0f}" for key, v in st.items()) + f"; sum without edges {no_edges:.0f}")
+        # How far the second stage's turn margin tells right poses from wrong ones.
+        first = next(iter(dets))
+        rows = [r for r in rep.results if r.light == lights[0] and r.detector == first]
+        margins = np.array([m if m is not None else np.nan for r in rows for m in r.turn_margins], dtype=float)
+        right = np.array([k >= 0 for r in rows for k in r.matched], dtype=bool)
+        if len(margins) == len(right) and len(right):
+            clear = margins >= TURN_MARGIN
+            print(f"{name}: poses with turn margin >= {TURN_MARGIN} under {lights[0]} ({first}): {clear.sum()} of {len(right)}, "
+                  f"{share_right(right, clear)} right; the others {share_right(right, ~clear)} right")
         if not args.no_merged:
             t0 = time.perf_counter()
             merged = build_meam_model(part, num_threads=args.threads, merged=True)

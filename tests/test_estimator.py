@@ -118,3 +118,18 @@ def test_two_poses_that_fill_one_space_are_one_instance(bracket_model):
     loose = est._one_per_place([at(0.0, 0.9), at(0.2, 0.8), at(1.0, 0.7)], SurfaceRefinement(same_shape=0.0), 5)
     assert [k.score for k in loose] == [0.9, 0.8, 0.7]
     assert len(est._one_per_place([at(0.0, 0.9), at(1.0, 0.7)], sr, 1)) == 1
+
+
+def test_half_turns_that_are_symmetries_are_not_tried_and_the_margin_to_the_others_is_reported(bracket_model):
+    # The pipe tee is the same after a half turn about its branch axis: that turn is left out;
+    # the drilled block only looks alike turned (its holes differ): all three are kept.
+    for name, n in (("pipe_tee", 2), ("drilled_block", 3)):
+        part = builtin_part(name)
+        assert len(PoseEstimator(build_meam_model(part, num_threads=2, progress=False), surface=part)._flips) == n, name
+    part, model = bracket_model
+    img, cloud, K, truth = render_alone(part, view_directions(MEAMParams().n_views)[3])
+    est = PoseEstimator(model, edges=CannyEdges(), surface=part, num_threads=2).estimate(Scene(img, cloud, K))
+    rot, trans = pose_error(est.poses_sensor[0], truth)
+    assert rot < 2.0 and trans < 0.02 * model.diameter
+    # An L bracket turned over does not explain its own edges: a clear margin.
+    assert est.match.detections[0].turn_margin > 0.15

@@ -358,7 +358,12 @@ class PoseEstimator:
         self._directions = model.directions.astype(np.float32)
         self._view_points = [model.view_points(v) for v in range(model.n_views)]
         self._centre = (self._points.min(axis=0) + self._points.max(axis=0)) / 2
-        self._flips = _principal_flips(self._points)
+        # Half turns that are symmetries of the part tell nothing apart: left out. A symmetry
+        # moves the surface samples (1.5 % of D apart) by well under 1 % of D on average; the
+        # near-symmetries that matter (a plate's ridges, a block's holes) by more than that.
+        shape = self.surface[0] if self.surface is not None else self._points
+        tree = cKDTree(shape)
+        self._flips = [F for F in _principal_flips(self._points) if np.mean(tree.query(shape @ F[:3, :3].T + F[:3, 3])[0]) > 0.01 * model.diameter]
 
     def _without_background(self, scene: Scene) -> Scene:
         """The scene with the points of its largest planes (bin floor, ground) set to NaN."""
@@ -494,8 +499,12 @@ class PoseEstimator:
                 ef = self._image_edge_score(Tf, scene, edges, edge_distance, sr.edge_tolerance_px)
                 if ef > edge + sr.flip_margin:
                     T, edge, fitness, rmse, iters = Tf, ef, ff, rf, iters + it_f
+                    raw = [(self._image_edge_score(T @ F, scene, edges, edge_distance, sr.edge_tolerance_px), k) for k, F in enumerate(self._flips)]
+            margin = edge - max(raw)[0] if raw else float("nan")
             score = (1 - sr.surface_weight) * edge + sr.surface_weight * fitness
-            refined.append(replace(det, pose=T, score=float(score), icp_fitness=float(fitness), icp_rmse=float(rmse), icp_iterations=int(iters)))
+            refined.append(
+                replace(det, pose=T, score=float(score), icp_fitness=float(fitness), icp_rmse=float(rmse), icp_iterations=int(iters), turn_margin=float(margin))
+            )
         refined.sort(key=lambda x: -x.score)
         return replace(res, detections=self._one_per_place(refined, sr, k_out))
 

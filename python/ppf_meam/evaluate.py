@@ -49,6 +49,8 @@ class SceneResult:
     timings_ms: dict[str, float] = field(repr=False)
     matched: tuple[int, ...] = field(repr=False)
     scores: tuple[float, ...] = field(repr=False)
+    #: Each pose's :attr:`~ppf_meam.model.Detection.turn_margin` (None where NaN).
+    turn_margins: tuple[float | None, ...] = field(default=(), repr=False)
 
 
 @dataclass(frozen=True)
@@ -235,7 +237,8 @@ def evaluate_dataset(
                 total = float(sum(v for k, v in e.timings_ms.items() if not k.startswith("match.")) + e.timings_ms.get("match.total", 0.0))
                 results.append(
                     SceneResult(i, light, name, s.true_positives, s.outputs, s.recalled, s.visible_instances, total, dict(e.timings_ms), s.matched,
-                                tuple(float(d.score) for d in e.match.detections))
+                                tuple(float(d.score) for d in e.match.detections),
+                                tuple(None if np.isnan(d.turn_margin) else float(d.turn_margin) for d in e.match.detections))
                 )
                 if out_dir is not None:
                     png = cv2.imencode(".png", draw_overlay(rec.images[light], mesh, e.poses_camera, rec.camera_K, rec.camera_dist))[1]

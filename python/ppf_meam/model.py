@@ -145,6 +145,12 @@ class Detection:
         Appearance model (view) the pose was found with.
     icp_fitness, icp_rmse, icp_iterations
         ICP's outcome (zeros without refinement).
+    turn_margin : float
+        Set by :class:`~ppf_meam.estimator.PoseEstimator`'s second stage: how much better the
+        pose explains the image's edges than its best half turn about a principal axis (one
+        that is not a symmetry of the part), in edge-score units. Near 0 the part may as well
+        lie turned over or end for end: its sides look alike from where the sensor is. NaN
+        without the second stage, or for a part with no such turn.
     """
 
     pose: np.ndarray = field(repr=False)
@@ -155,6 +161,7 @@ class Detection:
     icp_fitness: float
     icp_rmse: float
     icp_iterations: int
+    turn_margin: float = float("nan")
 
 
 @dataclass(frozen=True)
