@@ -93,6 +93,9 @@ def test_views_keep_pairs_apart(bracket_edges):
     two = pm.PPFModel.build(p, t, kind="boundary", units="mm", diameter=d, views=half, view_directions=up_down, sampling_fraction=0.0)
     assert two.n_views == 2 and one.n_views == 1 and two.n_points == one.n_points == len(p)
     np.testing.assert_array_equal(two.view_points(1), np.flatnonzero(half == 1))
+    for bad in (2, -1):
+        with pytest.raises(pm.InvalidInputError, match="view"):
+            two.view_points(bad)
     # Pairs only inside a view: about half the entries of one view over all points.
     assert 0.35 * one.n_entries < two.n_entries < 0.65 * one.n_entries
     # The seen view is the one on the sensor's side: the part 300 mm in front of the sensor

@@ -239,6 +239,7 @@ class PPFModel:
         view_directions : (V, 3) float, optional
             With ``views``: the direction (model frame) from the part towards the camera of
             each view id. A pose's verification uses the view seen from the sensor's side.
+            Views without points are dropped and the rest numbered in order.
         diameter : float, optional
             Object diameter D (``units``); default: the largest distance between two points.
         tau_d : float
@@ -312,7 +313,9 @@ class PPFModel:
         Parameters
         ----------
         points : (N, 3) float
-            Scene points in the model's unit (e.g. valid points of an organized cloud).
+            Scene points in the model's unit (e.g. valid points of an organized cloud), in the
+            sensor frame: a model of several views verifies each pose with the view seen from
+            the origin.
         directions : (N, 3) float
             Their normals (surface models, facing the sensor) or tangents (boundary models).
         config : MatchConfig, optional
@@ -357,6 +360,8 @@ class PPFModel:
 
     def view_points(self, view: int) -> np.ndarray:
         """Ids (into :attr:`points`) of the points view ``view`` shows, ascending."""
+        if isinstance(view, bool) or not isinstance(view, (int, np.integer)) or not 0 <= view < self.n_views:
+            raise InvalidInputError(f"`view` must be an int in [0, {self.n_views}), got {view!r}")
         return self._m.view_points(int(view))
 
     def seen_view(self, T_viewer_model: np.ndarray) -> int:

@@ -425,6 +425,9 @@ pub fn detect(
             det.icp_rmse = r.inlier_rmse;
             det.icp_iterations = r.iterations;
         }
+        // ICP may have turned the pose towards another view.
+        det.view = model.seen_view(&det.pose);
+        let idx = &view_pts[det.view as usize];
         det.score = score(model, idx, &det.pose, &refine_scene, &rule, None, None);
         dets.push(det);
     }

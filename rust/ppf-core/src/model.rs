@@ -127,8 +127,12 @@ impl HashTable {
         if entry_ref.iter().any(|&r| r as usize >= n_points) {
             return Err("hash table refers to a point that does not exist".into());
         }
-        if entry_alpha.iter().any(|a| !a.is_finite()) {
-            return Err("hash table holds a non-finite angle".into());
+        // Alphas are wrapped angles: voting relies on it (see `alpha_bin_position`).
+        if entry_alpha
+            .iter()
+            .any(|a| !(a.is_finite() && a.abs() <= std::f32::consts::PI))
+        {
+            return Err("hash table holds an angle outside [-pi, pi]".into());
         }
         let index = keys
             .iter()

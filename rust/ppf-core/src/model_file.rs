@@ -249,6 +249,14 @@ pub fn from_bytes(bytes: &[u8]) -> std::result::Result<(PpfModel, FileInfo), Str
         .windows(2)
         .map(|w| view_members[w[0] as usize..w[1] as usize].to_vec())
         .collect();
+    if views.iter().any(|v| v.is_empty()) {
+        return Err("holds a view without points (damaged)".into());
+    }
+    let unit = |u: &Vec3| (u[0] * u[0] + u[1] * u[1] + u[2] * u[2] - 1.0).abs() < 1e-3;
+    let unnamed_single_view = views.len() == 1 && view_directions[0] == [0.0; 3];
+    if !(unnamed_single_view || view_directions.iter().all(unit)) {
+        return Err("holds a view direction that is not a unit vector (damaged)".into());
+    }
     if views.iter().any(|v| {
         v.windows(2).any(|w| w[0] >= w[1]) || v.last().is_some_and(|&i| i as usize >= points.len())
     }) {

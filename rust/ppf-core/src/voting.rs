@@ -38,7 +38,11 @@ pub struct VotingParams {
 impl VotingParams {
     /// [`VotingParams::sign_tolerance_deg`] in the i8 cosine units of the table.
     fn sign_limit(&self) -> i16 {
-        (127.0 * self.sign_tolerance_deg.clamp(0.0, 90.0).to_radians().sin()).round() as i16
+        if self.sign_tolerance_deg >= 90.0 {
+            // Every pair, even one along its tangent line (|cos| rounds to 127).
+            return i16::MAX;
+        }
+        (127.0 * self.sign_tolerance_deg.max(0.0).to_radians().sin()).round() as i16
     }
 }
 

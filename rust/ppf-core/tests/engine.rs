@@ -142,3 +142,24 @@ fn views_share_their_points_and_the_seen_view_follows_the_pose() {
     assert_eq!(back.view_directions, two.view_directions);
     assert_eq!(back.table, two.table);
 }
+
+#[test]
+fn damaged_tables_and_views_are_refused() {
+    use ppf_core::model::HashTable;
+    use ppf_core::model_file::{from_bytes, to_bytes};
+    // An alpha beyond [-pi, pi] would stall the voting's bin arithmetic.
+    let bad = HashTable::from_parts(vec![7], vec![0, 1], vec![0], vec![1e30], vec![0], 1);
+    assert!(bad.unwrap_err().contains("outside [-pi, pi]"));
+    let m = model();
+    let mut empty = m.clone();
+    empty.views.push(Vec::new());
+    empty.view_directions.push([1.0, 0.0, 0.0]);
+    let err = from_bytes(&to_bytes(&empty, "test")).unwrap_err();
+    assert!(err.contains("without points"), "{err}");
+    let mut skewed = m.clone();
+    skewed.views.push(skewed.views[0].clone());
+    skewed.view_directions = vec![[0.0, 0.0, 1.0], [0.0, 0.0, 2.0]];
+    let err = from_bytes(&to_bytes(&skewed, "test")).unwrap_err();
+    assert!(err.contains("unit vector"), "{err}");
+    assert!(from_bytes(&to_bytes(&m, "test")).is_ok());
+}
