@@ -357,7 +357,7 @@ class PoseEstimator:
         self._points = model.points.astype(np.float32)
         self._directions = model.directions.astype(np.float32)
         self._view_points = [model.view_points(v) for v in range(model.n_views)]
-        self._centre = (self._points.min(axis=0) + self._points.max(axis=0)) / 2
+        self._centre = model.centre
         # Half turns that are symmetries of the part tell nothing apart: left out. A symmetry
         # moves the surface samples (1.5 % of D apart) by well under 1 % of D on average; the
         # near-symmetries that matter (a plate's ridges, a block's holes) by more than that.

@@ -356,6 +356,7 @@ class PPFModel:
     library_version = property(lambda self: self._m.library_version, doc="ppf-meam version that built it.")
     points = property(lambda self: self._m.points, doc="(N, 3) float32 sampled model points.")
     directions = property(lambda self: self._m.directions, doc="(N, 3) float32 unit directions.")
+    centre = property(lambda self: np.array(self._m.centre), doc="(3,) centre of the points' bounding box, where the views look at.")
     view_directions = property(lambda self: self._m.view_directions, doc="(V, 3) float32 direction from the part towards each view's camera.")
 
     def view_points(self, view: int) -> np.ndarray:

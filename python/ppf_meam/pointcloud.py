@@ -230,7 +230,7 @@ def icp(
     mad_factor: float = 3.0,
     max_direction_angle_deg: float = 60.0,
     translation_tolerance: float = 1e-6,
-    rotation_tolerance_deg: float = 5.7e-5,
+    rotation_tolerance_deg: float = float(np.degrees(1e-6)),
     num_threads: int | None = None,
 ) -> ICPResult:
     """Refine a rigid transform of ``source`` onto ``target`` by iterative closest point.

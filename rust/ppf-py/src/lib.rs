@@ -275,6 +275,11 @@ impl PyPpfModel {
     fn directions<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f32>> {
         vecs_to_array(&self.inner.directions).into_pyarray(py)
     }
+    /// Centre of the points' bounding box, where the views look at.
+    #[getter]
+    fn centre(&self) -> [f32; 3] {
+        self.inner.centre
+    }
     #[getter]
     fn view_directions<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f32>> {
         vecs_to_array(&self.inner.view_directions).into_pyarray(py)
