@@ -133,3 +133,20 @@ def test_half_turns_that_are_symmetries_are_not_tried_and_the_margin_to_the_othe
     assert rot < 2.0 and trans < 0.02 * model.diameter
     # An L bracket turned over does not explain its own edges: a clear margin.
     assert est.match.detections[0].turn_margin > 0.15
+
+
+def test_second_stage_gives_the_same_poses_whatever_the_thread_count(bracket_model):
+    part, model = bracket_model
+    img, cloud, K, _ = render_alone(part, view_directions(MEAMParams().n_views)[5])
+    one, two = (PoseEstimator(model, edges=CannyEdges(), surface=part, num_threads=n).estimate(Scene(img, cloud, K)) for n in (1, 2))
+    assert len(one) > 0
+    np.testing.assert_array_equal(one.poses_sensor, two.poses_sensor)
+    assert [d.score for d in one.match.detections] == [d.score for d in two.match.detections]
+
+
+def test_second_stage_targets_refuse_mismatched_directions():
+    from ppf_meam import _core
+
+    pts = np.zeros((12, 3), np.float32)
+    with pytest.raises(InvalidInputError, match="surface_normals"):
+        _core.RefineTargets(pts, np.tile(np.float32([0, 0, 1]), (11, 1)), pts, np.tile(np.float32([1, 0, 0]), (12, 1)))

@@ -13,6 +13,8 @@ __all__ = [
     "ModelFileError",
     "PpfModel",
     "RayScene",
+    "RefineTargets",
+    "SurfaceSamples",
     "expose",
     "icp",
     "normals_knn",
@@ -111,6 +113,38 @@ class PpfModel:
         icp_distance: float,
         num_threads: int,
     ) -> dict[str, Any]: ...
+    def refine_poses(
+        self,
+        samples: SurfaceSamples,
+        targets: RefineTargets,
+        starts: npt.NDArray[np.float64],
+        *,
+        coarse: bool,
+        rounds: int,
+        coarse_distance: float,
+        fine_distance: float,
+        boundary_distance: float,
+        max_shift: float,
+        max_turn_deg: float,
+        max_icp_points: int,
+        translation_tolerance: float,
+        rotation_tolerance_deg: float,
+        num_threads: int,
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.int64]]: ...
+
+@final
+class SurfaceSamples:
+    def __new__(cls, points: npt.NDArray[np.float32], normals: npt.NDArray[np.float32]) -> SurfaceSamples: ...
+
+@final
+class RefineTargets:
+    def __new__(
+        cls,
+        surface_points: npt.NDArray[np.float32],
+        surface_normals: npt.NDArray[np.float32],
+        boundary_points: npt.NDArray[np.float32],
+        boundary_tangents: npt.NDArray[np.float32],
+    ) -> RefineTargets: ...
 
 def voxel_downsample(points: npt.NDArray[np.float32], voxel_size: float, num_threads: int) -> npt.NDArray[np.int64]: ...
 def normals_organized(

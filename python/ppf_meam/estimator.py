@@ -13,10 +13,10 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
-from ._validate import InvalidInputError, as_directions, as_points
-from .evaluation import pose_error
+from . import _core
+from ._validate import InvalidInputError, as_directions, as_points, as_threads
 from .model import MatchConfig, MatchResult, PPFModel
-from .pointcloud import dominant_planes, estimate_normals_organized, icp, sample_edge_points, voxel_downsample
+from .pointcloud import dominant_planes, estimate_normals_organized, sample_edge_points, voxel_downsample
 
 __all__ = ["RegionOfInterest", "Scene", "EdgeDetector", "CannyEdges", "boundary_points", "EstimatorConfig", "Estimate", "PoseEstimator"]
 
@@ -354,6 +354,7 @@ class PoseEstimator:
         self.config = config or EstimatorConfig()
         self.num_threads = num_threads
         self.surface = None if surface is None else _surface_samples(surface, model.diameter)
+        self._samples = None if self.surface is None else _core.SurfaceSamples(*self.surface)
         self._points = model.points.astype(np.float32)
         self._directions = model.directions.astype(np.float32)
         self._view_points = [model.view_points(v) for v in range(model.n_views)]
@@ -437,73 +438,44 @@ class PoseEstimator:
         spts, snrm = spts[keep], snrm[keep]
         # Distance (px) of every image pixel to the nearest edge pixel.
         edge_distance = cv2.distanceTransform(np.where(edges, 0, 255).astype(np.uint8), cv2.DIST_L2, 3)
-        mpts, mnrm = self.surface
-        surface_tree, boundary_tree = cKDTree(spts), cKDTree(boundary)
-        # Far enough for every correspondence of a pose within max_shift of its start.
-        reach = (0.5 + sr.max_shift + sr.coarse_distance) * d + float(np.linalg.norm(self._points - self._centre, axis=1).max())
+        targets = _core.RefineTargets(spts, snrm, boundary, tangents)
 
-        stop = {"translation_tolerance": sr.icp_tolerance * d, "rotation_tolerance_deg": float(np.degrees(sr.icp_tolerance))}
+        def polish(starts: list[np.ndarray], coarse: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+            """Every pose of ``starts`` through ``rounds`` of surface ICP (point to point
+            first when ``coarse``, then point to plane) and boundary ICP, in parallel in Rust."""
+            if not starts:
+                return np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0), np.zeros(0, np.int64)
+            return self.model._m.refine_poses(
+                self._samples, targets, np.ascontiguousarray(starts, dtype=np.float64), coarse=coarse, rounds=sr.rounds,
+                coarse_distance=sr.coarse_distance * d, fine_distance=sr.fine_distance * d, boundary_distance=self.config.match.verify_distance * d,
+                max_shift=sr.max_shift * d, max_turn_deg=sr.max_turn_deg, max_icp_points=sr.max_icp_points,
+                translation_tolerance=sr.icp_tolerance * d, rotation_tolerance_deg=float(np.degrees(sr.icp_tolerance)), num_threads=as_threads(self.num_threads),
+            )
 
-        def polish(T0: np.ndarray, coarse: bool) -> tuple[np.ndarray, float, float, int]:
-            """Surface ICP (point to point first when ``coarse``, then point to plane) and
-            boundary ICP in turn; a step that moves the pose too far from ``T0`` is not taken."""
-            T, fitness, rmse, iters = T0, 0.0, 0.0, 0
-            # ICP builds a kd-tree of its target per call: hand it only the scene near the part.
-            c0 = T0[:3, :3] @ self._centre + T0[:3, 3]
-            near_s = surface_tree.query_ball_point(c0, reach)
-            near_b = boundary_tree.query_ball_point(c0, reach)
-            spts_n, snrm_n = spts[near_s], snrm[near_s]
-            bpts_n, btan_n = boundary[near_b], tangents[near_b]
+        def edge_score(T: np.ndarray) -> float:
+            return self._image_edge_score(T, scene, edges, edge_distance, sr.edge_tolerance_px)
 
-            def close(P: np.ndarray) -> bool:
-                r, t = pose_error(P, T0)
-                return t <= sr.max_shift * d and r <= sr.max_turn_deg
-
-            for round_ in range(sr.rounds):
-                p = mpts @ T[:3, :3].T + T[:3, 3]
-                facing = np.sum((mnrm @ T[:3, :3].T) * p, axis=1) < 0  # the sensor is at the origin
-                if facing.sum() >= 10 and len(spts_n) >= 10:
-                    # An even, deterministic share of the facing samples is plenty for ICP.
-                    chosen = np.flatnonzero(facing)
-                    chosen = chosen[:: max(1, -(-len(chosen) // sr.max_icp_points))]
-                    src, src_n = mpts[chosen], mnrm[chosen]
-                    start = T
-                    if coarse and round_ == 0:
-                        c = icp(src, src_n, spts_n, snrm_n, init=T, max_correspondence_distance=sr.coarse_distance * d, method="point_to_point", num_threads=self.num_threads, **stop)
-                        start = c.pose if close(c.pose) else T
-                        iters += c.iterations
-                    f = icp(src, src_n, spts_n, snrm_n, init=start, max_correspondence_distance=sr.fine_distance * d, max_iterations=10, num_threads=self.num_threads, **stop)
-                    if close(f.pose):
-                        T, fitness, rmse, iters = f.pose, f.fitness, f.inlier_rmse, iters + f.iterations
-                # The outline pins what the surface leaves free (a flat part's in-plane pose).
-                sel = self._seen_points(T)
-                if len(sel) >= 10 and len(bpts_n) >= 10:
-                    b = icp(self._points[sel], self._directions[sel], bpts_n, btan_n, init=T, max_correspondence_distance=self.config.match.verify_distance * d,
-                            kind="boundary", method="point_to_point", max_iterations=10, max_direction_angle_deg=30.0, num_threads=self.num_threads, **stop)
-                    if close(b.pose):
-                        T, iters = b.pose, iters + b.iterations
-            return T, fitness, rmse, iters
-
+        poses, fitness, rmse, iters = polish([det.pose for det in res.detections], True)
+        # Edges are scored again at the refined pose, in the image: two hypotheses for one
+        # instance (a plate and its 180-degree flip, alike in outline and surface) differ in
+        # the thin features only the camera resolves.
+        edge = [edge_score(T) for T in poses]
+        raw = [[edge_score(T @ F) for F in self._flips] for T in poses]
+        # Only the most promising half turn of each pose is refined (refining is the costly part).
+        turned = [i for i in range(len(poses)) if raw[i] and max(raw[i]) > edge[i] - sr.flip_margin]
+        t_poses, t_fit, t_rmse, t_iters = polish([poses[i] @ self._flips[int(np.argmax(raw[i]))] for i in turned], False)
+        for j, i in enumerate(turned):
+            ef = edge_score(t_poses[j])
+            if ef > edge[i] + sr.flip_margin:
+                poses[i], edge[i], fitness[i], rmse[i] = t_poses[j], ef, t_fit[j], t_rmse[j]
+                iters[i] += t_iters[j]
+                raw[i] = [edge_score(poses[i] @ F) for F in self._flips]
         refined = []
-        for det in res.detections:
-            T, fitness, rmse, iters = polish(det.pose, True)
-            # Edges are scored again at the refined pose, in the image: two hypotheses for one
-            # instance (a plate and its 180-degree flip, alike in outline and surface) differ
-            # in the thin features only the camera resolves.
-            edge = self._image_edge_score(T, scene, edges, edge_distance, sr.edge_tolerance_px)
-            # Only the most promising half turn is refined (refining is the costly part).
-            raw = [(self._image_edge_score(T @ F, scene, edges, edge_distance, sr.edge_tolerance_px), k) for k, F in enumerate(self._flips)]
-            best_raw, k = max(raw) if raw else (0.0, -1)
-            if k >= 0 and best_raw > edge - sr.flip_margin:
-                Tf, ff, rf, it_f = polish(T @ self._flips[k], False)
-                ef = self._image_edge_score(Tf, scene, edges, edge_distance, sr.edge_tolerance_px)
-                if ef > edge + sr.flip_margin:
-                    T, edge, fitness, rmse, iters = Tf, ef, ff, rf, iters + it_f
-                    raw = [(self._image_edge_score(T @ F, scene, edges, edge_distance, sr.edge_tolerance_px), k) for k, F in enumerate(self._flips)]
-            margin = edge - max(raw)[0] if raw else float("nan")
-            score = (1 - sr.surface_weight) * edge + sr.surface_weight * fitness
+        for i, det in enumerate(res.detections):
+            margin = edge[i] - max(raw[i]) if raw[i] else float("nan")
+            score = (1 - sr.surface_weight) * edge[i] + sr.surface_weight * fitness[i]
             refined.append(
-                replace(det, pose=T, score=float(score), icp_fitness=float(fitness), icp_rmse=float(rmse), icp_iterations=int(iters), turn_margin=float(margin))
+                replace(det, pose=poses[i], score=float(score), icp_fitness=float(fitness[i]), icp_rmse=float(rmse[i]), icp_iterations=int(iters[i]), turn_margin=float(margin))
             )
         refined.sort(key=lambda x: -x.score)
         return replace(res, detections=self._one_per_place(refined, sr, k_out))

@@ -81,16 +81,14 @@ fn correspondences(
     params: &IcpParams,
 ) -> Vec<Match> {
     let t = RigidF32::from_pose(pose);
-    let max2 = params.max_correspondence_distance * params.max_correspondence_distance;
     let matches: Vec<Option<Match>> = src
         .par_iter()
         .zip(src_dirs)
         .map(|(&p, &u)| {
             let q = t.apply(p);
-            let (j, d2) = target.tree.nearest(q);
-            if d2 > max2 {
-                return None;
-            }
+            let (j, d2) = target
+                .tree
+                .nearest_within(q, params.max_correspondence_distance)?;
             if params.min_direction_cos > -1.0
                 && !directions_agree(
                     kind,
@@ -111,12 +109,12 @@ fn correspondences(
         .collect();
     let mut m: Vec<Match> = matches.into_iter().flatten().collect();
     if params.mad_factor > 0.0 && m.len() >= 8 {
+        // Medians by selection, not sorting: the k-th value is the same whichever way found.
         let mut r: Vec<f32> = m.iter().map(|x| x.d2.sqrt()).collect();
-        r.sort_by(f32::total_cmp);
-        let med = r[r.len() / 2];
+        let mid = r.len() / 2;
+        let med = *r.select_nth_unstable_by(mid, f32::total_cmp).1;
         let mut dev: Vec<f32> = r.iter().map(|x| (x - med).abs()).collect();
-        dev.sort_by(f32::total_cmp);
-        let mad = dev[dev.len() / 2];
+        let mad = *dev.select_nth_unstable_by(mid, f32::total_cmp).1;
         // The floor keeps an already tight fit from rejecting half of its own inliers.
         let limit =
             (med + params.mad_factor * 1.4826 * mad).max(0.1 * params.max_correspondence_distance);

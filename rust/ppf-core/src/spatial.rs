@@ -41,6 +41,16 @@ impl PointTree {
         (n.item as usize, n.distance)
     }
 
+    /// Index of and squared distance to the nearest point within `radius` of `q`, if any.
+    /// Bounded: far cheaper than `nearest` when most queries have a near point or none.
+    #[inline]
+    pub fn nearest_within(&self, q: Vec3, radius: f32) -> Option<(usize, f32)> {
+        self.tree
+            .nearest_n_within::<SquaredEuclidean>(&q, radius * radius, NonZeroUsize::MIN, false)
+            .first()
+            .map(|n| (n.item as usize, n.distance))
+    }
+
     /// Indices of all points within `radius` of `q`, in ascending index order (deterministic
     /// whatever the tree layout).
     pub fn within(&self, q: Vec3, radius: f32) -> Vec<usize> {
@@ -93,6 +103,12 @@ mod tests {
             .collect();
         brute.sort_by(|a, b| a.1.total_cmp(&b.1));
         assert_eq!(tree.nearest(q).0, brute[0].0);
+        assert_eq!(
+            tree.nearest_within(q, brute[0].1.sqrt() + 0.01)
+                .map(|x| x.0),
+            Some(brute[0].0)
+        );
+        assert_eq!(tree.nearest_within(q, brute[0].1.sqrt() * 0.99), None);
         let k = tree.knn(q, 7);
         assert_eq!(
             k.iter().map(|x| x.0).collect::<Vec<_>>(),

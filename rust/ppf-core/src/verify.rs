@@ -41,14 +41,12 @@ pub fn score(
         return 0.0;
     }
     let t = RigidF32::from_pose(pose);
-    let d2 = rule.distance * rule.distance;
     let mut hits = 0usize;
     for &i in points {
         let p = t.apply(model.points[i]);
-        let (j, dd) = scene.tree.nearest(p);
-        if dd > d2 {
+        let Some((j, _)) = scene.tree.nearest_within(p, rule.distance) else {
             continue;
-        }
+        };
         if explained.is_some_and(|e| e[j]) {
             continue;
         }

@@ -427,6 +427,76 @@ impl PyPpfModel {
         Ok(dict)
     }
 
+    /// Second stage: polishes each of `starts` (N, 4, 4; model -> sensor, sensor at the
+    /// origin) on the scene's surface and boundary; see `ppf_core::refine_poses`. Returns
+    /// (poses (N, 4, 4), fitness (N,), rmse (N,), iterations (N,)).
+    #[pyo3(signature = (samples, targets, starts, *, coarse, rounds, coarse_distance, fine_distance, boundary_distance, max_shift, max_turn_deg, max_icp_points, translation_tolerance, rotation_tolerance_deg, num_threads))]
+    #[allow(clippy::too_many_arguments)]
+    fn refine_poses<'py>(
+        &self,
+        py: Python<'py>,
+        samples: &PySurfaceSamples,
+        targets: &PyRefineTargets,
+        starts: PyReadonlyArray3<f64>,
+        coarse: bool,
+        rounds: usize,
+        coarse_distance: f32,
+        fine_distance: f32,
+        boundary_distance: f32,
+        max_shift: f64,
+        max_turn_deg: f64,
+        max_icp_points: usize,
+        translation_tolerance: f64,
+        rotation_tolerance_deg: f64,
+        num_threads: usize,
+    ) -> PyResult<RefineOut<'py>> {
+        let a = starts.as_array();
+        if a.ndim() != 3 || a.shape()[1..] != [4, 4] {
+            return Err(bad(
+                "starts",
+                format!("expected shape (N, 4, 4), got {:?}", a.shape()),
+            ));
+        }
+        let poses = (0..a.shape()[0])
+            .map(|k| {
+                let m: [[f64; 4]; 4] =
+                    std::array::from_fn(|i| std::array::from_fn(|j| a[(k, i, j)]));
+                pose_from_matrix(&m, 1e-4)
+                    .ok_or_else(|| bad("starts", format!("pose {k} is not a rigid transform")))
+            })
+            .collect::<PyResult<Vec<_>>>()?;
+        let params = ppf_core::RefineParams {
+            rounds,
+            coarse_distance,
+            fine_distance,
+            boundary_distance,
+            max_shift,
+            max_turn: max_turn_deg.to_radians(),
+            max_icp_points,
+            translation_tolerance,
+            rotation_tolerance: rotation_tolerance_deg.to_radians(),
+        };
+        let (model, samples, targets) = (&self.inner, &samples.inner, &targets.inner);
+        let out = py
+            .detach(|| {
+                with_pool(num_threads, || {
+                    ppf_core::refine_poses(model, samples, targets, &poses, coarse, &params)
+                })
+            })?
+            .map_err(to_py)?;
+        let mut arr = Array3::<f64>::zeros((out.len(), 4, 4));
+        for (k, r) in out.iter().enumerate() {
+            arr.index_axis_mut(numpy::ndarray::Axis(0), k)
+                .assign(&pose_array(&r.pose));
+        }
+        Ok((
+            arr.into_pyarray(py),
+            Array1::from_iter(out.iter().map(|r| r.fitness as f64)).into_pyarray(py),
+            Array1::from_iter(out.iter().map(|r| r.rmse as f64)).into_pyarray(py),
+            Array1::from_iter(out.iter().map(|r| r.iterations as i64)).into_pyarray(py),
+        ))
+    }
+
     fn __repr__(&self) -> String {
         let m = &self.inner;
         format!(
@@ -440,6 +510,59 @@ impl PyPpfModel {
             m.params.tau_d,
             m.params.d_angle.to_degrees()
         )
+    }
+}
+
+type RefineOut<'py> = (
+    Bound<'py, PyArray3<f64>>,
+    Bound<'py, PyArray1<f64>>,
+    Bound<'py, PyArray1<f64>>,
+    Bound<'py, PyArray1<i64>>,
+);
+
+/// Samples of a part's whole surface with outward normals (model frame), for the second stage.
+#[pyclass(frozen, module = "ppf_meam._core", name = "SurfaceSamples")]
+struct PySurfaceSamples {
+    inner: ppf_core::SurfaceSamples,
+}
+
+#[pymethods]
+impl PySurfaceSamples {
+    #[new]
+    fn new(points: PyReadonlyArray2<f32>, normals: PyReadonlyArray2<f32>) -> PyResult<Self> {
+        let p = points_of(&points, "surface_samples")?;
+        let n = points_of(&normals, "surface_normals")?;
+        Ok(PySurfaceSamples {
+            inner: ppf_core::SurfaceSamples::new(p, &n).map_err(to_py)?,
+        })
+    }
+}
+
+/// A scene's surface (points, normals) and boundary (points, tangents), indexed once for
+/// the second stage.
+#[pyclass(frozen, module = "ppf_meam._core", name = "RefineTargets")]
+struct PyRefineTargets {
+    inner: ppf_core::RefineTargets,
+}
+
+#[pymethods]
+impl PyRefineTargets {
+    #[new]
+    fn new(
+        py: Python<'_>,
+        surface_points: PyReadonlyArray2<f32>,
+        surface_normals: PyReadonlyArray2<f32>,
+        boundary_points: PyReadonlyArray2<f32>,
+        boundary_tangents: PyReadonlyArray2<f32>,
+    ) -> PyResult<Self> {
+        let sp = points_of(&surface_points, "surface_points")?;
+        let sn = points_of(&surface_normals, "surface_normals")?;
+        let bp = points_of(&boundary_points, "boundary_points")?;
+        let bt = points_of(&boundary_tangents, "boundary_tangents")?;
+        let inner = py
+            .detach(|| ppf_core::RefineTargets::new(sp, &sn, bp, &bt))
+            .map_err(to_py)?;
+        Ok(PyRefineTargets { inner })
     }
 }
 
@@ -980,6 +1103,8 @@ impl PyRayScene {
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyPpfModel>()?;
     m.add_class::<PyRayScene>()?;
+    m.add_class::<PySurfaceSamples>()?;
+    m.add_class::<PyRefineTargets>()?;
     m.add_function(wrap_pyfunction!(voxel_downsample, m)?)?;
     m.add_function(wrap_pyfunction!(normals_organized, m)?)?;
     m.add_function(wrap_pyfunction!(normals_knn, m)?)?;

@@ -1,0 +1,432 @@
+//! Second stage of PPF-MEAM: each voted pose polished on the part's surface and its outline.
+//!
+//! Edge points pin a pose down only across their lines; the surface fixes the rest (a slide
+//! along a straight edge, a tilt about it), and the outline pins what the surface leaves free
+//! (a flat part's pose in its plane). The scene is indexed once and shared by every pose;
+//! poses are polished in parallel, each on its own, so the result does not depend on the
+//! thread count.
+
+use crate::error::{invalid, Result};
+use crate::features::FeatureKind;
+use crate::geometry::{dot, rotation_distance, translation_distance, Pose, RigidF32, Vec3};
+use crate::icp::{icp, IcpMethod, IcpParams};
+use crate::model::{check_oriented_points, PpfModel};
+use crate::scene::SceneCloud;
+use rayon::prelude::*;
+
+/// Fewer scene or model points than this give ICP nothing to hold on to: the step is skipped.
+const MIN_POINTS: usize = 10;
+
+/// What a scene offers the second stage: its surface (points with normals) and its boundary
+/// points (with tangents), both in the sensor frame, each indexed once. Either may be too
+/// small to use (then that step is skipped).
+pub struct RefineTargets {
+    surface: Option<SceneCloud>,
+    boundary: Option<SceneCloud>,
+}
+
+impl RefineTargets {
+    pub fn new(
+        surface_points: Vec<Vec3>,
+        surface_normals: &[Vec3],
+        boundary_points: Vec<Vec3>,
+        boundary_tangents: &[Vec3],
+    ) -> Result<Self> {
+        let index =
+            |points: Vec<Vec3>, dirs: &[Vec3], kind, pname, dname| -> Result<Option<SceneCloud>> {
+                // Too few to hold on to: that step is skipped (a mismatch is still refused).
+                if points.len() < MIN_POINTS && points.len() == dirs.len() {
+                    return Ok(None);
+                }
+                SceneCloud::new(points, dirs, kind, pname, dname).map(Some)
+            };
+        Ok(RefineTargets {
+            surface: index(
+                surface_points,
+                surface_normals,
+                FeatureKind::Surface,
+                "surface_points",
+                "surface_normals",
+            )?,
+            boundary: index(
+                boundary_points,
+                boundary_tangents,
+                FeatureKind::Boundary,
+                "boundary_points",
+                "boundary_tangents",
+            )?,
+        })
+    }
+}
+
+/// Samples of the part's whole surface (model frame) with outward unit normals.
+pub struct SurfaceSamples {
+    points: Vec<Vec3>,
+    normals: Vec<Vec3>,
+}
+
+impl SurfaceSamples {
+    pub fn new(points: Vec<Vec3>, normals: &[Vec3]) -> Result<Self> {
+        let normals = check_oriented_points(
+            &points,
+            normals,
+            "surface_samples",
+            "surface_normals",
+            FeatureKind::Surface,
+        )?;
+        Ok(SurfaceSamples { points, normals })
+    }
+}
+
+/// How a pose is polished (lengths in the model's unit, angles in radians).
+#[derive(Clone, Debug, PartialEq)]
+pub struct RefineParams {
+    /// Rounds of surface ICP followed by boundary ICP.
+    pub rounds: usize,
+    /// First round only, when `coarse`: point-to-point surface ICP within this distance ...
+    pub coarse_distance: f32,
+    /// ... then every round point-to-plane within this one.
+    pub fine_distance: f32,
+    /// Boundary ICP correspondence distance.
+    pub boundary_distance: f32,
+    /// A step that moves the pose farther than this from its start is not taken ...
+    pub max_shift: f64,
+    /// ... nor one that turns it more.
+    pub max_turn: f64,
+    /// Surface ICP uses at most this many of the samples facing the sensor (an even share).
+    pub max_icp_points: usize,
+    /// Every ICP stops once a step moves less than this ...
+    pub translation_tolerance: f64,
+    /// ... and turns less than this.
+    pub rotation_tolerance: f64,
+}
+
+/// A polished pose.
+#[derive(Clone, Debug)]
+pub struct Refined {
+    pub pose: Pose,
+    /// Share of the facing surface samples with a scene point within `fine_distance` (0 when
+    /// no surface step was taken).
+    pub fitness: f32,
+    pub rmse: f32,
+    /// ICP iterations spent, all steps together.
+    pub iterations: usize,
+}
+
+impl RefineParams {
+    fn check(&self) -> Result<()> {
+        for (name, v) in [
+            ("coarse_distance", self.coarse_distance),
+            ("fine_distance", self.fine_distance),
+            ("boundary_distance", self.boundary_distance),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(invalid(name, format!("must be a positive length, got {v}")));
+            }
+        }
+        if !(self.max_shift >= 0.0 && self.max_turn >= 0.0) {
+            return Err(invalid("max_shift", "max_shift and max_turn must be >= 0"));
+        }
+        if self.rounds == 0 || self.max_icp_points == 0 {
+            return Err(invalid(
+                "rounds",
+                "rounds and max_icp_points must be positive",
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Polishes every pose of `starts` (model -> sensor; the sensor at the origin): `rounds` of
+/// surface ICP of the samples that face the sensor (point to point within `coarse_distance`
+/// first, when `coarse`, then point to plane within `fine_distance`) and ICP of the seen
+/// view's edge points onto the boundary points. A step that moves a pose more than
+/// `max_shift` or `max_turn` from its start is not taken.
+pub fn refine_poses(
+    model: &PpfModel,
+    samples: &SurfaceSamples,
+    targets: &RefineTargets,
+    starts: &[Pose],
+    coarse: bool,
+    params: &RefineParams,
+) -> Result<Vec<Refined>> {
+    params.check()?;
+    if model.params.kind != FeatureKind::Boundary {
+        return Err(invalid("model", "must be a boundary (B2B-TL) model"));
+    }
+    starts
+        .par_iter()
+        .map(|t0| refine_one(model, samples, targets, t0, coarse, params))
+        .collect()
+}
+
+fn refine_one(
+    model: &PpfModel,
+    samples: &SurfaceSamples,
+    targets: &RefineTargets,
+    t0: &Pose,
+    coarse: bool,
+    p: &RefineParams,
+) -> Result<Refined> {
+    let close = |q: &Pose| {
+        translation_distance(q, t0) <= p.max_shift && rotation_distance(q, t0) <= p.max_turn
+    };
+    let stop = |method, max_iterations, max_correspondence_distance, min_direction_cos| IcpParams {
+        method,
+        max_iterations,
+        max_correspondence_distance,
+        mad_factor: 3.0,
+        min_direction_cos,
+        translation_tolerance: p.translation_tolerance,
+        rotation_tolerance: p.rotation_tolerance,
+    };
+    let coarse_icp = stop(
+        IcpMethod::PointToPoint,
+        30,
+        p.coarse_distance,
+        60f32.to_radians().cos(),
+    );
+    let fine_icp = stop(
+        IcpMethod::PointToPlane,
+        10,
+        p.fine_distance,
+        60f32.to_radians().cos(),
+    );
+    let boundary_icp = stop(
+        IcpMethod::PointToPoint,
+        10,
+        p.boundary_distance,
+        30f32.to_radians().cos(),
+    );
+    let mut out = Refined {
+        pose: *t0,
+        fitness: 0.0,
+        rmse: 0.0,
+        iterations: 0,
+    };
+    for round in 0..p.rounds {
+        if let Some(surface) = &targets.surface {
+            // The samples on the side that faces the sensor (at the origin), an even share.
+            let r = RigidF32::from_pose(&out.pose);
+            let facing: Vec<usize> = (0..samples.points.len())
+                .filter(|&i| dot(r.rotate(samples.normals[i]), r.apply(samples.points[i])) < 0.0)
+                .collect();
+            if facing.len() >= MIN_POINTS {
+                let stride = facing.len().div_ceil(p.max_icp_points).max(1);
+                let chosen: Vec<usize> = facing.into_iter().step_by(stride).collect();
+                let src: Vec<Vec3> = chosen.iter().map(|&i| samples.points[i]).collect();
+                let src_n: Vec<Vec3> = chosen.iter().map(|&i| samples.normals[i]).collect();
+                let mut start = out.pose;
+                if coarse && round == 0 {
+                    let c = icp(
+                        &src,
+                        &src_n,
+                        FeatureKind::Surface,
+                        surface,
+                        &out.pose,
+                        &coarse_icp,
+                    )?;
+                    if close(&c.pose) {
+                        start = c.pose;
+                    }
+                    out.iterations += c.iterations;
+                }
+                let f = icp(
+                    &src,
+                    &src_n,
+                    FeatureKind::Surface,
+                    surface,
+                    &start,
+                    &fine_icp,
+                )?;
+                if close(&f.pose) {
+                    out = Refined {
+                        pose: f.pose,
+                        fitness: f.fitness,
+                        rmse: f.inlier_rmse,
+                        iterations: out.iterations + f.iterations,
+                    };
+                }
+            }
+        }
+        if let Some(boundary) = &targets.boundary {
+            let sel = &model.views[model.seen_view(&out.pose) as usize];
+            if sel.len() >= MIN_POINTS {
+                let src: Vec<Vec3> = sel.iter().map(|&i| model.points[i as usize]).collect();
+                let src_d: Vec<Vec3> = sel.iter().map(|&i| model.directions[i as usize]).collect();
+                let b = icp(
+                    &src,
+                    &src_d,
+                    FeatureKind::Boundary,
+                    boundary,
+                    &out.pose,
+                    &boundary_icp,
+                )?;
+                if close(&b.pose) {
+                    out.pose = b.pose;
+                    out.iterations += b.iterations;
+                }
+            }
+        }
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::ModelParams;
+    use nalgebra::{Isometry3, Vector3};
+
+    /// A box's 12 edges as boundary points with tangents, and its 6 faces sampled with
+    /// outward normals (model frame, centred on the origin).
+    fn box_part() -> (Vec<Vec3>, Vec<Vec3>, Vec<Vec3>, Vec<Vec3>) {
+        let h = [30.0f32, 20.0, 10.0];
+        let (mut ep, mut ed, mut sp, mut sn) = (vec![], vec![], vec![], vec![]);
+        for axis in 0..3 {
+            let (a, b) = ((axis + 1) % 3, (axis + 2) % 3);
+            for sa in [-1.0f32, 1.0] {
+                for sb in [-1.0f32, 1.0] {
+                    for k in 0..=40 {
+                        let mut p = [0.0; 3];
+                        p[axis] = -h[axis] + 2.0 * h[axis] * k as f32 / 40.0;
+                        p[a] = sa * h[a];
+                        p[b] = sb * h[b];
+                        let mut d = [0.0; 3];
+                        d[axis] = 1.0;
+                        ep.push(p);
+                        ed.push(d);
+                    }
+                }
+            }
+            for s in [-1.0f32, 1.0] {
+                for i in 0..=30 {
+                    for j in 0..=30 {
+                        let mut p = [0.0; 3];
+                        p[axis] = s * h[axis];
+                        p[a] = -h[a] + 2.0 * h[a] * i as f32 / 30.0;
+                        p[b] = -h[b] + 2.0 * h[b] * j as f32 / 30.0;
+                        let mut n = [0.0; 3];
+                        n[axis] = s;
+                        sp.push(p);
+                        sn.push(n);
+                    }
+                }
+            }
+        }
+        (ep, ed, sp, sn)
+    }
+
+    fn moved(t: &Pose, pts: &[Vec3], dirs: &[Vec3]) -> (Vec<Vec3>, Vec<Vec3>) {
+        let r = RigidF32::from_pose(t);
+        (
+            pts.iter().map(|&p| r.apply(p)).collect(),
+            dirs.iter().map(|&d| r.rotate(d)).collect(),
+        )
+    }
+
+    fn setup() -> (PpfModel, SurfaceSamples, RefineTargets, Pose, RefineParams) {
+        let (ep, ed, sp, sn) = box_part();
+        let params = ModelParams {
+            kind: FeatureKind::Boundary,
+            sampling_fraction: 0.03,
+            ..Default::default()
+        };
+        let model = PpfModel::build(&ep, &ed, None, params, "mm").unwrap();
+        let truth = Isometry3::new(Vector3::new(5.0, -8.0, 400.0), Vector3::new(0.3, -0.2, 0.5));
+        // The scene shows the faces that look at the sensor, and every edge.
+        let (tp, tn) = moved(&truth, &sp, &sn);
+        let seen: Vec<usize> = (0..tp.len()).filter(|&i| dot(tp[i], tn[i]) < 0.0).collect();
+        let (bp, bt) = moved(&truth, &ep, &ed);
+        let targets = RefineTargets::new(
+            seen.iter().map(|&i| tp[i]).collect(),
+            &seen.iter().map(|&i| tn[i]).collect::<Vec<_>>(),
+            bp,
+            &bt,
+        )
+        .unwrap();
+        let samples = SurfaceSamples::new(sp, &sn).unwrap();
+        let params = RefineParams {
+            rounds: 2,
+            coarse_distance: 0.05 * model.diameter,
+            fine_distance: 0.015 * model.diameter,
+            boundary_distance: 0.03 * model.diameter,
+            max_shift: 0.15 * model.diameter as f64,
+            max_turn: 20f64.to_radians(),
+            max_icp_points: 1000,
+            translation_tolerance: 1e-4 * model.diameter as f64,
+            rotation_tolerance: 1e-4,
+        };
+        (model, samples, targets, truth, params)
+    }
+
+    #[test]
+    fn a_nearby_pose_is_brought_onto_the_part() {
+        let (model, samples, targets, truth, params) = setup();
+        // The offset in the model frame: about the part's centre, not the sensor's origin.
+        let off = truth
+            * Isometry3::new(
+                Vector3::new(1.5, -1.0, 1.0),
+                Vector3::new(0.04, 0.03, -0.05),
+            );
+        let r = refine_poses(&model, &samples, &targets, &[off], true, &params).unwrap();
+        assert!(
+            translation_distance(&r[0].pose, &truth) < 0.3,
+            "{}",
+            translation_distance(&r[0].pose, &truth)
+        );
+        assert!(rotation_distance(&r[0].pose, &truth).to_degrees() < 0.5);
+        assert!(r[0].fitness > 0.9, "{}", r[0].fitness);
+        assert!(r[0].iterations > 0);
+    }
+
+    #[test]
+    fn a_step_beyond_the_allowed_turn_is_not_taken() {
+        let (model, samples, targets, truth, mut params) = setup();
+        params.max_shift = 0.0;
+        params.max_turn = 0.0;
+        let off = truth * Isometry3::new(Vector3::new(1.5, -1.0, 1.0), Vector3::zeros());
+        let r = refine_poses(&model, &samples, &targets, &[off], true, &params).unwrap();
+        assert_eq!(r[0].pose, off);
+    }
+
+    #[test]
+    fn same_result_whatever_the_thread_count() {
+        let (model, samples, targets, truth, params) = setup();
+        let starts: Vec<Pose> = (0..6)
+            .map(|k| {
+                truth
+                    * Isometry3::new(
+                        Vector3::new(k as f64 * 0.5, 1.0, -1.0),
+                        Vector3::new(0.02 * k as f64, -0.03, 0.01),
+                    )
+            })
+            .collect();
+        let run = |n| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(n)
+                .build()
+                .unwrap()
+                .install(|| {
+                    refine_poses(&model, &samples, &targets, &starts, true, &params).unwrap()
+                })
+        };
+        let (a, b) = (run(1), run(3));
+        for (x, y) in a.iter().zip(&b) {
+            assert!(translation_distance(&x.pose, &truth) < 0.5);
+            assert_eq!(x.pose, y.pose);
+            assert_eq!(x.iterations, y.iterations);
+        }
+    }
+
+    #[test]
+    fn mismatched_or_bad_input_is_refused() {
+        assert!(
+            RefineTargets::new(vec![[0.0; 3]; 12], &[[0.0, 0.0, 1.0]; 11], vec![], &[]).is_err()
+        );
+        assert!(SurfaceSamples::new(vec![[f32::NAN, 0.0, 0.0]], &[[0.0, 0.0, 1.0]]).is_err());
+        let (model, samples, targets, truth, mut params) = setup();
+        params.fine_distance = 0.0;
+        assert!(refine_poses(&model, &samples, &targets, &[truth], true, &params).is_err());
+    }
+}
