@@ -113,6 +113,16 @@ class PpfModel:
         icp_distance: float,
         num_threads: int,
     ) -> dict[str, Any]: ...
+    def edge_scores(
+        self,
+        poses: npt.NDArray[np.float64],
+        camera_matrix: npt.NDArray[np.float64],
+        dist: npt.NDArray[np.float64],
+        edges: npt.NDArray[np.bool_],
+        edge_distance: npt.NDArray[np.float32],
+        tolerance_px: float,
+        num_threads: int,
+    ) -> npt.NDArray[np.float64]: ...
     def refine_poses(
         self,
         samples: SurfaceSamples,

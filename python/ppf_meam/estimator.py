@@ -355,16 +355,14 @@ class PoseEstimator:
         self.num_threads = num_threads
         self.surface = None if surface is None else _surface_samples(surface, model.diameter)
         self._samples = None if self.surface is None else _core.SurfaceSamples(*self.surface)
-        self._points = model.points.astype(np.float32)
-        self._directions = model.directions.astype(np.float32)
-        self._view_points = [model.view_points(v) for v in range(model.n_views)]
         self._centre = model.centre
         # Half turns that are symmetries of the part tell nothing apart: left out. A symmetry
         # moves the surface samples (1.5 % of D apart) by well under 1 % of D on average; the
         # near-symmetries that matter (a plate's ridges, a block's holes) by more than that.
-        shape = self.surface[0] if self.surface is not None else self._points
+        points = model.points.astype(np.float32)
+        shape = self.surface[0] if self.surface is not None else points
         tree = cKDTree(shape)
-        self._flips = [F for F in _principal_flips(self._points) if np.mean(tree.query(shape @ F[:3, :3].T + F[:3, 3])[0]) > 0.01 * model.diameter]
+        self._flips = [F for F in _principal_flips(points) if np.mean(tree.query(shape @ F[:3, :3].T + F[:3, 3])[0]) > 0.01 * model.diameter]
 
     def _without_background(self, scene: Scene) -> Scene:
         """The scene with the points of its largest planes (bin floor, ground) set to NaN."""
@@ -378,12 +376,9 @@ class PoseEstimator:
         cloud.reshape(-1, 3)[valid[on]] = np.nan
         return replace(scene, cloud=cloud)
 
-    def _seen_points(self, T_viewer_model: np.ndarray) -> np.ndarray:
-        """Ids of the model points of the appearance model a viewer at the origin sees."""
-        return self._view_points[self.model.seen_view(T_viewer_model)]
-
-    def _image_edge_score(self, pose: np.ndarray, scene: Scene, edges: np.ndarray, edge_distance: np.ndarray, tolerance_px: float) -> float:
-        """How well the part at ``pose`` explains the image's edges, in [0, 1]: the mean of
+    def _image_edge_scores(self, poses: np.ndarray, scene: Scene, edges: np.ndarray, edge_distance: np.ndarray, tolerance_px: float) -> np.ndarray:
+        """How well the part at each of ``poses`` (model -> sensor) explains the image's
+        edges, in [0, 1]: the mean of
 
         - the share of the seen view's edge points (the appearance model whose viewpoint is
           nearest the camera's) that project within ``tolerance_px`` of an edge pixel, and
@@ -393,39 +388,12 @@ class PoseEstimator:
         The second term is what tells a plate lying ridges up from one turned over: both
         explain the outline, but only one explains the ridges seen on its face. In the image,
         not in 3D: the camera resolves thin features that the sensor's depth blurs."""
-        T = scene.T_cam_sensor @ pose
-        p = self._points[self._seen_points(T)]
-        pc = p @ T[:3, :3].T + T[:3, 3]
-        front = pc[:, 2] > 0
-        if front.sum() < 3:
-            return 0.0
-        uv, _ = cv2.projectPoints(pc[front].reshape(-1, 1, 3), np.zeros(3), np.zeros(3), scene.K, scene.dist)
-        uv = np.round(uv.reshape(-1, 2)).astype(np.int64)
-        h, w = edge_distance.shape
-        inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
-        if inside.sum() < 3:
-            return 0.0
-        uv = uv[inside]
-        precision = np.count_nonzero(edge_distance[uv[:, 1], uv[:, 0]] <= tolerance_px) / max(1, len(p))
-        # Coverage inside the outline, on a crop around the projection.
-        pad = int(np.ceil(tolerance_px)) + 2
-        x0, y0 = max(0, uv[:, 0].min() - pad), max(0, uv[:, 1].min() - pad)
-        x1, y1 = min(w, uv[:, 0].max() + pad + 1), min(h, uv[:, 1].max() + pad + 1)
-        local = (uv - [x0, y0]).astype(np.int32)
-        hull = np.zeros((y1 - y0, x1 - x0), np.uint8)
-        cv2.fillConvexPoly(hull, cv2.convexHull(local.reshape(-1, 1, 2)), 1)
-        band = 2 * pad + 1
-        hull = cv2.erode(hull, np.ones((band, band), np.uint8))
-        interior = edges[y0:y1, x0:x1] & (hull > 0)
-        n_interior = int(interior.sum())
-        if n_interior == 0:
-            return float(precision)
-        drawn = np.zeros_like(hull)
-        drawn[local[:, 1], local[:, 0]] = 1
-        k = 2 * int(np.ceil(tolerance_px)) + 1
-        explained = cv2.dilate(drawn, np.ones((k, k), np.uint8)) > 0
-        coverage = np.count_nonzero(interior & explained) / n_interior
-        return float(0.5 * (precision + coverage))
+        if len(poses) == 0:
+            return np.zeros(0)
+        cam = np.einsum("ij,njk->nik", scene.T_cam_sensor, np.asarray(poses, dtype=np.float64))
+        return self.model._m.edge_scores(
+            np.ascontiguousarray(cam), scene.K, scene.dist, np.ascontiguousarray(edges), np.ascontiguousarray(edge_distance, dtype=np.float32), float(tolerance_px), as_threads(self.num_threads)
+        )
 
     def _refine_on_surface(
         self, scene: Scene, res: MatchResult, edges: np.ndarray, boundary: np.ndarray, tangents: np.ndarray, sr: SurfaceRefinement, k_out: int
@@ -452,27 +420,30 @@ class PoseEstimator:
                 translation_tolerance=sr.icp_tolerance * d, rotation_tolerance_deg=float(np.degrees(sr.icp_tolerance)), num_threads=as_threads(self.num_threads),
             )
 
-        def edge_score(T: np.ndarray) -> float:
-            return self._image_edge_score(T, scene, edges, edge_distance, sr.edge_tolerance_px)
+        def scored(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            """Image edge scores of ``poses`` and, per pose, of its half turns."""
+            n, nf = len(poses), len(self._flips)
+            turns = [T @ F for T in poses for F in self._flips]
+            sc = self._image_edge_scores(np.array(list(poses) + turns).reshape(-1, 4, 4), scene, edges, edge_distance, sr.edge_tolerance_px)
+            return sc[:n], sc[n:].reshape(n, nf)
 
         poses, fitness, rmse, iters = polish([det.pose for det in res.detections], True)
         # Edges are scored again at the refined pose, in the image: two hypotheses for one
         # instance (a plate and its 180-degree flip, alike in outline and surface) differ in
         # the thin features only the camera resolves.
-        edge = [edge_score(T) for T in poses]
-        raw = [[edge_score(T @ F) for F in self._flips] for T in poses]
+        edge, raw = scored(poses)
         # Only the most promising half turn of each pose is refined (refining is the costly part).
-        turned = [i for i in range(len(poses)) if raw[i] and max(raw[i]) > edge[i] - sr.flip_margin]
-        t_poses, t_fit, t_rmse, t_iters = polish([poses[i] @ self._flips[int(np.argmax(raw[i]))] for i in turned], False)
-        for j, i in enumerate(turned):
-            ef = edge_score(t_poses[j])
-            if ef > edge[i] + sr.flip_margin:
-                poses[i], edge[i], fitness[i], rmse[i] = t_poses[j], ef, t_fit[j], t_rmse[j]
-                iters[i] += t_iters[j]
-                raw[i] = [edge_score(poses[i] @ F) for F in self._flips]
+        turned = [i for i in range(len(poses)) if raw.shape[1] and raw[i].max() > edge[i] - sr.flip_margin]
+        if turned:
+            t_poses, t_fit, t_rmse, t_iters = polish([poses[i] @ self._flips[int(np.argmax(raw[i]))] for i in turned], False)
+            t_edge, t_raw = scored(t_poses)
+            for j, i in enumerate(turned):
+                if t_edge[j] > edge[i] + sr.flip_margin:
+                    poses[i], edge[i], raw[i], fitness[i], rmse[i] = t_poses[j], t_edge[j], t_raw[j], t_fit[j], t_rmse[j]
+                    iters[i] += t_iters[j]
         refined = []
         for i, det in enumerate(res.detections):
-            margin = edge[i] - max(raw[i]) if raw[i] else float("nan")
+            margin = edge[i] - raw[i].max() if raw.shape[1] else float("nan")
             score = (1 - sr.surface_weight) * edge[i] + sr.surface_weight * fitness[i]
             refined.append(
                 replace(det, pose=poses[i], score=float(score), icp_fitness=float(fitness[i]), icp_rmse=float(rmse[i]), icp_iterations=int(iters[i]), turn_margin=float(margin))

@@ -29,6 +29,7 @@ pub mod error;
 pub mod features;
 pub mod geometry;
 pub mod icp;
+pub mod image_score;
 pub mod model;
 pub mod model_file;
 pub mod pointset;

@@ -126,6 +126,24 @@ fn pose_of(a: &PyReadonlyArray2<f64>, name: &str) -> PyResult<ppf_core::Pose> {
     pose_from_matrix(&m, 1e-4).ok_or_else(|| bad(name, "is not a rigid transform (rotation block must be orthonormal with det +1, last row 0 0 0 1)"))
 }
 
+/// (N, 4, 4) rigid transforms.
+fn poses_of(a: &PyReadonlyArray3<f64>, name: &str) -> PyResult<Vec<ppf_core::Pose>> {
+    let a = a.as_array();
+    if a.shape()[1..] != [4, 4] {
+        return Err(bad(
+            name,
+            format!("expected shape (N, 4, 4), got {:?}", a.shape()),
+        ));
+    }
+    (0..a.shape()[0])
+        .map(|k| {
+            let m: [[f64; 4]; 4] = std::array::from_fn(|i| std::array::from_fn(|j| a[(k, i, j)]));
+            pose_from_matrix(&m, 1e-4)
+                .ok_or_else(|| bad(name, format!("pose {k} is not a rigid transform")))
+        })
+        .collect()
+}
+
 fn pose_array(p: &ppf_core::Pose) -> Array2<f64> {
     let m = pose_to_matrix(p);
     Array2::from_shape_fn((4, 4), |(i, j)| m[i][j])
@@ -450,21 +468,7 @@ impl PyPpfModel {
         rotation_tolerance_deg: f64,
         num_threads: usize,
     ) -> PyResult<RefineOut<'py>> {
-        let a = starts.as_array();
-        if a.ndim() != 3 || a.shape()[1..] != [4, 4] {
-            return Err(bad(
-                "starts",
-                format!("expected shape (N, 4, 4), got {:?}", a.shape()),
-            ));
-        }
-        let poses = (0..a.shape()[0])
-            .map(|k| {
-                let m: [[f64; 4]; 4] =
-                    std::array::from_fn(|i| std::array::from_fn(|j| a[(k, i, j)]));
-                pose_from_matrix(&m, 1e-4)
-                    .ok_or_else(|| bad("starts", format!("pose {k} is not a rigid transform")))
-            })
-            .collect::<PyResult<Vec<_>>>()?;
+        let poses = poses_of(&starts, "starts")?;
         let params = ppf_core::RefineParams {
             rounds,
             coarse_distance,
@@ -495,6 +499,79 @@ impl PyPpfModel {
             Array1::from_iter(out.iter().map(|r| r.rmse as f64)).into_pyarray(py),
             Array1::from_iter(out.iter().map(|r| r.iterations as i64)).into_pyarray(py),
         ))
+    }
+
+    /// Image scores of `poses` (N, 4, 4; model -> camera) against an edge map (H, W) bool and
+    /// its distance map (H, W) float32; see `ppf_core::image_score::edge_scores`.
+    #[pyo3(signature = (poses, camera_matrix, dist, edges, edge_distance, tolerance_px, num_threads))]
+    #[allow(clippy::too_many_arguments)]
+    fn edge_scores<'py>(
+        &self,
+        py: Python<'py>,
+        poses: PyReadonlyArray3<f64>,
+        camera_matrix: PyReadonlyArray2<f64>,
+        dist: PyReadonlyArray1<f64>,
+        edges: PyReadonlyArray2<bool>,
+        edge_distance: PyReadonlyArray2<f32>,
+        tolerance_px: f32,
+        num_threads: usize,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let poses = poses_of(&poses, "poses")?;
+        let k = camera_matrix.as_array();
+        if k.shape() != [3, 3] {
+            return Err(bad(
+                "camera_matrix",
+                format!("expected 3x3, got {:?}", k.shape()),
+            ));
+        }
+        let d = dist.as_array();
+        if d.len() != 5 {
+            return Err(bad(
+                "dist",
+                format!("expected 5 coefficients, got {}", d.len()),
+            ));
+        }
+        let camera = ppf_core::image_score::Camera {
+            fx: k[(0, 0)],
+            fy: k[(1, 1)],
+            cx: k[(0, 2)],
+            cy: k[(1, 2)],
+            dist: [d[0], d[1], d[2], d[3], d[4]],
+        };
+        let (e, dm) = (edges.as_array(), edge_distance.as_array());
+        if e.shape() != dm.shape() {
+            return Err(bad(
+                "edge_distance",
+                format!(
+                    "must match the edge map's shape {:?}, got {:?}",
+                    e.shape(),
+                    dm.shape()
+                ),
+            ));
+        }
+        let (height, width) = (e.nrows(), e.ncols());
+        // Borrowed, not copied: a frame's maps are megabytes and this runs per candidate batch.
+        let edges_v = edges
+            .as_slice()
+            .map_err(|_| bad("edges", "must be C-contiguous"))?;
+        let dist_v = edge_distance
+            .as_slice()
+            .map_err(|_| bad("edge_distance", "must be C-contiguous"))?;
+        let model = &self.inner;
+        let out = py
+            .detach(|| {
+                with_pool(num_threads, || {
+                    let image = ppf_core::image_score::EdgeImage {
+                        width,
+                        height,
+                        edges: edges_v,
+                        distance: dist_v,
+                    };
+                    ppf_core::image_score::edge_scores(model, &poses, &camera, &image, tolerance_px)
+                })
+            })?
+            .map_err(to_py)?;
+        Ok(Array1::from_iter(out.into_iter().map(|x| x as f64)).into_pyarray(py))
     }
 
     fn __repr__(&self) -> String {
