@@ -5,11 +5,11 @@ second stage are right, how many of the final top poses are right, and for every
 pose: its MSSD to the nearest instance, the instance whose centre is nearest (its visible
 fraction, centre distance and rotation error), and the score that instance's true pose gets
 when put through the same second stage (higher than the wrong pose's: a search problem; lower:
-a scoring problem), and how different the part alone looks to the sensor at the wrong and the
-true pose: the share of pixels, in either pose's silhouette, whose depths differ by more than
-0.02 D or that only one pose covers (a visible-surface discrepancy, as BOP's VSD without the
-scene's occlusions). A wrong pose below 0.1 is one the sensor's view cannot tell from the truth:
-a box seen from the side, with its holes out of sight, is the same box turned end for end.
+a scoring problem), and how different the wrong and the true pose look to the sensor: BOP's visible surface
+discrepancy (:func:`ppf_meam.evaluation.vsd`, with the scene's occlusions, tau = 0.1 D), as
+``ppf-meam evaluate`` takes it. A wrong pose below 0.3 is one the sensor's view cannot tell from
+the truth: a box seen from the side, with its holes out of sight, is the same box turned end
+for end.
 
     python benchmarks/diag_pose_failures.py DATASET [--scenes 6] [--light A] [--threads 2]
 
@@ -25,31 +25,11 @@ from dataclasses import replace
 import numpy as np
 
 from ppf_meam.estimator import CannyEdges, PoseEstimator, Scene
-from ppf_meam.evaluation import mssd, symmetric_pose_error, symmetry_transforms
+from ppf_meam.evaluate import VSD_DELTA, VSD_TAU, VSD_THRESHOLD, SensorDepth
+from ppf_meam.evaluation import mssd, symmetric_pose_error, symmetry_transforms, vsd
 from ppf_meam.meam import build_meam_model
-from ppf_meam.simulation.camera import Camera
 from ppf_meam.simulation.dataset import SimDataset
-from ppf_meam.simulation.pile import ray_scene
-from ppf_meam.simulation.render import render_geometry
 
-#: A wrong pose whose visible-surface discrepancy to the truth is below this looks like it.
-LOOKS_ALIKE = 0.1
-
-
-def _depth_alone(mesh, pose: np.ndarray, camera: Camera, threads: int) -> np.ndarray:
-    v = mesh.vertices @ pose[:3, :3].T + pose[:3, 3]
-    return render_geometry(ray_scene(v, mesh.faces, np.zeros(len(mesh.faces)), threads), camera, num_threads=threads).depth
-
-
-def _discrepancy(a: np.ndarray, b: np.ndarray, tau: float) -> float:
-    """Share of the pixels either depth map covers where they differ by more than ``tau``."""
-    ha, hb = np.isfinite(a), np.isfinite(b)
-    union = ha | hb
-    if not union.any():
-        return 0.0
-    with np.errstate(invalid="ignore"):
-        differ = (ha != hb) | (ha & hb & (np.abs(a - b) > tau))
-    return float(np.count_nonzero(differ & union) / np.count_nonzero(union))
 
 
 def _rotation_axis(R: np.ndarray) -> np.ndarray:
@@ -88,7 +68,7 @@ def main() -> None:
         rec = ds[i]
         truths = rec.T_sensor_model
         scene = Scene(rec.images[args.light], rec.cloud, rec.camera_K, rec.camera_dist, rec.T_cam_sensor, units="mm", roi=rec.roi)
-        sensor = Camera(rec.sensor_K, np.zeros(5), rec.cloud.shape[1], rec.cloud.shape[0], np.eye(4))
+        render = SensorDepth(mesh, rec.sensor_K, rec.cloud.shape[1], rec.cloud.shape[0], args.threads)
         e = est.estimate(scene)
 
         def right(P: np.ndarray) -> bool:
@@ -117,13 +97,13 @@ def main() -> None:
             up = truths[j][:3, :3] @ [0.0, 0.0, 1.0]
             towards = -(truths[j][:3, :3] @ centre + truths[j][:3, 3])
             facing = float(up @ towards / np.linalg.norm(towards))
-            vsd = _discrepancy(_depth_alone(mesh, d.pose, sensor, args.threads), _depth_alone(mesh, truths[j], sensor, args.threads), 0.02 * diameter)
-            totals["wrong but alike"] += vsd < LOOKS_ALIKE
+            discrepancy = vsd(render(d.pose), render(truths[j]), rec.cloud[..., 2], tau=VSD_TAU * diameter, delta=VSD_DELTA * diameter)
+            totals["wrong but alike"] += int(discrepancy < VSD_THRESHOLD)
             print(
                 f"  wrong: score {d.score:.3f}, MSSD {err:.2f} D; nearest instance {j} (visible {rec.visib_sensor[j]:.2f}) "
                 f"centre {dc[j] / diameter:.2f} D away, turned {rot:.0f} deg about model axis {np.round(axis, 2).tolist()}; "
                 f"its +z faces the sensor by {facing:+.2f}; its true pose rescored {true_score:.3f}; "
-                f"looks {vsd:.2f} different"
+                f"VSD {discrepancy:.2f}"
             )
     print(totals)
 

@@ -65,6 +65,11 @@ def test_evaluation_report_tables_and_pictures(bin_dataset, tmp_path):
     a = cells["A"]
     assert a.outputs <= 2 * 3 and a.true_positives == sum(r.true_positives for r in rep.results if r.light == "A")
     assert a.success_rate > 0.5, rep.to_markdown()
+    # A pose right under MSSD is right under "MSSD or VSD"; each pose has at most one instance.
+    for r in rep.results:
+        assert r.vsd_true_positives >= r.true_positives and len(r.vsd_matched) == r.outputs
+        assert len({m for m in r.vsd_matched if m >= 0}) == r.vsd_true_positives
+    assert "with VSD" in rep.to_markdown()
     # Under the darkest light the fixed Canny thresholds see (almost) nothing: fewer right poses.
     assert cells["D"].true_positives < a.true_positives
     paths = write_report([rep], tmp_path / "out")

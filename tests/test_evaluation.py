@@ -5,7 +5,10 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ppf_meam.evaluation import mssd, score_poses, symmetry_transforms
+import pytest
+
+from ppf_meam import InvalidInputError
+from ppf_meam.evaluation import match_greedy, mssd, score_poses, symmetry_transforms, vsd
 
 
 def pose(rotvec, t):
@@ -38,3 +41,33 @@ def test_each_instance_counts_once_and_rates_follow():
     # Instance 2 is 20 % visible: not counted for recall.
     assert s.visible_instances == 2 and s.recall == 1.0
     assert score_poses(np.zeros((0, 4, 4)), truths, BOX, 45.8).success_rate == 0.0
+
+
+def test_vsd_judges_only_what_the_sensor_sees():
+    nan = np.nan
+    truth = np.full((10, 10), nan)
+    truth[2:8, 2:8] = 100.0
+    scene = np.full((10, 10), 200.0)  # the floor behind the part
+    scene[2:8, 2:8] = 100.0
+    assert vsd(truth, truth, scene, tau=5.0, delta=3.0) == 0.0
+    # Same outline, depths within tau: right; beyond tau: wrong everywhere.
+    assert vsd(truth + 4.0, truth, scene, tau=5.0, delta=5.0) == 0.0
+    assert vsd(truth + 6.0, truth, scene, tau=5.0, delta=7.0) == 1.0
+    # Shifted by two columns: 2 x 6 pixels only one covers, of 6 x 8 in the union.
+    moved = np.full((10, 10), nan)
+    moved[2:8, 4:10] = 100.0
+    assert vsd(moved, truth, scene, tau=5.0, delta=3.0) == pytest.approx(1 - 24 / 48)
+    # Where something nearer hides the part, neither pose is judged there.
+    occluded = scene.copy()
+    occluded[2:8, 2:5] = 50.0
+    assert vsd(truth + 4.0, truth, occluded, tau=5.0, delta=5.0) == 0.0
+    # Visible: the truth in columns 5-7, the shifted pose in 5-9; they agree in 5-7.
+    assert vsd(moved, truth, occluded, tau=5.0, delta=3.0) == pytest.approx(1 - 18 / 30)
+    with pytest.raises(InvalidInputError, match="shape"):
+        vsd(truth, truth[:5], scene, tau=5.0, delta=3.0)
+
+
+def test_greedy_matching_takes_each_truth_once_in_rank_order():
+    # Estimate 1 would rather take truth 0, but estimate 0 (ranked first) has it.
+    err = {(0, 0): 0.2, (0, 1): 0.5, (1, 0): 0.1, (1, 1): 0.3, (2, 1): 0.9}
+    assert match_greedy(3, 2, lambda k, i: err.get((k, i)), 0.8) == (0, 1, -1)

@@ -5,6 +5,11 @@ Markdown, with an overlay picture per scene and a summary plot.
 
 Correctness is automatic (DESIGN.md §4): a pose is a true positive when its symmetry-aware MSSD
 to a distinct ground-truth instance is below 0.1 D (:func:`ppf_meam.evaluation.score_poses`).
+Beside it, each cell reports the success rate when a pose also counts as right where its visible
+surface matches an instance's (BOP's VSD below 0.3, tau = 0.1 D; :func:`ppf_meam.evaluation.vsd`):
+what the sensor's view can judge. The gap between the two is the share of poses that only a view
+from elsewhere could tell apart (a plate lying ridges down turned about its normal, a block seen
+from the side turned end for end).
 """
 
 from __future__ import annotations
@@ -23,10 +28,10 @@ import trimesh
 from ._atomic import write_bytes_atomic
 from ._validate import InvalidInputError
 from .estimator import EdgeDetector, Estimate, EstimatorConfig, PoseEstimator, Scene
-from .evaluation import SuccessRates, score_poses, symmetry_transforms
+from .evaluation import SuccessRates, match_greedy, mssd, score_poses, symmetry_transforms, vsd
 from .model import PPFModel
 
-__all__ = ["RANK_COLOURS_BGR", "SceneResult", "Cell", "EvaluationReport", "evaluate_dataset", "draw_overlay", "summary_plot"]
+__all__ = ["RANK_COLOURS_BGR", "VSD_TAU", "VSD_DELTA", "VSD_THRESHOLD", "SensorDepth", "SceneResult", "Cell", "EvaluationReport", "evaluate_dataset", "draw_overlay", "summary_plot"]
 
 logger = logging.getLogger(__name__)
 
@@ -51,6 +56,9 @@ class SceneResult:
     scores: tuple[float, ...] = field(repr=False)
     #: Each pose's :attr:`~ppf_meam.model.Detection.turn_margin` (None where NaN).
     turn_margins: tuple[float | None, ...] = field(default=(), repr=False)
+    #: True positives under MSSD or VSD (see the module docs), and each pose's instance or -1.
+    vsd_true_positives: int = 0
+    vsd_matched: tuple[int, ...] = field(default=(), repr=False)
 
 
 @dataclass(frozen=True)
@@ -65,6 +73,11 @@ class Cell(SuccessRates):
     recalled: int
     visible_instances: int
     median_time_ms: float
+    vsd_true_positives: int = 0
+
+    @property
+    def vsd_success_rate(self) -> float:
+        return self.vsd_true_positives / self.outputs if self.outputs else 0.0
 
 
 @dataclass(frozen=True)
@@ -85,6 +98,7 @@ class EvaluationReport:
                 Cell(
                     det, light, len(rs), sum(r.true_positives for r in rs), sum(r.outputs for r in rs),
                     sum(r.recalled for r in rs), sum(r.visible_instances for r in rs), float(np.median([r.time_ms for r in rs])),
+                    sum(r.vsd_true_positives for r in rs),
                 )
             )
         return out
@@ -94,7 +108,7 @@ class EvaluationReport:
             "part": self.part,
             "diameter": self.diameter,
             "top_k": self.top_k,
-            "cells": [asdict(c) | {"success_rate": c.success_rate, "recall": c.recall} for c in self.cells()],
+            "cells": [asdict(c) | {"success_rate": c.success_rate, "vsd_success_rate": c.vsd_success_rate, "recall": c.recall} for c in self.cells()],
             "scenes": [asdict(r) for r in self.results],
         }
 
@@ -104,13 +118,16 @@ class EvaluationReport:
         lights = list(dict.fromkeys(c.light for c in cells))
         dets = list(dict.fromkeys(c.detector for c in cells))
         by = {(c.detector, c.light): c for c in cells}
-        head = f"**{self.part}** (top {self.top_k} poses per scene; success rate = TP / output poses; recall of instances >= 50 % visible; median time per scene)\n\n"
+        head = (
+            f"**{self.part}** (top {self.top_k} poses per scene; success rate = TP / output poses under MSSD, and under MSSD or VSD "
+            "too (what the sensor's view can judge); recall of instances >= 50 % visible; median time per scene)\n\n"
+        )
         lines = ["| method | " + " | ".join(f"light {x}" for x in lights) + " |", "|---|" + "---|" * len(lights)]
         for d in dets:
             row = []
             for x in lights:
                 c = by.get((d, x))
-                row.append("" if c is None else f"{100 * c.success_rate:.1f} % ({c.true_positives}/{c.outputs}), recall {100 * c.recall:.0f} %, {c.median_time_ms:.0f} ms")
+                row.append("" if c is None else f"{100 * c.success_rate:.1f} % ({c.true_positives}/{c.outputs}), with VSD {100 * c.vsd_success_rate:.0f} %, recall {100 * c.recall:.0f} %, {c.median_time_ms:.0f} ms")
             lines.append(f"| {d} | " + " | ".join(row) + " |")
         return head + "\n".join(lines) + "\n"
 
@@ -172,6 +189,69 @@ def summary_plot(reports: Sequence[EvaluationReport], *, width: int = 900, bar_h
     return img
 
 
+#: VSD's depth tolerance tau (0.1 D, as MSSD's threshold) and visibility tolerance delta
+#: (fractions of D), and the error below which a pose counts as right under VSD.
+VSD_TAU, VSD_DELTA, VSD_THRESHOLD = 0.1, 0.05, 0.3
+
+
+class SensorDepth:
+    """The part alone rendered into the sensor's pixel grid (NaN = no surface), drawn only in
+    the window its bounding box projects to."""
+
+    def __init__(self, mesh: trimesh.Trimesh, K: np.ndarray, width: int, height: int, threads: int) -> None:
+        self.mesh, self.K, self.width, self.height, self.threads = mesh, np.asarray(K, dtype=np.float64), width, height, threads
+        self.corners = trimesh.bounds.corners(mesh.bounds)
+
+    def __call__(self, pose: np.ndarray) -> np.ndarray:
+        from .simulation.camera import Camera
+        from .simulation.pile import ray_scene
+        from .simulation.render import render_geometry
+
+        out = np.full((self.height, self.width), np.nan, np.float32)
+        c = self.corners @ pose[:3, :3].T + pose[:3, 3]
+        if np.any(c[:, 2] <= 0):
+            return out
+        uv = (c @ self.K.T)[:, :2] / c[:, 2:3]
+        x0, y0 = np.maximum(np.floor(uv.min(axis=0)).astype(int) - 1, 0)
+        x1, y1 = np.minimum(np.ceil(uv.max(axis=0)).astype(int) + 2, [self.width, self.height])
+        if x1 <= x0 or y1 <= y0:
+            return out
+        K = self.K.copy()
+        K[0, 2] -= x0
+        K[1, 2] -= y0
+        v = self.mesh.vertices @ pose[:3, :3].T + pose[:3, 3]
+        window = Camera(K, np.zeros(5), int(x1 - x0), int(y1 - y0), np.eye(4))
+        out[y0:y1, x0:x1] = render_geometry(ray_scene(v, self.mesh.faces, np.zeros(len(self.mesh.faces)), self.threads), window, num_threads=self.threads).depth
+        return out
+
+
+def _vsd_matches(
+    poses: np.ndarray, truths: np.ndarray, points: np.ndarray, symmetries, scene_depth: np.ndarray, render, truth_depth: dict, centre: np.ndarray, diameter: float
+) -> tuple[int, ...]:
+    """Each pose's instance when a pose counts as right under MSSD (below 0.1 D) or under VSD
+    (below ``VSD_THRESHOLD``), greedy in rank order as for MSSD alone; -1 for none. Only
+    instances whose centre lies within D of the pose's are compared, and a pose is rendered
+    only when MSSD alone does not already make it right."""
+    est_depth: dict[int, np.ndarray] = {}
+
+    def error(k: int, i: int) -> float | None:
+        ck = poses[k][:3, :3] @ centre + poses[k][:3, 3]
+        ci = truths[i][:3, :3] @ centre + truths[i][:3, 3]
+        if np.linalg.norm(ck - ci) > diameter:
+            return None
+        # Both criteria on one scale: below 1 is right.
+        by_shape = mssd(poses[k], truths[i], points, symmetries) / (0.1 * diameter)
+        if by_shape < 1:
+            return by_shape
+        if k not in est_depth:
+            est_depth[k] = render(poses[k])
+        if i not in truth_depth:
+            truth_depth[i] = render(truths[i])
+        return vsd(est_depth[k], truth_depth[i], scene_depth, tau=VSD_TAU * diameter, delta=VSD_DELTA * diameter) / VSD_THRESHOLD
+
+    return match_greedy(len(poses), len(truths), error, 1.0)
+
+
 def evaluate_dataset(
     dataset,
     model: PPFModel,
@@ -229,16 +309,20 @@ def evaluate_dataset(
         missing = [x for x in lights if x not in rec.images]
         if missing:
             raise InvalidInputError(f"`lights`: scene {i} of {dataset.root} has no image for {missing} (it has {sorted(rec.images)})")
+        render = SensorDepth(mesh, rec.sensor_K, rec.cloud.shape[1], rec.cloud.shape[0], num_threads or 0)
+        truth_depth: dict[int, np.ndarray] = {}  # rendered once per scene, for every light and detector
         for light in lights:
             scene = Scene(rec.images[light], rec.cloud, rec.camera_K, rec.camera_dist, rec.T_cam_sensor, units="mm", roi=rec.roi)
             for name, est in estimators.items():
                 e: Estimate = est.estimate(scene)
                 s = score_poses(e.poses_sensor, rec.T_sensor_model, points, model.diameter, symmetries=symmetries, visibility=rec.visib_sensor)
+                by_vsd = _vsd_matches(e.poses_sensor, rec.T_sensor_model, points, symmetries, rec.cloud[..., 2], render, truth_depth, mesh.bounds.mean(axis=0), model.diameter)
                 total = float(sum(v for k, v in e.timings_ms.items() if not k.startswith("match.")) + e.timings_ms.get("match.total", 0.0))
                 results.append(
                     SceneResult(i, light, name, s.true_positives, s.outputs, s.recalled, s.visible_instances, total, dict(e.timings_ms), s.matched,
                                 tuple(float(d.score) for d in e.match.detections),
-                                tuple(None if np.isnan(d.turn_margin) else float(d.turn_margin) for d in e.match.detections))
+                                tuple(None if np.isnan(d.turn_margin) else float(d.turn_margin) for d in e.match.detections),
+                                sum(m >= 0 for m in by_vsd), by_vsd)
                 )
                 if out_dir is not None:
                     png = cv2.imencode(".png", draw_overlay(rec.images[light], mesh, e.poses_camera, rec.camera_K, rec.camera_dist))[1]

@@ -10,7 +10,9 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-__all__ = ["pose_error", "symmetry_transforms", "symmetric_pose_error", "mssd", "SuccessRates", "PoseScore", "score_poses"]
+from ._validate import InvalidInputError
+
+__all__ = ["pose_error", "symmetry_transforms", "symmetric_pose_error", "mssd", "vsd", "match_greedy", "SuccessRates", "PoseScore", "score_poses"]
 
 
 def pose_error(estimate: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
@@ -69,6 +71,45 @@ def mssd(estimate: np.ndarray, truth: np.ndarray, points: np.ndarray, symmetries
     return best
 
 
+def vsd(estimate_depth: np.ndarray, truth_depth: np.ndarray, scene_depth: np.ndarray, *, tau: float, delta: float) -> float:
+    """BOP's visible surface discrepancy (Hodan et al., ECCV 2016; BOP 2019 visibility), in [0, 1].
+
+    The depth maps (same size, NaN = no surface) are the part alone rendered at the estimated
+    and the true pose, and the scene as the sensor saw it. A pixel of a rendered part is
+    visible where the scene has no depth or the part lies at most ``delta`` behind it; the
+    estimate is also visible where the truth is. The error is the share of pixels visible in
+    either that are not visible in both with depths within ``tau`` of each other. It judges
+    only what the sensor sees: a pose the view cannot tell from the truth (a box turned end
+    for end, its holes out of sight) scores as the truth."""
+    e, t, sc = (np.asarray(a, dtype=np.float64) for a in (estimate_depth, truth_depth, scene_depth))
+    if not (e.shape == t.shape == sc.shape):
+        raise InvalidInputError(f"depth maps must share one shape, got {e.shape}, {t.shape}, {sc.shape}")
+    no_scene = ~np.isfinite(sc)
+    with np.errstate(invalid="ignore"):
+        vis_t = np.isfinite(t) & (no_scene | (t - sc <= delta))
+        vis_e = np.isfinite(e) & (no_scene | (e - sc <= delta) | vis_t)
+        agree = vis_t & vis_e & (np.abs(e - t) < tau)
+    union = np.count_nonzero(vis_t | vis_e)
+    return 1.0 - np.count_nonzero(agree) / union if union else 1.0
+
+
+def match_greedy(n_estimates: int, n_truths: int, error, threshold: float) -> tuple[int, ...]:
+    """Estimates in rank order each take the not yet matched truth with the lowest
+    ``error(k, i)`` below ``threshold`` (``error`` may return None: not a candidate).
+    Returns the truth of each estimate, or -1."""
+    matched: list[int] = []
+    used: set[int] = set()
+    for k in range(n_estimates):
+        errs = [(e, i) for i in range(n_truths) if i not in used and (e := error(k, i)) is not None and e < threshold]
+        if errs:
+            i = min(errs)[1]
+            used.add(i)
+            matched.append(i)
+        else:
+            matched.append(-1)
+    return tuple(matched)
+
+
 class SuccessRates:
     """The paper's success rate and the recall, for anything that counts ``true_positives``,
     ``outputs``, ``recalled`` and ``visible_instances``; 0 when the denominator is 0."""
@@ -115,20 +156,11 @@ def score_poses(
     """Match output poses (best first) to ground-truth instances: a pose is a true positive
     when its MSSD to a not yet matched instance is below ``threshold * diameter`` (the nearest
     such instance is taken). ``matched[k]`` is the instance of pose k, or -1."""
-    matched: list[int] = []
-    used: set[int] = set()
-    for P in estimates:
-        errs = [(mssd(P, T, points, symmetries), i) for i, T in enumerate(truths) if i not in used]
-        ok = [e for e in errs if e[0] < threshold * diameter]
-        if ok:
-            i = min(ok)[1]
-            used.add(i)
-            matched.append(i)
-        else:
-            matched.append(-1)
+    matched = match_greedy(len(estimates), len(truths), lambda k, i: mssd(estimates[k], truths[i], points, symmetries), threshold * diameter)
+    used = {i for i in matched if i >= 0}
     vis = np.ones(len(truths)) if visibility is None else np.asarray(visibility)
     visible = {i for i in range(len(truths)) if vis[i] >= min_visibility}
     return PoseScore(
         true_positives=sum(m >= 0 for m in matched), outputs=len(matched),
-        recalled=len(visible & used), visible_instances=len(visible), matched=tuple(matched),
+        recalled=len(visible & used), visible_instances=len(visible), matched=matched,
     )
