@@ -8,7 +8,13 @@ import numpy as np
 
 from ._core import InvalidInputError
 
-__all__ = ["InvalidInputError", "as_points", "as_pose", "as_cloud", "positive", "fraction", "as_threads"]
+__all__ = ["InvalidInputError", "as_points", "as_pose", "as_cloud", "positive", "fraction", "as_threads", "finite_rows"]
+
+
+def finite_rows(a: np.ndarray) -> np.ndarray:
+    """Mask of the (..., 3) vectors with three finite components: a point or direction that
+    is there. Component by component, several times faster than ``isfinite(a).all(-1)``."""
+    return np.isfinite(a[..., 0]) & np.isfinite(a[..., 1]) & np.isfinite(a[..., 2])
 
 
 def _describe(a: Any) -> str:
@@ -32,7 +38,7 @@ def as_points(a: Any, name: str, *, allow_empty: bool = False, allow_nan: bool =
         raise InvalidInputError(f"`{name}` is empty: needs at least one point")
     out = np.ascontiguousarray(a, dtype=np.float32)
     if not allow_nan and out.size and not np.isfinite(out).all():
-        bad = int((~np.isfinite(out).all(axis=1)).sum())
+        bad = int((~finite_rows(out)).sum())
         raise InvalidInputError(f"`{name}` holds {bad} non-finite rows (NaN or inf); drop invalid points first")
     return out
 

@@ -14,7 +14,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from . import _core
-from ._validate import InvalidInputError, as_directions, as_points, as_threads
+from ._validate import InvalidInputError, as_directions, as_points, as_threads, finite_rows
 from .model import MatchConfig, MatchResult, PPFModel
 from .pointcloud import dominant_planes, estimate_normals_organized, sample_edge_points, voxel_downsample
 
@@ -54,9 +54,15 @@ class RegionOfInterest:
     def contains(self, points: np.ndarray) -> np.ndarray:
         """Boolean mask of the (..., 3) points inside the box (NaN points are outside)."""
         T = np.linalg.inv(self.T_sensor_roi)
+        # Column by column in float32: a 1280 x 1024 cloud in a few ms (NaN compares False).
+        p = np.asarray(points, dtype=np.float32)
+        R, t, h = T[:3, :3].astype(np.float32), T[:3, 3].astype(np.float32), self.half_extents.astype(np.float32)
+        inside = np.ones(p.shape[:-1], dtype=bool)
         with np.errstate(invalid="ignore"):
-            local = points @ T[:3, :3].T + T[:3, 3]
-            return np.all(np.abs(local) <= self.half_extents, axis=-1)
+            for k in range(3):
+                local = p[..., 0] * R[k, 0] + p[..., 1] * R[k, 1] + p[..., 2] * R[k, 2] + t[k]
+                inside &= np.abs(local) <= h[k]
+        return inside
 
 
 @dataclass(frozen=True)
@@ -93,7 +99,7 @@ class Scene:
         c = self.cloud
         if not isinstance(c, np.ndarray) or c.ndim != 3 or c.shape[2] != 3 or not np.issubdtype(c.dtype, np.floating):
             raise InvalidInputError(f"`cloud` must be an organized (H, W, 3) float array, got {getattr(c, 'shape', type(c))}")
-        if not np.isfinite(c).all(axis=2).any():
+        if not finite_rows(c).any():
             raise InvalidInputError("`cloud` has no valid point (all NaN)")
         K = np.asarray(self.K, dtype=np.float64)
         if K.shape != (3, 3) or not (K[0, 0] > 0 and K[1, 1] > 0 and K[2, 2] == 1):
@@ -159,13 +165,13 @@ def boundary_points(scene: Scene, edges: np.ndarray, *, band_px: int | None = No
     cloud = scene.cloud.astype(np.float32)
     h, w = edges.shape
     if scene.registered:
-        valid = np.isfinite(cloud).all(axis=2).reshape(-1)
+        valid = finite_rows(cloud).reshape(-1)
         flat = np.flatnonzero(valid)
         pts = cloud.reshape(-1, 3)[flat].astype(np.float64)
         depth = pts[:, 2]
         band_px = 0 if band_px is None else band_px
     else:
-        pts = cloud[np.isfinite(cloud).all(axis=2)].astype(np.float64)
+        pts = cloud[finite_rows(cloud)].astype(np.float64)
         T = scene.T_cam_sensor
         pc = pts @ T[:3, :3].T + T[:3, 3]
         front = pc[:, 2] > 0
@@ -368,7 +374,7 @@ class PoseEstimator:
         """The scene with the points of its largest planes (bin floor, ground) set to NaN."""
         cfg = self.config
         flat = scene.cloud.reshape(-1, 3)
-        valid = np.flatnonzero(np.isfinite(flat).all(axis=1))
+        valid = np.flatnonzero(finite_rows(flat))
         on = dominant_planes(flat[valid], distance=cfg.plane_distance_fraction * self.model.diameter, min_fraction=cfg.plane_min_fraction, max_planes=cfg.background_planes)
         if not on.any() or on.all():
             return scene
@@ -400,7 +406,7 @@ class PoseEstimator:
     ) -> MatchResult:
         d = self.model.diameter
         normals = estimate_normals_organized(scene.cloud, max_distance=sr.coarse_distance * d, window=sr.normal_window, num_threads=self.num_threads)
-        ok = np.isfinite(scene.cloud).all(axis=2) & np.isfinite(normals).all(axis=2)
+        ok = finite_rows(scene.cloud) & finite_rows(normals)
         spts, snrm = scene.cloud[ok], normals[ok]
         keep = voxel_downsample(spts, sr.sampling_fraction * d, num_threads=self.num_threads)
         spts, snrm = spts[keep], snrm[keep]
@@ -501,7 +507,9 @@ class PoseEstimator:
             inside = scene.roi.contains(scene.cloud)
             if not inside.any():
                 return nothing(np.zeros((0, 3), np.float32))
-            scene = replace(scene, cloud=np.where(inside[..., None], scene.cloud, np.float32(np.nan)).astype(np.float32))
+            cloud = scene.cloud.astype(np.float32)  # a copy: the caller's cloud stays as it was
+            cloud[~inside] = np.nan
+            scene = replace(scene, cloud=cloud)
         if cfg.background_planes > 0:
             scene = self._without_background(scene)
         t["background"] = (time.perf_counter() - t0) * 1e3

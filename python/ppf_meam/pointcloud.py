@@ -20,6 +20,7 @@ from ._validate import (
     as_points,
     as_pose,
     as_threads,
+    finite_rows,
     fraction,
     positive,
 )
@@ -140,12 +141,12 @@ def organized_to_points(cloud: np.ndarray, normals: np.ndarray | None = None) ->
     A cell is kept when its point is finite and, if ``normals`` are given, its normal too.
     """
     c = as_cloud(cloud, "cloud")
-    ok = np.isfinite(c).all(axis=2)
+    ok = finite_rows(c)
     if normals is not None:
         n = as_cloud(normals, "normals")
         if n.shape != c.shape:
             raise InvalidInputError(f"`normals` must have the cloud's shape {c.shape}, got {n.shape}")
-        ok &= np.isfinite(n).all(axis=2)
+        ok &= finite_rows(n)
         return c[ok], n[ok]
     return c[ok], None
 
