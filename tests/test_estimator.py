@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ppf_meam import InvalidInputError
-from ppf_meam.estimator import CannyEdges, PoseEstimator, Scene, boundary_points
+from ppf_meam.estimator import CannyEdges, PoseEstimator, Scene, SurfaceRefinement, boundary_points
 from ppf_meam.evaluation import pose_error
 from ppf_meam.meam import MEAMParams, build_meam_model, view_directions
 from ppf_meam.parts import builtin_part
@@ -150,3 +150,19 @@ def test_second_stage_targets_refuse_mismatched_directions():
     pts = np.zeros((12, 3), np.float32)
     with pytest.raises(InvalidInputError, match="surface_normals"):
         _core.RefineTargets(pts, np.tile(np.float32([0, 0, 1]), (11, 1)), pts, np.tile(np.float32([1, 0, 0]), (12, 1)))
+
+
+def test_image_scores_refuse_maps_in_fortran_order_and_bad_settings_are_named(bracket_model):
+    part, model = bracket_model
+    pose = np.eye(4)
+    pose[2, 3] = 400.0
+    K = np.array([[800.0, 0, 320], [0, 800.0, 240], [0, 0, 1]])
+    edges = np.zeros((480, 640), bool)
+    dist = np.ones((480, 640), np.float32)
+    ok = model._m.edge_scores(pose[None], K, np.zeros(5), edges, dist, 2.0, 1)
+    assert ok.shape == (1,) and 0.0 <= ok[0] <= 1.0
+    with pytest.raises(InvalidInputError, match="C-contiguous"):
+        model._m.edge_scores(pose[None], K, np.zeros(5), np.asfortranarray(edges), dist, 2.0, 1)
+    for name, v in (("edge_tolerance_px", 1e9), ("max_turn_deg", -1.0), ("flip_margin", float("nan")), ("normal_window", 0)):
+        with pytest.raises(InvalidInputError, match=name):
+            SurfaceRefinement(**{name: v})

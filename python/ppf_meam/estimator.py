@@ -53,6 +53,8 @@ class RegionOfInterest:
 
     def contains(self, points: np.ndarray) -> np.ndarray:
         """Boolean mask of the (..., 3) points inside the box (NaN points are outside)."""
+        if getattr(points, "shape", (0,))[-1:] != (3,):
+            raise InvalidInputError(f"`points` must be (..., 3), got {getattr(points, 'shape', type(points))}")
         T = np.linalg.inv(self.T_sensor_roi)
         # Column by column in float32: a 1280 x 1024 cloud in a few ms (NaN compares False).
         p = np.asarray(points, dtype=np.float32)
@@ -251,6 +253,18 @@ class SurfaceRefinement:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise InvalidInputError(f"SurfaceRefinement `{name}` must be a positive int, got {v!r}")
+        # name: (lowest, highest) allowed, both inclusive.
+        ranges = {
+            "sampling_fraction": (1e-4, 1.0), "coarse_distance": (1e-4, 1.0), "fine_distance": (1e-4, 1.0),
+            "surface_weight": (0.0, 1.0), "max_shift": (0.0, 10.0), "max_turn_deg": (0.0, 180.0),
+            "edge_tolerance_px": (0.0, 50.0), "flip_margin": (0.0, 1.0),
+        }
+        for name, (lo, hi) in ranges.items():
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (lo <= v <= hi):
+                raise InvalidInputError(f"SurfaceRefinement `{name}` must be a number in [{lo}, {hi}], got {v!r}")
+        if isinstance(self.normal_window, bool) or not isinstance(self.normal_window, int) or self.normal_window < 1:
+            raise InvalidInputError(f"SurfaceRefinement `normal_window` must be a positive int, got {self.normal_window!r}")
 
 
 @dataclass(frozen=True)

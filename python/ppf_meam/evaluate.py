@@ -209,11 +209,12 @@ class SensorDepth:
 
         out = np.full((self.height, self.width), np.nan, np.float32)
         c = self.corners @ pose[:3, :3].T + pose[:3, 3]
-        if np.any(c[:, 2] <= 0):
-            return out
-        uv = (c @ self.K.T)[:, :2] / c[:, 2:3]
-        x0, y0 = np.maximum(np.floor(uv.min(axis=0)).astype(int) - 1, 0)
-        x1, y1 = np.minimum(np.ceil(uv.max(axis=0)).astype(int) + 2, [self.width, self.height])
+        if np.all(c[:, 2] > 0):
+            uv = (c @ self.K.T)[:, :2] / c[:, 2:3]
+            x0, y0 = np.maximum(np.floor(uv.min(axis=0)).astype(int) - 1, 0)
+            x1, y1 = np.minimum(np.ceil(uv.max(axis=0)).astype(int) + 2, [self.width, self.height])
+        else:  # the box reaches behind the sensor: its projection bounds nothing, draw it all
+            x0, y0, x1, y1 = 0, 0, self.width, self.height
         if x1 <= x0 or y1 <= y0:
             return out
         K = self.K.copy()
@@ -235,21 +236,22 @@ def _vsd_matches(
     est_depth: dict[int, np.ndarray] = {}
 
     def error(k: int, i: int) -> float | None:
-        ck = poses[k][:3, :3] @ centre + poses[k][:3, 3]
-        ci = truths[i][:3, :3] @ centre + truths[i][:3, 3]
-        if np.linalg.norm(ck - ci) > diameter:
-            return None
-        # Both criteria on one scale: below 1 is right.
+        # MSSD-right pairs (below 1) rank before VSD-right ones (1 to 2): a pose takes the
+        # instance MSSD gives it when it can, so no pose right under MSSD alone is lost.
         by_shape = mssd(poses[k], truths[i], points, symmetries) / (0.1 * diameter)
         if by_shape < 1:
             return by_shape
+        ck = poses[k][:3, :3] @ centre + poses[k][:3, 3]
+        ci = truths[i][:3, :3] @ centre + truths[i][:3, 3]
+        if np.linalg.norm(ck - ci) > diameter:
+            return None  # too far apart to share a visible surface; not worth rendering
         if k not in est_depth:
             est_depth[k] = render(poses[k])
         if i not in truth_depth:
             truth_depth[i] = render(truths[i])
-        return vsd(est_depth[k], truth_depth[i], scene_depth, tau=VSD_TAU * diameter, delta=VSD_DELTA * diameter) / VSD_THRESHOLD
+        return 1.0 + vsd(est_depth[k], truth_depth[i], scene_depth, tau=VSD_TAU * diameter, delta=VSD_DELTA * diameter) / VSD_THRESHOLD
 
-    return match_greedy(len(poses), len(truths), error, 1.0)
+    return match_greedy(len(poses), len(truths), error, 2.0)
 
 
 def evaluate_dataset(

@@ -80,7 +80,12 @@ def vsd(estimate_depth: np.ndarray, truth_depth: np.ndarray, scene_depth: np.nda
     estimate is also visible where the truth is. The error is the share of pixels visible in
     either that are not visible in both with depths within ``tau`` of each other. It judges
     only what the sensor sees: a pose the view cannot tell from the truth (a box turned end
-    for end, its holes out of sight) scores as the truth."""
+    for end, its holes out of sight) scores as the truth. Unlike BOP it compares z-depths,
+    not distances along the pixel rays (the same within a few per cent near the optical
+    axis), with one ``tau`` and threshold rather than BOP 2019's averages over several."""
+    for name, v in (("tau", tau), ("delta", delta)):
+        if not (np.isfinite(v) and v >= 0):
+            raise InvalidInputError(f"`{name}` must be a length >= 0, got {v!r}")
     e, t, sc = (np.asarray(a, dtype=np.float64) for a in (estimate_depth, truth_depth, scene_depth))
     if not (e.shape == t.shape == sc.shape):
         raise InvalidInputError(f"depth maps must share one shape, got {e.shape}, {t.shape}, {sc.shape}")

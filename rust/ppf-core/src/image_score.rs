@@ -122,7 +122,8 @@ fn score_one(
     let precision = near as f32 / ids.len() as f32;
 
     // Coverage inside the outline, on a crop around the projection.
-    let reach = tolerance_px.ceil() as i64;
+    // No window needs to reach beyond the image (and a huge tolerance must not overflow).
+    let reach = (tolerance_px.ceil() as i64).min(w.max(h));
     let pad = reach + 2;
     let (mut x0, mut y0, mut x1, mut y1) = (i64::MAX, i64::MAX, i64::MIN, i64::MIN);
     for p in &uv {

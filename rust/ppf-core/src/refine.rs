@@ -36,6 +36,19 @@ impl RefineTargets {
             |points: Vec<Vec3>, dirs: &[Vec3], kind, pname, dname| -> Result<Option<SceneCloud>> {
                 // Too few to hold on to: that step is skipped (a mismatch is still refused).
                 if points.len() < MIN_POINTS && points.len() == dirs.len() {
+                    if let Some(i) = points
+                        .iter()
+                        .chain(dirs)
+                        .position(|p| !crate::geometry::is_finite(*p))
+                    {
+                        return Err(invalid(
+                            pname,
+                            format!(
+                                "point or direction {} is not finite",
+                                i % points.len().max(1)
+                            ),
+                        ));
+                    }
                     return Ok(None);
                 }
                 SceneCloud::new(points, dirs, kind, pname, dname).map(Some)
@@ -124,14 +137,21 @@ impl RefineParams {
                 return Err(invalid(name, format!("must be a positive length, got {v}")));
             }
         }
-        if !(self.max_shift >= 0.0 && self.max_turn >= 0.0) {
-            return Err(invalid("max_shift", "max_shift and max_turn must be >= 0"));
+        for (name, v) in [
+            ("max_shift", self.max_shift),
+            ("max_turn", self.max_turn),
+            ("translation_tolerance", self.translation_tolerance),
+            ("rotation_tolerance", self.rotation_tolerance),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(invalid(name, format!("must be finite and >= 0, got {v}")));
+            }
         }
-        if self.rounds == 0 || self.max_icp_points == 0 {
-            return Err(invalid(
-                "rounds",
-                "rounds and max_icp_points must be positive",
-            ));
+        if self.rounds == 0 {
+            return Err(invalid("rounds", "must be positive"));
+        }
+        if self.max_icp_points == 0 {
+            return Err(invalid("max_icp_points", "must be positive"));
         }
         Ok(())
     }
@@ -428,5 +448,9 @@ mod tests {
         let (model, samples, targets, truth, mut params) = setup();
         params.fine_distance = 0.0;
         assert!(refine_poses(&model, &samples, &targets, &[truth], true, &params).is_err());
+        params.fine_distance = 1.0;
+        params.rotation_tolerance = f64::NAN;
+        assert!(refine_poses(&model, &samples, &targets, &[truth], true, &params).is_err());
+        assert!(RefineTargets::new(vec![[f32::NAN, 0.0, 0.0]], &[[0.0, 0.0, 1.0]], vec![], &[]).is_err());
     }
 }

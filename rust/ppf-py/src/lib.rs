@@ -551,6 +551,13 @@ impl PyPpfModel {
         }
         let (height, width) = (e.nrows(), e.ncols());
         // Borrowed, not copied: a frame's maps are megabytes and this runs per candidate batch.
+        // (numpy's as_slice also takes Fortran order, which would be read transposed.)
+        if !edges.is_c_contiguous() || !edge_distance.is_c_contiguous() {
+            return Err(bad(
+                "edges",
+                "the edge and distance maps must be C-contiguous (np.ascontiguousarray)",
+            ));
+        }
         let edges_v = edges
             .as_slice()
             .map_err(|_| bad("edges", "must be C-contiguous"))?;
