@@ -34,13 +34,6 @@ impl PointTree {
         self.len == 0
     }
 
-    /// Index of and squared distance to the nearest point.
-    #[inline]
-    pub fn nearest(&self, q: Vec3) -> (usize, f32) {
-        let n = self.tree.nearest_one::<SquaredEuclidean>(&q);
-        (n.item as usize, n.distance)
-    }
-
     /// Index of and squared distance to the nearest point within `radius` of `q`, if any.
     /// Bounded: far cheaper than `nearest` when most queries have a near point or none.
     #[inline]
@@ -102,7 +95,6 @@ mod tests {
             .map(|(i, p)| (i, crate::geometry::dist2(*p, q)))
             .collect();
         brute.sort_by(|a, b| a.1.total_cmp(&b.1));
-        assert_eq!(tree.nearest(q).0, brute[0].0);
         assert_eq!(
             tree.nearest_within(q, brute[0].1.sqrt() + 0.01)
                 .map(|x| x.0),
