@@ -43,6 +43,17 @@ def detectors(names: list[str]) -> dict:
     return out
 
 
+def cached_bins(name: str, cache: str, scenes: int, parts_per_scene: int, threads: int) -> SimDataset:
+    """The simulated bins of a built-in part in ``cache``, simulated there first if missing
+    (seed 2026 + the part's index in PAPER_PARTS, so every benchmark sees the same bins)."""
+    root = Path(cache) / f"{name}_{scenes}x{parts_per_scene}"
+    try:
+        return SimDataset(root)
+    except FileNotFoundError:
+        seed = 2026 + (PAPER_PARTS.index(name) if name in PAPER_PARTS else len(PAPER_PARTS) + sorted(BUILTIN_PARTS).index(name))
+        return simulate_dataset(builtin_part(name), root, part_name=name, scenes=scenes, parts_per_scene=parts_per_scene, seed=seed, num_threads=threads)
+
+
 def share_right(right: np.ndarray, selected: np.ndarray) -> str:
     return f"{100 * right[selected].mean():.0f} %" if selected.any() else "-"
 
@@ -69,15 +80,11 @@ def main() -> None:
     lights = args.lights.split(",")
     dets = detectors(args.detectors.split(","))
     reports, merged_rows = [], []
-    for k, name in enumerate(args.parts.split(",")):
+    for name in args.parts.split(","):
         if name not in BUILTIN_PARTS:
             raise SystemExit(f"unknown part {name!r}")
         part = builtin_part(name)
-        root = Path(args.cache) / f"{name}_{args.scenes}x{args.parts_per_scene}"
-        try:
-            ds = SimDataset(root)
-        except FileNotFoundError:
-            ds = simulate_dataset(part, root, part_name=name, scenes=args.scenes, parts_per_scene=args.parts_per_scene, seed=2026 + k, num_threads=args.threads)
+        ds = cached_bins(name, args.cache, args.scenes, args.parts_per_scene, args.threads)
         t0 = time.perf_counter()
         model = build_meam_model(part, num_threads=args.threads)
         build_s = time.perf_counter() - t0

@@ -1,0 +1,72 @@
+"""`estimate` without edge detection, per stage, on simulated bins (1280 x 1024 image, 640 x 512
+cloud, 12 parts): the issue's speed target is a median of 100 ms per scene on 2 cores.
+
+Each scene's edges are found once, outside the timing; then the scene is estimated --repeats
+times and its fastest run kept (the machine's speed drifts; the minimum is what the code costs).
+Prints, per part, the median over scenes of those minima, in total and per stage.
+
+    python benchmarks/bench_estimate.py [--parts ridged_plate,l_bracket,pipe_tee,drilled_block]
+        [--scenes 5] [--repeats 5] [--light A] [--cache /tmp/ppf-meam-bins] [--threads 2]
+
+The bins are the paper table's (bench_paper_table.py), simulated into --cache if missing.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+from bench_paper_table import PAPER_PARTS, cached_bins
+
+from ppf_meam.estimator import CannyEdges, PoseEstimator, Scene
+from ppf_meam.meam import build_meam_model
+
+#: Stages that make up `estimate` once the edges are known (match.total covers the match.*).
+STAGES = ("background", "boundary", "tangents", "match.total", "surface")
+
+
+class FixedEdges:
+    """An edge detector that hands back a map found beforehand (edge detection is not timed)."""
+
+    def __init__(self, edges: np.ndarray) -> None:
+        self.edges = edges
+
+    def __call__(self, gray: np.ndarray) -> np.ndarray:
+        return self.edges
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--parts", default=",".join(PAPER_PARTS))
+    ap.add_argument("--scenes", type=int, default=5, help="scenes timed per part")
+    ap.add_argument("--repeats", type=int, default=5, help="runs per scene; the fastest counts")
+    ap.add_argument("--light", default="A")
+    ap.add_argument("--cache", default="/tmp/ppf-meam-bins")
+    ap.add_argument("--bins", type=int, default=20, help="scenes per cached dataset (its folder name)")
+    ap.add_argument("--threads", type=int, default=2)
+    args = ap.parse_args()
+    if args.scenes < 1 or args.repeats < 1:
+        raise SystemExit("--scenes and --repeats must be positive")
+    print(f"estimate without edge detection: fastest of {args.repeats} runs per scene, median over {args.scenes} scenes, light {args.light}, {args.threads} threads")
+    print("| part | total ms | " + " | ".join(STAGES) + " | match.voting |")
+    print("|---|---|" + "---|" * (len(STAGES) + 1))
+    for name in args.parts.split(","):
+        ds = cached_bins(name, args.cache, args.bins, 12, args.threads)
+        mesh = ds.part_mesh()
+        model = build_meam_model(mesh, num_threads=args.threads, progress=False)
+        best: list[dict[str, float]] = []
+        for i in range(min(args.scenes, len(ds))):
+            rec = ds[i]
+            scene = Scene(rec.images[args.light], rec.cloud, rec.camera_K, rec.camera_dist, rec.T_cam_sensor, units="mm", roi=rec.roi)
+            est = PoseEstimator(model, edges=FixedEdges(CannyEdges()(scene.gray())), surface=mesh, num_threads=args.threads)
+            runs = []
+            for _ in range(args.repeats):
+                t = est.estimate(scene).timings_ms
+                runs.append({k: t.get(k, 0.0) for k in (*STAGES, "match.voting")} | {"total": sum(t.get(k, 0.0) for k in STAGES)})
+            best.append(min(runs, key=lambda r: r["total"]))
+        med = {k: float(np.median([b[k] for b in best])) for k in best[0]}
+        print(f"| {name} | {med['total']:.0f} | " + " | ".join(f"{med[k]:.0f}" for k in STAGES) + f" | {med['match.voting']:.0f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
