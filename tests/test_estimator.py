@@ -166,3 +166,21 @@ def test_image_scores_refuse_maps_in_fortran_order_and_bad_settings_are_named(br
     for name, v in (("edge_tolerance_px", 1e9), ("max_turn_deg", -1.0), ("flip_margin", float("nan")), ("normal_window", 0)):
         with pytest.raises(InvalidInputError, match=name):
             SurfaceRefinement(**{name: v})
+
+
+def test_nudges_are_small_turns_both_ways_about_the_principal_axes(bracket_model):
+    from scipy.spatial.transform import Rotation
+
+    from ppf_meam.estimator import EstimatorConfig
+
+    part, model = bracket_model
+    est = PoseEstimator(model, surface=part, config=EstimatorConfig(surface=SurfaceRefinement(nudge_deg=6.0)))
+    assert len(est._nudges) == 6
+    angles = sorted(np.degrees(Rotation.from_matrix(F[:3, :3]).magnitude()) for F in est._nudges)
+    np.testing.assert_allclose(angles, 6.0, atol=1e-9)
+    # Each turn and its opposite undo each other; the centroid stays put.
+    for F, G in zip(est._nudges[:3], est._nudges[3:]):
+        np.testing.assert_allclose(F @ G, np.eye(4), atol=1e-9)
+    assert PoseEstimator(model, surface=part, config=EstimatorConfig(surface=SurfaceRefinement(nudge_deg=0.0)))._nudges == []
+    with pytest.raises(InvalidInputError, match="nudge_deg"):
+        SurfaceRefinement(nudge_deg=90.0)

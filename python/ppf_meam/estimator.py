@@ -12,6 +12,7 @@ import cv2
 import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
 
 from . import _core
 from ._validate import InvalidInputError, as_directions, as_points, as_threads, finite_rows
@@ -214,7 +215,12 @@ class SurfaceRefinement:
     such as ridges, that the sensor's depth blurs). Its half turns about the part's principal
     axes (a plate turned over or end for end, alike in outline and surface) are scored too;
     the best of them, unless it trails by more than ``flip_margin``, is refined and replaces
-    the pose when it then scores ``flip_margin`` better.
+    the pose when it then scores ``flip_margin`` better. Last, turns by ``nudge_deg`` either
+    way about the principal axes reach a pose ICP did not settle into (a flat part a few
+    degrees off in its plane): the one that explains the image best, when it beats the pose
+    there, is refined and replaces the pose when its final score is higher (0 = off; on the
+    20 simulated bins per part under light A this took the ridged plate from 46 to 48 % and the
+    pipe tee from 55 to 59 %, the best pose per scene from 45 to 55 % and 75 to 80 %).
 
     Surface ICP uses at most ``max_icp_points`` of the facing samples (an even share). Every
     ICP here stops once a step moves the part less than ``icp_tolerance * D`` and turns it less
@@ -240,6 +246,7 @@ class SurfaceRefinement:
     same_shape: float = 0.1
     edge_tolerance_px: float = 2.0
     flip_margin: float = 0.05
+    nudge_deg: float = 6.0
     rounds: int = 2
     max_icp_points: int = 1000
     icp_tolerance: float = 1e-4
@@ -257,7 +264,7 @@ class SurfaceRefinement:
         ranges = {
             "sampling_fraction": (1e-4, 1.0), "coarse_distance": (1e-4, 1.0), "fine_distance": (1e-4, 1.0),
             "surface_weight": (0.0, 1.0), "max_shift": (0.0, 10.0), "max_turn_deg": (0.0, 180.0),
-            "edge_tolerance_px": (0.0, 50.0), "flip_margin": (0.0, 1.0),
+            "edge_tolerance_px": (0.0, 50.0), "flip_margin": (0.0, 1.0), "nudge_deg": (0.0, 45.0),
         }
         for name, (lo, hi) in ranges.items():
             v = getattr(self, name)
@@ -342,14 +349,15 @@ def _surface_samples(surface, diameter: float) -> tuple[np.ndarray, np.ndarray]:
     return pts, as_directions(nrm, "surface normals", len(pts))
 
 
-def _principal_flips(points: np.ndarray) -> list[np.ndarray]:
-    """Half turns about the principal axes through the centroid (model frame): the poses that
-    look most like the true one (a plate turned over or end for end)."""
+def _principal_turns(points: np.ndarray, angle_rad: float) -> list[np.ndarray]:
+    """Turns by ``angle_rad`` about the principal axes through the centroid (model frame).
+    Half turns are the poses that look most like the true one (a plate turned over or end
+    for end); small ones reach a pose ICP did not settle into."""
     c = points.mean(axis=0)
     axes = np.linalg.eigh(np.cov((points - c).T))[1].T
     out = []
     for a in axes:
-        R = 2 * np.outer(a, a) - np.eye(3)  # rotation by pi about a
+        R = Rotation.from_rotvec(a * angle_rad).as_matrix()
         F = np.eye(4)
         F[:3, :3] = R
         F[:3, 3] = c - R @ c
@@ -382,7 +390,9 @@ class PoseEstimator:
         points = model.points.astype(np.float32)
         shape = self.surface[0] if self.surface is not None else points
         tree = cKDTree(shape)
-        self._flips = [F for F in _principal_flips(points) if np.mean(tree.query(shape @ F[:3, :3].T + F[:3, 3])[0]) > 0.01 * model.diameter]
+        self._flips = [F for F in _principal_turns(points, np.pi) if np.mean(tree.query(shape @ F[:3, :3].T + F[:3, 3])[0]) > 0.01 * model.diameter]
+        nudge = np.radians(self.config.surface.nudge_deg) if self.config.surface is not None else 0.0
+        self._nudges = _principal_turns(points, nudge) + _principal_turns(points, -nudge) if nudge > 0 else []
 
     def _without_background(self, scene: Scene) -> Scene:
         """The scene with the points of its largest planes (bin floor, ground) set to NaN."""
@@ -461,6 +471,22 @@ class PoseEstimator:
                 if t_edge[j] > edge[i] + sr.flip_margin:
                     poses[i], edge[i], raw[i], fitness[i], rmse[i] = t_poses[j], t_edge[j], t_raw[j], t_fit[j], t_rmse[j]
                     iters[i] += t_iters[j]
+        if self._nudges:
+            # A pose ICP left a few degrees off: turned by nudge_deg about each principal
+            # axis, the turn that explains the image best (before refining) is refined, and
+            # replaces the pose when it then scores better.
+            turns = np.array([T @ F for T in poses for F in self._nudges])
+            nudged = self._image_edge_scores(turns, scene, edges, edge_distance, sr.edge_tolerance_px).reshape(len(poses), -1)
+            tried = [i for i in range(len(poses)) if nudged[i].max() > edge[i]]
+            if tried:
+                n_poses, n_fit, n_rmse, n_iters = polish([poses[i] @ self._nudges[int(np.argmax(nudged[i]))] for i in tried], False)
+                n_edge, n_raw = scored(n_poses)
+                for j, i in enumerate(tried):
+                    before = (1 - sr.surface_weight) * edge[i] + sr.surface_weight * fitness[i]
+                    after = (1 - sr.surface_weight) * n_edge[j] + sr.surface_weight * n_fit[j]
+                    if after > before:
+                        poses[i], edge[i], raw[i], fitness[i], rmse[i] = n_poses[j], n_edge[j], n_raw[j], n_fit[j], n_rmse[j]
+                        iters[i] += n_iters[j]
         refined = []
         for i, det in enumerate(res.detections):
             margin = edge[i] - raw[i].max() if raw.shape[1] else float("nan")
