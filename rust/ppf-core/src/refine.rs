@@ -451,6 +451,9 @@ mod tests {
         params.fine_distance = 1.0;
         params.rotation_tolerance = f64::NAN;
         assert!(refine_poses(&model, &samples, &targets, &[truth], true, &params).is_err());
-        assert!(RefineTargets::new(vec![[f32::NAN, 0.0, 0.0]], &[[0.0, 0.0, 1.0]], vec![], &[]).is_err());
+        assert!(
+            RefineTargets::new(vec![[f32::NAN, 0.0, 0.0]], &[[0.0, 0.0, 1.0]], vec![], &[])
+                .is_err()
+        );
     }
 }
