@@ -79,7 +79,8 @@ def main(argv: list[str] | None = None) -> int:
         help="estimate poses in a simulated dataset and report the paper's success rate per light",
         description="Runs PPF-MEAM on every scene of DATASET (written by `ppf-meam simulate`) under each light "
         "condition with each edge detector, scores the top --top poses (true positive: symmetry-aware MSSD "
-        "below 0.1 D to a distinct instance), and writes results.json, results.md (a table shaped like the "
+        "below 0.1 D to a distinct instance; each cell also gives the rate when a pose whose visible surface "
+        "matches an instance's, BOP's VSD below 0.3, counts as right too), and writes results.json, results.md (a table shaped like the "
         "paper's), summary.png and, with --overlays, one picture per scene with the poses in rank colours "
         "(red, green, blue, yellow, magenta).",
     )
