@@ -457,42 +457,43 @@ class PoseEstimator:
             sc = self._image_edge_scores(np.array(list(poses) + turns).reshape(-1, 4, 4), scene, edges, edge_distance, sr.edge_tolerance_px)
             return sc[:n], sc[n:].reshape(n, nf)
 
+        def final_score(edge_score, surface_fitness):
+            return (1 - sr.surface_weight) * edge_score + sr.surface_weight * surface_fitness
+
         poses, fitness, rmse, iters = polish([det.pose for det in res.detections], True)
         # Edges are scored again at the refined pose, in the image: two hypotheses for one
         # instance (a plate and its 180-degree flip, alike in outline and surface) differ in
         # the thin features only the camera resolves.
         edge, raw = scored(poses)
-        # Only the most promising half turn of each pose is refined (refining is the costly part).
-        turned = [i for i in range(len(poses)) if raw.shape[1] and raw[i].max() > edge[i] - sr.flip_margin]
-        if turned:
-            t_poses, t_fit, t_rmse, t_iters = polish([poses[i] @ self._flips[int(np.argmax(raw[i]))] for i in turned], False)
+
+        def try_turns(turns: list[np.ndarray], turn_scores: np.ndarray, worth_trying, better) -> None:
+            """Per pose, its turn that explains the image best (``turn_scores``, before
+            refining) is refined when ``worth_trying(i, that score)``, and replaces the pose
+            when ``better(i, refined edge score, refined fitness)``. Only one turn per pose is
+            refined: refining is the costly part."""
+            tried = [i for i in range(len(poses)) if worth_trying(i, turn_scores[i].max())]
+            if not tried:
+                return
+            t_poses, t_fit, t_rmse, t_iters = polish([poses[i] @ turns[int(np.argmax(turn_scores[i]))] for i in tried], False)
             t_edge, t_raw = scored(t_poses)
-            for j, i in enumerate(turned):
-                if t_edge[j] > edge[i] + sr.flip_margin:
+            for j, i in enumerate(tried):
+                if better(i, t_edge[j], t_fit[j]):
                     poses[i], edge[i], raw[i], fitness[i], rmse[i] = t_poses[j], t_edge[j], t_raw[j], t_fit[j], t_rmse[j]
                     iters[i] += t_iters[j]
+
+        if self._flips:
+            # A half turn replaces the pose only when it explains the image clearly better.
+            try_turns(self._flips, raw, lambda i, best: best > edge[i] - sr.flip_margin, lambda i, e, f: e > edge[i] + sr.flip_margin)
         if self._nudges:
-            # A pose ICP left a few degrees off: turned by nudge_deg about each principal
-            # axis, the turn that explains the image best (before refining) is refined, and
-            # replaces the pose when it then scores better.
-            turns = np.array([T @ F for T in poses for F in self._nudges])
-            nudged = self._image_edge_scores(turns, scene, edges, edge_distance, sr.edge_tolerance_px).reshape(len(poses), -1)
-            tried = [i for i in range(len(poses)) if nudged[i].max() > edge[i]]
-            if tried:
-                n_poses, n_fit, n_rmse, n_iters = polish([poses[i] @ self._nudges[int(np.argmax(nudged[i]))] for i in tried], False)
-                n_edge, n_raw = scored(n_poses)
-                for j, i in enumerate(tried):
-                    before = (1 - sr.surface_weight) * edge[i] + sr.surface_weight * fitness[i]
-                    after = (1 - sr.surface_weight) * n_edge[j] + sr.surface_weight * n_fit[j]
-                    if after > before:
-                        poses[i], edge[i], raw[i], fitness[i], rmse[i] = n_poses[j], n_edge[j], n_raw[j], n_fit[j], n_rmse[j]
-                        iters[i] += n_iters[j]
+            # A pose ICP left a few degrees off: the nudge replaces it when its final score is higher.
+            nudged = self._image_edge_scores(np.array([T @ F for T in poses for F in self._nudges]), scene, edges, edge_distance, sr.edge_tolerance_px)
+            try_turns(self._nudges, nudged.reshape(len(poses), -1), lambda i, best: best > edge[i], lambda i, e, f: final_score(e, f) > final_score(edge[i], fitness[i]))
         refined = []
         for i, det in enumerate(res.detections):
             margin = edge[i] - raw[i].max() if raw.shape[1] else float("nan")
-            score = (1 - sr.surface_weight) * edge[i] + sr.surface_weight * fitness[i]
             refined.append(
-                replace(det, pose=poses[i], score=float(score), icp_fitness=float(fitness[i]), icp_rmse=float(rmse[i]), icp_iterations=int(iters[i]), turn_margin=float(margin))
+                replace(det, pose=poses[i], score=float(final_score(edge[i], fitness[i])), icp_fitness=float(fitness[i]), icp_rmse=float(rmse[i]),
+                        icp_iterations=int(iters[i]), turn_margin=float(margin))
             )
         refined.sort(key=lambda x: -x.score)
         return replace(res, detections=self._one_per_place(refined, sr, k_out))

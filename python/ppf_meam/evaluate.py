@@ -28,7 +28,7 @@ import trimesh
 from ._atomic import write_bytes_atomic
 from ._validate import InvalidInputError
 from .estimator import EdgeDetector, Estimate, EstimatorConfig, PoseEstimator, Scene
-from .evaluation import SuccessRates, match_greedy, mssd, score_poses, symmetry_transforms, vsd
+from .evaluation import SuccessRates, match_greedy, mssd_matrix, score_poses, symmetry_transforms, vsd
 from .model import PPFModel
 
 __all__ = ["RANK_COLOURS_BGR", "VSD_TAU", "VSD_DELTA", "VSD_THRESHOLD", "SensorDepth", "SceneResult", "Cell", "EvaluationReport", "evaluate_dataset", "draw_overlay", "summary_plot"]
@@ -227,9 +227,10 @@ class SensorDepth:
 
 
 def _vsd_matches(
-    poses: np.ndarray, truths: np.ndarray, points: np.ndarray, symmetries, scene_depth: np.ndarray, render, truth_depth: dict, centre: np.ndarray, diameter: float
+    poses: np.ndarray, truths: np.ndarray, shape_errors: np.ndarray, scene_depth: np.ndarray, render, truth_depth: dict, centre: np.ndarray, diameter: float
 ) -> tuple[int, ...]:
-    """Each pose's instance when a pose counts as right under MSSD (below 0.1 D) or under VSD
+    """Each pose's instance when a pose counts as right under MSSD (``shape_errors``, the
+    (poses, instances) MSSD matrix; below 0.1 D) or under VSD
     (below ``VSD_THRESHOLD``), greedy in rank order as for MSSD alone; -1 for none. Only
     instances whose centre lies within D of the pose's are compared, and a pose is rendered
     only when MSSD alone does not already make it right."""
@@ -238,7 +239,7 @@ def _vsd_matches(
     def error(k: int, i: int) -> float | None:
         # MSSD-right pairs (below 1) rank before VSD-right ones (1 to 2): a pose takes the
         # instance MSSD gives it when it can, so no pose right under MSSD alone is lost.
-        by_shape = mssd(poses[k], truths[i], points, symmetries) / (0.1 * diameter)
+        by_shape = shape_errors[k, i] / (0.1 * diameter)
         if by_shape < 1:
             return by_shape
         ck = poses[k][:3, :3] @ centre + poses[k][:3, 3]
@@ -317,8 +318,9 @@ def evaluate_dataset(
             scene = Scene(rec.images[light], rec.cloud, rec.camera_K, rec.camera_dist, rec.T_cam_sensor, units="mm", roi=rec.roi)
             for name, est in estimators.items():
                 e: Estimate = est.estimate(scene)
-                s = score_poses(e.poses_sensor, rec.T_sensor_model, points, model.diameter, symmetries=symmetries, visibility=rec.visib_sensor)
-                by_vsd = _vsd_matches(e.poses_sensor, rec.T_sensor_model, points, symmetries, rec.cloud[..., 2], render, truth_depth, mesh.bounds.mean(axis=0), model.diameter)
+                shape_errors = mssd_matrix(e.poses_sensor, rec.T_sensor_model, points, symmetries)
+                s = score_poses(e.poses_sensor, rec.T_sensor_model, points, model.diameter, symmetries=symmetries, visibility=rec.visib_sensor, errors=shape_errors)
+                by_vsd = _vsd_matches(e.poses_sensor, rec.T_sensor_model, shape_errors, rec.cloud[..., 2], render, truth_depth, mesh.bounds.mean(axis=0), model.diameter)
                 total = float(sum(v for k, v in e.timings_ms.items() if not k.startswith("match.")) + e.timings_ms.get("match.total", 0.0))
                 results.append(
                     SceneResult(i, light, name, s.true_positives, s.outputs, s.recalled, s.visible_instances, total, dict(e.timings_ms), s.matched,

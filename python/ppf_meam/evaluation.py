@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 
 from ._validate import InvalidInputError
 
-__all__ = ["pose_error", "symmetry_transforms", "symmetric_pose_error", "mssd", "vsd", "match_greedy", "SuccessRates", "PoseScore", "score_poses"]
+__all__ = ["pose_error", "symmetry_transforms", "symmetric_pose_error", "mssd", "mssd_matrix", "vsd", "match_greedy", "SuccessRates", "PoseScore", "score_poses"]
 
 
 def pose_error(estimate: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
@@ -98,6 +98,11 @@ def vsd(estimate_depth: np.ndarray, truth_depth: np.ndarray, scene_depth: np.nda
     return 1.0 - np.count_nonzero(agree) / union if union else 1.0
 
 
+def mssd_matrix(estimates: np.ndarray, truths: np.ndarray, points: np.ndarray, symmetries: Sequence[np.ndarray] | np.ndarray | None = None) -> np.ndarray:
+    """:func:`mssd` of every estimate (rows) to every truth (columns)."""
+    return np.array([[mssd(P, T, points, symmetries) for T in truths] for P in estimates]).reshape(len(estimates), len(truths))
+
+
 def match_greedy(n_estimates: int, n_truths: int, error, threshold: float) -> tuple[int, ...]:
     """Estimates in rank order each take the not yet matched truth with the lowest
     ``error(k, i)`` below ``threshold`` (``error`` may return None: not a candidate).
@@ -157,11 +162,14 @@ def score_poses(
     visibility: np.ndarray | None = None,
     threshold: float = 0.1,
     min_visibility: float = 0.5,
+    errors: np.ndarray | None = None,
 ) -> PoseScore:
     """Match output poses (best first) to ground-truth instances: a pose is a true positive
     when its MSSD to a not yet matched instance is below ``threshold * diameter`` (the nearest
-    such instance is taken). ``matched[k]`` is the instance of pose k, or -1."""
-    matched = match_greedy(len(estimates), len(truths), lambda k, i: mssd(estimates[k], truths[i], points, symmetries), threshold * diameter)
+    such instance is taken). ``matched[k]`` is the instance of pose k, or -1. ``errors``: the
+    (poses, instances) matrix of :func:`mssd_matrix`, when the caller already has it."""
+    err = mssd_matrix(estimates, truths, points, symmetries) if errors is None else errors
+    matched = match_greedy(len(estimates), len(truths), lambda k, i: err[k, i], threshold * diameter)
     used = {i for i in matched if i >= 0}
     vis = np.ones(len(truths)) if visibility is None else np.asarray(visibility)
     visible = {i for i in range(len(truths)) if vis[i] >= min_visibility}

@@ -187,25 +187,24 @@ fn convex_hull(points: &[[i64; 2]]) -> Vec<[i64; 2]> {
     if p.len() < 3 {
         return p;
     }
+    // The lower chain left to right, then the upper one right to left; each drops its last
+    // point, the next chain's first.
     let mut hull: Vec<[i64; 2]> = Vec::with_capacity(2 * p.len());
-    for pass in 0..2 {
-        let start = hull.len();
-        let iter: Box<dyn Iterator<Item = &[i64; 2]>> = if pass == 0 {
-            Box::new(p.iter())
-        } else {
-            Box::new(p.iter().rev())
-        };
-        for &q in iter {
-            while hull.len() >= start + 2
-                && cross(hull[hull.len() - 2], hull[hull.len() - 1], q) <= 0
-            {
-                hull.pop();
-            }
-            hull.push(q);
-        }
-        hull.pop();
-    }
+    chain(p.iter().copied(), &mut hull);
+    chain(p.iter().rev().copied(), &mut hull);
     hull
+}
+
+/// Appends one monotone chain of sorted points to `hull`, keeping only left turns.
+fn chain(points: impl Iterator<Item = [i64; 2]>, hull: &mut Vec<[i64; 2]>) {
+    let start = hull.len();
+    for q in points {
+        while hull.len() >= start + 2 && cross(hull[hull.len() - 2], hull[hull.len() - 1], q) <= 0 {
+            hull.pop();
+        }
+        hull.push(q);
+    }
+    hull.pop();
 }
 
 /// Whether pixel `q` is filled when the convex polygon `hull` (from [`convex_hull`]) is

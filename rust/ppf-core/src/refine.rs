@@ -36,18 +36,9 @@ impl RefineTargets {
             |points: Vec<Vec3>, dirs: &[Vec3], kind, pname, dname| -> Result<Option<SceneCloud>> {
                 // Too few to hold on to: that step is skipped (a mismatch is still refused).
                 if points.len() < MIN_POINTS && points.len() == dirs.len() {
-                    if let Some(i) = points
-                        .iter()
-                        .chain(dirs)
-                        .position(|p| !crate::geometry::is_finite(*p))
-                    {
-                        return Err(invalid(
-                            pname,
-                            format!(
-                                "point or direction {} is not finite",
-                                i % points.len().max(1)
-                            ),
-                        ));
+                    if !points.is_empty() {
+                        // Unused, but still refused when malformed.
+                        check_oriented_points(&points, dirs, pname, dname, kind)?;
                     }
                     return Ok(None);
                 }
@@ -191,28 +182,29 @@ fn refine_one(
     let close = |q: &Pose| {
         translation_distance(q, t0) <= p.max_shift && rotation_distance(q, t0) <= p.max_turn
     };
-    let stop = |method, max_iterations, max_correspondence_distance, min_direction_cos| IcpParams {
-        method,
-        max_iterations,
-        max_correspondence_distance,
-        mad_factor: 3.0,
-        min_direction_cos,
-        translation_tolerance: p.translation_tolerance,
-        rotation_tolerance: p.rotation_tolerance,
-    };
-    let coarse_icp = stop(
+    let icp_params =
+        |method, max_iterations, max_correspondence_distance, min_direction_cos| IcpParams {
+            method,
+            max_iterations,
+            max_correspondence_distance,
+            mad_factor: 3.0,
+            min_direction_cos,
+            translation_tolerance: p.translation_tolerance,
+            rotation_tolerance: p.rotation_tolerance,
+        };
+    let coarse_icp = icp_params(
         IcpMethod::PointToPoint,
         30,
         p.coarse_distance,
         60f32.to_radians().cos(),
     );
-    let fine_icp = stop(
+    let fine_icp = icp_params(
         IcpMethod::PointToPlane,
         10,
         p.fine_distance,
         60f32.to_radians().cos(),
     );
-    let boundary_icp = stop(
+    let boundary_icp = icp_params(
         IcpMethod::PointToPoint,
         10,
         p.boundary_distance,

@@ -114,6 +114,18 @@ fn kind_name(kind: FeatureKind) -> &'static str {
     }
 }
 
+/// A rigid transform from a 4x4 matrix; `what` (empty, or ending in a space) names it in the error.
+fn rigid_of(
+    v: numpy::ndarray::ArrayView2<f64>,
+    name: &str,
+    what: &str,
+) -> PyResult<ppf_core::Pose> {
+    let m: [[f64; 4]; 4] = std::array::from_fn(|i| std::array::from_fn(|j| v[(i, j)]));
+    pose_from_matrix(&m, 1e-4).ok_or_else(|| {
+        bad(name, format!("{what}is not a rigid transform (rotation block must be orthonormal with det +1, last row 0 0 0 1)"))
+    })
+}
+
 fn pose_of(a: &PyReadonlyArray2<f64>, name: &str) -> PyResult<ppf_core::Pose> {
     let v = a.as_array();
     if v.shape() != [4, 4] {
@@ -122,8 +134,7 @@ fn pose_of(a: &PyReadonlyArray2<f64>, name: &str) -> PyResult<ppf_core::Pose> {
             format!("expected a 4x4 matrix, got shape {:?}", v.shape()),
         ));
     }
-    let m: [[f64; 4]; 4] = std::array::from_fn(|i| std::array::from_fn(|j| v[(i, j)]));
-    pose_from_matrix(&m, 1e-4).ok_or_else(|| bad(name, "is not a rigid transform (rotation block must be orthonormal with det +1, last row 0 0 0 1)"))
+    rigid_of(v, name, "")
 }
 
 /// (N, 4, 4) rigid transforms.
@@ -135,13 +146,19 @@ fn poses_of(a: &PyReadonlyArray3<f64>, name: &str) -> PyResult<Vec<ppf_core::Pos
             format!("expected shape (N, 4, 4), got {:?}", a.shape()),
         ));
     }
-    (0..a.shape()[0])
-        .map(|k| {
-            let m: [[f64; 4]; 4] = std::array::from_fn(|i| std::array::from_fn(|j| a[(k, i, j)]));
-            pose_from_matrix(&m, 1e-4)
-                .ok_or_else(|| bad(name, format!("pose {k} is not a rigid transform")))
-        })
+    a.outer_iter()
+        .enumerate()
+        .map(|(k, m)| rigid_of(m, name, &format!("pose {k} ")))
         .collect()
+}
+
+/// Poses stacked as an (N, 4, 4) array.
+fn poses_array<'a>(poses: impl ExactSizeIterator<Item = &'a ppf_core::Pose>) -> Array3<f64> {
+    let mut out = Array3::<f64>::zeros((poses.len(), 4, 4));
+    for (mut slot, p) in out.outer_iter_mut().zip(poses) {
+        slot.assign(&pose_array(p));
+    }
+    out
 }
 
 fn pose_array(p: &ppf_core::Pose) -> Array2<f64> {
@@ -389,15 +406,11 @@ impl PyPpfModel {
                 })
             })?
             .map_err(to_py)?;
-        let n = out.detections.len();
-        let mut poses = Array3::<f64>::zeros((n, 4, 4));
-        for (k, d) in out.detections.iter().enumerate() {
-            poses
-                .index_axis_mut(numpy::ndarray::Axis(0), k)
-                .assign(&pose_array(&d.pose));
-        }
         let dict = PyDict::new(py);
-        dict.set_item("poses", poses.into_pyarray(py))?;
+        dict.set_item(
+            "poses",
+            poses_array(out.detections.iter().map(|d| &d.pose)).into_pyarray(py),
+        )?;
         let col = |f: &dyn Fn(&ppf_core::Detection) -> f64| {
             Array1::from_iter(out.detections.iter().map(f))
         };
@@ -488,13 +501,8 @@ impl PyPpfModel {
                 })
             })?
             .map_err(to_py)?;
-        let mut arr = Array3::<f64>::zeros((out.len(), 4, 4));
-        for (k, r) in out.iter().enumerate() {
-            arr.index_axis_mut(numpy::ndarray::Axis(0), k)
-                .assign(&pose_array(&r.pose));
-        }
         Ok((
-            arr.into_pyarray(py),
+            poses_array(out.iter().map(|r| &r.pose)).into_pyarray(py),
             Array1::from_iter(out.iter().map(|r| r.fitness as f64)).into_pyarray(py),
             Array1::from_iter(out.iter().map(|r| r.rmse as f64)).into_pyarray(py),
             Array1::from_iter(out.iter().map(|r| r.iterations as i64)).into_pyarray(py),
