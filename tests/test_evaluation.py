@@ -71,3 +71,20 @@ def test_greedy_matching_takes_each_truth_once_in_rank_order():
     # Estimate 1 would rather take truth 0, but estimate 0 (ranked first) has it.
     err = {(0, 0): 0.2, (0, 1): 0.5, (1, 0): 0.1, (1, 1): 0.3, (2, 1): 0.9}
     assert match_greedy(3, 2, lambda k, i: err.get((k, i)), 0.8) == (0, 1, -1)
+
+
+def test_sensor_depth_draws_the_part_where_it_projects_and_refuses_a_bad_pose():
+    import trimesh
+
+    from ppf_meam.evaluate import SensorDepth
+
+    box = trimesh.creation.box(extents=(20.0, 20.0, 20.0))
+    K = np.array([[500.0, 0, 64], [0, 500.0, 48], [0, 0, 1]])
+    render = SensorDepth(box, K, 128, 96, 1)
+    pose = np.eye(4)
+    pose[2, 3] = 300.0
+    depth = render(pose)
+    assert depth.shape == (96, 128) and np.nanmin(depth) == pytest.approx(290.0, abs=0.01)
+    assert np.isfinite(depth[48, 64]) and not np.isfinite(depth[0, 0])
+    with pytest.raises(InvalidInputError, match="pose"):
+        render(np.eye(3))

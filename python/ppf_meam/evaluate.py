@@ -26,7 +26,7 @@ import numpy as np
 import trimesh
 
 from ._atomic import write_bytes_atomic
-from ._validate import InvalidInputError
+from ._validate import InvalidInputError, as_pose
 from .estimator import EdgeDetector, Estimate, EstimatorConfig, PoseEstimator, Scene
 from .evaluation import SuccessRates, match_greedy, mssd_matrix, score_poses, symmetry_transforms, vsd
 from .model import PPFModel
@@ -207,6 +207,7 @@ class SensorDepth:
         from .simulation.pile import ray_scene
         from .simulation.render import render_geometry
 
+        pose = as_pose(pose, "pose")
         out = np.full((self.height, self.width), np.nan, np.float32)
         c = self.corners @ pose[:3, :3].T + pose[:3, 3]
         if np.all(c[:, 2] > 0):
