@@ -22,7 +22,7 @@ from ppf_meam.estimator import CannyEdges, PoseEstimator, Scene
 from ppf_meam.meam import build_meam_model
 
 #: Stages that make up `estimate` once the edges are known (match.total covers the match.*).
-STAGES = ("background", "boundary", "tangents", "match.total", "surface")
+STAGES = ("background", "boundary", "tangents", "match.total", "surface.normals", "surface.voting", "surface.refine")
 
 
 class FixedEdges:
@@ -55,10 +55,11 @@ def main() -> None:
         mesh = ds.part_mesh()
         model = build_meam_model(mesh, num_threads=args.threads, progress=False)
         best: list[dict[str, float]] = []
+        est = PoseEstimator(model, surface=mesh, num_threads=args.threads)
         for i in range(min(args.scenes, len(ds))):
             rec = ds[i]
             scene = Scene(rec.images[args.light], rec.cloud, rec.camera_K, rec.camera_dist, rec.T_cam_sensor, units="mm", roi=rec.roi)
-            est = PoseEstimator(model, edges=FixedEdges(CannyEdges()(scene.gray())), surface=mesh, num_threads=args.threads)
+            est.edges = FixedEdges(CannyEdges()(scene.gray()))
             runs = []
             for _ in range(args.repeats):
                 t = est.estimate(scene).timings_ms

@@ -94,7 +94,7 @@ def main() -> None:
         print(rep.to_markdown())
         print(f"{name}: MEAM build {build_s:.1f} s ({model.n_views} views, {model.n_points} points, {model.n_entries} entries)")
         st = stage_medians(rep, lights[0])
-        no_edges = sum(v for key, v in st.items() if key in ("background", "boundary", "tangents", "surface")) + st.get("match.total", 0.0)
+        no_edges = sum(v for key, v in st.items() if key in ("background", "boundary", "tangents") or key.startswith("surface.")) + st.get("match.total", 0.0)
         print(f"{name}: estimate without edge detection, median per stage under {lights[0]} (ms): "
               + ", ".join(f"{key} {v:.0f}" for key, v in st.items()) + f"; sum without edges {no_edges:.0f}")
         # How far the second stage's turn margin tells right poses from wrong ones.

@@ -184,3 +184,44 @@ def test_nudges_are_small_turns_both_ways_about_the_principal_axes(bracket_model
     assert PoseEstimator(model, surface=part, config=EstimatorConfig(surface=SurfaceRefinement(nudge_deg=0.0)))._nudges == []
     with pytest.raises(InvalidInputError, match="nudge_deg"):
         SurfaceRefinement(nudge_deg=90.0)
+
+
+def test_surface_voting_adds_the_part_seen_alone_to_the_second_stage(bracket_model):
+    part, model = bracket_model
+    img, cloud, K, truth = render_alone(part, view_directions(MEAMParams().n_views)[7])
+    est = PoseEstimator(model, edges=CannyEdges(), surface=part, num_threads=2)
+    sr = est.config.surface
+    assert est._surface_model is not None and est._surface_model.kind == "surface"
+    hypotheses = est._surface_hypotheses(*est._scene_surface(Scene(img, cloud, K), sr), sr)
+    assert 0 < len(hypotheses) <= sr.surface_candidates
+    # S2S voting on the cloud alone finds the part (before any refinement).
+    best = min(hypotheses, key=lambda h: pose_error(h.pose, truth)[0])
+    rot, trans = pose_error(best.pose, truth)
+    assert rot < 8.0 and trans < 0.05 * model.diameter, (rot, trans)
+    from ppf_meam.estimator import EstimatorConfig
+
+    off = PoseEstimator(model, surface=part, config=EstimatorConfig(surface=SurfaceRefinement(surface_candidates=0)))
+    assert off._surface_model is None and off._surface_hypotheses(np.zeros((5, 3), np.float32), np.zeros((5, 3), np.float32), off.config.surface) == ()
+
+
+def test_a_pose_whose_half_turn_explains_the_image_as_well_scores_lower():
+    import cv2
+
+    # A ridged plate seen from its plain side: turned about its normal it looks the same.
+    part = builtin_part("ridged_plate")
+    model = build_meam_model(part, num_threads=2, progress=False)
+    img, cloud, K, truth = render_alone(part, np.array([0.3, 0.2, -1.0]) / np.linalg.norm([0.3, 0.2, -1.0]))
+    scene = Scene(img, cloud, K)
+    pe = PoseEstimator(model, edges=CannyEdges(), surface=part, num_threads=2)
+    est = pe.estimate(scene)
+    sr = pe.config.surface
+    top = est.match.detections[0]
+    assert top.turn_margin < sr.clear_margin, top.turn_margin  # the view does not decide
+    # The score: the final score, discounted towards half as far as the half turn explains
+    # the image as well.
+    edge_distance = cv2.distanceTransform(np.where(est.edges, 0, 255).astype(np.uint8), cv2.DIST_L2, 3)
+    for d in est.match.detections:
+        edge = pe._image_edge_scores(d.pose[None], scene, est.edges, edge_distance, sr.edge_tolerance_px)[0]
+        final = (1 - sr.surface_weight) * edge + sr.surface_weight * d.icp_fitness
+        confidence = 0.5 + 0.5 * np.clip(d.turn_margin / sr.clear_margin, 0, 1)
+        assert d.score == pytest.approx(final * confidence, abs=1e-6)

@@ -40,7 +40,7 @@ def test_top_poses_in_a_simulated_bin_are_mostly_right(bin_dataset):
     scores = [d.score for d in est.match.detections]
     assert scores == sorted(scores, reverse=True) and all(0 <= x <= 1 for x in scores)
     assert np.allclose(est.poses_camera[0], rec.T_cam_sensor @ est.poses_sensor[0])
-    assert "surface" in est.timings_ms
+    assert {"surface.normals", "surface.voting", "surface.refine"} <= set(est.timings_ms)
 
 
 def test_roi_outside_the_cloud_gives_an_empty_result(bin_dataset):

@@ -226,9 +226,22 @@ class SurfaceRefinement:
     ICP here stops once a step moves the part less than ``icp_tolerance * D`` and turns it less
     than ``icp_tolerance`` radians.
 
+    Surface hypotheses: besides the voted B2B-TL poses, the best ``surface_candidates``
+    poses that surface point pair features (S2S, Drost et al.) vote for on the cloud join the
+    second stage. Boundary pairs of a box's parallel straight edges, or of a pipe's
+    view-dependent outline, often vote for a part's twin or its neighbour; its faces fix the
+    pose otherwise (20 simulated bins under light A: drilled block 62 -> 71 %, 87 % with
+    ``clear_margin``). ``surface_match`` holds their voting settings; the S2S model is built
+    once with the estimator (``surface_sampling_fraction`` of D apart, ``surface_d_angle_deg``),
+    and the scene's surface is sampled as finely for voting. 0 = off.
+
     Final score: ``(1 - surface_weight) * image edge score + surface_weight * surface
     fitness`` (fitness: share of the facing samples with a scene point within
-    ``fine_distance``), in [0, 1]. Of poses whose part centres lie within ``same_place``
+    ``fine_distance``), in [0, 1], times a confidence in the pose's turn: 1 where it explains
+    the image by at least ``clear_margin`` better than its best half turn (its
+    :attr:`~ppf_meam.model.Detection.turn_margin`), falling linearly to 0.5 where the half
+    turn explains it as well (a coin toss: the part may as well lie turned over); 0 = no
+    discount. So the top K prefer parts whose side the view decides. Of poses whose part centres lie within ``same_place``
     (fraction of D), or whose surfaces lie within a mean distance of ``same_shape`` (fraction
     of D, the distance ADD-S measures) of each other, only the best is kept: two parts cannot
     fill one place.
@@ -250,21 +263,29 @@ class SurfaceRefinement:
     rounds: int = 2
     max_icp_points: int = 1000
     icp_tolerance: float = 1e-4
+    clear_margin: float = 0.1
+    surface_candidates: int = 10
+    surface_sampling_fraction: float = 0.05
+    surface_d_angle_deg: float = 5.0
+    surface_match: MatchConfig = MatchConfig(ref_fraction=0.1, referred_fraction=0.2, verify_distance=0.03, instance_score_fraction=0.0, refine=False)
 
     def __post_init__(self) -> None:
         for name in ("icp_tolerance", "same_place", "same_shape"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0 <= v < 1):
                 raise InvalidInputError(f"SurfaceRefinement `{name}` must be a fraction in [0, 1), got {v!r}")
-        for name in ("candidate_factor", "rounds", "max_icp_points"):
+        for name, lowest in (("candidate_factor", 1), ("rounds", 1), ("max_icp_points", 1), ("surface_candidates", 0)):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise InvalidInputError(f"SurfaceRefinement `{name}` must be a positive int, got {v!r}")
+            if isinstance(v, bool) or not isinstance(v, int) or v < lowest:
+                raise InvalidInputError(f"SurfaceRefinement `{name}` must be an int >= {lowest}, got {v!r}")
+        if not isinstance(self.surface_match, MatchConfig):
+            raise InvalidInputError(f"SurfaceRefinement `surface_match` must be a MatchConfig, got {type(self.surface_match).__name__}")
         # name: (lowest, highest) allowed, both inclusive.
         ranges = {
             "sampling_fraction": (1e-4, 1.0), "coarse_distance": (1e-4, 1.0), "fine_distance": (1e-4, 1.0),
             "surface_weight": (0.0, 1.0), "max_shift": (0.0, 10.0), "max_turn_deg": (0.0, 180.0),
-            "edge_tolerance_px": (0.0, 50.0), "flip_margin": (0.0, 1.0), "nudge_deg": (0.0, 45.0),
+            "edge_tolerance_px": (0.0, 50.0), "flip_margin": (0.0, 1.0), "nudge_deg": (0.0, 45.0), "clear_margin": (0.0, 1.0),
+            "surface_sampling_fraction": (0.01, 0.5), "surface_d_angle_deg": (0.5, 45.0),
         }
         for name, (lo, hi) in ranges.items():
             v = getattr(self, name)
@@ -350,13 +371,16 @@ def _surface_samples(surface, diameter: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _principal_turns(points: np.ndarray, angle_rad: float) -> list[np.ndarray]:
-    """Turns by ``angle_rad`` about the principal axes through the centroid (model frame).
-    Half turns are the poses that look most like the true one (a plate turned over or end
-    for end); small ones reach a pose ICP did not settle into."""
-    c = points.mean(axis=0)
-    axes = np.linalg.eigh(np.cov((points - c).T))[1].T
+    """Turns by ``angle_rad`` about the axes of the part's tightest box through its centre
+    (model frame). Half turns about them are the poses that look most like the true one (a
+    plate turned over or end for end, in the same place: the box maps onto itself); small
+    ones reach a pose ICP did not settle into. The box, not the points' centroid and
+    principal axes: a plate's off-centre ridges pull the centroid aside, and a half turn about
+    it would land the plate beside itself, scoring low where its true twin fits as well."""
+    to_box, _ = trimesh.bounds.oriented_bounds(np.asarray(points, dtype=np.float64))
+    c = -to_box[:3, :3].T @ to_box[:3, 3]
     out = []
-    for a in axes:
+    for a in to_box[:3, :3]:
         R = Rotation.from_rotvec(a * angle_rad).as_matrix()
         F = np.eye(4)
         F[:3, :3] = R
@@ -385,14 +409,22 @@ class PoseEstimator:
         self._samples = None if self.surface is None else _core.SurfaceSamples(*self.surface)
         self._centre = model.centre
         # Half turns that are symmetries of the part tell nothing apart: left out. A symmetry
-        # moves the surface samples (1.5 % of D apart) by well under 1 % of D on average; the
-        # near-symmetries that matter (a plate's ridges, a block's holes) by more than that.
+        # lands every surface sample (1.5 % of D apart) within 2.5 % of D of another; the
+        # near-symmetries that matter move a small feature off the surface (a plate's ridges
+        # turned about its normal: 6 % of the samples, by 4 % of D; a block's holes: 13 %).
         points = model.points.astype(np.float32)
         shape = self.surface[0] if self.surface is not None else points
         tree = cKDTree(shape)
-        self._flips = [F for F in _principal_turns(points, np.pi) if np.mean(tree.query(shape @ F[:3, :3].T + F[:3, 3])[0]) > 0.01 * model.diameter]
-        nudge = np.radians(self.config.surface.nudge_deg) if self.config.surface is not None else 0.0
-        self._nudges = _principal_turns(points, nudge) + _principal_turns(points, -nudge) if nudge > 0 else []
+        self._flips = [F for F in _principal_turns(shape, np.pi) if np.mean(tree.query(shape @ F[:3, :3].T + F[:3, 3])[0] > 0.025 * model.diameter) > 0.01]
+        sr = self.config.surface
+        nudge = np.radians(sr.nudge_deg) if sr is not None else 0.0
+        self._nudges = _principal_turns(shape, nudge) + _principal_turns(shape, -nudge) if nudge > 0 else []
+        self._surface_model = None
+        if self.surface is not None and sr is not None and sr.surface_candidates > 0:
+            self._surface_model = PPFModel.build(
+                *self.surface, kind="surface", units=model.units, diameter=model.diameter,
+                sampling_fraction=sr.surface_sampling_fraction, d_angle_deg=sr.surface_d_angle_deg, num_threads=num_threads,
+            )
 
     def _without_background(self, scene: Scene) -> Scene:
         """The scene with the points of its largest planes (bin floor, ground) set to NaN."""
@@ -425,15 +457,28 @@ class PoseEstimator:
             np.ascontiguousarray(cam), scene.K, scene.dist, np.ascontiguousarray(edges), np.ascontiguousarray(edge_distance, dtype=np.float32), float(tolerance_px), as_threads(self.num_threads)
         )
 
-    def _refine_on_surface(
-        self, scene: Scene, res: MatchResult, edges: np.ndarray, boundary: np.ndarray, tangents: np.ndarray, sr: SurfaceRefinement, k_out: int
-    ) -> MatchResult:
+    def _scene_surface(self, scene: Scene, sr: SurfaceRefinement) -> tuple[np.ndarray, np.ndarray]:
+        """The cloud's points with normals, ``sampling_fraction`` of D apart."""
         d = self.model.diameter
         normals = estimate_normals_organized(scene.cloud, max_distance=sr.coarse_distance * d, window=sr.normal_window, num_threads=self.num_threads)
         ok = finite_rows(scene.cloud) & finite_rows(normals)
         spts, snrm = scene.cloud[ok], normals[ok]
         keep = voxel_downsample(spts, sr.sampling_fraction * d, num_threads=self.num_threads)
-        spts, snrm = spts[keep], snrm[keep]
+        return spts[keep], snrm[keep]
+
+    def _surface_hypotheses(self, spts: np.ndarray, snrm: np.ndarray, sr: SurfaceRefinement) -> tuple:
+        """The poses S2S voting on the scene's surface finds (see :class:`SurfaceRefinement`)."""
+        if self._surface_model is None or len(spts) < 2:
+            return ()
+        coarse = voxel_downsample(spts, sr.surface_sampling_fraction * self.model.diameter, num_threads=self.num_threads)
+        cfg = replace(sr.surface_match, max_results=sr.surface_candidates)
+        return self._surface_model.match(spts[coarse], snrm[coarse], cfg, num_threads=self.num_threads).detections
+
+    def _refine_on_surface(
+        self, surface: tuple[np.ndarray, np.ndarray], res: MatchResult, scene: Scene, edges: np.ndarray, boundary: np.ndarray, tangents: np.ndarray, sr: SurfaceRefinement, k_out: int
+    ) -> MatchResult:
+        d = self.model.diameter
+        spts, snrm = surface
         # Distance (px) of every image pixel to the nearest edge pixel.
         edge_distance = cv2.distanceTransform(np.where(edges, 0, 255).astype(np.uint8), cv2.DIST_L2, 3)
         targets = _core.RefineTargets(spts, snrm, boundary, tangents)
@@ -459,6 +504,12 @@ class PoseEstimator:
 
         def final_score(edge_score, surface_fitness):
             return (1 - sr.surface_weight) * edge_score + sr.surface_weight * surface_fitness
+
+        def confidence(margin: float) -> float:
+            """1 for a pose whose side the image decides, down to 0.5 for a coin toss."""
+            if sr.clear_margin == 0 or np.isnan(margin):
+                return 1.0
+            return 0.5 + 0.5 * float(np.clip(margin / sr.clear_margin, 0.0, 1.0))
 
         poses, fitness, rmse, iters = polish([det.pose for det in res.detections], True)
         # Edges are scored again at the refined pose, in the image: two hypotheses for one
@@ -492,7 +543,7 @@ class PoseEstimator:
         for i, det in enumerate(res.detections):
             margin = edge[i] - raw[i].max() if raw.shape[1] else float("nan")
             refined.append(
-                replace(det, pose=poses[i], score=float(final_score(edge[i], fitness[i])), icp_fitness=float(fitness[i]), icp_rmse=float(rmse[i]),
+                replace(det, pose=poses[i], score=float(final_score(edge[i], fitness[i]) * confidence(margin)), icp_fitness=float(fitness[i]), icp_rmse=float(rmse[i]),
                         icp_iterations=int(iters[i]), turn_margin=float(margin))
             )
         refined.sort(key=lambda x: -x.score)
@@ -574,7 +625,13 @@ class PoseEstimator:
             t[f"match.{k}"] = v
         if surface is not None and len(res):
             t0 = time.perf_counter()
-            res = self._refine_on_surface(scene, res, edges, pts, tan, surface, k_out)
-            t["surface"] = (time.perf_counter() - t0) * 1e3
+            scene_surface = self._scene_surface(scene, surface)
+            t["surface.normals"] = (time.perf_counter() - t0) * 1e3
+            t0 = time.perf_counter()
+            res = replace(res, detections=tuple(res.detections) + tuple(self._surface_hypotheses(*scene_surface, surface)))
+            t["surface.voting"] = (time.perf_counter() - t0) * 1e3
+            t0 = time.perf_counter()
+            res = self._refine_on_surface(scene_surface, res, scene, edges, pts, tan, surface, k_out)
+            t["surface.refine"] = (time.perf_counter() - t0) * 1e3
         poses = res.poses
         return Estimate(poses, np.einsum("ij,njk->nik", scene.T_cam_sensor, poses), res, t, edges, pts)
