@@ -80,7 +80,7 @@ def test_all_points_identical_is_refused():
 
 
 def test_bad_match_config():
-    for kwargs in [dict(ref_fraction=0.0), dict(ref_fraction=1.5), dict(max_results=0), dict(verify_distance=-1.0), dict(cluster_rotation_deg=200.0)]:
+    for kwargs in [dict(ref_fraction=0.0), dict(ref_fraction=1.5), dict(max_results=0), dict(verify_distance=-1.0), dict(cluster_rotation_deg=200.0), dict(max_entries_per_key=-1)]:
         with pytest.raises(InvalidInputError, match=next(iter(kwargs))):
             pm.MatchConfig(**kwargs)
 

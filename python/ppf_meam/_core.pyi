@@ -97,6 +97,7 @@ class PpfModel:
         peak_fraction: float,
         max_peaks_per_reference: int,
         sign_tolerance_deg: float,
+        max_entries_per_key: int,
         scene_sampling_fraction: float,
         refine_sampling_fraction: float,
         verify_distance: float,

@@ -267,7 +267,10 @@ class SurfaceRefinement:
     surface_candidates: int = 10
     surface_sampling_fraction: float = 0.05
     surface_d_angle_deg: float = 5.0
-    surface_match: MatchConfig = MatchConfig(ref_fraction=0.1, referred_fraction=0.2, verify_distance=0.03, instance_score_fraction=0.0, refine=False)
+    # S2S voting for hypotheses only: a rough pose is enough, the second stage refines it.
+    surface_match: MatchConfig = MatchConfig(
+        ref_fraction=0.1, referred_fraction=0.2, max_entries_per_key=100, verify_distance=0.03, verify_points=250, max_clusters=32, instance_score_fraction=0.0, refine=False
+    )
 
     def __post_init__(self) -> None:
         for name in ("icp_tolerance", "same_place", "same_shape"):

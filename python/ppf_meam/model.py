@@ -53,6 +53,10 @@ class MatchConfig:
         a match votes only for the frame sign the scene and model pair agree on, unless either
         line is within this angle (degrees) of perpendicular to the pair; then it votes for
         both signs. 90 = always both.
+    max_entries_per_key : int
+        Read at most this many of a feature key's table entries, evenly spread (0 = all): the
+        coplanar pairs of a flat-faced part's surface model share a few keys, vote for every
+        place on a face, and take most of the voting time.
     scene_sampling_fraction : float
         Voxel size of the voting scene; 0 = the model's own sampling.
     refine_sampling_fraction : float
@@ -87,6 +91,7 @@ class MatchConfig:
     peak_fraction: float = 0.9
     max_peaks_per_reference: int = 3
     sign_tolerance_deg: float = 5.0
+    max_entries_per_key: int = 0
     scene_sampling_fraction: float = 0.0
     refine_sampling_fraction: float = 0.01
     verify_distance: float = 0.01
@@ -124,6 +129,9 @@ class MatchConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
                 raise InvalidInputError(f"`{name}` must be a positive int, got {v!r}")
+        v = self.max_entries_per_key
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+            raise InvalidInputError(f"`max_entries_per_key` must be an int >= 0 (0 = all), got {v!r}")
 
 
 @dataclass(frozen=True)

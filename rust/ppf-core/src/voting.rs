@@ -33,6 +33,10 @@ pub struct VotingParams {
     /// where noise may turn the orientation over; then it votes for both signs. 90 = always
     /// both (the sign-blind rule).
     pub sign_tolerance_deg: f32,
+    /// Reads at most this many of a key's table entries, evenly spread over them (0 = all).
+    /// A surface model of flat faces holds thousands of coplanar pairs under one key; they
+    /// vote for every place on a face and are most of the voting time.
+    pub max_entries_per_key: usize,
 }
 
 impl VotingParams {
@@ -57,6 +61,7 @@ impl Default for VotingParams {
             peak_fraction: 0.9,
             max_peaks_per_reference: 3,
             sign_tolerance_deg: 5.0,
+            max_entries_per_key: 0,
         }
     }
 }
@@ -155,7 +160,13 @@ pub fn vote(
                             *mask |= bit;
                         }
                         let (refs_m, alphas_m, cos_m) = model.table.lookup(key);
-                        for ((&mr, &am), &cm) in refs_m.iter().zip(alphas_m).zip(cos_m) {
+                        let stride = match params.max_entries_per_key {
+                            0 => 1,
+                            cap => refs_m.len().div_ceil(cap).max(1),
+                        };
+                        for ((&mr, &am), &cm) in
+                            refs_m.iter().zip(alphas_m).zip(cos_m).step_by(stride)
+                        {
                             // Sign 0: the model's stored direction goes with the scene's.
                             let signs = if n_signs == 1 {
                                 0..1

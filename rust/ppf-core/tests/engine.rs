@@ -163,3 +163,27 @@ fn damaged_tables_and_views_are_refused() {
     assert!(err.contains("unit vector"), "{err}");
     assert!(from_bytes(&to_bytes(&m, "test")).is_ok());
 }
+
+#[test]
+fn capped_keys_cast_fewer_votes_and_still_find_the_pose() {
+    let m = model();
+    let truth = Isometry3::new(Vector3::new(8.0, 4.0, 380.0), Vector3::new(0.9, 0.3, -0.6));
+    let (sp, st) = scene(&truth, 0);
+    let with_cap = |cap: usize| {
+        let mut params = MatchParams {
+            refine: false,
+            ..Default::default()
+        };
+        params.voting.max_entries_per_key = cap;
+        detect(&m, &sp, &st, &params).unwrap()
+    };
+    let (all, huge, capped) = (with_cap(0), with_cap(usize::MAX / 2), with_cap(4));
+    // A cap no key reaches reads every entry.
+    assert_eq!(all.detections[0].votes, huge.detections[0].votes);
+    assert_eq!(all.detections[0].pose, huge.detections[0].pose);
+    // Parallel edges share keys: a small cap reads fewer of their entries.
+    assert!(capped.detections[0].votes < all.detections[0].votes);
+    let top = &capped.detections[0];
+    assert!(rotation_distance(&top.pose, &truth).to_degrees() < 3.0);
+    assert!(translation_distance(&top.pose, &truth) < 2.0);
+}

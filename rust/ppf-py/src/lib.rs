@@ -339,7 +339,7 @@ impl PyPpfModel {
     }
 
     /// Finds the model in a scene; returns a dict of arrays (see `ppf_meam.PPFModel.match`).
-    #[pyo3(signature = (points, directions, *, ref_fraction, referred_fraction, spread_keys, spread_alpha, suppress_duplicate_votes, peak_fraction, max_peaks_per_reference, sign_tolerance_deg, scene_sampling_fraction, refine_sampling_fraction, verify_distance, max_direction_angle_deg, verify_points, cluster_translation, cluster_rotation_deg, max_clusters, max_results, min_score, instance_score_fraction, refine, icp_max_iterations, icp_distance, num_threads))]
+    #[pyo3(signature = (points, directions, *, ref_fraction, referred_fraction, spread_keys, spread_alpha, suppress_duplicate_votes, peak_fraction, max_peaks_per_reference, sign_tolerance_deg, max_entries_per_key, scene_sampling_fraction, refine_sampling_fraction, verify_distance, max_direction_angle_deg, verify_points, cluster_translation, cluster_rotation_deg, max_clusters, max_results, min_score, instance_score_fraction, refine, icp_max_iterations, icp_distance, num_threads))]
     #[allow(clippy::too_many_arguments)]
     fn detect<'py>(
         &self,
@@ -354,6 +354,7 @@ impl PyPpfModel {
         peak_fraction: f32,
         max_peaks_per_reference: usize,
         sign_tolerance_deg: f32,
+        max_entries_per_key: usize,
         scene_sampling_fraction: f32,
         refine_sampling_fraction: f32,
         verify_distance: f32,
@@ -382,6 +383,7 @@ impl PyPpfModel {
                 peak_fraction,
                 max_peaks_per_reference,
                 sign_tolerance_deg,
+                max_entries_per_key,
             },
             scene_sampling_fraction,
             refine_sampling_fraction,
