@@ -194,6 +194,7 @@ def test_surface_voting_adds_the_part_seen_alone_to_the_second_stage(bracket_mod
     assert est._surface_model is not None and est._surface_model.kind == "surface"
     hypotheses = est._surface_hypotheses(*est._scene_surface(Scene(img, cloud, K), sr), sr)
     assert 0 < len(hypotheses) <= sr.surface_candidates
+    assert all(h.view == model.seen_view(h.pose) for h in hypotheses)
     # S2S voting on the cloud alone finds the part (before any refinement).
     best = min(hypotheses, key=lambda h: pose_error(h.pose, truth)[0])
     rot, trans = pose_error(best.pose, truth)

@@ -230,10 +230,11 @@ class SurfaceRefinement:
     poses that surface point pair features (S2S, Drost et al.) vote for on the cloud join the
     second stage. Boundary pairs of a box's parallel straight edges, or of a pipe's
     view-dependent outline, often vote for a part's twin or its neighbour; its faces fix the
-    pose otherwise (20 simulated bins under light A: drilled block 62 -> 71 %, 87 % with
-    ``clear_margin``). ``surface_match`` holds their voting settings; the S2S model is built
-    once with the estimator (``surface_sampling_fraction`` of D apart, ``surface_d_angle_deg``),
-    and the scene's surface is sampled as finely for voting. 0 = off.
+    pose otherwise (20 simulated bins under light A, Canny, with ``clear_margin``: drilled
+    block 62 -> 88 %, pipe tee 59 -> 63 %). ``surface_match`` holds their voting settings;
+    the S2S model is built once with the estimator (points ``surface_sampling_fraction`` of D
+    apart, ``surface_d_angle_deg``), and the scene's surface is sampled as finely for voting.
+    0 = off.
 
     Final score: ``(1 - surface_weight) * image edge score + surface_weight * surface
     fitness`` (fitness: share of the facing samples with a scene point within
@@ -241,10 +242,11 @@ class SurfaceRefinement:
     the image by at least ``clear_margin`` better than its best half turn (its
     :attr:`~ppf_meam.model.Detection.turn_margin`), falling linearly to 0.5 where the half
     turn explains it as well (a coin toss: the part may as well lie turned over); 0 = no
-    discount. So the top K prefer parts whose side the view decides. Of poses whose part centres lie within ``same_place``
-    (fraction of D), or whose surfaces lie within a mean distance of ``same_shape`` (fraction
-    of D, the distance ADD-S measures) of each other, only the best is kept: two parts cannot
-    fill one place.
+    discount. So the top K prefer parts whose side the view decides.
+
+    Of poses whose part centres lie within ``same_place`` (fraction of D), or whose surfaces
+    lie within a mean distance of ``same_shape`` (fraction of D, the distance ADD-S measures)
+    of each other, only the best is kept: two parts cannot fill one place.
     """
 
     candidate_factor: int = 3
@@ -470,12 +472,14 @@ class PoseEstimator:
         return spts[keep], snrm[keep]
 
     def _surface_hypotheses(self, spts: np.ndarray, snrm: np.ndarray, sr: SurfaceRefinement) -> tuple:
-        """The poses S2S voting on the scene's surface finds (see :class:`SurfaceRefinement`)."""
+        """The poses S2S voting on the scene's surface finds (see :class:`SurfaceRefinement`),
+        each with the MEAM view the sensor sees at that pose."""
         if self._surface_model is None or len(spts) < 2:
             return ()
         coarse = voxel_downsample(spts, sr.surface_sampling_fraction * self.model.diameter, num_threads=self.num_threads)
         cfg = replace(sr.surface_match, max_results=sr.surface_candidates)
-        return self._surface_model.match(spts[coarse], snrm[coarse], cfg, num_threads=self.num_threads).detections
+        found = self._surface_model.match(spts[coarse], snrm[coarse], cfg, num_threads=self.num_threads).detections
+        return tuple(replace(h, view=self.model.seen_view(h.pose)) for h in found)
 
     def _refine_on_surface(
         self, surface: tuple[np.ndarray, np.ndarray], res: MatchResult, scene: Scene, edges: np.ndarray, boundary: np.ndarray, tangents: np.ndarray, sr: SurfaceRefinement, k_out: int

@@ -150,7 +150,8 @@ class Detection:
     cluster_votes : int
         Votes summed over the cluster.
     view : int
-        Appearance model (view) the pose was found with.
+        Appearance model (view) the pose was found with (for a pose from the estimator's
+        surface voting: the view the sensor sees at that pose).
     icp_fitness, icp_rmse, icp_iterations
         ICP's outcome (zeros without refinement).
     turn_margin : float
