@@ -226,3 +226,19 @@ def test_a_pose_whose_half_turn_explains_the_image_as_well_scores_lower():
         final = (1 - sr.surface_weight) * edge + sr.surface_weight * d.icp_fitness
         confidence = 0.5 + 0.5 * np.clip(d.turn_margin / sr.clear_margin, 0, 1)
         assert d.score == pytest.approx(final * confidence, abs=1e-6)
+
+
+def test_half_turns_keep_the_part_in_its_own_box():
+    from ppf_meam.estimator import _principal_turns
+
+    # A ridged plate moved off the origin: every half turn maps its box onto itself, centre
+    # kept (the ridges' centroid lies beside the plate's centre, the box's does not).
+    part = builtin_part("ridged_plate")
+    offset = np.array([10.0, -5.0, 3.0])
+    pts = np.asarray(part.sample(4000, seed=1)) + offset
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    for F in _principal_turns(pts, np.pi):
+        np.testing.assert_allclose(F[:3, :3] @ offset + F[:3, 3], offset, atol=0.3)
+        turned = pts @ F[:3, :3].T + F[:3, 3]
+        np.testing.assert_allclose(turned.min(axis=0), lo, atol=0.5)
+        np.testing.assert_allclose(turned.max(axis=0), hi, atol=0.5)
