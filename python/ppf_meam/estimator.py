@@ -231,7 +231,7 @@ class SurfaceRefinement:
     second stage. Boundary pairs of a box's parallel straight edges, or of a pipe's
     view-dependent outline, often vote for a part's twin or its neighbour; its faces fix the
     pose otherwise (20 simulated bins under light A, Canny, with ``clear_margin``: drilled
-    block 62 -> 88 %, pipe tee 59 -> 63 %). ``surface_match`` holds their voting settings;
+    block 62 -> 86 %, pipe tee 59 -> 71 %). ``surface_match`` holds their voting settings;
     the S2S model is built once with the estimator (points ``surface_sampling_fraction`` of D
     apart, ``surface_d_angle_deg``), and the scene's surface is sampled as finely for voting.
     0 = off.
@@ -267,8 +267,8 @@ class SurfaceRefinement:
     icp_tolerance: float = 1e-4
     clear_margin: float = 0.1
     surface_candidates: int = 10
-    surface_sampling_fraction: float = 0.05
-    surface_d_angle_deg: float = 5.0
+    surface_sampling_fraction: float = 0.04
+    surface_d_angle_deg: float = 3.6
     # S2S voting for hypotheses only: a rough pose is enough, the second stage refines it.
     surface_match: MatchConfig = MatchConfig(
         ref_fraction=0.1, referred_fraction=0.2, max_entries_per_key=100, verify_distance=0.03, verify_points=250, max_clusters=32, instance_score_fraction=0.0, refine=False
