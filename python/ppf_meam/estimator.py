@@ -203,20 +203,20 @@ class SurfaceRefinement:
 
     Edge points pin a pose down only across their lines; the surface fixes the rest (a slide
     along a straight edge, a tilt about it), and the outline pins what the surface leaves free
-    (a flat part's pose in its plane). Each of the best ``candidate_factor * K`` poses goes
-    through ``rounds`` of: ICP of the part's surface samples that face the sensor onto the
-    cloud (point to point within ``coarse_distance`` first, then point to plane within
-    ``fine_distance``; fractions of D), then ICP of the seen view's edge points onto the
-    scene's boundary points. A step that moves the pose more than ``max_shift`` (fraction of
+    (a flat part's pose in its plane). Each of the best ``candidate_factor * K`` voted poses,
+    and each surface hypothesis (below), goes through ``rounds`` of: ICP of the part's
+    surface samples that face the sensor onto the cloud (point to point within
+    ``coarse_distance`` first, then point to plane within ``fine_distance``; fractions of D),
+    then ICP of the seen view's edge points onto the scene's boundary points. A step that moves the pose more than ``max_shift`` (fraction of
     D) or ``max_turn_deg`` from where it started is not taken.
 
     Then the pose is scored in the image: the share of the seen view's edge points that
     project within ``edge_tolerance_px`` of an edge pixel (the camera resolves thin features,
-    such as ridges, that the sensor's depth blurs). Its half turns about the part's principal
-    axes (a plate turned over or end for end, alike in outline and surface) are scored too;
+    such as ridges, that the sensor's depth blurs). Its half turns about the axes of the
+    part's tightest box (a plate turned over or end for end, alike in outline and surface) are scored too;
     the best of them, unless it trails by more than ``flip_margin``, is refined and replaces
     the pose when it then scores ``flip_margin`` better. Last, turns by ``nudge_deg`` either
-    way about the principal axes reach a pose ICP did not settle into (a flat part a few
+    way about the same axes reach a pose ICP did not settle into (a flat part a few
     degrees off in its plane): the one that explains the image best, when it beats the pose
     there, is refined and replaces the pose when its final score is higher (0 = off; on the
     20 simulated bins per part under light A this took the ridged plate from 46 to 48 % and the

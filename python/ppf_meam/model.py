@@ -156,8 +156,9 @@ class Detection:
         ICP's outcome (zeros without refinement).
     turn_margin : float
         Set by :class:`~ppf_meam.estimator.PoseEstimator`'s second stage: how much better the
-        pose explains the image's edges than its best half turn about a principal axis (one
-        that is not a symmetry of the part), in edge-score units. Near 0 the part may as well
+        pose explains the image's edges than its best half turn about an axis of the part's
+        tightest box (one that is not a symmetry of the part), in edge-score units; below
+        ``SurfaceRefinement.clear_margin`` the pose's score is discounted. Near 0 the part may as well
         lie turned over or end for end: its sides look alike from where the sensor is. NaN
         without the second stage, or for a part with no such turn.
     """
