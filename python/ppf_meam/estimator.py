@@ -207,14 +207,15 @@ class SurfaceRefinement:
     and each surface hypothesis (below), goes through ``rounds`` of: ICP of the part's
     surface samples that face the sensor onto the cloud (point to point within
     ``coarse_distance`` first, then point to plane within ``fine_distance``; fractions of D),
-    then ICP of the seen view's edge points onto the scene's boundary points. A step that moves the pose more than ``max_shift`` (fraction of
-    D) or ``max_turn_deg`` from where it started is not taken.
+    then ICP of the seen view's edge points onto the scene's boundary points. A step that
+    moves the pose more than ``max_shift`` (fraction of D) or ``max_turn_deg`` from where it
+    started is not taken.
 
     Then the pose is scored in the image: the share of the seen view's edge points that
     project within ``edge_tolerance_px`` of an edge pixel (the camera resolves thin features,
     such as ridges, that the sensor's depth blurs). Its half turns about the axes of the
-    part's tightest box (a plate turned over or end for end, alike in outline and surface) are scored too;
-    the best of them, unless it trails by more than ``flip_margin``, is refined and replaces
+    part's tightest box (a plate turned over or end for end, alike in outline and surface) are
+    scored too; the best of them, unless it trails by more than ``flip_margin``, is refined and replaces
     the pose when it then scores ``flip_margin`` better. Last, turns by ``nudge_deg`` either
     way about the same axes reach a pose ICP did not settle into (a flat part a few
     degrees off in its plane): the one that explains the image best, when it beats the pose
@@ -635,7 +636,7 @@ class PoseEstimator:
             scene_surface = self._scene_surface(scene, surface)
             t["surface.normals"] = (time.perf_counter() - t0) * 1e3
             t0 = time.perf_counter()
-            res = replace(res, detections=tuple(res.detections) + tuple(self._surface_hypotheses(*scene_surface, surface)))
+            res = replace(res, detections=res.detections + self._surface_hypotheses(*scene_surface, surface))
             t["surface.voting"] = (time.perf_counter() - t0) * 1e3
             t0 = time.perf_counter()
             res = self._refine_on_surface(scene_surface, res, scene, edges, pts, tan, surface, k_out)

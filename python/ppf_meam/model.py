@@ -125,13 +125,10 @@ class MatchConfig:
         v = self.sign_tolerance_deg
         if isinstance(v, bool) or not (isinstance(v, (int, float)) and 0 <= v <= 90):
             raise InvalidInputError(f"`sign_tolerance_deg` must be an angle in [0, 90] degrees, got {v!r}")
-        for name in ("max_peaks_per_reference", "verify_points", "max_clusters", "max_results", "icp_max_iterations"):
+        for name, lowest in (("max_peaks_per_reference", 1), ("verify_points", 1), ("max_clusters", 1), ("max_results", 1), ("icp_max_iterations", 1), ("max_entries_per_key", 0)):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                raise InvalidInputError(f"`{name}` must be a positive int, got {v!r}")
-        v = self.max_entries_per_key
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
-            raise InvalidInputError(f"`max_entries_per_key` must be an int >= 0 (0 = all), got {v!r}")
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lowest:
+                raise InvalidInputError(f"`{name}` must be an int >= {lowest}, got {v!r}")
 
 
 @dataclass(frozen=True)
@@ -158,9 +155,9 @@ class Detection:
         Set by :class:`~ppf_meam.estimator.PoseEstimator`'s second stage: how much better the
         pose explains the image's edges than its best half turn about an axis of the part's
         tightest box (one that is not a symmetry of the part), in edge-score units; below
-        ``SurfaceRefinement.clear_margin`` the pose's score is discounted. Near 0 the part may as well
-        lie turned over or end for end: its sides look alike from where the sensor is. NaN
-        without the second stage, or for a part with no such turn.
+        ``SurfaceRefinement.clear_margin`` the pose's score is discounted. Near 0 the part may
+        as well lie turned over or end for end: its sides look alike from where the sensor is.
+        NaN without the second stage, or for a part with no such turn.
     """
 
     pose: np.ndarray = field(repr=False)
