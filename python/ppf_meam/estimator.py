@@ -204,12 +204,16 @@ class SurfaceRefinement:
     Edge points pin a pose down only across their lines; the surface fixes the rest (a slide
     along a straight edge, a tilt about it), and the outline pins what the surface leaves free
     (a flat part's pose in its plane). Each of the best ``candidate_factor * K`` voted poses,
-    and each surface hypothesis (below), goes through ``rounds`` of: ICP of the part's
-    surface samples that face the sensor onto the cloud (point to point within
-    ``coarse_distance`` first, then point to plane within ``fine_distance``; fractions of D),
-    then ICP of the seen view's edge points onto the scene's boundary points. A step that
-    moves the pose more than ``max_shift`` (fraction of D) or ``max_turn_deg`` from where it
-    started is not taken.
+    and each surface hypothesis (below), is first brought onto the cloud by point-to-point
+    ICP of the part's surface samples that face the sensor (within ``coarse_distance``, a
+    fraction of D), then goes through ``rounds`` of one ICP of both: those samples point to
+    plane onto the cloud (within ``fine_distance``) and the seen view's edge points point to
+    line onto the scene's boundary points, each step fitting both at once. (Surface and edge
+    ICP taken in turn undo each other's steps on a plate; on 80 simulated bins per part under
+    light A, Canny, the joint ICP took the ridged plate from 44 to 61 %. A second round, with
+    the facing samples and the seen view chosen again, gained nothing.) An ICP stops as soon
+    as it moves the pose more than ``max_shift`` (fraction of D) or ``max_turn_deg`` from
+    where it started, and that step is not taken.
 
     Then the pose is scored in the image: the share of the seen view's edge points that
     project within ``edge_tolerance_px`` of an edge pixel (the camera resolves thin features,
@@ -263,7 +267,7 @@ class SurfaceRefinement:
     edge_tolerance_px: float = 2.0
     flip_margin: float = 0.05
     nudge_deg: float = 6.0
-    rounds: int = 2
+    rounds: int = 1
     max_icp_points: int = 1000
     icp_tolerance: float = 1e-4
     clear_margin: float = 0.1
@@ -492,8 +496,8 @@ class PoseEstimator:
         targets = _core.RefineTargets(spts, snrm, boundary, tangents)
 
         def polish(starts: list[np.ndarray], coarse: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-            """Every pose of ``starts`` through ``rounds`` of surface ICP (point to point
-            first when ``coarse``, then point to plane) and boundary ICP, in parallel in Rust."""
+            """Every pose of ``starts`` through surface ICP (point to point, when
+            ``coarse``) and ``rounds`` of joint surface and boundary ICP, in parallel in Rust."""
             if not starts:
                 return np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0), np.zeros(0, np.int64)
             return self.model._m.refine_poses(

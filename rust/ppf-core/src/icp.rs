@@ -180,6 +180,21 @@ pub fn icp(
     init: &Pose,
     params: &IcpParams,
 ) -> Result<IcpResult> {
+    icp_within(src, src_dirs, kind, target, init, params, |_| true)
+}
+
+/// [`icp`] that stops as soon as a step takes the pose where `allowed` says no (the caller
+/// will not take such a pose: iterating on is wasted). The pose returned is then the first
+/// one refused.
+pub fn icp_within(
+    src: &[Vec3],
+    src_dirs: &[Vec3],
+    kind: FeatureKind,
+    target: &SceneCloud,
+    init: &Pose,
+    params: &IcpParams,
+    allowed: impl Fn(&Pose) -> bool,
+) -> Result<IcpResult> {
     if src.is_empty() {
         return Err(invalid("source", "needs at least one point, got none"));
     }
@@ -217,6 +232,9 @@ pub fn icp(
         };
         let Some(step) = step else { break };
         pose = step * pose;
+        if !allowed(&pose) {
+            break;
+        }
         if step.translation.vector.norm() < params.translation_tolerance
             && step.rotation.angle() < params.rotation_tolerance
         {
@@ -229,19 +247,182 @@ pub fn icp(
         mad_factor: 0.0,
         ..params.clone()
     };
-    let m = correspondences(src, src_dirs, kind, target, &pose, &final_params);
+    let (fitness, rmse) = fit_of(
+        &correspondences(src, src_dirs, kind, target, &pose, &final_params),
+        src.len(),
+    );
+    Ok(IcpResult {
+        pose,
+        fitness,
+        inlier_rmse: rmse,
+        iterations,
+        converged,
+    })
+}
+
+/// One term of [`joint_icp`]: source points with directions of `kind`, matched onto `target`
+/// under `params` (its distance limit, direction check and MAD rejection; its iteration cap
+/// and tolerances are not used). A surface term pulls point to plane (along the target
+/// normal), a boundary term point to line (across the target tangent: an edge point may
+/// slide along its edge, as the sampling of two views of one edge differs).
+pub struct IcpTerm<'a> {
+    pub src: &'a [Vec3],
+    pub src_dirs: &'a [Vec3],
+    pub kind: FeatureKind,
+    pub target: &'a SceneCloud,
+    pub params: &'a IcpParams,
+}
+
+/// When [`joint_icp`] stops: after `max_iterations`, or once a step moves less than
+/// `translation_tolerance` (model units) and turns less than `rotation_tolerance` (radians).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Convergence {
+    pub max_iterations: usize,
+    pub translation_tolerance: f64,
+    pub rotation_tolerance: f64,
+}
+
+/// What [`joint_icp`] ends with.
+#[derive(Clone, Debug)]
+pub struct JointIcpResult {
+    pub pose: Pose,
+    pub iterations: usize,
+    /// Per term: its fitness (matched sources / sources, without MAD rejection) and inlier
+    /// RMSE at `pose`.
+    pub fits: Vec<(f32, f32)>,
+}
+
+/// Unit vectors spanning the plane across the unit vector `u`.
+fn across(u: Vector3<f64>) -> [Vector3<f64>; 2] {
+    let helper = if u.x.abs() < 0.9 {
+        Vector3::x()
+    } else {
+        Vector3::y()
+    };
+    let a = u.cross(&helper).normalize();
+    [a, u.cross(&a)]
+}
+
+/// ICP of several terms at once (a part's surface and its edges): every iteration is one
+/// Gauss-Newton step of their summed linearised errors, about the matched sources' centroid
+/// (so the rotation does not drag the sensor-far part through the translation). Each term
+/// holds what the other leaves free: a plate's surface fixes its tilt and depth, its outline
+/// its place and turn in its plane. Alternating ICPs undo each other's steps there and
+/// rarely settle. Stops as `stop` says, or as soon as a step takes the pose where `allowed`
+/// says no (the pose returned is then the first one refused).
+pub fn joint_icp(
+    terms: &[IcpTerm],
+    init: &Pose,
+    stop: &Convergence,
+    allowed: impl Fn(&Pose) -> bool,
+) -> Result<JointIcpResult> {
+    if terms.is_empty() {
+        return Err(invalid("terms", "needs at least one term, got none"));
+    }
+    for t in terms {
+        if t.src.is_empty() || t.src_dirs.len() != t.src.len() {
+            return Err(invalid(
+                "terms",
+                "every term needs source points with one direction each",
+            ));
+        }
+        if !(t.params.max_correspondence_distance.is_finite()
+            && t.params.max_correspondence_distance > 0.0)
+        {
+            return Err(invalid(
+                "max_correspondence_distance",
+                "must be a positive length",
+            ));
+        }
+    }
+    let mut pose = *init;
+    let mut iterations = 0;
+    while iterations < stop.max_iterations {
+        let matched: Vec<(FeatureKind, Vec<Match>)> = terms
+            .iter()
+            .map(|t| {
+                let m = correspondences(t.src, t.src_dirs, t.kind, t.target, &pose, t.params);
+                (t.kind, m)
+            })
+            .collect();
+        let n: usize = matched.iter().map(|(_, m)| m.len()).sum();
+        if n < 6 {
+            break;
+        }
+        let c = matched
+            .iter()
+            .flat_map(|(_, m)| m.iter().map(|x| to_v64(x.src)))
+            .sum::<Vector3<f64>>()
+            / n as f64;
+        let mut a = Matrix6::zeros();
+        let mut b = Vector6::zeros();
+        // One row per constrained direction `e`: the residual e.(s - d) and its Jacobian
+        // [s x e, e] in (small rotation, translation) about the centroid.
+        let mut row = |s: &Vector3<f64>, d: &Vector3<f64>, e: &Vector3<f64>| {
+            let r = (s - d).dot(e);
+            let se = s.cross(e);
+            let j = Vector6::new(se.x, se.y, se.z, e.x, e.y, e.z);
+            a += j * j.transpose();
+            b -= j * r;
+        };
+        for (kind, m) in &matched {
+            for x in m {
+                let (s, d, dir) = (to_v64(x.src) - c, to_v64(x.dst) - c, to_v64(x.normal));
+                match kind {
+                    FeatureKind::Surface => row(&s, &d, &dir),
+                    FeatureKind::Boundary => {
+                        for e in across(dir) {
+                            row(&s, &d, &e);
+                        }
+                    }
+                }
+            }
+        }
+        let Some(solved) = a.cholesky() else { break };
+        iterations += 1;
+        let x = solved.solve(&b);
+        let rot = UnitQuaternion::from_scaled_axis(Vector3::new(x[0], x[1], x[2]));
+        // About the centroid: p -> R (p - c) + c + t.
+        let t = Vector3::new(x[3], x[4], x[5]) + c - rot * c;
+        let step = Isometry3::from_parts(Translation3::from(t), rot);
+        pose = step * pose;
+        if !allowed(&pose) {
+            break;
+        }
+        if step.translation.vector.norm() < stop.translation_tolerance
+            && step.rotation.angle() < stop.rotation_tolerance
+        {
+            break;
+        }
+    }
+    let fits = terms
+        .iter()
+        .map(|t| {
+            let all = IcpParams {
+                mad_factor: 0.0,
+                ..t.params.clone()
+            };
+            fit_of(
+                &correspondences(t.src, t.src_dirs, t.kind, t.target, &pose, &all),
+                t.src.len(),
+            )
+        })
+        .collect();
+    Ok(JointIcpResult {
+        pose,
+        iterations,
+        fits,
+    })
+}
+
+/// Fitness (matches / sources) and RMSE of the matches.
+fn fit_of(m: &[Match], sources: usize) -> (f32, f32) {
     let rmse = if m.is_empty() {
         0.0
     } else {
         (m.iter().map(|x| x.d2 as f64).sum::<f64>() / m.len() as f64).sqrt() as f32
     };
-    Ok(IcpResult {
-        pose,
-        fitness: m.len() as f32 / src.len() as f32,
-        inlier_rmse: rmse,
-        iterations,
-        converged,
-    })
+    (m.len() as f32 / sources as f32, rmse)
 }
 
 #[cfg(test)]
@@ -342,5 +523,127 @@ mod tests {
             &IcpParams::default()
         )
         .is_err());
+    }
+
+    /// A flat 60 x 40 plate: its face (z = 0, normal +z) and its outline with tangents.
+    fn plate() -> (Vec<Vec3>, Vec<Vec3>, Vec<Vec3>, Vec<Vec3>) {
+        let (mut face, mut up, mut rim, mut along) = (vec![], vec![], vec![], vec![]);
+        for i in 0..=30 {
+            for j in 0..=20 {
+                face.push([-30.0 + 2.0 * i as f32, -20.0 + 2.0 * j as f32, 0.0]);
+                up.push([0.0, 0.0, 1.0]);
+            }
+        }
+        for k in 0..=60 {
+            for y in [-20.0f32, 20.0] {
+                rim.push([-30.0 + k as f32, y, 0.0]);
+                along.push([1.0, 0.0, 0.0]);
+            }
+        }
+        for k in 1..40 {
+            for x in [-30.0f32, 30.0] {
+                rim.push([x, -20.0 + k as f32, 0.0]);
+                along.push([0.0, 1.0, 0.0]);
+            }
+        }
+        (face, up, rim, along)
+    }
+
+    #[test]
+    fn joint_icp_fixes_what_the_surface_leaves_free() {
+        let (face, up, rim, along) = plate();
+        let truth = Isometry3::new(Vector3::new(5.0, -8.0, 400.0), Vector3::new(0.3, -0.2, 0.5));
+        let moved = |pts: &[Vec3], dirs: &[Vec3]| -> (Vec<Vec3>, Vec<Vec3>) {
+            let r = RigidF32::from_pose(&truth);
+            (
+                pts.iter().map(|&p| r.apply(p)).collect(),
+                dirs.iter().map(|&d| r.rotate(d)).collect(),
+            )
+        };
+        let (fp, fn_) = moved(&face, &up);
+        let (rp, rt) = moved(&rim, &along);
+        let surface = SceneCloud::new(fp, &fn_, FeatureKind::Surface, "face", "normals").unwrap();
+        let boundary = SceneCloud::new(rp, &rt, FeatureKind::Boundary, "rim", "tangents").unwrap();
+        // Off in the plate's plane (3 mm, 2 mm, 4 degrees about its normal) and tilted 2 degrees.
+        let init = truth
+            * Isometry3::new(
+                Vector3::new(3.0, 2.0, 0.5),
+                Vector3::new(0.035, 0.0, 4f64.to_radians()),
+            );
+        let fine = IcpParams {
+            method: IcpMethod::PointToPlane,
+            max_correspondence_distance: 6.0,
+            ..Default::default()
+        };
+        let stop = Convergence {
+            max_iterations: 20,
+            translation_tolerance: 1e-4,
+            rotation_tolerance: 1e-5,
+        };
+        let terms = [
+            IcpTerm {
+                src: &face,
+                src_dirs: &up,
+                kind: FeatureKind::Surface,
+                target: &surface,
+                params: &fine,
+            },
+            IcpTerm {
+                src: &rim,
+                src_dirs: &along,
+                kind: FeatureKind::Boundary,
+                target: &boundary,
+                params: &fine,
+            },
+        ];
+        let j = joint_icp(&terms, &init, &stop, |_| true).unwrap();
+        assert!(
+            translation_distance(&j.pose, &truth) < 0.05,
+            "{}",
+            translation_distance(&j.pose, &truth)
+        );
+        assert!(rotation_distance(&j.pose, &truth).to_degrees() < 0.05);
+        assert!(j.fits.iter().all(|f| f.0 > 0.99), "{:?}", j.fits);
+        assert!(j.iterations < stop.max_iterations, "{}", j.iterations);
+        // The face alone lets the plate slide in its plane: the offset stays.
+        let alone = joint_icp(&terms[..1], &init, &stop, |_| true).unwrap();
+        assert!(translation_distance(&alone.pose, &truth) > 1.0);
+        // A leash that refuses every move stops at the first step.
+        let held = joint_icp(&terms, &init, &stop, |_| false).unwrap();
+        assert_eq!(held.iterations, 1);
+    }
+
+    #[test]
+    fn joint_icp_refuses_empty_or_mismatched_terms() {
+        let (face, up, _, _) = plate();
+        let surface =
+            SceneCloud::new(face.clone(), &up, FeatureKind::Surface, "face", "normals").unwrap();
+        let params = IcpParams::default();
+        let stop = Convergence {
+            max_iterations: 5,
+            translation_tolerance: 0.0,
+            rotation_tolerance: 0.0,
+        };
+        assert!(joint_icp(&[], &Pose::identity(), &stop, |_| true).is_err());
+        let short = [IcpTerm {
+            src: &face,
+            src_dirs: &up[1..],
+            kind: FeatureKind::Surface,
+            target: &surface,
+            params: &params,
+        }];
+        assert!(joint_icp(&short, &Pose::identity(), &stop, |_| true).is_err());
+        let far = IcpParams {
+            max_correspondence_distance: f32::NAN,
+            ..Default::default()
+        };
+        let bad = [IcpTerm {
+            src: &face,
+            src_dirs: &up,
+            kind: FeatureKind::Surface,
+            target: &surface,
+            params: &far,
+        }];
+        assert!(joint_icp(&bad, &Pose::identity(), &stop, |_| true).is_err());
     }
 }

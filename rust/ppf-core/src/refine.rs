@@ -9,7 +9,7 @@
 use crate::error::{invalid, Result};
 use crate::features::FeatureKind;
 use crate::geometry::{dot, rotation_distance, translation_distance, Pose, RigidF32, Vec3};
-use crate::icp::{icp, IcpMethod, IcpParams};
+use crate::icp::{icp_within, joint_icp, Convergence, IcpMethod, IcpParams, IcpTerm};
 use crate::model::{check_oriented_points, PpfModel};
 use crate::scene::SceneCloud;
 use rayon::prelude::*;
@@ -85,7 +85,7 @@ impl SurfaceSamples {
 /// How a pose is polished (lengths in the model's unit, angles in radians).
 #[derive(Clone, Debug, PartialEq)]
 pub struct RefineParams {
-    /// Rounds of surface ICP followed by boundary ICP.
+    /// Rounds of joint surface and boundary ICP.
     pub rounds: usize,
     /// First round only, when `coarse`: point-to-point surface ICP within this distance ...
     pub coarse_distance: f32,
@@ -148,11 +148,13 @@ impl RefineParams {
     }
 }
 
-/// Polishes every pose of `starts` (model -> sensor; the sensor at the origin): `rounds` of
-/// surface ICP of the samples that face the sensor (point to point within `coarse_distance`
-/// first, when `coarse`, then point to plane within `fine_distance`) and ICP of the seen
-/// view's edge points onto the boundary points. A step that moves a pose more than
-/// `max_shift` or `max_turn` from its start is not taken.
+/// Polishes every pose of `starts` (model -> sensor; the sensor at the origin): when
+/// `coarse`, first point-to-point ICP of the surface samples that face the sensor within
+/// `coarse_distance`; then `rounds` of joint ICP ([`joint_icp`]) of those samples, point to
+/// plane within `fine_distance`, and of the seen view's edge points, point to line onto the
+/// boundary points within `boundary_distance`. The facing samples and the seen view are
+/// chosen again each round. An ICP stops as soon as it moves a pose more than `max_shift` or
+/// turns it more than `max_turn` from its start, and that step is not taken.
 pub fn refine_poses(
     model: &PpfModel,
     samples: &SurfaceSamples,
@@ -171,6 +173,12 @@ pub fn refine_poses(
         .collect()
 }
 
+/// Surface ICP from far off: point to point (it moves the part onto the surface it can
+/// reach), at most this many iterations.
+const COARSE_ITERATIONS: usize = 30;
+/// Joint surface and boundary ICP per round, at most this many iterations.
+const JOINT_ITERATIONS: usize = 10;
+
 fn refine_one(
     model: &PpfModel,
     samples: &SurfaceSamples,
@@ -182,34 +190,35 @@ fn refine_one(
     let close = |q: &Pose| {
         translation_distance(q, t0) <= p.max_shift && rotation_distance(q, t0) <= p.max_turn
     };
-    let icp_params =
-        |method, max_iterations, max_correspondence_distance, min_direction_cos| IcpParams {
-            method,
-            max_iterations,
-            max_correspondence_distance,
-            mad_factor: 3.0,
-            min_direction_cos,
-            translation_tolerance: p.translation_tolerance,
-            rotation_tolerance: p.rotation_tolerance,
-        };
-    let coarse_icp = icp_params(
+    let matching = |method, max_correspondence_distance, min_direction_cos: f32| IcpParams {
+        method,
+        max_iterations: COARSE_ITERATIONS,
+        max_correspondence_distance,
+        mad_factor: 3.0,
+        min_direction_cos,
+        translation_tolerance: p.translation_tolerance,
+        rotation_tolerance: p.rotation_tolerance,
+    };
+    let coarse_icp = matching(
         IcpMethod::PointToPoint,
-        30,
         p.coarse_distance,
         60f32.to_radians().cos(),
     );
-    let fine_icp = icp_params(
+    let fine = matching(
         IcpMethod::PointToPlane,
-        10,
         p.fine_distance,
         60f32.to_radians().cos(),
     );
-    let boundary_icp = icp_params(
+    let edges = matching(
         IcpMethod::PointToPoint,
-        10,
         p.boundary_distance,
         30f32.to_radians().cos(),
     );
+    let stop = Convergence {
+        max_iterations: JOINT_ITERATIONS,
+        translation_tolerance: p.translation_tolerance,
+        rotation_tolerance: p.rotation_tolerance,
+    };
     let mut out = Refined {
         pose: *t0,
         fitness: 0.0,
@@ -217,68 +226,73 @@ fn refine_one(
         iterations: 0,
     };
     for round in 0..p.rounds {
-        if let Some(surface) = &targets.surface {
-            // The samples on the side that faces the sensor (at the origin), an even share.
-            let r = RigidF32::from_pose(&out.pose);
-            let facing: Vec<usize> = (0..samples.points.len())
-                .filter(|&i| dot(r.rotate(samples.normals[i]), r.apply(samples.points[i])) < 0.0)
-                .collect();
-            if facing.len() >= MIN_POINTS {
-                let stride = facing.len().div_ceil(p.max_icp_points).max(1);
-                let chosen: Vec<usize> = facing.into_iter().step_by(stride).collect();
-                let src: Vec<Vec3> = chosen.iter().map(|&i| samples.points[i]).collect();
-                let src_n: Vec<Vec3> = chosen.iter().map(|&i| samples.normals[i]).collect();
-                let mut start = out.pose;
-                if coarse && round == 0 {
-                    let c = icp(
-                        &src,
-                        &src_n,
-                        FeatureKind::Surface,
-                        surface,
-                        &out.pose,
-                        &coarse_icp,
-                    )?;
-                    if close(&c.pose) {
-                        start = c.pose;
-                    }
-                    out.iterations += c.iterations;
-                }
-                let f = icp(
-                    &src,
-                    &src_n,
-                    FeatureKind::Surface,
-                    surface,
-                    &start,
-                    &fine_icp,
-                )?;
-                if close(&f.pose) {
-                    out = Refined {
-                        pose: f.pose,
-                        fitness: f.fitness,
-                        rmse: f.inlier_rmse,
-                        iterations: out.iterations + f.iterations,
-                    };
-                }
+        // The samples on the side that faces the sensor (at the origin), an even share.
+        let r = RigidF32::from_pose(&out.pose);
+        let facing: Vec<usize> = (0..samples.points.len())
+            .filter(|&i| dot(r.rotate(samples.normals[i]), r.apply(samples.points[i])) < 0.0)
+            .collect();
+        let stride = facing.len().div_ceil(p.max_icp_points).max(1);
+        let chosen: Vec<usize> = facing.into_iter().step_by(stride).collect();
+        let src: Vec<Vec3> = chosen.iter().map(|&i| samples.points[i]).collect();
+        let src_n: Vec<Vec3> = chosen.iter().map(|&i| samples.normals[i]).collect();
+        let surface = targets.surface.as_ref().filter(|_| src.len() >= MIN_POINTS);
+        let mut start = out.pose;
+        if let (Some(surface), true) = (surface, coarse && round == 0) {
+            let c = icp_within(
+                &src,
+                &src_n,
+                FeatureKind::Surface,
+                surface,
+                &start,
+                &coarse_icp,
+                close,
+            )?;
+            if close(&c.pose) {
+                start = c.pose;
             }
+            out.iterations += c.iterations;
         }
-        if let Some(boundary) = &targets.boundary {
-            let sel = &model.views[model.seen_view(&out.pose) as usize];
-            if sel.len() >= MIN_POINTS {
-                let src: Vec<Vec3> = sel.iter().map(|&i| model.points[i as usize]).collect();
-                let src_d: Vec<Vec3> = sel.iter().map(|&i| model.directions[i as usize]).collect();
-                let b = icp(
-                    &src,
-                    &src_d,
-                    FeatureKind::Boundary,
-                    boundary,
-                    &out.pose,
-                    &boundary_icp,
-                )?;
-                if close(&b.pose) {
-                    out.pose = b.pose;
-                    out.iterations += b.iterations;
+        let sel = &model.views[model.seen_view(&start) as usize];
+        let bsrc: Vec<Vec3> = sel.iter().map(|&i| model.points[i as usize]).collect();
+        let bsrc_d: Vec<Vec3> = sel.iter().map(|&i| model.directions[i as usize]).collect();
+        let boundary = targets
+            .boundary
+            .as_ref()
+            .filter(|_| bsrc.len() >= MIN_POINTS);
+        let mut terms = Vec::with_capacity(2);
+        if let Some(target) = surface {
+            terms.push(IcpTerm {
+                src: &src,
+                src_dirs: &src_n,
+                kind: FeatureKind::Surface,
+                target,
+                params: &fine,
+            });
+        }
+        if let Some(target) = boundary {
+            terms.push(IcpTerm {
+                src: &bsrc,
+                src_dirs: &bsrc_d,
+                kind: FeatureKind::Boundary,
+                target,
+                params: &edges,
+            });
+        }
+        let joint = if terms.is_empty() {
+            None
+        } else {
+            Some(joint_icp(&terms, &start, &stop, close)?)
+        };
+        match joint {
+            Some(j) if close(&j.pose) => {
+                out.pose = j.pose;
+                out.iterations += j.iterations;
+                if surface.is_some() {
+                    (out.fitness, out.rmse) = j.fits[0];
                 }
             }
+            // The coarse step alone still counts.
+            _ => out.pose = start,
         }
     }
     Ok(out)
