@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -225,7 +227,27 @@ def test_a_pose_whose_half_turn_explains_the_image_as_well_scores_lower():
         edge = pe._image_edge_scores(d.pose[None], scene, est.edges, edge_distance, sr.edge_tolerance_px)[0]
         final = (1 - sr.surface_weight) * edge + sr.surface_weight * d.icp_fitness
         confidence = 0.5 + 0.5 * np.clip(d.turn_margin / sr.clear_margin, 0, 1)
-        assert d.score == pytest.approx(final * confidence, abs=1e-6)
+        free_space = max(0.0, 1 - sr.free_space_weight * pe._free_space_violations(d.pose[None], scene, sr)[0])
+        assert d.score == pytest.approx(final * confidence * free_space, abs=1e-6)
+
+
+def test_a_pose_the_sensor_sees_through_is_marked_by_the_free_space_check(bracket_model):
+    part, model = bracket_model
+    img, cloud, K, truth = render_alone(part, view_directions(MEAMParams().n_views)[4])
+    scene = Scene(img, cloud, K)
+    pe = PoseEstimator(model, edges=CannyEdges(), surface=part, num_threads=2)
+    sr = pe.config.surface
+    # Along the line of sight through the part's centre: nearer the sensor, the pose claims a
+    # surface in front of what the sensor sees; farther, the real part hides it.
+    centre = truth[:3, :3] @ part.bounds.mean(axis=0) + truth[:3, 3]
+    ray = centre / np.linalg.norm(centre)
+    nearer, farther = truth.copy(), truth.copy()
+    nearer[:3, 3] -= 0.3 * model.diameter * ray
+    farther[:3, 3] += 0.3 * model.diameter * ray
+    v = pe._free_space_violations(np.array([truth, nearer, farther]), scene, sr)
+    assert v[0] < 0.05 and v[1] > 0.8 and v[2] < 0.05, v
+    off = replace(sr, free_space_weight=0.0)
+    assert not pe._free_space_violations(np.array([nearer]), scene, off).any()
 
 
 def test_half_turns_keep_the_part_in_its_own_box():

@@ -165,35 +165,53 @@ def boundary_points(scene: Scene, edges: np.ndarray, *, band_px: int | None = No
     """
     if edges.shape != scene.image.shape[:2] or edges.dtype != bool:
         raise InvalidInputError(f"`edges` must be a boolean map of the image's size {scene.image.shape[:2]}, got {edges.shape} {edges.dtype}")
-    cloud = scene.cloud.astype(np.float32)
-    h, w = edges.shape
-    if scene.registered:
-        valid = finite_rows(cloud).reshape(-1)
-        flat = np.flatnonzero(valid)
-        pts = cloud.reshape(-1, 3)[flat].astype(np.float64)
-        depth = pts[:, 2]
-        band_px = 0 if band_px is None else band_px
-    else:
-        pts = cloud[finite_rows(cloud)].astype(np.float64)
-        T = scene.T_cam_sensor
-        pc = pts @ T[:3, :3].T + T[:3, 3]
-        front = pc[:, 2] > 0
-        pts, pc = pts[front], pc[front]
-        uv, _ = cv2.projectPoints(pc.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), scene.K, scene.dist)
-        uv = np.round(uv.reshape(-1, 2)).astype(np.int64)
-        inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
-        pts, depth, uv = pts[inside], pc[inside, 2], uv[inside]
-        flat = uv[:, 1] * w + uv[:, 0]
-        if band_px is None:
-            band_px = max(1, int(np.ceil(max(h / cloud.shape[0], w / cloud.shape[1]))))
+    pts, flat, depth = _cloud_on_image(scene)
+    if band_px is None:
+        band_px = _default_band_px(scene)
     tol = 0.01 * depth if depth_tolerance is None else float(depth_tolerance)
-    zbuf = np.full(h * w, np.inf)
-    np.minimum.at(zbuf, flat, depth)
-    window = np.ones((2 * band_px + 1,) * 2, np.uint8)
-    zmin = cv2.erode(zbuf.reshape(h, w).astype(np.float32), window).reshape(-1)
+    zmin = _nearest_depth(scene, flat, depth, band_px).reshape(-1)
     seen = depth <= zmin[flat] + tol
+    window = np.ones((2 * band_px + 1,) * 2, np.uint8)
     band = cv2.dilate(edges.astype(np.uint8), window).reshape(-1) > 0
     return pts[seen & band[flat]].astype(np.float32)
+
+
+def _cloud_on_image(scene: Scene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The cloud's valid points that the camera sees in its image (sensor frame, float64),
+    the image pixel each lands on (flat index) and its depth from the camera."""
+    cloud = scene.cloud.astype(np.float32)
+    h, w = scene.image.shape[:2]
+    if scene.registered:
+        flat = np.flatnonzero(finite_rows(cloud).reshape(-1))
+        pts = cloud.reshape(-1, 3)[flat].astype(np.float64)
+        return pts, flat, pts[:, 2]
+    pts = cloud[finite_rows(cloud)].astype(np.float64)
+    T = scene.T_cam_sensor
+    pc = pts @ T[:3, :3].T + T[:3, 3]
+    front = pc[:, 2] > 0
+    pts, pc = pts[front], pc[front]
+    uv, _ = cv2.projectPoints(pc.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), scene.K, scene.dist)
+    uv = np.round(uv.reshape(-1, 2)).astype(np.int64)
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+    return pts[inside], uv[inside, 1] * w + uv[inside, 0], pc[inside, 2]
+
+
+def _default_band_px(scene: Scene) -> int:
+    """Image pixels per cloud pixel (0 for a registered cloud): how far apart the cloud's
+    points land in the image."""
+    if scene.registered:
+        return 0
+    h, w = scene.image.shape[:2]
+    return max(1, int(np.ceil(max(h / scene.cloud.shape[0], w / scene.cloud.shape[1]))))
+
+
+def _nearest_depth(scene: Scene, flat: np.ndarray, depth: np.ndarray, band_px: int) -> np.ndarray:
+    """(H, W) float32: per image pixel, the camera depth of the nearest cloud point landing
+    within ``band_px`` of it (inf where none does)."""
+    h, w = scene.image.shape[:2]
+    zbuf = np.full(h * w, np.inf)
+    np.minimum.at(zbuf, flat, depth)
+    return cv2.erode(zbuf.reshape(h, w).astype(np.float32), np.ones((2 * band_px + 1,) * 2, np.uint8))
 
 
 @dataclass(frozen=True)
@@ -247,7 +265,12 @@ class SurfaceRefinement:
     the image by at least ``clear_margin`` better than its best half turn (its
     :attr:`~ppf_meam.model.Detection.turn_margin`), falling linearly to 0.5 where the half
     turn explains it as well (a coin toss: the part may as well lie turned over); 0 = no
-    discount. So the top K prefer parts whose side the view decides.
+    discount. So the top K prefer parts whose side the view decides. And times
+    ``max(0, 1 - free_space_weight * v)``, where ``v`` is the share of the pose's
+    sensor-facing surface samples, projected into the image, behind which the camera sees a
+    cloud point more than ``free_space_tolerance`` (fraction of D) farther away: the sensor
+    looks through where the pose claims a part (0 = off). Right poses leave ``v`` at
+    0.04-0.07, wrong ones at 0.17-0.29 (candidate dumps of simulated bins, light A).
 
     Of poses whose part centres lie within ``same_place`` (fraction of D), or whose surfaces
     lie within a mean distance of ``same_shape`` (fraction of D, the distance ADD-S measures)
@@ -271,6 +294,8 @@ class SurfaceRefinement:
     max_icp_points: int = 1000
     icp_tolerance: float = 1e-4
     clear_margin: float = 0.1
+    free_space_tolerance: float = 0.1
+    free_space_weight: float = 2.0
     surface_candidates: int = 10
     surface_sampling_fraction: float = 0.04
     surface_d_angle_deg: float = 3.6
@@ -295,6 +320,7 @@ class SurfaceRefinement:
             "sampling_fraction": (1e-4, 1.0), "coarse_distance": (1e-4, 1.0), "fine_distance": (1e-4, 1.0),
             "surface_weight": (0.0, 1.0), "max_shift": (0.0, 10.0), "max_turn_deg": (0.0, 180.0),
             "edge_tolerance_px": (0.0, 50.0), "flip_margin": (0.0, 1.0), "nudge_deg": (0.0, 45.0), "clear_margin": (0.0, 1.0),
+            "free_space_tolerance": (1e-3, 1.0), "free_space_weight": (0.0, 10.0),
             "surface_sampling_fraction": (0.01, 0.5), "surface_d_angle_deg": (0.5, 45.0),
         }
         for name, (lo, hi) in ranges.items():
@@ -467,6 +493,40 @@ class PoseEstimator:
             np.ascontiguousarray(cam), scene.K, scene.dist, np.ascontiguousarray(edges), np.ascontiguousarray(edge_distance, dtype=np.float32), float(tolerance_px), as_threads(self.num_threads)
         )
 
+    def _free_space_violations(self, poses: np.ndarray, scene: Scene, sr: SurfaceRefinement) -> np.ndarray:
+        """Per pose (model -> sensor): the share of its sensor-facing surface samples,
+        projected into the image, behind which the camera sees a cloud point farther than
+        ``free_space_tolerance * D`` (the nearest cloud point landing within the cloud's
+        spacing in the image; pixels with none do not count). 0 where none can be judged."""
+        out = np.zeros(len(poses))
+        if len(poses) == 0 or sr.free_space_weight == 0:
+            return out
+        _, flat, depth = _cloud_on_image(scene)
+        band = self.config.band_px if self.config.band_px is not None else _default_band_px(scene)
+        nearest = _nearest_depth(scene, flat, depth, band)
+        h, w = nearest.shape
+        mpts, mnrm = self.surface
+        # About 500 samples stand for the surface.
+        step = max(1, len(mpts) // 500)
+        mpts, mnrm = mpts[::step].astype(np.float64), mnrm[::step].astype(np.float64)
+        T = scene.T_cam_sensor
+        tol = sr.free_space_tolerance * self.model.diameter
+        for i, pose in enumerate(poses):
+            p = mpts @ pose[:3, :3].T + pose[:3, 3]
+            facing = np.einsum("ij,ij->i", mnrm @ pose[:3, :3].T, p) < 0
+            pc = p[facing] @ T[:3, :3].T + T[:3, 3]
+            pc = pc[pc[:, 2] > 0]
+            if len(pc) == 0:
+                continue
+            uv, _ = cv2.projectPoints(pc.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), scene.K, scene.dist)
+            uv = np.round(uv.reshape(-1, 2)).astype(np.int64)
+            inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+            seen = nearest[uv[inside, 1], uv[inside, 0]]
+            judged = np.isfinite(seen)
+            if judged.any():
+                out[i] = float(np.mean(seen[judged] > pc[inside, 2][judged] + tol))
+        return out
+
     def _scene_surface(self, scene: Scene, sr: SurfaceRefinement) -> tuple[np.ndarray, np.ndarray]:
         """The cloud's points with normals, ``sampling_fraction`` of D apart."""
         d = self.model.diameter
@@ -551,11 +611,13 @@ class PoseEstimator:
             # A pose ICP left a few degrees off: the nudge replaces it when its final score is higher.
             nudged = self._image_edge_scores(np.array([T @ F for T in poses for F in self._nudges]), scene, edges, edge_distance, sr.edge_tolerance_px)
             try_turns(self._nudges, nudged.reshape(len(poses), -1), lambda i, best: best > edge[i], lambda i, e, f: final_score(e, f) > final_score(edge[i], fitness[i]))
+        free_space = np.clip(1 - sr.free_space_weight * self._free_space_violations(poses, scene, sr), 0.0, 1.0)
         refined = []
         for i, det in enumerate(res.detections):
             margin = edge[i] - raw[i].max() if raw.shape[1] else float("nan")
+            score = final_score(edge[i], fitness[i]) * confidence(margin) * free_space[i]
             refined.append(
-                replace(det, pose=poses[i], score=float(final_score(edge[i], fitness[i]) * confidence(margin)), icp_fitness=float(fitness[i]), icp_rmse=float(rmse[i]),
+                replace(det, pose=poses[i], score=float(score), icp_fitness=float(fitness[i]), icp_rmse=float(rmse[i]),
                         icp_iterations=int(iters[i]), turn_margin=float(margin))
             )
         refined.sort(key=lambda x: -x.score)
