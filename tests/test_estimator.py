@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from ppf_meam import InvalidInputError
-from ppf_meam.estimator import CannyEdges, PoseEstimator, Scene, SurfaceRefinement, boundary_points
+from ppf_meam.estimator import CannyEdges, PoseEstimator, Scene, SurfaceRefinement, _camera_view, boundary_points
 from ppf_meam.evaluation import pose_error
 from ppf_meam.meam import MEAMParams, build_meam_model, view_directions
 from ppf_meam.parts import builtin_part
@@ -218,6 +218,7 @@ def test_a_pose_whose_half_turn_explains_the_image_as_well_scores_lower():
     pe = PoseEstimator(model, edges=CannyEdges(), surface=part, num_threads=2)
     est = pe.estimate(scene)
     sr = pe.config.surface
+    nearest = _camera_view(scene, pe.config.band_px).nearest
     top = est.match.detections[0]
     assert top.turn_margin < sr.clear_margin, top.turn_margin  # the view does not decide
     # The score: the final score, discounted towards half as far as the half turn explains
@@ -227,7 +228,7 @@ def test_a_pose_whose_half_turn_explains_the_image_as_well_scores_lower():
         edge = pe._image_edge_scores(d.pose[None], scene, est.edges, edge_distance, sr.edge_tolerance_px)[0]
         final = (1 - sr.surface_weight) * edge + sr.surface_weight * d.icp_fitness
         confidence = 0.5 + 0.5 * np.clip(d.turn_margin / sr.clear_margin, 0, 1)
-        free_space = max(0.0, 1 - sr.free_space_weight * pe._free_space_violations(d.pose[None], scene, sr)[0])
+        free_space = max(0.0, 1 - sr.free_space_weight * pe._free_space_violations(d.pose[None], scene, nearest, sr)[0])
         assert d.score == pytest.approx(final * confidence * free_space, abs=1e-6)
 
 
@@ -237,6 +238,7 @@ def test_a_pose_the_sensor_sees_through_is_marked_by_the_free_space_check(bracke
     scene = Scene(img, cloud, K)
     pe = PoseEstimator(model, edges=CannyEdges(), surface=part, num_threads=2)
     sr = pe.config.surface
+    nearest = _camera_view(scene, pe.config.band_px).nearest
     # Along the line of sight through the part's centre: nearer the sensor, the pose claims a
     # surface in front of what the sensor sees; farther, the real part hides it.
     centre = truth[:3, :3] @ part.bounds.mean(axis=0) + truth[:3, 3]
@@ -244,10 +246,10 @@ def test_a_pose_the_sensor_sees_through_is_marked_by_the_free_space_check(bracke
     nearer, farther = truth.copy(), truth.copy()
     nearer[:3, 3] -= 0.3 * model.diameter * ray
     farther[:3, 3] += 0.3 * model.diameter * ray
-    v = pe._free_space_violations(np.array([truth, nearer, farther]), scene, sr)
+    v = pe._free_space_violations(np.array([truth, nearer, farther]), scene, nearest, sr)
     assert v[0] < 0.05 and v[1] > 0.8 and v[2] < 0.05, v
     off = replace(sr, free_space_weight=0.0)
-    assert not pe._free_space_violations(np.array([nearer]), scene, off).any()
+    assert not pe._free_space_violations(np.array([nearer]), scene, nearest, off).any()
 
 
 def test_half_turns_keep_the_part_in_its_own_box():

@@ -163,55 +163,59 @@ def boundary_points(scene: Scene, edges: np.ndarray, *, band_px: int | None = No
     (cloud units; default 1 % of its depth) lands within ``band_px`` of it. So an edge pixel on
     a part's outline takes the part's points, not the floor's just beside it.
     """
-    if edges.shape != scene.image.shape[:2] or edges.dtype != bool:
-        raise InvalidInputError(f"`edges` must be a boolean map of the image's size {scene.image.shape[:2]}, got {edges.shape} {edges.dtype}")
-    pts, flat, depth = _cloud_on_image(scene)
-    if band_px is None:
-        band_px = _default_band_px(scene)
-    tol = 0.01 * depth if depth_tolerance is None else float(depth_tolerance)
-    zmin = _nearest_depth(scene, flat, depth, band_px).reshape(-1)
-    seen = depth <= zmin[flat] + tol
-    window = np.ones((2 * band_px + 1,) * 2, np.uint8)
-    band = cv2.dilate(edges.astype(np.uint8), window).reshape(-1) > 0
-    return pts[seen & band[flat]].astype(np.float32)
+    return _points_on_edges(_camera_view(scene, band_px), scene, edges, depth_tolerance)
 
 
-def _cloud_on_image(scene: Scene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The cloud's valid points that the camera sees in its image (sensor frame, float64),
-    the image pixel each lands on (flat index) and its depth from the camera."""
+@dataclass(frozen=True)
+class _CameraView:
+    """The cloud as the camera sees it: its valid points that land in the image (sensor
+    frame, float64), the pixel each lands on (flat index), its depth from the camera, and per
+    pixel the depth of the nearest point landing within ``band_px`` of it (inf where none
+    does). Built once per scene: the boundary points and the free-space check share it."""
+
+    points: np.ndarray
+    flat: np.ndarray
+    depth: np.ndarray
+    nearest: np.ndarray
+    band_px: int
+
+
+def _camera_view(scene: Scene, band_px: int | None) -> _CameraView:
+    """``band_px`` None: the image pixels per cloud pixel (0 for a registered cloud), how far
+    apart the cloud's points land in the image."""
     cloud = scene.cloud.astype(np.float32)
     h, w = scene.image.shape[:2]
     if scene.registered:
         flat = np.flatnonzero(finite_rows(cloud).reshape(-1))
         pts = cloud.reshape(-1, 3)[flat].astype(np.float64)
-        return pts, flat, pts[:, 2]
-    pts = cloud[finite_rows(cloud)].astype(np.float64)
-    T = scene.T_cam_sensor
-    pc = pts @ T[:3, :3].T + T[:3, 3]
-    front = pc[:, 2] > 0
-    pts, pc = pts[front], pc[front]
-    uv, _ = cv2.projectPoints(pc.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), scene.K, scene.dist)
-    uv = np.round(uv.reshape(-1, 2)).astype(np.int64)
-    inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
-    return pts[inside], uv[inside, 1] * w + uv[inside, 0], pc[inside, 2]
-
-
-def _default_band_px(scene: Scene) -> int:
-    """Image pixels per cloud pixel (0 for a registered cloud): how far apart the cloud's
-    points land in the image."""
-    if scene.registered:
-        return 0
-    h, w = scene.image.shape[:2]
-    return max(1, int(np.ceil(max(h / scene.cloud.shape[0], w / scene.cloud.shape[1]))))
-
-
-def _nearest_depth(scene: Scene, flat: np.ndarray, depth: np.ndarray, band_px: int) -> np.ndarray:
-    """(H, W) float32: per image pixel, the camera depth of the nearest cloud point landing
-    within ``band_px`` of it (inf where none does)."""
-    h, w = scene.image.shape[:2]
+        depth = pts[:, 2]
+        band_px = 0 if band_px is None else band_px
+    else:
+        pts = cloud[finite_rows(cloud)].astype(np.float64)
+        T = scene.T_cam_sensor
+        pc = pts @ T[:3, :3].T + T[:3, 3]
+        front = pc[:, 2] > 0
+        pts, pc = pts[front], pc[front]
+        uv, _ = cv2.projectPoints(pc.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), scene.K, scene.dist)
+        uv = np.round(uv.reshape(-1, 2)).astype(np.int64)
+        inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+        pts, flat, depth = pts[inside], uv[inside, 1] * w + uv[inside, 0], pc[inside, 2]
+        if band_px is None:
+            band_px = max(1, int(np.ceil(max(h / cloud.shape[0], w / cloud.shape[1]))))
     zbuf = np.full(h * w, np.inf)
     np.minimum.at(zbuf, flat, depth)
-    return cv2.erode(zbuf.reshape(h, w).astype(np.float32), np.ones((2 * band_px + 1,) * 2, np.uint8))
+    nearest = cv2.erode(zbuf.reshape(h, w).astype(np.float32), np.ones((2 * band_px + 1,) * 2, np.uint8))
+    return _CameraView(pts, flat, depth, nearest, band_px)
+
+
+def _points_on_edges(view: _CameraView, scene: Scene, edges: np.ndarray, depth_tolerance: float | None) -> np.ndarray:
+    """:func:`boundary_points` on a scene's camera view."""
+    if edges.shape != scene.image.shape[:2] or edges.dtype != bool:
+        raise InvalidInputError(f"`edges` must be a boolean map of the image's size {scene.image.shape[:2]}, got {edges.shape} {edges.dtype}")
+    tol = 0.01 * view.depth if depth_tolerance is None else float(depth_tolerance)
+    seen = view.depth <= view.nearest.reshape(-1)[view.flat] + tol
+    band = cv2.dilate(edges.astype(np.uint8), np.ones((2 * view.band_px + 1,) * 2, np.uint8)).reshape(-1) > 0
+    return view.points[seen & band[view.flat]].astype(np.float32)
 
 
 @dataclass(frozen=True)
@@ -493,17 +497,14 @@ class PoseEstimator:
             np.ascontiguousarray(cam), scene.K, scene.dist, np.ascontiguousarray(edges), np.ascontiguousarray(edge_distance, dtype=np.float32), float(tolerance_px), as_threads(self.num_threads)
         )
 
-    def _free_space_violations(self, poses: np.ndarray, scene: Scene, sr: SurfaceRefinement) -> np.ndarray:
+    def _free_space_violations(self, poses: np.ndarray, scene: Scene, nearest: np.ndarray, sr: SurfaceRefinement) -> np.ndarray:
         """Per pose (model -> sensor): the share of its sensor-facing surface samples,
         projected into the image, behind which the camera sees a cloud point farther than
-        ``free_space_tolerance * D`` (the nearest cloud point landing within the cloud's
-        spacing in the image; pixels with none do not count). 0 where none can be judged."""
+        ``free_space_tolerance * D`` (``nearest``: the scene's :class:`_CameraView` depth per
+        pixel; pixels with none do not count). 0 where none can be judged."""
         out = np.zeros(len(poses))
         if len(poses) == 0 or sr.free_space_weight == 0:
             return out
-        _, flat, depth = _cloud_on_image(scene)
-        band = self.config.band_px if self.config.band_px is not None else _default_band_px(scene)
-        nearest = _nearest_depth(scene, flat, depth, band)
         h, w = nearest.shape
         mpts, mnrm = self.surface
         # About 500 samples stand for the surface.
@@ -547,7 +548,8 @@ class PoseEstimator:
         return tuple(replace(h, view=self.model.seen_view(h.pose)) for h in found)
 
     def _refine_on_surface(
-        self, surface: tuple[np.ndarray, np.ndarray], res: MatchResult, scene: Scene, edges: np.ndarray, boundary: np.ndarray, tangents: np.ndarray, sr: SurfaceRefinement, k_out: int
+        self, surface: tuple[np.ndarray, np.ndarray], res: MatchResult, scene: Scene, view: _CameraView, edges: np.ndarray, boundary: np.ndarray, tangents: np.ndarray,
+        sr: SurfaceRefinement, k_out: int,
     ) -> MatchResult:
         d = self.model.diameter
         spts, snrm = surface
@@ -611,7 +613,7 @@ class PoseEstimator:
             # A pose ICP left a few degrees off: the nudge replaces it when its final score is higher.
             nudged = self._image_edge_scores(np.array([T @ F for T in poses for F in self._nudges]), scene, edges, edge_distance, sr.edge_tolerance_px)
             try_turns(self._nudges, nudged.reshape(len(poses), -1), lambda i, best: best > edge[i], lambda i, e, f: final_score(e, f) > final_score(edge[i], fitness[i]))
-        free_space = np.clip(1 - sr.free_space_weight * self._free_space_violations(poses, scene, sr), 0.0, 1.0)
+        free_space = np.clip(1 - sr.free_space_weight * self._free_space_violations(poses, scene, view.nearest, sr), 0.0, 1.0)
         refined = []
         for i, det in enumerate(res.detections):
             margin = edge[i] - raw[i].max() if raw.shape[1] else float("nan")
@@ -680,7 +682,8 @@ class PoseEstimator:
             scene = self._without_background(scene)
         t["background"] = (time.perf_counter() - t0) * 1e3
         t0 = time.perf_counter()
-        pts = boundary_points(scene, edges, band_px=cfg.band_px, depth_tolerance=cfg.foreground_tolerance * d)
+        view = _camera_view(scene, cfg.band_px)
+        pts = _points_on_edges(view, scene, edges, cfg.foreground_tolerance * d)
 
         t["boundary"] = (time.perf_counter() - t0) * 1e3
         if len(pts) < cfg.tangent_k:
@@ -705,7 +708,7 @@ class PoseEstimator:
             res = replace(res, detections=res.detections + self._surface_hypotheses(*scene_surface, surface))
             t["surface.voting"] = (time.perf_counter() - t0) * 1e3
             t0 = time.perf_counter()
-            res = self._refine_on_surface(scene_surface, res, scene, edges, pts, tan, surface, k_out)
+            res = self._refine_on_surface(scene_surface, res, scene, view, edges, pts, tan, surface, k_out)
             t["surface.refine"] = (time.perf_counter() - t0) * 1e3
         poses = res.poses
         return Estimate(poses, np.einsum("ij,njk->nik", scene.T_cam_sensor, poses), res, t, edges, pts)

@@ -195,26 +195,11 @@ pub fn icp_within(
     params: &IcpParams,
     allowed: impl Fn(&Pose) -> bool,
 ) -> Result<IcpResult> {
-    if src.is_empty() {
-        return Err(invalid("source", "needs at least one point, got none"));
-    }
-    if src_dirs.len() != src.len() {
-        return Err(invalid(
-            "source_directions",
-            "needs one direction per source point",
-        ));
-    }
+    check_source(src, src_dirs, params)?;
     if params.method == IcpMethod::PointToPlane && kind != FeatureKind::Surface {
         return Err(invalid(
             "method",
             "point-to-plane needs surface normals; use point-to-point for boundary points",
-        ));
-    }
-    if !(params.max_correspondence_distance.is_finite() && params.max_correspondence_distance > 0.0)
-    {
-        return Err(invalid(
-            "max_correspondence_distance",
-            "must be a positive length",
         ));
     }
     let mut pose = *init;
@@ -320,20 +305,7 @@ pub fn joint_icp(
         return Err(invalid("terms", "needs at least one term, got none"));
     }
     for t in terms {
-        if t.src.is_empty() || t.src_dirs.len() != t.src.len() {
-            return Err(invalid(
-                "terms",
-                "every term needs source points with one direction each",
-            ));
-        }
-        if !(t.params.max_correspondence_distance.is_finite()
-            && t.params.max_correspondence_distance > 0.0)
-        {
-            return Err(invalid(
-                "max_correspondence_distance",
-                "must be a positive length",
-            ));
-        }
+        check_source(t.src, t.src_dirs, t.params)?;
     }
     let mut pose = *init;
     let mut iterations = 0;
@@ -413,6 +385,27 @@ pub fn joint_icp(
         iterations,
         fits,
     })
+}
+
+/// Source points with one direction each, and a usable correspondence distance.
+fn check_source(src: &[Vec3], src_dirs: &[Vec3], params: &IcpParams) -> Result<()> {
+    if src.is_empty() {
+        return Err(invalid("source", "needs at least one point, got none"));
+    }
+    if src_dirs.len() != src.len() {
+        return Err(invalid(
+            "source_directions",
+            "needs one direction per source point",
+        ));
+    }
+    if !(params.max_correspondence_distance.is_finite() && params.max_correspondence_distance > 0.0)
+    {
+        return Err(invalid(
+            "max_correspondence_distance",
+            "must be a positive length",
+        ));
+    }
+    Ok(())
 }
 
 /// Fitness (matches / sources) and RMSE of the matches.
