@@ -6,19 +6,23 @@ turn) is at least 0.15.
 
     python benchmarks/bench_paper_table.py [--scenes 20] [--parts-per-scene 12] [--lights A,B,C,D]
         [--detectors canny,dled] [--evaluate-scenes N] [--cache /tmp/ppf-meam-bins] [--out bench-results] [--threads 2]
+        [--seed 2026] [--surface field=value,...]
 
-Datasets are simulated once into --cache (seed 2026 + part index) and reused.
+Datasets are simulated once into --cache (seed --seed + part index) and reused. The README's
+tables use the default seed; tune settings on other bins (e.g. ``--seed 5000 --scenes 60
+--lights A``, simulated under the given lights only) and confirm on the table's bins.
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
-from ppf_meam.estimator import CannyEdges
+from ppf_meam.estimator import CannyEdges, EstimatorConfig
 from ppf_meam.evaluate import evaluate_dataset, write_report
 from ppf_meam.meam import build_meam_model
 from ppf_meam.parts import BUILTIN_PARTS, builtin_part
@@ -43,15 +47,36 @@ def detectors(names: list[str]) -> dict:
     return out
 
 
-def cached_bins(name: str, cache: str, scenes: int, parts_per_scene: int, threads: int) -> SimDataset:
+TABLE_SEED = 2026
+ALL_LIGHTS = ("A", "B", "C", "D")
+
+
+def cached_bins(name: str, cache: str, scenes: int, parts_per_scene: int, threads: int, *, seed: int = TABLE_SEED, lights: tuple[str, ...] = ALL_LIGHTS) -> SimDataset:
     """The simulated bins of a built-in part in ``cache``, simulated there first if missing
-    (seed 2026 + the part's index in PAPER_PARTS, so every benchmark sees the same bins)."""
-    root = Path(cache) / f"{name}_{scenes}x{parts_per_scene}"
+    (``seed`` + the part's index in PAPER_PARTS, so every benchmark sees the same bins)."""
+    suffix = ("" if seed == TABLE_SEED else f"_seed{seed}") + ("" if tuple(lights) == ALL_LIGHTS else "_" + "".join(lights))
+    root = Path(cache) / f"{name}_{scenes}x{parts_per_scene}{suffix}"
     try:
         return SimDataset(root)
     except FileNotFoundError:
-        seed = 2026 + (PAPER_PARTS.index(name) if name in PAPER_PARTS else len(PAPER_PARTS) + sorted(BUILTIN_PARTS).index(name))
-        return simulate_dataset(builtin_part(name), root, part_name=name, scenes=scenes, parts_per_scene=parts_per_scene, seed=seed, num_threads=threads)
+        seed += PAPER_PARTS.index(name) if name in PAPER_PARTS else len(PAPER_PARTS) + sorted(BUILTIN_PARTS).index(name)
+        return simulate_dataset(
+            builtin_part(name), root, part_name=name, scenes=scenes, parts_per_scene=parts_per_scene, lights=tuple(lights), seed=seed, num_threads=threads
+        )
+
+
+def estimator_config(overrides: str) -> EstimatorConfig | None:
+    """The default EstimatorConfig with SurfaceRefinement fields set from ``a=1,b=0.5``."""
+    if not overrides:
+        return None
+    defaults = EstimatorConfig().surface
+    kw = {}
+    for item in overrides.split(","):
+        key, _, value = item.partition("=")
+        if not hasattr(defaults, key):
+            raise SystemExit(f"--surface: SurfaceRefinement has no field {key!r}")
+        kw[key] = type(getattr(defaults, key))(value)
+    return EstimatorConfig(surface=replace(defaults, **kw))
 
 
 def share_right(right: np.ndarray, selected: np.ndarray) -> str:
@@ -74,9 +99,12 @@ def main() -> None:
     ap.add_argument("--cache", default="/tmp/ppf-meam-bins")
     ap.add_argument("--out", default="bench-results")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--seed", type=int, default=TABLE_SEED, help=f"bins' seed (part index added); {TABLE_SEED} = the README's tables")
     ap.add_argument("--no-merged", action="store_true", help="skip the merged-model comparison")
     ap.add_argument("--evaluate-scenes", type=int, default=None, help="evaluate only the first N scenes of each dataset")
+    ap.add_argument("--surface", default="", help="SurfaceRefinement overrides, e.g. free_space_weight=0,rounds=2")
     args = ap.parse_args()
+    config = estimator_config(args.surface)
     lights = args.lights.split(",")
     dets = detectors(args.detectors.split(","))
     reports, merged_rows = [], []
@@ -84,12 +112,13 @@ def main() -> None:
         if name not in BUILTIN_PARTS:
             raise SystemExit(f"unknown part {name!r}")
         part = builtin_part(name)
-        ds = cached_bins(name, args.cache, args.scenes, args.parts_per_scene, args.threads)
+        lights_made = ALL_LIGHTS if args.seed == TABLE_SEED else tuple(lights)
+        ds = cached_bins(name, args.cache, args.scenes, args.parts_per_scene, args.threads, seed=args.seed, lights=lights_made)
         t0 = time.perf_counter()
         model = build_meam_model(part, num_threads=args.threads)
         build_s = time.perf_counter() - t0
         only = range(min(args.evaluate_scenes, len(ds))) if args.evaluate_scenes else None
-        rep = evaluate_dataset(ds, model, detectors=dets, lights=lights, part=name, scenes=only, num_threads=args.threads)
+        rep = evaluate_dataset(ds, model, detectors=dets, lights=lights, part=name, scenes=only, estimator_config=config, num_threads=args.threads)
         reports.append(rep)
         print(rep.to_markdown())
         print(f"{name}: MEAM build {build_s:.1f} s ({model.n_views} views, {model.n_points} points, {model.n_entries} entries)")
@@ -111,7 +140,7 @@ def main() -> None:
             merged = build_meam_model(part, num_threads=args.threads, merged=True)
             mbuild = time.perf_counter() - t0
             first = next(iter(dets))
-            mrep = evaluate_dataset(ds, merged, detectors={first: dets[first]}, lights=[lights[0]], part=name, scenes=only, num_threads=args.threads)
+            mrep = evaluate_dataset(ds, merged, detectors={first: dets[first]}, lights=[lights[0]], part=name, scenes=only, estimator_config=config, num_threads=args.threads)
             c_meam = next(c for c in rep.cells() if c.light == lights[0] and c.detector == first)
             c_merged = mrep.cells()[0]
             v_meam = stage_medians(rep, lights[0]).get("match.voting", 0.0)

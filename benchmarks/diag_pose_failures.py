@@ -20,6 +20,7 @@ cache, /tmp/ppf-meam-bins/pipe_tee_20x12).
 from __future__ import annotations
 
 import argparse
+import inspect
 from dataclasses import replace
 
 import numpy as np
@@ -57,9 +58,16 @@ def main() -> None:
     seen: dict = {}
     second_stage = est._refine_on_surface
 
-    def recording(scene, res, edges, boundary, tangents, sr, k_out):
-        seen.update(scene=scene, res=res, edges=edges, boundary=boundary, tangents=tangents, sr=sr)
-        return second_stage(scene, res, edges, boundary, tangents, sr, k_out)
+    def recording(*args):
+        seen["call"] = inspect.signature(second_stage).bind(*args)
+        return second_stage(*args)
+
+    def second_stage_of(detection) -> float:
+        """The score ``detection`` gets through the second stage of the scene just estimated."""
+        call = seen["call"]
+        kw = dict(call.arguments, res=replace(call.arguments["res"], detections=(detection,)), k_out=1)
+        out = second_stage(**kw)
+        return out.detections[0].score if len(out.detections) else float("nan")
 
     est._refine_on_surface = recording
     centre = mesh.centroid
@@ -74,7 +82,7 @@ def main() -> None:
         def right(P: np.ndarray) -> bool:
             return min(mssd(P, T, points, symmetries) for T in truths) < 0.1 * diameter
 
-        cands = seen["res"].detections if seen else ()
+        cands = seen["call"].arguments["res"].detections if seen else ()
         n_right_c = sum(right(d.pose) for d in cands)
         n_right = sum(right(P) for P in e.poses_sensor)
         for k, v in (("candidates", len(cands)), ("right candidates", n_right_c), ("top", len(e)), ("right top", n_right)):
@@ -88,9 +96,7 @@ def main() -> None:
             dc = [np.linalg.norm(c - (T[:3, :3] @ centre + T[:3, 3])) for T in truths]
             j = int(np.argmin(dc))
             rot, _ = symmetric_pose_error(d.pose, truths[j], symmetries)
-            fake = replace(seen["res"], detections=(replace(d, pose=truths[j]),))
-            g = second_stage(seen["scene"], fake, seen["edges"], seen["boundary"], seen["tangents"], seen["sr"], 1)
-            true_score = g.detections[0].score if len(g.detections) else float("nan")
+            true_score = second_stage_of(replace(d, pose=truths[j]))
             # The turn's axis in the model frame, and whether the instance shows the sensor its
             # model +z side (a plate's ridges, say).
             axis = _rotation_axis(truths[j][:3, :3].T @ d.pose[:3, :3])

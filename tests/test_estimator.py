@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from ppf_meam import InvalidInputError
-from ppf_meam.estimator import CannyEdges, PoseEstimator, Scene, SurfaceRefinement, _camera_view, boundary_points
+from ppf_meam.estimator import CannyEdges, PoseEstimator, RegionOfInterest, Scene, SurfaceRefinement, _camera_view, _sensor_sight_lines, _SightLines, boundary_points
 from ppf_meam.evaluation import pose_error
 from ppf_meam.meam import MEAMParams, build_meam_model, view_directions
 from ppf_meam.parts import builtin_part
@@ -218,7 +218,7 @@ def test_a_pose_whose_half_turn_explains_the_image_as_well_scores_lower():
     pe = PoseEstimator(model, edges=CannyEdges(), surface=part, num_threads=2)
     est = pe.estimate(scene)
     sr = pe.config.surface
-    nearest = _camera_view(scene, pe.config.band_px).nearest
+    sight = pe._sight_lines(scene, scene, _camera_view(scene, pe.config.band_px))
     top = est.match.detections[0]
     assert top.turn_margin < sr.clear_margin, top.turn_margin  # the view does not decide
     # The score: the final score, discounted towards half as far as the half turn explains
@@ -228,17 +228,34 @@ def test_a_pose_whose_half_turn_explains_the_image_as_well_scores_lower():
         edge = pe._image_edge_scores(d.pose[None], scene, est.edges, edge_distance, sr.edge_tolerance_px)[0]
         final = (1 - sr.surface_weight) * edge + sr.surface_weight * d.icp_fitness
         confidence = 0.5 + 0.5 * np.clip(d.turn_margin / sr.clear_margin, 0, 1)
-        free_space = max(0.0, 1 - sr.free_space_weight * pe._free_space_violations(d.pose[None], scene, nearest, sr)[0])
+        free_space = max(0.0, 1 - sr.free_space_weight * pe._free_space_violations(d.pose[None], sight, sr)[0])
         assert d.score == pytest.approx(final * confidence * free_space, abs=1e-6)
 
 
-def test_a_pose_the_sensor_sees_through_is_marked_by_the_free_space_check(bracket_model):
+def test_the_sensor_grid_is_found_in_an_organized_cloud(bracket_model):
+    part, _ = bracket_model
+    K = np.array([[1100.0, 0, 300.5], [0, 1150.0, 250.0], [0, 0, 1]])
+    _, cloud, _, _ = render_alone(part, view_directions(MEAMParams().n_views)[4], K=K)
+    grid = _sensor_sight_lines(cloud)
+    assert grid is not None
+    np.testing.assert_allclose(grid.K, K, atol=1e-3)
+    assert np.isfinite(grid.nearest).sum() >= np.isfinite(cloud[..., 2]).sum()
+    # Points moved off their cells (a resampled cloud) or too few to fit: no grid.
+    shuffled = cloud.reshape(-1, 3)[np.random.default_rng(0).permutation(cloud.shape[0] * cloud.shape[1])].reshape(cloud.shape)
+    assert _sensor_sight_lines(shuffled) is None
+    few = np.full_like(cloud, np.nan)
+    few[:4, :4] = cloud[:4, :4]
+    assert _sensor_sight_lines(few) is None
+
+
+@pytest.mark.parametrize("lines", ["sensor grid", "camera"])
+def test_a_pose_the_sensor_sees_through_is_marked_by_the_free_space_check(bracket_model, lines):
     part, model = bracket_model
     img, cloud, K, truth = render_alone(part, view_directions(MEAMParams().n_views)[4])
     scene = Scene(img, cloud, K)
     pe = PoseEstimator(model, edges=CannyEdges(), surface=part, num_threads=2)
     sr = pe.config.surface
-    nearest = _camera_view(scene, pe.config.band_px).nearest
+    sight = _sensor_sight_lines(cloud) if lines == "sensor grid" else _SightLines(np.eye(4), K, np.zeros(5), _camera_view(scene, pe.config.band_px).nearest)
     # Along the line of sight through the part's centre: nearer the sensor, the pose claims a
     # surface in front of what the sensor sees; farther, the real part hides it.
     centre = truth[:3, :3] @ part.bounds.mean(axis=0) + truth[:3, 3]
@@ -246,10 +263,41 @@ def test_a_pose_the_sensor_sees_through_is_marked_by_the_free_space_check(bracke
     nearer, farther = truth.copy(), truth.copy()
     nearer[:3, 3] -= 0.3 * model.diameter * ray
     farther[:3, 3] += 0.3 * model.diameter * ray
-    v = pe._free_space_violations(np.array([truth, nearer, farther]), scene, nearest, sr)
+    v = pe._free_space_violations(np.array([truth, nearer, farther]), sight, sr)
     assert v[0] < 0.05 and v[1] > 0.8 and v[2] < 0.05, v
     off = replace(sr, free_space_weight=0.0)
-    assert not pe._free_space_violations(np.array([nearer]), scene, nearest, off).any()
+    assert not pe._free_space_violations(np.array([nearer]), sight, off).any()
+
+
+def test_free_space_is_judged_on_the_whole_cloud(bracket_model):
+    part, model = bracket_model
+    # A wide view, so the part fits in it beside itself.
+    img, cloud, K, truth = render_alone(part, view_directions(MEAMParams().n_views)[4], K=np.array([[600.0, 0, 319.5], [0, 600.0, 239.5], [0, 0, 1]]))
+    # A wall behind the part, and a region of interest around the part alone.
+    centre = truth[:3, :3] @ part.bounds.mean(axis=0) + truth[:3, 3]
+    rows, cols = np.nonzero(~np.isfinite(cloud[..., 2]))
+    z = centre[2] + model.diameter
+    cloud[rows, cols] = np.column_stack([(cols - K[0, 2]) * z / K[0, 0], (rows - K[1, 2]) * z / K[1, 1], np.full(len(rows), z)])
+    box = np.eye(4)
+    box[:3, 3] = centre
+    # Half a millimetre between camera and sensor: not registered, so the camera's view
+    # projects the points, in whatever order the cloud holds them.
+    T_cam_sensor = np.eye(4)
+    T_cam_sensor[0, 3] = 0.5
+    scene = Scene(img, cloud, K, T_cam_sensor=T_cam_sensor, roi=RegionOfInterest(box, np.full(3, 0.6 * model.diameter)))
+    pe = PoseEstimator(model, edges=CannyEdges(), surface=part, num_threads=2)
+    sr = pe.config.surface
+    # The part moved sideways, off itself, in front of the wall: the wall lies outside the
+    # region of interest but the sensor saw it, so the pose claims seen free space. (Seen
+    # nowhere would leave it unjudged.)
+    beside = truth.copy()
+    beside[0, 3] += 1.2 * model.diameter
+    used = replace(scene, cloud=np.where(scene.roi.contains(cloud)[..., None], cloud, np.nan).astype(np.float32))
+    for given_cloud in (cloud, cloud.reshape(-1, 3)[::-1].reshape(cloud.shape)):  # with and without its grid
+        given = replace(scene, cloud=np.ascontiguousarray(given_cloud))
+        sight = pe._sight_lines(given, used, _camera_view(used, pe.config.band_px))
+        assert pe._free_space_violations(beside[None], sight, sr)[0] > 0.8
+        assert pe._free_space_violations(truth[None], sight, sr)[0] < 0.05
 
 
 def test_half_turns_keep_the_part_in_its_own_box():

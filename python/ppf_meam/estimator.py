@@ -204,8 +204,70 @@ def _camera_view(scene: Scene, band_px: int | None) -> _CameraView:
             band_px = max(1, int(np.ceil(max(h / cloud.shape[0], w / cloud.shape[1]))))
     zbuf = np.full(h * w, np.inf)
     np.minimum.at(zbuf, flat, depth)
-    nearest = cv2.erode(zbuf.reshape(h, w).astype(np.float32), np.ones((2 * band_px + 1,) * 2, np.uint8))
+    nearest = _nearest_within(zbuf.reshape(h, w), band_px)
     return _CameraView(pts, flat, depth, nearest, band_px)
+
+
+def _nearest_within(depth: np.ndarray, band_px: int) -> np.ndarray:
+    """Per pixel the least of ``depth`` within ``band_px`` (float32; inf stays inf, also at
+    the border, where OpenCV would pad with its largest float)."""
+    kernel = np.ones((2 * band_px + 1,) * 2, np.uint8)
+    return cv2.erode(depth.astype(np.float32), kernel, borderType=cv2.BORDER_CONSTANT, borderValue=np.inf)
+
+
+@dataclass(frozen=True)
+class _SightLines:
+    """What one pinhole looks through: per pixel, the depth of the nearest cloud point it
+    sees there (within ``band_px``; inf where none), and the projection of sensor-frame
+    points into it (``T``: sensor -> pinhole; ``K``, ``dist``: the OpenCV model)."""
+
+    T: np.ndarray
+    K: np.ndarray
+    dist: np.ndarray
+    nearest: np.ndarray
+
+    def seen_behind(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """For sensor-frame ``points``: the depth of each from the pinhole and the depth seen
+        at its pixel (NaN where it lies behind the pinhole, outside the image or on a pixel
+        that sees nothing)."""
+        pc = points @ self.T[:3, :3].T + self.T[:3, 3]
+        seen = np.full(len(pc), np.nan)
+        front = np.flatnonzero(pc[:, 2] > 0)
+        if len(front) == 0:
+            return pc[:, 2], seen
+        h, w = self.nearest.shape
+        if self.dist.any():
+            uv, _ = cv2.projectPoints(pc[front].reshape(-1, 1, 3), np.zeros(3), np.zeros(3), self.K, self.dist)
+        else:  # a plain pinhole (the sensor's own): no need for OpenCV's distortion model
+            uv = (pc[front] / pc[front, 2:]) @ self.K[:2].T
+        uv = np.round(uv.reshape(-1, 2)).astype(np.int64)
+        inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+        depth = self.nearest[uv[inside, 1], uv[inside, 0]].astype(np.float64)
+        seen[front[inside]] = np.where(np.isfinite(depth), depth, np.nan)
+        return pc[:, 2], seen
+
+
+def _sensor_sight_lines(cloud: np.ndarray, *, max_rms_px: float = 0.25) -> _SightLines | None:
+    """The organized cloud's own pinhole (column = fx X / Z + cx, row = fy Y / Z + cy, fitted
+    to its valid points) and its depth, min-filtered over one cell: every cell a line of sight
+    the sensor measured. None when the points do not sit on such a grid within ``max_rms_px``
+    (a cloud resampled or given in another frame)."""
+    finite = finite_rows(cloud)
+    # Every 4th row and column is plenty for four numbers.
+    rows, cols = np.nonzero(finite[::4, ::4] & (np.nan_to_num(cloud[::4, ::4, 2]) > 0))
+    if len(rows) < 100:
+        return None
+    rows, cols = 4 * rows, 4 * cols
+    p = cloud[rows, cols].astype(np.float64)
+    K = np.eye(3)
+    for axis, pixel in ((0, cols), (1, rows)):
+        A = np.column_stack([p[:, axis] / p[:, 2], np.ones(len(p))])
+        (f, c), *_ = np.linalg.lstsq(A, pixel.astype(np.float64), rcond=None)
+        if not f > 0 or np.sqrt(np.mean((A @ (f, c) - pixel) ** 2)) > max_rms_px:
+            return None
+        K[axis, axis], K[axis, 2] = f, c
+    depth = np.where(finite, cloud[..., 2], np.inf).astype(np.float32)
+    return _SightLines(np.eye(4), K, np.zeros(5), _nearest_within(depth, 1))
 
 
 def _points_on_edges(view: _CameraView, scene: Scene, edges: np.ndarray, depth_tolerance: float | None) -> np.ndarray:
@@ -271,10 +333,15 @@ class SurfaceRefinement:
     turn explains it as well (a coin toss: the part may as well lie turned over); 0 = no
     discount. So the top K prefer parts whose side the view decides. And times
     ``max(0, 1 - free_space_weight * v)``, where ``v`` is the share of the pose's
-    sensor-facing surface samples, projected into the image, behind which the camera sees a
-    cloud point more than ``free_space_tolerance`` (fraction of D) farther away: the sensor
-    looks through where the pose claims a part (0 = off). Right poses leave ``v`` at
-    0.04-0.07, wrong ones at 0.17-0.29 (candidate dumps of simulated bins, light A).
+    sensor-facing surface samples behind which the sensor saw a cloud point more than
+    ``free_space_tolerance`` (fraction of D) farther away: it looks through where the pose
+    claims a part (0 = off). The whole cloud counts, the bin floor and what the region of
+    interest leaves out too, along the sensor's own lines of sight: an organized cloud holds
+    its sensor's pinhole, fitted per scene; a cloud that does not (resampled, or in another
+    frame) is judged along the camera's. Right poses leave ``v`` at 0.04-0.07, wrong ones at
+    0.17-0.29 (candidate dumps of simulated bins, light A). On 60 simulated bins per part
+    (light A, Canny) judging the whole cloud along the sensor's lines of sight, not the
+    region of interest along the camera's, took the pipe tee from 70.7 to 76.3 %.
 
     Of poses whose part centres lie within ``same_place`` (fraction of D), or whose surfaces
     lie within a mean distance of ``same_shape`` (fraction of D, the distance ADD-S measures)
@@ -497,36 +564,41 @@ class PoseEstimator:
             np.ascontiguousarray(cam), scene.K, scene.dist, np.ascontiguousarray(edges), np.ascontiguousarray(edge_distance, dtype=np.float32), float(tolerance_px), as_threads(self.num_threads)
         )
 
-    def _free_space_violations(self, poses: np.ndarray, scene: Scene, nearest: np.ndarray, sr: SurfaceRefinement) -> np.ndarray:
-        """Per pose (model -> sensor): the share of its sensor-facing surface samples,
-        projected into the image, behind which the camera sees a cloud point farther than
-        ``free_space_tolerance * D`` (``nearest``: the scene's :class:`_CameraView` depth per
-        pixel; pixels with none do not count). 0 where none can be judged."""
+    def _free_space_violations(self, poses: np.ndarray, sight: _SightLines, sr: SurfaceRefinement) -> np.ndarray:
+        """Per pose (model -> sensor): the share of its sensor-facing surface samples behind
+        which ``sight`` sees a cloud point farther than ``free_space_tolerance * D`` (pixels
+        that see none do not count). 0 where none can be judged."""
         out = np.zeros(len(poses))
         if len(poses) == 0 or sr.free_space_weight == 0:
             return out
-        h, w = nearest.shape
         mpts, mnrm = self.surface
         # About 500 samples stand for the surface.
         step = max(1, len(mpts) // 500)
         mpts, mnrm = mpts[::step].astype(np.float64), mnrm[::step].astype(np.float64)
-        T = scene.T_cam_sensor
         tol = sr.free_space_tolerance * self.model.diameter
-        for i, pose in enumerate(poses):
-            p = mpts @ pose[:3, :3].T + pose[:3, 3]
-            facing = np.einsum("ij,ij->i", mnrm @ pose[:3, :3].T, p) < 0
-            pc = p[facing] @ T[:3, :3].T + T[:3, 3]
-            pc = pc[pc[:, 2] > 0]
-            if len(pc) == 0:
-                continue
-            uv, _ = cv2.projectPoints(pc.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), scene.K, scene.dist)
-            uv = np.round(uv.reshape(-1, 2)).astype(np.int64)
-            inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
-            seen = nearest[uv[inside, 1], uv[inside, 0]]
-            judged = np.isfinite(seen)
-            if judged.any():
-                out[i] = float(np.mean(seen[judged] > pc[inside, 2][judged] + tol))
-        return out
+        # All poses' sensor-facing samples projected at once.
+        poses = np.asarray(poses, dtype=np.float64)
+        turned = poses[:, :3, :3].transpose(0, 2, 1)
+        placed = np.matmul(mpts, turned) + poses[:, None, :3, 3]
+        facing = np.sum(np.matmul(mnrm, turned) * placed, axis=2) < 0
+        owner = np.nonzero(facing)[0]
+        depth, seen = sight.seen_behind(placed[facing])
+        judged = np.isfinite(seen)
+        n = np.bincount(owner[judged], minlength=len(poses))
+        through = np.bincount(owner[judged], weights=seen[judged] > depth[judged] + tol, minlength=len(poses))
+        return np.divide(through, n, out=out, where=n > 0)
+
+    def _sight_lines(self, given: Scene, used: Scene, view: _CameraView) -> _SightLines:
+        """Free space as the sensor measured it, on the whole cloud as given (the bin floor,
+        and whatever a region of interest leaves out, are seen space too): along the
+        sensor's own lines of sight when the cloud keeps its grid, else the camera's
+        (``view``: the camera's view of ``used``, the scene the estimate works on)."""
+        grid = _sensor_sight_lines(given.cloud)
+        if grid is not None:
+            return grid
+        if used is not given:
+            view = _camera_view(given, self.config.band_px)
+        return _SightLines(given.T_cam_sensor, given.K, given.dist, view.nearest)
 
     def _scene_surface(self, scene: Scene, sr: SurfaceRefinement) -> tuple[np.ndarray, np.ndarray]:
         """The cloud's points with normals, ``sampling_fraction`` of D apart."""
@@ -548,7 +620,7 @@ class PoseEstimator:
         return tuple(replace(h, view=self.model.seen_view(h.pose)) for h in found)
 
     def _refine_on_surface(
-        self, surface: tuple[np.ndarray, np.ndarray], res: MatchResult, scene: Scene, view: _CameraView, edges: np.ndarray, boundary: np.ndarray, tangents: np.ndarray,
+        self, surface: tuple[np.ndarray, np.ndarray], res: MatchResult, scene: Scene, sight: _SightLines, edges: np.ndarray, boundary: np.ndarray, tangents: np.ndarray,
         sr: SurfaceRefinement, k_out: int,
     ) -> MatchResult:
         d = self.model.diameter
@@ -613,7 +685,7 @@ class PoseEstimator:
             # A pose ICP left a few degrees off: the nudge replaces it when its final score is higher.
             nudged = self._image_edge_scores(np.array([T @ F for T in poses for F in self._nudges]), scene, edges, edge_distance, sr.edge_tolerance_px)
             try_turns(self._nudges, nudged.reshape(len(poses), -1), lambda i, best: best > edge[i], lambda i, e, f: final_score(e, f) > final_score(edge[i], fitness[i]))
-        free_space = np.clip(1 - sr.free_space_weight * self._free_space_violations(poses, scene, view.nearest, sr), 0.0, 1.0)
+        free_space = np.clip(1 - sr.free_space_weight * self._free_space_violations(poses, sight, sr), 0.0, 1.0)
         refined = []
         for i, det in enumerate(res.detections):
             margin = edge[i] - raw[i].max() if raw.shape[1] else float("nan")
@@ -666,6 +738,7 @@ class PoseEstimator:
         t0 = time.perf_counter()
         d = self.model.diameter
         cfg = self.config
+        given = scene
 
         def nothing(points: np.ndarray) -> Estimate:
             empty = np.zeros((0, 4, 4))
@@ -708,7 +781,8 @@ class PoseEstimator:
             res = replace(res, detections=res.detections + self._surface_hypotheses(*scene_surface, surface))
             t["surface.voting"] = (time.perf_counter() - t0) * 1e3
             t0 = time.perf_counter()
-            res = self._refine_on_surface(scene_surface, res, scene, view, edges, pts, tan, surface, k_out)
+            sight = self._sight_lines(given, scene, view)
+            res = self._refine_on_surface(scene_surface, res, scene, sight, edges, pts, tan, surface, k_out)
             t["surface.refine"] = (time.perf_counter() - t0) * 1e3
         poses = res.poses
         return Estimate(poses, np.einsum("ij,njk->nik", scene.T_cam_sensor, poses), res, t, edges, pts)
