@@ -748,9 +748,8 @@ class PoseEstimator:
             inside = scene.roi.contains(scene.cloud)
             if not inside.any():
                 return nothing(np.zeros((0, 3), np.float32))
-            cloud = scene.cloud.astype(np.float32)  # a copy: the caller's cloud stays as it was
-            cloud[~inside] = np.nan
-            scene = replace(scene, cloud=cloud)
+            # A new cloud (the caller's stays as it was), in one pass.
+            scene = replace(scene, cloud=np.where(inside[..., None], scene.cloud.astype(np.float32, copy=False), np.float32(np.nan)))
         if cfg.background_planes > 0:
             scene = self._without_background(scene)
         t["background"] = (time.perf_counter() - t0) * 1e3

@@ -391,46 +391,50 @@ pub fn detect(
     out.timings.selection_ms = ms(t);
 
     let t = Instant::now();
-    let mut dets: Vec<Detection> = Vec::with_capacity(selected.len());
-    for h in selected {
-        let idx = &view_pts[h.view as usize];
-        let mut det = Detection {
-            pose: h.pose,
-            score: h.score,
-            votes: h.votes,
-            cluster_votes: h.cluster_votes,
-            view: h.view,
-            icp_fitness: 0.0,
-            icp_rmse: 0.0,
-            icp_iterations: 0,
-        };
-        if params.refine {
-            let src: Vec<Vec3> = idx.iter().map(|&i| model.points[i]).collect();
-            let dirs: Vec<Vec3> = idx.iter().map(|&i| model.directions[i]).collect();
-            let method = if model.params.kind == FeatureKind::Surface {
-                IcpMethod::PointToPlane
-            } else {
-                IcpMethod::PointToPoint
+    // Each selected hypothesis refined on its own, in parallel; collected in order.
+    let refined: Result<Vec<Detection>> = selected
+        .par_iter()
+        .map(|h| {
+            let idx = &view_pts[h.view as usize];
+            let mut det = Detection {
+                pose: h.pose,
+                score: h.score,
+                votes: h.votes,
+                cluster_votes: h.cluster_votes,
+                view: h.view,
+                icp_fitness: 0.0,
+                icp_rmse: 0.0,
+                icp_iterations: 0,
             };
-            let ip = IcpParams {
-                method,
-                max_iterations: params.icp_max_iterations,
-                max_correspondence_distance: params.icp_distance * d,
-                min_direction_cos: rule.min_direction_cos,
-                ..Default::default()
-            };
-            let r = icp(&src, &dirs, model.params.kind, &refine_scene, &h.pose, &ip)?;
-            det.pose = r.pose;
-            det.icp_fitness = r.fitness;
-            det.icp_rmse = r.inlier_rmse;
-            det.icp_iterations = r.iterations;
-        }
-        // ICP may have turned the pose towards another view.
-        det.view = model.seen_view(&det.pose);
-        let idx = &view_pts[det.view as usize];
-        det.score = score(model, idx, &det.pose, &refine_scene, &rule, None, None);
-        dets.push(det);
-    }
+            if params.refine {
+                let src: Vec<Vec3> = idx.iter().map(|&i| model.points[i]).collect();
+                let dirs: Vec<Vec3> = idx.iter().map(|&i| model.directions[i]).collect();
+                let method = if model.params.kind == FeatureKind::Surface {
+                    IcpMethod::PointToPlane
+                } else {
+                    IcpMethod::PointToPoint
+                };
+                let ip = IcpParams {
+                    method,
+                    max_iterations: params.icp_max_iterations,
+                    max_correspondence_distance: params.icp_distance * d,
+                    min_direction_cos: rule.min_direction_cos,
+                    ..Default::default()
+                };
+                let r = icp(&src, &dirs, model.params.kind, &refine_scene, &h.pose, &ip)?;
+                det.pose = r.pose;
+                det.icp_fitness = r.fitness;
+                det.icp_rmse = r.inlier_rmse;
+                det.icp_iterations = r.iterations;
+            }
+            // ICP may have turned the pose towards another view.
+            det.view = model.seen_view(&det.pose);
+            let idx = &view_pts[det.view as usize];
+            det.score = score(model, idx, &det.pose, &refine_scene, &rule, None, None);
+            Ok(det)
+        })
+        .collect();
+    let mut dets = refined?;
     dets.sort_by(|a, b| b.score.total_cmp(&a.score).then(b.votes.cmp(&a.votes)));
     // Two hypotheses that ICP brought to one pose are one instance: keep the better.
     let final_poses: Vec<Pose> = dets.iter().map(|x| x.pose).collect();
