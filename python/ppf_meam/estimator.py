@@ -348,7 +348,10 @@ class SurfaceRefinement:
     of each other, only the best is kept: two parts cannot fill one place.
     """
 
-    candidate_factor: int = 3
+    # 4, not 3: on 60 + 80 simulated bins per part (light A, Canny) the ridged plate gained
+    # 1.3 and 2.0 points, the pipe tee 1.4 and 1.3, the others lost at most 0.3, for 5-10 %
+    # more time per scene.
+    candidate_factor: int = 4
     sampling_fraction: float = 0.015
     coarse_distance: float = 0.05
     fine_distance: float = 0.015
