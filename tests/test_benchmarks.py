@@ -1,0 +1,53 @@
+"""The benchmark scripts still run: each on the smallest input it takes (one tiny simulated bin,
+one repeat). Their figures are not checked here; what breaks is a script left behind by a
+change of the code it calls (diag_pose_failures.py once was, for a session)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from .conftest import REPO
+
+BENCH = REPO / "benchmarks"
+
+
+def run_bench(script: str, *args: str) -> str:
+    out = subprocess.run([sys.executable, str(BENCH / script), *args], capture_output=True, text=True, timeout=600, cwd=REPO)
+    assert out.returncode == 0, f"{script} failed:\n{out.stdout[-2000:]}\n{out.stderr[-4000:]}"
+    return out.stdout
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("bins")
+
+
+def test_paper_table_and_pose_diagnosis_run_on_one_bin(cache):
+    out = run_bench(
+        "bench_paper_table.py", "--scenes", "1", "--parts-per-scene", "4", "--lights", "A", "--parts", "l_bracket", "--seed", "7",
+        "--surface", "nudge_deg=4.0", "--cache", str(cache), "--out", str(cache / "report"),
+    )
+    assert "| canny |" in out and "MEAM success" in out
+    assert (cache / "l_bracket_1x4_seed7_A" / "dataset.json").is_file()
+    out = run_bench("diag_pose_failures.py", str(cache / "l_bracket_1x4_seed7_A"), "--scenes", "1")
+    assert "right candidates" in out
+
+
+def test_paper_table_refuses_an_unknown_setting(cache):
+    out = subprocess.run(
+        [sys.executable, str(BENCH / "bench_paper_table.py"), "--surface", "no_such_field=1", "--cache", str(cache)], capture_output=True, text=True, timeout=120, cwd=REPO
+    )
+    assert out.returncode != 0 and "no_such_field" in out.stderr
+
+
+def test_estimate_timing_runs_on_one_bin(cache):
+    out = run_bench("bench_estimate.py", "--parts", "l_bracket", "--scenes", "1", "--repeats", "1", "--bins", "1", "--cache", str(cache))
+    assert "| l_bracket |" in out
+
+
+@pytest.mark.parametrize(("script", "args"), [("bench_dled.py", ("--repeats", "1")), ("bench_simulator.py", ("--parts", "4", "--repeats", "1"))])
+def test_small_benchmarks_run(script, args):
+    assert run_bench(script, *args).strip()
