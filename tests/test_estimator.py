@@ -207,6 +207,33 @@ def test_surface_voting_adds_the_part_seen_alone_to_the_second_stage(bracket_mod
     assert off._surface_model is None and off._surface_hypotheses(np.zeros((5, 3), np.float32), np.zeros((5, 3), np.float32), off.config.surface) == ()
 
 
+def test_a_plate_turned_over_is_turned_back_onto_its_surface():
+    import inspect
+
+    # Seen from its ridged side, a ridged plate whose candidate lies turned over: the half turn
+    # back starts a ridge's height off the surface the candidate was fitted to, out of the fine
+    # ICP's reach; the second stage refines it from the coarse ICP on and returns the truth.
+    part = builtin_part("ridged_plate")
+    model = build_meam_model(part, num_threads=2, progress=False)
+    img, cloud, K, truth = render_alone(part, np.array([0.2, 0.1, 1.0]) / np.linalg.norm([0.2, 0.1, 1.0]))
+    pe = PoseEstimator(model, edges=CannyEdges(), surface=part, num_threads=2)
+    second_stage, seen = pe._refine_on_surface, {}
+
+    def recording(*args):
+        seen["call"] = inspect.signature(second_stage).bind(*args)
+        return second_stage(*args)
+
+    pe._refine_on_surface = recording
+    pe.estimate(Scene(img, cloud, K))
+    over = next(F for F in pe._flips if F[2, 2] < -0.9)  # about an in-plane axis
+    args = dict(seen["call"].arguments)
+    res = args["res"]
+    args.update(res=replace(res, detections=(replace(res.detections[0], pose=truth @ over),)), k_out=1)
+    out = second_stage(**args)
+    rot, trans = pose_error(out.detections[0].pose, truth)
+    assert rot < 3.0 and trans < 0.03 * model.diameter, (rot, trans)
+
+
 def test_a_pose_whose_half_turn_explains_the_image_as_well_scores_lower():
     import cv2
 
