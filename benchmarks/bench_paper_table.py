@@ -75,7 +75,10 @@ def estimator_config(overrides: str) -> EstimatorConfig | None:
         key, _, value = item.partition("=")
         if not hasattr(defaults, key):
             raise SystemExit(f"--surface: SurfaceRefinement has no field {key!r}")
-        kw[key] = type(getattr(defaults, key))(value)
+        try:
+            kw[key] = type(getattr(defaults, key))(value)
+        except ValueError:
+            raise SystemExit(f"--surface: {key} wants a {type(getattr(defaults, key)).__name__}, got {value!r}") from None
     return EstimatorConfig(surface=replace(defaults, **kw))
 
 
@@ -108,11 +111,12 @@ def main() -> None:
     lights = args.lights.split(",")
     dets = detectors(args.detectors.split(","))
     reports, merged_rows = [], []
+    # The table's bins carry every light; other seeds are simulated under the lights asked for.
+    lights_made = ALL_LIGHTS if args.seed == TABLE_SEED else tuple(lights)
     for name in args.parts.split(","):
         if name not in BUILTIN_PARTS:
             raise SystemExit(f"unknown part {name!r}")
         part = builtin_part(name)
-        lights_made = ALL_LIGHTS if args.seed == TABLE_SEED else tuple(lights)
         ds = cached_bins(name, args.cache, args.scenes, args.parts_per_scene, args.threads, seed=args.seed, lights=lights_made)
         t0 = time.perf_counter()
         model = build_meam_model(part, num_threads=args.threads)

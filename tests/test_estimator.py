@@ -210,9 +210,8 @@ def test_surface_voting_adds_the_part_seen_alone_to_the_second_stage(bracket_mod
 def test_a_plate_turned_over_is_turned_back_onto_its_surface():
     import inspect
 
-    # Seen from its ridged side, a ridged plate whose candidate lies turned over: the half turn
-    # back starts a ridge's height off the surface the candidate was fitted to, out of the fine
-    # ICP's reach; the second stage refines it from the coarse ICP on and returns the truth.
+    # Seen from its ridged side, a ridged plate whose candidate lies turned over (about an
+    # in-plane axis): the second stage's half turns bring it back to the truth.
     part = builtin_part("ridged_plate")
     model = build_meam_model(part, num_threads=2, progress=False)
     img, cloud, K, truth = render_alone(part, np.array([0.2, 0.1, 1.0]) / np.linalg.norm([0.2, 0.1, 1.0]))

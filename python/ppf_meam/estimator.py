@@ -196,16 +196,27 @@ def _camera_view(scene: Scene, band_px: int | None) -> _CameraView:
         pc = pts @ T[:3, :3].T + T[:3, 3]
         front = pc[:, 2] > 0
         pts, pc = pts[front], pc[front]
-        uv, _ = cv2.projectPoints(pc.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), scene.K, scene.dist)
-        uv = np.round(uv.reshape(-1, 2)).astype(np.int64)
-        inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
-        pts, flat, depth = pts[inside], uv[inside, 1] * w + uv[inside, 0], pc[inside, 2]
+        flat, inside = _pixels(pc, scene.K, scene.dist, (h, w))
+        pts, flat, depth = pts[inside], flat[inside], pc[inside, 2]
         if band_px is None:
             band_px = max(1, int(np.ceil(max(h / cloud.shape[0], w / cloud.shape[1]))))
     zbuf = np.full(h * w, np.inf)
     np.minimum.at(zbuf, flat, depth)
     nearest = _nearest_within(zbuf.reshape(h, w), band_px)
     return _CameraView(pts, flat, depth, nearest, band_px)
+
+
+def _pixels(pc: np.ndarray, K: np.ndarray, dist: np.ndarray, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """The pixel (flat index into an image of ``shape``) each of the points ``pc`` (pinhole
+    frame, in front of it) lands on, rounded, and whether it lands inside the image."""
+    if dist.any():
+        uv, _ = cv2.projectPoints(pc.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K, dist)
+    else:  # a plain pinhole: no need for OpenCV's distortion model
+        uv = (pc / pc[:, 2:]) @ K[:2].T
+    uv = np.round(uv.reshape(-1, 2)).astype(np.int64)
+    h, w = shape
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+    return uv[:, 1] * w + uv[:, 0], inside
 
 
 def _nearest_within(depth: np.ndarray, band_px: int) -> np.ndarray:
@@ -235,14 +246,8 @@ class _SightLines:
         front = np.flatnonzero(pc[:, 2] > 0)
         if len(front) == 0:
             return pc[:, 2], seen
-        h, w = self.nearest.shape
-        if self.dist.any():
-            uv, _ = cv2.projectPoints(pc[front].reshape(-1, 1, 3), np.zeros(3), np.zeros(3), self.K, self.dist)
-        else:  # a plain pinhole (the sensor's own): no need for OpenCV's distortion model
-            uv = (pc[front] / pc[front, 2:]) @ self.K[:2].T
-        uv = np.round(uv.reshape(-1, 2)).astype(np.int64)
-        inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
-        depth = self.nearest[uv[inside, 1], uv[inside, 0]].astype(np.float64)
+        flat, inside = _pixels(pc[front], self.K, self.dist, self.nearest.shape)
+        depth = self.nearest.reshape(-1)[flat[inside]].astype(np.float64)
         seen[front[inside]] = np.where(np.isfinite(depth), depth, np.nan)
         return pc[:, 2], seen
 
@@ -567,12 +572,13 @@ class PoseEstimator:
             np.ascontiguousarray(cam), scene.K, scene.dist, np.ascontiguousarray(edges), np.ascontiguousarray(edge_distance, dtype=np.float32), float(tolerance_px), as_threads(self.num_threads)
         )
 
-    def _free_space_violations(self, poses: np.ndarray, sight: _SightLines, sr: SurfaceRefinement) -> np.ndarray:
+    def _free_space_violations(self, poses: np.ndarray, sight: _SightLines | None, sr: SurfaceRefinement) -> np.ndarray:
         """Per pose (model -> sensor): the share of its sensor-facing surface samples behind
         which ``sight`` sees a cloud point farther than ``free_space_tolerance * D`` (pixels
-        that see none do not count). 0 where none can be judged."""
+        that see none do not count). 0 where none can be judged, and when the check is off
+        (``free_space_weight`` 0; ``sight`` may then be None)."""
         out = np.zeros(len(poses))
-        if len(poses) == 0 or sr.free_space_weight == 0:
+        if len(poses) == 0 or sr.free_space_weight == 0 or sight is None:
             return out
         mpts, mnrm = self.surface
         # About 500 samples stand for the surface.
@@ -623,7 +629,7 @@ class PoseEstimator:
         return tuple(replace(h, view=self.model.seen_view(h.pose)) for h in found)
 
     def _refine_on_surface(
-        self, surface: tuple[np.ndarray, np.ndarray], res: MatchResult, scene: Scene, sight: _SightLines, edges: np.ndarray, boundary: np.ndarray, tangents: np.ndarray,
+        self, surface: tuple[np.ndarray, np.ndarray], res: MatchResult, scene: Scene, sight: _SightLines | None, edges: np.ndarray, boundary: np.ndarray, tangents: np.ndarray,
         sr: SurfaceRefinement, k_out: int,
     ) -> MatchResult:
         d = self.model.diameter
@@ -783,7 +789,8 @@ class PoseEstimator:
             res = replace(res, detections=res.detections + self._surface_hypotheses(*scene_surface, surface))
             t["surface.voting"] = (time.perf_counter() - t0) * 1e3
             t0 = time.perf_counter()
-            sight = self._sight_lines(given, scene, view)
+            # The free-space check's lines of sight, only when it is on.
+            sight = self._sight_lines(given, scene, view) if surface.free_space_weight > 0 else None
             res = self._refine_on_surface(scene_surface, res, scene, sight, edges, pts, tan, surface, k_out)
             t["surface.refine"] = (time.perf_counter() - t0) * 1e3
         poses = res.poses
