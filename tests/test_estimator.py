@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from ppf_meam import InvalidInputError
-from ppf_meam.estimator import CannyEdges, PoseEstimator, RegionOfInterest, Scene, SurfaceRefinement, _camera_view, _sensor_sight_lines, _SightLines, boundary_points
+from ppf_meam.estimator import CannyEdges, EstimatorConfig, PoseEstimator, RegionOfInterest, Scene, SurfaceRefinement, _camera_view, _sensor_sight_lines, _SightLines, boundary_points
 from ppf_meam.evaluation import pose_error
 from ppf_meam.meam import MEAMParams, build_meam_model, view_directions
 from ppf_meam.parts import builtin_part
@@ -231,6 +231,73 @@ def test_a_plate_turned_over_is_turned_back_onto_its_surface():
     out = second_stage(**args)
     rot, trans = pose_error(out.detections[0].pose, truth)
     assert rot < 3.0 and trans < 0.03 * model.diameter, (rot, trans)
+
+
+def _slid_in_plane(pose: np.ndarray, shift_mm: float, turn_deg: float) -> np.ndarray:
+    """``pose`` (model -> camera) turned about its line of sight through the part's origin
+    and shifted across it, as a pose that slid to fit the wrong edges would be."""
+    from scipy.spatial.transform import Rotation
+
+    c = pose[:3, 3]
+    R = Rotation.from_rotvec(c / np.linalg.norm(c) * np.radians(turn_deg)).as_matrix()
+    across = np.cross(c, [0.0, 1.0, 0.0])
+    step = np.eye(4)
+    step[:3, :3] = R
+    step[:3, 3] = c - R @ c + shift_mm * across / np.linalg.norm(across)
+    return step @ pose
+
+
+def test_a_pose_slid_across_its_line_of_sight_is_aligned_back_in_the_image(bracket_model):
+    import cv2
+
+    part, model = bracket_model
+    img, cloud, K, truth = render_alone(part, view_directions(MEAMParams().n_views)[4])
+    scene = Scene(img, cloud, K)
+    pe = PoseEstimator(model, edges=CannyEdges(), surface=part, num_threads=2)
+    edges = pe.edges(scene.gray())
+    edge_distance = cv2.distanceTransform(np.where(edges, 0, 255).astype(np.uint8), cv2.DIST_L2, 3)
+    slid = _slid_in_plane(truth, 0.06 * model.diameter, 4.0)
+    back = pe._aligned_in_image(np.array([slid, truth]), scene, edges, edge_distance, 0.12)
+    rot, trans = pose_error(slid, truth)
+    assert rot > 3.5 and trans > 0.05 * model.diameter
+    for P in back:
+        rot, trans = pose_error(P, truth)
+        assert rot < 1.0 and trans < 0.01 * model.diameter, (rot, trans)
+    # Beyond the reach nothing pulls: the pose stays where it was.
+    far = pe._aligned_in_image(slid[None], scene, edges, edge_distance, 0.001)
+    np.testing.assert_allclose(far[0], slid, atol=1e-9)
+
+
+def test_a_plate_turned_over_and_slid_is_found_again():
+    import inspect
+
+    # A ridged plate seen from its ridged side, its candidate turned over (about an in-plane
+    # axis) and slid across the line of sight, as a pose fitted to the wrong side slides:
+    # unaligned in the image, the half turn that is the truth lands beside the plate, and ICP
+    # turns it right but leaves it there.
+    part = builtin_part("ridged_plate")
+    model = build_meam_model(part, num_threads=2, progress=False)
+    img, cloud, K, truth = render_alone(part, np.array([0.2, 0.1, 1.0]) / np.linalg.norm([0.2, 0.1, 1.0]))
+    for align in (0.12, 0.0):
+        pe = PoseEstimator(model, edges=CannyEdges(), surface=part, num_threads=2, config=EstimatorConfig(surface=SurfaceRefinement(flip_align=align)))
+        second_stage, seen = pe._refine_on_surface, {}
+
+        def recording(*args):
+            seen["call"] = inspect.signature(second_stage).bind(*args)
+            return second_stage(*args)
+
+        pe._refine_on_surface = recording
+        pe.estimate(Scene(img, cloud, K))
+        over = next(F for F in pe._flips if F[2, 2] < -0.9)
+        args = dict(seen["call"].arguments)
+        res = args["res"]
+        start = _slid_in_plane(truth @ over, 0.1 * model.diameter, 3.0)
+        args.update(res=replace(res, detections=(replace(res.detections[0], pose=start),)), k_out=1)
+        rot, trans = pose_error(second_stage(**args).detections[0].pose, truth)
+        if align:
+            assert rot < 3.0 and trans < 0.03 * model.diameter, (rot, trans)
+        else:
+            assert trans > 0.08 * model.diameter, trans  # what the alignment is for
 
 
 def test_a_pose_whose_half_turn_explains_the_image_as_well_scores_lower():

@@ -309,7 +309,14 @@ class SurfaceRefinement:
     such as ridges, that the sensor's depth blurs). Its half turns about the axes of the
     part's tightest box (a plate turned over or end for end, alike in outline and surface) are
     scored too; the best of them, unless it trails by more than ``flip_margin``, is refined and replaces
-    the pose when it then scores ``flip_margin`` better. Last, turns by ``nudge_deg`` either
+    the pose when it then scores ``flip_margin`` better. Before they are scored for that choice,
+    the half turns are aligned in the image (chamfer matching of the seen view's edge points
+    onto edge pixels within ``flip_align`` of D, by a turn about the line of sight and a shift
+    across it; 0 = off): a pose fitted to the wrong side of a plate slides a few millimetres
+    to fit it, and its half turn lands beside the instance, where the right turn scores below
+    a wrong one. (60 simulated bins per part under light A, Canny: ridged plate 66.0 -> 69.3 %,
+    the others within 1 point.) The pose's turn margin is measured against its half turns
+    unaligned, as before. Last, turns by ``nudge_deg`` either
     way about the same axes reach a pose ICP did not settle into (a flat part a few
     degrees off in its plane): the one that explains the image best, when it beats the pose
     there, is refined and replaces the pose when its final score is higher (0 = off; on the
@@ -368,6 +375,7 @@ class SurfaceRefinement:
     same_shape: float = 0.1
     edge_tolerance_px: float = 2.0
     flip_margin: float = 0.05
+    flip_align: float = 0.12
     nudge_deg: float = 6.0
     rounds: int = 1
     max_icp_points: int = 1000
@@ -398,7 +406,7 @@ class SurfaceRefinement:
         ranges = {
             "sampling_fraction": (1e-4, 1.0), "coarse_distance": (1e-4, 1.0), "fine_distance": (1e-4, 1.0),
             "surface_weight": (0.0, 1.0), "max_shift": (0.0, 10.0), "max_turn_deg": (0.0, 180.0),
-            "edge_tolerance_px": (0.0, 50.0), "flip_margin": (0.0, 1.0), "nudge_deg": (0.0, 45.0), "clear_margin": (0.0, 1.0),
+            "edge_tolerance_px": (0.0, 50.0), "flip_margin": (0.0, 1.0), "flip_align": (0.0, 1.0), "nudge_deg": (0.0, 45.0), "clear_margin": (0.0, 1.0),
             "free_space_tolerance": (1e-3, 1.0), "free_space_weight": (0.0, 10.0),
             "surface_sampling_fraction": (0.01, 0.5), "surface_d_angle_deg": (0.5, 45.0),
         }
@@ -504,6 +512,10 @@ def _principal_turns(points: np.ndarray, angle_rad: float) -> list[np.ndarray]:
     return out
 
 
+# Chamfer steps of a half turn's alignment in the image (8-16 from 0.08 D off).
+_ALIGN_STEPS = 16
+
+
 class PoseEstimator:
     """PPF-MEAM: ``PoseEstimator(model, edges=CannyEdges(), surface=mesh).estimate(scene)``.
 
@@ -571,6 +583,19 @@ class PoseEstimator:
         return self.model._m.edge_scores(
             np.ascontiguousarray(cam), scene.K, scene.dist, np.ascontiguousarray(edges), np.ascontiguousarray(edge_distance, dtype=np.float32), float(tolerance_px), as_threads(self.num_threads)
         )
+
+    def _aligned_in_image(self, poses: np.ndarray, scene: Scene, edges: np.ndarray, edge_distance: np.ndarray, reach: float) -> np.ndarray:
+        """``poses`` (model -> sensor) each moved in the image plane until its seen view's
+        edge points lie on the image's edges (a turn about its line of sight and a shift
+        across it; edge pixels more than ``reach`` D away do not pull)."""
+        if len(poses) == 0:
+            return np.zeros((0, 4, 4))
+        cam = np.einsum("ij,njk->nik", scene.T_cam_sensor, np.asarray(poses, dtype=np.float64))
+        moved = self.model._m.align_in_image(
+            np.ascontiguousarray(cam), scene.K, scene.dist, np.ascontiguousarray(edges), np.ascontiguousarray(edge_distance, dtype=np.float32),
+            float(reach), _ALIGN_STEPS, as_threads(self.num_threads),
+        )
+        return np.einsum("ij,njk->nik", np.linalg.inv(scene.T_cam_sensor), moved)
 
     def _free_space_violations(self, poses: np.ndarray, sight: _SightLines | None, sr: SurfaceRefinement) -> np.ndarray:
         """Per pose (model -> sensor): the share of its sensor-facing surface samples behind
@@ -672,28 +697,36 @@ class PoseEstimator:
         # the thin features only the camera resolves.
         edge, raw = scored(poses)
 
-        def try_turns(turns: list[np.ndarray], turn_scores: np.ndarray, worth_trying, better) -> None:
-            """Per pose, its turn that explains the image best (``turn_scores``, before
-            refining) is refined when ``worth_trying(i, that score)``, and replaces the pose
-            when ``better(i, refined edge score, refined fitness)``. Only one turn per pose is
-            refined: refining is the costly part."""
+        def try_turns(turned: np.ndarray, turn_scores: np.ndarray, worth_trying, better) -> None:
+            """Per pose ``i``, its turned pose (``turned[i]``, one per turn) that explains the
+            image best (``turn_scores``, before refining) is refined when ``worth_trying(i,
+            that score)``, and replaces the pose when ``better(i, refined edge score, refined
+            fitness)``. Only one turn per pose is refined: refining is the costly part."""
             tried = [i for i in range(len(poses)) if worth_trying(i, turn_scores[i].max())]
             if not tried:
                 return
-            t_poses, t_fit, t_rmse, t_iters = polish([poses[i] @ turns[int(np.argmax(turn_scores[i]))] for i in tried], False)
+            t_poses, t_fit, t_rmse, t_iters = polish([turned[i, int(np.argmax(turn_scores[i]))] for i in tried], False)
             t_edge, t_raw = scored(t_poses)
             for j, i in enumerate(tried):
                 if better(i, t_edge[j], t_fit[j]):
                     poses[i], edge[i], raw[i], fitness[i], rmse[i] = t_poses[j], t_edge[j], t_raw[j], t_fit[j], t_rmse[j]
                     iters[i] += t_iters[j]
 
+        def turned(turns: list[np.ndarray], align: bool) -> tuple[np.ndarray, np.ndarray]:
+            """Every pose turned by each of ``turns`` (aligned in the image, when ``align``),
+            (n, turns, 4, 4), and their image edge scores, (n, turns)."""
+            out = np.array([T @ F for T in poses for F in turns])
+            if align:
+                out = self._aligned_in_image(out, scene, edges, edge_distance, sr.flip_align)
+            s = self._image_edge_scores(out, scene, edges, edge_distance, sr.edge_tolerance_px)
+            return out.reshape(len(poses), len(turns), 4, 4), s.reshape(len(poses), len(turns))
+
         if self._flips:
             # A half turn replaces the pose only when it explains the image clearly better.
-            try_turns(self._flips, raw, lambda i, best: best > edge[i] - sr.flip_margin, lambda i, e, f: e > edge[i] + sr.flip_margin)
+            try_turns(*turned(self._flips, sr.flip_align > 0), lambda i, best: best > edge[i] - sr.flip_margin, lambda i, e, f: e > edge[i] + sr.flip_margin)
         if self._nudges:
             # A pose ICP left a few degrees off: the nudge replaces it when its final score is higher.
-            nudged = self._image_edge_scores(np.array([T @ F for T in poses for F in self._nudges]), scene, edges, edge_distance, sr.edge_tolerance_px)
-            try_turns(self._nudges, nudged.reshape(len(poses), -1), lambda i, best: best > edge[i], lambda i, e, f: final_score(e, f) > final_score(edge[i], fitness[i]))
+            try_turns(*turned(self._nudges, False), lambda i, best: best > edge[i], lambda i, e, f: final_score(e, f) > final_score(edge[i], fitness[i]))
         free_space = np.clip(1 - sr.free_space_weight * self._free_space_violations(poses, sight, sr), 0.0, 1.0)
         refined = []
         for i, det in enumerate(res.detections):

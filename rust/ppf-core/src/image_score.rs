@@ -4,7 +4,7 @@
 use crate::error::{invalid, Result};
 use crate::geometry::Pose;
 use crate::model::PpfModel;
-use nalgebra::Point3;
+use nalgebra::{Matrix3, Point3, Translation3, Unit, UnitQuaternion, Vector3};
 use rayon::prelude::*;
 
 /// A calibrated camera: pinhole intrinsics and OpenCV's distortion (k1, k2, p1, p2, k3).
@@ -174,6 +174,159 @@ fn score_one(
     0.5 * (precision + explained as f32 / interior as f32)
 }
 
+/// Each of `poses` (model -> camera) moved in the image plane, by a turn about its line of
+/// sight and a shift across it, until its seen view's edge points lie on the image's edges:
+/// chamfer matching, each step a Gauss-Newton step of the points' distances to the nearest
+/// edge pixel, measured down the distance map's slope (point to line: a point on a straight
+/// edge pulls only across it). Points farther than `reach` (a fraction of D, in pixels at the
+/// point's depth) from any edge pixel do not pull; weights fall with the distance. At most
+/// `max_steps` steps; a pose with fewer than ten points that pull stays where it is.
+///
+/// A half-turned pose lands where the part's box puts it, often a few millimetres off the
+/// instance it stands for (the pose it was turned from had slid to fit the wrong side):
+/// unaligned, the right turn scores below a wrong one.
+pub fn align_in_image(
+    model: &PpfModel,
+    poses: &[Pose],
+    camera: &Camera,
+    image: &EdgeImage,
+    reach: f32,
+    max_steps: usize,
+) -> Result<Vec<Pose>> {
+    image.check()?;
+    if !(reach.is_finite() && reach > 0.0) {
+        return Err(invalid(
+            "reach",
+            format!("must be a positive fraction of D, got {reach}"),
+        ));
+    }
+    Ok(poses
+        .par_iter()
+        .map(|pose| align_one(model, pose, camera, image, reach, max_steps))
+        .collect())
+}
+
+/// Fewer points than this that pull: the pose is left where it is.
+const MIN_ALIGN_POINTS: usize = 10;
+/// Pixels of edge distance at which a point's weight halves.
+const ALIGN_WEIGHT_PX: f64 = 3.0;
+
+/// One point that pulls: its pixel, the unit direction towards its nearest edge pixel, how
+/// far that is (px), its weight, and the point in the camera frame.
+struct Pull {
+    uv: [f64; 2],
+    towards: [f64; 2],
+    distance: f64,
+    weight: f64,
+    q: Vector3<f64>,
+}
+
+fn align_one(
+    model: &PpfModel,
+    pose: &Pose,
+    camera: &Camera,
+    image: &EdgeImage,
+    reach: f32,
+    max_steps: usize,
+) -> Pose {
+    let ids = &model.views[model.seen_view(pose) as usize];
+    let (w, h) = (image.width as i64, image.height as i64);
+    let dist = |u: i64, v: i64| {
+        image.distance[(v.clamp(0, h - 1) * w + u.clamp(0, w - 1)) as usize] as f64
+    };
+    let reach_len = (reach * model.diameter) as f64;
+    let mut p = *pose;
+    let mut pulls: Vec<Pull> = Vec::with_capacity(ids.len());
+    for _ in 0..max_steps {
+        pulls.clear();
+        for &i in ids {
+            let [x, y, z] = model.points[i as usize];
+            let q = p.transform_point(&Point3::new(x as f64, y as f64, z as f64));
+            if q.z <= 0.0 {
+                continue;
+            }
+            let [u, v] = camera.project(&q);
+            let (ui, vi) = (u.round() as i64, v.round() as i64);
+            if ui < 0 || vi < 0 || ui >= w || vi >= h {
+                continue;
+            }
+            let d = dist(ui, vi);
+            if d > camera.fx * reach_len / q.z {
+                continue;
+            }
+            // Sobel slope of the distance map: it points away from the nearest edge pixel.
+            let gx = (dist(ui + 1, vi - 1) + 2.0 * dist(ui + 1, vi) + dist(ui + 1, vi + 1)
+                - dist(ui - 1, vi - 1)
+                - 2.0 * dist(ui - 1, vi)
+                - dist(ui - 1, vi + 1))
+                / 8.0;
+            let gy = (dist(ui - 1, vi + 1) + 2.0 * dist(ui, vi + 1) + dist(ui + 1, vi + 1)
+                - dist(ui - 1, vi - 1)
+                - 2.0 * dist(ui, vi - 1)
+                - dist(ui + 1, vi - 1))
+                / 8.0;
+            let g = gx.hypot(gy);
+            // On an edge pixel, or on a ridge of the distance map (halfway between two
+            // edges): no direction to pull in.
+            if g <= 1e-3 {
+                continue;
+            }
+            pulls.push(Pull {
+                uv: [u, v],
+                towards: [-gx / g, -gy / g],
+                distance: d,
+                weight: 1.0 / (1.0 + d / ALIGN_WEIGHT_PX),
+                q: q.coords,
+            });
+        }
+        if pulls.len() < MIN_ALIGN_POINTS {
+            break;
+        }
+        // About the points' weighted centre, in 3D and where it projects.
+        let total: f64 = pulls.iter().map(|a| a.weight).sum();
+        let c = pulls.iter().map(|a| a.weight * a.q).sum::<Vector3<f64>>() / total;
+        let m = camera.project(&Point3::from(c));
+        // Gauss-Newton on (turn, shift u, shift v): each point's move along its direction
+        // should cover its distance.
+        let mut normal = Matrix3::<f64>::zeros();
+        let mut rhs = Vector3::<f64>::zeros();
+        for a in &pulls {
+            let r = [a.uv[0] - m[0], a.uv[1] - m[1]];
+            let j = Vector3::new(
+                a.towards[1] * r[0] - a.towards[0] * r[1],
+                a.towards[0],
+                a.towards[1],
+            );
+            normal += a.weight * j * j.transpose();
+            rhs += a.weight * a.distance * j;
+        }
+        // A touch of damping: points on one straight edge leave a move along it free.
+        let damping = 1e-6 * normal.trace().max(1e-12);
+        let Some(x) = (normal + Matrix3::identity() * damping)
+            .cholesky()
+            .map(|ch| ch.solve(&rhs))
+        else {
+            break;
+        };
+        let (turn, shift_px) = (x[0], [x[1], x[2]]);
+        // In 3D: a turn about the line of sight through the centre (the image's rows and
+        // columns are the camera's x and y), and a shift across it at the centre's depth.
+        let shift = Vector3::new(
+            shift_px[0] * c.z / camera.fx,
+            shift_px[1] * c.z / camera.fy,
+            0.0,
+        );
+        let step = Translation3::from(c + shift)
+            * UnitQuaternion::from_axis_angle(&Unit::new_normalize(c), turn)
+            * Translation3::from(-c);
+        p = step * p;
+        if turn.abs() < 1e-3 && shift_px[0].hypot(shift_px[1]) < 0.2 {
+            break;
+        }
+    }
+    p
+}
+
 fn cross(o: [i64; 2], a: [i64; 2], b: [i64; 2]) -> i64 {
     (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
 }
@@ -233,6 +386,105 @@ mod tests {
         let tri = convex_hull(&[[0, 0], [10, 0], [0, 4]]);
         assert!(in_convex(&tri, [5, 2]) && !in_convex(&tri, [6, 3]));
         assert!(convex_hull(&[[1, 1], [2, 2], [3, 3]]).len() < 3);
+    }
+
+    /// An L-shaped outline (a flat part's edges; no turn maps it onto itself) as a one-view
+    /// boundary model, with its points 0.5 mm apart along each side.
+    fn outline_model() -> PpfModel {
+        let corners = [
+            [0.0f32, 0.0],
+            [40.0, 0.0],
+            [40.0, 12.0],
+            [12.0, 12.0],
+            [12.0, 30.0],
+            [0.0, 30.0],
+        ];
+        let (mut pts, mut dirs) = (vec![], vec![]);
+        for k in 0..corners.len() {
+            let (a, b) = (corners[k], corners[(k + 1) % corners.len()]);
+            let len = (b[0] - a[0]).hypot(b[1] - a[1]);
+            for s in 0..(2.0 * len) as usize {
+                let t = s as f32 / (2.0 * len);
+                pts.push([
+                    a[0] + t * (b[0] - a[0]) - 15.0,
+                    a[1] + t * (b[1] - a[1]) - 12.0,
+                    0.0,
+                ]);
+                dirs.push([(b[0] - a[0]) / len, (b[1] - a[1]) / len, 0.0]);
+            }
+        }
+        let params = crate::ModelParams {
+            kind: crate::FeatureKind::Boundary,
+            sampling_fraction: 0.02,
+            ..Default::default()
+        };
+        PpfModel::build(&pts, &dirs, None, params, "mm").unwrap()
+    }
+
+    /// The model's points at `pose` drawn into a `w` x `h` edge map, and its distance map.
+    fn drawn(
+        model: &PpfModel,
+        pose: &Pose,
+        cam: &Camera,
+        w: usize,
+        h: usize,
+    ) -> (Vec<bool>, Vec<f32>) {
+        let mut edges = vec![false; w * h];
+        for p in &model.points {
+            let q = pose.transform_point(&Point3::new(p[0] as f64, p[1] as f64, p[2] as f64));
+            let [u, v] = cam.project(&q);
+            edges[v.round() as usize * w + u.round() as usize] = true;
+        }
+        let on: Vec<(f32, f32)> = (0..w * h)
+            .filter(|&i| edges[i])
+            .map(|i| ((i % w) as f32, (i / w) as f32))
+            .collect();
+        let distance = (0..w * h)
+            .map(|i| {
+                let (x, y) = ((i % w) as f32, (i / w) as f32);
+                on.iter()
+                    .map(|&(a, b)| (a - x).hypot(b - y))
+                    .fold(f32::INFINITY, f32::min)
+            })
+            .collect();
+        (edges, distance)
+    }
+
+    #[test]
+    fn a_pose_slid_in_the_image_plane_is_aligned_back() {
+        let model = outline_model();
+        let cam = Camera {
+            fx: 800.0,
+            fy: 800.0,
+            cx: 160.0,
+            cy: 120.0,
+            dist: [0.0; 5],
+        };
+        let truth = Pose::new(Vector3::new(2.0, -1.0, 400.0), Vector3::new(0.0, 0.0, 0.3));
+        let (edges, distance) = drawn(&model, &truth, &cam, 320, 240);
+        let image = EdgeImage {
+            width: 320,
+            height: 240,
+            edges: &edges,
+            distance: &distance,
+        };
+        // 3 mm (6 px) across and 4 degrees about the line of sight.
+        let slid = Pose::new(Vector3::new(3.0, 0.5, 0.0), Vector3::new(0.0, 0.0, 0.07)) * truth;
+        let out = align_in_image(&model, &[slid, truth], &cam, &image, 0.2, 16).unwrap();
+        for p in &out {
+            let off = (p.translation.vector - truth.translation.vector).norm();
+            let turn = p.rotation.angle_to(&truth.rotation).to_degrees();
+            assert!(off < 0.3 && turn < 0.3, "{off} mm, {turn} deg");
+        }
+        // Beyond the reach nothing pulls; no steps, no move.
+        let stay = align_in_image(&model, &[slid], &cam, &image, 0.001, 16).unwrap();
+        assert_eq!(stay[0], slid);
+        assert_eq!(
+            align_in_image(&model, &[slid], &cam, &image, 0.2, 0).unwrap()[0],
+            slid
+        );
+        assert!(align_in_image(&model, &[slid], &cam, &image, f32::NAN, 16).is_err());
+        assert!(align_in_image(&model, &[slid], &cam, &image, 0.0, 16).is_err());
     }
 
     #[test]

@@ -153,6 +153,67 @@ fn poses_of(a: &PyReadonlyArray3<f64>, name: &str) -> PyResult<Vec<ppf_core::Pos
 }
 
 /// Poses stacked as an (N, 4, 4) array.
+/// A pinhole camera from a 3x3 camera matrix and OpenCV's five distortion coefficients.
+fn camera_of(
+    camera_matrix: &PyReadonlyArray2<f64>,
+    dist: &PyReadonlyArray1<f64>,
+) -> PyResult<ppf_core::image_score::Camera> {
+    let k = camera_matrix.as_array();
+    if k.shape() != [3, 3] {
+        return Err(bad(
+            "camera_matrix",
+            format!("expected 3x3, got {:?}", k.shape()),
+        ));
+    }
+    let d = dist.as_array();
+    if d.len() != 5 {
+        return Err(bad(
+            "dist",
+            format!("expected 5 coefficients, got {}", d.len()),
+        ));
+    }
+    Ok(ppf_core::image_score::Camera {
+        fx: k[(0, 0)],
+        fy: k[(1, 1)],
+        cx: k[(0, 2)],
+        cy: k[(1, 2)],
+        dist: [d[0], d[1], d[2], d[3], d[4]],
+    })
+}
+
+/// An edge map and its distance map, borrowed as row-major slices: (width, height, edges,
+/// distances). Not copied: a frame's maps are megabytes and they are read per candidate
+/// batch. (numpy's as_slice also takes Fortran order, which would be read transposed.)
+fn edge_maps<'a>(
+    edges: &'a PyReadonlyArray2<'a, bool>,
+    edge_distance: &'a PyReadonlyArray2<'a, f32>,
+) -> PyResult<(usize, usize, &'a [bool], &'a [f32])> {
+    let (e, dm) = (edges.as_array(), edge_distance.as_array());
+    if e.shape() != dm.shape() {
+        return Err(bad(
+            "edge_distance",
+            format!(
+                "must match the edge map's shape {:?}, got {:?}",
+                e.shape(),
+                dm.shape()
+            ),
+        ));
+    }
+    if !edges.is_c_contiguous() || !edge_distance.is_c_contiguous() {
+        return Err(bad(
+            "edges",
+            "the edge and distance maps must be C-contiguous (np.ascontiguousarray)",
+        ));
+    }
+    let edges_v = edges
+        .as_slice()
+        .map_err(|_| bad("edges", "must be C-contiguous"))?;
+    let dist_v = edge_distance
+        .as_slice()
+        .map_err(|_| bad("edge_distance", "must be C-contiguous"))?;
+    Ok((e.ncols(), e.nrows(), edges_v, dist_v))
+}
+
 fn poses_array<'a>(poses: impl ExactSizeIterator<Item = &'a ppf_core::Pose>) -> Array3<f64> {
     let mut out = Array3::<f64>::zeros((poses.len(), 4, 4));
     for (mut slot, p) in out.outer_iter_mut().zip(poses) {
@@ -527,53 +588,8 @@ impl PyPpfModel {
         num_threads: usize,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
         let poses = poses_of(&poses, "poses")?;
-        let k = camera_matrix.as_array();
-        if k.shape() != [3, 3] {
-            return Err(bad(
-                "camera_matrix",
-                format!("expected 3x3, got {:?}", k.shape()),
-            ));
-        }
-        let d = dist.as_array();
-        if d.len() != 5 {
-            return Err(bad(
-                "dist",
-                format!("expected 5 coefficients, got {}", d.len()),
-            ));
-        }
-        let camera = ppf_core::image_score::Camera {
-            fx: k[(0, 0)],
-            fy: k[(1, 1)],
-            cx: k[(0, 2)],
-            cy: k[(1, 2)],
-            dist: [d[0], d[1], d[2], d[3], d[4]],
-        };
-        let (e, dm) = (edges.as_array(), edge_distance.as_array());
-        if e.shape() != dm.shape() {
-            return Err(bad(
-                "edge_distance",
-                format!(
-                    "must match the edge map's shape {:?}, got {:?}",
-                    e.shape(),
-                    dm.shape()
-                ),
-            ));
-        }
-        let (height, width) = (e.nrows(), e.ncols());
-        // Borrowed, not copied: a frame's maps are megabytes and this runs per candidate batch.
-        // (numpy's as_slice also takes Fortran order, which would be read transposed.)
-        if !edges.is_c_contiguous() || !edge_distance.is_c_contiguous() {
-            return Err(bad(
-                "edges",
-                "the edge and distance maps must be C-contiguous (np.ascontiguousarray)",
-            ));
-        }
-        let edges_v = edges
-            .as_slice()
-            .map_err(|_| bad("edges", "must be C-contiguous"))?;
-        let dist_v = edge_distance
-            .as_slice()
-            .map_err(|_| bad("edge_distance", "must be C-contiguous"))?;
+        let camera = camera_of(&camera_matrix, &dist)?;
+        let (width, height, edges_v, dist_v) = edge_maps(&edges, &edge_distance)?;
         let model = &self.inner;
         let out = py
             .detach(|| {
@@ -589,6 +605,44 @@ impl PyPpfModel {
             })?
             .map_err(to_py)?;
         Ok(Array1::from_iter(out.into_iter().map(|x| x as f64)).into_pyarray(py))
+    }
+
+    /// `poses` (N, 4, 4; model -> camera) moved in the image plane onto the edge map's edges;
+    /// see `ppf_core::image_score::align_in_image`.
+    #[pyo3(signature = (poses, camera_matrix, dist, edges, edge_distance, reach, max_steps, num_threads))]
+    #[allow(clippy::too_many_arguments)]
+    fn align_in_image<'py>(
+        &self,
+        py: Python<'py>,
+        poses: PyReadonlyArray3<f64>,
+        camera_matrix: PyReadonlyArray2<f64>,
+        dist: PyReadonlyArray1<f64>,
+        edges: PyReadonlyArray2<bool>,
+        edge_distance: PyReadonlyArray2<f32>,
+        reach: f32,
+        max_steps: usize,
+        num_threads: usize,
+    ) -> PyResult<Bound<'py, PyArray3<f64>>> {
+        let poses = poses_of(&poses, "poses")?;
+        let camera = camera_of(&camera_matrix, &dist)?;
+        let (width, height, edges_v, dist_v) = edge_maps(&edges, &edge_distance)?;
+        let model = &self.inner;
+        let out = py
+            .detach(|| {
+                with_pool(num_threads, || {
+                    let image = ppf_core::image_score::EdgeImage {
+                        width,
+                        height,
+                        edges: edges_v,
+                        distance: dist_v,
+                    };
+                    ppf_core::image_score::align_in_image(
+                        model, &poses, &camera, &image, reach, max_steps,
+                    )
+                })
+            })?
+            .map_err(to_py)?;
+        Ok(poses_array(out.iter()).into_pyarray(py))
     }
 
     fn __repr__(&self) -> String {
