@@ -124,6 +124,17 @@ class PpfModel:
         tolerance_px: float,
         num_threads: int,
     ) -> npt.NDArray[np.float64]: ...
+    def align_in_image(
+        self,
+        poses: npt.NDArray[np.float64],
+        camera_matrix: npt.NDArray[np.float64],
+        dist: npt.NDArray[np.float64],
+        edges: npt.NDArray[np.bool_],
+        edge_distance: npt.NDArray[np.float32],
+        reach: float,
+        max_steps: int,
+        num_threads: int,
+    ) -> npt.NDArray[np.float64]: ...
     def refine_poses(
         self,
         samples: SurfaceSamples,
