@@ -300,6 +300,28 @@ def test_a_plate_turned_over_and_slid_is_found_again():
             assert trans > 0.08 * model.diameter, trans  # what the alignment is for
 
 
+def test_a_pipes_bore_is_left_out_of_the_surface_voting_model():
+    from ppf_meam.estimator import _surface_samples
+    from ppf_meam.meam import seen_share
+
+    # The tee's main pipe runs along x, 10 mm below its box centre, outer radius 12 mm and
+    # bore radius 9 mm; the branch (outer 8 mm, bore 5 mm) leaves it along +z.
+    part = builtin_part("pipe_tee")
+    model = build_meam_model(part, num_threads=2, progress=False)
+    pts, nrm = _surface_samples(part, model.diameter)
+    share = seen_share(part, pts, nrm, model.view_directions, diameter=model.diameter, num_threads=2)
+    off_main = np.hypot(pts[:, 1], pts[:, 2] + 10)
+    bore = (off_main < 9.5) & (np.abs(pts[:, 0]) < 30)
+    outside = (off_main > 11.5) & (pts[:, 2] < -10)  # the main pipe's underside
+    assert bore.sum() > 500 and outside.sum() > 500
+    assert np.mean(share[bore] < 0.5) > 0.8, np.mean(share[bore] < 0.5)
+    assert np.mean(share[outside] >= 0.9) > 0.95, np.mean(share[outside] >= 0.9)
+    # The estimator's S2S model holds the seen surface only; share 0 keeps all of it.
+    seen = PoseEstimator(model, surface=part, num_threads=2)
+    everything = PoseEstimator(model, surface=part, num_threads=2, config=EstimatorConfig(surface=SurfaceRefinement(surface_seen_share=0.0)))
+    assert seen._surface_model.n_points < 0.8 * everything._surface_model.n_points
+
+
 def test_a_pose_whose_half_turn_explains_the_image_as_well_scores_lower():
     import cv2
 

@@ -16,6 +16,7 @@ from scipy.spatial.transform import Rotation
 
 from . import _core
 from ._validate import InvalidInputError, as_directions, as_points, as_threads, finite_rows
+from .meam import seen_share
 from .model import MatchConfig, MatchResult, PPFModel
 from .pointcloud import dominant_planes, estimate_normals_organized, sample_edge_points, voxel_downsample
 
@@ -335,7 +336,12 @@ class SurfaceRefinement:
     block 62 -> 86 %, pipe tee 59 -> 71 %). ``surface_match`` holds their voting settings;
     the S2S model is built once with the estimator (points ``surface_sampling_fraction`` of D
     apart, ``surface_d_angle_deg``), and the scene's surface is sampled as finely for voting.
-    0 = off.
+    0 = off. The S2S model holds only the surface that the model's views show in at least
+    ``surface_seen_share`` of those that face it (rendered from the mesh; 0 = all of it): a
+    pipe's bore faces the sensor behind its wall, and its pairs vote for wrong poses (60
+    simulated bins per part under light A, Canny: pipe tee 76.7 -> 80.7 %, the others
+    within 0.4 points but the ridged plate, 69.3 -> 74.0 %, which at shares 0.3 and 0.7 gained
+    nothing).
 
     Final score: ``(1 - surface_weight) * image edge score + surface_weight * surface
     fitness`` (fitness: share of the facing samples with a scene point within
@@ -386,6 +392,7 @@ class SurfaceRefinement:
     surface_candidates: int = 10
     surface_sampling_fraction: float = 0.04
     surface_d_angle_deg: float = 3.6
+    surface_seen_share: float = 0.5
     # S2S voting for hypotheses only: a rough pose is enough, the second stage refines it.
     surface_match: MatchConfig = MatchConfig(
         ref_fraction=0.1, referred_fraction=0.2, max_entries_per_key=100, verify_distance=0.03, verify_points=250, max_clusters=32, instance_score_fraction=0.0, refine=False
@@ -408,7 +415,7 @@ class SurfaceRefinement:
             "surface_weight": (0.0, 1.0), "max_shift": (0.0, 10.0), "max_turn_deg": (0.0, 180.0),
             "edge_tolerance_px": (0.0, 50.0), "flip_margin": (0.0, 1.0), "flip_align": (0.0, 1.0), "nudge_deg": (0.0, 45.0), "clear_margin": (0.0, 1.0),
             "free_space_tolerance": (1e-3, 1.0), "free_space_weight": (0.0, 10.0),
-            "surface_sampling_fraction": (0.01, 0.5), "surface_d_angle_deg": (0.5, 45.0),
+            "surface_sampling_fraction": (0.01, 0.5), "surface_d_angle_deg": (0.5, 45.0), "surface_seen_share": (0.0, 1.0),
         }
         for name, (lo, hi) in ranges.items():
             v = getattr(self, name)
@@ -548,8 +555,16 @@ class PoseEstimator:
         self._nudges = _principal_turns(shape, nudge) + _principal_turns(shape, -nudge) if nudge > 0 else []
         self._surface_model = None
         if self.surface is not None and sr is not None and sr.surface_candidates > 0:
+            # Pairs on surface the sensor cannot see (a pipe's bore behind its wall) only vote
+            # for wrong poses: the S2S model holds the samples most views that face them show.
+            voters = self.surface
+            if isinstance(surface, trimesh.Trimesh) and model.n_views > 1 and sr.surface_seen_share > 0:
+                share = seen_share(surface, *self.surface, model.view_directions, diameter=model.diameter, num_threads=as_threads(num_threads))
+                keep = share >= sr.surface_seen_share
+                if keep.sum() >= 10:
+                    voters = (self.surface[0][keep], self.surface[1][keep])
             self._surface_model = PPFModel.build(
-                *self.surface, kind="surface", units=model.units, diameter=model.diameter,
+                *voters, kind="surface", units=model.units, diameter=model.diameter,
                 sampling_fraction=sr.surface_sampling_fraction, d_angle_deg=sr.surface_d_angle_deg, num_threads=num_threads,
             )
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 import trimesh
 
@@ -98,18 +99,51 @@ def view_edge_points(mesh: trimesh.Trimesh, direction: np.ndarray, params: MEAMP
     """Model-frame 3D points of the edges the part shows from ``direction`` (unit, from the
     part's bounding-box centre towards the camera). ``scene``: the mesh's ray-casting scene,
     when the caller already has one."""
+    if scene is None:
+        scene = ray_scene(mesh.vertices, mesh.faces, np.zeros(len(mesh.faces)), num_threads)
+    g = render_geometry(scene, _view_camera(mesh, direction, params, diameter), num_threads=num_threads)
+    edge = _edge_mask(g.depth, g.normals, g.points, params.depth_jump_fraction * diameter, np.cos(np.deg2rad(params.crease_angle_deg)))
+    return g.points[edge].astype(np.float64)
+
+
+def _view_camera(mesh: trimesh.Trimesh, direction: np.ndarray, params: MEAMParams, diameter: float) -> Camera:
+    """The camera of a view: 4 D from the part's bounding-box centre along ``direction``,
+    the part filling about 80 % of its ``image_size`` square image."""
     centre = mesh.bounds.mean(axis=0)
     dist = 4.0 * diameter
     f = 0.8 * params.image_size / 2 * dist / (diameter / 2)
     c = (params.image_size - 1) / 2
     K = np.array([[f, 0, c], [0, f, c], [0, 0, 1.0]])
     up = np.array([0.0, 0.0, 1.0]) if abs(direction[2]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    cam = Camera(K, np.zeros(5), params.image_size, params.image_size, look_at(centre + direction * dist, centre, up=up))
-    if scene is None:
-        scene = ray_scene(mesh.vertices, mesh.faces, np.zeros(len(mesh.faces)), num_threads)
-    g = render_geometry(scene, cam, num_threads=num_threads)
-    edge = _edge_mask(g.depth, g.normals, g.points, params.depth_jump_fraction * diameter, np.cos(np.deg2rad(params.crease_angle_deg)))
-    return g.points[edge].astype(np.float64)
+    return Camera(K, np.zeros(5), params.image_size, params.image_size, look_at(centre + direction * dist, centre, up=up))
+
+
+def seen_share(
+    mesh: trimesh.Trimesh, points: np.ndarray, normals: np.ndarray, directions: np.ndarray, *, diameter: float, params: MEAMParams | None = None, num_threads: int = 0
+) -> np.ndarray:
+    """(samples,) float: of the views (``directions``: unit, from the part's bounding-box
+    centre towards the camera, as a model's views) that a surface sample (``points``,
+    ``normals``; model frame) faces, the share that show it: no more than 1 % of D of the part
+    lies in front of it in the view's rendered depth. About 1 on the outside of a part; low on
+    a pipe's bore, which faces the camera behind its wall. 0 where no view faces the sample."""
+    params = params or MEAMParams()
+    scene = ray_scene(mesh.vertices, mesh.faces, np.zeros(len(mesh.faces)), num_threads)
+    faced = np.zeros(len(points))
+    shown = np.zeros(len(points))
+    for direction in np.asarray(directions, dtype=np.float64):
+        cam = _view_camera(mesh, direction, params, diameter)
+        depth = render_geometry(scene, cam, num_threads=num_threads).depth
+        # Against the farthest depth of the pixel's 3 x 3 neighbourhood: on a grazing face a
+        # pixel's footprint spans more depth than 1 % of D (and where no ray hits, nothing is
+        # in front).
+        farthest = cv2.dilate(np.nan_to_num(depth, nan=np.inf), np.ones((3, 3), np.uint8), borderType=cv2.BORDER_REPLICATE)
+        uv, z = cam.project(points)
+        col = np.clip(np.round(uv[:, 0]).astype(np.int64), 0, cam.width - 1)
+        row = np.clip(np.round(uv[:, 1]).astype(np.int64), 0, cam.height - 1)
+        faces = np.sum(normals * (cam.T_world_cam[:3, 3] - points), axis=1) > 0
+        faced += faces
+        shown += faces & (z <= farthest[row, col] + 0.01 * diameter)
+    return np.divide(shown, faced, out=np.zeros(len(points)), where=faced > 0)
 
 
 def build_meam_model(
