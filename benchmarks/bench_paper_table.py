@@ -6,7 +6,7 @@ turn) is at least 0.15.
 
     python benchmarks/bench_paper_table.py [--scenes 20] [--parts-per-scene 12] [--lights A,B,C,D]
         [--detectors canny,dled] [--evaluate-scenes N] [--cache /tmp/ppf-meam-bins] [--out bench-results] [--threads 2]
-        [--seed 2026] [--surface field=value,...]
+        [--seed 2026] [--surface field=value,...] [--match field=value,...]
 
 Datasets are simulated once into --cache (seed --seed + part index) and reused. The README's
 tables use the default seed; tune settings on other bins (e.g. ``--seed 5000 --scenes 60
@@ -65,21 +65,33 @@ def cached_bins(name: str, cache: str, scenes: int, parts_per_scene: int, thread
         )
 
 
-def estimator_config(overrides: str) -> EstimatorConfig | None:
-    """The default EstimatorConfig with SurfaceRefinement fields set from ``a=1,b=0.5``."""
-    if not overrides:
-        return None
-    defaults = EstimatorConfig().surface
+def _overridden(defaults, overrides: str, flag: str):
+    """``defaults`` (a frozen dataclass) with fields set from ``a=1,b=0.5`` (``flag`` names
+    the command-line option in errors)."""
     kw = {}
     for item in overrides.split(","):
         key, _, value = item.partition("=")
         if not hasattr(defaults, key):
-            raise SystemExit(f"--surface: SurfaceRefinement has no field {key!r}")
+            raise SystemExit(f"{flag}: {type(defaults).__name__} has no field {key!r}")
+        kind = type(getattr(defaults, key))
         try:
-            kw[key] = type(getattr(defaults, key))(value)
+            kw[key] = value.lower() in ("1", "true", "yes") if kind is bool else kind(value)
         except ValueError:
-            raise SystemExit(f"--surface: {key} wants a {type(getattr(defaults, key)).__name__}, got {value!r}") from None
-    return EstimatorConfig(surface=replace(defaults, **kw))
+            raise SystemExit(f"{flag}: {key} wants a {kind.__name__}, got {value!r}") from None
+    return replace(defaults, **kw)
+
+
+def estimator_config(surface: str, match: str = "") -> EstimatorConfig | None:
+    """The default EstimatorConfig with SurfaceRefinement fields set from ``surface`` and
+    the voting's MatchConfig fields from ``match`` (each ``a=1,b=0.5``)."""
+    if not surface and not match:
+        return None
+    config = EstimatorConfig()
+    if surface:
+        config = replace(config, surface=_overridden(config.surface, surface, "--surface"))
+    if match:
+        config = replace(config, match=_overridden(config.match, match, "--match"))
+    return config
 
 
 def share_right(right: np.ndarray, selected: np.ndarray) -> str:
@@ -106,8 +118,9 @@ def main() -> None:
     ap.add_argument("--no-merged", action="store_true", help="skip the merged-model comparison")
     ap.add_argument("--evaluate-scenes", type=int, default=None, help="evaluate only the first N scenes of each dataset")
     ap.add_argument("--surface", default="", help="SurfaceRefinement overrides, e.g. free_space_weight=0,rounds=2")
+    ap.add_argument("--match", default="", help="MatchConfig overrides of the B2B-TL voting, e.g. max_entries_per_key=200")
     args = ap.parse_args()
-    config = estimator_config(args.surface)
+    config = estimator_config(args.surface, args.match)
     lights = args.lights.split(",")
     dets = detectors(args.detectors.split(","))
     reports, merged_rows = [], []

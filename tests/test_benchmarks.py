@@ -28,7 +28,7 @@ def cache(tmp_path_factory):
 def test_paper_table_and_pose_diagnosis_run_on_one_bin(cache):
     out = run_bench(
         "bench_paper_table.py", "--scenes", "1", "--parts-per-scene", "4", "--lights", "A", "--parts", "l_bracket", "--seed", "7",
-        "--surface", "nudge_deg=4.0", "--cache", str(cache), "--out", str(cache / "report"),
+        "--surface", "nudge_deg=4.0", "--match", "max_entries_per_key=500", "--cache", str(cache), "--out", str(cache / "report"),
     )
     assert "| canny |" in out and "MEAM success" in out
     assert (cache / "l_bracket_1x4_seed7_A" / "dataset.json").is_file()
@@ -36,11 +36,12 @@ def test_paper_table_and_pose_diagnosis_run_on_one_bin(cache):
     assert "right candidates" in out
 
 
-def test_paper_table_refuses_an_unknown_setting(cache):
+@pytest.mark.parametrize("flag", ["--surface", "--match"])
+def test_paper_table_refuses_an_unknown_setting(cache, flag):
     out = subprocess.run(
-        [sys.executable, str(BENCH / "bench_paper_table.py"), "--surface", "no_such_field=1", "--cache", str(cache)], capture_output=True, text=True, timeout=120, cwd=REPO
+        [sys.executable, str(BENCH / "bench_paper_table.py"), flag, "no_such_field=1", "--cache", str(cache)], capture_output=True, text=True, timeout=120, cwd=REPO
     )
-    assert out.returncode != 0 and "no_such_field" in out.stderr
+    assert out.returncode != 0 and "no_such_field" in out.stderr and flag in out.stderr
 
 
 def test_estimate_timing_runs_on_one_bin(cache):
