@@ -207,15 +207,11 @@ def test_surface_voting_adds_the_part_seen_alone_to_the_second_stage(bracket_mod
     assert off._surface_model is None and off._surface_hypotheses(np.zeros((5, 3), np.float32), np.zeros((5, 3), np.float32), off.config.surface) == ()
 
 
-def test_a_plate_turned_over_is_turned_back_onto_its_surface():
+def _second_stage_from(pe: PoseEstimator, scene: Scene, start: np.ndarray) -> np.ndarray:
+    """The pose the second stage makes of one candidate at ``start`` (model -> sensor), with
+    everything else as ``pe.estimate(scene)`` gave it."""
     import inspect
 
-    # Seen from its ridged side, a ridged plate whose candidate lies turned over (about an
-    # in-plane axis): the second stage's half turns bring it back to the truth.
-    part = builtin_part("ridged_plate")
-    model = build_meam_model(part, num_threads=2, progress=False)
-    img, cloud, K, truth = render_alone(part, np.array([0.2, 0.1, 1.0]) / np.linalg.norm([0.2, 0.1, 1.0]))
-    pe = PoseEstimator(model, edges=CannyEdges(), surface=part, num_threads=2)
     second_stage, seen = pe._refine_on_surface, {}
 
     def recording(*args):
@@ -223,13 +219,23 @@ def test_a_plate_turned_over_is_turned_back_onto_its_surface():
         return second_stage(*args)
 
     pe._refine_on_surface = recording
-    pe.estimate(Scene(img, cloud, K))
-    over = next(F for F in pe._flips if F[2, 2] < -0.9)  # about an in-plane axis
+    pe.estimate(scene)
+    pe._refine_on_surface = second_stage
     args = dict(seen["call"].arguments)
     res = args["res"]
-    args.update(res=replace(res, detections=(replace(res.detections[0], pose=truth @ over),)), k_out=1)
-    out = second_stage(**args)
-    rot, trans = pose_error(out.detections[0].pose, truth)
+    args.update(res=replace(res, detections=(replace(res.detections[0], pose=start),)), k_out=1)
+    return second_stage(**args).detections[0].pose
+
+
+def test_a_plate_turned_over_is_turned_back_onto_its_surface():
+    # Seen from its ridged side, a ridged plate whose candidate lies turned over (about an
+    # in-plane axis): the second stage's half turns bring it back to the truth.
+    part = builtin_part("ridged_plate")
+    model = build_meam_model(part, num_threads=2, progress=False)
+    img, cloud, K, truth = render_alone(part, np.array([0.2, 0.1, 1.0]) / np.linalg.norm([0.2, 0.1, 1.0]))
+    pe = PoseEstimator(model, edges=CannyEdges(), surface=part, num_threads=2)
+    over = next(F for F in pe._flips if F[2, 2] < -0.9)  # about an in-plane axis
+    rot, trans = pose_error(_second_stage_from(pe, Scene(img, cloud, K), truth @ over), truth)
     assert rot < 3.0 and trans < 0.03 * model.diameter, (rot, trans)
 
 
@@ -269,8 +275,6 @@ def test_a_pose_slid_across_its_line_of_sight_is_aligned_back_in_the_image(brack
 
 
 def test_a_plate_turned_over_and_slid_is_found_again():
-    import inspect
-
     # A ridged plate seen from its ridged side, its candidate turned over (about an in-plane
     # axis) and slid across the line of sight, as a pose fitted to the wrong side slides:
     # unaligned in the image, the half turn that is the truth lands beside the plate, and ICP
@@ -280,20 +284,9 @@ def test_a_plate_turned_over_and_slid_is_found_again():
     img, cloud, K, truth = render_alone(part, np.array([0.2, 0.1, 1.0]) / np.linalg.norm([0.2, 0.1, 1.0]))
     for align in (0.12, 0.0):
         pe = PoseEstimator(model, edges=CannyEdges(), surface=part, num_threads=2, config=EstimatorConfig(surface=SurfaceRefinement(flip_align=align)))
-        second_stage, seen = pe._refine_on_surface, {}
-
-        def recording(*args):
-            seen["call"] = inspect.signature(second_stage).bind(*args)
-            return second_stage(*args)
-
-        pe._refine_on_surface = recording
-        pe.estimate(Scene(img, cloud, K))
         over = next(F for F in pe._flips if F[2, 2] < -0.9)
-        args = dict(seen["call"].arguments)
-        res = args["res"]
         start = _slid_in_plane(truth @ over, 0.1 * model.diameter, 3.0)
-        args.update(res=replace(res, detections=(replace(res.detections[0], pose=start),)), k_out=1)
-        rot, trans = pose_error(second_stage(**args).detections[0].pose, truth)
+        rot, trans = pose_error(_second_stage_from(pe, Scene(img, cloud, K), start), truth)
         if align:
             assert rot < 3.0 and trans < 0.03 * model.diameter, (rot, trans)
         else:

@@ -153,6 +153,35 @@ fn poses_of(a: &PyReadonlyArray3<f64>, name: &str) -> PyResult<Vec<ppf_core::Pos
 }
 
 /// Poses stacked as an (N, 4, 4) array.
+/// Runs `f` on the camera (camera matrix, distortion) and the edge image (edge map,
+/// distance map) without the GIL, in a pool of `num_threads`.
+fn on_edge_image<T: Send>(
+    py: Python<'_>,
+    (camera_matrix, dist): (&PyReadonlyArray2<f64>, &PyReadonlyArray1<f64>),
+    (edges, edge_distance): (&PyReadonlyArray2<bool>, &PyReadonlyArray2<f32>),
+    num_threads: usize,
+    f: impl FnOnce(
+            &ppf_core::image_score::Camera,
+            &ppf_core::image_score::EdgeImage,
+        ) -> ppf_core::Result<T>
+        + Send,
+) -> PyResult<T> {
+    let camera = camera_of(camera_matrix, dist)?;
+    let (width, height, edges, distance) = edge_maps(edges, edge_distance)?;
+    py.detach(|| {
+        with_pool(num_threads, || {
+            let image = ppf_core::image_score::EdgeImage {
+                width,
+                height,
+                edges,
+                distance,
+            };
+            f(&camera, &image)
+        })
+    })?
+    .map_err(to_py)
+}
+
 /// A pinhole camera from a 3x3 camera matrix and OpenCV's five distortion coefficients.
 fn camera_of(
     camera_matrix: &PyReadonlyArray2<f64>,
@@ -588,22 +617,16 @@ impl PyPpfModel {
         num_threads: usize,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
         let poses = poses_of(&poses, "poses")?;
-        let camera = camera_of(&camera_matrix, &dist)?;
-        let (width, height, edges_v, dist_v) = edge_maps(&edges, &edge_distance)?;
         let model = &self.inner;
-        let out = py
-            .detach(|| {
-                with_pool(num_threads, || {
-                    let image = ppf_core::image_score::EdgeImage {
-                        width,
-                        height,
-                        edges: edges_v,
-                        distance: dist_v,
-                    };
-                    ppf_core::image_score::edge_scores(model, &poses, &camera, &image, tolerance_px)
-                })
-            })?
-            .map_err(to_py)?;
+        let out = on_edge_image(
+            py,
+            (&camera_matrix, &dist),
+            (&edges, &edge_distance),
+            num_threads,
+            |camera, image| {
+                ppf_core::image_score::edge_scores(model, &poses, camera, image, tolerance_px)
+            },
+        )?;
         Ok(Array1::from_iter(out.into_iter().map(|x| x as f64)).into_pyarray(py))
     }
 
@@ -624,24 +647,18 @@ impl PyPpfModel {
         num_threads: usize,
     ) -> PyResult<Bound<'py, PyArray3<f64>>> {
         let poses = poses_of(&poses, "poses")?;
-        let camera = camera_of(&camera_matrix, &dist)?;
-        let (width, height, edges_v, dist_v) = edge_maps(&edges, &edge_distance)?;
         let model = &self.inner;
-        let out = py
-            .detach(|| {
-                with_pool(num_threads, || {
-                    let image = ppf_core::image_score::EdgeImage {
-                        width,
-                        height,
-                        edges: edges_v,
-                        distance: dist_v,
-                    };
-                    ppf_core::image_score::align_in_image(
-                        model, &poses, &camera, &image, reach, max_steps,
-                    )
-                })
-            })?
-            .map_err(to_py)?;
+        let out = on_edge_image(
+            py,
+            (&camera_matrix, &dist),
+            (&edges, &edge_distance),
+            num_threads,
+            |camera, image| {
+                ppf_core::image_score::align_in_image(
+                    model, &poses, camera, image, reach, max_steps,
+                )
+            },
+        )?;
         Ok(poses_array(out.iter()).into_pyarray(py))
     }
 
