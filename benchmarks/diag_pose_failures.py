@@ -5,7 +5,8 @@ second stage are right, how many of the final top poses are right, and for every
 pose: its MSSD to the nearest instance, the instance whose centre is nearest (its visible
 fraction, centre distance and rotation error), and the score that instance's true pose gets
 when put through the same second stage (higher than the wrong pose's: a search problem; lower:
-a scoring problem), and how different the wrong and the true pose look to the sensor: BOP's visible surface
+a scoring problem), how well each explains the image's edges (the second stage's image
+score, unrefined), and how different the wrong and the true pose look to the sensor: BOP's visible surface
 discrepancy (:func:`ppf_meam.evaluation.vsd`, with the scene's occlusions, tau = 0.1 D), as
 ``ppf-meam evaluate`` takes it. A wrong pose below 0.3 is one the sensor's view cannot tell from
 the truth: a box seen from the side, with its holes out of sight, is the same box turned end
@@ -23,6 +24,7 @@ import argparse
 import inspect
 from dataclasses import replace
 
+import cv2
 import numpy as np
 
 from ppf_meam.estimator import CannyEdges, PoseEstimator, Scene
@@ -78,6 +80,7 @@ def main() -> None:
         scene = Scene(rec.images[args.light], rec.cloud, rec.camera_K, rec.camera_dist, rec.T_cam_sensor, units="mm", roi=rec.roi)
         render = SensorDepth(mesh, rec.sensor_K, rec.cloud.shape[1], rec.cloud.shape[0], args.threads)
         e = est.estimate(scene)
+        edge_distance = cv2.distanceTransform(np.where(e.edges, 0, 255).astype(np.uint8), cv2.DIST_L2, 3)
 
         def right(P: np.ndarray) -> bool:
             return min(mssd(P, T, points, symmetries) for T in truths) < 0.1 * diameter
@@ -97,6 +100,9 @@ def main() -> None:
             j = int(np.argmin(dc))
             rot, _ = symmetric_pose_error(d.pose, truths[j], symmetries)
             true_score = second_stage_of(replace(d, pose=truths[j]))
+            # How well each explains the image's edges: about equal = the image cannot tell
+            # them apart (a scoring problem), the truth far higher = a search problem.
+            edge_pose, edge_truth = est._image_edge_scores(np.array([d.pose, truths[j]]), scene, e.edges, edge_distance, est.config.surface.edge_tolerance_px)
             # The turn's axis in the model frame, and whether the instance shows the sensor its
             # model +z side (a plate's ridges, say).
             axis = _rotation_axis(truths[j][:3, :3].T @ d.pose[:3, :3])
@@ -109,6 +115,7 @@ def main() -> None:
                 f"  wrong: score {d.score:.3f}, MSSD {err:.2f} D; nearest instance {j} (visible {rec.visib_sensor[j]:.2f}) "
                 f"centre {dc[j] / diameter:.2f} D away, turned {rot:.0f} deg about model axis {np.round(axis, 2).tolist()}; "
                 f"its +z faces the sensor by {facing:+.2f}; its true pose rescored {true_score:.3f}; "
+                f"image edge score {edge_pose:.2f} against the truth's {edge_truth:.2f}; "
                 f"VSD {discrepancy:.2f}"
             )
     print(totals)

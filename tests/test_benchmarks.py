@@ -34,6 +34,9 @@ def test_paper_table_and_pose_diagnosis_run_on_one_bin(cache):
     assert (cache / "l_bracket_1x4_seed7_A" / "dataset.json").is_file()
     out = run_bench("diag_pose_failures.py", str(cache / "l_bracket_1x4_seed7_A"), "--scenes", "1")
     assert "right candidates" in out
+    # Every wrong pose's line carries its image score against the truth's.
+    wrong = [line for line in out.splitlines() if line.strip().startswith("wrong:")]
+    assert all("image edge score" in line for line in wrong)
 
 
 @pytest.mark.parametrize("flag", ["--surface", "--match"])
