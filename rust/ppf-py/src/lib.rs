@@ -152,7 +152,6 @@ fn poses_of(a: &PyReadonlyArray3<f64>, name: &str) -> PyResult<Vec<ppf_core::Pos
         .collect()
 }
 
-/// Poses stacked as an (N, 4, 4) array.
 /// Runs `f` on the camera (camera matrix, distortion) and the edge image (edge map,
 /// distance map) without the GIL, in a pool of `num_threads`.
 fn on_edge_image<T: Send>(
@@ -243,6 +242,7 @@ fn edge_maps<'a>(
     Ok((e.ncols(), e.nrows(), edges_v, dist_v))
 }
 
+/// Poses stacked as an (N, 4, 4) array.
 fn poses_array<'a>(poses: impl ExactSizeIterator<Item = &'a ppf_core::Pose>) -> Array3<f64> {
     let mut out = Array3::<f64>::zeros((poses.len(), 4, 4));
     for (mut slot, p) in out.outer_iter_mut().zip(poses) {
