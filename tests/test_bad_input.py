@@ -181,3 +181,26 @@ def test_wrong_magic_newer_version_and_missing_file(model_file, tmp_path):
         pm.PPFModel.load(f)
     with pytest.raises(FileNotFoundError, match="path"):
         pm.PPFModel.load(tmp_path / "nothing-here.ppfm")
+
+
+def test_seen_share_names_the_bad_argument():
+    from ppf_meam.meam import seen_share
+
+    mesh = l_bracket()
+    pts = np.asarray(mesh.vertices[:20], dtype=np.float32)
+    nrm = np.asarray(mesh.vertex_normals[:20], dtype=np.float32)
+    views = np.eye(3)
+    with pytest.raises(InvalidInputError, match="`mesh`"):
+        seen_share("not a mesh", pts, nrm, views, diameter=50.0)
+    with pytest.raises(InvalidInputError, match="`points`"):
+        seen_share(mesh, pts[:, :2], nrm, views, diameter=50.0)
+    with pytest.raises(InvalidInputError, match="`points`"):
+        seen_share(mesh, np.full((3, 3), np.nan), nrm[:3], views, diameter=50.0)
+    with pytest.raises(InvalidInputError, match="`normals`"):
+        seen_share(mesh, pts, nrm[:5], views, diameter=50.0)
+    with pytest.raises(InvalidInputError, match="`directions`"):
+        seen_share(mesh, pts, nrm, np.zeros((0, 3)), diameter=50.0)
+    with pytest.raises(InvalidInputError, match="`directions`"):
+        seen_share(mesh, pts, nrm, np.zeros((2, 3)), diameter=50.0)
+    with pytest.raises(InvalidInputError, match="`diameter`"):
+        seen_share(mesh, pts, nrm, views, diameter=0.0)

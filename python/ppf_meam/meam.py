@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 import trimesh
 
-from ._validate import InvalidInputError
+from ._validate import InvalidInputError, as_directions, as_points
 from .model import PPFModel
 from .pointcloud import sample_edge_points
 from .simulation.camera import Camera, look_at
@@ -126,11 +126,19 @@ def seen_share(
     ``normals``; model frame) faces, the share that show it: no more than 1 % of D of the part
     lies in front of it in the view's rendered depth. About 1 on the outside of a part; low on
     a pipe's bore, which faces the camera behind its wall. 0 where no view faces the sample."""
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise InvalidInputError("`mesh` must be a non-empty trimesh.Trimesh")
+    points = as_points(points, "points").astype(np.float64)
+    normals = as_directions(normals, "normals", len(points)).astype(np.float64)
+    directions = as_points(directions, "directions")
+    directions = as_directions(directions, "directions", len(directions)).astype(np.float64)
+    if isinstance(diameter, bool) or not isinstance(diameter, (int, float, np.floating)) or not np.isfinite(diameter) or diameter <= 0:
+        raise InvalidInputError(f"`diameter` must be a positive length, got {diameter!r}")
     params = params or MEAMParams()
     scene = ray_scene(mesh.vertices, mesh.faces, np.zeros(len(mesh.faces)), num_threads)
     faced = np.zeros(len(points))
     shown = np.zeros(len(points))
-    for direction in np.asarray(directions, dtype=np.float64):
+    for direction in directions:
         cam = _view_camera(mesh, direction, params, diameter)
         depth = render_geometry(scene, cam, num_threads=num_threads).depth
         # Against the farthest depth of the pixel's 3 x 3 neighbourhood: on a grazing face a
