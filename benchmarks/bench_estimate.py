@@ -22,7 +22,7 @@ from ppf_meam.estimator import CannyEdges, PoseEstimator, Scene
 from ppf_meam.meam import build_meam_model
 
 #: Stages that make up `estimate` once the edges are known (match.total covers the match.*).
-STAGES = ("background", "boundary", "tangents", "match.total", "surface.normals", "surface.voting", "surface.refine")
+STAGES = ("background", "boundary", "tangents", "match.total", "surface.normals", "surface.voting", "surface.refine", "surface.focus_voting", "surface.focus_refine")
 
 
 class FixedEdges:

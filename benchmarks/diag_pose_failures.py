@@ -21,7 +21,6 @@ cache, /tmp/ppf-meam-bins/pipe_tee_20x12).
 from __future__ import annotations
 
 import argparse
-import inspect
 from dataclasses import replace
 
 import cv2
@@ -60,16 +59,16 @@ def main() -> None:
     seen: dict = {}
     second_stage = est._refine_on_surface
 
-    def recording(*args):
-        seen["call"] = inspect.signature(second_stage).bind(*args)
-        return second_stage(*args)
+    def recording(detections, stage, sr):
+        # The first call of a scene holds the voted candidates (focused voting may add a second).
+        seen.setdefault("call", (detections, stage, sr))
+        return second_stage(detections, stage, sr)
 
     def second_stage_of(detection) -> float:
         """The score ``detection`` gets through the second stage of the scene just estimated."""
-        call = seen["call"]
-        kw = dict(call.arguments, res=replace(call.arguments["res"], detections=(detection,)), k_out=1)
-        out = second_stage(**kw)
-        return out.detections[0].score if len(out.detections) else float("nan")
+        _, stage, sr = seen["call"]
+        out = second_stage((detection,), stage, sr)
+        return out[0].score if out else float("nan")
 
     est._refine_on_surface = recording
     centre = mesh.centroid
@@ -79,13 +78,14 @@ def main() -> None:
         truths = rec.T_sensor_model
         scene = Scene(rec.images[args.light], rec.cloud, rec.camera_K, rec.camera_dist, rec.T_cam_sensor, units="mm", roi=rec.roi)
         render = SensorDepth(mesh, rec.sensor_K, rec.cloud.shape[1], rec.cloud.shape[0], args.threads)
+        seen.clear()
         e = est.estimate(scene)
         edge_distance = cv2.distanceTransform(np.where(e.edges, 0, 255).astype(np.uint8), cv2.DIST_L2, 3)
 
         def right(P: np.ndarray) -> bool:
             return min(mssd(P, T, points, symmetries) for T in truths) < 0.1 * diameter
 
-        cands = seen["call"].arguments["res"].detections if seen else ()
+        cands = seen["call"][0] if seen else ()
         n_right_c = sum(right(d.pose) for d in cands)
         n_right = sum(right(P) for P in e.poses_sensor)
         for k, v in (("candidates", len(cands)), ("right candidates", n_right_c), ("top", len(e)), ("right top", n_right)):

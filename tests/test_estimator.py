@@ -207,24 +207,28 @@ def test_surface_voting_adds_the_part_seen_alone_to_the_second_stage(bracket_mod
     assert off._surface_model is None and off._surface_hypotheses(np.zeros((5, 3), np.float32), np.zeros((5, 3), np.float32), off.config.surface) == ()
 
 
+def _recorded_second_stage(pe: PoseEstimator, scene: Scene) -> tuple:
+    """``(candidates, stage, settings)``: what ``pe.estimate(scene)`` handed its second stage
+    (the first call, with the voted candidates; focused voting may add a second)."""
+    second_stage, calls = pe._refine_on_surface, []
+
+    def recording(detections, stage, sr):
+        calls.append((detections, stage, sr))
+        return second_stage(detections, stage, sr)
+
+    pe._refine_on_surface = recording
+    try:
+        pe.estimate(scene)
+    finally:
+        pe._refine_on_surface = second_stage
+    return calls[0]
+
+
 def _second_stage_from(pe: PoseEstimator, scene: Scene, start: np.ndarray) -> np.ndarray:
     """The pose the second stage makes of one candidate at ``start`` (model -> sensor), with
     everything else as ``pe.estimate(scene)`` gave it."""
-    import inspect
-
-    second_stage, seen = pe._refine_on_surface, {}
-
-    def recording(*args):
-        seen["call"] = inspect.signature(second_stage).bind(*args)
-        return second_stage(*args)
-
-    pe._refine_on_surface = recording
-    pe.estimate(scene)
-    pe._refine_on_surface = second_stage
-    args = dict(seen["call"].arguments)
-    res = args["res"]
-    args.update(res=replace(res, detections=(replace(res.detections[0], pose=start),)), k_out=1)
-    return second_stage(**args).detections[0].pose
+    detections, stage, sr = _recorded_second_stage(pe, scene)
+    return pe._refine_on_surface((replace(detections[0], pose=start),), stage, sr)[0].pose
 
 
 def test_a_plate_turned_over_is_turned_back_onto_its_surface():
@@ -422,3 +426,54 @@ def test_half_turns_keep_the_part_in_its_own_box():
         turned = pts @ F[:3, :3].T + F[:3, 3]
         np.testing.assert_allclose(turned.min(axis=0), lo, atol=0.5)
         np.testing.assert_allclose(turned.max(axis=0), hi, atol=0.5)
+
+
+def test_voting_around_a_place_finds_the_part_there():
+    # A pile of tees, each seen whole: around a pose that is wrong but in the right place
+    # (turned 40 degrees about its pipe's axis and shifted 0.15 D), S2S voting on that
+    # neighbourhood alone, through the second stage, gives the part back for most of them
+    # (4 of the 6 here); far from every part it finds nothing.
+    from ppf_meam.evaluation import mssd, symmetry_transforms
+    from ppf_meam.parts import BUILTIN_SYMMETRIES
+    from ppf_meam.simulation.scene import bin_roi, simulate_scene
+    from scipy.spatial.transform import Rotation
+
+    part = builtin_part("pipe_tee")
+    sim = simulate_scene(part, 6, rng=np.random.default_rng(4), lights=("A",), num_threads=2)
+    model = build_meam_model(part, num_threads=2, progress=False)
+    pe = PoseEstimator(model, surface=part, num_threads=2)
+    d = model.diameter
+    T_cam_sensor = sim.rig.camera.T_cam_world @ np.linalg.inv(sim.rig.sensor.T_cam_world)
+    scene = Scene(sim.images["A"], sim.cloud, sim.rig.camera.K, sim.rig.camera.dist, T_cam_sensor, roi=bin_roi(sim.pile.bin, sim.rig.sensor.T_cam_world))
+    candidates, stage, sr = _recorded_second_stage(pe, scene)
+    spts, snrm = stage.surface
+    points = np.asarray(part.sample(1000, seed=0))
+    symmetries = symmetry_transforms({"symmetries_discrete": BUILTIN_SYMMETRIES["pipe_tee"]})
+    turn = np.eye(4)
+    turn[:3, :3] = Rotation.from_rotvec([np.radians(40), 0, 0]).as_matrix()  # the main pipe runs along x
+    seen = np.flatnonzero(sim.visib_sensor > 0.9)
+    assert len(seen) == 6
+    found_again = 0
+    for j in seen:
+        truth = sim.T_sensor_model[j]
+        wrong = truth @ turn
+        wrong[:3, 3] += 0.15 * d * np.array([0.6, 0.8, 0.0])
+        assert mssd(wrong, truth, points, symmetries) > 0.2 * d
+        found = pe._focused_hypotheses(spts, snrm, (replace(candidates[0], pose=wrong),), sr)
+        assert 0 < len(found) <= sr.focus_candidates
+        assert all(h.view == model.seen_view(h.pose) for h in found)
+        best = pe._refine_on_surface(found, stage, sr)[0]
+        found_again += mssd(best.pose, truth, points, symmetries) < 0.1 * d
+    assert found_again >= 3, found_again
+    away = np.eye(4)
+    away[:3, 3] = spts.mean(axis=0) + [0.0, 0.0, -5 * d]
+    assert pe._focused_hypotheses(spts, snrm, (replace(candidates[0], pose=away),), sr) == ()
+
+
+def test_focused_voting_can_be_turned_off(bracket_model):
+    part, model = bracket_model
+    img, cloud, K, _ = render_alone(part, view_directions(MEAMParams().n_views)[7])
+    on = PoseEstimator(model, surface=part, num_threads=2).estimate(Scene(img, cloud, K))
+    off = PoseEstimator(model, surface=part, num_threads=2, config=EstimatorConfig(surface=SurfaceRefinement(focus_factor=0))).estimate(Scene(img, cloud, K))
+    assert "surface.focus_voting" in on.timings_ms and "surface.focus_voting" not in off.timings_ms
+    assert len(on) >= 1 and len(off) >= 1

@@ -361,6 +361,16 @@ class SurfaceRefinement:
     (light A, Canny) judging the whole cloud along the sensor's lines of sight, not the
     region of interest along the camera's, took the pipe tee from 70.7 to 76.3 %.
 
+    Focused voting: the best ``focus_factor * K`` places the second stage found (one pose
+    per place, as below) each get an S2S vote of their own, on the scene's surface within
+    ``focus_radius`` (fraction of D) of the pose's part centre, with ``focus_ref_fraction`` of
+    its points as reference points; its best ``focus_candidates`` poses go through the same
+    second stage and join the ranking (0 = off). A vote on the whole scene spends its few
+    clusters on the instances that show most; around one place, a part that is seen whole but
+    got a wrong pose (a pipe turned about its axis) is found again. (60 simulated bins per
+    part under light A, Canny: pipe tee 80.7 -> 91.0 %, L bracket 97.3 -> 98.0 %, drilled block
+    93.7 -> 94.3 %, ridged plate 74.0 -> 72.0 %; about 400 ms more per scene on 2 cores.)
+
     Of poses whose part centres lie within ``same_place`` (fraction of D), or whose surfaces
     lie within a mean distance of ``same_shape`` (fraction of D, the distance ADD-S measures)
     of each other, only the best is kept: two parts cannot fill one place.
@@ -393,6 +403,10 @@ class SurfaceRefinement:
     surface_sampling_fraction: float = 0.04
     surface_d_angle_deg: float = 3.6
     surface_seen_share: float = 0.5
+    focus_factor: int = 2
+    focus_radius: float = 0.5
+    focus_ref_fraction: float = 0.5
+    focus_candidates: int = 3
     # S2S voting for hypotheses only: a rough pose is enough, the second stage refines it.
     surface_match: MatchConfig = MatchConfig(
         ref_fraction=0.1, referred_fraction=0.2, max_entries_per_key=100, verify_distance=0.03, verify_points=250, max_clusters=32, instance_score_fraction=0.0, refine=False
@@ -403,7 +417,7 @@ class SurfaceRefinement:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0 <= v < 1):
                 raise InvalidInputError(f"SurfaceRefinement `{name}` must be a fraction in [0, 1), got {v!r}")
-        for name, lowest in (("candidate_factor", 1), ("rounds", 1), ("max_icp_points", 1), ("surface_candidates", 0)):
+        for name, lowest in (("candidate_factor", 1), ("rounds", 1), ("max_icp_points", 1), ("surface_candidates", 0), ("focus_factor", 0), ("focus_candidates", 1)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < lowest:
                 raise InvalidInputError(f"SurfaceRefinement `{name}` must be an int >= {lowest}, got {v!r}")
@@ -416,6 +430,7 @@ class SurfaceRefinement:
             "edge_tolerance_px": (0.0, 50.0), "flip_margin": (0.0, 1.0), "flip_align": (0.0, 1.0), "nudge_deg": (0.0, 45.0), "clear_margin": (0.0, 1.0),
             "free_space_tolerance": (1e-3, 1.0), "free_space_weight": (0.0, 10.0),
             "surface_sampling_fraction": (0.01, 0.5), "surface_d_angle_deg": (0.5, 45.0), "surface_seen_share": (0.0, 1.0),
+            "focus_radius": (0.05, 2.0), "focus_ref_fraction": (1e-3, 1.0),
         }
         for name, (lo, hi) in ranges.items():
             v = getattr(self, name)
@@ -521,6 +536,21 @@ def _principal_turns(points: np.ndarray, angle_rad: float) -> list[np.ndarray]:
 
 # Chamfer steps of a half turn's alignment in the image (8-16 from 0.08 D off).
 _ALIGN_STEPS = 16
+
+
+@dataclass(frozen=True)
+class _SecondStage:
+    """What the second stage works on in one scene, prepared once for all its calls."""
+
+    scene: Scene
+    # The cloud's points with normals, and the refine targets built of them and of the
+    # scene's boundary points with their tangents.
+    surface: tuple[np.ndarray, np.ndarray] = field(repr=False)
+    targets: _core.RefineTargets = field(repr=False)
+    sight: _SightLines | None = field(repr=False)
+    edges: np.ndarray = field(repr=False)
+    # Distance (px) of every image pixel to the nearest edge pixel.
+    edge_distance: np.ndarray = field(repr=False)
 
 
 class PoseEstimator:
@@ -668,15 +698,33 @@ class PoseEstimator:
         found = self._surface_model.match(spts[coarse], snrm[coarse], cfg, num_threads=self.num_threads).detections
         return tuple(replace(h, view=self.model.seen_view(h.pose)) for h in found)
 
-    def _refine_on_surface(
-        self, surface: tuple[np.ndarray, np.ndarray], res: MatchResult, scene: Scene, sight: _SightLines | None, edges: np.ndarray, boundary: np.ndarray, tangents: np.ndarray,
-        sr: SurfaceRefinement, k_out: int,
-    ) -> MatchResult:
+    def _focused_hypotheses(self, spts: np.ndarray, snrm: np.ndarray, places: tuple, sr: SurfaceRefinement) -> tuple:
+        """The poses S2S voting finds on the scene's surface around each of ``places``
+        (detections) alone, each with the MEAM view the sensor sees at that pose."""
+        if self._surface_model is None:
+            return ()
         d = self.model.diameter
-        spts, snrm = surface
-        # Distance (px) of every image pixel to the nearest edge pixel.
+        cfg = replace(sr.surface_match, max_results=sr.focus_candidates, ref_fraction=sr.focus_ref_fraction)
+        found: list = []
+        for det in places:
+            c = det.pose[:3, :3] @ self._centre + det.pose[:3, 3]
+            near = np.flatnonzero(np.sum((spts - c) ** 2, axis=1) < (sr.focus_radius * d) ** 2)
+            if len(near) < 2:
+                continue
+            coarse = near[voxel_downsample(spts[near], sr.surface_sampling_fraction * d, num_threads=self.num_threads)]
+            found.extend(self._surface_model.match(spts[coarse], snrm[coarse], cfg, num_threads=self.num_threads).detections)
+        return tuple(replace(h, view=self.model.seen_view(h.pose)) for h in found)
+
+    def _second_stage(self, surface: tuple[np.ndarray, np.ndarray], scene: Scene, sight: _SightLines | None, edges: np.ndarray, boundary: np.ndarray, tangents: np.ndarray) -> _SecondStage:
         edge_distance = cv2.distanceTransform(np.where(edges, 0, 255).astype(np.uint8), cv2.DIST_L2, 3)
-        targets = _core.RefineTargets(spts, snrm, boundary, tangents)
+        return _SecondStage(scene, surface, _core.RefineTargets(*surface, boundary, tangents), sight, edges, edge_distance)
+
+    def _refine_on_surface(self, detections: tuple, stage: _SecondStage, sr: SurfaceRefinement) -> list:
+        """``detections`` through the second stage, best first (see :class:`SurfaceRefinement`)."""
+        if not detections:
+            return []
+        d = self.model.diameter
+        scene, sight, edges, edge_distance, targets = stage.scene, stage.sight, stage.edges, stage.edge_distance, stage.targets
 
         def polish(starts: list[np.ndarray], coarse: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
             """Every pose of ``starts`` through surface ICP (point to point, when
@@ -706,7 +754,7 @@ class PoseEstimator:
                 return 1.0
             return 0.5 + 0.5 * float(np.clip(margin / sr.clear_margin, 0.0, 1.0))
 
-        poses, fitness, rmse, iters = polish([det.pose for det in res.detections], True)
+        poses, fitness, rmse, iters = polish([det.pose for det in detections], True)
         # Edges are scored again at the refined pose, in the image: two hypotheses for one
         # instance (a plate and its 180-degree flip, alike in outline and surface) differ in
         # the thin features only the camera resolves.
@@ -744,7 +792,7 @@ class PoseEstimator:
             try_turns(*turned(self._nudges, False), lambda i, best: best > edge[i], lambda i, e, f: final_score(e, f) > final_score(edge[i], fitness[i]))
         free_space = np.clip(1 - sr.free_space_weight * self._free_space_violations(poses, sight, sr), 0.0, 1.0)
         refined = []
-        for i, det in enumerate(res.detections):
+        for i, det in enumerate(detections):
             margin = edge[i] - raw[i].max() if raw.shape[1] else float("nan")
             score = final_score(edge[i], fitness[i]) * confidence(margin) * free_space[i]
             refined.append(
@@ -752,7 +800,7 @@ class PoseEstimator:
                         icp_iterations=int(iters[i]), turn_margin=float(margin))
             )
         refined.sort(key=lambda x: -x.score)
-        return replace(res, detections=self._one_per_place(refined, sr, k_out))
+        return refined
 
     def _one_per_place(self, ranked: list, sr: SurfaceRefinement, k_out: int) -> tuple:
         """The best ``k_out`` of ``ranked`` (best first) scoring at least ``min_score``, no
@@ -839,7 +887,17 @@ class PoseEstimator:
             t0 = time.perf_counter()
             # The free-space check's lines of sight, only when it is on.
             sight = self._sight_lines(given, scene, view) if surface.free_space_weight > 0 else None
-            res = self._refine_on_surface(scene_surface, res, scene, sight, edges, pts, tan, surface, k_out)
+            stage = self._second_stage(scene_surface, scene, sight, edges, pts, tan)
+            ranked = self._refine_on_surface(res.detections, stage, surface)
             t["surface.refine"] = (time.perf_counter() - t0) * 1e3
+            if surface.focus_factor > 0 and self._surface_model is not None:
+                t0 = time.perf_counter()
+                focused = self._focused_hypotheses(*scene_surface, self._one_per_place(ranked, surface, surface.focus_factor * k_out), surface)
+                t["surface.focus_voting"] = (time.perf_counter() - t0) * 1e3
+                t0 = time.perf_counter()
+                # Stable sorts: equal scores keep the first stage's order.
+                ranked = sorted(ranked + self._refine_on_surface(focused, stage, surface), key=lambda x: -x.score)
+                t["surface.focus_refine"] = (time.perf_counter() - t0) * 1e3
+            res = replace(res, detections=self._one_per_place(ranked, surface, k_out))
         poses = res.poses
         return Estimate(poses, np.einsum("ij,njk->nik", scene.T_cam_sensor, poses), res, t, edges, pts)
