@@ -7,6 +7,10 @@ Prints, per part, the median over scenes of those minima, in total and per stage
 
     python benchmarks/bench_estimate.py [--parts ridged_plate,l_bracket,pipe_tee,drilled_block]
         [--scenes 5] [--repeats 5] [--light A] [--cache /tmp/ppf-meam-bins] [--threads 2]
+        [--surface field=value,...] [--match field=value,...]
+
+--surface / --match time a SurfaceRefinement / MatchConfig change (as bench_paper_table.py's),
+e.g. --surface focus_factor=0 without focused voting.
 
 The bins are the paper table's (bench_paper_table.py), simulated into --cache if missing.
 """
@@ -16,7 +20,7 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
-from bench_paper_table import PAPER_PARTS, cached_bins
+from bench_paper_table import PAPER_PARTS, cached_bins, estimator_config
 
 from ppf_meam.estimator import CannyEdges, PoseEstimator, Scene
 from ppf_meam.meam import build_meam_model
@@ -44,7 +48,10 @@ def main() -> None:
     ap.add_argument("--cache", default="/tmp/ppf-meam-bins")
     ap.add_argument("--bins", type=int, default=20, help="scenes per cached dataset (its folder name)")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--surface", default="", help="SurfaceRefinement overrides, field=value,...")
+    ap.add_argument("--match", default="", help="the voting's MatchConfig overrides, field=value,...")
     args = ap.parse_args()
+    config = estimator_config(args.surface, args.match)
     if args.scenes < 1 or args.repeats < 1:
         raise SystemExit("--scenes and --repeats must be positive")
     print(f"estimate without edge detection: fastest of {args.repeats} runs per scene, median over {args.scenes} scenes, light {args.light}, {args.threads} threads")
@@ -55,7 +62,7 @@ def main() -> None:
         mesh = ds.part_mesh()
         model = build_meam_model(mesh, num_threads=args.threads, progress=False)
         best: list[dict[str, float]] = []
-        est = PoseEstimator(model, surface=mesh, num_threads=args.threads)
+        est = PoseEstimator(model, surface=mesh, num_threads=args.threads, config=config)
         for i in range(min(args.scenes, len(ds))):
             rec = ds[i]
             scene = Scene(rec.images[args.light], rec.cloud, rec.camera_K, rec.camera_dist, rec.T_cam_sensor, units="mm", roi=rec.roi)

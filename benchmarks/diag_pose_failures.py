@@ -59,10 +59,10 @@ def main() -> None:
     seen: dict = {}
     second_stage = est._refine_on_surface
 
-    def recording(detections, stage, sr):
+    def recording(detections, stage, sr, **options):
         # The first call of a scene holds the voted candidates (focused voting may add a second).
         seen.setdefault("call", (detections, stage, sr))
-        return second_stage(detections, stage, sr)
+        return second_stage(detections, stage, sr, **options)
 
     def second_stage_of(detection) -> float:
         """The score ``detection`` gets through the second stage of the scene just estimated."""

@@ -212,9 +212,9 @@ def _recorded_second_stage(pe: PoseEstimator, scene: Scene) -> tuple:
     (the first call, with the voted candidates; focused voting may add a second)."""
     second_stage, calls = pe._refine_on_surface, []
 
-    def recording(detections, stage, sr):
+    def recording(detections, stage, sr, **options):
         calls.append((detections, stage, sr))
-        return second_stage(detections, stage, sr)
+        return second_stage(detections, stage, sr, **options)
 
     pe._refine_on_surface = recording
     try:

@@ -365,11 +365,13 @@ class SurfaceRefinement:
     per place, as below) each get an S2S vote of their own, on the scene's surface within
     ``focus_radius`` (fraction of D) of the pose's part centre, with ``focus_ref_fraction`` of
     its points as reference points; its best ``focus_candidates`` poses go through the same
-    second stage and join the ranking (0 = off). A vote on the whole scene spends its few
-    clusters on the instances that show most; around one place, a part that is seen whole but
-    got a wrong pose (a pipe turned about its axis) is found again. (60 simulated bins per
-    part under light A, Canny: pipe tee 80.7 -> 91.0 %, L bracket 97.3 -> 98.0 %, drilled block
-    93.7 -> 94.3 %, ridged plate 74.0 -> 72.0 %; about 400 ms more per scene on 2 cores.)
+    second stage, less the half turns and nudges (their turn margins are measured all the
+    same), and join the ranking (0 = off). A vote on the whole scene spends its few clusters on
+    the instances that show most; around one place, a part that is seen whole but got a wrong
+    pose (a pipe turned about its axis) is found again. (60 simulated bins per part under light
+    A, Canny: pipe tee 80.7 -> 91.3 %, drilled block 93.7 -> 94.0 %, ridged plate 74.0 -> 74.7 %,
+    L bracket 97.3 -> 98.0 %, for 300-400 ms more per scene on 2 cores; with the half turns and
+    nudges tried on the focused poses too, 91.0 / 94.3 / 72.0 / 98.0 % at 150-380 ms more.)
 
     Of poses whose part centres lie within ``same_place`` (fraction of D), or whose surfaces
     lie within a mean distance of ``same_shape`` (fraction of D, the distance ADD-S measures)
@@ -719,8 +721,10 @@ class PoseEstimator:
         edge_distance = cv2.distanceTransform(np.where(edges, 0, 255).astype(np.uint8), cv2.DIST_L2, 3)
         return _SecondStage(scene, surface, _core.RefineTargets(*surface, boundary, tangents), sight, edges, edge_distance)
 
-    def _refine_on_surface(self, detections: tuple, stage: _SecondStage, sr: SurfaceRefinement) -> list:
-        """``detections`` through the second stage, best first (see :class:`SurfaceRefinement`)."""
+    def _refine_on_surface(self, detections: tuple, stage: _SecondStage, sr: SurfaceRefinement, *, with_turns: bool = True) -> list:
+        """``detections`` through the second stage, best first (see :class:`SurfaceRefinement`);
+        without their half turns and nudges tried unless ``with_turns`` (margins are measured
+        either way)."""
         if not detections:
             return []
         d = self.model.diameter
@@ -784,10 +788,10 @@ class PoseEstimator:
             s = self._image_edge_scores(out, scene, edges, edge_distance, sr.edge_tolerance_px)
             return out.reshape(len(poses), len(turns), 4, 4), s.reshape(len(poses), len(turns))
 
-        if self._flips:
+        if self._flips and with_turns:
             # A half turn replaces the pose only when it explains the image clearly better.
             try_turns(*turned(self._flips, sr.flip_align > 0), lambda i, best: best > edge[i] - sr.flip_margin, lambda i, e, f: e > edge[i] + sr.flip_margin)
-        if self._nudges:
+        if self._nudges and with_turns:
             # A pose ICP left a few degrees off: the nudge replaces it when its final score is higher.
             try_turns(*turned(self._nudges, False), lambda i, best: best > edge[i], lambda i, e, f: final_score(e, f) > final_score(edge[i], fitness[i]))
         free_space = np.clip(1 - sr.free_space_weight * self._free_space_violations(poses, sight, sr), 0.0, 1.0)
@@ -896,7 +900,7 @@ class PoseEstimator:
                 t["surface.focus_voting"] = (time.perf_counter() - t0) * 1e3
                 t0 = time.perf_counter()
                 # Stable sorts: equal scores keep the first stage's order.
-                ranked = sorted(ranked + self._refine_on_surface(focused, stage, surface), key=lambda x: -x.score)
+                ranked = sorted(ranked + self._refine_on_surface(focused, stage, surface, with_turns=False), key=lambda x: -x.score)
                 t["surface.focus_refine"] = (time.perf_counter() - t0) * 1e3
             res = replace(res, detections=self._one_per_place(ranked, surface, k_out))
         poses = res.poses
