@@ -370,7 +370,7 @@ class SurfaceRefinement:
     the instances that show most; around one place, a part that is seen whole but got a wrong
     pose (a pipe turned about its axis) is found again. (60 simulated bins per part under light
     A, Canny: pipe tee 80.7 -> 91.3 %, drilled block 93.7 -> 94.0 %, ridged plate 74.0 -> 74.7 %,
-    L bracket 97.3 -> 98.0 %, for 300-400 ms more per scene on 2 cores; with the half turns and
+    L bracket 97.3 -> 98.0 %, for 230-300 ms more per scene on 2 cores; with the half turns and
     nudges tried on the focused poses too, 91.0 / 94.3 / 72.0 / 98.0 % at 150-380 ms more.)
 
     Of poses whose part centres lie within ``same_place`` (fraction of D), or whose surfaces
