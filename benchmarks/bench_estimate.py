@@ -49,7 +49,7 @@ def main() -> None:
     ap.add_argument("--bins", type=int, default=20, help="scenes per cached dataset (its folder name)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--surface", default="", help="SurfaceRefinement overrides, field=value,...")
-    ap.add_argument("--match", default="", help="the voting's MatchConfig overrides, field=value,...")
+    ap.add_argument("--match", default="", help="MatchConfig overrides of the B2B-TL voting, field=value,...")
     args = ap.parse_args()
     config = estimator_config(args.surface, args.match)
     if args.scenes < 1 or args.repeats < 1:

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ppf_meam import InvalidInputError
 from ppf_meam.estimator import CannyEdges, EstimatorConfig
 from ppf_meam.evaluate import evaluate_dataset, write_report
 from ppf_meam.meam import build_meam_model
@@ -78,7 +79,10 @@ def _overridden(defaults, overrides: str, flag: str):
             kw[key] = value.lower() in ("1", "true", "yes") if kind is bool else kind(value)
         except ValueError:
             raise SystemExit(f"{flag}: {key} wants a {kind.__name__}, got {value!r}") from None
-    return replace(defaults, **kw)
+    try:
+        return replace(defaults, **kw)
+    except InvalidInputError as e:
+        raise SystemExit(f"{flag}: {e}") from None
 
 
 def estimator_config(surface: str, match: str = "") -> EstimatorConfig | None:

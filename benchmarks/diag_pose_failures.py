@@ -60,8 +60,9 @@ def main() -> None:
     second_stage = est._refine_on_surface
 
     def recording(detections, stage, sr, **options):
-        # The first call of a scene holds the voted candidates (focused voting may add a second).
+        # The first call of a scene holds the voted candidates; focused voting adds its own.
         seen.setdefault("call", (detections, stage, sr))
+        seen.setdefault("candidates", []).extend(detections)
         return second_stage(detections, stage, sr, **options)
 
     def second_stage_of(detection) -> float:
@@ -85,7 +86,7 @@ def main() -> None:
         def right(P: np.ndarray) -> bool:
             return min(mssd(P, T, points, symmetries) for T in truths) < 0.1 * diameter
 
-        cands = seen["call"][0] if seen else ()
+        cands = seen.get("candidates", ())
         n_right_c = sum(right(d.pose) for d in cands)
         n_right = sum(right(P) for P in e.poses_sensor)
         for k, v in (("candidates", len(cands)), ("right candidates", n_right_c), ("top", len(e)), ("right top", n_right)):

@@ -39,12 +39,12 @@ def test_paper_table_and_pose_diagnosis_run_on_one_bin(cache):
     assert all("image edge score" in line for line in wrong)
 
 
-@pytest.mark.parametrize("flag", ["--surface", "--match"])
-def test_paper_table_refuses_an_unknown_setting(cache, flag):
+@pytest.mark.parametrize(("flag", "setting", "named"), [("--surface", "no_such_field=1", "no_such_field"), ("--match", "no_such_field=1", "no_such_field"), ("--surface", "focus_factor=-1", "focus_factor")])
+def test_paper_table_refuses_an_unknown_or_bad_setting(cache, flag, setting, named):
     out = subprocess.run(
-        [sys.executable, str(BENCH / "bench_paper_table.py"), flag, "no_such_field=1", "--cache", str(cache)], capture_output=True, text=True, timeout=120, cwd=REPO
+        [sys.executable, str(BENCH / "bench_paper_table.py"), flag, setting, "--cache", str(cache)], capture_output=True, text=True, timeout=120, cwd=REPO
     )
-    assert out.returncode != 0 and "no_such_field" in out.stderr and flag in out.stderr
+    assert out.returncode != 0 and named in out.stderr and flag in out.stderr and "Traceback" not in out.stderr
 
 
 def test_estimate_timing_runs_on_one_bin(cache):

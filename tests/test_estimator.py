@@ -203,7 +203,11 @@ def test_surface_voting_adds_the_part_seen_alone_to_the_second_stage(bracket_mod
     assert rot < 8.0 and trans < 0.05 * model.diameter, (rot, trans)
     from ppf_meam.estimator import EstimatorConfig
 
-    off = PoseEstimator(model, surface=part, config=EstimatorConfig(surface=SurfaceRefinement(surface_candidates=0)))
+    # Without hypotheses on the whole scene the S2S model stays for the focused votes.
+    focused_only = PoseEstimator(model, surface=part, config=EstimatorConfig(surface=SurfaceRefinement(surface_candidates=0)))
+    assert focused_only._surface_model is not None
+    assert focused_only._surface_hypotheses(*est._scene_surface(Scene(img, cloud, K), sr), focused_only.config.surface) == ()
+    off = PoseEstimator(model, surface=part, config=EstimatorConfig(surface=SurfaceRefinement(surface_candidates=0, focus_factor=0)))
     assert off._surface_model is None and off._surface_hypotheses(np.zeros((5, 3), np.float32), np.zeros((5, 3), np.float32), off.config.surface) == ()
 
 
@@ -462,12 +466,42 @@ def test_voting_around_a_place_finds_the_part_there():
         found = pe._focused_hypotheses(spts, snrm, (replace(candidates[0], pose=wrong),), sr)
         assert 0 < len(found) <= sr.focus_candidates
         assert all(h.view == model.seen_view(h.pose) for h in found)
-        best = pe._refine_on_surface(found, stage, sr)[0]
+        best = pe._refine_on_surface(found, stage, sr, with_turns=False)[0]
         found_again += mssd(best.pose, truth, points, symmetries) < 0.1 * d
     assert found_again >= 3, found_again
     away = np.eye(4)
     away[:3, 3] = spts.mean(axis=0) + [0.0, 0.0, -5 * d]
     assert pe._focused_hypotheses(spts, snrm, (replace(candidates[0], pose=away),), sr) == ()
+
+
+def test_poses_found_by_focused_voting_join_the_ranking(bracket_model):
+    # The first pass finds the part's place but not its pose (every pose slid 0.2 D, scored
+    # low): the vote around that place finds the pose, and it tops the ranking.
+    part, model = bracket_model
+    img, cloud, K, truth = render_alone(part, view_directions(MEAMParams().n_views)[7])
+    pe = PoseEstimator(model, surface=part, num_threads=2)
+    d = model.diameter
+    second_stage, calls = pe._refine_on_surface, []
+
+    def first_pass_lost(detections, stage, sr, **options):
+        calls.append(options)
+        ranked = second_stage(detections, stage, sr, **options)
+        if len(calls) > 1:
+            return ranked
+        slid = []
+        for r in ranked:
+            pose = r.pose.copy()
+            pose[:3, 3] += [0.2 * d, 0.0, 0.0]
+            slid.append(replace(r, pose=pose, score=0.06))
+        return slid
+
+    pe._refine_on_surface = first_pass_lost
+    e = pe.estimate(Scene(img, cloud, K))
+    # The focused poses are refined without half turns and nudges.
+    assert calls == [{}, {"with_turns": False}]
+    rot, trans = pose_error(e.poses_sensor[0], truth)
+    assert rot < 3.0 and trans < 0.03 * d, (rot, trans)
+    assert e.match.detections[0].score > 0.3
 
 
 def test_focused_voting_can_be_turned_off(bracket_model):

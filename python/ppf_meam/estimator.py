@@ -371,7 +371,8 @@ class SurfaceRefinement:
     pose (a pipe turned about its axis) is found again. (60 simulated bins per part under light
     A, Canny: pipe tee 80.7 -> 91.3 %, drilled block 93.7 -> 94.0 %, ridged plate 74.0 -> 74.7 %,
     L bracket 97.3 -> 98.0 %, for 230-300 ms more per scene on 2 cores; with the half turns and
-    nudges tried on the focused poses too, 91.0 / 94.3 / 72.0 / 98.0 % at 150-380 ms more.)
+    nudges tried on the focused poses too, 91.0 / 94.3 / 72.0 / 98.0 % at 60-175 ms more.) The
+    S2S model is built when either ``surface_candidates`` or ``focus_factor`` is above 0.
 
     Of poses whose part centres lie within ``same_place`` (fraction of D), or whose surfaces
     lie within a mean distance of ``same_shape`` (fraction of D, the distance ADD-S measures)
@@ -540,7 +541,7 @@ def _principal_turns(points: np.ndarray, angle_rad: float) -> list[np.ndarray]:
 _ALIGN_STEPS = 16
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class _SecondStage:
     """What the second stage works on in one scene, prepared once for all its calls."""
 
@@ -586,7 +587,8 @@ class PoseEstimator:
         nudge = np.radians(sr.nudge_deg) if sr is not None else 0.0
         self._nudges = _principal_turns(shape, nudge) + _principal_turns(shape, -nudge) if nudge > 0 else []
         self._surface_model = None
-        if self.surface is not None and sr is not None and sr.surface_candidates > 0:
+        # The S2S model serves the hypotheses on the whole scene and the focused votes.
+        if self.surface is not None and sr is not None and (sr.surface_candidates > 0 or sr.focus_factor > 0):
             # Pairs on surface the sensor cannot see (a pipe's bore behind its wall) only vote
             # for wrong poses: the S2S model holds the samples most views that face them show.
             voters = self.surface
@@ -693,7 +695,7 @@ class PoseEstimator:
     def _surface_hypotheses(self, spts: np.ndarray, snrm: np.ndarray, sr: SurfaceRefinement) -> tuple:
         """The poses S2S voting on the scene's surface finds (see :class:`SurfaceRefinement`),
         each with the MEAM view the sensor sees at that pose."""
-        if self._surface_model is None or len(spts) < 2:
+        if self._surface_model is None or sr.surface_candidates == 0 or len(spts) < 2:
             return ()
         coarse = voxel_downsample(spts, sr.surface_sampling_fraction * self.model.diameter, num_threads=self.num_threads)
         cfg = replace(sr.surface_match, max_results=sr.surface_candidates)
@@ -718,13 +720,15 @@ class PoseEstimator:
         return tuple(replace(h, view=self.model.seen_view(h.pose)) for h in found)
 
     def _second_stage(self, surface: tuple[np.ndarray, np.ndarray], scene: Scene, sight: _SightLines | None, edges: np.ndarray, boundary: np.ndarray, tangents: np.ndarray) -> _SecondStage:
+        """The second stage's inputs for ``scene``: its cloud ``surface`` (points, normals),
+        ``boundary`` points with their ``tangents``, lines of ``sight`` and edge map."""
         edge_distance = cv2.distanceTransform(np.where(edges, 0, 255).astype(np.uint8), cv2.DIST_L2, 3)
         return _SecondStage(scene, surface, _core.RefineTargets(*surface, boundary, tangents), sight, edges, edge_distance)
 
     def _refine_on_surface(self, detections: tuple, stage: _SecondStage, sr: SurfaceRefinement, *, with_turns: bool = True) -> list:
-        """``detections`` through the second stage, best first (see :class:`SurfaceRefinement`);
-        without their half turns and nudges tried unless ``with_turns`` (margins are measured
-        either way)."""
+        """``detections`` through the second stage, best first, all of them (``min_score`` and
+        one pose per place come after; see :class:`SurfaceRefinement`); their half turns and
+        nudges are tried only ``with_turns`` (turn margins are measured either way)."""
         if not detections:
             return []
         d = self.model.diameter
