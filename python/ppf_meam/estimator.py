@@ -697,27 +697,31 @@ class PoseEstimator:
         each with the MEAM view the sensor sees at that pose."""
         if self._surface_model is None or sr.surface_candidates == 0 or len(spts) < 2:
             return ()
+        return self._s2s_poses(spts, snrm, replace(sr.surface_match, max_results=sr.surface_candidates), sr)
+
+    def _s2s_poses(self, spts: np.ndarray, snrm: np.ndarray, cfg: MatchConfig, sr: SurfaceRefinement) -> tuple:
+        """The poses the S2S model votes for on the scene points ``spts`` (normals ``snrm``),
+        sampled ``surface_sampling_fraction`` of D apart, each with its seen MEAM view."""
         coarse = voxel_downsample(spts, sr.surface_sampling_fraction * self.model.diameter, num_threads=self.num_threads)
-        cfg = replace(sr.surface_match, max_results=sr.surface_candidates)
         found = self._surface_model.match(spts[coarse], snrm[coarse], cfg, num_threads=self.num_threads).detections
         return tuple(replace(h, view=self.model.seen_view(h.pose)) for h in found)
+
+    def _part_centre(self, pose: np.ndarray) -> np.ndarray:
+        """Where ``pose`` (model -> sensor) puts the part's centre."""
+        return pose[:3, :3] @ self._centre + pose[:3, 3]
 
     def _focused_hypotheses(self, spts: np.ndarray, snrm: np.ndarray, places: tuple, sr: SurfaceRefinement) -> tuple:
         """The poses S2S voting finds on the scene's surface around each of ``places``
         (detections) alone, each with the MEAM view the sensor sees at that pose."""
         if self._surface_model is None:
             return ()
-        d = self.model.diameter
         cfg = replace(sr.surface_match, max_results=sr.focus_candidates, ref_fraction=sr.focus_ref_fraction)
         found: list = []
         for det in places:
-            c = det.pose[:3, :3] @ self._centre + det.pose[:3, 3]
-            near = np.flatnonzero(np.sum((spts - c) ** 2, axis=1) < (sr.focus_radius * d) ** 2)
-            if len(near) < 2:
-                continue
-            coarse = near[voxel_downsample(spts[near], sr.surface_sampling_fraction * d, num_threads=self.num_threads)]
-            found.extend(self._surface_model.match(spts[coarse], snrm[coarse], cfg, num_threads=self.num_threads).detections)
-        return tuple(replace(h, view=self.model.seen_view(h.pose)) for h in found)
+            near = np.sum((spts - self._part_centre(det.pose)) ** 2, axis=1) < (sr.focus_radius * self.model.diameter) ** 2
+            if np.count_nonzero(near) >= 2:
+                found.extend(self._s2s_poses(spts[near], snrm[near], cfg, sr))
+        return tuple(found)
 
     def _second_stage(self, surface: tuple[np.ndarray, np.ndarray], scene: Scene, sight: _SightLines | None, edges: np.ndarray, boundary: np.ndarray, tangents: np.ndarray) -> _SecondStage:
         """The second stage's inputs for ``scene``: its cloud ``surface`` (points, normals),
@@ -823,7 +827,7 @@ class PoseEstimator:
         for det in ranked:
             if det.score < self.config.match.min_score:
                 continue
-            c = det.pose[:3, :3] @ self._centre + det.pose[:3, 3]
+            c = self._part_centre(det.pose)
             # One instance per place: parts cannot interpenetrate.
             if any(np.linalg.norm(c - q) < sr.same_place * d for q in places):
                 continue
