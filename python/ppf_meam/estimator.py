@@ -325,8 +325,13 @@ class SurfaceRefinement:
     pipe tee from 55 to 59 %, the best pose per scene from 45 to 55 % and 75 to 80 %).
 
     Surface ICP uses at most ``max_icp_points`` of the facing samples (an even share). Every
-    ICP here stops once a step moves the part less than ``icp_tolerance * D`` and turns it less
-    than ``icp_tolerance`` radians.
+    ICP here stops after 30 point-to-point or 10 joint steps, or once a step (a motion of the
+    sensor frame) shifts less than ``icp_tolerance * D`` and turns less than ``icp_tolerance``
+    radians; its shift includes the turn's swing about the sensor, a metre away, so most
+    ICPs run to the step count. (On 60 simulated bins per part under light A, Canny, fewer
+    steps cost points: 15 point-to-point steps 1.7 on the ridged plate and 1.3 on the drilled
+    block, 6 joint ones 3.4 on the plate, 500 ICP points 0.7-4.0 on every part; more steps, or
+    1e-3, gained nothing, and 1e-3 saved at most 6 % of the time.)
 
     Surface hypotheses: besides the voted B2B-TL poses, the best ``surface_candidates``
     poses that surface point pair features (S2S, Drost et al.) vote for on the cloud join the
@@ -575,6 +580,11 @@ class PoseEstimator:
         self.surface = None if surface is None else _surface_samples(surface, model.diameter)
         self._samples = None if self.surface is None else _core.SurfaceSamples(*self.surface)
         self._centre = model.centre
+        if self.surface is not None:
+            # About 500 of the surface samples stand for the part's shape (one pose per
+            # place), with the farthest any of them lies from their centroid.
+            probe = self.surface[0][:: max(1, len(self.surface[0]) // 500)]
+            self._shape_probe = (probe, float(np.max(np.linalg.norm(probe - probe.mean(axis=0), axis=1))))
         # Half turns that are symmetries of the part tell nothing apart: left out. A symmetry
         # lands every surface sample (1.5 % of D apart) within 2.5 % of D of another; the
         # near-symmetries that matter move a small feature off the surface (a plate's ridges
@@ -818,12 +828,10 @@ class PoseEstimator:
         """The best ``k_out`` of ``ranked`` (best first) scoring at least ``min_score``, no
         two of them in one place (see :class:`SurfaceRefinement`)."""
         d = self.model.diameter
-        mpts = self.surface[0]
+        probe, reach = self._shape_probe
         kept: list = []
         places: list[np.ndarray] = []
         shapes: list = []
-        # About 500 of the surface samples stand for the part's shape.
-        probe = mpts[:: max(1, len(mpts) // 500)]
         for det in ranked:
             if det.score < self.config.match.min_score:
                 continue
@@ -832,13 +840,16 @@ class PoseEstimator:
             if any(np.linalg.norm(c - q) < sr.same_place * d for q in places):
                 continue
             # ... nor fill one space: a pose whose surface lies on a kept one's (a part and its
-            # half-turned twin) is that instance again.
+            # half-turned twin) is that instance again. The mean distance is at least the
+            # distance between the probes' centroids less ``reach``: farther shapes are
+            # not queried.
             here = probe @ det.pose[:3, :3].T + det.pose[:3, 3]
-            if any(float(np.mean(t.query(here)[0])) < sr.same_shape * d for t in shapes):
+            mid = here.mean(axis=0)
+            if any(np.linalg.norm(mid - m) < reach + (sr.same_shape + 1e-3) * d and float(np.mean(t.query(here)[0])) < sr.same_shape * d for m, t in shapes):
                 continue
             kept.append(det)
             places.append(c)
-            shapes.append(cKDTree(here))
+            shapes.append((mid, cKDTree(here)))
             if len(kept) == k_out:
                 break
         return tuple(kept)
