@@ -58,3 +58,28 @@ def test_estimate_timing_runs_on_one_bin(cache):
 @pytest.mark.parametrize(("script", "args"), [("bench_dled.py", ("--repeats", "1")), ("bench_simulator.py", ("--parts", "4", "--repeats", "1"))])
 def test_small_benchmarks_run(script, args):
     assert run_bench(script, *args).strip()
+
+
+def test_photo_benchmark_writes_captured_sets_and_scores_a_range(tmp_path):
+    pytest.importorskip("ppf_meam_train", reason="bench_dled_bsds.py needs the training package (pip install ./training)")
+    import cv2
+    import numpy as np
+
+    (tmp_path / "images").mkdir()
+    rng = np.random.default_rng(0)
+    for k in range(3):
+        img = np.zeros((96, 128, 3), np.uint8)
+        cv2.rectangle(img, (10 + 5 * k, 20), (90, 70), (200, 180, 160), -1)
+        cv2.imwrite(str(tmp_path / "images" / f"{k:03d}.jpg"), img + rng.integers(0, 20, img.shape, dtype=np.uint8))
+    out = run_bench("bench_dled_bsds.py", "--data", str(tmp_path), "--start", "1", "--limit", "5", "--write-sets", str(tmp_path / "sets"))
+    assert "2 captured image sets (photos 1-2)" in out
+    from ppf_meam_train.data import load_image_sets
+
+    sets = load_image_sets(tmp_path / "sets")
+    assert [s.name.split("/")[-1] for s in sets] == ["001", "002"] and sorted(sets[0].shots) == ["bright", "dark_B", "dark_C", "dark_D"]
+    # The darkened shots are the ones the scoring run uses: the same seeds per photo.
+    assert sets[0].shots["dark_C"].mean() < sets[0].shots["bright"].mean() / 4
+    table = run_bench("bench_dled_bsds.py", "--data", str(tmp_path), "--start", "2", "--limit", "1")
+    assert "1 BSDS500 photographs (from 2)" in table and "| dled | C |" in table
+    with pytest.raises(AssertionError, match="from --start 7"):
+        run_bench("bench_dled_bsds.py", "--data", str(tmp_path), "--start", "7")

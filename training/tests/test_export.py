@@ -1,4 +1,5 @@
 import json
+from pathlib import Path
 
 import numpy as np
 import onnx
@@ -8,7 +9,7 @@ import torch
 from _synth import write_captured
 
 from ppf_meam_train.cli import main
-from ppf_meam_train.export import export_onnx, onnx_parity, read_metadata
+from ppf_meam_train.export import export_onnx, load_onnx_net, onnx_parity, read_metadata
 from ppf_meam_train.nets import build_net
 
 
@@ -39,6 +40,32 @@ def test_export_parity_dynamic_shapes_and_metadata(tmp_path):
     assert y.dtype == np.float32 and 0 <= y.min() and y.max() <= 1
     with pytest.raises(ValueError, match="opset"):
         export_onnx(net, tmp_path / "old.onnx", opset=13)
+
+
+def test_an_exported_model_loads_back_as_the_same_network(tmp_path):
+    net = _perturbed_compact()
+    path = export_onnx(net, tmp_path / "m.onnx")
+    back = load_onnx_net(path)
+    assert back.config() == net.config()
+    for (k, a), b in zip(net.state_dict().items(), back.state_dict().values()):
+        assert torch.equal(a, b), k
+    # The shipped default model too (the runtime package's file, where it is installed).
+    shipped = Path(__file__).resolve().parents[2] / "python" / "ppf_meam" / "models" / "dled_compact.onnx"
+    if shipped.is_file():
+        assert onnx_parity(load_onnx_net(shipped), shipped) < 1e-4
+
+
+def test_a_damaged_or_foreign_model_is_refused(tmp_path):
+    bad = tmp_path / "bad.onnx"
+    bad.write_bytes(b"not a model")
+    with pytest.raises(ValueError, match="cannot read ONNX model"):
+        load_onnx_net(bad)
+    path = export_onnx(_perturbed_compact(), tmp_path / "m.onnx")
+    model = onnx.load(str(path))
+    del model.metadata_props[:]
+    onnx.save(model, str(tmp_path / "foreign.onnx"))
+    with pytest.raises(ValueError, match="net_config"):
+        load_onnx_net(tmp_path / "foreign.onnx")
 
 
 def test_cli_train_export_evaluate(tmp_path, capsys):

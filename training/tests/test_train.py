@@ -74,6 +74,32 @@ def test_resume_continues_exactly(tmp_path, tiny_sets):
         train(TrainConfig(out=str(tmp_path / "b"), epochs=3, resume="auto", net_kwargs={"width": 8}, **common), train_sets=tiny_sets, val_sets=[])
 
 
+def test_training_starts_from_given_weights(tmp_path, tiny_sets):
+    from ppf_meam_train.export import export_onnx
+
+    torch.manual_seed(11)
+    start = build_net("compact")
+    with torch.no_grad():
+        for p in start.parameters():
+            p.add_(0.1 * torch.randn_like(p))
+    path = export_onnx(start.eval(), tmp_path / "start.onnx")
+    # A learning rate of 0: the run ends where it began, on the given weights, not the seed's.
+    common = dict(data=("unused",), epochs=1, batch=2, loss="bce", optimizer="adam", lr=0.0, crop=32, val_every=0, seed=0, progress=False)
+    for init in (str(path), None):
+        net = train(TrainConfig(out=str(tmp_path / f"run{init is None}"), init=init, **common), train_sets=tiny_sets[:2], val_sets=[])
+        same = all(torch.equal(a, b) for a, b in zip(start.state_dict().values(), net.state_dict().values()))
+        assert same == (init is not None)
+    # ... and from a checkpoint of this package.
+    ckpt = tmp_path / "runFalse" / "checkpoint.pt"
+    net = train(TrainConfig(out=str(tmp_path / "again"), init=str(ckpt), **common), train_sets=tiny_sets[:2], val_sets=[])
+    assert all(torch.equal(a, b) for a, b in zip(start.state_dict().values(), net.state_dict().values()))
+    # Another network, or no such file, is refused by name.
+    with pytest.raises(ValueError, match="`init`.*holds network"):
+        train(TrainConfig(out=str(tmp_path / "w8"), init=str(path), net_kwargs={"width": 8}, **common), train_sets=tiny_sets[:2], val_sets=[])
+    with pytest.raises(ValueError, match="`init`: no file"):
+        train(TrainConfig(out=str(tmp_path / "none"), init=str(tmp_path / "missing.onnx"), **common), train_sets=tiny_sets[:2], val_sets=[])
+
+
 def test_checkpoint_errors(tmp_path):
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"not a checkpoint")

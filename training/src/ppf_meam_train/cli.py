@@ -56,6 +56,7 @@ def _add_train_options(p: argparse.ArgumentParser) -> None:
     r.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"), help="auto = CUDA when available (default)")
     r.add_argument("--val-every", type=int, default=1, help="validate every N epochs (default 1; 0 = never)")
     r.add_argument("--val-max-sets", type=int, default=0, help="validate on at most this many image sets (default 0 = all)")
+    r.add_argument("--init", default=None, help="start from these weights: a checkpoint (.pt) or an exported model (.onnx, e.g. the shipped default), same network")
     r.add_argument("--max-minutes", type=float, default=0.0, help="stop at an epoch boundary before passing this wall-clock budget (default 0 = none)")
     r.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None, help="progress bar (default: when stderr is a terminal)")
 
@@ -75,7 +76,7 @@ def _train_config(a: argparse.Namespace, **over):
         loss=a.loss, optimizer=a.optimizer, lr=a.lr, lr_schedule=a.lr_schedule, weight_decay=a.weight_decay, crop=a.crop,
         repeats=a.repeats, synthetic=a.synthetic, darken=DarkenConfig(exposure=tuple(a.exposure), gradient=a.gradient), flips=not a.no_flips,
         lights=tuple(a.lights.split(",")) if a.lights else None, seed=a.seed, workers=a.workers, threads=a.threads, device=a.device,
-        val_every=a.val_every, val_max_sets=a.val_max_sets, max_minutes=a.max_minutes, progress=a.progress, command=_command_line(),
+        val_every=a.val_every, val_max_sets=a.val_max_sets, max_minutes=a.max_minutes, init=a.init, progress=a.progress, command=_command_line(),
     )
     fields.update(over)
     return TrainConfig(**fields)

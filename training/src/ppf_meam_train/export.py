@@ -24,7 +24,7 @@ from . import __version__
 from .metrics import E_THRE
 from .nets import EdgeNet
 
-__all__ = ["DEFAULT_OPSET", "export_checkpoint", "export_onnx", "onnx_parity", "read_metadata"]
+__all__ = ["DEFAULT_OPSET", "export_checkpoint", "export_onnx", "load_onnx_net", "onnx_parity", "read_metadata"]
 
 logger = logging.getLogger(__name__)
 
@@ -120,6 +120,37 @@ def read_metadata(path: str | os.PathLike[str]) -> dict[str, str]:
     import onnx
 
     return {p.key: p.value for p in onnx.load(os.fspath(path), load_external_data=False).metadata_props}
+
+
+def load_onnx_net(path: str | os.PathLike[str]) -> EdgeNet:
+    """The network an exported model holds (eval mode, CPU): built from its ``net_config``
+    metadata, its weights read from the initializers of the same names (the exporter keeps
+    the parameters' names). The shipped default model is such a file: training can start
+    from it (``TrainConfig.init``)."""
+    import onnx
+    from onnx import numpy_helper
+
+    from .nets import build_net
+
+    try:
+        model = onnx.load(os.fspath(path), load_external_data=False)
+        cfg = json.loads({p.key: p.value for p in model.metadata_props}["net_config"])
+    except KeyError:
+        raise ValueError(f"{path} has no `net_config` metadata: not a model exported by ppf-meam-train") from None
+    except Exception as e:  # onnx raises DecodeError, OSError, ... for a damaged or missing file
+        raise ValueError(f"cannot read ONNX model {path}: {e}") from e
+    net = build_net(cfg.pop("variant"), **cfg)
+    weights = {t.name: t for t in model.graph.initializer}
+    state = {}
+    for name, param in net.state_dict().items():
+        if name not in weights:
+            raise ValueError(f"{path} lacks the weights `{name}` of its network {net.config()}")
+        value = torch.from_numpy(numpy_helper.to_array(weights[name]).copy())
+        if value.shape != param.shape:
+            raise ValueError(f"{path}: weights `{name}` are {tuple(value.shape)}, its network needs {tuple(param.shape)}")
+        state[name] = value
+    net.load_state_dict(state)
+    return net.eval()
 
 
 def onnx_parity(net: EdgeNet, path: str | os.PathLike[str], *, shapes: tuple[tuple[int, int, int, int], ...] = ((1, 1, 64, 96), (2, 1, 40, 56)), seed: int = 0, threads: int = 1) -> float:

@@ -72,6 +72,12 @@ class TrainConfig:
         Light names to train on (None = all); the well-lit shot is always read for the truth.
     val_every, val_max_sets:
         Validate every this many epochs (0 = never) on at most this many sets (0 = all).
+    init:
+        Start from these weights instead of random ones: a checkpoint of this package
+        (``.pt``) or an exported model (``.onnx``, e.g. the runtime's shipped
+        ``dled_compact.onnx``), holding the network this run builds. Fine-tuning the default
+        model on a plant's own captured image sets starts here. A resumed run (``resume``)
+        continues from its checkpoint instead.
     """
 
     data: tuple[str, ...]
@@ -100,6 +106,7 @@ class TrainConfig:
     val_max_sets: int = 0
     max_minutes: float = 0.0
     resume: str | None = None
+    init: str | None = None
     progress: bool | None = None
     command: str = ""
 
@@ -251,6 +258,17 @@ def _make_optimizer(net: nn.Module, config: TrainConfig) -> torch.optim.Optimize
     return torch.optim.Adam(net.parameters(), lr=lr, weight_decay=config.weight_decay)
 
 
+def _initial_net(path: str) -> EdgeNet:
+    """The network of a checkpoint (``.pt``) or an exported model (``.onnx``)."""
+    if not Path(path).is_file():
+        raise ValueError(f"`init`: no file {path}")
+    if Path(path).suffix.lower() == ".onnx":
+        from .export import load_onnx_net
+
+        return load_onnx_net(path)
+    return load_checkpoint(path)[0]
+
+
 def train(config: TrainConfig, *, train_sets: list[ImageSet] | None = None, val_sets: list[ImageSet] | None = None) -> EdgeNet:
     """Train (or resume) a network as ``config`` says; returns it (eval mode, unwrapped).
 
@@ -287,6 +305,12 @@ def train(config: TrainConfig, *, train_sets: list[ImageSet] | None = None, val_
 
     start_epoch, history, best = 0, [], {"epoch": -1, "val_f2_mean": -1.0}
     resume = config.resume
+    if config.init is not None and resume is None:
+        start = _initial_net(config.init)
+        if start.config() != net.config():
+            raise ValueError(f"`init`: {config.init} holds network {start.config()}, this run builds {net.config()}")
+        net.load_state_dict(start.state_dict())
+        logger.info("starting from the weights of %s", config.init)
     if resume is not None:
         path = out / "checkpoint.pt" if resume in ("", "auto") else Path(resume)
         _, ckpt = load_checkpoint(path, map_location=device)
