@@ -466,7 +466,7 @@ def test_voting_around_a_place_finds_the_part_there():
         found = pe._focused_hypotheses(spts, snrm, (replace(candidates[0], pose=wrong),), sr)
         assert 0 < len(found) <= sr.focus_candidates
         assert all(h.view == model.seen_view(h.pose) for h in found)
-        best = pe._refine_on_surface(found, stage, sr, with_turns=False, coarse=False)[0]
+        best = pe._refine_on_surface(found, stage, sr, with_turns=False)[0]
         found_again += mssd(best.pose, truth, points, symmetries) < 0.1 * d
     assert found_again >= 3, found_again
     away = np.eye(4)
@@ -497,8 +497,8 @@ def test_poses_found_by_focused_voting_join_the_ranking(bracket_model):
 
     pe._refine_on_surface = first_pass_lost
     e = pe.estimate(Scene(img, cloud, K))
-    # The focused poses are refined without half turns and nudges, and from near.
-    assert calls == [{}, {"with_turns": False, "coarse": False}]
+    # The focused poses are refined without half turns and nudges.
+    assert calls == [{}, {"with_turns": False}]
     rot, trans = pose_error(e.poses_sensor[0], truth)
     assert rot < 3.0 and trans < 0.03 * d, (rot, trans)
     assert e.match.detections[0].score > 0.3

@@ -370,17 +370,14 @@ class SurfaceRefinement:
     per place, as below) each get an S2S vote of their own, on the scene's surface within
     ``focus_radius`` (fraction of D) of the pose's part centre, with ``focus_ref_fraction`` of
     its points as reference points; its best ``focus_candidates`` poses go through the same
-    second stage, less the point-to-point surface ICP (they were voted on that surface) and
-    the half turns and nudges (their turn margins are measured all the same), and join the
-    ranking (0 = off). A vote on the whole scene spends its few clusters on the instances that
-    show most; around one place, a part that is seen whole but got a wrong pose (a pipe turned
-    about its axis) is found again. (60 simulated bins per part under light A, Canny: pipe tee
-    80.7 -> 91.3 %, drilled block 93.7 -> 94.0 %, ridged plate 74.0 -> 74.7 %, L bracket 97.3 ->
-    98.0 %, for 230-300 ms more per scene on 2 cores; with the half turns and nudges tried on
-    the focused poses too, 91.0 / 94.3 / 72.0 / 98.0 % at 60-175 ms more. Without the
-    point-to-point ICP on them, 91.0 / 93.7 / 74.3 / 97.7 %, one pose of 300 fewer per part,
-    and refining them takes 45-60 ms instead of 120-180.) The S2S model is built when either
-    ``surface_candidates`` or ``focus_factor`` is above 0.
+    second stage, less the half turns and nudges (their turn margins are measured all the
+    same), and join the ranking (0 = off). A vote on the whole scene spends its few clusters on
+    the instances that show most; around one place, a part that is seen whole but got a wrong
+    pose (a pipe turned about its axis) is found again. (60 simulated bins per part under light
+    A, Canny: pipe tee 80.7 -> 91.3 %, drilled block 93.7 -> 94.0 %, ridged plate 74.0 -> 74.7 %,
+    L bracket 97.3 -> 98.0 %, for 230-300 ms more per scene on 2 cores; with the half turns and
+    nudges tried on the focused poses too, 91.0 / 94.3 / 72.0 / 98.0 % at 60-175 ms more.) The
+    S2S model is built when either ``surface_candidates`` or ``focus_factor`` is above 0.
 
     Of poses whose part centres lie within ``same_place`` (fraction of D), or whose surfaces
     lie within a mean distance of ``same_shape`` (fraction of D, the distance ADD-S measures)
@@ -742,11 +739,10 @@ class PoseEstimator:
         edge_distance = cv2.distanceTransform(np.where(edges, 0, 255).astype(np.uint8), cv2.DIST_L2, 3)
         return _SecondStage(scene, surface, _core.RefineTargets(*surface, boundary, tangents), sight, edges, edge_distance)
 
-    def _refine_on_surface(self, detections: tuple, stage: _SecondStage, sr: SurfaceRefinement, *, with_turns: bool = True, coarse: bool = True) -> list:
+    def _refine_on_surface(self, detections: tuple, stage: _SecondStage, sr: SurfaceRefinement, *, with_turns: bool = True) -> list:
         """``detections`` through the second stage, best first, all of them (``min_score`` and
         one pose per place come after; see :class:`SurfaceRefinement`); their half turns and
-        nudges are tried only ``with_turns`` (turn margins are measured either way), the
-        point-to-point surface ICP from far off only when ``coarse``."""
+        nudges are tried only ``with_turns`` (turn margins are measured either way)."""
         if not detections:
             return []
         d = self.model.diameter
@@ -780,7 +776,7 @@ class PoseEstimator:
                 return 1.0
             return 0.5 + 0.5 * float(np.clip(margin / sr.clear_margin, 0.0, 1.0))
 
-        poses, fitness, rmse, iters = polish([det.pose for det in detections], coarse)
+        poses, fitness, rmse, iters = polish([det.pose for det in detections], True)
         # Edges are scored again at the refined pose, in the image: two hypotheses for one
         # instance (a plate and its 180-degree flip, alike in outline and surface) differ in
         # the thin features only the camera resolves.
@@ -923,7 +919,7 @@ class PoseEstimator:
                 t["surface.focus_voting"] = (time.perf_counter() - t0) * 1e3
                 t0 = time.perf_counter()
                 # Stable sorts: equal scores keep the first stage's order.
-                ranked = sorted(ranked + self._refine_on_surface(focused, stage, surface, with_turns=False, coarse=False), key=lambda x: -x.score)
+                ranked = sorted(ranked + self._refine_on_surface(focused, stage, surface, with_turns=False), key=lambda x: -x.score)
                 t["surface.focus_refine"] = (time.perf_counter() - t0) * 1e3
             res = replace(res, detections=self._one_per_place(ranked, surface, k_out))
         poses = res.poses
