@@ -376,8 +376,11 @@ class SurfaceRefinement:
     pose (a pipe turned about its axis) is found again. (60 simulated bins per part under light
     A, Canny: pipe tee 80.7 -> 91.3 %, drilled block 93.7 -> 94.0 %, ridged plate 74.0 -> 74.7 %,
     L bracket 97.3 -> 98.0 %, for 230-300 ms more per scene on 2 cores; with the half turns and
-    nudges tried on the focused poses too, 91.0 / 94.3 / 72.0 / 98.0 % at 60-175 ms more.) The
-    S2S model is built when either ``surface_candidates`` or ``focus_factor`` is above 0.
+    nudges tried on the focused poses too, 91.0 / 94.3 / 72.0 / 98.0 % at 60-175 ms more;
+    without the point-to-point surface ICP on them, 91.0 / 93.7 / 74.3 / 97.7 % and about 100
+    ms less, but on the README's 20 bins the pipe tee fell from 94 to 90 % (Canny) and 96 to
+    94 % (DLED) under light A: not kept.) The S2S model is built when either
+    ``surface_candidates`` or ``focus_factor`` is above 0.
 
     Of poses whose part centres lie within ``same_place`` (fraction of D), or whose surfaces
     lie within a mean distance of ``same_shape`` (fraction of D, the distance ADD-S measures)
