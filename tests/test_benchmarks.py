@@ -77,8 +77,11 @@ def test_photo_benchmark_writes_captured_sets_and_scores_a_range(tmp_path):
 
     sets = load_image_sets(tmp_path / "sets")
     assert [s.name.split("/")[-1] for s in sets] == ["001", "002"] and sorted(sets[0].shots) == ["bright", "dark_B", "dark_C", "dark_D"]
-    # The darkened shots are the ones the scoring run uses: the same seeds per photo.
     assert sets[0].shots["dark_C"].mean() < sets[0].shots["bright"].mean() / 4
+    # A photo's darkened shots do not depend on the range it is taken in (its seeds are its own).
+    run_bench("bench_dled_bsds.py", "--data", str(tmp_path), "--limit", "3", "--write-sets", str(tmp_path / "all"))
+    again = {s.name.split("/")[-1]: s for s in load_image_sets(tmp_path / "all")}
+    assert all(np.array_equal(again["001"].shots[k], sets[0].shots[k]) for k in sets[0].shots)
     table = run_bench("bench_dled_bsds.py", "--data", str(tmp_path), "--start", "2", "--limit", "1")
     assert "1 BSDS500 photographs (from 2)" in table and "| dled | C |" in table
     with pytest.raises(AssertionError, match="from --start 7"):

@@ -587,7 +587,8 @@ class PoseEstimator:
             # About 500 of the surface samples stand for the part's shape (one pose per
             # place), with the farthest any of them lies from their centroid.
             probe = self.surface[0][:: max(1, len(self.surface[0]) // 500)]
-            self._shape_probe = (probe, float(np.max(np.linalg.norm(probe - probe.mean(axis=0), axis=1))))
+            wide = probe.astype(np.float64)
+            self._shape_probe = (probe, float(np.max(np.linalg.norm(wide - wide.mean(axis=0), axis=1))))
         # Half turns that are symmetries of the part tell nothing apart: left out. A symmetry
         # lands every surface sample (1.5 % of D apart) within 2.5 % of D of another; the
         # near-symmetries that matter move a small feature off the surface (a plate's ridges

@@ -37,3 +37,19 @@ def test_make_default_writes_model_card_and_reuses_the_run(tiny_recipe, tmp_path
     again = default.make_default(tiny_recipe, threads=1, progress=False)
     assert again["epochs_done"] == 2 and (tiny_recipe / "run" / "checkpoint.pt").stat().st_mtime_ns == before  # not retrained
     assert again["seconds"]["train"] == pytest.approx(m["seconds"]["train"])
+
+
+def test_a_run_saved_before_a_new_config_field_is_still_the_same_run(tmp_path):
+    import torch
+
+    from ppf_meam_train.train import TrainConfig
+
+    cfg = TrainConfig(data=("d",), out=str(tmp_path), epochs=3)
+    saved = cfg.to_json()
+    del saved["init"]  # a checkpoint written before TrainConfig had `init`
+    torch.save({"config": saved}, tmp_path / "checkpoint.pt")
+    assert default._same_run(tmp_path / "checkpoint.pt", cfg)
+    assert not default._same_run(tmp_path / "checkpoint.pt", TrainConfig(data=("d",), out=str(tmp_path), epochs=4))
+    saved["no_such_field"] = 1  # written by a version with a field this one lacks
+    torch.save({"config": saved}, tmp_path / "checkpoint.pt")
+    assert not default._same_run(tmp_path / "checkpoint.pt", cfg)

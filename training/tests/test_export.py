@@ -49,7 +49,7 @@ def test_an_exported_model_loads_back_as_the_same_network(tmp_path):
     assert back.config() == net.config()
     for (k, a), b in zip(net.state_dict().items(), back.state_dict().values()):
         assert torch.equal(a, b), k
-    # The shipped default model too (the runtime package's file, where it is installed).
+    # The shipped default model too (the runtime package's file in this checkout).
     shipped = Path(__file__).resolve().parents[2] / "python" / "ppf_meam" / "models" / "dled_compact.onnx"
     if shipped.is_file():
         assert onnx_parity(load_onnx_net(shipped), shipped) < 1e-4
@@ -66,6 +66,18 @@ def test_a_damaged_or_foreign_model_is_refused(tmp_path):
     onnx.save(model, str(tmp_path / "foreign.onnx"))
     with pytest.raises(ValueError, match="net_config"):
         load_onnx_net(tmp_path / "foreign.onnx")
+    # Metadata naming no network this version builds.
+    for text in ('{"width": 16}', '{"variant": "compact", "no_such_option": 1}', "[1]", "not json"):
+        model.metadata_props.add(key="net_config", value=text)
+        onnx.save(model, str(tmp_path / "odd.onnx"))
+        with pytest.raises(ValueError, match="is not a network this version builds"):
+            load_onnx_net(tmp_path / "odd.onnx")
+        del model.metadata_props[:]
+    # The paper variant's batch norm is folded away by the exporter: refused, with the way out.
+    torch.manual_seed(0)
+    paper = export_onnx(build_net("paper").eval(), tmp_path / "paper.onnx")
+    with pytest.raises(ValueError, match="checkpoint"):
+        load_onnx_net(paper)
 
 
 def test_cli_train_export_evaluate(tmp_path, capsys):
@@ -88,3 +100,11 @@ def test_cli_train_export_evaluate(tmp_path, capsys):
     # The fixed Canny on the well-lit shot is the ground truth itself.
     assert res["canny"]["bright"]["1"]["f"] == pytest.approx(1.0)
     assert main(["export", str(tmp_path / "missing.pt"), str(tmp_path / "x.onnx")]) == 2
+    # --init: a run with learning rate 0 ends on the exported model's weights.
+    tuned = tmp_path / "tuned"
+    assert main(["train", str(data), "--out", str(tuned), "--epochs", "1", "--crop", "32", "--width", "8", "--optimizer", "adam",
+                 "--lr", "0", "--val-every", "0", "--init", str(onnx_path), "--no-progress"]) == 0
+    from ppf_meam_train.train import load_checkpoint
+
+    start, tuned_net = load_onnx_net(onnx_path), load_checkpoint(tuned / "checkpoint.pt")[0]
+    assert all(torch.equal(a, b) for a, b in zip(start.state_dict().values(), tuned_net.state_dict().values()))

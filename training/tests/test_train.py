@@ -98,6 +98,12 @@ def test_training_starts_from_given_weights(tmp_path, tiny_sets):
         train(TrainConfig(out=str(tmp_path / "w8"), init=str(path), net_kwargs={"width": 8}, **common), train_sets=tiny_sets[:2], val_sets=[])
     with pytest.raises(ValueError, match="`init`: no file"):
         train(TrainConfig(out=str(tmp_path / "none"), init=str(tmp_path / "missing.onnx"), **common), train_sets=tiny_sets[:2], val_sets=[])
+    # A resumed run continues from its own checkpoint: `init` is not read.
+    resumed = train(
+        TrainConfig(out=str(tmp_path / "runFalse"), init=str(tmp_path / "missing.onnx"), resume="auto", **(common | {"epochs": 2})),
+        train_sets=tiny_sets[:2], val_sets=[],
+    )
+    assert all(torch.equal(a, b) for a, b in zip(start.state_dict().values(), resumed.state_dict().values()))
 
 
 def test_checkpoint_errors(tmp_path):

@@ -56,7 +56,7 @@ def _add_train_options(p: argparse.ArgumentParser) -> None:
     r.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"), help="auto = CUDA when available (default)")
     r.add_argument("--val-every", type=int, default=1, help="validate every N epochs (default 1; 0 = never)")
     r.add_argument("--val-max-sets", type=int, default=0, help="validate on at most this many image sets (default 0 = all)")
-    r.add_argument("--init", default=None, help="start from these weights: a checkpoint (.pt) or an exported model (.onnx, e.g. the shipped default), same network")
+    r.add_argument("--init", default=None, help="start from these weights: a checkpoint (.pt) or an exported compact model (.onnx, e.g. the shipped default), same network")
     r.add_argument("--max-minutes", type=float, default=0.0, help="stop at an epoch boundary before passing this wall-clock budget (default 0 = none)")
     r.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None, help="progress bar (default: when stderr is a terminal)")
 

@@ -161,6 +161,11 @@ def _same_run(checkpoint: Path, cfg: Any) -> bool:
     except Exception:  # noqa: BLE001 - a damaged checkpoint is simply not reused
         return False
     ignore = ("command", "progress", "resume")
+    try:
+        # Through TrainConfig: a field added since that run (at its default) changes nothing.
+        old = type(cfg).from_json({k: v for k, v in old.items() if k not in ignore}).to_json()
+    except (TypeError, ValueError):  # a field removed since, or a value no longer allowed
+        return False
     plain = lambda d: {k: v for k, v in json.loads(json.dumps(d)).items() if k not in ignore}
     return plain(old) == plain(cfg.to_json())
 

@@ -126,7 +126,9 @@ def load_onnx_net(path: str | os.PathLike[str]) -> EdgeNet:
     """The network an exported model holds (eval mode, CPU): built from its ``net_config``
     metadata, its weights read from the initializers of the same names (the exporter keeps
     the parameters' names). The shipped default model is such a file: training can start
-    from it (``TrainConfig.init``)."""
+    from it (``TrainConfig.init``). Trained compact nets load; the exporter folds the paper
+    variant's batch norm into its convolutions (and drops all-zero parameters), so those
+    exports are refused with a ValueError: start from their checkpoint."""
     import onnx
     from onnx import numpy_helper
 
@@ -134,17 +136,24 @@ def load_onnx_net(path: str | os.PathLike[str]) -> EdgeNet:
 
     try:
         model = onnx.load(os.fspath(path), load_external_data=False)
-        cfg = json.loads({p.key: p.value for p in model.metadata_props}["net_config"])
-    except KeyError:
-        raise ValueError(f"{path} has no `net_config` metadata: not a model exported by ppf-meam-train") from None
     except Exception as e:  # onnx raises DecodeError, OSError, ... for a damaged or missing file
         raise ValueError(f"cannot read ONNX model {path}: {e}") from e
-    net = build_net(cfg.pop("variant"), **cfg)
+    text = {p.key: p.value for p in model.metadata_props}.get("net_config")
+    if text is None:
+        raise ValueError(f"{path} has no `net_config` metadata: not a model exported by ppf-meam-train")
+    try:
+        cfg = json.loads(text)
+        net = build_net(cfg.pop("variant"), **cfg)
+    except (json.JSONDecodeError, AttributeError, KeyError, TypeError, ValueError) as e:
+        raise ValueError(f"{path}: its `net_config` metadata {text!r} is not a network this version builds ({e})") from None
     weights = {t.name: t for t in model.graph.initializer}
     state = {}
     for name, param in net.state_dict().items():
         if name not in weights:
-            raise ValueError(f"{path} lacks the weights `{name}` of its network {net.config()}")
+            raise ValueError(
+                f"{path} lacks the weights `{name}` of its network {net.config()}: the exporter folds some away (batch norm "
+                "of the paper variant, parameters that are all zero); start from the training checkpoint (.pt) instead"
+            )
         value = torch.from_numpy(numpy_helper.to_array(weights[name]).copy())
         if value.shape != param.shape:
             raise ValueError(f"{path}: weights `{name}` are {tuple(value.shape)}, its network needs {tuple(param.shape)}")

@@ -74,8 +74,9 @@ class TrainConfig:
         Validate every this many epochs (0 = never) on at most this many sets (0 = all).
     init:
         Start from these weights instead of random ones: a checkpoint of this package
-        (``.pt``) or an exported model (``.onnx``, e.g. the runtime's shipped
-        ``dled_compact.onnx``), holding the network this run builds. Fine-tuning the default
+        (``.pt``) or an exported compact model (``.onnx``, e.g. the runtime's shipped
+        ``dled_compact.onnx``; see :func:`~ppf_meam_train.export.load_onnx_net`), holding the
+        network this run builds. Fine-tuning the default
         model on a plant's own captured image sets starts here. A resumed run (``resume``)
         continues from its checkpoint instead.
     """
