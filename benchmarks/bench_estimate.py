@@ -8,9 +8,13 @@ Prints, per part, the median over scenes of those minima, in total and per stage
     python benchmarks/bench_estimate.py [--parts ridged_plate,l_bracket,pipe_tee,drilled_block]
         [--scenes 5] [--repeats 5] [--light A] [--cache /tmp/ppf-meam-bins] [--threads 2]
         [--surface field=value,...] [--match field=value,...]
+        [--against-surface field=value,...] [--against-match field=value,...]
 
 --surface / --match time a SurfaceRefinement / MatchConfig change (as bench_paper_table.py's),
-e.g. --surface focus_factor=0 without focused voting.
+e.g. --surface focus_factor=0 without focused voting. --against-surface / --against-match
+time a second setting beside it: every scene runs both, alternately, --repeats times each, and
+a last table gives the median over scenes of (second's fastest / first's fastest). The
+machine's speed drifts by tens of per cent between minutes; that ratio does not.
 
 The bins are the paper table's (bench_paper_table.py), simulated into --cache if missing.
 """
@@ -50,30 +54,47 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--surface", default="", help="SurfaceRefinement overrides, field=value,...")
     ap.add_argument("--match", default="", help="MatchConfig overrides of the B2B-TL voting, field=value,...")
+    ap.add_argument("--against-surface", default="", help="a second setting timed beside the first, per scene: SurfaceRefinement overrides")
+    ap.add_argument("--against-match", default="", help="... and MatchConfig overrides of the second setting")
     args = ap.parse_args()
     config = estimator_config(args.surface, args.match)
+    against = bool(args.against_surface or args.against_match)
+    config_b = estimator_config(args.against_surface, args.against_match) if against else None
     if args.scenes < 1 or args.repeats < 1:
         raise SystemExit("--scenes and --repeats must be positive")
     print(f"estimate without edge detection: fastest of {args.repeats} runs per scene, median over {args.scenes} scenes, light {args.light}, {args.threads} threads")
     print("| part | total ms | " + " | ".join(STAGES) + " | match.voting |")
     print("|---|---|" + "---|" * (len(STAGES) + 1))
+    paired: list[str] = []
     for name in args.parts.split(","):
         ds = cached_bins(name, args.cache, args.bins, 12, args.threads)
         mesh = ds.part_mesh()
         model = build_meam_model(mesh, num_threads=args.threads, progress=False)
-        best: list[dict[str, float]] = []
-        est = PoseEstimator(model, surface=mesh, num_threads=args.threads, config=config)
+        ests = [PoseEstimator(model, surface=mesh, num_threads=args.threads, config=c) for c in ((config, config_b) if against else (config,))]
+        best: list[list[dict[str, float]]] = [[] for _ in ests]
         for i in range(min(args.scenes, len(ds))):
             rec = ds[i]
             scene = Scene(rec.images[args.light], rec.cloud, rec.camera_K, rec.camera_dist, rec.T_cam_sensor, units="mm", roi=rec.roi)
-            est.edges = FixedEdges(CannyEdges()(scene.gray()))
-            runs = []
+            edges = FixedEdges(CannyEdges()(scene.gray()))
+            runs: list[list[dict[str, float]]] = [[] for _ in ests]
             for _ in range(args.repeats):
-                t = est.estimate(scene).timings_ms
-                runs.append({k: t.get(k, 0.0) for k in (*STAGES, "match.voting")} | {"total": sum(t.get(k, 0.0) for k in STAGES)})
-            best.append(min(runs, key=lambda r: r["total"]))
-        med = {k: float(np.median([b[k] for b in best])) for k in best[0]}
+                for est, r in zip(ests, runs):  # alternated: both see the same drift
+                    est.edges = edges
+                    t = est.estimate(scene).timings_ms
+                    r.append({k: t.get(k, 0.0) for k in (*STAGES, "match.voting")} | {"total": sum(t.get(k, 0.0) for k in STAGES)})
+            for b, r in zip(best, runs):
+                b.append(min(r, key=lambda x: x["total"]))
+        med = {k: float(np.median([b[k] for b in best[0]])) for k in best[0][0]}
         print(f"| {name} | {med['total']:.0f} | " + " | ".join(f"{med[k]:.0f}" for k in STAGES) + f" | {med['match.voting']:.0f} |", flush=True)
+        if against:
+            a, b = (float(np.median([x["total"] for x in runs_])) for runs_ in best)
+            ratio = float(np.median([y["total"] / x["total"] for x, y in zip(*best)]))
+            paired.append(f"| {name} | {a:.0f} | {b:.0f} | {ratio:.3f} |")
+    if against:
+        print(f"\nsecond setting (--against-surface {args.against_surface!r} --against-match {args.against_match!r}) beside the first, alternated per scene:")
+        print("| part | first ms | second ms | second / first, median per scene |")
+        print("|---|---|---|---|")
+        print("\n".join(paired))
 
 
 if __name__ == "__main__":

@@ -48,11 +48,17 @@ def test_paper_table_refuses_an_unknown_or_bad_setting(cache, flag, setting, nam
 
 
 def test_estimate_timing_runs_on_one_bin(cache):
-    out = run_bench("bench_estimate.py", "--parts", "l_bracket", "--scenes", "1", "--repeats", "1", "--bins", "1", "--cache", str(cache), "--surface", "focus_factor=0")
+    out = run_bench(
+        "bench_estimate.py", "--parts", "l_bracket", "--scenes", "1", "--repeats", "1", "--bins", "1", "--cache", str(cache), "--surface", "focus_factor=0",
+        "--against-surface", "focus_factor=2",
+    )
     header = next(line for line in out.splitlines() if line.startswith("| part |")).split("|")
     row = next(line for line in out.splitlines() if line.startswith("| l_bracket |")).split("|")
     # Focused voting off: its stages take no time.
     assert float(row[header.index(" surface.focus_voting ")]) == 0 and float(row[header.index(" surface.refine ")]) > 0
+    # The second setting (focused voting on) timed beside it, per scene (times not judged here).
+    last = out.strip().splitlines()[-1].split("|")
+    assert last[1].strip() == "l_bracket" and all(float(v) > 0 for v in last[2:5])
 
 
 @pytest.mark.parametrize(("script", "args"), [("bench_dled.py", ("--repeats", "1")), ("bench_simulator.py", ("--parts", "4", "--repeats", "1"))])
