@@ -4,6 +4,7 @@ change of the code it calls (diag_pose_failures.py once was, for a session)."""
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
@@ -92,3 +93,11 @@ def test_photo_benchmark_writes_captured_sets_and_scores_a_range(tmp_path):
     assert "1 BSDS500 photographs (from 2)" in table and "| dled | C |" in table
     with pytest.raises(AssertionError, match="from --start 7"):
         run_bench("bench_dled_bsds.py", "--data", str(tmp_path), "--start", "7")
+
+
+def test_plate_bound_counts_decidable_plates(cache):
+    out = run_bench("bench_plate_bound.py", "--scenes", "1", "--cache", str(cache))
+    (counts,) = [line for line in out.splitlines() if line.startswith("ridged plate,")]
+    (n,) = json.loads(counts.split("per scene:")[1])  # one scene of 12 plates
+    rate = float(out.split("poses per scene:")[1].split("%")[0])
+    assert 0 <= n <= 12 and rate == pytest.approx(100 * (min(n, 5) + 0.5 * max(0, 5 - n)) / 5, abs=0.05)
