@@ -146,6 +146,19 @@ def test_second_stage_gives_the_same_poses_whatever_the_thread_count(bracket_mod
     assert [d.score for d in one.match.detections] == [d.score for d in two.match.detections]
 
 
+def test_a_sparse_share_for_the_coarse_surface_icp_still_finds_the_part(bracket_model):
+    part, model = bracket_model
+    img, cloud, K, truth = render_alone(part, view_directions(MEAMParams().n_views)[5])
+    whole, sparse = (
+        PoseEstimator(model, edges=CannyEdges(), surface=part, num_threads=2, config=EstimatorConfig(surface=SurfaceRefinement(coarse_icp_points=n))).estimate(Scene(img, cloud, K))
+        for n in (1000, 40)
+    )
+    for est in (whole, sparse):
+        rot, trans = pose_error(est.poses_sensor[0], truth)
+        assert rot < 2.0 and trans < 0.02 * model.diameter, (rot, trans)
+    assert [d.icp_iterations for d in whole.match.detections] != [d.icp_iterations for d in sparse.match.detections]
+
+
 def test_second_stage_targets_refuse_mismatched_directions():
     from ppf_meam import _core
 

@@ -324,7 +324,14 @@ class SurfaceRefinement:
     20 simulated bins per part under light A this took the ridged plate from 46 to 48 % and the
     pipe tee from 55 to 59 %, the best pose per scene from 45 to 55 % and 75 to 80 %).
 
-    Surface ICP uses at most ``max_icp_points`` of the facing samples (an even share). Every
+    Surface ICP uses at most ``max_icp_points`` of the facing samples (an even share), and
+    the point-to-point ICP from far off at most ``coarse_icp_points`` of those: a speed knob
+    that costs the flat part some accuracy. (At 250, on 2 cores, `estimate` took 0.70-0.86
+    of the time, alternated per scene with the default; on 60 simulated bins per part under
+    light A, Canny, the ridged plate lost 1.0 point on the tuning bins, ``--seed 5000``, and
+    2.7 on fresh ones, ``--seed 7000``, the pipe tee 2.0 and 0, the L bracket gained 0.7
+    and the drilled block held. The sparse ICP settles sooner, 12 steps against 20 on the
+    plate, where the whole share creeps on towards the step cap.) Every
     ICP here stops after 30 point-to-point or 10 joint steps, or once a step (a motion of the
     sensor frame) shifts less than ``icp_tolerance * D`` and turns less than ``icp_tolerance``
     radians; its shift includes the turn's swing about the sensor, a metre away, so most
@@ -406,6 +413,7 @@ class SurfaceRefinement:
     nudge_deg: float = 6.0
     rounds: int = 1
     max_icp_points: int = 1000
+    coarse_icp_points: int = 1000
     icp_tolerance: float = 1e-4
     clear_margin: float = 0.1
     free_space_tolerance: float = 0.1
@@ -428,7 +436,7 @@ class SurfaceRefinement:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0 <= v < 1):
                 raise InvalidInputError(f"SurfaceRefinement `{name}` must be a fraction in [0, 1), got {v!r}")
-        for name, lowest in (("candidate_factor", 1), ("rounds", 1), ("max_icp_points", 1), ("surface_candidates", 0), ("focus_factor", 0), ("focus_candidates", 1)):
+        for name, lowest in (("candidate_factor", 1), ("rounds", 1), ("max_icp_points", 1), ("coarse_icp_points", 10), ("surface_candidates", 0), ("focus_factor", 0), ("focus_candidates", 1)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < lowest:
                 raise InvalidInputError(f"SurfaceRefinement `{name}` must be an int >= {lowest}, got {v!r}")
@@ -761,7 +769,7 @@ class PoseEstimator:
                 self._samples, targets, np.ascontiguousarray(starts, dtype=np.float64), coarse=coarse, rounds=sr.rounds,
                 coarse_distance=sr.coarse_distance * d, fine_distance=sr.fine_distance * d, boundary_distance=self.config.match.verify_distance * d,
                 max_shift=sr.max_shift * d, max_turn_deg=sr.max_turn_deg, max_icp_points=sr.max_icp_points,
-                translation_tolerance=sr.icp_tolerance * d, rotation_tolerance_deg=float(np.degrees(sr.icp_tolerance)), num_threads=as_threads(self.num_threads),
+                coarse_icp_points=sr.coarse_icp_points, translation_tolerance=sr.icp_tolerance * d, rotation_tolerance_deg=float(np.degrees(sr.icp_tolerance)), num_threads=as_threads(self.num_threads),
             )
 
         def scored(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -97,8 +97,10 @@ pub struct RefineParams {
     pub max_shift: f64,
     /// ... nor one that turns it more.
     pub max_turn: f64,
-    /// Surface ICP uses at most this many of the samples facing the sensor (an even share).
+    /// Surface ICP uses at most this many of the samples facing the sensor (an even share) ...
     pub max_icp_points: usize,
+    /// ... and the point-to-point ICP from far off at most this many of those.
+    pub coarse_icp_points: usize,
     /// Every ICP stops once a step moves less than this ...
     pub translation_tolerance: f64,
     /// ... and turns less than this.
@@ -143,6 +145,12 @@ impl RefineParams {
         }
         if self.max_icp_points == 0 {
             return Err(invalid("max_icp_points", "must be positive"));
+        }
+        if self.coarse_icp_points < MIN_POINTS {
+            return Err(invalid(
+                "coarse_icp_points",
+                format!("must be at least {MIN_POINTS}"),
+            ));
         }
         Ok(())
     }
@@ -238,9 +246,13 @@ fn refine_one(
         let surface = targets.surface.as_ref().filter(|_| src.len() >= MIN_POINTS);
         let mut start = out.pose;
         if let (Some(surface), true) = (surface, coarse && round == 0) {
+            // Far off, a sparser share (every `step`-th of `src`) finds the surface.
+            let step = src.len().div_ceil(p.coarse_icp_points).max(1);
+            let sparse_src: Vec<Vec3> = src.iter().step_by(step).copied().collect();
+            let sparse_n: Vec<Vec3> = src_n.iter().step_by(step).copied().collect();
             let c = icp_within(
-                &src,
-                &src_n,
+                &sparse_src,
+                &sparse_n,
                 FeatureKind::Surface,
                 surface,
                 &start,
@@ -380,6 +392,7 @@ mod tests {
             max_shift: 0.15 * model.diameter as f64,
             max_turn: 20f64.to_radians(),
             max_icp_points: 1000,
+            coarse_icp_points: 1000,
             translation_tolerance: 1e-4 * model.diameter as f64,
             rotation_tolerance: 1e-4,
         };
@@ -388,22 +401,29 @@ mod tests {
 
     #[test]
     fn a_nearby_pose_is_brought_onto_the_part() {
-        let (model, samples, targets, truth, params) = setup();
+        let (model, samples, targets, truth, mut params) = setup();
         // The offset in the model frame: about the part's centre, not the sensor's origin.
         let off = truth
             * Isometry3::new(
                 Vector3::new(1.5, -1.0, 1.0),
                 Vector3::new(0.04, 0.03, -0.05),
             );
-        let r = refine_poses(&model, &samples, &targets, &[off], true, &params).unwrap();
-        assert!(
-            translation_distance(&r[0].pose, &truth) < 0.3,
-            "{}",
-            translation_distance(&r[0].pose, &truth)
-        );
-        assert!(rotation_distance(&r[0].pose, &truth).to_degrees() < 0.5);
-        assert!(r[0].fitness > 0.9, "{}", r[0].fitness);
-        assert!(r[0].iterations > 0);
+        let mut found = vec![];
+        // The whole facing share, then a sparse one for the coarse ICP.
+        for coarse_points in [1000, MIN_POINTS * 3] {
+            params.coarse_icp_points = coarse_points;
+            let r = refine_poses(&model, &samples, &targets, &[off], true, &params).unwrap();
+            assert!(
+                translation_distance(&r[0].pose, &truth) < 0.3,
+                "{}",
+                translation_distance(&r[0].pose, &truth)
+            );
+            assert!(rotation_distance(&r[0].pose, &truth).to_degrees() < 0.5);
+            assert!(r[0].fitness > 0.9, "{}", r[0].fitness);
+            assert!(r[0].iterations > 0);
+            found.push(r[0].pose);
+        }
+        assert_ne!(found[0], found[1], "the sparse share was not used");
     }
 
     #[test]
@@ -457,6 +477,10 @@ mod tests {
         params.fine_distance = 1.0;
         params.rotation_tolerance = f64::NAN;
         assert!(refine_poses(&model, &samples, &targets, &[truth], true, &params).is_err());
+        params.rotation_tolerance = 1e-4;
+        params.coarse_icp_points = 9;
+        let err = refine_poses(&model, &samples, &targets, &[truth], true, &params).unwrap_err();
+        assert!(err.to_string().contains("coarse_icp_points"), "{err}");
         assert!(
             RefineTargets::new(vec![[f32::NAN, 0.0, 0.0]], &[[0.0, 0.0, 1.0]], vec![], &[])
                 .is_err()

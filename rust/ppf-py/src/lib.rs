@@ -553,7 +553,7 @@ impl PyPpfModel {
     /// Second stage: polishes each of `starts` (N, 4, 4; model -> sensor, sensor at the
     /// origin) on the scene's surface and boundary; see `ppf_core::refine_poses`. Returns
     /// (poses (N, 4, 4), fitness (N,), rmse (N,), iterations (N,)).
-    #[pyo3(signature = (samples, targets, starts, *, coarse, rounds, coarse_distance, fine_distance, boundary_distance, max_shift, max_turn_deg, max_icp_points, translation_tolerance, rotation_tolerance_deg, num_threads))]
+    #[pyo3(signature = (samples, targets, starts, *, coarse, rounds, coarse_distance, fine_distance, boundary_distance, max_shift, max_turn_deg, max_icp_points, coarse_icp_points, translation_tolerance, rotation_tolerance_deg, num_threads))]
     #[allow(clippy::too_many_arguments)]
     fn refine_poses<'py>(
         &self,
@@ -569,6 +569,7 @@ impl PyPpfModel {
         max_shift: f64,
         max_turn_deg: f64,
         max_icp_points: usize,
+        coarse_icp_points: usize,
         translation_tolerance: f64,
         rotation_tolerance_deg: f64,
         num_threads: usize,
@@ -582,6 +583,7 @@ impl PyPpfModel {
             max_shift,
             max_turn: max_turn_deg.to_radians(),
             max_icp_points,
+            coarse_icp_points,
             translation_tolerance,
             rotation_tolerance: rotation_tolerance_deg.to_radians(),
         };
