@@ -95,9 +95,30 @@ def test_photo_benchmark_writes_captured_sets_and_scores_a_range(tmp_path):
         run_bench("bench_dled_bsds.py", "--data", str(tmp_path), "--start", "7")
 
 
-def test_plate_bound_counts_decidable_plates(cache):
-    out = run_bench("bench_plate_bound.py", "--scenes", "1", "--cache", str(cache))
-    (counts,) = [line for line in out.splitlines() if line.startswith("ridged plate,")]
-    (n,) = json.loads(counts.split("per scene:")[1])  # one scene of 12 plates
+@pytest.mark.parametrize("part", ["ridged_plate", "drilled_block"])
+def test_turn_bound_counts_the_parts_whose_side_the_view_decides(cache, part):
+    out = run_bench("bench_turn_bound.py", "--part", part, "--scenes", "1", "--cache", str(cache))
+    (counts,) = [line for line in out.splitlines() if line.startswith(f"{part},")]
+    (n,) = json.loads(counts.split("per scene:")[1])  # one scene of 12 parts
     rate = float(out.split("poses per scene:")[1].split("%")[0])
     assert 0 <= n <= 12 and rate == pytest.approx(100 * (min(n, 5) + 0.5 * max(0, 5 - n)) / 5, abs=0.05)
+
+
+def test_turn_bound_tells_which_face_decides():
+    import numpy as np
+
+    sys.path.insert(0, str(BENCH))
+    try:
+        from bench_turn_bound import best_rate, decidable_parts
+    finally:
+        sys.path.remove(str(BENCH))
+    # Three parts 1 m in front of the camera (on its +z): model +z towards it, away, side on.
+    poses = np.repeat(np.eye(4)[None], 3, axis=0)
+    poses[:, 2, 3] = 1000.0
+    poses[0, :3, :3] = np.diag([1.0, -1.0, -1.0])  # model +z along camera -z: towards the camera
+    poses[2, :3, :3] = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])  # model +z along camera y
+    seen = np.ones(3)
+    assert decidable_parts(poses, seen, 0.5, 0.3, one_sided=True) == 1
+    assert decidable_parts(poses, seen, 0.5, 0.3, one_sided=False) == 2
+    assert decidable_parts(poses, np.array([0.4, 1.0, 1.0]), 0.5, 0.3, one_sided=False) == 1
+    assert best_rate([5, 0]) == pytest.approx((1.0 + 0.5) / 2)
