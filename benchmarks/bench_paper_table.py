@@ -74,10 +74,16 @@ def _overridden(defaults, overrides: str, flag: str):
         key, _, value = item.partition("=")
         if not hasattr(defaults, key):
             raise SystemExit(f"{flag}: {type(defaults).__name__} has no field {key!r}")
-        kind = type(getattr(defaults, key))
+        # A field whose default is None (e.g. coarse_icp_points) takes "none" or a number.
+        kind = type(getattr(defaults, key)) if getattr(defaults, key) is not None else None
         try:
-            kw[key] = value.lower() in ("1", "true", "yes") if kind is bool else kind(value)
+            if kind is None:
+                kw[key] = None if value.lower() == "none" else float(value) if "." in value else int(value)
+            else:
+                kw[key] = value.lower() in ("1", "true", "yes") if kind is bool else kind(value)
         except ValueError:
+            if kind is None:
+                raise SystemExit(f"{flag}: {key} wants none or a number, got {value!r}") from None
             raise SystemExit(f"{flag}: {key} wants a {kind.__name__}, got {value!r}") from None
     try:
         return replace(defaults, **kw)

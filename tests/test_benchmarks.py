@@ -40,7 +40,7 @@ def test_paper_table_and_pose_diagnosis_run_on_one_bin(cache):
     assert all("image edge score" in line for line in wrong)
 
 
-@pytest.mark.parametrize(("flag", "setting", "named"), [("--surface", "no_such_field=1", "no_such_field"), ("--match", "no_such_field=1", "no_such_field"), ("--surface", "focus_factor=-1", "focus_factor")])
+@pytest.mark.parametrize(("flag", "setting", "named"), [("--surface", "no_such_field=1", "no_such_field"), ("--match", "no_such_field=1", "no_such_field"), ("--surface", "focus_factor=-1", "focus_factor"), ("--surface", "coarse_icp_points=lots", "coarse_icp_points"), ("--surface", "coarse_icp_points=4", "coarse_icp_points")])
 def test_paper_table_refuses_an_unknown_or_bad_setting(cache, flag, setting, named):
     out = subprocess.run(
         [sys.executable, str(BENCH / "bench_paper_table.py"), flag, setting, "--cache", str(cache)], capture_output=True, text=True, timeout=120, cwd=REPO
@@ -51,7 +51,7 @@ def test_paper_table_refuses_an_unknown_or_bad_setting(cache, flag, setting, nam
 def test_estimate_timing_runs_on_one_bin(cache):
     out = run_bench(
         "bench_estimate.py", "--parts", "l_bracket", "--scenes", "1", "--repeats", "1", "--bins", "1", "--cache", str(cache), "--surface", "focus_factor=0",
-        "--against-surface", "focus_factor=2",
+        "--against-surface", "focus_factor=2,coarse_icp_points=250",
     )
     header = next(line for line in out.splitlines() if line.startswith("| part |")).split("|")
     row = next(line for line in out.splitlines() if line.startswith("| l_bracket |")).split("|")
@@ -116,7 +116,7 @@ def test_turn_bound_tells_which_face_decides():
     poses = np.repeat(np.eye(4)[None], 3, axis=0)
     poses[:, 2, 3] = 1000.0
     poses[0, :3, :3] = np.diag([1.0, -1.0, -1.0])  # model +z along camera -z: towards the camera
-    poses[2, :3, :3] = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])  # model +z along camera y
+    poses[2, :3, :3] = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])  # model +z along camera -y
     seen = np.ones(3)
     assert decidable_parts(poses, seen, 0.5, 0.3, one_sided=True) == 1
     assert decidable_parts(poses, seen, 0.5, 0.3, one_sided=False) == 2

@@ -151,7 +151,7 @@ def test_a_sparse_share_for_the_coarse_surface_icp_still_finds_the_part(bracket_
     img, cloud, K, truth = render_alone(part, view_directions(MEAMParams().n_views)[5])
     whole, sparse = (
         PoseEstimator(model, edges=CannyEdges(), surface=part, num_threads=2, config=EstimatorConfig(surface=SurfaceRefinement(coarse_icp_points=n))).estimate(Scene(img, cloud, K))
-        for n in (1000, 40)
+        for n in (None, 40)
     )
     for est in (whole, sparse):
         rot, trans = pose_error(est.poses_sensor[0], truth)

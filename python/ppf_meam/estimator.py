@@ -325,7 +325,8 @@ class SurfaceRefinement:
     pipe tee from 55 to 59 %, the best pose per scene from 45 to 55 % and 75 to 80 %).
 
     Surface ICP uses at most ``max_icp_points`` of the facing samples (an even share), and
-    the point-to-point ICP from far off at most ``coarse_icp_points`` of those: a speed knob
+    the point-to-point ICP from far off at most ``coarse_icp_points`` of those (None: all of
+    them): a speed knob
     that costs the flat part some accuracy. (At 250, on 2 cores, `estimate` took 0.70-0.86
     of the time, alternated per scene with the default; on 60 simulated bins per part under
     light A, Canny, the ridged plate lost 1.0 point on the tuning bins, ``--seed 5000``, and
@@ -413,7 +414,7 @@ class SurfaceRefinement:
     nudge_deg: float = 6.0
     rounds: int = 1
     max_icp_points: int = 1000
-    coarse_icp_points: int = 1000
+    coarse_icp_points: int | None = None
     icp_tolerance: float = 1e-4
     clear_margin: float = 0.1
     free_space_tolerance: float = 0.1
@@ -436,10 +437,13 @@ class SurfaceRefinement:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0 <= v < 1):
                 raise InvalidInputError(f"SurfaceRefinement `{name}` must be a fraction in [0, 1), got {v!r}")
-        for name, lowest in (("candidate_factor", 1), ("rounds", 1), ("max_icp_points", 1), ("coarse_icp_points", 10), ("surface_candidates", 0), ("focus_factor", 0), ("focus_candidates", 1)):
+        for name, lowest in (("candidate_factor", 1), ("rounds", 1), ("max_icp_points", 1), ("surface_candidates", 0), ("focus_factor", 0), ("focus_candidates", 1)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < lowest:
                 raise InvalidInputError(f"SurfaceRefinement `{name}` must be an int >= {lowest}, got {v!r}")
+        c = self.coarse_icp_points
+        if c is not None and (isinstance(c, bool) or not isinstance(c, int) or c < 10):
+            raise InvalidInputError(f"SurfaceRefinement `coarse_icp_points` must be None (all the ICP's points) or an int >= 10, got {c!r}")
         if not isinstance(self.surface_match, MatchConfig):
             raise InvalidInputError(f"SurfaceRefinement `surface_match` must be a MatchConfig, got {type(self.surface_match).__name__}")
         # name: (lowest, highest) allowed, both inclusive.
@@ -769,7 +773,8 @@ class PoseEstimator:
                 self._samples, targets, np.ascontiguousarray(starts, dtype=np.float64), coarse=coarse, rounds=sr.rounds,
                 coarse_distance=sr.coarse_distance * d, fine_distance=sr.fine_distance * d, boundary_distance=self.config.match.verify_distance * d,
                 max_shift=sr.max_shift * d, max_turn_deg=sr.max_turn_deg, max_icp_points=sr.max_icp_points,
-                coarse_icp_points=sr.coarse_icp_points, translation_tolerance=sr.icp_tolerance * d, rotation_tolerance_deg=float(np.degrees(sr.icp_tolerance)), num_threads=as_threads(self.num_threads),
+                coarse_icp_points=max(sr.max_icp_points, 10) if sr.coarse_icp_points is None else sr.coarse_icp_points,
+                translation_tolerance=sr.icp_tolerance * d, rotation_tolerance_deg=float(np.degrees(sr.icp_tolerance)), num_threads=as_threads(self.num_threads),
             )
 
         def scored(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -157,8 +157,8 @@ impl RefineParams {
 }
 
 /// Polishes every pose of `starts` (model -> sensor; the sensor at the origin): when
-/// `coarse`, first point-to-point ICP of the surface samples that face the sensor within
-/// `coarse_distance`; then `rounds` of joint ICP ([`joint_icp`]) of those samples, point to
+/// `coarse`, first point-to-point ICP of the surface samples that face the sensor (at most
+/// `coarse_icp_points` of them, an even share) within `coarse_distance`; then `rounds` of joint ICP ([`joint_icp`]) of those samples, point to
 /// plane within `fine_distance`, and of the seen view's edge points, point to line onto the
 /// boundary points within `boundary_distance`. The facing samples and the seen view are
 /// chosen again each round. An ICP stops as soon as it moves a pose more than `max_shift` or
@@ -246,13 +246,17 @@ fn refine_one(
         let surface = targets.surface.as_ref().filter(|_| src.len() >= MIN_POINTS);
         let mut start = out.pose;
         if let (Some(surface), true) = (surface, coarse && round == 0) {
-            // Far off, a sparser share (every `step`-th of `src`) finds the surface.
+            // Far off, a sparser share (every `step`-th of `src`) finds the surface; never
+            // fewer than the least points an ICP takes.
             let step = src.len().div_ceil(p.coarse_icp_points).max(1);
-            let sparse_src: Vec<Vec3> = src.iter().step_by(step).copied().collect();
-            let sparse_n: Vec<Vec3> = src_n.iter().step_by(step).copied().collect();
+            let sparse = |v: &[Vec3]| v.iter().step_by(step).copied().collect::<Vec<Vec3>>();
+            let (mut c_src, mut c_n) = (sparse(&src), sparse(&src_n));
+            if c_src.len() < MIN_POINTS {
+                (c_src, c_n) = (src.clone(), src_n.clone());
+            }
             let c = icp_within(
-                &sparse_src,
-                &sparse_n,
+                &c_src,
+                &c_n,
                 FeatureKind::Surface,
                 surface,
                 &start,
