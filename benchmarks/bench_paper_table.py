@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -66,41 +65,19 @@ def cached_bins(name: str, cache: str, scenes: int, parts_per_scene: int, thread
         )
 
 
-def _overridden(defaults, overrides: str, flag: str):
-    """``defaults`` (a frozen dataclass) with fields set from ``a=1,b=0.5`` (``flag`` names
-    the command-line option in errors)."""
-    kw = {}
-    for item in overrides.split(","):
-        key, _, value = item.partition("=")
-        if not hasattr(defaults, key):
-            raise SystemExit(f"{flag}: {type(defaults).__name__} has no field {key!r}")
-        # A field whose default is None (e.g. coarse_icp_points) takes "none" or a number.
-        kind = type(getattr(defaults, key)) if getattr(defaults, key) is not None else None
-        try:
-            if kind is None:
-                kw[key] = None if value.lower() == "none" else float(value) if "." in value else int(value)
-            else:
-                kw[key] = value.lower() in ("1", "true", "yes") if kind is bool else kind(value)
-        except ValueError:
-            if kind is None:
-                raise SystemExit(f"{flag}: {key} wants none or a number, got {value!r}") from None
-            raise SystemExit(f"{flag}: {key} wants a {kind.__name__}, got {value!r}") from None
-    try:
-        return replace(defaults, **kw)
-    except InvalidInputError as e:
-        raise SystemExit(f"{flag}: {e}") from None
-
-
 def estimator_config(surface: str, match: str = "") -> EstimatorConfig | None:
     """The default EstimatorConfig with SurfaceRefinement fields set from ``surface`` and
-    the voting's MatchConfig fields from ``match`` (each ``a=1,b=0.5``)."""
+    the voting's MatchConfig fields from ``match`` (each ``a=1,b=0.5``; see
+    :meth:`EstimatorConfig.with_settings`); None when neither is given. A bad setting exits
+    with its message."""
     if not surface and not match:
         return None
     config = EstimatorConfig()
-    if surface:
-        config = replace(config, surface=_overridden(config.surface, surface, "--surface"))
-    if match:
-        config = replace(config, match=_overridden(config.match, match, "--match"))
+    for flag, settings in (("--surface", {"surface": surface}), ("--match", {"match": match})):
+        try:
+            config = config.with_settings(**settings)
+        except InvalidInputError as e:
+            raise SystemExit(f"{flag}: {e}") from None
     return config
 
 

@@ -96,6 +96,24 @@ def test_bad_surface_refinement():
             SurfaceRefinement(**kwargs)
 
 
+def test_settings_from_text_are_parsed_or_refused_by_name():
+    from ppf_meam.estimator import EstimatorConfig
+
+    c = EstimatorConfig().with_settings(surface="coarse_icp_points=250, focus_factor=1,flip_align=0.1", match="ref_fraction=0.1,refine=false")
+    assert (c.surface.coarse_icp_points, c.surface.focus_factor, c.surface.flip_align) == (250, 1, 0.1)
+    assert c.match.ref_fraction == 0.1 and c.match.refine is False
+    assert EstimatorConfig().with_settings(surface="coarse_icp_points=none").surface.coarse_icp_points is None
+    assert EstimatorConfig().with_settings() == EstimatorConfig()
+    for surface, named in [("no_such_field=1", "no_such_field"), ("focus_factor=two", "focus_factor"), ("focus_factor=-1", "focus_factor"),
+                           ("coarse_icp_points=4", "coarse_icp_points"), ("surface_match=x", "surface_match")]:
+        with pytest.raises(InvalidInputError, match=named):
+            EstimatorConfig().with_settings(surface=surface)
+    with pytest.raises(InvalidInputError, match="refine"):
+        EstimatorConfig().with_settings(match="refine=maybe")
+    with pytest.raises(InvalidInputError, match="SurfaceRefinement"):
+        EstimatorConfig(surface=None).with_settings(surface="focus_factor=1")
+
+
 def test_bad_point_set_calls():
     with pytest.raises(InvalidInputError, match="cloud"):
         pm.estimate_normals_organized(np.zeros((10, 3), np.float32), max_distance=1.0)

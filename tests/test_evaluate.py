@@ -103,6 +103,15 @@ def test_cli_evaluate_writes_results(bin_dataset, tmp_path, capsys):
     assert "light A" in out and (tmp_path / "r" / "results.md").is_file()
     with pytest.raises(SystemExit):
         main(["evaluate", str(ds.root), "--edges", "sobel", "--out", str(tmp_path / "r2")])
+    # Second-stage settings reach the estimator: without focused voting its stages take no time.
+    common = ["--model", str(model_file), "--lights", "A", "--scenes", "1", "--top", "2", "--threads", "2"]
+    assert main(["evaluate", str(ds.root), *common, "--surface", "focus_factor=0,coarse_icp_points=250", "--out", str(tmp_path / "r3")]) == 0
+    timings = [json.loads((tmp_path / d / "results.json").read_text())[0]["scenes"][0]["timings_ms"] for d in ("r", "r3")]
+    assert "surface.focus_voting" in timings[0] and "surface.focus_voting" not in timings[1]
+    capsys.readouterr()
+    with pytest.raises(SystemExit):
+        main(["evaluate", str(ds.root), *common, "--surface", "focus_factor=many", "--out", str(tmp_path / "r4")])
+    assert "--surface" in capsys.readouterr().err
 
 
 def test_missing_light_is_a_clear_error(bin_dataset):

@@ -93,6 +93,8 @@ def main(argv: list[str] | None = None) -> int:
     ev.add_argument("--out", required=True, help="folder for the results")
     ev.add_argument("--overlays", action="store_true", help="write an overlay picture per scene")
     ev.add_argument("--threads", type=int, default=None, help="worker threads (default: all cores)")
+    ev.add_argument("--surface", default="", help="second-stage settings, field=value,... of SurfaceRefinement (e.g. coarse_icp_points=250,focus_factor=1: faster, a little less accurate)")
+    ev.add_argument("--match", default="", help="B2B-TL voting settings, field=value,... of MatchConfig (e.g. ref_fraction=0.1)")
     ev.add_argument("--json", action="store_true", help="print the table cells as JSON")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING)
@@ -151,12 +153,19 @@ def main(argv: list[str] | None = None) -> int:
 
 def _evaluate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from .dled import DLED
-    from .estimator import CannyEdges
+    from ._validate import InvalidInputError
+    from .estimator import CannyEdges, EstimatorConfig
     from .evaluate import evaluate_dataset, write_report
     from .meam import build_meam_model
     from .model import PPFModel
     from .simulation.dataset import SimDataset
 
+    config = EstimatorConfig()
+    for flag, settings in (("--surface", {"surface": args.surface}), ("--match", {"match": args.match})):
+        try:
+            config = config.with_settings(**settings)
+        except InvalidInputError as e:
+            parser.error(f"{flag}: {e}")
     ds = SimDataset(args.dataset)
     known = {"canny": CannyEdges, "dled": DLED}
     names = [x.strip() for x in args.edges.split(",") if x.strip()]
@@ -168,7 +177,7 @@ def _evaluate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     scenes = range(min(args.scenes, len(ds))) if args.scenes else None
     report = evaluate_dataset(
         ds, model, detectors={n: known[n]() for n in names}, lights=lights, top_k=args.top, scenes=scenes,
-        overlay_dir=f"{args.out}/overlays" if args.overlays else None, num_threads=args.threads,
+        overlay_dir=f"{args.out}/overlays" if args.overlays else None, num_threads=args.threads, estimator_config=config,
     )
     paths = write_report([report], args.out)
     print(report.to_markdown())

@@ -506,6 +506,48 @@ class EstimatorConfig:
     plane_min_fraction: float = 0.1
     surface: SurfaceRefinement | None = SurfaceRefinement()
 
+    def with_settings(self, surface: str = "", match: str = "") -> EstimatorConfig:
+        """This config with :class:`SurfaceRefinement` fields set from ``surface`` and the
+        B2B-TL voting's :class:`~ppf_meam.model.MatchConfig` fields from ``match``, each
+        written ``"field=value,..."`` (as ``ppf-meam evaluate --surface / --match`` take
+        them), e.g. ``with_settings(surface="coarse_icp_points=250,focus_factor=1")``.
+        Raises InvalidInputError naming the field for an unknown field or a bad value."""
+        config = self
+        if surface:
+            if config.surface is None:
+                raise InvalidInputError("`surface` settings given, but this config has no SurfaceRefinement (surface=None)")
+            config = replace(config, surface=_with_fields(config.surface, surface, "surface"))
+        if match:
+            config = replace(config, match=_with_fields(config.match, match, "match"))
+        return config
+
+
+def _with_fields(defaults, settings: str, what: str):
+    """``defaults`` (a frozen dataclass) with fields set from ``"a=1,b=0.5"``; ``what``
+    names the settings in errors."""
+    kw = {}
+    for item in settings.split(","):
+        key, _, value = (x.strip() for x in item.partition("="))
+        if not hasattr(defaults, key) or key.startswith("_"):
+            raise InvalidInputError(f"`{what}` settings: {type(defaults).__name__} has no field {key!r}")
+        default = getattr(defaults, key)
+        try:
+            if default is None:  # e.g. coarse_icp_points: "none" or a number
+                kw[key] = None if value.lower() == "none" else float(value) if "." in value else int(value)
+            elif isinstance(default, bool):
+                kw[key] = {"1": True, "true": True, "yes": True, "0": False, "false": False, "no": False}[value.lower()]
+            elif isinstance(default, (int, float, str)):
+                kw[key] = type(default)(value)
+            else:
+                raise InvalidInputError(f"`{what}` settings: {key} cannot be set from text (a {type(default).__name__})")
+        except (ValueError, KeyError):
+            wanted = "none or a number" if default is None else type(default).__name__
+            raise InvalidInputError(f"`{what}` settings: {key} wants {wanted}, got {value!r}") from None
+    try:
+        return replace(defaults, **kw)
+    except InvalidInputError as e:
+        raise InvalidInputError(f"`{what}` settings: {e}") from None
+
 
 @dataclass(frozen=True)
 class Estimate:
