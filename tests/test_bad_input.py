@@ -104,8 +104,15 @@ def test_settings_from_text_are_parsed_or_refused_by_name():
     assert c.match.ref_fraction == 0.1 and c.match.refine is False
     assert EstimatorConfig().with_settings(surface="coarse_icp_points=none").surface.coarse_icp_points is None
     assert EstimatorConfig().with_settings() == EstimatorConfig()
+    # Each value is read as its field's declared type, whatever the config holds now; empty items are skipped.
+    c = c.with_settings(surface="coarse_icp_points=none,", match="sign_tolerance_deg=2.5")
+    assert c.surface.coarse_icp_points is None and c.match.sign_tolerance_deg == 2.5
+    with pytest.raises(InvalidInputError, match="cannot be set from text"):
+        EstimatorConfig().with_settings(surface="surface_match=x")
+    with pytest.raises(InvalidInputError, match="string"):
+        EstimatorConfig().with_settings(surface={"focus_factor": 1})
     for surface, named in [("no_such_field=1", "no_such_field"), ("focus_factor=two", "focus_factor"), ("focus_factor=-1", "focus_factor"),
-                           ("coarse_icp_points=4", "coarse_icp_points"), ("surface_match=x", "surface_match")]:
+                           ("coarse_icp_points=4", "coarse_icp_points"), ("coarse_icp_points=lots", "int or none")]:
         with pytest.raises(InvalidInputError, match=named):
             EstimatorConfig().with_settings(surface=surface)
     with pytest.raises(InvalidInputError, match="refine"):

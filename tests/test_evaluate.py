@@ -109,9 +109,11 @@ def test_cli_evaluate_writes_results(bin_dataset, tmp_path, capsys):
     timings = [json.loads((tmp_path / d / "results.json").read_text())[0]["scenes"][0]["timings_ms"] for d in ("r", "r3")]
     assert "surface.focus_voting" in timings[0] and "surface.focus_voting" not in timings[1]
     capsys.readouterr()
-    with pytest.raises(SystemExit):
-        main(["evaluate", str(ds.root), *common, "--surface", "focus_factor=many", "--out", str(tmp_path / "r4")])
-    assert "--surface" in capsys.readouterr().err
+    for flag, setting, named in (("--surface", "focus_factor=many", "focus_factor"), ("--match", "refine=maybe", "refine")):
+        with pytest.raises(SystemExit):
+            main(["evaluate", str(ds.root), *common, flag, setting, "--out", str(tmp_path / "r4")])
+        err = capsys.readouterr().err
+        assert flag in err and named in err and "Traceback" not in err
 
 
 def test_missing_light_is_a_clear_error(bin_dataset):

@@ -94,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     ev.add_argument("--overlays", action="store_true", help="write an overlay picture per scene")
     ev.add_argument("--threads", type=int, default=None, help="worker threads (default: all cores)")
     ev.add_argument("--surface", default="", help="second-stage settings, field=value,... of SurfaceRefinement (e.g. coarse_icp_points=250,focus_factor=1: faster, a little less accurate)")
-    ev.add_argument("--match", default="", help="B2B-TL voting settings, field=value,... of MatchConfig (e.g. ref_fraction=0.1)")
+    ev.add_argument("--match", default="", help="B2B-TL voting settings, field=value,... of MatchConfig (e.g. ref_fraction=0.1; max_results is --top)")
     ev.add_argument("--json", action="store_true", help="print the table cells as JSON")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING)

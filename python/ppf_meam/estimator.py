@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field, replace
+import typing
+from dataclasses import dataclass, field, fields, replace
 from typing import Protocol
 
 import cv2
@@ -523,25 +524,31 @@ class EstimatorConfig:
 
 
 def _with_fields(defaults, settings: str, what: str):
-    """``defaults`` (a frozen dataclass) with fields set from ``"a=1,b=0.5"``; ``what``
-    names the settings in errors."""
+    """``defaults`` (a frozen dataclass) with fields set from ``"a=1,b=0.5"`` (each value read
+    as its field's declared type; empty items are skipped); ``what`` names the settings in
+    errors."""
+    if not isinstance(settings, str):
+        raise InvalidInputError(f"`{what}` settings must be a string 'field=value,...', got {type(settings).__name__}")
+    hints = typing.get_type_hints(type(defaults))
+    names = {f.name for f in fields(defaults)}
     kw = {}
-    for item in settings.split(","):
+    for item in filter(str.strip, settings.split(",")):
         key, _, value = (x.strip() for x in item.partition("="))
-        if not hasattr(defaults, key) or key.startswith("_"):
+        if key not in names:
             raise InvalidInputError(f"`{what}` settings: {type(defaults).__name__} has no field {key!r}")
-        default = getattr(defaults, key)
+        kinds = typing.get_args(hints[key]) or (hints[key],)  # int | None -> (int, NoneType)
+        kind = next((k for k in kinds if k is not type(None)), None)
+        if kind not in (bool, int, float, str):
+            raise InvalidInputError(f"`{what}` settings: {key} cannot be set from text (a {getattr(kind, '__name__', kind)})")
+        wanted = kind.__name__ + (" or none" if type(None) in kinds else "")
         try:
-            if default is None:  # e.g. coarse_icp_points: "none" or a number
-                kw[key] = None if value.lower() == "none" else float(value) if "." in value else int(value)
-            elif isinstance(default, bool):
+            if type(None) in kinds and value.lower() == "none":
+                kw[key] = None
+            elif kind is bool:
                 kw[key] = {"1": True, "true": True, "yes": True, "0": False, "false": False, "no": False}[value.lower()]
-            elif isinstance(default, (int, float, str)):
-                kw[key] = type(default)(value)
             else:
-                raise InvalidInputError(f"`{what}` settings: {key} cannot be set from text (a {type(default).__name__})")
+                kw[key] = kind(value)
         except (ValueError, KeyError):
-            wanted = "none or a number" if default is None else type(default).__name__
             raise InvalidInputError(f"`{what}` settings: {key} wants {wanted}, got {value!r}") from None
     try:
         return replace(defaults, **kw)
