@@ -149,7 +149,7 @@ class PpfModel:
         max_shift: float,
         max_turn_deg: float,
         max_icp_points: int,
-        coarse_icp_points: int,
+        coarse_icp_points: int | None,
         translation_tolerance: float,
         rotation_tolerance_deg: float,
         num_threads: int,

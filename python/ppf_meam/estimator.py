@@ -327,8 +327,7 @@ class SurfaceRefinement:
 
     Surface ICP uses at most ``max_icp_points`` of the facing samples (an even share), and
     the point-to-point ICP from far off at most ``coarse_icp_points`` of those (None: all of
-    them): a speed knob
-    that costs the flat part some accuracy. (At 250, on 2 cores, `estimate` took 0.70-0.86
+    them): a speed knob that costs the flat part some accuracy. (At 250, on 2 cores, `estimate` took 0.70-0.86
     of the time, alternated per scene with the default; on 60 simulated bins per part under
     light A, Canny, the ridged plate lost 1.0 point on the tuning bins, ``--seed 5000``, and
     2.7 on fresh ones, ``--seed 7000``, the pipe tee 2.0 and 0, the L bracket gained 0.7
@@ -822,7 +821,7 @@ class PoseEstimator:
                 self._samples, targets, np.ascontiguousarray(starts, dtype=np.float64), coarse=coarse, rounds=sr.rounds,
                 coarse_distance=sr.coarse_distance * d, fine_distance=sr.fine_distance * d, boundary_distance=self.config.match.verify_distance * d,
                 max_shift=sr.max_shift * d, max_turn_deg=sr.max_turn_deg, max_icp_points=sr.max_icp_points,
-                coarse_icp_points=max(sr.max_icp_points, 10) if sr.coarse_icp_points is None else sr.coarse_icp_points,
+                coarse_icp_points=sr.coarse_icp_points,
                 translation_tolerance=sr.icp_tolerance * d, rotation_tolerance_deg=float(np.degrees(sr.icp_tolerance)), num_threads=as_threads(self.num_threads),
             )
 

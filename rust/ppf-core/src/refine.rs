@@ -99,8 +99,8 @@ pub struct RefineParams {
     pub max_turn: f64,
     /// Surface ICP uses at most this many of the samples facing the sensor (an even share) ...
     pub max_icp_points: usize,
-    /// ... and the point-to-point ICP from far off at most this many of those.
-    pub coarse_icp_points: usize,
+    /// ... and the point-to-point ICP from far off at most this many of those (None: all).
+    pub coarse_icp_points: Option<usize>,
     /// Every ICP stops once a step moves less than this ...
     pub translation_tolerance: f64,
     /// ... and turns less than this.
@@ -146,7 +146,7 @@ impl RefineParams {
         if self.max_icp_points == 0 {
             return Err(invalid("max_icp_points", "must be positive"));
         }
-        if self.coarse_icp_points < MIN_POINTS {
+        if self.coarse_icp_points.is_some_and(|c| c < MIN_POINTS) {
             return Err(invalid(
                 "coarse_icp_points",
                 format!("must be at least {MIN_POINTS}"),
@@ -158,9 +158,10 @@ impl RefineParams {
 
 /// Polishes every pose of `starts` (model -> sensor; the sensor at the origin): when
 /// `coarse`, first point-to-point ICP of the surface samples that face the sensor (at most
-/// `coarse_icp_points` of them, an even share) within `coarse_distance`; then `rounds` of joint ICP ([`joint_icp`]) of those samples, point to
-/// plane within `fine_distance`, and of the seen view's edge points, point to line onto the
-/// boundary points within `boundary_distance`. The facing samples and the seen view are
+/// `coarse_icp_points` of them, an even share) within `coarse_distance`; then `rounds` of
+/// joint ICP ([`joint_icp`]) of those samples, point to plane within `fine_distance`, and of
+/// the seen view's edge points, point to line onto the boundary points within
+/// `boundary_distance`. The facing samples and the seen view are
 /// chosen again each round. An ICP stops as soon as it moves a pose more than `max_shift` or
 /// turns it more than `max_turn` from its start, and that step is not taken.
 pub fn refine_poses(
@@ -248,15 +249,19 @@ fn refine_one(
         if let (Some(surface), true) = (surface, coarse && round == 0) {
             // Far off, a sparser share (every `step`-th of `src`) finds the surface; never
             // fewer than the least points an ICP takes.
-            let step = src.len().div_ceil(p.coarse_icp_points).max(1);
-            let sparse = |v: &[Vec3]| v.iter().step_by(step).copied().collect::<Vec<Vec3>>();
-            let (mut c_src, mut c_n) = (sparse(&src), sparse(&src_n));
-            if c_src.len() < MIN_POINTS {
-                (c_src, c_n) = (src.clone(), src_n.clone());
-            }
+            let step = p
+                .coarse_icp_points
+                .map_or(1, |c| src.len().div_ceil(c).max(1));
+            let every_step = |v: &[Vec3]| v.iter().step_by(step).copied().collect::<Vec<Vec3>>();
+            let sparse = (step > 1)
+                .then(|| (every_step(&src), every_step(&src_n)))
+                .filter(|(s, _)| s.len() >= MIN_POINTS);
+            let (c_src, c_n) = sparse
+                .as_ref()
+                .map_or((&src[..], &src_n[..]), |(s, n)| (&s[..], &n[..]));
             let c = icp_within(
-                &c_src,
-                &c_n,
+                c_src,
+                c_n,
                 FeatureKind::Surface,
                 surface,
                 &start,
@@ -396,7 +401,7 @@ mod tests {
             max_shift: 0.15 * model.diameter as f64,
             max_turn: 20f64.to_radians(),
             max_icp_points: 1000,
-            coarse_icp_points: 1000,
+            coarse_icp_points: None,
             translation_tolerance: 1e-4 * model.diameter as f64,
             rotation_tolerance: 1e-4,
         };
@@ -414,7 +419,7 @@ mod tests {
             );
         let mut found = vec![];
         // The whole facing share, then a sparse one for the coarse ICP.
-        for coarse_points in [1000, MIN_POINTS * 3] {
+        for coarse_points in [None, Some(MIN_POINTS * 3)] {
             params.coarse_icp_points = coarse_points;
             let r = refine_poses(&model, &samples, &targets, &[off], true, &params).unwrap();
             assert!(
@@ -482,7 +487,7 @@ mod tests {
         params.rotation_tolerance = f64::NAN;
         assert!(refine_poses(&model, &samples, &targets, &[truth], true, &params).is_err());
         params.rotation_tolerance = 1e-4;
-        params.coarse_icp_points = 9;
+        params.coarse_icp_points = Some(9);
         let err = refine_poses(&model, &samples, &targets, &[truth], true, &params).unwrap_err();
         assert!(err.to_string().contains("coarse_icp_points"), "{err}");
         assert!(

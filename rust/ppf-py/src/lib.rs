@@ -569,7 +569,7 @@ impl PyPpfModel {
         max_shift: f64,
         max_turn_deg: f64,
         max_icp_points: usize,
-        coarse_icp_points: usize,
+        coarse_icp_points: Option<usize>,
         translation_tolerance: f64,
         rotation_tolerance_deg: f64,
         num_threads: usize,
