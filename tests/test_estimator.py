@@ -357,6 +357,8 @@ def test_a_pose_whose_half_turn_explains_the_image_as_well_scores_lower():
         edge = pe._image_edge_scores(d.pose[None], scene, est.edges, edge_distance, sr.edge_tolerance_px)[0]
         final = (1 - sr.surface_weight) * edge + sr.surface_weight * d.icp_fitness
         confidence = 0.5 + 0.5 * np.clip(d.turn_margin / sr.clear_margin, 0, 1)
+        evidence = pe._turn_evidence_seen(d.pose[None], sight)[0]
+        confidence = min(confidence, 0.5 + 0.5 * np.clip(evidence / sr.clear_evidence, 0, 1))
         free_space = max(0.0, 1 - sr.free_space_weight * pe._free_space_violations(d.pose[None], sight, sr)[0])
         assert d.score == pytest.approx(final * confidence * free_space, abs=1e-6)
 
@@ -445,6 +447,20 @@ def test_half_turns_keep_the_part_in_its_own_box():
         np.testing.assert_allclose(turned.max(axis=0), hi, atol=0.5)
 
 
+def _pile_of(name: str, *, seed: int) -> tuple:
+    """``(part, simulated scene, model, estimator, Scene)`` for a bin of 6 of a built-in part
+    under light A."""
+    from ppf_meam.simulation.scene import bin_roi, simulate_scene
+
+    part = builtin_part(name)
+    sim = simulate_scene(part, 6, rng=np.random.default_rng(seed), lights=("A",), num_threads=2)
+    model = build_meam_model(part, num_threads=2, progress=False)
+    pe = PoseEstimator(model, surface=part, num_threads=2)
+    T_cam_sensor = sim.rig.camera.T_cam_world @ np.linalg.inv(sim.rig.sensor.T_cam_world)
+    scene = Scene(sim.images["A"], sim.cloud, sim.rig.camera.K, sim.rig.camera.dist, T_cam_sensor, roi=bin_roi(sim.pile.bin, sim.rig.sensor.T_cam_world))
+    return part, sim, model, pe, scene
+
+
 def test_voting_around_a_place_finds_the_part_there():
     # A pile of tees, each seen whole: around a pose that is wrong but in the right place
     # (turned 40 degrees about its pipe's axis and shifted 0.15 D), S2S voting on that
@@ -452,16 +468,10 @@ def test_voting_around_a_place_finds_the_part_there():
     # (4 of the 6 here); far from every part it finds nothing.
     from ppf_meam.evaluation import mssd, symmetry_transforms
     from ppf_meam.parts import BUILTIN_SYMMETRIES
-    from ppf_meam.simulation.scene import bin_roi, simulate_scene
     from scipy.spatial.transform import Rotation
 
-    part = builtin_part("pipe_tee")
-    sim = simulate_scene(part, 6, rng=np.random.default_rng(4), lights=("A",), num_threads=2)
-    model = build_meam_model(part, num_threads=2, progress=False)
-    pe = PoseEstimator(model, surface=part, num_threads=2)
+    part, sim, model, pe, scene = _pile_of("pipe_tee", seed=4)
     d = model.diameter
-    T_cam_sensor = sim.rig.camera.T_cam_world @ np.linalg.inv(sim.rig.sensor.T_cam_world)
-    scene = Scene(sim.images["A"], sim.cloud, sim.rig.camera.K, sim.rig.camera.dist, T_cam_sensor, roi=bin_roi(sim.pile.bin, sim.rig.sensor.T_cam_world))
     candidates, stage, sr = _recorded_second_stage(pe, scene)
     spts, snrm = stage.surface
     points = np.asarray(part.sample(1000, seed=0))
@@ -492,7 +502,8 @@ def test_poses_found_by_focused_voting_join_the_ranking(bracket_model):
     # low): the vote around that place finds the pose, and it tops the ranking.
     part, model = bracket_model
     img, cloud, K, truth = render_alone(part, view_directions(MEAMParams().n_views)[7])
-    pe = PoseEstimator(model, surface=part, num_threads=2)
+    # Without the exploration, which would find the part too.
+    pe = PoseEstimator(model, surface=part, num_threads=2, config=EstimatorConfig(surface=SurfaceRefinement(explore_places=0)))
     d = model.diameter
     second_stage, calls = pe._refine_on_surface, []
 
@@ -524,3 +535,103 @@ def test_focused_voting_can_be_turned_off(bracket_model):
     off = PoseEstimator(model, surface=part, num_threads=2, config=EstimatorConfig(surface=SurfaceRefinement(focus_factor=0))).estimate(Scene(img, cloud, K))
     assert "surface.focus_voting" in on.timings_ms and "surface.focus_voting" not in off.timings_ms
     assert len(on) >= 1 and len(off) >= 1
+    # ... and so can the exploration.
+    assert "surface.explore" in on.timings_ms and "surface.explore" in off.timings_ms
+    unexplored = PoseEstimator(model, surface=part, num_threads=2, config=EstimatorConfig(surface=SurfaceRefinement(explore_places=0))).estimate(Scene(img, cloud, K))
+    assert "surface.explore" not in unexplored.timings_ms and len(unexplored) >= 1
+
+
+@pytest.mark.parametrize(("direction", "decided"), [((0.15, 0.1, 1.0), True), ((1.0, 0.15, 0.1), False)])
+def test_a_block_whose_holes_are_out_of_sight_is_a_coin_toss(direction, decided):
+    # A drilled block seen from above shows its holes' mouths: the samples that tell it from
+    # its half turns face the sensor. Seen from the side it is a plain box: they do not, and
+    # its score is capped as a coin toss's, whatever its turn margin.
+    part = builtin_part("drilled_block")
+    model = build_meam_model(part, num_threads=2, progress=False)
+    img, cloud, K, truth = render_alone(part, np.array(direction) / np.linalg.norm(direction))
+    scene = Scene(img, cloud, K)
+    pe = PoseEstimator(model, edges=CannyEdges(), surface=part, num_threads=2)
+    sr = pe.config.surface
+    assert len(pe._flip_evidence) == len(pe._flips) == 3
+    sight = pe._sight_lines(scene, scene, _camera_view(scene, pe.config.band_px))
+    seen = pe._turn_evidence_seen(truth[None], sight)[0]
+    assert (seen >= 2 * sr.clear_evidence) if decided else (seen < 0.2 * sr.clear_evidence), seen
+    # Without lines of sight nothing is judged.
+    assert np.isnan(pe._turn_evidence_seen(truth[None], None)[0])
+    top = pe.estimate(scene).match.detections[0]
+    rot, trans = pose_error(top.pose, truth)
+    if decided:
+        assert rot < 3.0 and trans < 0.03 * model.diameter, (rot, trans)
+        assert top.score > 0.6, top.score
+    else:
+        # The right pose or its twin, at most half a fully confident one's score.
+        assert top.score <= 0.5 + 1e-6, top.score
+    off = PoseEstimator(model, edges=CannyEdges(), surface=part, num_threads=2, config=EstimatorConfig(surface=SurfaceRefinement(clear_evidence=0.0)))
+    assert off.estimate(scene).match.detections[0].score > top.score or decided
+
+
+def test_unexplained_surface_is_explored_where_no_place_lies():
+    # A pile of ridged plates: with no place found, the exploration's seeds spread over the
+    # pile, densest first, each explore_radius from the others; with every part's true pose
+    # a place, nothing is left to explore.
+    part, sim, model, pe, scene = _pile_of("ridged_plate", seed=3)
+    d = model.diameter
+    explore, boundary = pe._explored_hypotheses, []
+    pe._explored_hypotheses = lambda seeds, pts, tan: boundary.append((pts, tan)) or explore(seeds, pts, tan)
+    candidates, stage, sr = _recorded_second_stage(pe, scene)
+    assert len(boundary) == 1  # the estimate explored, once
+    spts = stage.surface[0]
+    seeds = pe._unexplained_places(spts, (), sr)
+    assert 1 < len(seeds) <= sr.explore_places
+    gaps = np.linalg.norm(seeds[:, None] - seeds[None], axis=2)[np.triu_indices(len(seeds), 1)]
+    assert gaps.min() >= sr.explore_radius * d
+    everywhere = tuple(replace(candidates[0], pose=T) for T in sim.T_sensor_model)
+    assert len(pe._unexplained_places(spts, everywhere, sr)) == 0
+    # Around a plate seen whole, the vote there finds it.
+    from ppf_meam.evaluation import mssd, symmetry_transforms
+    from ppf_meam.parts import BUILTIN_SYMMETRIES
+
+    points = np.asarray(part.sample(1000, seed=0))
+    symmetries = symmetry_transforms({"symmetries_discrete": BUILTIN_SYMMETRIES["ridged_plate"]})
+    j = int(np.argmax(sim.visib_sensor))
+    others = tuple(replace(candidates[0], pose=T) for k, T in enumerate(sim.T_sensor_model) if k != j)
+    seeds = pe._unexplained_places(spts, others, sr)
+    assert len(seeds) >= 1
+    centre = sim.T_sensor_model[j][:3, :3] @ model.centre + sim.T_sensor_model[j][:3, 3]
+    assert np.linalg.norm(seeds[0] - centre) < 0.5 * d
+    found = explore(seeds[:1], *boundary[0])
+    assert 0 < len(found) <= sr.focus_candidates
+    best = pe._refine_on_surface(found, stage, sr)[0]
+    assert mssd(best.pose, sim.T_sensor_model[j], points, symmetries) < 0.1 * d
+    # Far from every part there is nothing to vote on.
+    assert explore(spts.mean(axis=0, keepdims=True) + [[0.0, 0.0, -5 * d]], *boundary[0]) == ()
+
+
+def test_a_part_no_vote_placed_is_found_by_the_exploration(bracket_model):
+    # The first pass places every pose 2 D away from the part (scored low), and focused
+    # voting is off: the part's surface is left unexplained, the vote there finds its pose,
+    # and it tops the ranking.
+    part, model = bracket_model
+    img, cloud, K, truth = render_alone(part, view_directions(MEAMParams().n_views)[7])
+    pe = PoseEstimator(model, surface=part, num_threads=2, config=EstimatorConfig(surface=SurfaceRefinement(focus_factor=0)))
+    d = model.diameter
+    second_stage, calls = pe._refine_on_surface, []
+
+    def first_pass_lost(detections, stage, sr, **options):
+        calls.append(options)
+        ranked = second_stage(detections, stage, sr, **options)
+        if len(calls) > 1:
+            return ranked
+        away = []
+        for r in ranked:
+            pose = r.pose.copy()
+            pose[:3, 3] += [2.0 * d, 0.0, 0.0]
+            away.append(replace(r, pose=pose, score=0.06))
+        return away
+
+    pe._refine_on_surface = first_pass_lost
+    e = pe.estimate(Scene(img, cloud, K))
+    assert calls == [{}, {}]  # the explored poses are refined with their half turns
+    rot, trans = pose_error(e.poses_sensor[0], truth)
+    assert rot < 3.0 and trans < 0.03 * d, (rot, trans)
+    assert e.match.detections[0].score > 0.3

@@ -362,7 +362,14 @@ class SurfaceRefinement:
     the image by at least ``clear_margin`` better than its best half turn (its
     :attr:`~ppf_meam.model.Detection.turn_margin`), falling linearly to 0.5 where the half
     turn explains it as well (a coin toss: the part may as well lie turned over); 0 = no
-    discount. So the top K prefer parts whose side the view decides. And times
+    discount. So the top K prefer parts whose side the view decides. The confidence is also
+    at most ``0.5 + 0.5 * min(1, e / clear_evidence)``, where ``e`` is the least share, over
+    the half turns, of the surface samples that tell the pose from that turn (those the turn
+    moves off the surface: a block's hole walls and the face around their mouths, a plate's
+    ridges) which face the sensor (cosine at least 0.2) and are not hidden behind the cloud
+    (by 0.03 D): a block seen from the side shows none of them and is a coin toss, whatever
+    its margin says (a wrong pose's half turn, unaligned, can miss the truth and leave it a
+    margin); 0 = no such cap. (See the exploration below for what the two measured.) And times
     ``max(0, 1 - free_space_weight * v)``, where ``v`` is the share of the pose's
     sensor-facing surface samples behind which the sensor saw a cloud point more than
     ``free_space_tolerance`` (fraction of D) farther away: it looks through where the pose
@@ -389,6 +396,26 @@ class SurfaceRefinement:
     ms less, but on the README's 20 bins the pipe tee fell from 94 to 90 % (Canny) and 96 to
     94 % (DLED) under light A: not kept.) The S2S model is built when either
     ``surface_candidates`` or ``focus_factor`` is above 0.
+
+    Exploration: where the vote on the whole scene and the focused votes found no part, one
+    may lie all the same (a plate lying ridges up, seen whole, that no vote's clusters
+    reached). The scene's surface samples that lie on none of the best ``2 K`` places' parts
+    (within 0.03 D) are the unexplained ones; up to ``explore_places`` of them, densest first
+    (most unexplained samples within 0.25 D, and at least a fifth of a disc that size full of
+    samples: less is what the bin floor's removal leaves) and each ``explore_radius``
+    (fraction of D) from the others, each get a B2B-TL vote of their own on the boundary
+    points within ``explore_radius``, and its best ``focus_candidates`` poses go through the
+    second stage, half turns and nudges included, and join the ranking (0 = off). Of the
+    ridged plates lying ridges up and half visible on 60 simulated bins, 28 % had no pose
+    near them before. (Exploration and the evidence cap above, on 60 simulated bins per part
+    under light A, Canny, ridged plate / L bracket / pipe tee / drilled block: 74.7 / 98.0 /
+    91.3 / 94.0 -> 73.7 / 99.0 / 91.7 / 96.0 %, for 90-210 ms more per scene on 2 cores,
+    most of it the votes; on 60 fresh bins, ``--seed 7000``, ridged plate 69.7 -> 68.3 %,
+    pipe tee 94.0 -> 95.3 %. Seeds with a sixth as many samples: 75.3 / 99.0 / 92.3 / 96.3 %
+    at 150-300 ms more, and 68.0 / 95.0 % on the fresh bins. Exploration alone: 76.0 / 98.0 /
+    92.3 / 94.3 %; the evidence cap alone: drilled block 95.0 %, ridged plate 71.3 %: the
+    coin tosses it discounts make room for wrong poses unless exploration finds right ones.
+    At 0.01, 0.02 and 0.04 it did no better on the README's bins.)
 
     Of poses whose part centres lie within ``same_place`` (fraction of D), or whose surfaces
     lie within a mean distance of ``same_shape`` (fraction of D, the distance ADD-S measures)
@@ -417,6 +444,7 @@ class SurfaceRefinement:
     coarse_icp_points: int | None = None
     icp_tolerance: float = 1e-4
     clear_margin: float = 0.1
+    clear_evidence: float = 0.005
     free_space_tolerance: float = 0.1
     free_space_weight: float = 2.0
     surface_candidates: int = 10
@@ -427,6 +455,8 @@ class SurfaceRefinement:
     focus_radius: float = 0.5
     focus_ref_fraction: float = 0.5
     focus_candidates: int = 3
+    explore_places: int = 5
+    explore_radius: float = 0.6
     # S2S voting for hypotheses only: a rough pose is enough, the second stage refines it.
     surface_match: MatchConfig = MatchConfig(
         ref_fraction=0.1, referred_fraction=0.2, max_entries_per_key=100, verify_distance=0.03, verify_points=250, max_clusters=32, instance_score_fraction=0.0, refine=False
@@ -437,7 +467,7 @@ class SurfaceRefinement:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0 <= v < 1):
                 raise InvalidInputError(f"SurfaceRefinement `{name}` must be a fraction in [0, 1), got {v!r}")
-        for name, lowest in (("candidate_factor", 1), ("rounds", 1), ("max_icp_points", 1), ("surface_candidates", 0), ("focus_factor", 0), ("focus_candidates", 1)):
+        for name, lowest in (("candidate_factor", 1), ("rounds", 1), ("max_icp_points", 1), ("surface_candidates", 0), ("focus_factor", 0), ("focus_candidates", 1), ("explore_places", 0)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < lowest:
                 raise InvalidInputError(f"SurfaceRefinement `{name}` must be an int >= {lowest}, got {v!r}")
@@ -450,10 +480,10 @@ class SurfaceRefinement:
         ranges = {
             "sampling_fraction": (1e-4, 1.0), "coarse_distance": (1e-4, 1.0), "fine_distance": (1e-4, 1.0),
             "surface_weight": (0.0, 1.0), "max_shift": (0.0, 10.0), "max_turn_deg": (0.0, 180.0),
-            "edge_tolerance_px": (0.0, 50.0), "flip_margin": (0.0, 1.0), "flip_align": (0.0, 1.0), "nudge_deg": (0.0, 45.0), "clear_margin": (0.0, 1.0),
+            "edge_tolerance_px": (0.0, 50.0), "flip_margin": (0.0, 1.0), "flip_align": (0.0, 1.0), "nudge_deg": (0.0, 45.0), "clear_margin": (0.0, 1.0), "clear_evidence": (0.0, 1.0),
             "free_space_tolerance": (1e-3, 1.0), "free_space_weight": (0.0, 10.0),
             "surface_sampling_fraction": (0.01, 0.5), "surface_d_angle_deg": (0.5, 45.0), "surface_seen_share": (0.0, 1.0),
-            "focus_radius": (0.05, 2.0), "focus_ref_fraction": (1e-3, 1.0),
+            "focus_radius": (0.05, 2.0), "explore_radius": (0.05, 2.0), "focus_ref_fraction": (1e-3, 1.0),
         }
         for name, (lo, hi) in ranges.items():
             v = getattr(self, name)
@@ -656,7 +686,11 @@ class PoseEstimator:
         points = model.points.astype(np.float32)
         shape = self.surface[0] if self.surface is not None else points
         tree = cKDTree(shape)
-        self._flips = [F for F in _principal_turns(shape, np.pi) if np.mean(tree.query(shape @ F[:3, :3].T + F[:3, 3])[0] > 0.025 * model.diameter) > 0.01]
+        moved_off = [tree.query(shape @ F[:3, :3].T + F[:3, 3])[0] > 0.025 * model.diameter for F in _principal_turns(shape, np.pi)]
+        self._flips = [F for F, off in zip(_principal_turns(shape, np.pi), moved_off) if np.mean(off) > 0.01]
+        # Per kept half turn, the surface samples that tell a pose from it: those the turn
+        # moves off the surface (a block's hole walls and the face around its holes' mouths).
+        self._flip_evidence = [off for off in moved_off if np.mean(off) > 0.01] if self.surface is not None else []
         sr = self.config.surface
         nudge = np.radians(sr.nudge_deg) if sr is not None else 0.0
         self._nudges = _principal_turns(shape, nudge) + _principal_turns(shape, -nudge) if nudge > 0 else []
@@ -745,6 +779,28 @@ class PoseEstimator:
         through = np.bincount(owner[judged], weights=seen[judged] > depth[judged] + tol, minlength=len(poses))
         return np.divide(through, n, out=out, where=n > 0)
 
+    def _turn_evidence_seen(self, poses: np.ndarray, sight: _SightLines | None) -> np.ndarray:
+        """Per pose (model -> sensor): the least, over its half turns, share of the samples
+        that tell it from that turn which face the sensor (cosine at least 0.2) unhidden.
+        NaN where it cannot be judged (no half turns or no lines of sight)."""
+        out = np.full(len(poses), np.nan)
+        if len(poses) == 0 or not self._flip_evidence or sight is None:
+            return out
+        mpts, mnrm = self.surface
+        tol = 0.03 * self.model.diameter
+        poses = np.asarray(poses, dtype=np.float64)
+        shares = []
+        for ev in self._flip_evidence:
+            p, n = mpts[ev].astype(np.float64), mnrm[ev].astype(np.float64)
+            turned = poses[:, :3, :3].transpose(0, 2, 1)
+            placed = np.matmul(p, turned) + poses[:, None, :3, 3]
+            normals = np.matmul(n, turned)
+            facing = np.sum(normals * placed, axis=2) < -0.2 * np.linalg.norm(placed, axis=2)
+            depth, seen = sight.seen_behind(placed.reshape(-1, 3))
+            unhidden = (np.nan_to_num(seen, nan=-np.inf) > depth - tol).reshape(facing.shape)
+            shares.append(np.mean(facing & unhidden, axis=1))
+        return np.min(shares, axis=0)
+
     def _sight_lines(self, given: Scene, used: Scene, view: _CameraView) -> _SightLines:
         """Free space as the sensor measured it, on the whole cloud as given (the bin floor,
         and whatever a region of interest leaves out, are seen space too): along the
@@ -795,6 +851,46 @@ class PoseEstimator:
             near = np.sum((spts - self._part_centre(det.pose)) ** 2, axis=1) < (sr.focus_radius * self.model.diameter) ** 2
             if np.count_nonzero(near) >= 2:
                 found.extend(self._s2s_poses(spts[near], snrm[near], cfg, sr))
+        return tuple(found)
+
+    def _unexplained_places(self, spts: np.ndarray, places: tuple, sr: SurfaceRefinement) -> np.ndarray:
+        """Up to ``explore_places`` points of the scene's surface ``spts`` around which most
+        of it lies on no part at ``places`` (detections): where a part may lie that the votes
+        missed, densest first, each ``explore_radius`` of D from the others."""
+        d = self.model.diameter
+        if len(spts) == 0:
+            return np.zeros((0, 3))
+        free = np.ones(len(spts), bool)
+        if places:
+            probe = self.surface[0][:: max(1, len(self.surface[0]) // 2000)].astype(np.float64)
+            posed = np.concatenate([probe @ det.pose[:3, :3].T + det.pose[:3, 3] for det in places])
+            free = cKDTree(posed).query(spts, distance_upper_bound=0.03 * d)[0] > 0.03 * d
+        left = spts[free].astype(np.float64)
+        if len(left) < 10:
+            return np.zeros((0, 3))
+        tree = cKDTree(left)
+        density = tree.query_ball_point(left, 0.25 * d, return_length=True).astype(np.float64)
+        seeds = []
+        # A fifth of a disc of 0.25 D full of samples: a plate seen whole fills more than half
+        # of one, what the bin floor's removal leaves a fifteenth.
+        least = 0.2 * np.pi * (0.25 / sr.sampling_fraction) ** 2
+        while len(seeds) < sr.explore_places:
+            k = int(np.argmax(density))
+            if density[k] < least:
+                break
+            seeds.append(left[k])
+            density[tree.query_ball_point(left[k], sr.explore_radius * d)] = -1
+        return np.array(seeds).reshape(-1, 3)
+
+    def _explored_hypotheses(self, seeds: np.ndarray, pts: np.ndarray, tan: np.ndarray) -> tuple:
+        """B2B-TL votes on the scene's boundary points around each of ``seeds`` alone."""
+        sr = self.config.surface
+        cfg = replace(self.config.match, max_results=sr.focus_candidates, instance_score_fraction=0.0, refine=False)
+        found: list = []
+        for c in seeds:
+            near = np.sum((pts - c) ** 2, axis=1) < (sr.explore_radius * self.model.diameter) ** 2
+            if np.count_nonzero(near) >= 2:
+                found.extend(self.model.match(pts[near], tan[near], cfg, num_threads=self.num_threads).detections)
         return tuple(found)
 
     def _second_stage(self, surface: tuple[np.ndarray, np.ndarray], scene: Scene, sight: _SightLines | None, edges: np.ndarray, boundary: np.ndarray, tangents: np.ndarray) -> _SecondStage:
@@ -878,10 +974,14 @@ class PoseEstimator:
             # A pose ICP left a few degrees off: the nudge replaces it when its final score is higher.
             try_turns(*turned(self._nudges, False), lambda i, best: best > edge[i], lambda i, e, f: final_score(e, f) > final_score(edge[i], fitness[i]))
         free_space = np.clip(1 - sr.free_space_weight * self._free_space_violations(poses, sight, sr), 0.0, 1.0)
+        seen_evidence = self._turn_evidence_seen(poses, sight) if sr.clear_evidence > 0 else np.full(len(poses), np.nan)
         refined = []
         for i, det in enumerate(detections):
             margin = edge[i] - raw[i].max() if raw.shape[1] else float("nan")
-            score = final_score(edge[i], fitness[i]) * confidence(margin) * free_space[i]
+            conf = confidence(margin)
+            if not np.isnan(seen_evidence[i]):
+                conf = min(conf, 0.5 + 0.5 * float(np.clip(seen_evidence[i] / sr.clear_evidence, 0.0, 1.0)))
+            score = final_score(edge[i], fitness[i]) * conf * free_space[i]
             refined.append(
                 replace(det, pose=poses[i], score=float(score), icp_fitness=float(fitness[i]), icp_rmse=float(rmse[i]),
                         icp_iterations=int(iters[i]), turn_margin=float(margin))
@@ -973,8 +1073,8 @@ class PoseEstimator:
             res = replace(res, detections=res.detections + self._surface_hypotheses(*scene_surface, surface))
             t["surface.voting"] = (time.perf_counter() - t0) * 1e3
             t0 = time.perf_counter()
-            # The free-space check's lines of sight, only when it is on.
-            sight = self._sight_lines(given, scene, view) if surface.free_space_weight > 0 else None
+            # Lines of sight for the free-space check and the turn evidence, only when one is on.
+            sight = self._sight_lines(given, scene, view) if surface.free_space_weight > 0 or surface.clear_evidence > 0 else None
             stage = self._second_stage(scene_surface, scene, sight, edges, pts, tan)
             ranked = self._refine_on_surface(res.detections, stage, surface)
             t["surface.refine"] = (time.perf_counter() - t0) * 1e3
@@ -986,6 +1086,12 @@ class PoseEstimator:
                 # Stable sorts: equal scores keep the first stage's order.
                 ranked = sorted(ranked + self._refine_on_surface(focused, stage, surface, with_turns=False), key=lambda x: -x.score)
                 t["surface.focus_refine"] = (time.perf_counter() - t0) * 1e3
+            if surface.explore_places > 0:
+                t0 = time.perf_counter()
+                seeds = self._unexplained_places(scene_surface[0], self._one_per_place(ranked, surface, 2 * k_out), surface)
+                explored = self._explored_hypotheses(seeds, pts, tan)
+                ranked = sorted(ranked + self._refine_on_surface(explored, stage, surface), key=lambda x: -x.score)
+                t["surface.explore"] = (time.perf_counter() - t0) * 1e3
             res = replace(res, detections=self._one_per_place(ranked, surface, k_out))
         poses = res.poses
         return Estimate(poses, np.einsum("ij,njk->nik", scene.T_cam_sensor, poses), res, t, edges, pts)
