@@ -26,11 +26,12 @@ import argparse
 import numpy as np
 from bench_paper_table import PAPER_PARTS, cached_bins, estimator_config
 
-from ppf_meam.estimator import CannyEdges, PoseEstimator, Scene
+from ppf_meam.estimator import CannyEdges, PoseEstimator, Scene, time_without_edges_ms
 from ppf_meam.meam import build_meam_model
 
-#: Stages that make up `estimate` once the edges are known (match.total covers the match.*).
-STAGES = ("background", "boundary", "tangents", "match.total", "surface.normals", "surface.voting", "surface.refine", "surface.focus_voting", "surface.focus_refine")
+#: Stages shown, which make up `estimate` once the edges are known (match.total covers the
+#: match.*); the total is time_without_edges_ms, whatever stages a setting adds.
+STAGES = ("background", "boundary", "tangents", "match.total", "surface.normals", "surface.voting", "surface.refine", "surface.focus_voting", "surface.focus_refine", "surface.explore")
 
 
 class FixedEdges:
@@ -81,7 +82,7 @@ def main() -> None:
                 for est, r in zip(ests, runs):  # alternated: both see the same drift
                     est.edges = edges
                     t = est.estimate(scene).timings_ms
-                    r.append({k: t.get(k, 0.0) for k in (*STAGES, "match.voting")} | {"total": sum(t.get(k, 0.0) for k in STAGES)})
+                    r.append({k: t.get(k, 0.0) for k in (*STAGES, "match.voting")} | {"total": time_without_edges_ms(t)})
             for b, r in zip(best, runs):
                 b.append(min(r, key=lambda x: x["total"]))
         med = {k: float(np.median([b[k] for b in best[0]])) for k in best[0][0]}

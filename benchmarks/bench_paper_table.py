@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from ppf_meam import InvalidInputError
-from ppf_meam.estimator import CannyEdges, EstimatorConfig
+from ppf_meam.estimator import CannyEdges, EstimatorConfig, time_without_edges_ms
 from ppf_meam.evaluate import evaluate_dataset, write_report
 from ppf_meam.meam import build_meam_model
 from ppf_meam.parts import BUILTIN_PARTS, builtin_part
@@ -127,7 +127,7 @@ def main() -> None:
         print(rep.to_markdown())
         print(f"{name}: MEAM build {build_s:.1f} s ({model.n_views} views, {model.n_points} points, {model.n_entries} entries)")
         st = stage_medians(rep, lights[0])
-        no_edges = sum(v for key, v in st.items() if key in ("background", "boundary", "tangents") or key.startswith("surface.")) + st.get("match.total", 0.0)
+        no_edges = time_without_edges_ms(st)
         print(f"{name}: estimate without edge detection, median per stage under {lights[0]} (ms): "
               + ", ".join(f"{key} {v:.0f}" for key, v in st.items()) + f"; sum without edges {no_edges:.0f}")
         # How far the second stage's turn margin tells right poses from wrong ones.

@@ -635,3 +635,12 @@ def test_a_part_no_vote_placed_is_found_by_the_exploration(bracket_model):
     rot, trans = pose_error(e.poses_sensor[0], truth)
     assert rot < 3.0 and trans < 0.03 * d, (rot, trans)
     assert e.match.detections[0].score > 0.3
+
+
+def test_time_without_edges_counts_every_stage_once():
+    from ppf_meam.estimator import time_without_edges_ms
+
+    t = {"edges": 5.0, "background": 1.0, "match.total": 10.0, "match.voting": 7.0, "match.verification": 2.0, "surface.refine": 4.0, "surface.explore": 3.0}
+    # A stage added later (surface.explore once was missed by a benchmark's list) counts too.
+    assert time_without_edges_ms(t) == 18.0
+    assert time_without_edges_ms({}) == 0.0

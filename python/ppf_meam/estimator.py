@@ -599,6 +599,17 @@ class Estimate:
     def __len__(self) -> int:
         return len(self.poses_sensor)
 
+    @property
+    def time_without_edges_ms(self) -> float:
+        """The estimate's time once the edges are known: see :func:`time_without_edges_ms`."""
+        return time_without_edges_ms(self.timings_ms)
+
+
+def time_without_edges_ms(timings_ms: dict[str, float]) -> float:
+    """The sum of an estimate's ``timings_ms`` (or their medians) but edge detection: every
+    stage, the match counted once by ``match.total`` (its ``match.*`` parts are inside it)."""
+    return float(sum(v for k, v in timings_ms.items() if k != "edges" and (k == "match.total" or not k.startswith("match."))))
+
 
 def _surface_samples(surface, diameter: float) -> tuple[np.ndarray, np.ndarray]:
     if isinstance(surface, trimesh.Trimesh):

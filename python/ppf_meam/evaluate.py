@@ -322,7 +322,7 @@ def evaluate_dataset(
                 shape_errors = mssd_matrix(e.poses_sensor, rec.T_sensor_model, points, symmetries)
                 s = score_poses(e.poses_sensor, rec.T_sensor_model, points, model.diameter, symmetries=symmetries, visibility=rec.visib_sensor, errors=shape_errors)
                 by_vsd = _vsd_matches(e.poses_sensor, rec.T_sensor_model, shape_errors, rec.cloud[..., 2], render, truth_depth, mesh.bounds.mean(axis=0), model.diameter)
-                total = float(sum(v for k, v in e.timings_ms.items() if not k.startswith("match.")) + e.timings_ms.get("match.total", 0.0))
+                total = e.time_without_edges_ms + e.timings_ms.get("edges", 0.0)
                 results.append(
                     SceneResult(i, light, name, s.true_positives, s.outputs, s.recalled, s.visible_instances, total, dict(e.timings_ms), s.matched,
                                 tuple(float(d.score) for d in e.match.detections),
