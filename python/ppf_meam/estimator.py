@@ -646,6 +646,15 @@ def _principal_turns(points: np.ndarray, angle_rad: float) -> list[np.ndarray]:
     return out
 
 
+def _turn_confidence(value: float, clear: float) -> float:
+    """1 for a pose whose side the view decides (``value``, its turn margin or the share of
+    its telling surface seen, at least ``clear``), down to 0.5 for a coin toss at 0; 1 where
+    the measure is off (``clear`` 0) or cannot be judged (NaN)."""
+    if clear == 0 or np.isnan(value):
+        return 1.0
+    return 0.5 + 0.5 * float(np.clip(value / clear, 0.0, 1.0))
+
+
 # Chamfer steps of a half turn's alignment in the image (8-16 from 0.08 D off).
 _ALIGN_STEPS = 16
 
@@ -801,9 +810,9 @@ class PoseEstimator:
         tol = 0.03 * self.model.diameter
         poses = np.asarray(poses, dtype=np.float64)
         shares = []
+        turned = poses[:, :3, :3].transpose(0, 2, 1)
         for ev in self._flip_evidence:
             p, n = mpts[ev].astype(np.float64), mnrm[ev].astype(np.float64)
-            turned = poses[:, :3, :3].transpose(0, 2, 1)
             placed = np.matmul(p, turned) + poses[:, None, :3, 3]
             normals = np.matmul(n, turned)
             facing = np.sum(normals * placed, axis=2) < -0.2 * np.linalg.norm(placed, axis=2)
@@ -942,11 +951,6 @@ class PoseEstimator:
         def final_score(edge_score, surface_fitness):
             return (1 - sr.surface_weight) * edge_score + sr.surface_weight * surface_fitness
 
-        def confidence(margin: float) -> float:
-            """1 for a pose whose side the image decides, down to 0.5 for a coin toss."""
-            if sr.clear_margin == 0 or np.isnan(margin):
-                return 1.0
-            return 0.5 + 0.5 * float(np.clip(margin / sr.clear_margin, 0.0, 1.0))
 
         poses, fitness, rmse, iters = polish([det.pose for det in detections], True)
         # Edges are scored again at the refined pose, in the image: two hypotheses for one
@@ -989,9 +993,7 @@ class PoseEstimator:
         refined = []
         for i, det in enumerate(detections):
             margin = edge[i] - raw[i].max() if raw.shape[1] else float("nan")
-            conf = confidence(margin)
-            if not np.isnan(seen_evidence[i]):
-                conf = min(conf, 0.5 + 0.5 * float(np.clip(seen_evidence[i] / sr.clear_evidence, 0.0, 1.0)))
+            conf = min(_turn_confidence(margin, sr.clear_margin), _turn_confidence(seen_evidence[i], sr.clear_evidence))
             score = final_score(edge[i], fitness[i]) * conf * free_space[i]
             refined.append(
                 replace(det, pose=poses[i], score=float(score), icp_fitness=float(fitness[i]), icp_rmse=float(rmse[i]),
