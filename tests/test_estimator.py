@@ -564,10 +564,16 @@ def test_a_block_whose_holes_are_out_of_sight_is_a_coin_toss(direction, decided)
         assert rot < 3.0 and trans < 0.03 * model.diameter, (rot, trans)
         assert top.score > 0.6, top.score
     else:
-        # The right pose or its twin, at most half a fully confident one's score.
+        # The right pose or its twin, at most half a fully confident one's score, and less
+        # than without the cap.
         assert top.score <= 0.5 + 1e-6, top.score
-    off = PoseEstimator(model, edges=CannyEdges(), surface=part, num_threads=2, config=EstimatorConfig(surface=SurfaceRefinement(clear_evidence=0.0)))
-    assert off.estimate(scene).match.detections[0].score > top.score or decided
+        off = PoseEstimator(model, edges=CannyEdges(), surface=part, num_threads=2, config=EstimatorConfig(surface=SurfaceRefinement(clear_evidence=0.0)))
+        assert off.estimate(scene).match.detections[0].score > top.score
+    # Samples given as (points, normals) judge alike whatever the normals' length.
+    pts, nrm = part.sample(4000, return_index=True, seed=0)
+    pts, nrm = pts.astype(np.float32), part.face_normals[nrm].astype(np.float32)
+    shares = [PoseEstimator(model, surface=(pts, k * nrm), num_threads=2)._turn_evidence_seen(truth[None], sight)[0] for k in (1.0, 0.1, 10.0)]
+    assert np.isfinite(shares[0]) and shares[0] == shares[1] == shares[2], shares
 
 
 def test_unexplained_surface_is_explored_where_no_place_lies():
@@ -579,7 +585,7 @@ def test_unexplained_surface_is_explored_where_no_place_lies():
     explore, boundary = pe._explored_hypotheses, []
     pe._explored_hypotheses = lambda seeds, pts, tan: boundary.append((pts, tan)) or explore(seeds, pts, tan)
     candidates, stage, sr = _recorded_second_stage(pe, scene)
-    assert len(boundary) == 1  # the estimate explored, once
+    assert len(boundary) == 1  # the estimate called the exploration, once
     spts = stage.surface[0]
     seeds = pe._unexplained_places(spts, (), sr)
     assert 1 < len(seeds) <= sr.explore_places
@@ -644,3 +650,15 @@ def test_time_without_edges_counts_every_stage_once():
     # A stage added later (surface.explore once was missed by a benchmark's list) counts too.
     assert time_without_edges_ms(t) == 18.0
     assert time_without_edges_ms({}) == 0.0
+
+
+def test_the_exploration_gives_the_same_poses_whatever_the_thread_count():
+    # A pile where the exploration has patches to vote on.
+    part, sim, model, pe, scene = _pile_of("ridged_plate", seed=8)
+    explore, seeds = pe._unexplained_places, []
+    pe._unexplained_places = lambda *a: seeds.append(explore(*a)) or seeds[-1]
+    two = pe.estimate(scene)
+    assert len(seeds) == 1 and len(seeds[0]) >= 1
+    one = PoseEstimator(model, surface=part, num_threads=1).estimate(scene)
+    np.testing.assert_array_equal(one.poses_sensor, two.poses_sensor)
+    assert [d.score for d in one.match.detections] == [d.score for d in two.match.detections]

@@ -405,12 +405,14 @@ class SurfaceRefinement:
     samples: less is what the bin floor's removal leaves) and each ``explore_radius``
     (fraction of D) from the others, each get a B2B-TL vote of their own on the boundary
     points within ``explore_radius``, and its best ``focus_candidates`` poses go through the
-    second stage, half turns and nudges included, and join the ranking (0 = off). Of the
+    second stage, half turns and nudges included, and join the ranking (0 = off; it runs
+    only when the vote on the whole scene found some pose). Of the
     ridged plates lying ridges up and half visible on 60 simulated bins, 28 % had no pose
     near them before. (Exploration and the evidence cap above, on 60 simulated bins per part
     under light A, Canny, ridged plate / L bracket / pipe tee / drilled block: 74.7 / 98.0 /
-    91.3 / 94.0 -> 73.7 / 99.0 / 91.7 / 96.0 %, for 90-210 ms more per scene on 2 cores,
-    most of it the votes; on 60 fresh bins, ``--seed 7000``, ridged plate 69.7 -> 68.3 %,
+    91.3 / 94.0 -> 73.7 / 99.0 / 91.7 / 96.0 %; the stage takes 85-250 ms a scene on 2
+    cores, most of it the votes, and the whole estimate took 1.15-1.35 times as long in one
+    slow window; on 60 fresh bins, ``--seed 7000``, ridged plate 69.7 -> 68.3 %,
     pipe tee 94.0 -> 95.3 %. Seeds with a sixth as many samples: 75.3 / 99.0 / 92.3 / 96.3 %
     at 150-300 ms more, and 68.0 / 95.0 % on the fresh bins. Exploration alone: 76.0 / 98.0 /
     92.3 / 94.3 %; the evidence cap alone: drilled block 95.0 %, ridged plate 71.3 %: the
@@ -624,7 +626,9 @@ def _surface_samples(surface, diameter: float) -> tuple[np.ndarray, np.ndarray]:
     except (TypeError, ValueError):
         raise InvalidInputError(f"`surface` must be a trimesh.Trimesh or (points, normals), got {type(surface).__name__}") from None
     pts = as_points(pts, "surface points")
-    return pts, as_directions(nrm, "surface normals", len(pts))
+    nrm = as_directions(nrm, "surface normals", len(pts))
+    # Unit length: which samples face the sensor is judged by cosine.
+    return pts, (nrm / np.linalg.norm(nrm, axis=1, keepdims=True)).astype(np.float32)
 
 
 def _principal_turns(points: np.ndarray, angle_rad: float) -> list[np.ndarray]:
@@ -644,6 +648,11 @@ def _principal_turns(points: np.ndarray, angle_rad: float) -> list[np.ndarray]:
         F[:3, 3] = c - R @ c
         out.append(F)
     return out
+
+
+def _even_share(items: np.ndarray, most: int) -> np.ndarray:
+    """At most about ``most`` of ``items``, evenly spread (every k-th)."""
+    return items[:: max(1, -(-len(items) // most))]
 
 
 def _turn_confidence(value: float, clear: float) -> float:
@@ -706,11 +715,13 @@ class PoseEstimator:
         points = model.points.astype(np.float32)
         shape = self.surface[0] if self.surface is not None else points
         tree = cKDTree(shape)
-        moved_off = [tree.query(shape @ F[:3, :3].T + F[:3, 3])[0] > 0.025 * model.diameter for F in _principal_turns(shape, np.pi)]
-        self._flips = [F for F, off in zip(_principal_turns(shape, np.pi), moved_off) if np.mean(off) > 0.01]
+        half_turns = _principal_turns(shape, np.pi)
+        moved_off = [tree.query(shape @ F[:3, :3].T + F[:3, 3])[0] > 0.025 * model.diameter for F in half_turns]
+        self._flips = [F for F, off in zip(half_turns, moved_off) if np.mean(off) > 0.01]
         # Per kept half turn, the surface samples that tell a pose from it: those the turn
         # moves off the surface (a block's hole walls and the face around its holes' mouths).
-        self._flip_evidence = [off for off in moved_off if np.mean(off) > 0.01] if self.surface is not None else []
+        # (Their indices; at most about 1000 per turn, evenly spread, stand for them.)
+        self._flip_evidence = [_even_share(np.flatnonzero(off), 1000) for off in moved_off if np.mean(off) > 0.01] if self.surface is not None else []
         sr = self.config.surface
         nudge = np.radians(sr.nudge_deg) if sr is not None else 0.0
         self._nudges = _principal_turns(shape, nudge) + _principal_turns(shape, -nudge) if nudge > 0 else []
@@ -801,8 +812,10 @@ class PoseEstimator:
 
     def _turn_evidence_seen(self, poses: np.ndarray, sight: _SightLines | None) -> np.ndarray:
         """Per pose (model -> sensor): the least, over its half turns, share of the samples
-        that tell it from that turn which face the sensor (cosine at least 0.2) unhidden.
-        NaN where it cannot be judged (no half turns or no lines of sight)."""
+        that tell it from that turn which face the sensor (cosine at least 0.2) unhidden (no
+        cloud point more than 0.03 D in front of them; a sample on a pixel where the sensor
+        measured nothing counts as unseen). NaN where it cannot be judged (no half turns or
+        no lines of sight)."""
         out = np.full(len(poses), np.nan)
         if len(poses) == 0 or not self._flip_evidence or sight is None:
             return out
@@ -874,9 +887,10 @@ class PoseEstimator:
         return tuple(found)
 
     def _unexplained_places(self, spts: np.ndarray, places: tuple, sr: SurfaceRefinement) -> np.ndarray:
-        """Up to ``explore_places`` points of the scene's surface ``spts`` around which most
-        of it lies on no part at ``places`` (detections): where a part may lie that the votes
-        missed, densest first, each ``explore_radius`` of D from the others."""
+        """Up to ``explore_places`` points of the scene's surface ``spts`` that lie on no
+        part at ``places`` (detections) and have the most such points within 0.25 D (at
+        least a floor): where a part may lie that the votes missed, densest first, each
+        ``explore_radius`` of D from the others."""
         d = self.model.diameter
         if len(spts) == 0:
             return np.zeros((0, 3))
