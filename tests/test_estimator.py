@@ -497,6 +497,28 @@ def test_voting_around_a_place_finds_the_part_there():
     assert pe._focused_hypotheses(spts, snrm, (replace(candidates[0], pose=away),), sr) == ()
 
 
+def _estimate_with_first_pass_moved(pe: PoseEstimator, scene: Scene, shift: float) -> tuple:
+    """``pe.estimate(scene)`` with every pose of the second stage's first pass moved ``shift``
+    along x and scored low (a first pass that lost the part), and the options each call of
+    the second stage was given."""
+    second_stage, calls = pe._refine_on_surface, []
+
+    def first_pass_lost(detections, stage, sr, **options):
+        calls.append(options)
+        ranked = second_stage(detections, stage, sr, **options)
+        if len(calls) > 1:
+            return ranked
+        moved = []
+        for r in ranked:
+            pose = r.pose.copy()
+            pose[:3, 3] += [shift, 0.0, 0.0]
+            moved.append(replace(r, pose=pose, score=0.06))
+        return moved
+
+    pe._refine_on_surface = first_pass_lost
+    return pe.estimate(scene), calls
+
+
 def test_poses_found_by_focused_voting_join_the_ranking(bracket_model):
     # The first pass finds the part's place but not its pose (every pose slid 0.2 D, scored
     # low): the vote around that place finds the pose, and it tops the ranking.
@@ -505,22 +527,7 @@ def test_poses_found_by_focused_voting_join_the_ranking(bracket_model):
     # Without the exploration, which would find the part too.
     pe = PoseEstimator(model, surface=part, num_threads=2, config=EstimatorConfig(surface=SurfaceRefinement(explore_places=0)))
     d = model.diameter
-    second_stage, calls = pe._refine_on_surface, []
-
-    def first_pass_lost(detections, stage, sr, **options):
-        calls.append(options)
-        ranked = second_stage(detections, stage, sr, **options)
-        if len(calls) > 1:
-            return ranked
-        slid = []
-        for r in ranked:
-            pose = r.pose.copy()
-            pose[:3, 3] += [0.2 * d, 0.0, 0.0]
-            slid.append(replace(r, pose=pose, score=0.06))
-        return slid
-
-    pe._refine_on_surface = first_pass_lost
-    e = pe.estimate(Scene(img, cloud, K))
+    e, calls = _estimate_with_first_pass_moved(pe, Scene(img, cloud, K), 0.2 * d)
     # The focused poses are refined without half turns and nudges.
     assert calls == [{}, {"with_turns": False}]
     rot, trans = pose_error(e.poses_sensor[0], truth)
@@ -621,22 +628,7 @@ def test_a_part_no_vote_placed_is_found_by_the_exploration(bracket_model):
     img, cloud, K, truth = render_alone(part, view_directions(MEAMParams().n_views)[7])
     pe = PoseEstimator(model, surface=part, num_threads=2, config=EstimatorConfig(surface=SurfaceRefinement(focus_factor=0)))
     d = model.diameter
-    second_stage, calls = pe._refine_on_surface, []
-
-    def first_pass_lost(detections, stage, sr, **options):
-        calls.append(options)
-        ranked = second_stage(detections, stage, sr, **options)
-        if len(calls) > 1:
-            return ranked
-        away = []
-        for r in ranked:
-            pose = r.pose.copy()
-            pose[:3, 3] += [2.0 * d, 0.0, 0.0]
-            away.append(replace(r, pose=pose, score=0.06))
-        return away
-
-    pe._refine_on_surface = first_pass_lost
-    e = pe.estimate(Scene(img, cloud, K))
+    e, calls = _estimate_with_first_pass_moved(pe, Scene(img, cloud, K), 2.0 * d)
     assert calls == [{}, {}]  # the explored poses are refined with their half turns
     rot, trans = pose_error(e.poses_sensor[0], truth)
     assert rot < 3.0 and trans < 0.03 * d, (rot, trans)
