@@ -23,6 +23,22 @@ def bracket_model():
     return part, build_meam_model(part, num_threads=2)
 
 
+@pytest.fixture(scope="module")
+def plate_model():
+    part = builtin_part("ridged_plate")
+    return part, build_meam_model(part, num_threads=2, progress=False)
+
+
+# A ridged plate's ridges face +z: seen from its ridged side and from its plain side.
+RIDGED_SIDE, PLAIN_SIDE = (0.2, 0.1, 1.0), (0.3, 0.2, -1.0)
+
+
+def scene_alone(part, direction) -> tuple:
+    """``(Scene, truth)``: ``part`` alone, seen from ``direction`` (any length)."""
+    img, cloud, K, truth = render_alone(part, np.asarray(direction, dtype=np.float64) / np.linalg.norm(direction))
+    return Scene(img, cloud, K), truth
+
+
 def render_alone(part, direction, *, distance=500.0, K=None):
     centre = part.bounds.mean(axis=0)
     K = K if K is not None else np.array([[1200.0, 0, 319.5], [0, 1200.0, 239.5], [0, 0, 1]])
@@ -248,16 +264,58 @@ def _second_stage_from(pe: PoseEstimator, scene: Scene, start: np.ndarray) -> np
     return pe._refine_on_surface((replace(detections[0], pose=start),), stage, sr)[0].pose
 
 
-def test_a_plate_turned_over_is_turned_back_onto_its_surface():
+def test_a_plate_turned_over_is_turned_back_onto_its_surface(plate_model):
     # Seen from its ridged side, a ridged plate whose candidate lies turned over (about an
     # in-plane axis): the second stage's half turns bring it back to the truth.
-    part = builtin_part("ridged_plate")
-    model = build_meam_model(part, num_threads=2, progress=False)
-    img, cloud, K, truth = render_alone(part, np.array([0.2, 0.1, 1.0]) / np.linalg.norm([0.2, 0.1, 1.0]))
+    part, model = plate_model
+    scene, truth = scene_alone(part, RIDGED_SIDE)
     pe = PoseEstimator(model, edges=CannyEdges(), surface=part, num_threads=2)
     over = next(F for F in pe._flips if F[2, 2] < -0.9)  # about an in-plane axis
-    rot, trans = pose_error(_second_stage_from(pe, Scene(img, cloud, K), truth @ over), truth)
+    rot, trans = pose_error(_second_stage_from(pe, scene, truth @ over), truth)
     assert rot < 3.0 and trans < 0.03 * model.diameter, (rot, trans)
+
+
+def test_a_plate_claiming_ridges_the_image_lacks_is_a_coin_toss(plate_model):
+    # A ridged plate seen from its plain side, posed turned over (ridges up): the edge points
+    # that tell that pose from its half turns, its ridge lines, fall where the image has no
+    # edges; the truth's fall on edges. Kept from the half turns, the pose scores at most half
+    # what it would uncapped.
+    part, model = plate_model
+    scene, truth = scene_alone(part, PLAIN_SIDE)
+    pe = PoseEstimator(model, edges=CannyEdges(), surface=part, num_threads=2)
+    sr = pe.config.surface
+    detections, stage, _ = _recorded_second_stage(pe, scene)
+    overs = [F for F in pe._flips if F[2, 2] < -0.9]  # about in-plane axes
+    assert len(overs) == 2
+    behind = truth.copy()
+    behind[:3, 3] -= 3 * truth[:3, 3]  # behind the sensor: nothing to judge
+    shares = pe._telling_edges_seen(np.array([truth, *(truth @ F for F in overs), behind]), scene, stage.edge_distance, stage.sight, sr.edge_tolerance_px)
+    assert shares[0] >= sr.clear_telling_edges and np.all(shares[1:3] < sr.telling_edges_floor) and np.isnan(shares[3]), shares
+    only = dict(clear_margin=0.0, clear_evidence=0.0, free_space_weight=0.0)
+    for F in overs:
+        start = (replace(detections[0], pose=truth @ F),)
+        capped, uncapped = (
+            pe._refine_on_surface(start, stage, SurfaceRefinement(**only, **telling), with_turns=False)[0]
+            for telling in ({}, {"clear_telling_edges": 0.0, "telling_turn_gap": 0.0})
+        )
+        assert pose_error(capped.pose, truth)[0] > 170.0  # still turned over
+        assert capped.score <= 0.5 * uncapped.score + 1e-9, (capped.score, uncapped.score)
+
+
+def test_a_turn_whose_telling_edges_the_image_shows_replaces_the_pose(plate_model):
+    # A ridged plate seen from its ridged side, posed turned about its normal (its ridge lines
+    # beside the image's): with the image edge score's margin out of reach (flip_margin 0.5),
+    # the half turn whose telling edges the image shows replaces it all the same.
+    part, model = plate_model
+    scene, truth = scene_alone(part, RIDGED_SIDE)
+    for gap, right in ((0.3, True), (0.0, False)):
+        pe = PoseEstimator(model, edges=CannyEdges(), surface=part, num_threads=2, config=EstimatorConfig(surface=SurfaceRefinement(flip_margin=0.5, telling_turn_gap=gap)))
+        about_normal = next(F for F in pe._flips if F[2, 2] > 0.9)
+        rot, trans = pose_error(_second_stage_from(pe, scene, truth @ about_normal), truth)
+        if right:
+            assert rot < 3.0 and trans < 0.03 * model.diameter, (rot, trans)
+        else:
+            assert rot > 170.0, rot
 
 
 def _slid_in_plane(pose: np.ndarray, shift_mm: float, turn_deg: float) -> np.ndarray:
@@ -295,19 +353,18 @@ def test_a_pose_slid_across_its_line_of_sight_is_aligned_back_in_the_image(brack
     np.testing.assert_allclose(far[0], slid, atol=1e-9)
 
 
-def test_a_plate_turned_over_and_slid_is_found_again():
+def test_a_plate_turned_over_and_slid_is_found_again(plate_model):
     # A ridged plate seen from its ridged side, its candidate turned over (about an in-plane
     # axis) and slid across the line of sight, as a pose fitted to the wrong side slides:
     # unaligned in the image, the half turn that is the truth lands beside the plate, and ICP
     # turns it right but leaves it there.
-    part = builtin_part("ridged_plate")
-    model = build_meam_model(part, num_threads=2, progress=False)
-    img, cloud, K, truth = render_alone(part, np.array([0.2, 0.1, 1.0]) / np.linalg.norm([0.2, 0.1, 1.0]))
+    part, model = plate_model
+    scene, truth = scene_alone(part, RIDGED_SIDE)
     for align in (0.12, 0.0):
         pe = PoseEstimator(model, edges=CannyEdges(), surface=part, num_threads=2, config=EstimatorConfig(surface=SurfaceRefinement(flip_align=align)))
         over = next(F for F in pe._flips if F[2, 2] < -0.9)
         start = _slid_in_plane(truth @ over, 0.1 * model.diameter, 3.0)
-        rot, trans = pose_error(_second_stage_from(pe, Scene(img, cloud, K), start), truth)
+        rot, trans = pose_error(_second_stage_from(pe, scene, start), truth)
         if align:
             assert rot < 3.0 and trans < 0.03 * model.diameter, (rot, trans)
         else:
@@ -336,14 +393,12 @@ def test_a_pipes_bore_is_left_out_of_the_surface_voting_model():
     assert seen._surface_model.n_points < 0.8 * everything._surface_model.n_points
 
 
-def test_a_pose_whose_half_turn_explains_the_image_as_well_scores_lower():
+def test_a_pose_whose_half_turn_explains_the_image_as_well_scores_lower(plate_model):
     import cv2
 
     # A ridged plate seen from its plain side: turned about its normal it looks the same.
-    part = builtin_part("ridged_plate")
-    model = build_meam_model(part, num_threads=2, progress=False)
-    img, cloud, K, truth = render_alone(part, np.array([0.3, 0.2, -1.0]) / np.linalg.norm([0.3, 0.2, -1.0]))
-    scene = Scene(img, cloud, K)
+    part, model = plate_model
+    scene, truth = scene_alone(part, PLAIN_SIDE)
     pe = PoseEstimator(model, edges=CannyEdges(), surface=part, num_threads=2)
     est = pe.estimate(scene)
     sr = pe.config.surface
@@ -646,7 +701,7 @@ def test_time_without_edges_counts_every_stage_once():
 
 def test_the_exploration_gives_the_same_poses_whatever_the_thread_count():
     # A pile where the exploration has patches to vote on.
-    part, sim, model, pe, scene = _pile_of("ridged_plate", seed=8)
+    part, sim, model, pe, scene = _pile_of("ridged_plate", seed=10)
     explore, seeds = pe._unexplained_places, []
     pe._unexplained_places = lambda *a: seeds.append(explore(*a)) or seeds[-1]
     two = pe.estimate(scene)

@@ -369,7 +369,24 @@ class SurfaceRefinement:
     ridges) which face the sensor (cosine at least 0.2) and are not hidden behind the cloud
     (by 0.03 D): a block seen from the side shows none of them and is a coin toss, whatever
     its margin says (a wrong pose's half turn, unaligned, can miss the truth and leave it a
-    margin); 0 = no such cap. (See the exploration below for what the two measured.) And times
+    margin); 0 = no such cap. (See the exploration below for what the two measured.) It is
+    at most ``0.5 + 0.5 * min(1, (t - telling_edges_floor) / (clear_telling_edges -
+    telling_edges_floor))`` too, where ``t`` is the least share, over the half turns, of the
+    seen view's edge points that tell the pose from that turn (those the turn lands 2.5 % of
+    D from every model edge point: a plate's ridge lines, a block's hole rims), not hidden
+    behind the cloud, that project within ``edge_tolerance_px`` of an image edge: the evidence
+    cap says whether the telling features face the sensor, this one whether the image shows
+    them (a plate lying ridges down, posed ridges up, claims ridges the image lacks; the
+    sensor's depth does not resolve them). Where fewer than 10 such points are seen for every
+    half turn, it is not judged; 0 = no such cap. And where a pose's telling share is at least
+    ``telling_turn_gap`` below that of the half turn that explains the image best (aligned in
+    it), the turn is refined and replaces it when its telling share stays that far above and its final score
+    (before the confidence) is at most ``flip_margin`` lower (0 = off). (On 60 simulated bins
+    per part under light A, Canny, ridged plate / pipe tee / drilled block: 73.7 / 91.7 / 96.0
+    -> 78.3 / 91.7 / 95.7 % with the cap alone, 79.0 / 91.7 / 96.3 % with the turns too; at
+    0.4 / 0.7 instead of 0.2 / 0.6, 77.3 / 91.0 / 95.0 %; at 0.1 / 0.5, 76.7 / 92.0 / 95.7 %.
+    At the right outputs of 10 README bins of the plate, ``t`` had a median of 0.93 and a
+    10 % quantile of 0.73; at the wrong outputs that claim ridges, 0.13-0.46.) And times
     ``max(0, 1 - free_space_weight * v)``, where ``v`` is the share of the pose's
     sensor-facing surface samples behind which the sensor saw a cloud point more than
     ``free_space_tolerance`` (fraction of D) farther away: it looks through where the pose
@@ -447,6 +464,9 @@ class SurfaceRefinement:
     icp_tolerance: float = 1e-4
     clear_margin: float = 0.1
     clear_evidence: float = 0.005
+    clear_telling_edges: float = 0.6
+    telling_edges_floor: float = 0.2
+    telling_turn_gap: float = 0.3
     free_space_tolerance: float = 0.1
     free_space_weight: float = 2.0
     surface_candidates: int = 10
@@ -482,7 +502,7 @@ class SurfaceRefinement:
         ranges = {
             "sampling_fraction": (1e-4, 1.0), "coarse_distance": (1e-4, 1.0), "fine_distance": (1e-4, 1.0),
             "surface_weight": (0.0, 1.0), "max_shift": (0.0, 10.0), "max_turn_deg": (0.0, 180.0),
-            "edge_tolerance_px": (0.0, 50.0), "flip_margin": (0.0, 1.0), "flip_align": (0.0, 1.0), "nudge_deg": (0.0, 45.0), "clear_margin": (0.0, 1.0), "clear_evidence": (0.0, 1.0),
+            "edge_tolerance_px": (0.0, 50.0), "flip_margin": (0.0, 1.0), "flip_align": (0.0, 1.0), "nudge_deg": (0.0, 45.0), "clear_margin": (0.0, 1.0), "clear_evidence": (0.0, 1.0), "clear_telling_edges": (0.0, 1.0), "telling_edges_floor": (0.0, 1.0), "telling_turn_gap": (0.0, 1.0),
             "free_space_tolerance": (1e-3, 1.0), "free_space_weight": (0.0, 10.0),
             "surface_sampling_fraction": (0.01, 0.5), "surface_d_angle_deg": (0.5, 45.0), "surface_seen_share": (0.0, 1.0),
             "focus_radius": (0.05, 2.0), "explore_radius": (0.05, 2.0), "focus_ref_fraction": (1e-3, 1.0),
@@ -491,6 +511,10 @@ class SurfaceRefinement:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (lo <= v <= hi):
                 raise InvalidInputError(f"SurfaceRefinement `{name}` must be a number in [{lo}, {hi}], got {v!r}")
+        if 0 < self.clear_telling_edges <= self.telling_edges_floor:
+            raise InvalidInputError(
+                f"SurfaceRefinement `clear_telling_edges` must be 0 (off) or above `telling_edges_floor` ({self.telling_edges_floor!r}), got {self.clear_telling_edges!r}"
+            )
         if isinstance(self.normal_window, bool) or not isinstance(self.normal_window, int) or self.normal_window < 1:
             raise InvalidInputError(f"SurfaceRefinement `normal_window` must be a positive int, got {self.normal_window!r}")
 
@@ -722,6 +746,14 @@ class PoseEstimator:
         # moves off the surface (a block's hole walls and the face around its holes' mouths).
         # (Their indices; at most about 1000 per turn, evenly spread, stand for them.)
         self._flip_evidence = [_even_share(np.flatnonzero(off), 1000) for off in moved_off if np.mean(off) > 0.01] if self.surface is not None else []
+        # Per kept half turn and MEAM view, the view's edge points that tell a pose from that
+        # turn: those the turn lands more than 2.5 % of D from every model edge point (a
+        # plate's ridge lines, a block's hole rims).
+        self._edge_points = model.points.astype(np.float64)
+        self._telling_edges = []
+        for F in self._flips:
+            far = cKDTree(self._edge_points @ F[:3, :3].T + F[:3, 3]).query(self._edge_points)[0] > 0.025 * model.diameter
+            self._telling_edges.append([ids[far[ids]] for ids in (np.asarray(model.view_points(v)) for v in range(model.n_views))])
         sr = self.config.surface
         nudge = np.radians(sr.nudge_deg) if sr is not None else 0.0
         self._nudges = _principal_turns(shape, nudge) + _principal_turns(shape, -nudge) if nudge > 0 else []
@@ -833,6 +865,46 @@ class PoseEstimator:
             unhidden = (np.nan_to_num(seen, nan=-np.inf) > depth - tol).reshape(facing.shape)
             shares.append(np.mean(facing & unhidden, axis=1))
         return np.min(shares, axis=0)
+
+    def _telling_edges_seen(self, poses: np.ndarray, scene: Scene, edge_distance: np.ndarray, sight: _SightLines | None, tolerance_px: float) -> np.ndarray:
+        """Per pose (model -> sensor): the least, over its half turns, share of its seen view's
+        edge points that tell it from that turn (``_telling_edges``), not hidden behind the
+        cloud (by 0.03 D; everything counts without ``sight``), that project within
+        ``tolerance_px`` of an image edge (``edge_distance``: each pixel's distance to one).
+        NaN where no half turn has 10 such points in front of the camera (nothing to judge)."""
+        n, nf = len(poses), len(self._flips)
+        out = np.full(n, np.nan)
+        if n == 0 or nf == 0:
+            return out
+        poses = np.asarray(poses, dtype=np.float64)
+        # Every (pose, turn) group's telling points, placed at once.
+        ids, owner = [], []
+        for i, P in enumerate(poses):
+            view = self.model.seen_view(P)
+            for f, per_view in enumerate(self._telling_edges):
+                ids.append(per_view[view])
+                owner.append(np.full(len(per_view[view]), i * nf + f))
+        ids, owner = np.concatenate(ids), np.concatenate(owner)
+        placed = np.einsum("nij,nj->ni", poses[owner // nf, :3, :3], self._edge_points[ids]) + poses[owner // nf, :3, 3]
+        keep = np.ones(len(placed), dtype=bool)
+        if sight is not None:
+            depth, seen = sight.seen_behind(placed)
+            keep = ~(np.nan_to_num(seen, nan=np.inf) < depth - 0.03 * self.model.diameter)
+        cam = placed @ scene.T_cam_sensor[:3, :3].T + scene.T_cam_sensor[:3, 3]
+        keep &= cam[:, 2] > 0
+        near = np.zeros(len(cam))
+        if keep.any():
+            uv, _ = cv2.projectPoints(cam[keep], np.zeros(3), np.zeros(3), scene.K, scene.dist)
+            uv = np.round(uv.reshape(-1, 2)).astype(np.int64)
+            h, w = edge_distance.shape
+            inside = (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & (uv[:, 0] < w) & (uv[:, 1] < h)
+            hit = np.zeros(len(uv))
+            hit[inside] = edge_distance[uv[inside, 1], uv[inside, 0]] <= tolerance_px
+            near[keep] = hit
+        counts = np.bincount(owner[keep], minlength=n * nf)
+        shares = np.where(counts >= 10, np.bincount(owner, weights=near, minlength=n * nf) / np.maximum(counts, 1), np.inf).reshape(n, nf)
+        least = shares.min(axis=1)
+        return np.where(np.isfinite(least), least, np.nan)
 
     def _sight_lines(self, given: Scene, used: Scene, view: _CameraView) -> _SightLines:
         """Free space as the sensor measured it, on the whole cloud as given (the bin floor,
@@ -966,26 +1038,39 @@ class PoseEstimator:
             return (1 - sr.surface_weight) * edge_score + sr.surface_weight * surface_fitness
 
 
+        def telling_of(poses: np.ndarray) -> np.ndarray:
+            """Their telling edges' share the image shows (NaN when neither its cap nor its
+            turns are on: nothing uses it)."""
+            if sr.clear_telling_edges == 0 and sr.telling_turn_gap == 0:
+                return np.full(len(poses), np.nan)
+            return self._telling_edges_seen(poses, scene, edge_distance, sight, sr.edge_tolerance_px)
+
         poses, fitness, rmse, iters = polish([det.pose for det in detections], True)
         # Edges are scored again at the refined pose, in the image: two hypotheses for one
         # instance (a plate and its 180-degree flip, alike in outline and surface) differ in
         # the thin features only the camera resolves.
         edge, raw = scored(poses)
+        telling = telling_of(poses)
 
         def try_turns(turned: np.ndarray, turn_scores: np.ndarray, worth_trying, better) -> None:
             """Per pose ``i``, its turned pose (``turned[i]``, one per turn) that explains the
             image best (``turn_scores``, before refining) is refined when ``worth_trying(i,
             that score)``, and replaces the pose when ``better(i, refined edge score, refined
-            fitness)``. Only one turn per pose is refined: refining is the costly part."""
+            fitness, refined telling share)``; returns the replaced ``i``. Only one turn per
+            pose is refined: refining is the costly part."""
             tried = [i for i in range(len(poses)) if worth_trying(i, turn_scores[i].max())]
             if not tried:
-                return
+                return set()
             t_poses, t_fit, t_rmse, t_iters = polish([turned[i, int(np.argmax(turn_scores[i]))] for i in tried], False)
             t_edge, t_raw = scored(t_poses)
+            t_telling = telling_of(t_poses)
+            replaced = set()
             for j, i in enumerate(tried):
-                if better(i, t_edge[j], t_fit[j]):
-                    poses[i], edge[i], raw[i], fitness[i], rmse[i] = t_poses[j], t_edge[j], t_raw[j], t_fit[j], t_rmse[j]
+                if better(i, t_edge[j], t_fit[j], t_telling[j]):
+                    poses[i], edge[i], raw[i], fitness[i], rmse[i], telling[i] = t_poses[j], t_edge[j], t_raw[j], t_fit[j], t_rmse[j], t_telling[j]
                     iters[i] += t_iters[j]
+                    replaced.add(i)
+            return replaced
 
         def turned(turns: list[np.ndarray], align: bool) -> tuple[np.ndarray, np.ndarray]:
             """Every pose turned by each of ``turns`` (aligned in the image, when ``align``),
@@ -998,16 +1083,36 @@ class PoseEstimator:
 
         if self._flips and with_turns:
             # A half turn replaces the pose only when it explains the image clearly better.
-            try_turns(*turned(self._flips, sr.flip_align > 0), lambda i, best: best > edge[i] - sr.flip_margin, lambda i, e, f: e > edge[i] + sr.flip_margin)
+            flipped, flip_scores = turned(self._flips, sr.flip_align > 0)
+            replaced = try_turns(flipped, flip_scores, lambda i, best: best > edge[i] - sr.flip_margin, lambda i, e, f, t: e > edge[i] + sr.flip_margin)
+            if sr.telling_turn_gap > 0:
+                # ... or when the image shows that turn's telling edges and not the pose's, and
+                # it fits about as well. (The turn tried is still the one that explains the
+                # image best: a plate posed ridges down has its outline for telling edges,
+                # which the image shows whichever side is up.)
+                gap = sr.telling_turn_gap
+                kept = [i for i in range(len(poses)) if i not in replaced]
+                best_turn = np.full(len(poses), -np.inf)
+                if kept:
+                    chosen = np.argmax(flip_scores[kept], axis=1)
+                    best_turn[kept] = np.nan_to_num(telling_of(flipped[kept, chosen]), nan=-np.inf)
+                own = np.nan_to_num(telling, nan=np.inf)
+                try_turns(
+                    flipped, flip_scores, lambda i, best: best_turn[i] >= own[i] + gap,
+                    lambda i, e, f, t: t >= own[i] + gap and final_score(e, f) >= final_score(edge[i], fitness[i]) - sr.flip_margin,
+                )
         if self._nudges and with_turns:
             # A pose ICP left a few degrees off: the nudge replaces it when its final score is higher.
-            try_turns(*turned(self._nudges, False), lambda i, best: best > edge[i], lambda i, e, f: final_score(e, f) > final_score(edge[i], fitness[i]))
+            try_turns(*turned(self._nudges, False), lambda i, best: best > edge[i], lambda i, e, f, t: final_score(e, f) > final_score(edge[i], fitness[i]))
         free_space = np.clip(1 - sr.free_space_weight * self._free_space_violations(poses, sight, sr), 0.0, 1.0)
         seen_evidence = self._turn_evidence_seen(poses, sight) if sr.clear_evidence > 0 else np.full(len(poses), np.nan)
         refined = []
         for i, det in enumerate(detections):
             margin = edge[i] - raw[i].max() if raw.shape[1] else float("nan")
-            conf = min(_turn_confidence(margin, sr.clear_margin), _turn_confidence(seen_evidence[i], sr.clear_evidence))
+            conf = min(
+                _turn_confidence(margin, sr.clear_margin), _turn_confidence(seen_evidence[i], sr.clear_evidence),
+                _turn_confidence(telling[i] - sr.telling_edges_floor, sr.clear_telling_edges - sr.telling_edges_floor) if sr.clear_telling_edges > 0 else 1.0,
+            )
             score = final_score(edge[i], fitness[i]) * conf * free_space[i]
             refined.append(
                 replace(det, pose=poses[i], score=float(score), icp_fitness=float(fitness[i]), icp_rmse=float(rmse[i]),
