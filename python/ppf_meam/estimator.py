@@ -382,11 +382,17 @@ class SurfaceRefinement:
     ``telling_turn_gap`` below that of the half turn that explains the image best (aligned in
     it), the turn is refined and replaces it when its telling share stays that far above and its final score
     (before the confidence) is at most ``flip_margin`` lower (0 = off). (On 60 simulated bins
-    per part under light A, Canny, ridged plate / pipe tee / drilled block: 73.7 / 91.7 / 96.0
-    -> 78.3 / 91.7 / 95.7 % with the cap alone, 79.0 / 91.7 / 96.3 % with the turns too; at
-    0.4 / 0.7 instead of 0.2 / 0.6, 77.3 / 91.0 / 95.0 %; at 0.1 / 0.5, 76.7 / 92.0 / 95.7 %.
-    At the right outputs of 10 README bins of the plate, ``t`` had a median of 0.93 and a
-    10 % quantile of 0.73; at the wrong outputs that claim ridges, 0.13-0.46.) And times
+    per part under light A, Canny, ridged plate / L bracket / pipe tee / drilled block: 73.7 /
+    99.0 / 91.7 / 96.0 -> 78.3 / 98.7 / 91.7 / 96.3 %; the cap alone: plate 78.3, tee 91.7,
+    block 95.7 %; at 0.4 / 0.7 instead of 0.2 / 0.6, 77.3 / 98.7 / 91.0 / 95.0 %; at 0.1 /
+    0.5, 76.7 / - / 92.0 / 95.7 %. On 60 fresh bins, ``--seed 7000``: plate 68.3 -> 74.0 %,
+    tee 95.3 -> 95.7 %. At the right outputs of 10 README bins of the plate, ``t`` had a
+    median of 0.93 and a 10 % quantile of 0.73; at the wrong outputs that claim ridges,
+    0.13-0.46. A coin toss's confidence at 0.3 instead of 0.5 with it: plate 76.3, block
+    95.3 %. The share taken relative to that of the view's other edge points, which would
+    discount poorer edges in the dark: plate 77.0 % under light A and 68.3 % under B against
+    78.3 and 69.7, tee 91.3 and 89.3 % against 91.7 and 88.7; not kept. Under light B, 60 bins, plate 66.3 -> 69.7 %,
+    tee 89.0 -> 88.7 %.) And times
     ``max(0, 1 - free_space_weight * v)``, where ``v`` is the share of the pose's
     sensor-facing surface samples behind which the sensor saw a cloud point more than
     ``free_space_tolerance`` (fraction of D) farther away: it looks through where the pose
@@ -1205,8 +1211,10 @@ class PoseEstimator:
             res = replace(res, detections=res.detections + self._surface_hypotheses(*scene_surface, surface))
             t["surface.voting"] = (time.perf_counter() - t0) * 1e3
             t0 = time.perf_counter()
-            # Lines of sight for the free-space check and the turn evidence, only when one is on.
-            sight = self._sight_lines(given, scene, view) if surface.free_space_weight > 0 or surface.clear_evidence > 0 else None
+            # Lines of sight for the free-space check, the turn evidence and the telling edges'
+            # occlusion, only when one of them is on.
+            wants_sight = (surface.free_space_weight, surface.clear_evidence, surface.clear_telling_edges, surface.telling_turn_gap)
+            sight = self._sight_lines(given, scene, view) if any(w > 0 for w in wants_sight) else None
             stage = self._second_stage(scene_surface, scene, sight, edges, pts, tan)
             ranked = self._refine_on_surface(res.detections, stage, surface)
             t["surface.refine"] = (time.perf_counter() - t0) * 1e3
