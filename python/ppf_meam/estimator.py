@@ -380,19 +380,22 @@ class SurfaceRefinement:
     sensor's depth does not resolve them). Where fewer than 10 such points are seen for every
     half turn, it is not judged; 0 = no such cap. And where a pose's telling share is at least
     ``telling_turn_gap`` below that of the half turn that explains the image best (aligned in
-    it), the turn is refined and replaces it when its telling share stays that far above and its final score
-    (before the confidence) is at most ``flip_margin`` lower (0 = off). (On 60 simulated bins
-    per part under light A, Canny, ridged plate / L bracket / pipe tee / drilled block: 73.7 /
-    99.0 / 91.7 / 96.0 -> 78.3 / 98.7 / 91.7 / 96.3 %; the cap alone: plate 78.3, tee 91.7,
-    block 95.7 %; at 0.4 / 0.7 instead of 0.2 / 0.6, 77.3 / 98.7 / 91.0 / 95.0 %; at 0.1 /
-    0.5, 76.7 / - / 92.0 / 95.7 %. On 60 fresh bins, ``--seed 7000``: plate 68.3 -> 74.0 %,
-    tee 95.3 -> 95.7 %. At the right outputs of 10 README bins of the plate, ``t`` had a
-    median of 0.93 and a 10 % quantile of 0.73; at the wrong outputs that claim ridges,
-    0.13-0.46. A coin toss's confidence at 0.3 instead of 0.5 with it: plate 76.3, block
-    95.3 %. The share taken relative to that of the view's other edge points, which would
-    discount poorer edges in the dark: plate 77.0 % under light A and 68.3 % under B against
-    78.3 and 69.7, tee 91.3 and 89.3 % against 91.7 and 88.7; not kept. Under light B, 60 bins, plate 66.3 -> 69.7 %,
-    tee 89.0 -> 88.7 %.) And times
+    it), the turn is refined and replaces it when its telling share stays that far above and
+    its final score (before the confidence) is at most ``flip_margin`` lower (0 = off). (On 60
+    simulated bins per part under light A, Canny, ridged plate / L bracket / pipe tee /
+    drilled block: 73.7 / 99.0 / 91.7 / 96.0 -> 78.3 / 98.7 / 91.7 / 96.3 %; the cap alone:
+    plate 78.3, tee 91.7, block 95.7 %; at 0.4 / 0.7 instead of 0.2 / 0.6, 77.3 / 98.7 / 91.0
+    / 95.0 %; at 0.1 / 0.5, 76.7 / - / 92.0 / 95.7 %. On 60 fresh bins, ``--seed 7000``: plate
+    68.3 -> 74.0 %, tee 95.3 -> 95.7 %; under light B on the 60: plate 66.3 -> 69.7 %, tee
+    89.0 -> 88.7 % (a tee's half turns move most of its edge points: its telling share is near
+    its plain share of edge points on edges, lower in poorer light). At the right outputs of
+    10 README bins of the plate, ``t`` had a median of 0.93 and a 10 % quantile of 0.73; at
+    the wrong outputs that claim ridges, 0.13-0.46. A coin toss's confidence at 0.3 instead of
+    0.5 with it: plate 76.3, block 95.3 %. The share taken relative to that of the view's
+    other edge points, which would discount poorer edges in the dark: plate 77.0 % under light
+    A and 68.3 % under B against 78.3 and 69.7, tee 91.3 and 89.3 % against 91.7 and 88.7; not
+    kept. Nor judging only views where a turn moves at most half the edge points (the tee's move
+    two thirds): tee 91.7 and 89.0 %, plate 78.0 and 69.0 %.) And times
     ``max(0, 1 - free_space_weight * v)``, where ``v`` is the share of the pose's
     sensor-facing surface samples behind which the sensor saw a cloud point more than
     ``free_space_tolerance`` (fraction of D) farther away: it looks through where the pose
@@ -1058,7 +1061,7 @@ class PoseEstimator:
         edge, raw = scored(poses)
         telling = telling_of(poses)
 
-        def try_turns(turned: np.ndarray, turn_scores: np.ndarray, worth_trying, better) -> None:
+        def try_turns(turned: np.ndarray, turn_scores: np.ndarray, worth_trying, better) -> set[int]:
             """Per pose ``i``, its turned pose (``turned[i]``, one per turn) that explains the
             image best (``turn_scores``, before refining) is refined when ``worth_trying(i,
             that score)``, and replaces the pose when ``better(i, refined edge score, refined
