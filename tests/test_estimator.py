@@ -574,20 +574,28 @@ def _estimate_with_first_pass_moved(pe: PoseEstimator, scene: Scene, shift: floa
     return pe.estimate(scene), calls
 
 
-def test_poses_found_by_focused_voting_join_the_ranking(bracket_model):
-    # The first pass finds the part's place but not its pose (every pose slid 0.2 D, scored
-    # low): the vote around that place finds the pose, and it tops the ranking.
+def _found_at_the_top_though_the_first_pass_lost_it(bracket_model, shift_d: float, **settings) -> list:
+    """An L bracket alone, every first-pass pose moved ``shift_d`` D (see
+    ``_estimate_with_first_pass_moved``), under ``SurfaceRefinement(**settings)``: asserts the
+    top pose is right and scores above 0.3; returns the second stage's calls' options."""
     part, model = bracket_model
     img, cloud, K, truth = render_alone(part, view_directions(MEAMParams().n_views)[7])
-    # Without the exploration, which would find the part too.
-    pe = PoseEstimator(model, surface=part, num_threads=2, config=EstimatorConfig(surface=SurfaceRefinement(explore_places=0)))
+    pe = PoseEstimator(model, surface=part, num_threads=2, config=EstimatorConfig(surface=SurfaceRefinement(**settings)))
     d = model.diameter
-    e, calls = _estimate_with_first_pass_moved(pe, Scene(img, cloud, K), 0.2 * d)
-    # The focused poses are refined without half turns and nudges.
-    assert calls == [{}, {"with_turns": False}]
+    e, calls = _estimate_with_first_pass_moved(pe, Scene(img, cloud, K), shift_d * d)
     rot, trans = pose_error(e.poses_sensor[0], truth)
     assert rot < 3.0 and trans < 0.03 * d, (rot, trans)
     assert e.match.detections[0].score > 0.3
+    return calls
+
+
+def test_poses_found_by_focused_voting_join_the_ranking(bracket_model):
+    # The first pass finds the part's place but not its pose (every pose slid 0.2 D, scored
+    # low): the vote around that place finds the pose, and it tops the ranking. Without the
+    # exploration, which would find the part too.
+    calls = _found_at_the_top_though_the_first_pass_lost_it(bracket_model, 0.2, explore_places=0)
+    # The focused poses are refined without half turns and nudges.
+    assert calls == [{}, {"with_turns": False}]
 
 
 def test_focused_voting_can_be_turned_off(bracket_model):
@@ -679,15 +687,8 @@ def test_a_part_no_vote_placed_is_found_by_the_exploration(bracket_model):
     # The first pass places every pose 2 D away from the part (scored low), and focused
     # voting is off: the part's surface is left unexplained, the vote there finds its pose,
     # and it tops the ranking.
-    part, model = bracket_model
-    img, cloud, K, truth = render_alone(part, view_directions(MEAMParams().n_views)[7])
-    pe = PoseEstimator(model, surface=part, num_threads=2, config=EstimatorConfig(surface=SurfaceRefinement(focus_factor=0)))
-    d = model.diameter
-    e, calls = _estimate_with_first_pass_moved(pe, Scene(img, cloud, K), 2.0 * d)
+    calls = _found_at_the_top_though_the_first_pass_lost_it(bracket_model, 2.0, focus_factor=0)
     assert calls == [{}, {}]  # the explored poses are refined with their half turns
-    rot, trans = pose_error(e.poses_sensor[0], truth)
-    assert rot < 3.0 and trans < 0.03 * d, (rot, trans)
-    assert e.match.detections[0].score > 0.3
 
 
 def test_time_without_edges_counts_every_stage_once():

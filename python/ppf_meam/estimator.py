@@ -750,19 +750,21 @@ class PoseEstimator:
         tree = cKDTree(shape)
         half_turns = _principal_turns(shape, np.pi)
         moved_off = [tree.query(shape @ F[:3, :3].T + F[:3, 3])[0] > 0.025 * model.diameter for F in half_turns]
-        self._flips = [F for F, off in zip(half_turns, moved_off) if np.mean(off) > 0.01]
+        kept = [(F, off) for F, off in zip(half_turns, moved_off) if np.mean(off) > 0.01]
+        self._flips = [F for F, _ in kept]
         # Per kept half turn, the surface samples that tell a pose from it: those the turn
         # moves off the surface (a block's hole walls and the face around its holes' mouths).
         # (Their indices; at most about 1000 per turn, evenly spread, stand for them.)
-        self._flip_evidence = [_even_share(np.flatnonzero(off), 1000) for off in moved_off if np.mean(off) > 0.01] if self.surface is not None else []
+        self._flip_evidence = [_even_share(np.flatnonzero(off), 1000) for _, off in kept] if self.surface is not None else []
         # Per kept half turn and MEAM view, the view's edge points that tell a pose from that
         # turn: those the turn lands more than 2.5 % of D from every model edge point (a
         # plate's ridge lines, a block's hole rims).
         self._edge_points = model.points.astype(np.float64)
+        views = [np.asarray(model.view_points(v)) for v in range(model.n_views)]
         self._telling_edges = []
         for F in self._flips:
             far = cKDTree(self._edge_points @ F[:3, :3].T + F[:3, 3]).query(self._edge_points)[0] > 0.025 * model.diameter
-            self._telling_edges.append([ids[far[ids]] for ids in (np.asarray(model.view_points(v)) for v in range(model.n_views))])
+            self._telling_edges.append([ids[far[ids]] for ids in views])
         sr = self.config.surface
         nudge = np.radians(sr.nudge_deg) if sr is not None else 0.0
         self._nudges = _principal_turns(shape, nudge) + _principal_turns(shape, -nudge) if nudge > 0 else []
@@ -903,13 +905,8 @@ class PoseEstimator:
         keep &= cam[:, 2] > 0
         near = np.zeros(len(cam))
         if keep.any():
-            uv, _ = cv2.projectPoints(cam[keep], np.zeros(3), np.zeros(3), scene.K, scene.dist)
-            uv = np.round(uv.reshape(-1, 2)).astype(np.int64)
-            h, w = edge_distance.shape
-            inside = (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & (uv[:, 0] < w) & (uv[:, 1] < h)
-            hit = np.zeros(len(uv))
-            hit[inside] = edge_distance[uv[inside, 1], uv[inside, 0]] <= tolerance_px
-            near[keep] = hit
+            flat, inside = _pixels(cam[keep], scene.K, scene.dist, edge_distance.shape)
+            near[keep] = inside & (edge_distance.reshape(-1)[np.where(inside, flat, 0)] <= tolerance_px)
         counts = np.bincount(owner[keep], minlength=n * nf)
         shares = np.where(counts >= 10, np.bincount(owner, weights=near, minlength=n * nf) / np.maximum(counts, 1), np.inf).reshape(n, nf)
         least = shares.min(axis=1)
