@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+import cv2
 import numpy as np
 import pytest
 
@@ -333,7 +334,6 @@ def _slid_in_plane(pose: np.ndarray, shift_mm: float, turn_deg: float) -> np.nda
 
 
 def test_a_pose_slid_across_its_line_of_sight_is_aligned_back_in_the_image(bracket_model):
-    import cv2
 
     part, model = bracket_model
     img, cloud, K, truth = render_alone(part, view_directions(MEAMParams().n_views)[4])
@@ -394,7 +394,6 @@ def test_a_pipes_bore_is_left_out_of_the_surface_voting_model():
 
 
 def test_a_pose_whose_half_turn_explains_the_image_as_well_scores_lower(plate_model):
-    import cv2
 
     # A ridged plate seen from its plain side: turned about its normal it looks the same.
     part, model = plate_model
@@ -628,17 +627,27 @@ def test_a_block_whose_holes_are_out_of_sight_is_a_coin_toss(direction, decided)
     assert (seen >= 2 * sr.clear_evidence) if decided else (seen < 0.2 * sr.clear_evidence), seen
     # Without lines of sight nothing is judged.
     assert np.isnan(pe._turn_evidence_seen(truth[None], None)[0])
-    top = pe.estimate(scene).match.detections[0]
+    est = pe.estimate(scene)
+    top = est.match.detections[0]
     rot, trans = pose_error(top.pose, truth)
     if decided:
         assert rot < 3.0 and trans < 0.03 * model.diameter, (rot, trans)
         assert top.score > 0.6, top.score
     else:
-        # The right pose or its twin, at most half a fully confident one's score, and less
-        # than without the cap.
-        assert top.score <= 0.5 + 1e-6, top.score
+        # The right pose or its twin, and less than without the cap. The image cannot judge
+        # its side either (no hole rim in view: no telling edges), so it is a blind coin toss,
+        # at most blind_toss_confidence of a fully confident one's score.
+        edge_distance = cv2.distanceTransform(np.where(est.edges, 0, 255).astype(np.uint8), cv2.DIST_L2, 3)
+        assert np.isnan(pe._telling_edges_seen(top.pose[None], scene, edge_distance, sight, sr.edge_tolerance_px)[0])
+        assert sr.blind_toss_confidence < 0.5
+        assert top.score <= sr.blind_toss_confidence + 1e-6, top.score
         off = PoseEstimator(model, edges=CannyEdges(), surface=part, num_threads=2, config=EstimatorConfig(surface=SurfaceRefinement(clear_evidence=0.0)))
         assert off.estimate(scene).match.detections[0].score > top.score
+        # ... and with the blind floor at a plain coin toss's 0.5 it scores as one: 5/3 higher.
+        plain = PoseEstimator(model, edges=CannyEdges(), surface=part, num_threads=2, config=EstimatorConfig(surface=SurfaceRefinement(blind_toss_confidence=0.5)))
+        plain_top = plain.estimate(scene).match.detections[0]
+        np.testing.assert_allclose(plain_top.pose, top.pose, atol=1e-9)
+        assert plain_top.score == pytest.approx(top.score * 0.5 / sr.blind_toss_confidence, rel=1e-6)
     # Samples given as (points, normals) judge alike whatever the normals' length.
     pts, nrm = part.sample(4000, return_index=True, seed=0)
     pts, nrm = pts.astype(np.float32), part.face_normals[nrm].astype(np.float32)

@@ -395,7 +395,17 @@ class SurfaceRefinement:
     other edge points, which would discount poorer edges in the dark: plate 77.0 % under light
     A and 68.3 % under B against 78.3 and 69.7, tee 91.3 and 89.3 % against 91.7 and 88.7; not
     kept. Nor judging only views where a turn moves at most half the edge points (the tee's move
-    two thirds): tee 91.7 and 89.0 %, plate 78.0 and 69.0 %.) And times
+    two thirds): tee 91.7 and 89.0 %, plate 78.0 and 69.0 %.) Where the evidence calls a
+    pose a coin toss and the image shows nothing that tells its side either (its telling share
+    not judged, or at most ``telling_edges_floor``: a block seen from the side, no hole rim in
+    view), it is a blind coin toss, and the evidence cap falls to ``blind_toss_confidence``
+    (0.3) at ``e`` = 0 instead of 0.5 (only while the telling share is measured:
+    ``clear_telling_edges`` or ``telling_turn_gap`` above 0). The ranking then takes a
+    half-seen block whose side the view decides before a whole one seen from the side. (At
+    the outputs without it, such poses (evidence below ``clear_evidence``) were right 2 of 8
+    times on the README's 20 bins of the block under Canny, light A, 6 of 21 under DLED,
+    light B, and 6 of 12 on 60 tuning bins, light A; the other three parts' outputs had none.
+    60 tuning bins, light A, Canny: drilled block 96.3 -> 97.0 %.) And times
     ``max(0, 1 - free_space_weight * v)``, where ``v`` is the share of the pose's
     sensor-facing surface samples behind which the sensor saw a cloud point more than
     ``free_space_tolerance`` (fraction of D) farther away: it looks through where the pose
@@ -475,6 +485,7 @@ class SurfaceRefinement:
     clear_evidence: float = 0.005
     clear_telling_edges: float = 0.6
     telling_edges_floor: float = 0.2
+    blind_toss_confidence: float = 0.3
     telling_turn_gap: float = 0.3
     free_space_tolerance: float = 0.1
     free_space_weight: float = 2.0
@@ -511,7 +522,7 @@ class SurfaceRefinement:
         ranges = {
             "sampling_fraction": (1e-4, 1.0), "coarse_distance": (1e-4, 1.0), "fine_distance": (1e-4, 1.0),
             "surface_weight": (0.0, 1.0), "max_shift": (0.0, 10.0), "max_turn_deg": (0.0, 180.0),
-            "edge_tolerance_px": (0.0, 50.0), "flip_margin": (0.0, 1.0), "flip_align": (0.0, 1.0), "nudge_deg": (0.0, 45.0), "clear_margin": (0.0, 1.0), "clear_evidence": (0.0, 1.0), "clear_telling_edges": (0.0, 1.0), "telling_edges_floor": (0.0, 1.0), "telling_turn_gap": (0.0, 1.0),
+            "edge_tolerance_px": (0.0, 50.0), "flip_margin": (0.0, 1.0), "flip_align": (0.0, 1.0), "nudge_deg": (0.0, 45.0), "clear_margin": (0.0, 1.0), "clear_evidence": (0.0, 1.0), "clear_telling_edges": (0.0, 1.0), "telling_edges_floor": (0.0, 1.0), "blind_toss_confidence": (0.0, 1.0), "telling_turn_gap": (0.0, 1.0),
             "free_space_tolerance": (1e-3, 1.0), "free_space_weight": (0.0, 10.0),
             "surface_sampling_fraction": (0.01, 0.5), "surface_d_angle_deg": (0.5, 45.0), "surface_seen_share": (0.0, 1.0),
             "focus_radius": (0.05, 2.0), "explore_radius": (0.05, 2.0), "focus_ref_fraction": (1e-3, 1.0),
@@ -688,13 +699,13 @@ def _even_share(items: np.ndarray, most: int) -> np.ndarray:
     return items[:: max(1, -(-len(items) // most))]
 
 
-def _turn_confidence(value: float, clear: float) -> float:
+def _turn_confidence(value: float, clear: float, floor: float = 0.5) -> float:
     """1 for a pose whose side the view decides (``value``, its turn margin or the share of
-    its telling surface seen, at least ``clear``), down to 0.5 for a coin toss at 0; 1 where
-    the measure is off (``clear`` 0) or cannot be judged (NaN)."""
+    its telling surface seen, at least ``clear``), down to ``floor`` for a coin toss at 0; 1
+    where the measure is off (``clear`` 0) or cannot be judged (NaN)."""
     if clear == 0 or np.isnan(value):
         return 1.0
-    return 0.5 + 0.5 * float(np.clip(value / clear, 0.0, 1.0))
+    return floor + (1 - floor) * float(np.clip(value / clear, 0.0, 1.0))
 
 
 # Chamfer steps of a half turn's alignment in the image (8-16 from 0.08 D off).
@@ -1044,10 +1055,12 @@ class PoseEstimator:
             return (1 - sr.surface_weight) * edge_score + sr.surface_weight * surface_fitness
 
 
+        telling_measured = sr.clear_telling_edges > 0 or sr.telling_turn_gap > 0
+
         def telling_of(poses: np.ndarray) -> np.ndarray:
             """Their telling edges' share the image shows (NaN when neither its cap nor its
             turns are on: nothing uses it)."""
-            if sr.clear_telling_edges == 0 and sr.telling_turn_gap == 0:
+            if not telling_measured:
                 return np.full(len(poses), np.nan)
             return self._telling_edges_seen(poses, scene, edge_distance, sight, sr.edge_tolerance_px)
 
@@ -1115,8 +1128,13 @@ class PoseEstimator:
         refined = []
         for i, det in enumerate(detections):
             margin = edge[i] - raw[i].max() if raw.shape[1] else float("nan")
+            # Where the image shows nothing that tells the side either (no telling edge in
+            # view, or its share at most the floor), a pose the surface evidence calls a coin
+            # toss is a blind one: its floor is lower.
+            blind = telling_measured and not telling[i] > sr.telling_edges_floor
+            evidence_floor = sr.blind_toss_confidence if blind else 0.5
             conf = min(
-                _turn_confidence(margin, sr.clear_margin), _turn_confidence(seen_evidence[i], sr.clear_evidence),
+                _turn_confidence(margin, sr.clear_margin), _turn_confidence(seen_evidence[i], sr.clear_evidence, evidence_floor),
                 _turn_confidence(telling[i] - sr.telling_edges_floor, sr.clear_telling_edges - sr.telling_edges_floor) if sr.clear_telling_edges > 0 else 1.0,
             )
             score = final_score(edge[i], fitness[i]) * conf * free_space[i]
