@@ -79,18 +79,68 @@ def test_a_scene_rendered_from_a_model_view_returns_that_pose(bracket_model, vie
 
 
 def test_offset_camera_boundary_agrees_with_registered_case(bracket_model):
+    from scipy.spatial import cKDTree
+
+    # The camera's image with two clouds of the part: one rendered from the camera itself
+    # (registered to its grid) and one from a sensor 60 mm beside it, with other intrinsics
+    # and resolution, handed over with T_cam_sensor. Both must put their boundary points on
+    # the same image edges, within a pixel.
+    part, _ = bracket_model
+    direction = view_directions(26)[0]
+    img, cloud_cam, K, T_cam_world = render_alone(part, direction)
+    centre = part.bounds.mean(axis=0)
+    T_world_cam = np.linalg.inv(T_cam_world)
+    eye = T_world_cam[:3, 3] + 60.0 * T_world_cam[:3, 0]
+    T_world_sensor = look_at(eye, centre, up=np.array([0, 0, 1.0]) if abs(direction[2]) < 0.9 else np.array([0, 1.0, 0]))
+    K_sensor = np.array([[1000.0, 0, 299.5], [0, 1000.0, 224.5], [0, 0, 1]])
+    g = render_geometry(ray_scene(part.vertices, part.faces, np.zeros(len(part.faces))), Camera(K_sensor, np.zeros(5), 600, 450, T_world_sensor))
+    T_sensor_world = np.linalg.inv(T_world_sensor)
+    cloud_sensor = (g.points.reshape(-1, 3) @ T_sensor_world[:3, :3].T + T_sensor_world[:3, 3]).reshape(450, 600, 3).astype(np.float32)
+    T_cam_sensor = T_cam_world @ T_world_sensor
+    registered = Scene(img, cloud_cam, K)
+    offset = Scene(img, cloud_sensor, K, T_cam_sensor=T_cam_sensor)
+    edges = CannyEdges()(registered.gray())
+    reg = boundary_points(registered, edges)
+    assert len(reg) > 200
+
+    def in_camera(points):
+        return points @ T_cam_sensor[:3, :3].T + T_cam_sensor[:3, 3]
+
+    def pixels(points):
+        uv = points @ K.T
+        return uv[:, :2] / uv[:, 2:]
+
+    # Points that land on an edge pixel itself (band_px=0) lie on the registered case's
+    # boundary pixels, within a pixel ...
+    on = in_camera(boundary_points(offset, edges, band_px=0))
+    assert len(on) > 100
+    d_on, _ = cKDTree(pixels(reg)).query(pixels(on))
+    assert np.mean(d_on <= 1.0) > 0.95, np.mean(d_on <= 1.0)
+    # ... and none lies behind what the camera sees at its pixel: the occlusion test drops
+    # what the sensor sees and the camera does not (here the L bracket hides 3 % of the
+    # points on edge pixels from the camera: without the test they stay).
+    px = np.round(pixels(on)).astype(int)
+    seen = cloud_cam[np.clip(px[:, 1], 0, 479), np.clip(px[:, 0], 0, 639), 2]
+    assert np.mean(on[:, 2] > np.nan_to_num(seen, nan=np.inf) + 0.01 * on[:, 2]) < 0.01
+    # With the default band (the sensor's pixel is 1.2 of the camera's) the offset case covers
+    # the registered boundary, within a pixel of each of its points but a few.
+    band = in_camera(boundary_points(offset, edges))
+    d_reg, _ = cKDTree(pixels(band)).query(pixels(reg))
+    assert np.mean(d_reg <= 1.0) > 0.9, np.mean(d_reg <= 1.0)
+
+
+def test_the_registered_fast_path_picks_what_projection_picks(bracket_model):
+    from scipy.spatial import cKDTree
+
+    # The same registered cloud made to go through projection and the z-buffer (a distortion
+    # too small to move a pixel) picks (almost) the points the fast path does.
     part, _ = bracket_model
     img, cloud, K, _ = render_alone(part, view_directions(26)[3])
     scene = Scene(img, cloud, K)
     edges = CannyEdges()(scene.gray())
     reg = boundary_points(scene, edges)
-    # The same cloud handed over as if from a separate sensor with an identity-but-explicit
-    # calibration path (projection + z-buffer) must pick (almost) the same points.
-    shifted = Scene(img, cloud, K, dist=np.array([1e-12, 0, 0, 0, 0]))
-    proj = boundary_points(shifted, edges, band_px=0)
+    proj = boundary_points(Scene(img, cloud, K, dist=np.array([1e-12, 0, 0, 0, 0])), edges, band_px=0)
     assert len(reg) > 100
-    from scipy.spatial import cKDTree
-
     d, _ = cKDTree(reg).query(proj)
     assert np.mean(d < 1e-3) > 0.95 and abs(len(proj) - len(reg)) < 0.1 * len(reg)
 
