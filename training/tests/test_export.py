@@ -108,3 +108,28 @@ def test_cli_train_export_evaluate(tmp_path, capsys):
 
     start, tuned_net = load_onnx_net(onnx_path), load_checkpoint(tuned / "checkpoint.pt")[0]
     assert all(torch.equal(a, b) for a, b in zip(start.state_dict().values(), tuned_net.state_dict().values()))
+
+
+def test_an_exported_model_runs_in_the_runtime_detector_with_the_same_edges(tmp_path):
+    dled = pytest.importorskip("ppf_meam.dled", reason="the runtime package ppf-meam is not installed")
+    net = _perturbed_compact()
+    path = export_onnx(net, tmp_path / "m.onnx")
+    det = dled.DLED(path, num_threads=1)
+    assert (det.variant, det.stride) == ("compact", 8)
+    # A gray image of blocks and noise whose size is no multiple of the stride: the runtime
+    # pads it (reflecting) and crops the output back.
+    rng = np.random.default_rng(3)
+    h, w = 61, 83
+    img = np.kron(rng.integers(0, 256, (8, 11)), np.ones((8, 8)))[:h, :w]
+    img = np.clip(img + rng.normal(0, 6, img.shape), 0, 255).astype(np.uint8)
+    x = np.pad(img.astype(np.float32) / 255, ((0, -h % 8), (0, -w % 8)), mode="reflect")
+    with torch.no_grad():
+        p = net(torch.from_numpy(x[None, None])).numpy()[0, 0, :h, :w]
+    np.testing.assert_allclose(det.probability(img), p, atol=1e-4)
+    # The same edges: binarised at e_thre and thinned, pixel for pixel (no pixel's
+    # probability lies so near the threshold that the two could round it apart).
+    assert not (np.abs(p - det.threshold) < 1e-4).any()
+    edges = det(img)
+    assert edges.dtype == bool and edges.shape == (h, w) and 0 < edges.sum() < edges.size
+    np.testing.assert_array_equal(edges, dled.thin_edges(p > det.threshold))
+    np.testing.assert_array_equal(dled.DLED(path, thin=False, num_threads=1)(img), p > det.threshold)
