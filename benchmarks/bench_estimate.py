@@ -9,12 +9,17 @@ Prints, per part, the median over scenes of those minima, in total and per stage
         [--scenes 5] [--repeats 5] [--light A] [--cache /tmp/ppf-meam-bins] [--threads 2]
         [--surface field=value,...] [--match field=value,...]
         [--against-surface field=value,...] [--against-match field=value,...]
+        [--edges canny|dled] [--whole]
 
 --surface / --match time a SurfaceRefinement / MatchConfig change (as bench_paper_table.py's),
 e.g. --surface focus_factor=0 without focused voting. --against-surface / --against-match
 time a second setting beside it: every scene runs both, alternately, --repeats times each, and
 a last table gives the median over scenes of (second's fastest / first's fastest). The
 machine's speed drifts by tens of per cent between minutes; that ratio does not.
+
+--edges picks the detector whose edges the estimate works on (default canny); --whole times the
+whole estimate, the detector run inside it (its "edges" stage) included: with --edges dled, the
+full DLED PPF-MEAM estimate per scene.
 
 The bins are the paper table's (bench_paper_table.py), simulated into --cache if missing.
 """
@@ -57,15 +62,25 @@ def main() -> None:
     ap.add_argument("--match", default="", help="MatchConfig overrides of the B2B-TL voting, field=value,...")
     ap.add_argument("--against-surface", default="", help="a second setting timed beside the first, per scene: SurfaceRefinement overrides")
     ap.add_argument("--against-match", default="", help="... and MatchConfig overrides of the second setting")
+    ap.add_argument("--edges", choices=("canny", "dled"), default="canny", help="the edge detector")
+    ap.add_argument("--whole", action="store_true", help="time the whole estimate, edge detection included")
     args = ap.parse_args()
     config = estimator_config(args.surface, args.match)
     against = bool(args.against_surface or args.against_match)
     config_b = estimator_config(args.against_surface, args.against_match) if against else None
     if args.scenes < 1 or args.repeats < 1:
         raise SystemExit("--scenes and --repeats must be positive")
-    print(f"estimate without edge detection: fastest of {args.repeats} runs per scene, median over {args.scenes} scenes, light {args.light}, {args.threads} threads")
-    print("| part | total ms | " + " | ".join(STAGES) + " | match.voting |")
-    print("|---|---|" + "---|" * (len(STAGES) + 1))
+    if args.edges == "dled":
+        from ppf_meam.dled import DLED
+
+        detector = DLED(num_threads=args.threads)
+    else:
+        detector = CannyEdges()
+    stages = ("edges", *STAGES) if args.whole else STAGES
+    what = f"whole estimate ({args.edges} edges included)" if args.whole else f"estimate without edge detection ({args.edges} edges)"
+    print(f"{what}: fastest of {args.repeats} runs per scene, median over {args.scenes} scenes, light {args.light}, {args.threads} threads")
+    print("| part | total ms | " + " | ".join(stages) + " | match.voting |")
+    print("|---|---|" + "---|" * (len(stages) + 1))
     paired: list[str] = []
     for name in args.parts.split(","):
         ds = cached_bins(name, args.cache, args.bins, 12, args.threads)
@@ -76,17 +91,17 @@ def main() -> None:
         for i in range(min(args.scenes, len(ds))):
             rec = ds[i]
             scene = Scene(rec.images[args.light], rec.cloud, rec.camera_K, rec.camera_dist, rec.T_cam_sensor, units="mm", roi=rec.roi)
-            edges = FixedEdges(CannyEdges()(scene.gray()))
+            edges = detector if args.whole else FixedEdges(detector(scene.gray()))
             runs: list[list[dict[str, float]]] = [[] for _ in ests]
             for _ in range(args.repeats):
                 for est, r in zip(ests, runs):  # alternated: both see the same drift
                     est.edges = edges
                     t = est.estimate(scene).timings_ms
-                    r.append({k: t.get(k, 0.0) for k in (*STAGES, "match.voting")} | {"total": time_without_edges_ms(t)})
+                    r.append({k: t.get(k, 0.0) for k in (*stages, "match.voting")} | {"total": time_without_edges_ms(t) + (t["edges"] if args.whole else 0.0)})
             for b, r in zip(best, runs):
                 b.append(min(r, key=lambda x: x["total"]))
         med = {k: float(np.median([b[k] for b in best[0]])) for k in best[0][0]}
-        print(f"| {name} | {med['total']:.0f} | " + " | ".join(f"{med[k]:.0f}" for k in STAGES) + f" | {med['match.voting']:.0f} |", flush=True)
+        print(f"| {name} | {med['total']:.0f} | " + " | ".join(f"{med[k]:.0f}" for k in stages) + f" | {med['match.voting']:.0f} |", flush=True)
         if against:
             a, b = (float(np.median([x["total"] for x in runs_])) for runs_ in best)
             ratio = float(np.median([y["total"] / x["total"] for x, y in zip(*best)]))

@@ -769,3 +769,12 @@ def test_the_exploration_gives_the_same_poses_whatever_the_thread_count():
     one = PoseEstimator(model, surface=part, num_threads=1).estimate(scene)
     np.testing.assert_array_equal(one.poses_sensor, two.poses_sensor)
     assert [d.score for d in one.match.detections] == [d.score for d in two.match.detections]
+    # Every pose weighed is on the result, best first, the outputs among them, whatever
+    # the thread count too.
+    scores = [c.score for c in two.candidates]
+    assert len(two.candidates) > len(two) and scores == sorted(scores, reverse=True)
+    assert all(any(c is d for c in two.candidates) for d in two.match.detections)
+    assert scores == [c.score for c in one.candidates]
+    # Without a second stage the candidates are the vote's detections.
+    plain = PoseEstimator(model, num_threads=2).estimate(scene)
+    assert len(plain) > 0 and plain.candidates == plain.match.detections

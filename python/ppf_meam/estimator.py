@@ -633,7 +633,11 @@ def _with_fields(defaults, settings: str, what: str):
 
 @dataclass(frozen=True)
 class Estimate:
-    """Ranked poses of one scene and how they came about."""
+    """Ranked poses of one scene and how they came about.
+
+    ``candidates``: every pose the estimator weighed, best first, before one pose per place
+    and the top K (the second stage's whole ranking, refined and rescored; without a second
+    stage, the vote's detections): where an instance that is not among the outputs went."""
 
     poses_sensor: np.ndarray = field(repr=False)
     poses_camera: np.ndarray = field(repr=False)
@@ -641,6 +645,7 @@ class Estimate:
     timings_ms: dict[str, float]
     edges: np.ndarray = field(repr=False)
     boundary: np.ndarray = field(repr=False)
+    candidates: tuple = field(default=(), repr=False)
 
     def __len__(self) -> int:
         return len(self.poses_sensor)
@@ -1250,6 +1255,9 @@ class PoseEstimator:
                 explored = self._explored_hypotheses(seeds, pts, tan)
                 ranked = sorted(ranked + self._refine_on_surface(explored, stage, surface), key=lambda x: -x.score)
                 t["surface.explore"] = (time.perf_counter() - t0) * 1e3
+            candidates = tuple(ranked)
             res = replace(res, detections=self._one_per_place(ranked, surface, k_out))
+        else:
+            candidates = res.detections
         poses = res.poses
-        return Estimate(poses, np.einsum("ij,njk->nik", scene.T_cam_sensor, poses), res, t, edges, pts)
+        return Estimate(poses, np.einsum("ij,njk->nik", scene.T_cam_sensor, poses), res, t, edges, pts, candidates)
