@@ -186,7 +186,8 @@ of the down / flat / up-convolution family (Simo-Serra et al. 2016). Written by
 ## Interface
 
 - input `image`: (N, 1, H, W) float32, gray / 255 in [0, 1]; H and W multiples of the stride (8):
-  pad (edge replication) and crop the output back;
+  pad at the bottom and right (the runtime reflects; the scores below replicate the edge) and
+  crop the output back;
 - output `edges`: (N, 1, H, W) float32 edge probability in [0, 1]; binarise at 30 / 255 (DLED's
   e_thre), then thin;
 - ONNX opset 18; `metadata_props`: variant, stride, net_config, threshold, training_command, ...
