@@ -118,6 +118,27 @@ def test_images_darken_from_a_to_d(scene):
     assert all(img.dtype == np.uint8 and img.shape == (1024, 1280) for img in scene.images.values())
 
 
+def test_geometric_edges_outline_every_part_and_do_not_depend_on_the_light(scene):
+    import cv2
+
+    e, m = scene.edges_camera, scene.mask_camera
+    assert e.dtype == bool and e.shape == m.shape
+    # Every boundary between two instances (a part's outline on the bin or on another part)
+    # has an edge within a pixel ...
+    boundary = np.zeros_like(e)
+    boundary[:, :-1] |= m[:, :-1] != m[:, 1:]
+    boundary[:-1] |= m[:-1] != m[1:]
+    near = cv2.dilate(e.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    assert boundary.sum() > 1000 and np.mean(near[boundary]) > 0.98, np.mean(near[boundary])
+    # ... the bracket's creases show inside its outline too, and they are lines, not regions
+    # (a face seen at a grazing angle is no edge).
+    inner = e & (cv2.erode(m.astype(np.float32), np.ones((5, 5), np.uint8)) == cv2.dilate(m.astype(np.float32), np.ones((5, 5), np.uint8))) & (m >= 0)
+    assert inner.sum() > 0.1 * boundary.sum() and e.mean() < 0.02, (inner.sum(), e.mean())
+    # Geometry alone: the same pile under another light has the same edges.
+    dark = simulate_scene(l_bracket(), 10, rng=np.random.default_rng(5), lights=("D",), num_threads=2)
+    np.testing.assert_array_equal(dark.edges_camera, e)
+
+
 def test_sensor_cloud_is_organized_with_missing_data(scene):
     c = scene.cloud
     assert c.shape == (512, 640, 3) and c.dtype == np.float32
@@ -163,6 +184,10 @@ def test_same_seed_same_bytes_whatever_the_threads(tmp_path):
     rec = a[1]
     assert set(rec.images) == {"A", "C"} and rec.cloud.shape == (512, 640, 3)
     assert rec.T_sensor_model.shape == (4, 4, 4) and np.allclose(rec.T_cam_model[0], rec.T_cam_sensor @ rec.T_sensor_model[0])
+    assert rec.edges_camera.shape == (1024, 1280) and rec.edges_camera.dtype == bool and rec.edges_camera.any()
+    # A scene of an earlier version, without the edge map, still loads.
+    (a.root / "scenes" / "000001" / "edges_camera.png").unlink()
+    assert SimDataset(a.root)[1].edges_camera is None
     c = simulate_dataset(l_bracket(), tmp_path / "c", part_name="l_bracket", scenes=1, parts_per_scene=4, lights=("A",), seed=4, num_threads=2)
     assert _digest(c.root)["scenes/000000/image_A.png"] != da["scenes/000000/image_A.png"]
 

@@ -13,6 +13,10 @@
     DIR/scenes/000000/cloud.npy      organized float32 (H, W, 3) cloud, sensor frame, NaN = none
     DIR/scenes/000000/mask_camera.png, mask_sensor.png
                                      uint16 instance masks: 0 = no part, i + 1 = instance i
+    DIR/scenes/000000/edges_camera.png
+                                     8-bit, 255 = the camera image's geometric edge (outlines,
+                                     depth jumps, creases; render.geometric_edges); absent in
+                                     datasets of earlier versions
 
 Each scene folder is written to a temporary folder and renamed, so a scene is there whole or
 not at all; ``dataset.json`` is written last.
@@ -83,6 +87,8 @@ def write_scene(root: str | os.PathLike[str], index: int, scene: SimulatedScene)
         np.save(tmp / "cloud.npy", scene.cloud)
         for name, m in (("mask_camera", scene.mask_camera), ("mask_sensor", scene.mask_sensor)):
             cv2.imwrite(str(tmp / f"{name}.png"), (m + 1).astype(np.uint16))
+        if scene.edges_camera is not None and not cv2.imwrite(str(tmp / "edges_camera.png"), np.where(scene.edges_camera, 255, 0).astype(np.uint8)):
+            raise OSError(f"could not write edges_camera.png in {tmp}")
         if final.exists():
             shutil.rmtree(final)
         tmp.rename(final)
@@ -130,6 +136,7 @@ class SceneRecord:
     mask_sensor: np.ndarray = field(repr=False)
     path: Path
     roi: RegionOfInterest | None = None
+    edges_camera: np.ndarray | None = field(default=None, repr=False)
 
 
 def load_scene(folder: str | os.PathLike[str]) -> SceneRecord:
@@ -154,6 +161,12 @@ def load_scene(folder: str | os.PathLike[str]) -> SceneRecord:
         if m is None:
             raise InvalidInputError(f"`folder`: missing or damaged {name}.png in {f}")
         masks[name] = m.astype(np.int32) - 1
+    edges = None
+    if (f / "edges_camera.png").is_file():
+        e = cv2.imread(str(f / "edges_camera.png"), cv2.IMREAD_UNCHANGED)
+        if e is None or e.ndim != 2:
+            raise InvalidInputError(f"`folder`: damaged edges_camera.png in {f}")
+        edges = e > 0
     stack = lambda key: np.array([g[key] for g in gt], dtype=np.float64).reshape(-1, 4, 4)  # noqa: E731
     return SceneRecord(
         images=images,
@@ -170,6 +183,7 @@ def load_scene(folder: str | os.PathLike[str]) -> SceneRecord:
         mask_sensor=masks["mask_sensor"],
         path=f,
         roi=RegionOfInterest.from_json(cam["roi"]) if "roi" in cam else None,
+        edges_camera=edges,
     )
 
 

@@ -19,6 +19,7 @@ from .._validate import InvalidInputError
 from .camera import Camera
 
 __all__ = [
+    "geometric_edges",
     "Geometry",
     "Material",
     "MATERIALS",
@@ -94,6 +95,33 @@ class Geometry:
     normals: np.ndarray = field(repr=False)
     instance: np.ndarray = field(repr=False)
     view_dirs: np.ndarray = field(repr=False)
+
+
+def geometric_edges(geom: Geometry, *, crease_deg: float = 30.0, depth_jump: float = 1.0) -> np.ndarray:
+    """The geometry's edges in its image, (H, W) bool: where a pixel and its right or lower
+    neighbour see different instances (or one of them nothing), or surfaces that do not join
+    (each hit more than ``depth_jump``, scene units, off the other's tangent plane: an outline
+    over the same part; a surface seen at a grazing angle does join), the nearer pixel of the
+    two (an outline lies on what is in front); and where they see one surface bending by more
+    than ``crease_deg``, the left or upper pixel (a crease). The simulator's own edges: a
+    ground truth no lighting makes or hides."""
+    depth = np.where(np.isfinite(geom.depth), geom.depth, np.inf)
+    inst, points, normals = geom.instance, geom.points, geom.normals
+    edges = np.zeros(depth.shape, dtype=bool)
+    cos_crease = np.cos(np.radians(crease_deg))
+    for first, second in (((slice(None), slice(None, -1)), (slice(None), slice(1, None))), ((slice(None, -1), slice(None)), (slice(1, None), slice(None)))):
+        da, db = depth[first], depth[second]
+        both = np.isfinite(da) & np.isfinite(db)
+        with np.errstate(invalid="ignore"):
+            step = points[second] - points[first]
+            apart = (np.abs(np.sum(normals[first] * step, axis=-1)) > depth_jump) & (np.abs(np.sum(normals[second] * step, axis=-1)) > depth_jump)
+            bend = np.sum(normals[first] * normals[second], axis=-1) < cos_crease
+        jump = (inst[first] != inst[second]) | (both & apart)
+        a_nearer = da <= db
+        edges[first] |= jump & a_nearer & np.isfinite(da)
+        edges[second] |= jump & ~a_nearer & np.isfinite(db)
+        edges[first] |= both & ~jump & bend
+    return edges
 
 
 def render_geometry(scene, camera: Camera, *, num_threads: int = 0) -> Geometry:

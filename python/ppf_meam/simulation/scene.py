@@ -11,7 +11,7 @@ import trimesh
 from .._validate import InvalidInputError
 from .camera import Camera, look_at
 from .pile import BIN_INSTANCE, Bin, Pile, drop_parts, ray_scene
-from .render import LIGHT_CONDITIONS, MATERIALS, Material, SensorParams, light_terms, render_geometry, render_image, render_sensor_cloud
+from .render import LIGHT_CONDITIONS, MATERIALS, Material, SensorParams, geometric_edges, light_terms, render_geometry, render_image, render_sensor_cloud
 
 __all__ = ["Rig", "SimulatedScene", "default_rig", "simulate_scene", "visible_fractions"]
 
@@ -55,6 +55,8 @@ class SimulatedScene:
     visib_sensor: np.ndarray = field(repr=False)
     rig: Rig = field(repr=False)
     pile: Pile = field(repr=False)
+    # The camera image's geometric edges (render.geometric_edges), (H, W) bool.
+    edges_camera: np.ndarray | None = field(default=None, repr=False)
 
 
 def bin_roi(bin: Bin, T_sensor_world: np.ndarray, *, margin: float = 3.0, headroom: float = 50.0):
@@ -139,4 +141,5 @@ def simulate_scene(
         visib_sensor=visible_fractions(world, pile, rig.sensor, num_threads=num_threads),
         rig=rig,
         pile=pile,
+        edges_camera=geometric_edges(cam_geom),
     )
