@@ -89,3 +89,28 @@ def test_reads_real_simulator_output(tmp_path):
     assert s.lights == ["A", "C"] and s.shots["A"].shape == (1024, 1280)
     assert s.shots["C"].mean() < s.shots["A"].mean()
     assert 0.001 < (s.edges > 0).mean() < 0.2
+    # The simulator's geometric edges as the ground truth: the scene's own map, lines along
+    # the parts' outlines that Canny of light A mostly finds too (it adds shadows and shading).
+    (g,) = load_image_sets(tmp_path / "sim", ground_truth="geometric")
+    stored = cv2.imread(str(tmp_path / "sim" / "scenes" / "000000" / "edges_camera.png"), cv2.IMREAD_UNCHANGED)
+    np.testing.assert_array_equal(g.edges, np.where(stored > 0, 255, 0))
+    assert set(np.unique(g.edges)) == {0, 255} and 0.001 < (g.edges > 0).mean() < 0.05
+    near_canny = cv2.dilate(s.edges, np.ones((5, 5), np.uint8)) > 0
+    assert np.mean(near_canny[g.edges > 0]) > 0.7
+    np.testing.assert_array_equal(g.shots["C"], s.shots["C"])
+    with pytest.raises(ValueError, match="ground_truth"):
+        load_image_sets(tmp_path / "sim", ground_truth="sobel")
+    # A dataset simulated before the edge maps were written says what to do.
+    (tmp_path / "sim" / "scenes" / "000000" / "edges_camera.png").unlink()
+    with pytest.raises(ValueError, match="simulate it again"):
+        load_image_sets(tmp_path / "sim", ground_truth="geometric")
+
+
+def test_geometric_ground_truth_refuses_captured_sets(tmp_path):
+    d = tmp_path / "cap" / "s"
+    d.mkdir(parents=True)
+    for name in ("bright", "dark_1"):
+        cv2.imwrite(str(d / f"{name}.png"), np.zeros((8, 8), np.uint8))
+    assert len(load_image_sets(tmp_path / "cap")) == 1
+    with pytest.raises(ValueError, match="captured sets have no geometry"):
+        load_image_sets(tmp_path / "cap", ground_truth="geometric")

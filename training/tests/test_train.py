@@ -117,9 +117,11 @@ def test_checkpoint_errors(tmp_path):
 
 
 def test_config_round_trips_through_json(tmp_path):
-    cfg = TrainConfig(data=("a", "b"), out="o", val=("v",), lights=("A", "C"), net_kwargs={"width": 8})
+    cfg = TrainConfig(data=("a", "b"), out="o", val=("v",), lights=("A", "C"), net_kwargs={"width": 8}, ground_truth="geometric")
     assert TrainConfig.from_json(json.loads(json.dumps(cfg.to_json()))) == cfg
     with pytest.raises(ValueError, match="optimizer"):
         TrainConfig(data=("a",), out="o", optimizer="sgd")
+    with pytest.raises(ValueError, match="ground_truth"):
+        TrainConfig(data=("a",), out="o", ground_truth="sobel")
     with pytest.raises(ValueError, match="stride"):
         train(TrainConfig(data=("a",), out=str(tmp_path), crop=30), train_sets=synthetic_sets(1), val_sets=[])

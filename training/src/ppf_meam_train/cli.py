@@ -49,6 +49,7 @@ def _add_train_options(p: argparse.ArgumentParser) -> None:
     d.add_argument("--gradient", type=float, default=0.5, help="largest relative illumination change centre -> side (default 0.5)")
     d.add_argument("--no-flips", action="store_true", help="no random horizontal / vertical flips")
     d.add_argument("--lights", default=None, help="comma-separated light names to use (default all)")
+    d.add_argument("--ground-truth", default="canny", choices=("canny", "geometric"), help="canny of the well-lit image (default, the paper's) or the simulator's geometric edges (simulated data only)")
     r = p.add_argument_group("run")
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--workers", type=int, default=0, help="data loader worker processes (default 0: in the training process)")
@@ -75,7 +76,7 @@ def _train_config(a: argparse.Namespace, **over):
         data=tuple(a.data), out=a.out, val=tuple(a.val or ()), variant=a.variant, net_kwargs=kw, epochs=a.epochs, batch=a.batch,
         loss=a.loss, optimizer=a.optimizer, lr=a.lr, lr_schedule=a.lr_schedule, weight_decay=a.weight_decay, crop=a.crop,
         repeats=a.repeats, synthetic=a.synthetic, darken=DarkenConfig(exposure=tuple(a.exposure), gradient=a.gradient), flips=not a.no_flips,
-        lights=tuple(a.lights.split(",")) if a.lights else None, seed=a.seed, workers=a.workers, threads=a.threads, device=a.device,
+        lights=tuple(a.lights.split(",")) if a.lights else None, ground_truth=a.ground_truth, seed=a.seed, workers=a.workers, threads=a.threads, device=a.device,
         val_every=a.val_every, val_max_sets=a.val_max_sets, max_minutes=a.max_minutes, init=a.init, progress=a.progress, command=_command_line(),
     )
     fields.update(over)
@@ -109,7 +110,7 @@ def _cmd_evaluate(a: argparse.Namespace) -> int:
     from .evaluate import BASELINES, OnnxEdgeModel, evaluate_methods, format_table, results_to_json
 
     tol = a.tolerances
-    sets = load_image_sets(a.data, lights=tuple(a.lights.split(",")) if a.lights else None)
+    sets = load_image_sets(a.data, lights=tuple(a.lights.split(",")) if a.lights else None, ground_truth=a.ground_truth)
     methods = {}
     if a.onnx:
         methods["dled"] = OnnxEdgeModel(a.onnx, threads=a.threads, threshold=a.threshold, thinning=not a.no_thinning)
@@ -155,7 +156,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     t = sub.add_parser("train", help="train a network on image-set folders", description=(
         "Train on folders of captured image sets (DIR/<set>/bright.png + dark_*.png) or simulated datasets "
-        "(ppf-meam simulate; light A is the well-lit one). Ground truth: Canny(well-lit, 50, 100). Under torchrun "
+        "(ppf-meam simulate; light A is the well-lit one). Ground truth: Canny(well-lit, 50, 100), or --ground-truth geometric. Under torchrun "
         "(WORLD_SIZE set) every process trains its share with DistributedDataParallel; rank 0 writes OUT."))
     t.add_argument("data", nargs="+", help="training data folders")
     t.add_argument("--val", nargs="+", default=(), help="validation data folders (F-score per light each epoch); put DATA before it")
@@ -174,7 +175,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.set_defaults(func=_cmd_export)
 
     v = sub.add_parser("evaluate", help="edge P / R / F per light of DLED and Canny baselines", description=(
-        "Precision, recall and F at pixel tolerances against Canny(well-lit, 50, 100). DLED output is binarised at "
+        "Precision, recall and F at pixel tolerances against Canny(well-lit, 50, 100) (or --ground-truth geometric). DLED output is binarised at "
         "--threshold and Zhang-Suen thinned; baselines: canny (fixed 50/100) and canny-auto (median rule)."))
     v.add_argument("data", nargs="+", help="data folders (either layout)")
     v.add_argument("--onnx", help="exported model")
@@ -184,6 +185,7 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--no-thinning", action="store_true")
     v.add_argument("--no-baselines", action="store_true")
     v.add_argument("--lights", default=None, help="comma-separated light names (default all)")
+    v.add_argument("--ground-truth", default="canny", choices=("canny", "geometric"), help="score against canny of the well-lit image (default) or the simulator's geometric edges")
     v.add_argument("--threads", type=int, default=2, help="onnxruntime threads (default 2)")
     v.add_argument("--json", action="store_true", help="machine-readable output")
     v.set_defaults(func=_cmd_evaluate)

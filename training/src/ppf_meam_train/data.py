@@ -4,6 +4,9 @@ An *image set* is one scene shot under several lights: one well-lit image and da
 same view. Ground truth is the Canny edge map of the well-lit image with fixed thresholds
 (:data:`GT_CANNY_LOW`, :data:`GT_CANNY_HIGH`: ``cv2.Canny(gray, 50, 100)``, the runtime's
 ``CannyEdges`` defaults), reused for every darker shot of the set, as in DLED (Liu et al. 2019).
+For simulated datasets the simulator's geometric edges (``ground_truth="geometric"``: the scene's
+``edges_camera.png``, outlines, depth jumps and creases, without the shadows and shading edges
+that Canny of the well-lit image holds) are the other choice.
 
 Two layouts are read (:func:`load_image_sets` tells them apart):
 
@@ -19,6 +22,7 @@ Simulated datasets (``ppf_meam.simulation.simulate_dataset``)::
 
     DIR/dataset.json
     DIR/scenes/<NNNNNN>/image_<L>.png   L = A, B, C, D; A is the well-lit one
+    DIR/scenes/<NNNNNN>/edges_camera.png  the geometric edges (255 = edge), for "geometric"
 
 A folder whose sub-folders are simulated datasets (``DIR/<name>/dataset.json``) is read as all of
 them. Nothing here imports ``ppf_meam``: the runtime package is not needed to read its datasets.
@@ -42,6 +46,7 @@ from .augment import DarkenConfig, darken, random_crop, random_flip
 __all__ = [
     "GT_CANNY_HIGH",
     "GT_CANNY_LOW",
+    "GROUND_TRUTHS",
     "IMAGE_SUFFIXES",
     "CropDataset",
     "ImageSet",
@@ -57,6 +62,9 @@ GT_CANNY_LOW = 50
 GT_CANNY_HIGH = 100
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
 SIM_BRIGHT_LIGHT = "A"
+#: Ground-truth rules: Canny of the well-lit image (any layout), or the simulator's geometric
+#: edges (simulated datasets only).
+GROUND_TRUTHS = ("canny", "geometric")
 
 
 def ground_truth(bright: np.ndarray) -> np.ndarray:
@@ -85,13 +93,17 @@ class ImageSet:
         return sorted(self.shots)
 
     @staticmethod
-    def from_shots(name: str, bright: str, shots: dict[str, np.ndarray]) -> ImageSet:
+    def from_shots(name: str, bright: str, shots: dict[str, np.ndarray], edges: np.ndarray | None = None) -> ImageSet:
+        """The set of ``shots``; its ground truth ``edges`` (uint8, 0 or 255), or when None
+        Canny of the well-lit shot."""
         if bright not in shots:
             raise ValueError(f"image set {name}: no well-lit shot {bright!r} among {sorted(shots)}")
         shapes = {k: v.shape for k, v in shots.items()}
         if len(set(shapes.values())) != 1:
             raise ValueError(f"image set {name}: shots differ in size: {shapes}")
-        return ImageSet(name, bright, shots, shots[bright], ground_truth(shots[bright]))
+        if edges is not None and edges.shape != shots[bright].shape:
+            raise ValueError(f"image set {name}: its edge map is {edges.shape}, its shots {shots[bright].shape}")
+        return ImageSet(name, bright, shots, shots[bright], ground_truth(shots[bright]) if edges is None else edges)
 
 
 def read_gray(path: str | os.PathLike[str]) -> np.ndarray:
@@ -131,7 +143,7 @@ def _load_captured(root: Path) -> list[ImageSet]:
     return sets
 
 
-def _load_simulated(root: Path, lights: tuple[str, ...] | None) -> list[ImageSet]:
+def _load_simulated(root: Path, lights: tuple[str, ...] | None, truth: str) -> list[ImageSet]:
     info = json.loads((root / "dataset.json").read_text())
     if not str(info.get("format", "")).startswith("ppf-meam-sim/"):
         raise ValueError(f"{root}: dataset.json has format {info.get('format')!r}, not a ppf-meam simulated dataset")
@@ -142,14 +154,25 @@ def _load_simulated(root: Path, lights: tuple[str, ...] | None) -> list[ImageSet
             light = p.stem.split("_", 1)[1]
             if lights is None or light in lights or light == SIM_BRIGHT_LIGHT:
                 shots[light] = read_gray(p)
-        sets.append(ImageSet.from_shots(f"{root.name}/{folder.name}", SIM_BRIGHT_LIGHT, shots))
+        edges = None
+        if truth == "geometric":
+            if not (folder / "edges_camera.png").is_file():
+                raise ValueError(f"{folder}: no edges_camera.png for the geometric ground truth (simulated by an earlier ppf-meam: simulate it again)")
+            edges = np.where(read_gray(folder / "edges_camera.png") > 0, 255, 0).astype(np.uint8)
+        sets.append(ImageSet.from_shots(f"{root.name}/{folder.name}", SIM_BRIGHT_LIGHT, shots, edges))
     return sets
 
 
-def load_image_sets(paths: list[str | os.PathLike[str]] | str | os.PathLike[str], *, lights: tuple[str, ...] | None = None) -> list[ImageSet]:
+def load_image_sets(
+    paths: list[str | os.PathLike[str]] | str | os.PathLike[str], *, lights: tuple[str, ...] | None = None, ground_truth: str = "canny",
+) -> list[ImageSet]:
     """Read every image set under ``paths`` (captured or simulated layouts, see the module
     docstring). ``lights`` keeps only those light names (the well-lit one is always read, for
-    the ground truth). Raises ``ValueError`` for a folder that holds neither layout."""
+    the ground truth). ``ground_truth``: one of :data:`GROUND_TRUTHS` ("geometric" reads the
+    simulator's edge maps and refuses captured sets). Raises ``ValueError`` for a folder that
+    holds neither layout."""
+    if ground_truth not in GROUND_TRUTHS:
+        raise ValueError(f"`ground_truth` must be one of {GROUND_TRUTHS}, got {ground_truth!r}")
     if isinstance(paths, (str, os.PathLike)):
         paths = [paths]
     sets: list[ImageSet] = []
@@ -157,10 +180,12 @@ def load_image_sets(paths: list[str | os.PathLike[str]] | str | os.PathLike[str]
         if not p.is_dir():
             raise ValueError(f"data folder {p} does not exist")
         if (p / "dataset.json").is_file():
-            found = _load_simulated(p, lights)
+            found = _load_simulated(p, lights, ground_truth)
         else:
             sims = sorted(c for c in p.iterdir() if (c / "dataset.json").is_file())
-            found = [s for c in sims for s in _load_simulated(c, lights)] if sims else _load_captured(p)
+            if not sims and ground_truth == "geometric":
+                raise ValueError(f"data folder {p}: the geometric ground truth needs simulated datasets (dataset.json); captured sets have no geometry")
+            found = [s for c in sims for s in _load_simulated(c, lights, ground_truth)] if sims else _load_captured(p)
         if not found:
             raise ValueError(
                 f"data folder {p}: no image sets (expected <set>/bright.png + <set>/dark_*.png, or a simulated dataset with dataset.json)"

@@ -38,7 +38,7 @@ from torch.utils.data import DataLoader
 from torch.utils.data.distributed import DistributedSampler
 
 from .augment import DarkenConfig
-from .data import CropDataset, ImageSet, load_image_sets, to_input
+from .data import GROUND_TRUTHS, CropDataset, ImageSet, load_image_sets, to_input
 from .losses import get_loss
 from .metrics import E_THRE, EdgeCounts, binarize, edge_counts, thin
 from .nets import EdgeNet, build_net, pad_to_stride
@@ -70,6 +70,9 @@ class TrainConfig:
         well-lit image, ``repeats`` times; ``crop`` must be a multiple of the net's stride.
     lights:
         Light names to train on (None = all); the well-lit shot is always read for the truth.
+    ground_truth:
+        ``"canny"`` (Canny of the well-lit shot, the paper's) or ``"geometric"`` (the
+        simulator's edge maps; simulated data only), for training and validation alike.
     val_every, val_max_sets:
         Validate every this many epochs (0 = never) on at most this many sets (0 = all).
     init:
@@ -99,6 +102,7 @@ class TrainConfig:
     darken: DarkenConfig = DarkenConfig()
     flips: bool = True
     lights: tuple[str, ...] | None = None
+    ground_truth: str = "canny"
     seed: int = 0
     workers: int = 0
     threads: int = 0
@@ -123,6 +127,8 @@ class TrainConfig:
         if self.device not in ("auto", "cpu", "cuda"):
             raise ValueError(f"`device` must be 'auto', 'cpu' or 'cuda', got {self.device!r}")
         get_loss(self.loss)
+        if self.ground_truth not in GROUND_TRUTHS:
+            raise ValueError(f"`ground_truth` must be one of {GROUND_TRUTHS}, got {self.ground_truth!r}")
 
     def to_json(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -281,9 +287,9 @@ def train(config: TrainConfig, *, train_sets: list[ImageSet] | None = None, val_
     if rank == 0:
         out.mkdir(parents=True, exist_ok=True)
     if train_sets is None:
-        train_sets = load_image_sets(list(config.data), lights=config.lights)
+        train_sets = load_image_sets(list(config.data), lights=config.lights, ground_truth=config.ground_truth)
     if val_sets is None:
-        val_sets = load_image_sets(list(config.val), lights=config.lights) if config.val else []
+        val_sets = load_image_sets(list(config.val), lights=config.lights, ground_truth=config.ground_truth) if config.val else []
     if config.val_max_sets:
         val_sets = val_sets[: config.val_max_sets]
 
