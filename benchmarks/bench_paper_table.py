@@ -5,7 +5,7 @@ the poses are whose turn margin (how much better they explain the image than the
 turn) is at least 0.15.
 
     python benchmarks/bench_paper_table.py [--scenes 20] [--parts-per-scene 12] [--lights A,B,C,D]
-        [--detectors canny,dled] [--evaluate-scenes N] [--cache /tmp/ppf-meam-bins] [--out bench-results] [--threads 2]
+        [--detectors canny,dled] [--dled-model FILE.onnx] [--evaluate-scenes N] [--cache /tmp/ppf-meam-bins] [--out bench-results] [--threads 2]
         [--seed 2026] [--surface field=value,...] [--match field=value,...]
 
 Datasets are simulated once into --cache (seed --seed + part index) and reused. The README's
@@ -33,7 +33,7 @@ PAPER_PARTS = ("ridged_plate", "l_bracket", "pipe_tee", "drilled_block")
 TURN_MARGIN = 0.15
 
 
-def detectors(names: list[str]) -> dict:
+def detectors(names: list[str], dled_model: str | None = None) -> dict:
     out = {}
     for n in names:
         if n == "canny":
@@ -41,7 +41,7 @@ def detectors(names: list[str]) -> dict:
         elif n == "dled":
             from ppf_meam.dled import DLED
 
-            out[n] = DLED()
+            out[n] = DLED(dled_model)
         else:
             raise SystemExit(f"unknown detector {n!r}")
     return out
@@ -103,13 +103,14 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--seed", type=int, default=TABLE_SEED, help=f"bins' seed (part index added); {TABLE_SEED} = the README's tables")
     ap.add_argument("--no-merged", action="store_true", help="skip the merged-model comparison")
+    ap.add_argument("--dled-model", default=None, help="the DLED detector's .onnx (default: the shipped model)")
     ap.add_argument("--evaluate-scenes", type=int, default=None, help="evaluate only the first N scenes of each dataset")
     ap.add_argument("--surface", default="", help="SurfaceRefinement overrides, e.g. free_space_weight=0,rounds=2")
     ap.add_argument("--match", default="", help="MatchConfig overrides of the B2B-TL voting, e.g. max_entries_per_key=200")
     args = ap.parse_args()
     config = estimator_config(args.surface, args.match)
     lights = args.lights.split(",")
-    dets = detectors(args.detectors.split(","))
+    dets = detectors(args.detectors.split(","), args.dled_model)
     reports, merged_rows = [], []
     # The table's bins carry every light; other seeds are simulated under the lights asked for.
     lights_made = ALL_LIGHTS if args.seed == TABLE_SEED else tuple(lights)

@@ -62,6 +62,18 @@ def test_estimate_timing_runs_on_one_bin(cache):
     assert last[1].strip() == "l_bracket" and all(float(v) > 0 for v in last[2:5])
 
 
+def test_whole_dled_estimate_timing_counts_the_network(cache):
+    out = run_bench(
+        "bench_estimate.py", "--parts", "l_bracket", "--scenes", "1", "--repeats", "1", "--bins", "1", "--cache", str(cache), "--surface", "focus_factor=0",
+        "--edges", "dled", "--whole",
+    )
+    assert "whole estimate (dled edges included)" in out
+    header = next(line for line in out.splitlines() if line.startswith("| part |")).split("|")
+    row = next(line for line in out.splitlines() if line.startswith("| l_bracket |")).split("|")
+    edges, total = float(row[header.index(" edges ")]), float(row[header.index(" total ms ")])
+    assert 0 < edges < total
+
+
 @pytest.mark.parametrize(("script", "args"), [("bench_dled.py", ("--repeats", "1")), ("bench_simulator.py", ("--parts", "4", "--repeats", "1"))])
 def test_small_benchmarks_run(script, args):
     assert run_bench(script, *args).strip()
