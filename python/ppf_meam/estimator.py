@@ -407,8 +407,9 @@ class SurfaceRefinement:
     light B, and 6 of 12 on 60 tuning bins, light A; the other three parts' outputs had none.
     60 tuning bins, light A, Canny: drilled block 96.3 -> 97.0 %, under light B 87.0 -> 90.0
     %, on 60 fresh ones (``--seed 7000``) 93.0 -> 94.7 %; the other parts within one pose.
-    First tried with only the unjudged telling share as blind: the same 97.0 %, and on the
-    README bins one DLED cell either way.) And times
+    First tried with only the unjudged telling share as blind: the same 97.0 %; on the
+    README bins Canny B 78 and DLED A-D 94 / 85 / 87 / 63 % against 79 and 93 / 86 / 85 / 66
+    %.) And times
     ``max(0, 1 - free_space_weight * v)``, where ``v`` is the share of the pose's
     sensor-facing surface samples behind which the sensor saw a cloud point more than
     ``free_space_tolerance`` (fraction of D) farther away: it looks through where the pose
