@@ -399,7 +399,7 @@ class SurfaceRefinement:
     pose a coin toss and the image shows nothing that tells its side either (its telling share
     not judged, or at most ``telling_edges_floor``: a block seen from the side, no hole rim in
     view), it is a blind coin toss, and the evidence cap falls to ``blind_toss_confidence``
-    (0.3) at ``e`` = 0 instead of 0.5 (only while the telling share is measured:
+    (0.3; 0.5 = off) at ``e`` = 0 instead of 0.5 (only while the telling share is measured:
     ``clear_telling_edges`` or ``telling_turn_gap`` above 0). The ranking then takes a
     half-seen block whose side the view decides before a whole one seen from the side. (At
     the outputs without it, such poses (evidence below ``clear_evidence``) were right 2 of 8
@@ -526,7 +526,7 @@ class SurfaceRefinement:
         ranges = {
             "sampling_fraction": (1e-4, 1.0), "coarse_distance": (1e-4, 1.0), "fine_distance": (1e-4, 1.0),
             "surface_weight": (0.0, 1.0), "max_shift": (0.0, 10.0), "max_turn_deg": (0.0, 180.0),
-            "edge_tolerance_px": (0.0, 50.0), "flip_margin": (0.0, 1.0), "flip_align": (0.0, 1.0), "nudge_deg": (0.0, 45.0), "clear_margin": (0.0, 1.0), "clear_evidence": (0.0, 1.0), "clear_telling_edges": (0.0, 1.0), "telling_edges_floor": (0.0, 1.0), "blind_toss_confidence": (0.0, 1.0), "telling_turn_gap": (0.0, 1.0),
+            "edge_tolerance_px": (0.0, 50.0), "flip_margin": (0.0, 1.0), "flip_align": (0.0, 1.0), "nudge_deg": (0.0, 45.0), "clear_margin": (0.0, 1.0), "clear_evidence": (0.0, 1.0), "clear_telling_edges": (0.0, 1.0), "telling_edges_floor": (0.0, 1.0), "blind_toss_confidence": (0.0, 0.5), "telling_turn_gap": (0.0, 1.0),
             "free_space_tolerance": (1e-3, 1.0), "free_space_weight": (0.0, 10.0),
             "surface_sampling_fraction": (0.01, 0.5), "surface_d_angle_deg": (0.5, 45.0), "surface_seen_share": (0.0, 1.0),
             "focus_radius": (0.05, 2.0), "explore_radius": (0.05, 2.0), "focus_ref_fraction": (1e-3, 1.0),
