@@ -40,10 +40,20 @@ def scene_alone(part, direction) -> tuple:
     return Scene(img, cloud, K), truth
 
 
+def looking_at(part, eye, direction):
+    """T_world_cam of a camera at ``eye`` looking at ``part``'s centre from ``direction``."""
+    return look_at(eye, part.bounds.mean(axis=0), up=np.array([0, 0, 1.0]) if abs(direction[2]) < 0.9 else np.array([0, 1.0, 0]))
+
+
+def cloud_in_frame(geometry, T_world_cam, width, height):
+    """A render's hits as an organized float32 cloud in that camera's frame."""
+    T_cam_world = np.linalg.inv(T_world_cam)
+    return (geometry.points.reshape(-1, 3) @ T_cam_world[:3, :3].T + T_cam_world[:3, 3]).reshape(height, width, 3).astype(np.float32)
+
+
 def render_alone(part, direction, *, distance=500.0, K=None):
-    centre = part.bounds.mean(axis=0)
     K = K if K is not None else np.array([[1200.0, 0, 319.5], [0, 1200.0, 239.5], [0, 0, 1]])
-    T_world_cam = look_at(centre + direction * distance, centre, up=np.array([0, 0, 1.0]) if abs(direction[2]) < 0.9 else np.array([0, 1.0, 0]))
+    T_world_cam = looking_at(part, part.bounds.mean(axis=0) + direction * distance, direction)
     cam = Camera(K, np.zeros(5), 640, 480, T_world_cam)
     rs = ray_scene(part.vertices, part.faces, np.zeros(len(part.faces)))
     g = render_geometry(rs, cam)
@@ -51,9 +61,7 @@ def render_alone(part, direction, *, distance=500.0, K=None):
     eye, x_axis = T_world_cam[:3, 3], T_world_cam[:3, 0]
     rig = LightRig(left=tuple(eye - 300 * x_axis), right=tuple(eye + 300 * x_axis), reference_distance=distance)
     img = render_image(light_terms(rs, g, {0: MATERIALS["resin"]}, rig=rig), (6, 24), rng=np.random.default_rng(0))
-    T_cam_world = np.linalg.inv(T_world_cam)
-    cloud = (g.points.reshape(-1, 3) @ T_cam_world[:3, :3].T + T_cam_world[:3, 3]).reshape(480, 640, 3).astype(np.float32)
-    return img, cloud, K, T_cam_world
+    return img, cloud_in_frame(g, T_world_cam, 640, 480), K, np.linalg.inv(T_world_cam)
 
 
 def test_meam_has_one_appearance_model_per_view(bracket_model):
@@ -88,14 +96,11 @@ def test_offset_camera_boundary_agrees_with_registered_case(bracket_model):
     part, _ = bracket_model
     direction = view_directions(26)[0]
     img, cloud_cam, K, T_cam_world = render_alone(part, direction)
-    centre = part.bounds.mean(axis=0)
     T_world_cam = np.linalg.inv(T_cam_world)
-    eye = T_world_cam[:3, 3] + 60.0 * T_world_cam[:3, 0]
-    T_world_sensor = look_at(eye, centre, up=np.array([0, 0, 1.0]) if abs(direction[2]) < 0.9 else np.array([0, 1.0, 0]))
+    T_world_sensor = looking_at(part, T_world_cam[:3, 3] + 60.0 * T_world_cam[:3, 0], direction)
     K_sensor = np.array([[1000.0, 0, 299.5], [0, 1000.0, 224.5], [0, 0, 1]])
     g = render_geometry(ray_scene(part.vertices, part.faces, np.zeros(len(part.faces))), Camera(K_sensor, np.zeros(5), 600, 450, T_world_sensor))
-    T_sensor_world = np.linalg.inv(T_world_sensor)
-    cloud_sensor = (g.points.reshape(-1, 3) @ T_sensor_world[:3, :3].T + T_sensor_world[:3, 3]).reshape(450, 600, 3).astype(np.float32)
+    cloud_sensor = cloud_in_frame(g, T_world_sensor, 600, 450)
     T_cam_sensor = T_cam_world @ T_world_sensor
     registered = Scene(img, cloud_cam, K)
     offset = Scene(img, cloud_sensor, K, T_cam_sensor=T_cam_sensor)

@@ -137,6 +137,14 @@ def test_geometric_edges_outline_every_part_and_do_not_depend_on_the_light(scene
     # Geometry alone: the same pile under another light has the same edges.
     dark = simulate_scene(l_bracket(), 10, rng=np.random.default_rng(5), lights=("D",), num_threads=2)
     np.testing.assert_array_equal(dark.edges_camera, e)
+    # Bad settings are named.
+    from ppf_meam.simulation.render import geometric_edges
+
+    for kwargs, named in ((dict(crease_deg=0.0), "crease_deg"), (dict(depth_jump=float("nan")), "depth_jump"), (dict(depth_jump=-1.0), "depth_jump")):
+        with pytest.raises(InvalidInputError, match=named):
+            geometric_edges(render_geometry(ray_scene(l_bracket().vertices, l_bracket().faces, np.zeros(len(l_bracket().faces))), down_camera()), **kwargs)
+    with pytest.raises(InvalidInputError, match="geom"):
+        geometric_edges(np.zeros((4, 4)))
 
 
 def test_sensor_cloud_is_organized_with_missing_data(scene):
@@ -185,8 +193,12 @@ def test_same_seed_same_bytes_whatever_the_threads(tmp_path):
     assert set(rec.images) == {"A", "C"} and rec.cloud.shape == (512, 640, 3)
     assert rec.T_sensor_model.shape == (4, 4, 4) and np.allclose(rec.T_cam_model[0], rec.T_cam_sensor @ rec.T_sensor_model[0])
     assert rec.edges_camera.shape == (1024, 1280) and rec.edges_camera.dtype == bool and rec.edges_camera.any()
-    # A scene of an earlier version, without the edge map, still loads.
-    (a.root / "scenes" / "000001" / "edges_camera.png").unlink()
+    # A damaged edge map is refused; a scene of an earlier version, without one, still loads.
+    edge_file = a.root / "scenes" / "000001" / "edges_camera.png"
+    edge_file.write_bytes(edge_file.read_bytes()[:40])
+    with pytest.raises(InvalidInputError, match="edges_camera"):
+        SimDataset(a.root)[1]
+    edge_file.unlink()
     assert SimDataset(a.root)[1].edges_camera is None
     c = simulate_dataset(l_bracket(), tmp_path / "c", part_name="l_bracket", scenes=1, parts_per_scene=4, lights=("A",), seed=4, num_threads=2)
     assert _digest(c.root)["scenes/000000/image_A.png"] != da["scenes/000000/image_A.png"]
