@@ -94,7 +94,10 @@ struct VoteState {
     /// Votes per (model point, frame sign, alpha bin) cell: u16 halves the memory the
     /// scattered increments touch (the accumulator of a MEAM model spans megabytes).
     acc: Vec<u16>,
+    /// The cells voted for, each once, in the first `n_touched` places (the rest is room
+    /// for the next bucket's votes: written always, kept only when new, without a branch).
     touched: Vec<u32>,
+    n_touched: usize,
     keys: Vec<u32>,
     seen: HashMap<u32, u128, crate::model::FastKeyHash>,
 }
@@ -119,6 +122,7 @@ pub fn vote(
             || VoteState {
                 acc: vec![0; cells],
                 touched: Vec::new(),
+                n_touched: 0,
                 keys: Vec::new(),
                 seen: HashMap::default(),
             },
@@ -164,6 +168,11 @@ pub fn vote(
                             0 => 1,
                             cap => refs_m.len().div_ceil(cap).max(1),
                         };
+                        // An entry votes for at most 2 signs x 2 bins.
+                        let room = st.n_touched + 4 * refs_m.len().div_ceil(stride);
+                        if st.touched.len() < room {
+                            st.touched.resize(room, 0);
+                        }
                         for ((&mr, &am), &cm) in
                             refs_m.iter().zip(alphas_m).zip(cos_m).step_by(stride)
                         {
@@ -182,17 +191,26 @@ pub fn vote(
                                 let a = if sign == 0 { am - a_s } else { -am - a_s };
                                 let (b, frac) = alpha_bin_position(a, n_alpha);
                                 let base = (mr as usize * n_signs + sign) * n_alpha;
-                                add_vote(&mut st.acc, &mut st.touched, base + b);
+                                add_vote(st, base + b, true);
                                 // Also the neighbouring bin when the angle is in the outer
-                                // half of its bin, on the side it is nearer to.
-                                if params.spread_alpha && (frac - 0.5).abs() > 0.25 {
-                                    let nb = if frac < 0.5 {
-                                        (b + n_alpha - 1) % n_alpha
+                                // half of its bin, on the side it is nearer to (a vote of
+                                // 0 otherwise: the condition is a coin flip to a branch).
+                                let nb = if frac < 0.5 {
+                                    if b == 0 {
+                                        n_alpha - 1
                                     } else {
-                                        (b + 1) % n_alpha
-                                    };
-                                    add_vote(&mut st.acc, &mut st.touched, base + nb);
-                                }
+                                        b - 1
+                                    }
+                                } else if b + 1 == n_alpha {
+                                    0
+                                } else {
+                                    b + 1
+                                };
+                                add_vote(
+                                    st,
+                                    base + nb,
+                                    params.spread_alpha && (frac - 0.5).abs() > 0.25,
+                                );
                             }
                         }
                     }
@@ -226,18 +244,19 @@ pub fn vote(
         .collect()
 }
 
+/// One vote for `cell` when `counts` (none otherwise), without a branch on either.
 #[inline]
-fn add_vote(acc: &mut [u16], touched: &mut Vec<u32>, cell: usize) {
-    if acc[cell] == 0 {
-        touched.push(cell as u32);
-    }
-    acc[cell] = acc[cell].saturating_add(1);
+fn add_vote(st: &mut VoteState, cell: usize, counts: bool) {
+    let old = st.acc[cell];
+    st.touched[st.n_touched] = cell as u32;
+    st.n_touched += (counts & (old == 0)) as usize;
+    st.acc[cell] = old.saturating_add(counts as u16);
 }
 
 /// Best cells of the accumulator, then resets exactly the touched cells.
 fn take_peaks(st: &mut VoteState, params: &VotingParams) -> Vec<(u32, u32)> {
-    let best = st
-        .touched
+    let touched = &st.touched[..st.n_touched];
+    let best = touched
         .iter()
         .map(|&c| st.acc[c as usize] as u32)
         .max()
@@ -245,8 +264,7 @@ fn take_peaks(st: &mut VoteState, params: &VotingParams) -> Vec<(u32, u32)> {
     let mut out = Vec::new();
     if best > 0 {
         let floor = ((params.peak_fraction.clamp(0.0, 1.0) * best as f32).ceil() as u32).max(1);
-        out = st
-            .touched
+        out = touched
             .iter()
             .filter(|&&c| st.acc[c as usize] as u32 >= floor)
             .map(|&c| (c, st.acc[c as usize] as u32))
@@ -254,10 +272,10 @@ fn take_peaks(st: &mut VoteState, params: &VotingParams) -> Vec<(u32, u32)> {
         out.sort_unstable_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
         out.truncate(params.max_peaks_per_reference.max(1));
     }
-    for &c in &st.touched {
+    for &c in touched {
         st.acc[c as usize] = 0;
     }
-    st.touched.clear();
+    st.n_touched = 0;
     out
 }
 
