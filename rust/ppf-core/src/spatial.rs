@@ -1,44 +1,55 @@
-//! Spatial queries over point sets: the one home of the kd-tree (kiddo).
+//! Spatial queries over point sets: the one home of the kd-tree (kiddo) and of the cell grids
+//! that answer the fixed-radius nearest-point queries.
 
 use crate::error::{invalid, Result};
-use crate::geometry::{is_finite, Vec3};
+use crate::geometry::{dist2, is_finite, Vec3};
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use std::num::NonZeroUsize;
 use std::sync::OnceLock;
 
-/// Radii a tree keeps a [`NearGrid`] for (ICP and verification ask with two or three).
-const NEAR_GRIDS: usize = 4;
-/// A grid of more cells than this is not built: the tree answers alone.
-const MAX_GRID_CELLS: usize = 1 << 26;
+/// Radii a tree keeps a [`CellGrid`] for (ICP and verification ask with two or three).
+const CELL_GRIDS: usize = 4;
+/// A grid of more cells than this is not built: the kd-tree answers alone.
+const MAX_GRID_CELLS: usize = 1 << 24;
 
 /// An immutable kd-tree over finite points; items are indices into the input slice.
 pub struct PointTree {
     tree: ImmutableKdTree<f32, 3>,
     points: Vec<Vec3>,
     /// Per radius asked for, built on first use: (radius bits, its grid, None when too big).
-    near: [OnceLock<(u32, Option<NearGrid>)>; NEAR_GRIDS],
+    grids: [OnceLock<(u32, Option<CellGrid>)>; CELL_GRIDS],
 }
 
-/// Cells (side a little over `radius`) that hold a point or touch one that does, as bits.
-/// A query whose cell is not marked has no point within `radius`: most of the ICP's and the
-/// verification's queries are such misses (a wrong pose, an occluded sample), and the bit
-/// answers them for a fraction of a tree search. Exact: a point within the radius lies in
-/// the query's cell or a neighbour of it.
-struct NearGrid {
+/// The points binned in cells a little wider than one query radius: the nearest point within
+/// that radius lies in the query's cell or one of its 26 neighbours, so a query reads at most
+/// 27 cells, and one whose cell no point is near (a bit says) none. Most of the ICP's and the
+/// verification's queries have no point within the radius (a wrong pose, an occluded sample),
+/// and the grid answers every query in a fraction of a kd-tree search. Occupied cells are
+/// found by rank in a bit set, so the memory goes with the points, not the cells.
+struct CellGrid {
     origin: [f64; 3],
     inv_cell: f64,
     dims: [usize; 3],
-    bits: Vec<u64>,
+    /// Cells that hold a point or touch one that does.
+    near: Vec<u64>,
+    /// Cells that hold a point, and per 64 of them how many before.
+    occupied: Vec<u64>,
+    rank: Vec<u32>,
+    /// Per occupied cell, in cell order, its first member (one more entry: the end).
+    starts: Vec<u32>,
+    /// The points by cell, then by index, with their indices.
+    members: Vec<(Vec3, u32)>,
 }
 
-impl NearGrid {
+impl CellGrid {
     fn new(points: &[Vec3], radius: f32) -> Option<Self> {
         if !(radius.is_finite() && radius > 0.0) {
             return None;
         }
         // A cell a little wider than the radius keeps rounding from splitting a pair
-        // within it across two cells.
+        // within it across two cells that are not neighbours.
         let cell = radius as f64 * 1.001;
+        let inv_cell = 1.0 / cell;
         let mut lo = [f64::INFINITY; 3];
         let mut hi = [f64::NEG_INFINITY; 3];
         for p in points {
@@ -48,7 +59,6 @@ impl NearGrid {
             }
         }
         // Spare cells on each side hold the marks around the outermost points.
-        let inv_cell = 1.0 / cell;
         let origin = [lo[0] - 1.5 * cell, lo[1] - 1.5 * cell, lo[2] - 1.5 * cell];
         let mut dims = [0usize; 3];
         for a in 0..3 {
@@ -62,24 +72,49 @@ impl NearGrid {
         if cells > MAX_GRID_CELLS {
             return None;
         }
-        let mut grid = NearGrid {
+        let words = cells.div_ceil(64);
+        let mut grid = CellGrid {
             origin,
             inv_cell,
             dims,
-            bits: vec![0; cells.div_ceil(64)],
+            near: vec![0; words],
+            occupied: vec![0; words],
+            rank: Vec::with_capacity(words),
+            starts: Vec::new(),
+            members: Vec::with_capacity(points.len()),
         };
-        for p in points {
+        let mut keyed: Vec<(usize, u32)> = Vec::with_capacity(points.len());
+        for (i, p) in points.iter().enumerate() {
             let c = grid.cell_of(*p)?;
             let span = |a: usize| c[a].saturating_sub(1)..=(c[a] + 1).min(dims[a] - 1);
             for x in span(0) {
                 for y in span(1) {
                     for z in span(2) {
                         let i = grid.index([x, y, z]);
-                        grid.bits[i / 64] |= 1 << (i % 64);
+                        set(&mut grid.near, i);
                     }
                 }
             }
+            let at = grid.index(c);
+            set(&mut grid.occupied, at);
+            keyed.push((at, i as u32));
         }
+        keyed.sort_unstable();
+        let mut before = 0u32;
+        for w in &grid.occupied {
+            grid.rank.push(before);
+            before += w.count_ones();
+        }
+        grid.starts.reserve(before as usize + 1);
+        let mut last = usize::MAX;
+        for (k, &(at, i)) in keyed.iter().enumerate() {
+            if at != last {
+                grid.starts.push(k as u32);
+                last = at;
+            }
+            grid.members.push((points[i as usize], i));
+        }
+        grid.starts.push(keyed.len() as u32);
         Some(grid)
     }
 
@@ -102,18 +137,49 @@ impl NearGrid {
         (c[0] * self.dims[1] + c[1]) * self.dims[2] + c[2]
     }
 
-    /// False only where no point lies within the radius of `q` (a finite query).
+    /// Occupied cells before cell `i`.
     #[inline]
-    fn may_hold(&self, q: Vec3) -> bool {
-        match self.cell_of(q) {
-            Some(c) => {
-                let i = self.index(c);
-                self.bits[i / 64] >> (i % 64) & 1 == 1
-            }
-            // Outside the marked box: more than a cell from every point.
-            None => false,
-        }
+    fn rank_of(&self, i: usize) -> usize {
+        let (w, b) = (i / 64, i % 64);
+        self.rank[w] as usize + (self.occupied[w] & ((1u64 << b) - 1)).count_ones() as usize
     }
+
+    /// As [`PointTree::nearest_within`] for the grid's radius, `r2` its square; of points at
+    /// one distance, the lowest index.
+    #[inline]
+    fn nearest_within(&self, q: Vec3, r2: f32) -> Option<(usize, f32)> {
+        // Outside the marked box, or in an unmarked cell: more than a cell from every point.
+        let c = self.cell_of(q)?;
+        let at = self.index(c);
+        if self.near[at / 64] >> (at % 64) & 1 == 0 {
+            return None;
+        }
+        let mut best: Option<(u32, f32)> = None;
+        let (z0, z1) = (c[2].saturating_sub(1), (c[2] + 1).min(self.dims[2] - 1));
+        for x in c[0].saturating_sub(1)..=(c[0] + 1).min(self.dims[0] - 1) {
+            for y in c[1].saturating_sub(1)..=(c[1] + 1).min(self.dims[1] - 1) {
+                // A column's three cells are consecutive, and so are their members.
+                let first = self.rank_of(self.index([x, y, z0]));
+                let end = self.rank_of(self.index([x, y, z1]) + 1);
+                if first == end {
+                    continue;
+                }
+                let (s, e) = (self.starts[first] as usize, self.starts[end] as usize);
+                for &(p, i) in &self.members[s..e] {
+                    let d = dist2(q, p);
+                    if d <= r2 && best.is_none_or(|(bi, bd)| d < bd || (d == bd && i < bi)) {
+                        best = Some((i, d));
+                    }
+                }
+            }
+        }
+        best.map(|(i, d)| (i as usize, d))
+    }
+}
+
+#[inline]
+fn set(bits: &mut [u64], i: usize) {
+    bits[i / 64] |= 1 << (i % 64);
 }
 
 impl PointTree {
@@ -128,7 +194,7 @@ impl PointTree {
         Ok(PointTree {
             tree: ImmutableKdTree::new_from_slice(points),
             points: points.to_vec(),
-            near: Default::default(),
+            grids: Default::default(),
         })
     }
 
@@ -142,10 +208,10 @@ impl PointTree {
 
     /// The grid for exactly `radius`, built on first use while a slot is free.
     #[inline]
-    fn near_grid(&self, radius: f32) -> Option<&NearGrid> {
+    fn grid(&self, radius: f32) -> Option<&CellGrid> {
         let bits = radius.to_bits();
-        for slot in &self.near {
-            let (r, grid) = slot.get_or_init(|| (bits, NearGrid::new(&self.points, radius)));
+        for slot in &self.grids {
+            let (r, grid) = slot.get_or_init(|| (bits, CellGrid::new(&self.points, radius)));
             if *r == bits {
                 return grid.as_ref();
             }
@@ -153,12 +219,15 @@ impl PointTree {
         None
     }
 
-    /// Index of and squared distance to the nearest point within `radius` of `q`, if any.
-    /// Bounded: far cheaper than `nearest` when most queries have a near point or none.
+    /// Index of and squared distance to the nearest point within `radius` of `q`, if any
+    /// (of points at one distance, the lowest index where a grid answers). Answered by the
+    /// radius's [`CellGrid`] where it has one, by the kd-tree otherwise.
     #[inline]
     pub fn nearest_within(&self, q: Vec3, radius: f32) -> Option<(usize, f32)> {
-        if is_finite(q) && self.near_grid(radius).is_some_and(|g| !g.may_hold(q)) {
-            return None;
+        if is_finite(q) {
+            if let Some(g) = self.grid(radius) {
+                return g.nearest_within(q, radius * radius);
+            }
         }
         self.tree
             .nearest_n_within::<SquaredEuclidean>(&q, radius * radius, NonZeroUsize::MIN, false)
@@ -304,7 +373,7 @@ mod tests {
         }
         assert!(hits > 3000 && misses > 3000, "{hits} hits, {misses} misses");
         let built: Vec<(f32, bool)> = tree
-            .near
+            .grids
             .iter()
             .map(|slot| {
                 slot.get()
@@ -316,6 +385,11 @@ mod tests {
             built,
             vec![(0.3, true), (1.0, true), (0.05, false), (2.5, true)]
         );
+        // Of two points at one place, a grid answers with the lower index.
+        let mut twins = pts.clone();
+        twins[2999] = twins[17];
+        let tree = PointTree::new(&twins, "points").unwrap();
+        assert_eq!(tree.nearest_within(twins[17], 0.3).map(|x| x.0), Some(17));
     }
 
     #[test]
