@@ -137,6 +137,17 @@ impl CellGrid {
         (c[0] * self.dims[1] + c[1]) * self.dims[2] + c[2]
     }
 
+    /// The occupied bits of the `n` (at most 3) cells from cell `i` on, lowest first.
+    #[inline]
+    fn occupied_from(&self, i: usize, n: usize) -> u64 {
+        let (w, b) = (i / 64, i % 64);
+        let mut v = self.occupied[w] >> b;
+        if b + n > 64 {
+            v |= self.occupied[w + 1] << (64 - b);
+        }
+        v & ((1u64 << n) - 1)
+    }
+
     /// Occupied cells before cell `i`.
     #[inline]
     fn rank_of(&self, i: usize) -> usize {
@@ -158,12 +169,14 @@ impl CellGrid {
         let (z0, z1) = (c[2].saturating_sub(1), (c[2] + 1).min(self.dims[2] - 1));
         for x in c[0].saturating_sub(1)..=(c[0] + 1).min(self.dims[0] - 1) {
             for y in c[1].saturating_sub(1)..=(c[1] + 1).min(self.dims[1] - 1) {
-                // A column's three cells are consecutive, and so are their members.
-                let first = self.rank_of(self.index([x, y, z0]));
-                let end = self.rank_of(self.index([x, y, z1]) + 1);
-                if first == end {
+                // A column's (up to) three cells are consecutive, and so are their members.
+                let lo = self.index([x, y, z0]);
+                let held = self.occupied_from(lo, z1 - z0 + 1);
+                if held == 0 {
                     continue;
                 }
+                let first = self.rank_of(lo);
+                let end = first + ((held & 1) + ((held >> 1) & 1) + ((held >> 2) & 1)) as usize;
                 let (s, e) = (self.starts[first] as usize, self.starts[end] as usize);
                 for &(p, i) in &self.members[s..e] {
                     let d = dist2(q, p);
