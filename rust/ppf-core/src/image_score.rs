@@ -138,11 +138,32 @@ fn score_one(
     if hull.len() < 3 {
         return precision;
     }
-    let cw = (x1 - x0) as usize;
-    let mut drawn = vec![false; cw * (y1 - y0) as usize];
+    let (cw, ch) = ((x1 - x0) as usize, (y1 - y0) as usize);
+    // Per crop row, the pixels the hull holds (an interval: it is convex).
+    let rows: Vec<(i64, i64)> = (y0..y1).map(|y| convex_row(&hull, y)).collect();
+    let held = |x: i64, y: i64| {
+        let (l, r) = rows[(y - y0) as usize];
+        l <= x && x <= r
+    };
+    // Projected points per pixel of the crop, summed from its top left corner: the count
+    // in any window is four reads.
+    let mut drawn = vec![0u32; (cw + 1) * (ch + 1)];
     for p in &uv {
-        drawn[(p[1] - y0) as usize * cw + (p[0] - x0) as usize] = true;
+        drawn[((p[1] - y0) as usize + 1) * (cw + 1) + (p[0] - x0) as usize + 1] = 1;
     }
+    for y in 1..=ch {
+        for x in 1..=cw {
+            let i = y * (cw + 1) + x;
+            drawn[i] += drawn[i - 1] + drawn[i - cw - 1] - drawn[i - cw - 2];
+        }
+    }
+    let window = |xa: i64, ya: i64, xb: i64, yb: i64| {
+        let (xa, xb) = ((xa - x0) as usize, (xb - x0) as usize + 1);
+        let (ya, yb) = ((ya - y0) as usize, (yb - y0) as usize + 1);
+        drawn[yb * (cw + 1) + xb] + drawn[ya * (cw + 1) + xa]
+            - drawn[ya * (cw + 1) + xb]
+            - drawn[yb * (cw + 1) + xa]
+    };
     let (mut interior, mut explained) = (0usize, 0usize);
     for y in y0..y1 {
         for x in x0..x1 {
@@ -154,18 +175,13 @@ fn score_one(
             // holds its four corners.
             let (xa, xb) = ((x - pad).max(x0), (x + pad).min(x1 - 1));
             let (ya, yb) = ((y - pad).max(y0), (y + pad).min(y1 - 1));
-            if ![[xa, ya], [xb, ya], [xa, yb], [xb, yb]]
-                .iter()
-                .all(|c| in_convex(&hull, *c))
-            {
+            if !(held(xa, ya) && held(xb, ya) && held(xa, yb) && held(xb, yb)) {
                 continue;
             }
             interior += 1;
-            let hit = ((y - reach).max(y0)..=(y + reach).min(y1 - 1)).any(|yy| {
-                ((x - reach).max(x0)..=(x + reach).min(x1 - 1))
-                    .any(|xx| drawn[(yy - y0) as usize * cw + (xx - x0) as usize])
-            });
-            explained += hit as usize;
+            let (wa, wb) = ((x - reach).max(x0), (x + reach).min(x1 - 1));
+            let (va, vb) = ((y - reach).max(y0), (y + reach).min(y1 - 1));
+            explained += (window(wa, va, wb, vb) > 0) as usize;
         }
     }
     if interior == 0 {
@@ -363,12 +379,33 @@ fn chain(points: impl Iterator<Item = [i64; 2]>, hull: &mut Vec<[i64; 2]>) {
 /// Whether pixel `q` is filled when the convex polygon `hull` (from [`convex_hull`]) is
 /// rasterised with its outline: inside, or within half a pixel across an edge's minor axis
 /// (the pixels a line drawn along the edge covers, as `cv2.fillConvexPoly` fills them).
+#[cfg(test)]
 fn in_convex(hull: &[[i64; 2]], q: [i64; 2]) -> bool {
     (0..hull.len()).all(|i| {
         let (a, b) = (hull[i], hull[(i + 1) % hull.len()]);
         let major = (b[0] - a[0]).abs().max((b[1] - a[1]).abs());
         2 * cross(a, b, q) >= -major
     })
+}
+
+/// The pixels of row `y` that [`in_convex`] holds, `(first, last)` (first > last when none):
+/// each of its edge conditions, `2 cross(a, b, (x, y)) >= -major`, is linear in `x`.
+fn convex_row(hull: &[[i64; 2]], y: i64) -> (i64, i64) {
+    let (mut first, mut last) = (i64::MIN, i64::MAX);
+    for i in 0..hull.len() {
+        let (a, b) = (hull[i], hull[(i + 1) % hull.len()]);
+        let major = (b[0] - a[0]).abs().max((b[1] - a[1]).abs());
+        // 2 (b0 - a0)(y - a1) - 2 (b1 - a1)(x - a0) >= -major, as k x >= m.
+        let k = -2 * (b[1] - a[1]);
+        let m = -major - 2 * (b[0] - a[0]) * (y - a[1]) - 2 * (b[1] - a[1]) * a[0];
+        match k.signum() {
+            1 => first = first.max(m.div_euclid(k) + (m.rem_euclid(k) != 0) as i64),
+            -1 => last = last.min((-m).div_euclid(-k)),
+            _ if m > 0 => return (1, 0),
+            _ => {}
+        }
+    }
+    (first, last)
 }
 
 #[cfg(test)]
@@ -386,6 +423,37 @@ mod tests {
         let tri = convex_hull(&[[0, 0], [10, 0], [0, 4]]);
         assert!(in_convex(&tri, [5, 2]) && !in_convex(&tri, [6, 3]));
         assert!(convex_hull(&[[1, 1], [2, 2], [3, 3]]).len() < 3);
+    }
+
+    /// The row intervals the score reads are the pixels `in_convex` holds, exactly.
+    #[test]
+    fn convex_rows_hold_what_in_convex_holds() {
+        let mut s = 7u64;
+        let mut rnd = move |n: i64| {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 33) as i64 % n
+        };
+        for _ in 0..200 {
+            let pts: Vec<[i64; 2]> = (0..3 + rnd(12))
+                .map(|_| [rnd(60) - 10, rnd(40) - 5])
+                .collect();
+            let hull = convex_hull(&pts);
+            if hull.len() < 3 {
+                continue;
+            }
+            for y in -12..40 {
+                let (first, last) = convex_row(&hull, y);
+                for x in -15..55 {
+                    assert_eq!(
+                        first <= x && x <= last,
+                        in_convex(&hull, [x, y]),
+                        "{hull:?} {x} {y}"
+                    );
+                }
+            }
+        }
     }
 
     /// An L-shaped outline (a flat part's edges; no turn maps it onto itself) as a one-view
