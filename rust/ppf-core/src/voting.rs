@@ -295,6 +295,32 @@ mod tests {
         }
     }
 
+    /// A vote that does not count leaves no trace; a cell voted for twice is reported once,
+    /// with both votes; the peaks leave the accumulator clean for the next reference point.
+    #[test]
+    fn votes_count_where_they_should_and_peaks_reset_the_accumulator() {
+        let mut st = VoteState {
+            acc: vec![0; 16],
+            touched: vec![0; 8],
+            n_touched: 0,
+            keys: Vec::new(),
+            seen: HashMap::default(),
+        };
+        add_vote(&mut st, 3, true);
+        add_vote(&mut st, 5, false);
+        add_vote(&mut st, 3, true);
+        add_vote(&mut st, 7, true);
+        add_vote(&mut st, 7, false);
+        assert_eq!(&st.touched[..st.n_touched], &[3, 7]);
+        assert_eq!((st.acc[3], st.acc[5], st.acc[7]), (2, 0, 1));
+        let params = VotingParams {
+            peak_fraction: 0.0,
+            ..Default::default()
+        };
+        assert_eq!(take_peaks(&mut st, &params), vec![(3, 2), (7, 1)]);
+        assert!(st.acc.iter().all(|&v| v == 0) && st.n_touched == 0);
+    }
+
     #[test]
     fn fraction_indices_take_the_requested_share() {
         assert_eq!(fraction_indices(10, 1.0).count(), 10);
