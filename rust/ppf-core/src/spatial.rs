@@ -219,7 +219,9 @@ impl PointTree {
         self.points.is_empty()
     }
 
-    /// The grid for exactly `radius`, built on first use while a slot is free.
+    /// The grid for exactly `radius`, built on first use while a slot is free. (Past four
+    /// radii the kd-tree answers; which radii hold the slots may then follow the threads'
+    /// order, which only a tie between two points at one distance could show.)
     #[inline]
     fn grid(&self, radius: f32) -> Option<&CellGrid> {
         let bits = radius.to_bits();
