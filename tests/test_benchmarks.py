@@ -62,6 +62,28 @@ def test_estimate_timing_runs_on_one_bin(cache):
     assert last[1].strip() == "l_bracket" and all(float(v) > 0 for v in last[2:5])
 
 
+def test_same_poses_whatever_the_thread_count_and_a_setting_that_changes_them(cache, tmp_path):
+    common = ("--parts", "l_bracket", "--scenes", "1", "--bins", "1", "--cache", str(cache))
+    run_bench("bench_same_poses.py", "dump", str(tmp_path / "one.npz"), *common, "--threads", "1")
+    run_bench("bench_same_poses.py", "dump", str(tmp_path / "two.npz"), *common, "--threads", "2")
+    out = run_bench("bench_same_poses.py", "compare", str(tmp_path / "one.npz"), str(tmp_path / "two.npz"))
+    assert "| l_bracket | 1 | 1 | 1 |" in out
+    run_bench("bench_same_poses.py", "dump", str(tmp_path / "nofocus.npz"), *common, "--surface", "focus_factor=0")
+    other = subprocess.run(
+        [sys.executable, str(BENCH / "bench_same_poses.py"), "compare", str(tmp_path / "two.npz"), str(tmp_path / "nofocus.npz")],
+        capture_output=True, text=True, timeout=120, cwd=REPO,
+    )
+    assert other.returncode == 1 and "| l_bracket | 1 | 0 |" in other.stdout and "first change at rank" in other.stdout
+    assert "--surface focus_factor=0" in other.stdout
+    # Dumps of other bins are refused, not compared.
+    run_bench("bench_same_poses.py", "dump", str(tmp_path / "lightB.npz"), *common, "--light", "B")
+    refused = subprocess.run(
+        [sys.executable, str(BENCH / "bench_same_poses.py"), "compare", str(tmp_path / "two.npz"), str(tmp_path / "lightB.npz")],
+        capture_output=True, text=True, timeout=120, cwd=REPO,
+    )
+    assert refused.returncode != 0 and "light" in refused.stderr and "Traceback" not in refused.stderr
+
+
 def test_whole_dled_estimate_timing_counts_the_network(cache):
     out = run_bench(
         "bench_estimate.py", "--parts", "l_bracket", "--scenes", "1", "--repeats", "1", "--bins", "1", "--cache", str(cache), "--surface", "focus_factor=0",
