@@ -993,15 +993,16 @@ class PoseEstimator:
         if len(spts) == 0:
             return np.zeros((0, 3))
         free = np.ones(len(spts), bool)
+        workers = as_threads(self.num_threads) or -1  # the queries are per point: the same whatever the split
         if places:
             probe = self.surface[0][:: max(1, len(self.surface[0]) // 2000)].astype(np.float64)
             posed = np.concatenate([probe @ det.pose[:3, :3].T + det.pose[:3, 3] for det in places])
-            free = cKDTree(posed).query(spts, distance_upper_bound=0.03 * d)[0] > 0.03 * d
+            free = cKDTree(posed).query(spts, distance_upper_bound=0.03 * d, workers=workers)[0] > 0.03 * d
         left = spts[free].astype(np.float64)
         if len(left) < 10:
             return np.zeros((0, 3))
         tree = cKDTree(left)
-        density = tree.query_ball_point(left, 0.25 * d, return_length=True).astype(np.float64)
+        density = tree.query_ball_point(left, 0.25 * d, return_length=True, workers=workers).astype(np.float64)
         seeds = []
         # A fifth of a disc of 0.25 D full of samples: a plate seen whole fills more than half
         # of one, what the bin floor's removal leaves a fifteenth.
