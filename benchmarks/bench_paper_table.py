@@ -2,7 +2,7 @@
 per scene for each built-in part under each light, plus MEAM against a single merged edge
 model, model build times, the estimate's per-stage times without edge detection, and how right
 the poses are whose turn margin (how much better they explain the image than their best half
-turn) is at least 0.15.
+turn) is at least 0.15, and those whose turn confidence (Detection.turn_confidence) is 1.
 
     python benchmarks/bench_paper_table.py [--scenes 20] [--parts-per-scene 12] [--lights A,B,C,D]
         [--detectors canny,dled] [--dled-model FILE.onnx] [--evaluate-scenes N] [--cache /tmp/ppf-meam-bins] [--out bench-results] [--threads 2]
@@ -140,6 +140,10 @@ def main() -> None:
             clear = margins >= TURN_MARGIN
             print(f"{name}: poses with turn margin >= {TURN_MARGIN} under {lights[0]} ({first}): {clear.sum()} of {len(right)}, "
                   f"{share_right(right, clear)} right; the others {share_right(right, ~clear)} right")
+        sure = np.array([c is not None and c >= 1.0 for r in rows for c in r.turn_confidences], dtype=bool)
+        if len(sure) == len(right) and len(right):
+            print(f"{name}: poses with turn confidence 1 under {lights[0]} ({first}): {sure.sum()} of {len(right)}, "
+                  f"{share_right(right, sure)} right; the others {share_right(right, ~sure)} right")
         if not args.no_merged:
             t0 = time.perf_counter()
             merged = build_meam_model(part, num_threads=args.threads, merged=True)

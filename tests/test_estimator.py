@@ -685,10 +685,19 @@ def test_a_block_whose_holes_are_out_of_sight_is_a_coin_toss(direction, decided)
     est = pe.estimate(scene)
     top = est.match.detections[0]
     rot, trans = pose_error(top.pose, truth)
+    # Every output carries the confidence its score was discounted by.
+    assert all(sr.blind_toss_confidence - 1e-9 <= d.turn_confidence <= 1.0 for d in est.match.detections)
+    sure = PoseEstimator(model, edges=CannyEdges(), surface=part, num_threads=2, config=EstimatorConfig(surface=SurfaceRefinement(min_turn_confidence=1.0))).estimate(scene)
+    assert all(d.turn_confidence == 1.0 for d in sure.match.detections) and len(sure.candidates) == len(est.candidates)
     if decided:
         assert rot < 3.0 and trans < 0.03 * model.diameter, (rot, trans)
         assert top.score > 0.6, top.score
+        # The view decides the side: the pose is sure of it, and stays among the sure ones.
+        assert top.turn_confidence == 1.0
+        np.testing.assert_allclose(sure.match.detections[0].pose, top.pose, atol=1e-9)
     else:
+        # The view cannot decide the side: nothing is sure of it, and none is output.
+        assert top.turn_confidence <= sr.blind_toss_confidence + 1e-9 and len(sure) == 0
         # The right pose or its twin, and less than without the cap. The image cannot judge
         # its side either (no hole rim in view: no telling edges), so it is a blind coin toss,
         # at most blind_toss_confidence of a fully confident one's score.

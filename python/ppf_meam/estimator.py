@@ -462,6 +462,15 @@ class SurfaceRefinement:
     Of poses whose part centres lie within ``same_place`` (fraction of D), or whose surfaces
     lie within a mean distance of ``same_shape`` (fraction of D, the distance ADD-S measures)
     of each other, only the best is kept: two parts cannot fill one place.
+
+    ``min_turn_confidence`` (0 = off, the default): only poses whose
+    :attr:`~ppf_meam.model.Detection.turn_confidence` reaches it are output, the best K of
+    them (fewer, or none, where the scene has fewer): at 1, only parts whose side the view
+    decides, for a robot that must not pick a part upside down. Poses below it are still in
+    :attr:`Estimate.candidates`; the search is the same. (On the README's 20 bins per part,
+    DLED, lights A / B / C: drilled block 93 / 86 / 85 % of 100 poses -> 99 / 98 / 98 % of
+    69 / 62 / 50; but pipe tee 99 / 95 / 94 -> 99 / 94 / 94 %, and 93 -> 86 % under D: a
+    choice per part; see Measured in the README.)
     """
 
     # 4, not 3: on 60 + 80 simulated bins per part (light A, Canny) the ridged plate gained
@@ -503,6 +512,7 @@ class SurfaceRefinement:
     focus_candidates: int = 3
     explore_places: int = 5
     explore_radius: float = 0.6
+    min_turn_confidence: float = 0.0
     # S2S voting for hypotheses only: a rough pose is enough, the second stage refines it.
     surface_match: MatchConfig = MatchConfig(
         ref_fraction=0.1, referred_fraction=0.2, max_entries_per_key=100, verify_distance=0.03, verify_points=250, max_clusters=32, instance_score_fraction=0.0, refine=False
@@ -530,6 +540,7 @@ class SurfaceRefinement:
             "free_space_tolerance": (1e-3, 1.0), "free_space_weight": (0.0, 10.0),
             "surface_sampling_fraction": (0.01, 0.5), "surface_d_angle_deg": (0.5, 45.0), "surface_seen_share": (0.0, 1.0),
             "focus_radius": (0.05, 2.0), "explore_radius": (0.05, 2.0), "focus_ref_fraction": (1e-3, 1.0),
+            "min_turn_confidence": (0.0, 1.0),
         }
         for name, (lo, hi) in ranges.items():
             v = getattr(self, name)
@@ -1150,21 +1161,22 @@ class PoseEstimator:
             score = final_score(edge[i], fitness[i]) * conf * free_space[i]
             refined.append(
                 replace(det, pose=poses[i], score=float(score), icp_fitness=float(fitness[i]), icp_rmse=float(rmse[i]),
-                        icp_iterations=int(iters[i]), turn_margin=float(margin))
+                        icp_iterations=int(iters[i]), turn_margin=float(margin), turn_confidence=float(conf))
             )
         refined.sort(key=lambda x: -x.score)
         return refined
 
-    def _one_per_place(self, ranked: list, sr: SurfaceRefinement, k_out: int) -> tuple:
-        """The best ``k_out`` of ``ranked`` (best first) scoring at least ``min_score``, no
-        two of them in one place (see :class:`SurfaceRefinement`)."""
+    def _one_per_place(self, ranked: list, sr: SurfaceRefinement, k_out: int, *, least_confidence: float = 0.0) -> tuple:
+        """The best ``k_out`` of ``ranked`` (best first) scoring at least ``min_score`` and
+        sure of their side by ``least_confidence``, no two of them in one place (see
+        :class:`SurfaceRefinement`)."""
         d = self.model.diameter
         probe, reach = self._shape_probe
         kept: list = []
         places: list[np.ndarray] = []
         shapes: list = []
         for det in ranked:
-            if det.score < self.config.match.min_score:
+            if det.score < self.config.match.min_score or det.turn_confidence < least_confidence:
                 continue
             c = self._part_centre(det.pose)
             # One instance per place: parts cannot interpenetrate.
@@ -1261,7 +1273,9 @@ class PoseEstimator:
                 ranked = sorted(ranked + self._refine_on_surface(explored, stage, surface), key=lambda x: -x.score)
                 t["surface.explore"] = (time.perf_counter() - t0) * 1e3
             candidates = tuple(ranked)
-            res = replace(res, detections=self._one_per_place(ranked, surface, k_out))
+            # Only the outputs ask for a sure side: the places searched again above are all
+            # those the ranking holds, whatever their side.
+            res = replace(res, detections=self._one_per_place(ranked, surface, k_out, least_confidence=surface.min_turn_confidence))
         else:
             candidates = res.detections
         poses = res.poses

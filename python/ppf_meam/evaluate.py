@@ -59,6 +59,8 @@ class SceneResult:
     #: True positives under MSSD or VSD (see the module docs), and each pose's instance or -1.
     vsd_true_positives: int = 0
     vsd_matched: tuple[int, ...] = field(default=(), repr=False)
+    #: Each pose's :attr:`~ppf_meam.model.Detection.turn_confidence` (None where NaN).
+    turn_confidences: tuple[float | None, ...] = field(default=(), repr=False)
 
 
 @dataclass(frozen=True)
@@ -327,7 +329,8 @@ def evaluate_dataset(
                     SceneResult(i, light, name, s.true_positives, s.outputs, s.recalled, s.visible_instances, total, dict(e.timings_ms), s.matched,
                                 tuple(float(d.score) for d in e.match.detections),
                                 tuple(None if np.isnan(d.turn_margin) else float(d.turn_margin) for d in e.match.detections),
-                                sum(m >= 0 for m in by_vsd), by_vsd)
+                                sum(m >= 0 for m in by_vsd), by_vsd,
+                                tuple(None if np.isnan(d.turn_confidence) else float(d.turn_confidence) for d in e.match.detections))
                 )
                 if out_dir is not None:
                     png = cv2.imencode(".png", draw_overlay(rec.images[light], mesh, e.poses_camera, rec.camera_K, rec.camera_dist))[1]

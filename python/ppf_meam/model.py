@@ -158,6 +158,14 @@ class Detection:
         ``SurfaceRefinement.clear_margin`` the pose's score is discounted. Near 0 the part may
         as well lie turned over or end for end: its sides look alike from where the sensor is.
         NaN without the second stage, or for a part with no such turn.
+    turn_confidence : float
+        Set by the second stage too: how sure it is of the pose's side, the factor its score
+        carries for it, in [``SurfaceRefinement.blind_toss_confidence``, 1]. 1 where the view
+        decides the side (the image prefers the pose to its half turns by at least
+        ``clear_margin``, its telling surface faces the sensor, the image shows its telling
+        edges), about 0.5 for a coin toss, lower for a blind one (nothing in view tells the
+        side). A robot that must not pick a part upside down picks only poses at 1 (or asks
+        for them: ``SurfaceRefinement(min_turn_confidence=1)``). NaN without the second stage.
     """
 
     pose: np.ndarray = field(repr=False)
@@ -169,6 +177,7 @@ class Detection:
     icp_rmse: float
     icp_iterations: int
     turn_margin: float = float("nan")
+    turn_confidence: float = float("nan")
 
 
 @dataclass(frozen=True)
