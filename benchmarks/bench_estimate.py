@@ -3,7 +3,10 @@ cloud, 12 parts): the issue's speed target is a median of 100 ms per scene on 2 
 
 Each scene's edges are found once, outside the timing; then the scene is estimated --repeats
 times and its fastest run kept (the machine's speed drifts; the minimum is what the code costs).
-Prints, per part, the median over scenes of those minima, in total and per stage.
+Prints, per part, the median over scenes of those minima, in total and per stage, and the CPU
+time of those runs (all threads of the process, the whole `estimate` call): on a machine shared
+with other work it drifts less than the wall time, and over the wall time it says how well the
+two cores are kept busy.
 
     python benchmarks/bench_estimate.py [--parts ridged_plate,l_bracket,pipe_tee,drilled_block]
         [--scenes 5] [--repeats 5] [--light A] [--cache /tmp/ppf-meam-bins] [--threads 2]
@@ -27,6 +30,7 @@ The bins are the paper table's (bench_paper_table.py), simulated into --cache if
 from __future__ import annotations
 
 import argparse
+import time
 
 import numpy as np
 from bench_paper_table import PAPER_PARTS, cached_bins, estimator_config
@@ -79,8 +83,8 @@ def main() -> None:
     stages = ("edges", *STAGES) if args.whole else STAGES
     what = f"whole estimate ({args.edges} edges included)" if args.whole else f"estimate without edge detection ({args.edges} edges)"
     print(f"{what}: fastest of {args.repeats} runs per scene, median over {args.scenes} scenes, light {args.light}, {args.threads} threads")
-    print("| part | total ms | " + " | ".join(stages) + " | match.voting |")
-    print("|---|---|" + "---|" * (len(stages) + 1))
+    print("| part | total ms | cpu ms | " + " | ".join(stages) + " | match.voting |")
+    print("|---|---|---|" + "---|" * (len(stages) + 1))
     paired: list[str] = []
     for name in args.parts.split(","):
         ds = cached_bins(name, args.cache, args.bins, 12, args.threads)
@@ -96,12 +100,14 @@ def main() -> None:
             for _ in range(args.repeats):
                 for est, r in zip(ests, runs):  # alternated: both see the same drift
                     est.edges = edges
+                    cpu = time.process_time()
                     t = est.estimate(scene).timings_ms
-                    r.append({k: t.get(k, 0.0) for k in (*stages, "match.voting")} | {"total": time_without_edges_ms(t) + (t["edges"] if args.whole else 0.0)})
+                    cpu = (time.process_time() - cpu) * 1e3
+                    r.append({k: t.get(k, 0.0) for k in (*stages, "match.voting")} | {"total": time_without_edges_ms(t) + (t["edges"] if args.whole else 0.0), "cpu": cpu})
             for b, r in zip(best, runs):
                 b.append(min(r, key=lambda x: x["total"]))
         med = {k: float(np.median([b[k] for b in best[0]])) for k in best[0][0]}
-        print(f"| {name} | {med['total']:.0f} | " + " | ".join(f"{med[k]:.0f}" for k in stages) + f" | {med['match.voting']:.0f} |", flush=True)
+        print(f"| {name} | {med['total']:.0f} | {med['cpu']:.0f} | " + " | ".join(f"{med[k]:.0f}" for k in stages) + f" | {med['match.voting']:.0f} |", flush=True)
         if against:
             a, b = (float(np.median([x["total"] for x in runs_])) for runs_ in best)
             ratio = float(np.median([y["total"] / x["total"] for x, y in zip(*best)]))

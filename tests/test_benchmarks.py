@@ -57,6 +57,7 @@ def test_estimate_timing_runs_on_one_bin(cache):
     row = next(line for line in out.splitlines() if line.startswith("| l_bracket |")).split("|")
     # Focused voting off: its stages take no time.
     assert float(row[header.index(" surface.focus_voting ")]) == 0 and float(row[header.index(" surface.refine ")]) > 0
+    assert float(row[header.index(" cpu ms ")]) > 0
     # The second setting (focused voting on) timed beside it, per scene (times not judged here).
     last = out.strip().splitlines()[-1].split("|")
     assert last[1].strip() == "l_bracket" and all(float(v) > 0 for v in last[2:5])
