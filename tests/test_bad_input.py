@@ -94,7 +94,8 @@ def test_bad_surface_refinement():
                    dict(focus_factor=-1), dict(focus_factor=1.5), dict(focus_radius=0.0), dict(focus_ref_fraction=0.0), dict(focus_candidates=0),
                    dict(clear_evidence=1.5), dict(clear_evidence=-0.1), dict(explore_places=-1), dict(explore_places=2.0), dict(explore_radius=0.0),
                    dict(clear_telling_edges=1.5), dict(clear_telling_edges=0.1), dict(telling_edges_floor=-0.1), dict(telling_turn_gap=float("nan")),
-                   dict(blind_toss_confidence=0.6), dict(blind_toss_confidence=float("nan")), dict(min_turn_confidence=1.5), dict(min_turn_confidence=float("nan"))]:
+                   dict(blind_toss_confidence=0.6), dict(blind_toss_confidence=float("nan")), dict(min_turn_confidence=1.5), dict(min_turn_confidence=float("nan")),
+                   dict(coarse_icp_patience=-1), dict(coarse_icp_patience=1.5)]:
         with pytest.raises(InvalidInputError, match=next(iter(kwargs))):
             SurfaceRefinement(**kwargs)
 

@@ -231,6 +231,20 @@ def test_a_sparse_share_for_the_coarse_surface_icp_still_finds_the_part(bracket_
     assert [d.icp_iterations for d in whole.match.detections] != [d.icp_iterations for d in sparse.match.detections]
 
 
+def test_a_coarse_icp_that_stops_when_its_fit_stops_improving_still_finds_the_part(bracket_model):
+    part, model = bracket_model
+    img, cloud, K, truth = render_alone(part, view_directions(MEAMParams().n_views)[5])
+    patient, endless = (
+        PoseEstimator(model, edges=CannyEdges(), surface=part, num_threads=2, config=EstimatorConfig(surface=SurfaceRefinement(coarse_icp_patience=n))).estimate(Scene(img, cloud, K))
+        for n in (3, 0)
+    )
+    rot, trans = pose_error(patient.poses_sensor[0], truth)
+    assert rot < 2.0 and trans < 0.02 * model.diameter, (rot, trans)
+    # Its candidates take fewer ICP steps in all.
+    steps = [sum(d.icp_iterations for d in e.candidates) for e in (patient, endless)]
+    assert steps[0] < steps[1], steps
+
+
 def test_second_stage_targets_refuse_mismatched_directions():
     from ppf_meam import _core
 

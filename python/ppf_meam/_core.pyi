@@ -153,6 +153,7 @@ class PpfModel:
         translation_tolerance: float,
         rotation_tolerance_deg: float,
         num_threads: int,
+        coarse_icp_patience: int = 0,
     ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.int64]]: ...
 
 @final

@@ -339,7 +339,15 @@ class SurfaceRefinement:
     ICPs run to the step count. (On 60 simulated bins per part under light A, Canny, fewer
     steps cost points: 15 point-to-point steps 1.7 on the ridged plate and 1.3 on the drilled
     block, 6 joint ones 3.4 on the plate, 500 ICP points 0.7-4.0 on every part; more steps, or
-    1e-3, gained nothing, and 1e-3 saved at most 6 % of the time.)
+    1e-3, gained nothing, and 1e-3 saved at most 6 % of the time.) ``coarse_icp_patience``
+    (0 = off, the default) also stops the point-to-point ICP once its fit has not improved
+    for that many steps (its energy, matched squared distances plus the distance limit
+    squared per unmatched sample, fell by less than 0.1 % of its best), a speed knob: at 3
+    the pipe tee's ICPs take 21 steps on average against 36. (On 60 simulated bins per part
+    under light A, Canny, ridged plate / L bracket / pipe tee / drilled block: 78.3 / 98.7 /
+    91.3 / 97.0 -> 79.0 / 99.0 / 90.3 / 96.7 %; on 60 fresh ones, ``--seed 7000``, ridged
+    plate 74.3 -> 72.0 %, pipe tee 95.7 -> 94.7 %, drilled block 94.7 % either way. Time:
+    see the README's speed settings.)
 
     Surface hypotheses: besides the voted B2B-TL poses, the best ``surface_candidates``
     poses that surface point pair features (S2S, Drost et al.) vote for on the cloud join the
@@ -493,6 +501,7 @@ class SurfaceRefinement:
     rounds: int = 1
     max_icp_points: int = 1000
     coarse_icp_points: int | None = None
+    coarse_icp_patience: int = 0
     icp_tolerance: float = 1e-4
     clear_margin: float = 0.1
     clear_evidence: float = 0.005
@@ -523,7 +532,7 @@ class SurfaceRefinement:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0 <= v < 1):
                 raise InvalidInputError(f"SurfaceRefinement `{name}` must be a fraction in [0, 1), got {v!r}")
-        for name, lowest in (("candidate_factor", 1), ("rounds", 1), ("max_icp_points", 1), ("surface_candidates", 0), ("focus_factor", 0), ("focus_candidates", 1), ("explore_places", 0)):
+        for name, lowest in (("candidate_factor", 1), ("rounds", 1), ("max_icp_points", 1), ("surface_candidates", 0), ("focus_factor", 0), ("focus_candidates", 1), ("explore_places", 0), ("coarse_icp_patience", 0)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < lowest:
                 raise InvalidInputError(f"SurfaceRefinement `{name}` must be an int >= {lowest}, got {v!r}")
@@ -1061,7 +1070,7 @@ class PoseEstimator:
                 self._samples, targets, np.ascontiguousarray(starts, dtype=np.float64), coarse=coarse, rounds=sr.rounds,
                 coarse_distance=sr.coarse_distance * d, fine_distance=sr.fine_distance * d, boundary_distance=self.config.match.verify_distance * d,
                 max_shift=sr.max_shift * d, max_turn_deg=sr.max_turn_deg, max_icp_points=sr.max_icp_points,
-                coarse_icp_points=sr.coarse_icp_points,
+                coarse_icp_points=sr.coarse_icp_points, coarse_icp_patience=sr.coarse_icp_patience,
                 translation_tolerance=sr.icp_tolerance * d, rotation_tolerance_deg=float(np.degrees(sr.icp_tolerance)), num_threads=as_threads(self.num_threads),
             )
 

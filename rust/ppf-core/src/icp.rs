@@ -36,6 +36,11 @@ pub struct IcpParams {
     pub translation_tolerance: f64,
     /// ... and rotates less than this (radians).
     pub rotation_tolerance: f64,
+    /// Also stop when the fit has not improved for this many iterations (0 = off): its
+    /// energy, the matched squared distances plus the distance limit squared per unmatched
+    /// source point, fell by less than 0.1 % of its best. A pose far from any fit wanders
+    /// on without converging; this ends it.
+    pub patience: usize,
 }
 
 impl Default for IcpParams {
@@ -48,6 +53,7 @@ impl Default for IcpParams {
             min_direction_cos: 0.5,
             translation_tolerance: 1e-6,
             rotation_tolerance: 1e-6,
+            patience: 0,
         }
     }
 }
@@ -205,10 +211,24 @@ pub fn icp_within(
     let mut pose = *init;
     let mut iterations = 0;
     let mut converged = false;
+    let limit2 = (params.max_correspondence_distance as f64).powi(2);
+    let (mut best_energy, mut since_best) = (f64::INFINITY, 0);
     while iterations < params.max_iterations {
         let m = correspondences(src, src_dirs, kind, target, &pose, params);
         if m.len() < 6 {
             break;
+        }
+        if params.patience > 0 {
+            let energy =
+                m.iter().map(|x| x.d2 as f64).sum::<f64>() + (src.len() - m.len()) as f64 * limit2;
+            if energy < best_energy * (1.0 - 1e-3) {
+                (best_energy, since_best) = (energy, 0);
+            } else {
+                since_best += 1;
+                if since_best >= params.patience {
+                    break;
+                }
+            }
         }
         iterations += 1;
         let step = match params.method {
@@ -540,6 +560,48 @@ mod tests {
             }
         }
         (face, up, rim, along)
+    }
+
+    /// A fit that stops improving ends `patience` iterations later; without patience (and
+    /// with no tolerance to meet) the ICP runs to its cap, to no better a fit.
+    #[test]
+    fn an_icp_whose_fit_stops_improving_stops_with_patience() {
+        let (face, up, _, _) = plate();
+        // The cloud a little rough: no pose fits it exactly, so the fit stops improving.
+        let rough: Vec<Vec3> = face
+            .iter()
+            .enumerate()
+            .map(|(i, p)| [p[0], p[1], 0.3 * (1.7 * i as f32).sin()])
+            .collect();
+        let target = SceneCloud::new(rough, &up, FeatureKind::Surface, "face", "normals").unwrap();
+        let init = Isometry3::new(
+            Vector3::new(0.7, -0.4, 3.0),
+            Vector3::new(0.05, -0.03, 0.02),
+        );
+        let run = |patience| {
+            let params = IcpParams {
+                method: IcpMethod::PointToPoint,
+                max_iterations: 80,
+                max_correspondence_distance: 8.0,
+                translation_tolerance: 0.0,
+                rotation_tolerance: 0.0,
+                patience,
+                ..Default::default()
+            };
+            icp(&face, &up, FeatureKind::Surface, &target, &init, &params).unwrap()
+        };
+        let (endless, patient) = (run(0), run(3));
+        assert_eq!(endless.iterations, 80);
+        assert!(patient.iterations < 30, "{}", patient.iterations);
+        assert!(!patient.converged);
+        assert!(
+            patient.inlier_rmse <= endless.inlier_rmse + 0.05 && patient.fitness >= endless.fitness,
+            "{} {} / {} {}",
+            patient.inlier_rmse,
+            patient.fitness,
+            endless.inlier_rmse,
+            endless.fitness
+        );
     }
 
     #[test]

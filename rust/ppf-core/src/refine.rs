@@ -101,6 +101,9 @@ pub struct RefineParams {
     pub max_icp_points: usize,
     /// ... and the point-to-point ICP from far off at most this many of those (None: all).
     pub coarse_icp_points: Option<usize>,
+    /// ... and stops once its fit has not improved for this many iterations (0 = off; see
+    /// `IcpParams::patience`).
+    pub coarse_patience: usize,
     /// Every ICP stops once a step moves less than this ...
     pub translation_tolerance: f64,
     /// ... and turns less than this.
@@ -207,12 +210,16 @@ fn refine_one(
         min_direction_cos,
         translation_tolerance: p.translation_tolerance,
         rotation_tolerance: p.rotation_tolerance,
+        patience: 0,
     };
-    let coarse_icp = matching(
-        IcpMethod::PointToPoint,
-        p.coarse_distance,
-        60f32.to_radians().cos(),
-    );
+    let coarse_icp = IcpParams {
+        patience: p.coarse_patience,
+        ..matching(
+            IcpMethod::PointToPoint,
+            p.coarse_distance,
+            60f32.to_radians().cos(),
+        )
+    };
     let fine = matching(
         IcpMethod::PointToPlane,
         p.fine_distance,
@@ -402,6 +409,7 @@ mod tests {
             max_turn: 20f64.to_radians(),
             max_icp_points: 1000,
             coarse_icp_points: None,
+            coarse_patience: 0,
             translation_tolerance: 1e-4 * model.diameter as f64,
             rotation_tolerance: 1e-4,
         };

@@ -553,7 +553,7 @@ impl PyPpfModel {
     /// Second stage: polishes each of `starts` (N, 4, 4; model -> sensor, sensor at the
     /// origin) on the scene's surface and boundary; see `ppf_core::refine_poses`. Returns
     /// (poses (N, 4, 4), fitness (N,), rmse (N,), iterations (N,)).
-    #[pyo3(signature = (samples, targets, starts, *, coarse, rounds, coarse_distance, fine_distance, boundary_distance, max_shift, max_turn_deg, max_icp_points, coarse_icp_points, translation_tolerance, rotation_tolerance_deg, num_threads))]
+    #[pyo3(signature = (samples, targets, starts, *, coarse, rounds, coarse_distance, fine_distance, boundary_distance, max_shift, max_turn_deg, max_icp_points, coarse_icp_points, translation_tolerance, rotation_tolerance_deg, num_threads, coarse_icp_patience=0))]
     #[allow(clippy::too_many_arguments)]
     fn refine_poses<'py>(
         &self,
@@ -573,6 +573,7 @@ impl PyPpfModel {
         translation_tolerance: f64,
         rotation_tolerance_deg: f64,
         num_threads: usize,
+        coarse_icp_patience: usize,
     ) -> PyResult<RefineOut<'py>> {
         let poses = poses_of(&starts, "starts")?;
         let params = ppf_core::RefineParams {
@@ -584,6 +585,7 @@ impl PyPpfModel {
             max_turn: max_turn_deg.to_radians(),
             max_icp_points,
             coarse_icp_points,
+            coarse_patience: coarse_icp_patience,
             translation_tolerance,
             rotation_tolerance: rotation_tolerance_deg.to_radians(),
         };
@@ -944,6 +946,7 @@ fn icp<'py>(
         min_direction_cos: min_cos,
         translation_tolerance,
         rotation_tolerance: rotation_tolerance_deg.to_radians(),
+        patience: 0,
     };
     let r = py
         .detach(|| {
