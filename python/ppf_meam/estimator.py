@@ -343,11 +343,13 @@ class SurfaceRefinement:
     (0 = off, the default) also stops the point-to-point ICP once its fit has not improved
     for that many steps (its energy, matched squared distances plus the distance limit
     squared per unmatched sample, fell by less than 0.1 % of its best), a speed knob: at 3
-    the pipe tee's ICPs take 21 steps on average against 36. (On 60 simulated bins per part
-    under light A, Canny, ridged plate / L bracket / pipe tee / drilled block: 78.3 / 98.7 /
-    91.3 / 97.0 -> 79.0 / 99.0 / 90.3 / 96.7 %; on 60 fresh ones, ``--seed 7000``, ridged
-    plate 74.3 -> 72.0 %, pipe tee 95.7 -> 94.7 %, drilled block 94.7 % either way. Time:
-    see the README's speed settings.)
+    the pipe tee's ICPs take 21 steps on average against 36, and `estimate` 0.84-0.95 of the
+    time. (On 60 simulated bins per part under light A, Canny, ridged plate / L bracket /
+    pipe tee / drilled block: 78.3 / 98.7 / 91.3 / 97.0 -> 78.3 / 99.0 / 91.3 / 96.7 %; on 60
+    fresh ones, ``--seed 7000``, ridged plate 74.3 -> 74.7 %, pipe tee 95.7 -> 95.3 %, drilled
+    block 94.7 -> 95.0 %; but on the README's 20 bins the pipe tee lost 2-5 points in most
+    cells, Canny A 95 -> 92 %, while the drilled block gained up to 4: see the README's speed
+    settings.)
 
     Surface hypotheses: besides the voted B2B-TL poses, the best ``surface_candidates``
     poses that surface point pair features (S2S, Drost et al.) vote for on the cloud join the
