@@ -35,7 +35,7 @@ import time
 import numpy as np
 from bench_paper_table import PAPER_PARTS, cached_bins, estimator_config
 
-from ppf_meam.estimator import CannyEdges, PoseEstimator, Scene, time_without_edges_ms
+from ppf_meam.estimator import CannyEdges, PoseEstimator, time_without_edges_ms
 from ppf_meam.meam import build_meam_model
 
 #: Stages shown, which make up `estimate` once the edges are known (match.total covers the
@@ -94,7 +94,7 @@ def main() -> None:
         best: list[list[dict[str, float]]] = [[] for _ in ests]
         for i in range(min(args.scenes, len(ds))):
             rec = ds[i]
-            scene = Scene(rec.images[args.light], rec.cloud, rec.camera_K, rec.camera_dist, rec.T_cam_sensor, units="mm", roi=rec.roi)
+            scene = rec.scene(args.light)
             edges = detector if args.whole else FixedEdges(detector(scene.gray()))
             runs: list[list[dict[str, float]]] = [[] for _ in ests]
             for _ in range(args.repeats):

@@ -26,7 +26,7 @@ from dataclasses import replace
 import cv2
 import numpy as np
 
-from ppf_meam.estimator import CannyEdges, PoseEstimator, Scene
+from ppf_meam.estimator import CannyEdges, PoseEstimator
 from ppf_meam.evaluate import VSD_DELTA, VSD_TAU, VSD_THRESHOLD, SensorDepth
 from ppf_meam.evaluation import mssd, symmetric_pose_error, symmetry_transforms, vsd
 from ppf_meam.meam import build_meam_model
@@ -77,7 +77,7 @@ def main() -> None:
     for i in range(min(args.scenes, len(ds))):
         rec = ds[i]
         truths = rec.T_sensor_model
-        scene = Scene(rec.images[args.light], rec.cloud, rec.camera_K, rec.camera_dist, rec.T_cam_sensor, units="mm", roi=rec.roi)
+        scene = rec.scene(args.light)
         render = SensorDepth(mesh, rec.sensor_K, rec.cloud.shape[1], rec.cloud.shape[0], args.threads)
         seen.clear()
         e = est.estimate(scene)

@@ -27,7 +27,7 @@ import trimesh
 
 from ._atomic import write_bytes_atomic
 from ._validate import InvalidInputError, as_pose
-from .estimator import EdgeDetector, Estimate, EstimatorConfig, PoseEstimator, Scene
+from .estimator import EdgeDetector, Estimate, EstimatorConfig, PoseEstimator
 from .evaluation import SuccessRates, match_greedy, mssd_matrix, score_poses, symmetry_transforms, vsd
 from .model import PPFModel
 
@@ -318,7 +318,7 @@ def evaluate_dataset(
         render = SensorDepth(mesh, rec.sensor_K, rec.cloud.shape[1], rec.cloud.shape[0], num_threads or 0)
         truth_depth: dict[int, np.ndarray] = {}  # rendered once per scene, for every light and detector
         for light in lights:
-            scene = Scene(rec.images[light], rec.cloud, rec.camera_K, rec.camera_dist, rec.T_cam_sensor, units="mm", roi=rec.roi)
+            scene = rec.scene(light)
             for name, est in estimators.items():
                 e: Estimate = est.estimate(scene)
                 shape_errors = mssd_matrix(e.poses_sensor, rec.T_sensor_model, points, symmetries)

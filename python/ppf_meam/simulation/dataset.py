@@ -39,7 +39,7 @@ import trimesh
 from .._atomic import write_bytes_atomic
 from .._validate import InvalidInputError
 from ..parts import BUILTIN_SYMMETRIES
-from ..estimator import RegionOfInterest
+from ..estimator import RegionOfInterest, Scene
 from .render import LIGHT_CONDITIONS
 from .scene import SimulatedScene, bin_roi
 
@@ -137,6 +137,13 @@ class SceneRecord:
     path: Path
     roi: RegionOfInterest | None = None
     edges_camera: np.ndarray | None = field(default=None, repr=False)
+
+    def scene(self, light: str) -> Scene:
+        """The estimator's input for this scene under ``light``: its image, cloud, camera and
+        region of interest (mm)."""
+        if light not in self.images:
+            raise InvalidInputError(f"`light`: scene {self.path} has no image for {light!r} (it has {sorted(self.images)})")
+        return Scene(self.images[light], self.cloud, self.camera_K, self.camera_dist, self.T_cam_sensor, units="mm", roi=self.roi)
 
 
 def load_scene(folder: str | os.PathLike[str]) -> SceneRecord:
