@@ -31,7 +31,8 @@ from bench_paper_table import PAPER_PARTS, cached_bins, detectors, estimator_con
 
 from ppf_meam import __version__
 from ppf_meam._atomic import write_bytes_atomic
-from ppf_meam.estimator import PoseEstimator, Scene
+from ppf_meam.estimator import PoseEstimator
+from ppf_meam.evaluation import pose_error
 from ppf_meam.meam import build_meam_model
 
 #: What must agree between two dumps for their poses to be comparable (the settings may differ).
@@ -51,7 +52,7 @@ def dump(args: argparse.Namespace) -> None:
         n = min(args.scenes, len(ds))
         for i in range(n):
             rec = ds[i]
-            scene = Scene(rec.images[args.light], rec.cloud, rec.camera_K, rec.camera_dist, rec.T_cam_sensor, units="mm", roi=rec.roi)
+            scene = rec.scene(args.light)
             e = est.estimate(scene)
             arrays[f"{name}/{i}/candidates"] = np.array([c.pose for c in e.candidates], dtype=np.float64).reshape(-1, 4, 4)
             arrays[f"{name}/{i}/scores"] = np.array([c.score for c in e.candidates], dtype=np.float64)
@@ -65,26 +66,21 @@ def dump(args: argparse.Namespace) -> None:
     print(f"wrote {args.out}")
 
 
-def rotation_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Angle of the rotation between each pair of poses' rotations, degrees."""
-    c = (np.einsum("nji,nji->n", a[:, :3, :3], b[:, :3, :3]) - 1.0) / 2.0
-    return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
-
-
 def compare_scene(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> tuple[bool, bool, str]:
     """(every candidate bit for bit, same outputs bit for bit, what moved)."""
     same_outputs = a["outputs"].shape == b["outputs"].shape and np.array_equal(a["outputs"], b["outputs"])
     if a["candidates"].shape == b["candidates"].shape and np.array_equal(a["candidates"], b["candidates"]) and np.array_equal(a["scores"], b["scores"]):
         return True, same_outputs, ""
     n = min(len(a["scores"]), len(b["scores"]))
+    # Per rank: (degrees, mm) between the two candidates, and their scores' difference.
     ca, cb = a["candidates"][:n], b["candidates"][:n]
-    moved = np.linalg.norm(ca[:, :3, 3] - cb[:, :3, 3], axis=1) if n else np.zeros(0)
-    turned = rotation_deg(ca, cb) if n else np.zeros(0)
+    errors = np.array([pose_error(pa, pb) for pa, pb in zip(ca, cb)]).reshape(-1, 2)
     ds = np.abs(a["scores"][:n] - b["scores"][:n])
-    first = int(np.argmax((moved > 0) | (turned > 0) | (ds > 0))) if n and (moved.max() > 0 or turned.max() > 0 or ds.max() > 0) else n
+    changed = (ca != cb).any(axis=(1, 2)) | (ds > 0)
+    first = int(np.argmax(changed)) if changed.any() else n
     what = (
-        f"{len(a['scores'])} -> {len(b['scores'])} candidates, first change at rank {first + 1}; same rank: up to {moved.max(initial=0):.4g} mm, "
-        f"{turned.max(initial=0):.4g} deg, score {ds.max(initial=0):.4g}; outputs {'the same' if same_outputs else 'differ'}"
+        f"{len(a['scores'])} -> {len(b['scores'])} candidates, first change at rank {first + 1}; same rank: up to {errors[:, 1].max(initial=0):.4g} mm, "
+        f"{errors[:, 0].max(initial=0):.4g} deg, score {ds.max(initial=0):.4g}; outputs {'the same' if same_outputs else 'differ'}"
     )
     return False, same_outputs, what
 
@@ -104,15 +100,17 @@ def load(path: str) -> tuple[dict, dict[str, dict[str, dict[str, np.ndarray]]]]:
     return run, scenes
 
 
+def named(path: str, run: dict) -> str:
+    """A dump's path, version and the settings it was made with."""
+    settings = ", ".join(f"--{k} {run[k]}" for k in SETTINGS if run[k])
+    return f"{path} (version {run['version']}{', ' + settings if settings else ''})"
+
+
 def compare(args: argparse.Namespace) -> int:
     (run_a, a), (run_b, b) = load(args.a), load(args.b)
     differ = {k: (run_a[k], run_b[k]) for k in RUN_KEYS if run_a.get(k) != run_b.get(k)}
     if differ:
         raise SystemExit(f"the two dumps are of different runs, not comparable: {differ}")
-    def named(path: str, run: dict) -> str:
-        settings = ", ".join(f"--{k} {run[k]}" for k in SETTINGS if run[k])
-        return f"{path} (version {run['version']}{', ' + settings if settings else ''})"
-
     print(f"{named(args.a, run_a)} against {named(args.b, run_b)}: light {run_a['light']}, {run_a['edges']} edges")
     print("| part | scenes | every candidate the same | outputs the same |")
     print("|---|---|---|---|")
