@@ -136,14 +136,11 @@ def main() -> None:
         rows = [r for r in rep.results if r.light == lights[0] and r.detector == first]
         margins = np.array([m if m is not None else np.nan for r in rows for m in r.turn_margins], dtype=float)
         right = np.array([k >= 0 for r in rows for k in r.matched], dtype=bool)
-        if len(margins) == len(right) and len(right):
-            clear = margins >= TURN_MARGIN
-            print(f"{name}: poses with turn margin >= {TURN_MARGIN} under {lights[0]} ({first}): {clear.sum()} of {len(right)}, "
-                  f"{share_right(right, clear)} right; the others {share_right(right, ~clear)} right")
         sure = np.array([c is not None and c >= 1.0 for r in rows for c in r.turn_confidences], dtype=bool)
-        if len(sure) == len(right) and len(right):
-            print(f"{name}: poses with turn confidence 1 under {lights[0]} ({first}): {sure.sum()} of {len(right)}, "
-                  f"{share_right(right, sure)} right; the others {share_right(right, ~sure)} right")
+        for what, selected in ((f"turn margin >= {TURN_MARGIN}", margins >= TURN_MARGIN), ("turn confidence 1", sure)):
+            if len(selected) == len(right) and len(right):
+                print(f"{name}: poses with {what} under {lights[0]} ({first}): {selected.sum()} of {len(right)}, "
+                      f"{share_right(right, selected)} right; the others {share_right(right, ~selected)} right")
         if not args.no_merged:
             t0 = time.perf_counter()
             merged = build_meam_model(part, num_threads=args.threads, merged=True)

@@ -38,8 +38,9 @@ pub struct IcpParams {
     pub rotation_tolerance: f64,
     /// Also stop when the fit has not improved for this many iterations (0 = off): its
     /// energy, the matched squared distances plus the distance limit squared per unmatched
-    /// source point, fell by less than 0.1 % of its best. A pose far from any fit wanders
-    /// on without converging; this ends it.
+    /// source point, fell by less than 0.1 % of its best. A settled fit can still take
+    /// steps above the tolerances (a small turn about a far frame origin is a long shift);
+    /// this ends it.
     pub patience: usize,
 }
 
