@@ -740,7 +740,7 @@ def test_unexplained_surface_is_explored_where_no_place_lies():
     part, sim, model, pe, scene = _pile_of("ridged_plate", seed=3)
     d = model.diameter
     explore, boundary = pe._explored_hypotheses, []
-    pe._explored_hypotheses = lambda seeds, pts, tan: boundary.append((pts, tan)) or explore(seeds, pts, tan)
+    pe._explored_hypotheses = lambda seeds, pts, tan, surface: boundary.append((pts, tan, surface)) or explore(seeds, pts, tan, surface)
     candidates, stage, sr = _recorded_second_stage(pe, scene)
     assert len(boundary) == 1  # the estimate called the exploration, once
     spts = stage.surface[0]
@@ -763,9 +763,18 @@ def test_unexplained_surface_is_explored_where_no_place_lies():
     centre = sim.T_sensor_model[j][:3, :3] @ model.centre + sim.T_sensor_model[j][:3, 3]
     assert np.linalg.norm(seeds[0] - centre) < 0.5 * d
     found = explore(seeds[:1], *boundary[0])
-    assert 0 < len(found) <= sr.focus_candidates
-    best = pe._refine_on_surface(found, stage, sr)[0]
+    # The B2B-TL vote's poses, then the S2S vote's on the surface there. The first find the
+    # plate; the surface alone finds where it lies and its plane (its side is the image's to
+    # tell, and here the image does not: the S2S pose is the plate's half turn, a coin toss).
+    s2s = pe._s2s_around(*boundary[0][2], seeds[:1], sr.explore_radius, sr.explore_surface_candidates, sr)
+    b2b = found[: len(found) - len(s2s)]
+    assert 0 < len(s2s) <= sr.explore_surface_candidates and 0 < len(b2b) <= sr.focus_candidates
+    np.testing.assert_array_equal([h.pose for h in found[len(b2b):]], [h.pose for h in s2s])
+    best = pe._refine_on_surface(b2b, stage, sr)[0]
     assert mssd(best.pose, sim.T_sensor_model[j], points, symmetries) < 0.1 * d
+    best = pe._refine_on_surface(s2s, stage, sr)[0]
+    assert np.linalg.norm(pe._part_centre(best.pose) - centre) < 0.05 * d
+    assert abs(best.pose[:3, 2] @ sim.T_sensor_model[j][:3, 2]) > np.cos(np.radians(5))
     # Far from every part there is nothing to vote on.
     assert explore(spts.mean(axis=0, keepdims=True) + [[0.0, 0.0, -5 * d]], *boundary[0]) == ()
 

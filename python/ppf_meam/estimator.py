@@ -456,7 +456,14 @@ class SurfaceRefinement:
     (fraction of D) from the others, each get a B2B-TL vote of their own on the boundary
     points within ``explore_radius``, and its best ``focus_candidates`` poses go through the
     second stage, half turns and nudges included, and join the ranking (0 = off; it runs
-    only when the vote on the whole scene found some pose). Of the
+    only when the vote on the whole scene found some pose). The scene's surface within
+    ``explore_radius`` of each place gets an S2S vote of its own too (as the focused votes
+    do), whose best ``explore_surface_candidates`` poses join them (0 = off): a part whose
+    boundary points are too few or too far off for a vote (a plate seen steeply, whose depth
+    the sensor's window flattens) may still show enough surface. (60 simulated bins per part
+    under light A, Canny, ridged plate / L bracket / pipe tee / drilled block: 78.3 / 98.7 /
+    91.3 / 97.0 -> 79.3 / 99.0 / 92.7 / 97.0 %; 5 poses a place: ridged plate 79.0 %, pipe
+    tee 92.7 %; 8 places with 3: 79.3 and 92.7 %.) Of the
     ridged plates lying ridges up and half visible on 60 simulated bins, 28 % had no pose
     near them before. (Exploration and the evidence cap above, on 60 simulated bins per part
     under light A, Canny, ridged plate / L bracket / pipe tee / drilled block: 74.7 / 98.0 /
@@ -523,6 +530,7 @@ class SurfaceRefinement:
     focus_candidates: int = 3
     explore_places: int = 5
     explore_radius: float = 0.6
+    explore_surface_candidates: int = 3
     min_turn_confidence: float = 0.0
     # S2S voting for hypotheses only: a rough pose is enough, the second stage refines it.
     surface_match: MatchConfig = MatchConfig(
@@ -534,7 +542,7 @@ class SurfaceRefinement:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0 <= v < 1):
                 raise InvalidInputError(f"SurfaceRefinement `{name}` must be a fraction in [0, 1), got {v!r}")
-        for name, lowest in (("candidate_factor", 1), ("rounds", 1), ("max_icp_points", 1), ("surface_candidates", 0), ("focus_factor", 0), ("focus_candidates", 1), ("explore_places", 0), ("coarse_icp_patience", 0)):
+        for name, lowest in (("candidate_factor", 1), ("rounds", 1), ("max_icp_points", 1), ("surface_candidates", 0), ("focus_factor", 0), ("focus_candidates", 1), ("explore_places", 0), ("explore_surface_candidates", 0), ("coarse_icp_patience", 0)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < lowest:
                 raise InvalidInputError(f"SurfaceRefinement `{name}` must be an int >= {lowest}, got {v!r}")
@@ -996,12 +1004,19 @@ class PoseEstimator:
     def _focused_hypotheses(self, spts: np.ndarray, snrm: np.ndarray, places: tuple, sr: SurfaceRefinement) -> tuple:
         """The poses S2S voting finds on the scene's surface around each of ``places``
         (detections) alone, each with the MEAM view the sensor sees at that pose."""
-        if self._surface_model is None:
+        centres = np.array([self._part_centre(det.pose) for det in places]).reshape(-1, 3)
+        return self._s2s_around(spts, snrm, centres, sr.focus_radius, sr.focus_candidates, sr)
+
+    def _s2s_around(self, spts: np.ndarray, snrm: np.ndarray, centres: np.ndarray, radius: float, count: int, sr: SurfaceRefinement) -> tuple:
+        """The best ``count`` poses an S2S vote of its own finds on the scene's surface within
+        ``radius`` (fraction of D) of each of ``centres``, with ``focus_ref_fraction`` of
+        those points as reference points, each with the MEAM view the sensor sees at that pose."""
+        if self._surface_model is None or count == 0:
             return ()
-        cfg = replace(sr.surface_match, max_results=sr.focus_candidates, ref_fraction=sr.focus_ref_fraction)
+        cfg = replace(sr.surface_match, max_results=count, ref_fraction=sr.focus_ref_fraction)
         found: list = []
-        for det in places:
-            near = np.sum((spts - self._part_centre(det.pose)) ** 2, axis=1) < (sr.focus_radius * self.model.diameter) ** 2
+        for c in centres:
+            near = np.sum((spts - c) ** 2, axis=1) < (radius * self.model.diameter) ** 2
             if np.count_nonzero(near) >= 2:
                 found.extend(self._s2s_poses(spts[near], snrm[near], cfg, sr))
         return tuple(found)
@@ -1037,8 +1052,9 @@ class PoseEstimator:
             density[tree.query_ball_point(left[k], sr.explore_radius * d)] = -1
         return np.array(seeds).reshape(-1, 3)
 
-    def _explored_hypotheses(self, seeds: np.ndarray, pts: np.ndarray, tan: np.ndarray) -> tuple:
-        """B2B-TL votes on the scene's boundary points around each of ``seeds`` alone."""
+    def _explored_hypotheses(self, seeds: np.ndarray, pts: np.ndarray, tan: np.ndarray, surface: tuple[np.ndarray, np.ndarray]) -> tuple:
+        """B2B-TL votes on the scene's boundary points around each of ``seeds`` alone, and
+        S2S votes on its ``surface`` (points, normals) there."""
         sr = self.config.surface
         cfg = replace(self.config.match, max_results=sr.focus_candidates, instance_score_fraction=0.0, refine=False)
         found: list = []
@@ -1046,7 +1062,7 @@ class PoseEstimator:
             near = np.sum((pts - c) ** 2, axis=1) < (sr.explore_radius * self.model.diameter) ** 2
             if np.count_nonzero(near) >= 2:
                 found.extend(self.model.match(pts[near], tan[near], cfg, num_threads=self.num_threads).detections)
-        return tuple(found)
+        return tuple(found) + self._s2s_around(*surface, seeds, sr.explore_radius, sr.explore_surface_candidates, sr)
 
     def _second_stage(self, surface: tuple[np.ndarray, np.ndarray], scene: Scene, sight: _SightLines | None, edges: np.ndarray, boundary: np.ndarray, tangents: np.ndarray) -> _SecondStage:
         """The second stage's inputs for ``scene``: its cloud ``surface`` (points, normals),
@@ -1280,7 +1296,7 @@ class PoseEstimator:
             if surface.explore_places > 0:
                 t0 = time.perf_counter()
                 seeds = self._unexplained_places(scene_surface[0], self._one_per_place(ranked, surface, 2 * k_out), surface)
-                explored = self._explored_hypotheses(seeds, pts, tan)
+                explored = self._explored_hypotheses(seeds, pts, tan, scene_surface)
                 ranked = sorted(ranked + self._refine_on_surface(explored, stage, surface), key=lambda x: -x.score)
                 t["surface.explore"] = (time.perf_counter() - t0) * 1e3
             candidates = tuple(ranked)
