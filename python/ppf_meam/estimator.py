@@ -459,8 +459,8 @@ class SurfaceRefinement:
     only when the vote on the whole scene found some pose). The scene's surface within
     ``explore_radius`` of each place gets an S2S vote of its own too (as the focused votes
     do), whose best ``explore_surface_candidates`` poses join them (0 = off): a part whose
-    boundary points are too few or too far off for a vote (a plate seen steeply, whose depth
-    the sensor's window flattens) may still show enough surface. (60 simulated bins per part
+    boundary points are too few or too far off for a vote (a plate seen steeply: few of them
+    lie on its outline) may still show enough surface. (60 simulated bins per part
     under light A, Canny, ridged plate / L bracket / pipe tee / drilled block: 78.3 / 98.7 /
     91.3 / 97.0 -> 79.3 / 99.0 / 92.7 / 97.0 %; 5 poses a place: ridged plate 79.0 %, pipe
     tee 92.7 %; 8 places with 3: 79.3 and 92.7 %.) Of the
