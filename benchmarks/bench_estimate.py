@@ -10,13 +10,14 @@ two cores are kept busy.
 
     python benchmarks/bench_estimate.py [--parts ridged_plate,l_bracket,pipe_tee,drilled_block]
         [--scenes 5] [--repeats 5] [--light A] [--cache /tmp/ppf-meam-bins] [--threads 2]
-        [--surface field=value,...] [--match field=value,...]
-        [--against-surface field=value,...] [--against-match field=value,...]
+        [--surface field=value,...] [--match field=value,...] [--cloud-edges on|field=value,...]
+        [--against-surface field=value,...] [--against-match field=value,...] [--against-cloud-edges ...]
         [--edges canny|dled] [--whole]
 
 --surface / --match time a SurfaceRefinement / MatchConfig change (as bench_paper_table.py's),
-e.g. --surface focus_factor=0 without focused voting. --against-surface / --against-match
-time a second setting beside it: every scene runs both, alternately, --repeats times each, and
+e.g. --surface focus_factor=0 without focused voting; --cloud-edges on adds the cloud's own
+edges (CloudEdges). --against-surface / --against-match / --against-cloud-edges time a second
+setting beside it: every scene runs both, alternately, --repeats times each, and
 a last table gives the median over scenes of (second's fastest / first's fastest). The
 machine's speed drifts by tens of per cent between minutes; that ratio does not.
 
@@ -40,7 +41,7 @@ from ppf_meam.meam import build_meam_model
 
 #: Stages shown, which make up `estimate` once the edges are known (match.total covers the
 #: match.*); the total is time_without_edges_ms, whatever stages a setting adds.
-STAGES = ("background", "boundary", "tangents", "match.total", "surface.normals", "surface.voting", "surface.refine", "surface.focus_voting", "surface.focus_refine", "surface.explore")
+STAGES = ("background", "cloud_edges", "boundary", "tangents", "match.total", "surface.normals", "surface.voting", "surface.refine", "surface.focus_voting", "surface.focus_refine", "surface.explore")
 
 
 class FixedEdges:
@@ -64,14 +65,16 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--surface", default="", help="SurfaceRefinement overrides, field=value,...")
     ap.add_argument("--match", default="", help="MatchConfig overrides of the B2B-TL voting, field=value,...")
+    ap.add_argument("--cloud-edges", default="", help="the cloud's own edges added to the image's: on, or CloudEdges fields")
+    ap.add_argument("--against-cloud-edges", default="", help="... and the second setting's cloud edges")
     ap.add_argument("--against-surface", default="", help="a second setting timed beside the first, per scene: SurfaceRefinement overrides")
     ap.add_argument("--against-match", default="", help="... and MatchConfig overrides of the second setting")
     ap.add_argument("--edges", choices=("canny", "dled"), default="canny", help="the edge detector")
     ap.add_argument("--whole", action="store_true", help="time the whole estimate, edge detection included")
     args = ap.parse_args()
-    config = estimator_config(args.surface, args.match)
-    against = bool(args.against_surface or args.against_match)
-    config_b = estimator_config(args.against_surface, args.against_match) if against else None
+    config = estimator_config(args.surface, args.match, args.cloud_edges)
+    against = bool(args.against_surface or args.against_match or args.against_cloud_edges)
+    config_b = estimator_config(args.against_surface, args.against_match, args.against_cloud_edges) if against else None
     if args.scenes < 1 or args.repeats < 1:
         raise SystemExit("--scenes and --repeats must be positive")
     if args.edges == "dled":
@@ -113,7 +116,7 @@ def main() -> None:
             ratio = float(np.median([y["total"] / x["total"] for x, y in zip(*best)]))
             paired.append(f"| {name} | {a:.0f} | {b:.0f} | {ratio:.3f} |")
     if against:
-        print(f"\nsecond setting (--against-surface {args.against_surface!r} --against-match {args.against_match!r}) beside the first, alternated per scene:")
+        print(f"\nsecond setting (--against-surface {args.against_surface!r} --against-match {args.against_match!r} --against-cloud-edges {args.against_cloud_edges!r}) beside the first, alternated per scene:")
         print("| part | first ms | second ms | second / first, median per scene |")
         print("|---|---|---|---|")
         print("\n".join(paired))

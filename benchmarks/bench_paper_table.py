@@ -65,15 +65,16 @@ def cached_bins(name: str, cache: str, scenes: int, parts_per_scene: int, thread
         )
 
 
-def estimator_config(surface: str, match: str = "") -> EstimatorConfig | None:
-    """The default EstimatorConfig with SurfaceRefinement fields set from ``surface`` and
-    the voting's MatchConfig fields from ``match`` (each ``a=1,b=0.5``; see
-    :meth:`EstimatorConfig.with_settings`); None when neither is given. A bad setting exits
-    with its message."""
-    if not surface and not match:
+def estimator_config(surface: str, match: str = "", cloud_edges: str = "") -> EstimatorConfig | None:
+    """The default EstimatorConfig with SurfaceRefinement fields set from ``surface``, the
+    voting's MatchConfig fields from ``match`` (each ``a=1,b=0.5``) and the cloud's edges
+    from ``cloud_edges`` (``on``, ``off`` or CloudEdges fields); see
+    :meth:`EstimatorConfig.with_settings`. None when none is given. A bad setting exits with
+    its message."""
+    if not surface and not match and not cloud_edges:
         return None
     config = EstimatorConfig()
-    for flag, settings in (("--surface", {"surface": surface}), ("--match", {"match": match})):
+    for flag, settings in (("--surface", {"surface": surface}), ("--match", {"match": match}), ("--cloud-edges", {"cloud_edges": cloud_edges})):
         try:
             config = config.with_settings(**settings)
         except InvalidInputError as e:
@@ -107,8 +108,9 @@ def main() -> None:
     ap.add_argument("--evaluate-scenes", type=int, default=None, help="evaluate only the first N scenes of each dataset")
     ap.add_argument("--surface", default="", help="SurfaceRefinement overrides, e.g. free_space_weight=0,rounds=2")
     ap.add_argument("--match", default="", help="MatchConfig overrides of the B2B-TL voting, e.g. max_entries_per_key=200")
+    ap.add_argument("--cloud-edges", default="", help="the cloud's own edges added to the image's: on, or CloudEdges fields, e.g. jump_fraction=0.03")
     args = ap.parse_args()
-    config = estimator_config(args.surface, args.match)
+    config = estimator_config(args.surface, args.match, args.cloud_edges)
     lights = args.lights.split(",")
     dets = detectors(args.detectors.split(","), args.dled_model)
     reports, merged_rows = [], []

@@ -100,6 +100,34 @@ def test_bad_surface_refinement():
             SurfaceRefinement(**kwargs)
 
 
+def test_bad_cloud_edges():
+    from ppf_meam.estimator import CloudEdges, EstimatorConfig
+    from ppf_meam.pointcloud import organized_edges
+
+    for kwargs in [dict(jump_fraction=0.0), dict(jump_fraction=float("nan")), dict(jump_fraction=True), dict(crease_angle_deg=0.5), dict(crease_angle_deg=200.0)]:
+        with pytest.raises(InvalidInputError, match=next(iter(kwargs))):
+            CloudEdges(**kwargs)
+    with pytest.raises(InvalidInputError, match="cloud_edges"):
+        EstimatorConfig(cloud_edges="on")
+    with pytest.raises(InvalidInputError, match="no field 'jump'"):
+        EstimatorConfig().with_settings(cloud_edges="jump=0.1")
+    # Text settings: on (as they are, or the defaults), off, or fields (which turn them on).
+    assert EstimatorConfig().cloud_edges is None and EstimatorConfig().with_settings(cloud_edges="on").cloud_edges == CloudEdges()
+    tuned = EstimatorConfig().with_settings(cloud_edges="jump_fraction=0.03")
+    assert tuned.cloud_edges == CloudEdges(jump_fraction=0.03) and tuned.with_settings(cloud_edges=" ON ").cloud_edges == tuned.cloud_edges
+    assert tuned.with_settings(cloud_edges="off").cloud_edges is None
+    grid = np.zeros((4, 5, 3), np.float32)
+    depth = np.ones((4, 5), np.float32)
+    for args, kw, what in [
+        ((grid, grid, depth[:3]), {}, "depth"),
+        ((grid[:, :, :2], grid, depth), {}, "points"),
+        ((grid, grid.astype(np.int32), depth), {}, "normals"),
+        ((grid, grid, depth), dict(jump=-1.0), "jump"),
+        ((grid, grid, depth), dict(crease_angle_deg=0.0), "crease_angle_deg"),
+    ]:
+        with pytest.raises(InvalidInputError, match=what):
+            organized_edges(*args, **{"jump": 1.0, "crease_angle_deg": 30.0, **kw})
+
 def test_settings_from_text_are_parsed_or_refused_by_name():
     from ppf_meam.estimator import EstimatorConfig
 

@@ -570,18 +570,60 @@ def test_half_turns_keep_the_part_in_its_own_box():
         np.testing.assert_allclose(turned.max(axis=0), hi, atol=0.5)
 
 
-def _pile_of(name: str, *, seed: int) -> tuple:
+def _pile_of(name: str, *, seed: int, light: str = "A") -> tuple:
     """``(part, simulated scene, model, estimator, Scene)`` for a bin of 6 of a built-in part
-    under light A."""
+    under ``light``."""
     from ppf_meam.simulation.scene import bin_roi, simulate_scene
 
     part = builtin_part(name)
-    sim = simulate_scene(part, 6, rng=np.random.default_rng(seed), lights=("A",), num_threads=2)
+    sim = simulate_scene(part, 6, rng=np.random.default_rng(seed), lights=(light,), num_threads=2)
     model = build_meam_model(part, num_threads=2, progress=False)
     pe = PoseEstimator(model, surface=part, num_threads=2)
     T_cam_sensor = sim.rig.camera.T_cam_world @ np.linalg.inv(sim.rig.sensor.T_cam_world)
-    scene = Scene(sim.images["A"], sim.cloud, sim.rig.camera.K, sim.rig.camera.dist, T_cam_sensor, roi=bin_roi(sim.pile.bin, sim.rig.sensor.T_cam_world))
+    scene = Scene(sim.images[light], sim.cloud, sim.rig.camera.K, sim.rig.camera.dist, T_cam_sensor, roi=bin_roi(sim.pile.bin, sim.rig.sensor.T_cam_world))
     return part, sim, model, pe, scene
+
+
+def test_the_clouds_edges_find_blocks_a_dark_image_hides():
+    # Light D: fixed Canny finds no edge at all, so the image gives no boundary point and
+    # the estimate is empty. The cloud's own depth steps and creases, added to the image's
+    # (CloudEdges), give them back, and most of the poses found are right.
+    from ppf_meam.estimator import CloudEdges
+    from ppf_meam.evaluation import mssd, symmetry_transforms
+    from ppf_meam.parts import BUILTIN_SYMMETRIES
+
+    part, sim, model, pe, scene = _pile_of("drilled_block", seed=1, light="D")
+    assert not CannyEdges()(scene.gray()).any()
+    assert len(pe.estimate(scene)) == 0
+    on = PoseEstimator(model, surface=part, num_threads=2, config=EstimatorConfig(cloud_edges=CloudEdges()))
+    est = on.estimate(scene)
+    assert est.edges.any() and len(est.boundary) > 100 and "cloud_edges" in est.timings_ms
+    points = np.asarray(part.sample(1000, seed=0))
+    symmetries = symmetry_transforms({"symmetries_discrete": BUILTIN_SYMMETRIES["drilled_block"]})
+    right = sum(min(mssd(p, t, points, symmetries) for t in sim.T_sensor_model) < 0.1 * model.diameter for p in est.poses_sensor)
+    assert len(est) == 5 and right >= 3, right
+
+
+def test_the_clouds_edges_land_on_the_image_where_the_parts_outline_is():
+    # Under good light, most of the cloud's edges (projected through the calibration, with
+    # the cloud's pixel spacing closed) lie within 3 px of the image's Canny edges (0.70
+    # here; the rest are creases between faces the light shades alike): they are the
+    # blocks' outlines, creases and hole rims, not the shadows' or the region of interest's
+    # borders. Through a calibration 5 mm off, 0.30.
+    from ppf_meam.estimator import CloudEdges, _band_px, _cloud_edge_map
+
+    part, sim, model, pe, scene = _pile_of("drilled_block", seed=1)
+    inside = scene.roi.contains(scene.cloud)
+    cut = replace(scene, cloud=np.where(inside[..., None], scene.cloud, np.float32(np.nan)).astype(np.float32))
+    normals = pe._cloud_normals(cut)
+    near_image = cv2.distanceTransform(np.where(CannyEdges()(scene.gray()), 0, 255).astype(np.uint8), cv2.DIST_L2, 3) <= 3
+    cloud_map = _cloud_edge_map(cut, normals, CloudEdges(), model.diameter, _band_px(cut, None), 2)
+    assert cloud_map.sum() > 2000
+    assert near_image[cloud_map].mean() > 0.6, near_image[cloud_map].mean()
+    off = cut.T_cam_sensor.copy()
+    off[0, 3] += 5.0
+    shifted = _cloud_edge_map(replace(cut, T_cam_sensor=off), normals, CloudEdges(), model.diameter, _band_px(cut, None), 2)
+    assert near_image[shifted].mean() < 0.45, near_image[shifted].mean()
 
 
 def test_voting_around_a_place_finds_the_part_there():

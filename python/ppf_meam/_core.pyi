@@ -174,6 +174,9 @@ def voxel_downsample(points: npt.NDArray[np.float32], voxel_size: float, num_thr
 def normals_organized(
     cloud: npt.NDArray[np.float32], window: int, max_distance: float, viewpoint: tuple[float, float, float], num_threads: int
 ) -> npt.NDArray[np.float32]: ...
+def organized_edges(
+    points: npt.NDArray[np.float32], normals: npt.NDArray[np.float32], depth: npt.NDArray[np.float32], jump: float, crease_cos: float, silhouettes: bool, num_threads: int
+) -> npt.NDArray[np.bool_]: ...
 def normals_knn(
     points: npt.NDArray[np.float32], k: int, viewpoint: tuple[float, float, float] | None, num_threads: int
 ) -> npt.NDArray[np.float32]: ...

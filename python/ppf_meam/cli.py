@@ -95,6 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     ev.add_argument("--threads", type=int, default=None, help="worker threads (default: all cores)")
     ev.add_argument("--surface", default="", help="second-stage settings, field=value,... of SurfaceRefinement (e.g. coarse_icp_points=250,focus_factor=1: faster, a little less accurate)")
     ev.add_argument("--match", default="", help="B2B-TL voting settings, field=value,... of MatchConfig (e.g. ref_fraction=0.1; max_results is --top)")
+    ev.add_argument("--cloud-edges", default="", help="add the cloud's own edges (depth steps, creases) to the image's: on, or CloudEdges fields (e.g. jump_fraction=0.03); off by default, as the paper")
     ev.add_argument("--json", action="store_true", help="print the table cells as JSON")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING)
@@ -161,7 +162,7 @@ def _evaluate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from .simulation.dataset import SimDataset
 
     config = EstimatorConfig()
-    for flag, settings in (("--surface", {"surface": args.surface}), ("--match", {"match": args.match})):
+    for flag, settings in (("--surface", {"surface": args.surface}), ("--match", {"match": args.match}), ("--cloud-edges", {"cloud_edges": args.cloud_edges})):
         try:
             config = config.with_settings(**settings)
         except InvalidInputError as e:

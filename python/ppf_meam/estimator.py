@@ -19,9 +19,9 @@ from . import _core
 from ._validate import InvalidInputError, as_directions, as_points, as_threads, finite_rows
 from .meam import seen_share
 from .model import MatchConfig, MatchResult, PPFModel
-from .pointcloud import dominant_planes, estimate_normals_organized, sample_edge_points, voxel_downsample
+from .pointcloud import dominant_planes, estimate_normals_organized, organized_edges, sample_edge_points, voxel_downsample
 
-__all__ = ["RegionOfInterest", "Scene", "EdgeDetector", "CannyEdges", "boundary_points", "EstimatorConfig", "Estimate", "PoseEstimator"]
+__all__ = ["RegionOfInterest", "Scene", "EdgeDetector", "CannyEdges", "CloudEdges", "boundary_points", "EstimatorConfig", "Estimate", "PoseEstimator"]
 
 logger = logging.getLogger(__name__)
 
@@ -182,16 +182,44 @@ class _CameraView:
     band_px: int
 
 
+def _band_px(scene: Scene, band_px: int | None) -> int:
+    """``band_px``, or when None the image pixels per cloud pixel (0 for a registered cloud):
+    how far apart the cloud's points land in the image."""
+    if band_px is not None:
+        return band_px
+    if scene.registered:
+        return 0
+    h, w = scene.image.shape[:2]
+    return max(1, int(np.ceil(max(h / scene.cloud.shape[0], w / scene.cloud.shape[1]))))
+
+
+def _cloud_edge_map(scene: Scene, normals: np.ndarray, ce: CloudEdges, diameter: float, band_px: int, num_threads: int | None) -> np.ndarray:
+    """The cloud's own edges (see :class:`CloudEdges`) as an edge map of the image's size."""
+    cloud = scene.cloud.astype(np.float32, copy=False)
+    # The sensor's depth along its axis, as the MEAM renders take theirs; none without a normal.
+    depth = np.where(finite_rows(normals), cloud[..., 2], np.float32(np.nan))
+    mask = organized_edges(cloud, normals, depth, jump=ce.jump_fraction * diameter, crease_angle_deg=ce.crease_angle_deg, silhouettes=False, num_threads=num_threads)
+    if scene.registered:
+        return mask
+    h, w = scene.image.shape[:2]
+    T = scene.T_cam_sensor
+    pc = cloud[mask].astype(np.float64) @ T[:3, :3].T + T[:3, 3]
+    flat, inside = _pixels(pc[pc[:, 2] > 0], scene.K, scene.dist, (h, w))
+    out = np.zeros(h * w, np.uint8)
+    out[flat[inside]] = 1
+    # The cloud's points land about band_px apart: widening each closes the gaps of a line.
+    return cv2.dilate(out.reshape(h, w), np.ones((band_px + 1,) * 2, np.uint8)).astype(bool)
+
+
 def _camera_view(scene: Scene, band_px: int | None) -> _CameraView:
-    """``band_px`` None: the image pixels per cloud pixel (0 for a registered cloud), how far
-    apart the cloud's points land in the image."""
+    """``band_px`` None: see :func:`_band_px`."""
     cloud = scene.cloud.astype(np.float32)
     h, w = scene.image.shape[:2]
+    band_px = _band_px(scene, band_px)
     if scene.registered:
         flat = np.flatnonzero(finite_rows(cloud).reshape(-1))
         pts = cloud.reshape(-1, 3)[flat].astype(np.float64)
         depth = pts[:, 2]
-        band_px = 0 if band_px is None else band_px
     else:
         pts = cloud[finite_rows(cloud)].astype(np.float64)
         T = scene.T_cam_sensor
@@ -200,8 +228,6 @@ def _camera_view(scene: Scene, band_px: int | None) -> _CameraView:
         pts, pc = pts[front], pc[front]
         flat, inside = _pixels(pc, scene.K, scene.dist, (h, w))
         pts, flat, depth = pts[inside], flat[inside], pc[inside, 2]
-        if band_px is None:
-            band_px = max(1, int(np.ceil(max(h / cloud.shape[0], w / cloud.shape[1]))))
     zbuf = np.full(h * w, np.inf)
     np.minimum.at(zbuf, flat, depth)
     nearest = _nearest_within(zbuf.reshape(h, w), band_px)
@@ -574,6 +600,29 @@ class SurfaceRefinement:
 
 
 @dataclass(frozen=True)
+class CloudEdges:
+    """The sensor cloud's own edges, added to the image's edge map: where the cloud's depth
+    steps by more than ``jump_fraction`` of D between grid neighbours (the nearer side) or its
+    normals turn by more than ``crease_angle_deg`` (see :func:`~ppf_meam.pointcloud.organized_edges`;
+    the edges of its shadows and of the region of interest are not edges). They are seen
+    whatever the light: where a dark image loses a part's outline, its creases or its hole
+    rims, the cloud still shows those the sensor resolves, and they become boundary points
+    and image edges like the detector's. Not the paper's method (its boundary points come
+    from the image alone), so off by default: on the paper table's bins it lifts the drilled
+    block under dark light a long way and costs the ridged plate, whose telling ridges the
+    sensor does not resolve, under good light (README, Measured)."""
+
+    jump_fraction: float = 0.02
+    crease_angle_deg: float = 45.0
+
+    def __post_init__(self) -> None:
+        for name, (lo, hi) in {"jump_fraction": (1e-4, 1.0), "crease_angle_deg": (1.0, 180.0)}.items():
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (lo <= v <= hi):
+                raise InvalidInputError(f"CloudEdges `{name}` must be a number in [{lo}, {hi}], got {v!r}")
+
+
+@dataclass(frozen=True)
 class EstimatorConfig:
     """Scene-side settings of :class:`PoseEstimator` (lengths as fractions of D).
 
@@ -600,6 +649,9 @@ class EstimatorConfig:
         plane holds.
     surface : SurfaceRefinement or None
         Surface ICP and scoring, used when the estimator has the part's surface; None = off.
+    cloud_edges : CloudEdges or None
+        The cloud's own edges added to the image's (None, the default: the image's alone, as
+        the paper).
     """
 
     # P_ref 0.2 / P_referred 0.2 as the paper's Object 4. Sensor edges lie 1–3 mm off the
@@ -615,14 +667,26 @@ class EstimatorConfig:
     plane_distance_fraction: float = 0.03
     plane_min_fraction: float = 0.1
     surface: SurfaceRefinement | None = SurfaceRefinement()
+    cloud_edges: CloudEdges | None = None
 
-    def with_settings(self, surface: str = "", match: str = "") -> EstimatorConfig:
+    def __post_init__(self) -> None:
+        if self.cloud_edges is not None and not isinstance(self.cloud_edges, CloudEdges):
+            raise InvalidInputError(f"EstimatorConfig `cloud_edges` must be a CloudEdges or None, got {type(self.cloud_edges).__name__}")
+
+    def with_settings(self, surface: str = "", match: str = "", cloud_edges: str = "") -> EstimatorConfig:
         """This config with :class:`SurfaceRefinement` fields set from ``surface`` and the
         B2B-TL voting's :class:`~ppf_meam.model.MatchConfig` fields from ``match``, each
         written ``"field=value,..."`` (as ``ppf-meam evaluate --surface / --match`` take
         them), e.g. ``with_settings(surface="coarse_icp_points=250,focus_factor=1")``.
+        ``cloud_edges``: ``"on"`` (:class:`CloudEdges` as they are, their defaults when off),
+        ``"off"``, or their fields (``"jump_fraction=0.03"``, which also turns them on).
         Raises InvalidInputError naming the field for an unknown field or a bad value."""
         config = self
+        if cloud_edges:
+            word = cloud_edges.strip().lower() if isinstance(cloud_edges, str) else None
+            current = config.cloud_edges or CloudEdges()
+            chosen = None if word == "off" else current if word == "on" else _with_fields(current, cloud_edges, "cloud_edges")
+            config = replace(config, cloud_edges=chosen)
         if surface:
             if config.surface is None:
                 raise InvalidInputError("`surface` settings given, but this config has no SurfaceRefinement (surface=None)")
@@ -974,10 +1038,18 @@ class PoseEstimator:
             view = _camera_view(given, self.config.band_px)
         return _SightLines(given.T_cam_sensor, given.K, given.dist, view.nearest)
 
-    def _scene_surface(self, scene: Scene, sr: SurfaceRefinement) -> tuple[np.ndarray, np.ndarray]:
-        """The cloud's points with normals, ``sampling_fraction`` of D apart."""
+    def _cloud_normals(self, scene: Scene) -> np.ndarray:
+        """The organized cloud's normals, as the second stage takes them (its settings, or
+        their defaults when it is off)."""
+        sr = self.config.surface or SurfaceRefinement()
+        return estimate_normals_organized(scene.cloud, max_distance=sr.coarse_distance * self.model.diameter, window=sr.normal_window, num_threads=self.num_threads)
+
+    def _scene_surface(self, scene: Scene, sr: SurfaceRefinement, normals: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The cloud's points with normals (``normals``, when found already), ``sampling_fraction``
+        of D apart."""
         d = self.model.diameter
-        normals = estimate_normals_organized(scene.cloud, max_distance=sr.coarse_distance * d, window=sr.normal_window, num_threads=self.num_threads)
+        if normals is None:
+            normals = self._cloud_normals(scene)
         ok = finite_rows(scene.cloud) & finite_rows(normals)
         spts, snrm = scene.cloud[ok], normals[ok]
         keep = voxel_downsample(spts, sr.sampling_fraction * d, num_threads=self.num_threads)
@@ -1251,6 +1323,12 @@ class PoseEstimator:
         if cfg.background_planes > 0:
             scene = self._without_background(scene)
         t["background"] = (time.perf_counter() - t0) * 1e3
+        normals = None
+        if cfg.cloud_edges is not None:
+            t0 = time.perf_counter()
+            normals = self._cloud_normals(scene)
+            edges = edges | _cloud_edge_map(scene, normals, cfg.cloud_edges, d, _band_px(scene, cfg.band_px), self.num_threads)
+            t["cloud_edges"] = (time.perf_counter() - t0) * 1e3
         t0 = time.perf_counter()
         view = _camera_view(scene, cfg.band_px)
         pts = _points_on_edges(view, scene, edges, cfg.foreground_tolerance * d)
@@ -1272,7 +1350,7 @@ class PoseEstimator:
             t[f"match.{k}"] = v
         if surface is not None and len(res):
             t0 = time.perf_counter()
-            scene_surface = self._scene_surface(scene, surface)
+            scene_surface = self._scene_surface(scene, surface, normals)
             t["surface.normals"] = (time.perf_counter() - t0) * 1e3
             t0 = time.perf_counter()
             res = replace(res, detections=res.detections + self._surface_hypotheses(*scene_surface, surface))

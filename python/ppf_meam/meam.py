@@ -21,7 +21,7 @@ import trimesh
 
 from ._validate import InvalidInputError, as_directions, as_points
 from .model import PPFModel
-from .pointcloud import sample_edge_points
+from .pointcloud import organized_edges, sample_edge_points
 from .simulation.camera import Camera, look_at
 from .simulation.pile import ray_scene
 from .simulation.render import render_geometry
@@ -71,30 +71,6 @@ def view_directions(n: int) -> np.ndarray:
     return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
 
 
-def _edge_mask(depth: np.ndarray, normals: np.ndarray, points: np.ndarray, jump: float, crease_cos: float) -> np.ndarray:
-    hit = np.isfinite(depth)
-    edge = np.zeros_like(hit)
-    for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
-        a = (slice(0, depth.shape[0] - dy), slice(max(0, -dx), depth.shape[1] - max(0, dx)))
-        b = (slice(dy, None), slice(max(0, dx), depth.shape[1] - max(0, -dx) if dx < 0 else None))
-        ha, hb = hit[a], hit[b]
-        silhouette = ha != hb
-        both = ha & hb
-        with np.errstate(invalid="ignore"):
-            # A depth step is an edge only where it leaves the surface: on a face seen at a
-            # grazing angle neighbouring pixels differ much in depth, but along the face.
-            gap = points[a] - points[b]
-            off = np.maximum(np.abs(np.sum(normals[a] * gap, axis=-1)), np.abs(np.sum(normals[b] * gap, axis=-1)))
-            step = both & (np.abs(depth[a] - depth[b]) > jump) & (off > jump / 2)
-            crease = both & (np.sum(normals[a] * normals[b], axis=-1) < crease_cos)
-        # Mark the nearer (or the only) pixel of each edge pair.
-        mark_a = (silhouette & ha) | (step & (depth[a] < depth[b])) | crease
-        mark_b = (silhouette & hb) | (step & (depth[b] < depth[a]))
-        edge[a] |= mark_a
-        edge[b] |= mark_b
-    return edge & hit
-
-
 def view_edge_points(mesh: trimesh.Trimesh, direction: np.ndarray, params: MEAMParams, *, diameter: float, scene=None, num_threads: int = 0) -> np.ndarray:
     """Model-frame 3D points of the edges the part shows from ``direction`` (unit, from the
     part's bounding-box centre towards the camera). ``scene``: the mesh's ray-casting scene,
@@ -102,7 +78,7 @@ def view_edge_points(mesh: trimesh.Trimesh, direction: np.ndarray, params: MEAMP
     if scene is None:
         scene = ray_scene(mesh.vertices, mesh.faces, np.zeros(len(mesh.faces)), num_threads)
     g = render_geometry(scene, _view_camera(mesh, direction, params, diameter), num_threads=num_threads)
-    edge = _edge_mask(g.depth, g.normals, g.points, params.depth_jump_fraction * diameter, np.cos(np.deg2rad(params.crease_angle_deg)))
+    edge = organized_edges(g.points, g.normals, g.depth, jump=params.depth_jump_fraction * diameter, crease_angle_deg=params.crease_angle_deg)
     return g.points[edge].astype(np.float64)
 
 

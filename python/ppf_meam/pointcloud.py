@@ -32,6 +32,7 @@ __all__ = [
     "estimate_tangents",
     "sample_edge_points",
     "organized_to_points",
+    "organized_edges",
     "dominant_planes",
     "icp",
     "ICPResult",
@@ -149,6 +150,34 @@ def organized_to_points(cloud: np.ndarray, normals: np.ndarray | None = None) ->
         ok &= finite_rows(n)
         return c[ok], n[ok]
     return c[ok], None
+
+
+def organized_edges(points: np.ndarray, normals: np.ndarray, depth: np.ndarray, *, jump: float, crease_angle_deg: float, silhouettes: bool = True, num_threads: int | None = None) -> np.ndarray:
+    """Edge pixels of an organized (H, W) grid of ``points`` with ``normals`` and ``depth``
+    (distance from the viewer; NaN where nothing was seen), between 8-connected neighbours:
+
+    - a depth step above ``jump`` (length unit) that also leaves the surface by half of it
+      (on a face seen at a grazing angle neighbouring pixels differ much in depth, but along
+      the face), marked on the nearer pixel;
+    - a crease, where the normals turn by more than ``crease_angle_deg``, marked on the first
+      pixel of each pair in scan order;
+    - with ``silhouettes``, a seen pixel beside one with no data. A render's empty pixels are
+      the part's outline; a sensor's are shadows and cut-outs, whose far side is no edge.
+
+    Computed in the Rust core, in float32 (as the MEAM renders and the sensor give them).
+    Returns an (H, W) bool mask, never True where ``depth`` is NaN."""
+    arrays = {}
+    for name, a, ndim in (("points", points, 3), ("normals", normals, 3), ("depth", depth, 2)):
+        if not isinstance(a, np.ndarray) or not np.issubdtype(a.dtype, np.floating) or a.ndim != ndim or (ndim == 3 and a.shape[2] != 3):
+            want = "an organized (H, W, 3) float array" if ndim == 3 else "an (H, W) float array"
+            raise InvalidInputError(f"`{name}` must be {want}, got {type(a).__name__}{' of shape ' + str(a.shape) + ' ' + str(a.dtype) if isinstance(a, np.ndarray) else ''}")
+        arrays[name] = np.ascontiguousarray(a, dtype=np.float32)
+    if normals.shape != points.shape or depth.shape != points.shape[:2]:
+        raise InvalidInputError(f"`normals` must have the shape of `points` {points.shape} and `depth` its grid {points.shape[:2]}, got {normals.shape} and {depth.shape}")
+    if isinstance(crease_angle_deg, bool) or not isinstance(crease_angle_deg, (int, float)) or not 0 < crease_angle_deg <= 180:
+        raise InvalidInputError(f"`crease_angle_deg` must be in (0, 180], got {crease_angle_deg!r}")
+    crease_cos = float(np.cos(np.deg2rad(crease_angle_deg)))
+    return _core.organized_edges(arrays["points"], arrays["normals"], arrays["depth"], positive(jump, "jump"), crease_cos, bool(silhouettes), as_threads(num_threads))
 
 
 @dataclass(frozen=True)

@@ -125,6 +125,103 @@ fn pca_normal(neigh: &[Vec3], centre: Vec3, viewpoint: Vec3) -> Option<Vec3> {
     })
 }
 
+/// Edge cells of an organized grid (`rows` x `cols`, row-major) of `points` with `normals`
+/// and `depth` (distance from the viewer; NaN where nothing was seen), between 8-connected
+/// neighbours:
+/// - a depth step above `jump` that also leaves the surface by half of it (along a face seen
+///   at a grazing angle neighbouring cells differ much in depth, but stay on the face),
+///   marked on the nearer cell;
+/// - a crease, normals whose cosine is below `crease_cos`, marked on the first cell of the
+///   pair in scan order (the cell to the left or above; above-right for a diagonal);
+/// - with `silhouettes`, a seen cell beside one with no data.
+///
+/// Differences and dot products in f32, compared in f64, as numpy does for f32 arrays and
+/// f64 thresholds (the MEAM model's renders were marked that way first). Each cell asks its
+/// own 8 neighbours, so rows run in parallel and the mask never depends on the thread count.
+#[allow(clippy::too_many_arguments)]
+pub fn organized_edges(
+    points: &[Vec3],
+    normals: &[Vec3],
+    depth: &[f32],
+    rows: usize,
+    cols: usize,
+    jump: f64,
+    crease_cos: f64,
+    silhouettes: bool,
+) -> Result<Vec<bool>> {
+    let cells = rows.checked_mul(cols);
+    if cells != Some(depth.len()) || points.len() != depth.len() || normals.len() != depth.len() {
+        return Err(invalid(
+            "points",
+            format!(
+                "expected {rows} x {cols} points, normals and depths, got {}, {} and {}",
+                points.len(),
+                normals.len(),
+                depth.len()
+            ),
+        ));
+    }
+    if !(jump.is_finite() && jump > 0.0) {
+        return Err(invalid(
+            "jump",
+            format!("must be a positive length, got {jump}"),
+        ));
+    }
+    // Whether `a` (seen) is marked by its pair with `b`; `a_first`: `a` comes first in
+    // scan order.
+    let marked_by = |a: usize, b: usize, a_first: bool| -> bool {
+        if !depth[b].is_finite() {
+            return silhouettes;
+        }
+        let gap = sub(points[a], points[b]);
+        let (x, y) = (dot(normals[a], gap).abs(), dot(normals[b], gap).abs());
+        // NaN when either is (as numpy's maximum): no step where a normal is missing.
+        let off = if x.is_nan() || y.is_nan() {
+            f32::NAN
+        } else {
+            x.max(y)
+        };
+        let step = ((depth[a] - depth[b]).abs() as f64) > jump && (off as f64) > jump / 2.0;
+        (step && depth[a] < depth[b])
+            || (a_first && (dot(normals[a], normals[b]) as f64) < crease_cos)
+    };
+    let mut out = vec![false; depth.len()];
+    out.par_chunks_mut(cols.max(1))
+        .enumerate()
+        .for_each(|(r, row)| {
+            for (c, cell) in row.iter_mut().enumerate() {
+                let a = r * cols + c;
+                if !depth[a].is_finite() {
+                    continue;
+                }
+                *cell = NEIGHBOURS.iter().any(|&(dr, dc)| {
+                    let (rr, cc) = (r as isize + dr, c as isize + dc);
+                    // The pairs are the (0, 1), (1, 0), (1, 1) and (1, -1) steps: `a` is
+                    // first when its neighbour lies one of them after it.
+                    let a_first = dr == 1 || (dr == 0 && dc == 1);
+                    rr >= 0
+                        && rr < rows as isize
+                        && cc >= 0
+                        && cc < cols as isize
+                        && marked_by(a, rr as usize * cols + cc as usize, a_first)
+                });
+            }
+        });
+    Ok(out)
+}
+
+/// The 8 neighbours of a grid cell, (row, column) steps.
+const NEIGHBOURS: [(isize, isize); 8] = [
+    (-1, -1),
+    (-1, 0),
+    (-1, 1),
+    (0, -1),
+    (0, 1),
+    (1, -1),
+    (1, 0),
+    (1, 1),
+];
+
 /// Normals of an organized cloud (`rows` x `cols`, row-major, NaN = no data) by PCA over the
 /// `(2 * window + 1)^2` grid neighbourhood, using only neighbours within `max_distance` of the
 /// centre so that depth jumps do not bend the normal. Normals face `viewpoint` (the sensor
@@ -334,6 +431,68 @@ mod tests {
         let idx = voxel_downsample(&pts, 0.5).unwrap();
         assert_eq!(idx.len(), 8);
         assert!(voxel_downsample(&pts, 0.0).is_err());
+    }
+
+    /// A floor at depth 100 with a box 10 nearer on its middle columns, a roof ridge on the
+    /// last rows and a hole: the box's rim is marked on the box, not on the floor; the ridge
+    /// is a crease; the hole's border only with silhouettes; a steep face is no step.
+    #[test]
+    fn organized_edges_mark_steps_on_the_nearer_side_creases_and_silhouettes() {
+        let (rows, cols) = (12usize, 12usize);
+        let mut pts = vec![[0f32; 3]; rows * cols];
+        let mut nrm = vec![[0f32, 0.0, -1.0]; rows * cols];
+        let mut depth = vec![0f32; rows * cols];
+        for r in 0..rows {
+            for c in 0..cols {
+                let i = r * cols + c;
+                let z = if (4..8).contains(&c) && r < 6 {
+                    90.0
+                } else {
+                    100.0
+                };
+                pts[i] = [c as f32, r as f32, z];
+                depth[i] = z;
+                if r >= 9 {
+                    // A roof: its two sides' normals 90 degrees apart, meeting between columns 5 and 6.
+                    let s = std::f32::consts::FRAC_1_SQRT_2;
+                    nrm[i] = if c < 6 { [-s, 0.0, -s] } else { [s, 0.0, -s] };
+                }
+            }
+        }
+        depth[7 * cols + 10] = f32::NAN;
+        let at = |m: &[bool], r: usize, c: usize| m[r * cols + c];
+        let m = organized_edges(&pts, &nrm, &depth, rows, cols, 5.0, 0.5, false).unwrap();
+        // The box's sides: columns 4 and 7 of rows 0-5 (the nearer side), and row 5 below it.
+        assert!(at(&m, 2, 4) && at(&m, 2, 7) && at(&m, 5, 5));
+        assert!(
+            !at(&m, 2, 3) && !at(&m, 2, 8) && !at(&m, 6, 5),
+            "the floor beside the box is not an edge"
+        );
+        assert!(!at(&m, 2, 5) && !at(&m, 1, 1), "inside a face is no edge");
+        // The ridge: the first cell of each pair across it (the left one; the right one where
+        // its diagonal pair runs down to the left), not the faces beside it.
+        assert!(at(&m, 10, 5) && at(&m, 10, 6) && !at(&m, 11, 6));
+        assert!(!at(&m, 10, 3) && !at(&m, 10, 8));
+        assert!(!at(&m, 7, 9) && !at(&m, 7, 10), "no silhouettes asked for");
+        let with = organized_edges(&pts, &nrm, &depth, rows, cols, 5.0, 0.5, true).unwrap();
+        assert!(at(&with, 7, 9) && at(&with, 6, 10) && !at(&with, 7, 10));
+        // A face seen at a grazing angle: depth steps of 10 per column along its own plane.
+        let steep: Vec<Vec3> = (0..rows * cols)
+            .map(|i| {
+                [
+                    (i % cols) as f32,
+                    (i / cols) as f32,
+                    10.0 * (i % cols) as f32,
+                ]
+            })
+            .collect();
+        let s = 1.0 / 101f32.sqrt();
+        let steep_n = vec![[10.0 * s, 0.0, -s]; rows * cols];
+        let steep_d: Vec<f32> = steep.iter().map(|p| p[2]).collect();
+        let m = organized_edges(&steep, &steep_n, &steep_d, rows, cols, 5.0, 0.5, false).unwrap();
+        assert!(!m.iter().any(|&e| e), "a steep face is not an edge");
+        assert!(organized_edges(&pts, &nrm, &depth[1..], rows, cols, 5.0, 0.5, false).is_err());
+        assert!(organized_edges(&pts, &nrm, &depth, rows, cols, 0.0, 0.5, false).is_err());
     }
 
     #[test]

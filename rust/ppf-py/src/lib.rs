@@ -785,6 +785,58 @@ fn normals_organized<'py>(
     Ok(Array3::from_shape_fn((h, w, 3), |(i, j, k)| n[i * w + j][k]).into_pyarray(py))
 }
 
+/// Edge cells of an organized grid: see `ppf_core::pointset::organized_edges`.
+#[pyfunction]
+#[pyo3(signature = (points, normals, depth, jump, crease_cos, silhouettes, num_threads))]
+#[allow(clippy::too_many_arguments)]
+fn organized_edges<'py>(
+    py: Python<'py>,
+    points: PyReadonlyArray3<f32>,
+    normals: PyReadonlyArray3<f32>,
+    depth: PyReadonlyArray2<f32>,
+    jump: f64,
+    crease_cos: f64,
+    silhouettes: bool,
+    num_threads: usize,
+) -> PyResult<Bound<'py, PyArray2<bool>>> {
+    let (p, n, d) = (points.as_array(), normals.as_array(), depth.as_array());
+    let (h, w) = d.dim();
+    if p.dim() != (h, w, 3) || n.dim() != (h, w, 3) {
+        return Err(bad(
+            "points",
+            format!(
+                "points and normals must be (H, W, 3) over depth's (H, W) = ({h}, {w}), got {:?} and {:?}",
+                p.shape(),
+                n.shape()
+            ),
+        ));
+    }
+    let triples = |a: &numpy::ndarray::ArrayView3<f32>| -> Vec<Vec3> {
+        a.rows().into_iter().map(|r| [r[0], r[1], r[2]]).collect()
+    };
+    let (pts, nrm) = (triples(&p), triples(&n));
+    let dep: Vec<f32> = d.iter().copied().collect();
+    let mask = py
+        .detach(|| {
+            with_pool(num_threads, || {
+                ppf_core::pointset::organized_edges(
+                    &pts,
+                    &nrm,
+                    &dep,
+                    h,
+                    w,
+                    jump,
+                    crease_cos,
+                    silhouettes,
+                )
+            })
+        })?
+        .map_err(to_py)?;
+    Ok(Array2::from_shape_vec((h, w), mask)
+        .map_err(|e| bad("depth", e))?
+        .into_pyarray(py))
+}
+
 /// Same-surface Gaussian window average of a depth map (sensor lateral resolution).
 #[pyfunction]
 #[pyo3(signature = (depth, sigma_px, step, min_support, num_threads))]
@@ -1277,6 +1329,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyRefineTargets>()?;
     m.add_function(wrap_pyfunction!(voxel_downsample, m)?)?;
     m.add_function(wrap_pyfunction!(normals_organized, m)?)?;
+    m.add_function(wrap_pyfunction!(organized_edges, m)?)?;
     m.add_function(wrap_pyfunction!(normals_knn, m)?)?;
     m.add_function(wrap_pyfunction!(window_average_depth, m)?)?;
     m.add_function(wrap_pyfunction!(tangents, m)?)?;
