@@ -19,6 +19,7 @@ __all__ = [
     "icp",
     "normals_knn",
     "normals_organized",
+    "organized_edges",
     "tangents",
     "thin_edges",
     "voxel_downsample",

@@ -735,7 +735,9 @@ class Estimate:
 
     ``candidates``: every pose the estimator weighed, best first, before one pose per place
     and the top K (the second stage's whole ranking, refined and rescored; without a second
-    stage, the vote's detections): where an instance that is not among the outputs went."""
+    stage, the vote's detections): where an instance that is not among the outputs went.
+    ``edges``: the edge map it worked on, the detector's with the cloud's own edges when
+    :class:`CloudEdges` are on."""
 
     poses_sensor: np.ndarray = field(repr=False)
     poses_camera: np.ndarray = field(repr=False)
