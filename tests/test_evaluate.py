@@ -138,3 +138,13 @@ def test_bin_demo_writes_its_table_and_overlays(tmp_path):
     assert {r.detector for r in rep.results} == {"DLED PPF-MEAM", "PPF-MEAM (Canny)"}
     assert (tmp_path / "results.md").is_file() and len(list((tmp_path / "overlays").glob("*.png"))) == 2
     assert any("light A" in x for x in lines)
+
+
+def test_bin_demo_can_add_the_clouds_edges(tmp_path):
+    # Under light D fixed Canny finds no edge; with the cloud's edges its row still has poses.
+    from ppf_meam.demo import run_bin_demo
+
+    rep = run_bin_demo(str(tmp_path), part="drilled_block", scenes=1, parts_per_scene=4, lights=("D",), num_threads=2, cloud_edges=True, report=lambda _: None)
+    canny = [r for r in rep.results if r.detector == "PPF-MEAM (Canny) + cloud edges"]
+    assert {r.detector for r in rep.results} == {"DLED PPF-MEAM + cloud edges", "PPF-MEAM (Canny) + cloud edges"}
+    assert len(canny) == 1 and canny[0].outputs > 0

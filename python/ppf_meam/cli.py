@@ -35,6 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     bdemo.add_argument("--out", default="ppf-meam-demo", help="output folder (default ./ppf-meam-demo)")
     bdemo.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     bdemo.add_argument("--threads", type=int, default=None, help="worker threads (default: all cores)")
+    bdemo.add_argument("--cloud-edges", action="store_true", help="add the cloud's own edges (depth steps, creases) to the image's (CloudEdges; off by default, as the paper)")
     demo = sub.add_parser(
         "engine-demo",
         help="the matching engine alone on point sets with known poses",
@@ -107,7 +108,7 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"--part must be a built-in part ({', '.join(sorted(BUILTIN_PARTS))}), got {args.part!r}")
         run_bin_demo(
             args.out, part=args.part, scenes=args.scenes, parts_per_scene=args.parts, lights=tuple(x.strip() for x in args.lights.split(",") if x.strip()),
-            seed=args.seed, num_threads=args.threads, report=print,
+            seed=args.seed, num_threads=args.threads, cloud_edges=args.cloud_edges, report=print,
         )
         return 0
     if args.command == "engine-demo":

@@ -103,15 +103,17 @@ def run_bin_demo(
     lights: tuple[str, ...] = ("A", "B", "C"),
     seed: int = 0,
     num_threads: int | None = None,
+    cloud_edges: bool = False,
     report: Callable[[str], None] = logger.info,
 ):
     """Simulate ``scenes`` bins of a built-in part into ``out``/dataset, build its MEAM model,
-    evaluate DLED and Canny under ``lights`` and write results and overlays to ``out``.
-    Returns the :class:`~ppf_meam.evaluate.EvaluationReport`."""
+    evaluate DLED and Canny under ``lights`` (with the cloud's own edges added to the image's,
+    :class:`~ppf_meam.estimator.CloudEdges`, when ``cloud_edges``) and write results and
+    overlays to ``out``. Returns the :class:`~ppf_meam.evaluate.EvaluationReport`."""
     from pathlib import Path
 
     from .dled import DLED, default_model_path
-    from .estimator import CannyEdges
+    from .estimator import CannyEdges, CloudEdges, EstimatorConfig
     from .evaluate import evaluate_dataset, write_report
     from .meam import build_meam_model
     from .parts import builtin_part
@@ -129,7 +131,11 @@ def run_bin_demo(
     if default_model_path().is_file():
         detectors["DLED PPF-MEAM"] = DLED(num_threads=num_threads)
     detectors["PPF-MEAM (Canny)"] = CannyEdges()
-    rep = evaluate_dataset(ds, model, detectors=detectors, lights=lights, part=part, overlay_dir=root / "overlays", num_threads=num_threads)
+    config = None
+    if cloud_edges:
+        detectors = {f"{name} + cloud edges": d for name, d in detectors.items()}
+        config = EstimatorConfig(cloud_edges=CloudEdges())
+    rep = evaluate_dataset(ds, model, detectors=detectors, lights=lights, part=part, overlay_dir=root / "overlays", estimator_config=config, num_threads=num_threads)
     paths = write_report([rep], root)
     report(rep.to_markdown())
     report(f"results: {paths['markdown']}, {paths['json']}, {paths['plot']}; overlays (poses in rank colours red, green, blue, yellow, magenta): {root / 'overlays'}")
