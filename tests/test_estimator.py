@@ -86,6 +86,28 @@ def test_a_scene_rendered_from_a_model_view_returns_that_pose(bracket_model, vie
     assert {"edges", "boundary", "tangents", "match.total"} <= set(est.timings_ms)
 
 
+
+def test_a_registered_cloud_gives_its_edges_pixel_for_pixel_and_alone_finds_the_part(bracket_model):
+    # A cloud on the image grid: its edge marks are the edge map's pixels, unwidened. With
+    # a black image (no image edge at all) they alone still give the bracket's pose.
+    from ppf_meam.estimator import CloudEdges, _band_px, _cloud_edge_map
+
+    part, model = bracket_model
+    img, cloud, K, truth = render_alone(part, view_directions(MEAMParams().n_views)[3])
+    scene = Scene(np.zeros_like(img), cloud, K)
+    pe = PoseEstimator(model, edges=CannyEdges(), num_threads=2, config=EstimatorConfig(cloud_edges=CloudEdges()))
+    normals = pe._cloud_normals(scene)
+    depth = np.where(np.isfinite(normals).all(axis=-1), cloud[..., 2], np.nan).astype(np.float32)
+    from ppf_meam.pointcloud import organized_edges
+
+    marks = organized_edges(cloud, normals, depth, jump=0.02 * model.diameter, crease_angle_deg=45.0, silhouettes=False)
+    assert _band_px(scene, None) == 0 and marks.sum() > 100
+    assert np.array_equal(_cloud_edge_map(scene, normals, CloudEdges(), model.diameter, 0, 2), marks)
+    est = pe.estimate(scene)
+    assert len(est) >= 1 and np.array_equal(est.edges, marks)
+    rot, trans = pose_error(est.poses_sensor[0], truth)
+    assert rot < 3.0 and trans < 0.03 * model.diameter, (rot, trans)
+
 def test_offset_camera_boundary_agrees_with_registered_case(bracket_model):
     from scipy.spatial import cKDTree
 
