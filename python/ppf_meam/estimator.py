@@ -1040,10 +1040,10 @@ class PoseEstimator:
             view = _camera_view(given, self.config.band_px)
         return _SightLines(given.T_cam_sensor, given.K, given.dist, view.nearest)
 
-    def _cloud_normals(self, scene: Scene) -> np.ndarray:
-        """The organized cloud's normals, as the second stage takes them (its settings, or
-        their defaults when it is off)."""
-        sr = self.config.surface or SurfaceRefinement()
+    def _cloud_normals(self, scene: Scene, sr: SurfaceRefinement | None = None) -> np.ndarray:
+        """The organized cloud's normals, as the second stage takes them (``sr``'s settings,
+        else the config's, else their defaults)."""
+        sr = sr or self.config.surface or SurfaceRefinement()
         return estimate_normals_organized(scene.cloud, max_distance=sr.coarse_distance * self.model.diameter, window=sr.normal_window, num_threads=self.num_threads)
 
     def _scene_surface(self, scene: Scene, sr: SurfaceRefinement, normals: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -1051,7 +1051,7 @@ class PoseEstimator:
         of D apart."""
         d = self.model.diameter
         if normals is None:
-            normals = self._cloud_normals(scene)
+            normals = self._cloud_normals(scene, sr)
         ok = finite_rows(scene.cloud) & finite_rows(normals)
         spts, snrm = scene.cloud[ok], normals[ok]
         keep = voxel_downsample(spts, sr.sampling_fraction * d, num_threads=self.num_threads)
