@@ -90,7 +90,7 @@ def test_a_scene_rendered_from_a_model_view_returns_that_pose(bracket_model, vie
 def test_a_registered_cloud_gives_its_edges_pixel_for_pixel_and_alone_finds_the_part(bracket_model):
     # A cloud on the image grid: its edge marks are the edge map's pixels, unwidened. With
     # a black image (no image edge at all) they alone still give the bracket's pose.
-    from ppf_meam.estimator import CloudEdges, _band_px, _cloud_edge_map
+    from ppf_meam.estimator import CloudEdges, _cloud_edge_map
 
     part, model = bracket_model
     img, cloud, K, truth = render_alone(part, view_directions(MEAMParams().n_views)[3])
@@ -101,8 +101,9 @@ def test_a_registered_cloud_gives_its_edges_pixel_for_pixel_and_alone_finds_the_
     from ppf_meam.pointcloud import organized_edges
 
     marks = organized_edges(cloud, normals, depth, jump=0.02 * model.diameter, crease_angle_deg=45.0, silhouettes=False)
-    assert _band_px(scene, None) == 0 and marks.sum() > 100
-    assert np.array_equal(_cloud_edge_map(scene, normals, CloudEdges(), model.diameter, 0, 2), marks)
+    view = _camera_view(scene, None)
+    assert view.band_px == 0 and marks.sum() > 100
+    assert np.array_equal(_cloud_edge_map(scene, view, normals, CloudEdges(), model.diameter, 2), marks)
     est = pe.estimate(scene)
     assert len(est) >= 1 and np.array_equal(est.edges, marks)
     rot, trans = pose_error(est.poses_sensor[0], truth)
@@ -632,19 +633,20 @@ def test_the_clouds_edges_land_on_the_image_where_the_parts_outline_is():
     # here; the rest are creases between faces the light shades alike): they are the
     # blocks' outlines, creases and hole rims, not the shadows' or the region of interest's
     # borders. Through a calibration 5 mm off, 0.30.
-    from ppf_meam.estimator import CloudEdges, _band_px, _cloud_edge_map
+    from ppf_meam.estimator import CloudEdges, _cloud_edge_map
 
     part, sim, model, pe, scene = _pile_of("drilled_block", seed=1)
     inside = scene.roi.contains(scene.cloud)
     cut = replace(scene, cloud=np.where(inside[..., None], scene.cloud, np.float32(np.nan)).astype(np.float32))
     normals = pe._cloud_normals(cut)
     near_image = cv2.distanceTransform(np.where(CannyEdges()(scene.gray()), 0, 255).astype(np.uint8), cv2.DIST_L2, 3) <= 3
-    cloud_map = _cloud_edge_map(cut, normals, CloudEdges(), model.diameter, _band_px(cut, None), 2)
+    cloud_map = _cloud_edge_map(cut, _camera_view(cut, None), normals, CloudEdges(), model.diameter, 2)
     assert cloud_map.sum() > 2000
     assert near_image[cloud_map].mean() > 0.6, near_image[cloud_map].mean()
     off = cut.T_cam_sensor.copy()
     off[0, 3] += 5.0
-    shifted = _cloud_edge_map(replace(cut, T_cam_sensor=off), normals, CloudEdges(), model.diameter, _band_px(cut, None), 2)
+    moved = replace(cut, T_cam_sensor=off)
+    shifted = _cloud_edge_map(moved, _camera_view(moved, None), normals, CloudEdges(), model.diameter, 2)
     assert near_image[shifted].mean() < 0.45, near_image[shifted].mean()
 
 

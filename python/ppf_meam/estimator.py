@@ -171,67 +171,56 @@ def boundary_points(scene: Scene, edges: np.ndarray, *, band_px: int | None = No
 @dataclass(frozen=True)
 class _CameraView:
     """The cloud as the camera sees it: its valid points that land in the image (sensor
-    frame, float64), the pixel each lands on (flat index), its depth from the camera, and per
-    pixel the depth of the nearest point landing within ``band_px`` of it (inf where none
-    does). Built once per scene: the boundary points and the free-space check share it."""
+    frame, float64), the cell of the cloud's grid each comes from and the pixel it lands on
+    (flat indices), its depth from the camera, and per pixel the depth of the nearest point
+    landing within ``band_px`` of it (inf where none does). Built once per scene: the
+    boundary points, the cloud's edges and the free-space check share it."""
 
     points: np.ndarray
+    cells: np.ndarray
     flat: np.ndarray
     depth: np.ndarray
     nearest: np.ndarray
     band_px: int
 
 
-def _band_px(scene: Scene, band_px: int | None) -> int:
-    """``band_px``, or when None the image pixels per cloud pixel (0 for a registered cloud):
-    how far apart the cloud's points land in the image."""
-    if band_px is not None:
-        return band_px
-    if scene.registered:
-        return 0
+def _camera_view(scene: Scene, band_px: int | None) -> _CameraView:
+    """``band_px`` None: the image pixels per cloud pixel (0 for a registered cloud), how far
+    apart the cloud's points land in the image."""
+    cloud = scene.cloud.astype(np.float32)
     h, w = scene.image.shape[:2]
-    return max(1, int(np.ceil(max(h / scene.cloud.shape[0], w / scene.cloud.shape[1]))))
+    cells = np.flatnonzero(finite_rows(cloud).reshape(-1))
+    pts = cloud.reshape(-1, 3)[cells].astype(np.float64)
+    if scene.registered:
+        flat, depth = cells, pts[:, 2]
+        band_px = 0 if band_px is None else band_px
+    else:
+        T = scene.T_cam_sensor
+        pc = pts @ T[:3, :3].T + T[:3, 3]
+        front = pc[:, 2] > 0
+        pts, pc, cells = pts[front], pc[front], cells[front]
+        flat, inside = _pixels(pc, scene.K, scene.dist, (h, w))
+        pts, cells, flat, depth = pts[inside], cells[inside], flat[inside], pc[inside, 2]
+        if band_px is None:
+            band_px = max(1, int(np.ceil(max(h / cloud.shape[0], w / cloud.shape[1]))))
+    zbuf = np.full(h * w, np.inf)
+    np.minimum.at(zbuf, flat, depth)
+    nearest = _nearest_within(zbuf.reshape(h, w), band_px)
+    return _CameraView(pts, cells, flat, depth, nearest, band_px)
 
 
-def _cloud_edge_map(scene: Scene, normals: np.ndarray, ce: CloudEdges, diameter: float, band_px: int, num_threads: int | None) -> np.ndarray:
-    """The cloud's own edges (see :class:`CloudEdges`) as an edge map of the image's size."""
+def _cloud_edge_map(scene: Scene, view: _CameraView, normals: np.ndarray, ce: CloudEdges, diameter: float, num_threads: int | None) -> np.ndarray:
+    """The cloud's own edges (see :class:`CloudEdges`) as an edge map of the image's size,
+    placed where ``view`` lands their points."""
     cloud = scene.cloud.astype(np.float32, copy=False)
     # The sensor's depth along its axis, as the MEAM renders take theirs; none without a normal.
     depth = np.where(finite_rows(normals), cloud[..., 2], np.float32(np.nan))
     mask = organized_edges(cloud, normals, depth, jump=ce.jump_fraction * diameter, crease_angle_deg=ce.crease_angle_deg, silhouettes=False, num_threads=num_threads)
-    if scene.registered:
-        return mask
     h, w = scene.image.shape[:2]
-    T = scene.T_cam_sensor
-    pc = cloud[mask].astype(np.float64) @ T[:3, :3].T + T[:3, 3]
-    flat, inside = _pixels(pc[pc[:, 2] > 0], scene.K, scene.dist, (h, w))
     out = np.zeros(h * w, np.uint8)
-    out[flat[inside]] = 1
+    out[view.flat[mask.reshape(-1)[view.cells]]] = 1
     # The cloud's points land about band_px apart: widening each closes the gaps of a line.
-    return cv2.dilate(out.reshape(h, w), np.ones((band_px + 1,) * 2, np.uint8)).astype(bool)
-
-
-def _camera_view(scene: Scene, band_px: int | None) -> _CameraView:
-    """``band_px`` None: see :func:`_band_px`."""
-    cloud = scene.cloud.astype(np.float32)
-    h, w = scene.image.shape[:2]
-    band_px = _band_px(scene, band_px)
-    if scene.registered:
-        flat = np.flatnonzero(finite_rows(cloud).reshape(-1))
-        pts = cloud.reshape(-1, 3)[flat].astype(np.float64)
-        depth = pts[:, 2]
-    else:
-        pts = cloud[finite_rows(cloud)].astype(np.float64)
-        T = scene.T_cam_sensor
-        pc = pts @ T[:3, :3].T + T[:3, 3]
-        front = pc[:, 2] > 0
-        pts, pc = pts[front], pc[front]
-        flat, inside = _pixels(pc, scene.K, scene.dist, (h, w))
-        pts, flat, depth = pts[inside], flat[inside], pc[inside, 2]
-    zbuf = np.full(h * w, np.inf)
-    np.minimum.at(zbuf, flat, depth)
-    nearest = _nearest_within(zbuf.reshape(h, w), band_px)
-    return _CameraView(pts, flat, depth, nearest, band_px)
+    return cv2.dilate(out.reshape(h, w), np.ones((view.band_px + 1,) * 2, np.uint8)).astype(bool)
 
 
 def _pixels(pc: np.ndarray, K: np.ndarray, dist: np.ndarray, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
@@ -1325,17 +1314,18 @@ class PoseEstimator:
         if cfg.background_planes > 0:
             scene = self._without_background(scene)
         t["background"] = (time.perf_counter() - t0) * 1e3
+        t0 = time.perf_counter()
+        view = _camera_view(scene, cfg.band_px)
+        t["boundary"] = (time.perf_counter() - t0) * 1e3
         normals = None
         if cfg.cloud_edges is not None:
             t0 = time.perf_counter()
             normals = self._cloud_normals(scene)
-            edges = edges | _cloud_edge_map(scene, normals, cfg.cloud_edges, d, _band_px(scene, cfg.band_px), self.num_threads)
+            edges = edges | _cloud_edge_map(scene, view, normals, cfg.cloud_edges, d, self.num_threads)
             t["cloud_edges"] = (time.perf_counter() - t0) * 1e3
         t0 = time.perf_counter()
-        view = _camera_view(scene, cfg.band_px)
         pts = _points_on_edges(view, scene, edges, cfg.foreground_tolerance * d)
-
-        t["boundary"] = (time.perf_counter() - t0) * 1e3
+        t["boundary"] += (time.perf_counter() - t0) * 1e3
         if len(pts) < cfg.tangent_k:
             return nothing(pts)
         t0 = time.perf_counter()
