@@ -124,6 +124,7 @@ def test_bad_cloud_edges():
         ((grid, grid.astype(np.int32), depth), {}, "normals"),
         ((grid, grid, depth), dict(jump=-1.0), "jump"),
         ((grid, grid, depth), dict(crease_angle_deg=0.0), "crease_angle_deg"),
+        ((grid[:0], grid[:0], depth[:0]), {}, "empty"),
     ]:
         with pytest.raises(InvalidInputError, match=what):
             organized_edges(*args, **{"jump": 1.0, "crease_angle_deg": 30.0, **kw})

@@ -172,6 +172,8 @@ def organized_edges(points: np.ndarray, normals: np.ndarray, depth: np.ndarray, 
             want = "an organized (H, W, 3) float array" if ndim == 3 else "an (H, W) float array"
             raise InvalidInputError(f"`{name}` must be {want}, got {type(a).__name__}{' of shape ' + str(a.shape) + ' ' + str(a.dtype) if isinstance(a, np.ndarray) else ''}")
         arrays[name] = np.ascontiguousarray(a, dtype=np.float32)
+    if points.shape[0] == 0 or points.shape[1] == 0:
+        raise InvalidInputError(f"`points` is empty: shape {points.shape}")
     if normals.shape != points.shape or depth.shape != points.shape[:2]:
         raise InvalidInputError(f"`normals` must have the shape of `points` {points.shape} and `depth` its grid {points.shape[:2]}, got {normals.shape} and {depth.shape}")
     if isinstance(crease_angle_deg, bool) or not isinstance(crease_angle_deg, (int, float)) or not 0 < crease_angle_deg <= 180:
