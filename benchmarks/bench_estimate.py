@@ -65,7 +65,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--surface", default="", help="SurfaceRefinement overrides, field=value,...")
     ap.add_argument("--match", default="", help="MatchConfig overrides of the B2B-TL voting, field=value,...")
-    ap.add_argument("--cloud-edges", default="", help="the cloud's own edges added to the image's: on, or CloudEdges fields")
+    ap.add_argument("--cloud-edges", default="", help="the cloud's own edges added to dark images' (on), or CloudEdges fields, e.g. dark_below=none")
     ap.add_argument("--against-cloud-edges", default="", help="... and the second setting's cloud edges")
     ap.add_argument("--against-surface", default="", help="a second setting timed beside the first, per scene: SurfaceRefinement overrides")
     ap.add_argument("--against-match", default="", help="... and MatchConfig overrides of the second setting")

@@ -108,7 +108,7 @@ def main() -> None:
     ap.add_argument("--evaluate-scenes", type=int, default=None, help="evaluate only the first N scenes of each dataset")
     ap.add_argument("--surface", default="", help="SurfaceRefinement overrides, e.g. free_space_weight=0,rounds=2")
     ap.add_argument("--match", default="", help="MatchConfig overrides of the B2B-TL voting, e.g. max_entries_per_key=200")
-    ap.add_argument("--cloud-edges", default="", help="the cloud's own edges added to the image's: on, or CloudEdges fields, e.g. jump_fraction=0.03")
+    ap.add_argument("--cloud-edges", default="", help="the cloud's own edges added to dark images' (on), or CloudEdges fields, e.g. dark_below=none (every image), jump_fraction=0.03")
     args = ap.parse_args()
     config = estimator_config(args.surface, args.match, args.cloud_edges)
     lights = args.lights.split(",")

@@ -104,7 +104,7 @@ def test_bad_cloud_edges():
     from ppf_meam.estimator import CloudEdges, EstimatorConfig
     from ppf_meam.pointcloud import organized_edges
 
-    for kwargs in [dict(jump_fraction=0.0), dict(jump_fraction=float("nan")), dict(jump_fraction=True), dict(crease_angle_deg=0.5), dict(crease_angle_deg=200.0)]:
+    for kwargs in [dict(jump_fraction=0.0), dict(jump_fraction=float("nan")), dict(jump_fraction=True), dict(crease_angle_deg=0.5), dict(crease_angle_deg=200.0), dict(dark_below=0.0), dict(dark_below=1.5), dict(dark_below=True), dict(dark_below="0.3")]:
         with pytest.raises(InvalidInputError, match=next(iter(kwargs))):
             CloudEdges(**kwargs)
     with pytest.raises(InvalidInputError, match="cloud_edges"):
@@ -116,6 +116,7 @@ def test_bad_cloud_edges():
     tuned = EstimatorConfig().with_settings(cloud_edges="jump_fraction=0.03")
     assert tuned.cloud_edges == CloudEdges(jump_fraction=0.03) and tuned.with_settings(cloud_edges=" ON ").cloud_edges == tuned.cloud_edges
     assert tuned.with_settings(cloud_edges="off").cloud_edges is None
+    assert EstimatorConfig().with_settings(cloud_edges="dark_below=none").cloud_edges == CloudEdges(dark_below=None)
     grid = np.zeros((4, 5, 3), np.float32)
     depth = np.ones((4, 5), np.float32)
     for args, kw, what in [

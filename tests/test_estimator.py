@@ -593,13 +593,13 @@ def test_half_turns_keep_the_part_in_its_own_box():
         np.testing.assert_allclose(turned.max(axis=0), hi, atol=0.5)
 
 
-def _pile_of(name: str, *, seed: int, light: str = "A") -> tuple:
+def _pile_of(name: str, *, seed: int, light: str = "A", also: tuple[str, ...] = ()) -> tuple:
     """``(part, simulated scene, model, estimator, Scene)`` for a bin of 6 of a built-in part
-    under ``light``."""
+    under ``light`` (the simulated scene has the ``also`` lights' images too)."""
     from ppf_meam.simulation.scene import bin_roi, simulate_scene
 
     part = builtin_part(name)
-    sim = simulate_scene(part, 6, rng=np.random.default_rng(seed), lights=(light,), num_threads=2)
+    sim = simulate_scene(part, 6, rng=np.random.default_rng(seed), lights=(light, *also), num_threads=2)
     model = build_meam_model(part, num_threads=2, progress=False)
     pe = PoseEstimator(model, surface=part, num_threads=2)
     T_cam_sensor = sim.rig.camera.T_cam_world @ np.linalg.inv(sim.rig.sensor.T_cam_world)
@@ -625,6 +625,32 @@ def test_the_clouds_edges_find_blocks_a_dark_image_hides():
     symmetries = symmetry_transforms({"symmetries_discrete": BUILTIN_SYMMETRIES["drilled_block"]})
     right = sum(min(mssd(p, t, points, symmetries) for t in sim.T_sensor_model) < 0.1 * model.diameter for p in est.poses_sensor)
     assert len(est) == 5 and right >= 3, right
+
+
+def test_the_clouds_edges_are_added_to_a_dark_image_only():
+    # CloudEdges' default adds them only where the image is dark over the parts (median gray
+    # where the cloud's points land below 0.3 of full scale). Under light A the estimate is
+    # the image's own, pose for pose; under B (a fifth of A's light) and with dark_below=None
+    # they are added to Canny's edges.
+    from ppf_meam.estimator import CloudEdges, _median_gray
+
+    part, sim, model, _, scene = _pile_of("drilled_block", seed=2, also=("B",))
+    plain = PoseEstimator(model, edges=CannyEdges(), num_threads=2)
+    auto = PoseEstimator(model, edges=CannyEdges(), num_threads=2, config=EstimatorConfig(cloud_edges=CloudEdges()))
+    always = PoseEstimator(model, edges=CannyEdges(), num_threads=2, config=EstimatorConfig(cloud_edges=CloudEdges(dark_below=None)))
+    a, p = auto.estimate(scene), plain.estimate(scene)
+    assert not a.cloud_edges_added and a.brightness > 0.3 and p.brightness is None and not p.cloud_edges_added
+    assert len(a) == len(p) >= 3 and np.array_equal(a.edges, p.edges) and np.array_equal(a.poses_sensor, p.poses_sensor)
+    w = always.estimate(scene)
+    assert w.cloud_edges_added and w.brightness is None and w.edges.sum() > p.edges.sum() and (w.edges >= p.edges).all()
+    dark = replace(scene, image=sim.images["B"])
+    b = auto.estimate(dark)
+    canny_b = CannyEdges()(dark.gray())
+    assert b.cloud_edges_added and b.brightness < 0.3 and b.edges.sum() > canny_b.sum() and (b.edges >= canny_b).all()
+    # The brightness is the plain median of the gray levels there, as a fraction of 255.
+    flat = np.random.default_rng(0).integers(0, scene.gray().size, 1001)
+    assert _median_gray(scene.gray(), flat) == np.median(scene.gray().reshape(-1)[flat]) / 255.0
+    assert _median_gray(scene.gray(), flat[:0]) == 0.0
 
 
 def test_the_clouds_edges_land_on_the_image_where_the_parts_outline_is():

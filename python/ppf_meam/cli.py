@@ -35,7 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     bdemo.add_argument("--out", default="ppf-meam-demo", help="output folder (default ./ppf-meam-demo)")
     bdemo.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     bdemo.add_argument("--threads", type=int, default=None, help="worker threads (default: all cores)")
-    bdemo.add_argument("--cloud-edges", action="store_true", help="add the cloud's own edges (depth steps, creases) to the image's (CloudEdges; off by default, as the paper)")
+    bdemo.add_argument("--cloud-edges", action="store_true", help="add the cloud's own edges (depth steps, creases) to a dark image's (CloudEdges; off by default, as the paper)")
     demo = sub.add_parser(
         "engine-demo",
         help="the matching engine alone on point sets with known poses",
@@ -96,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     ev.add_argument("--threads", type=int, default=None, help="worker threads (default: all cores)")
     ev.add_argument("--surface", default="", help="second-stage settings, field=value,... of SurfaceRefinement (e.g. coarse_icp_points=250,focus_factor=1: faster, a little less accurate)")
     ev.add_argument("--match", default="", help="B2B-TL voting settings, field=value,... of MatchConfig (e.g. ref_fraction=0.1; max_results is --top)")
-    ev.add_argument("--cloud-edges", default="", help="add the cloud's own edges (depth steps, creases) to the image's: on, or CloudEdges fields (e.g. jump_fraction=0.03); off by default, as the paper")
+    ev.add_argument("--cloud-edges", default="", help="add the cloud's own edges (depth steps, creases) to the image's: on (to dark images: median gray over the parts below 0.3 of full scale), or CloudEdges fields (e.g. dark_below=none: to every image); off by default, as the paper")
     ev.add_argument("--json", action="store_true", help="print the table cells as JSON")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING)

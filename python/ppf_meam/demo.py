@@ -107,7 +107,7 @@ def run_bin_demo(
     report: Callable[[str], None] = logger.info,
 ):
     """Simulate ``scenes`` bins of a built-in part into ``out``/dataset, build its MEAM model,
-    evaluate DLED and Canny under ``lights`` (with the cloud's own edges added to the image's,
+    evaluate DLED and Canny under ``lights`` (with the cloud's own edges added to dark images',
     :class:`~ppf_meam.estimator.CloudEdges`, when ``cloud_edges``) and write results and
     overlays to ``out``. Returns the :class:`~ppf_meam.evaluate.EvaluationReport`."""
     from pathlib import Path

@@ -223,6 +223,15 @@ def _cloud_edge_map(scene: Scene, view: _CameraView, normals: np.ndarray, ce: Cl
     return cv2.dilate(out.reshape(h, w), np.ones((view.band_px + 1,) * 2, np.uint8)).astype(bool)
 
 
+def _median_gray(gray: np.ndarray, flat: np.ndarray) -> float:
+    """The median of the uint8 image ``gray`` at the flat pixel indices ``flat``, as a
+    fraction of full scale (0 when there are none)."""
+    if len(flat) == 0:
+        return 0.0
+    counts = np.cumsum(np.bincount(gray.reshape(-1)[flat], minlength=256))
+    return float(np.searchsorted(counts, (len(flat) + 1) // 2)) / 255.0
+
+
 def _pixels(pc: np.ndarray, K: np.ndarray, dist: np.ndarray, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     """The pixel (flat index into an image of ``shape``) each of the points ``pc`` (pinhole
     frame, in front of it) lands on, rounded, and whether it lands inside the image."""
@@ -590,25 +599,37 @@ class SurfaceRefinement:
 
 @dataclass(frozen=True)
 class CloudEdges:
-    """The sensor cloud's own edges, added to the image's edge map: where the cloud's depth
+    """The sensor cloud's own edges, added to a dark image's edge map: where the cloud's depth
     steps by more than ``jump_fraction`` of D between grid neighbours (the nearer side) or its
     normals turn by more than ``crease_angle_deg`` (see :func:`~ppf_meam.pointcloud.organized_edges`;
     the edges of its shadows and of the region of interest are not edges). They are seen
     whatever the light: where a dark image loses a part's outline, its creases or its hole
     rims, the cloud still shows those the sensor resolves, and they become boundary points
     and image edges like the detector's. Not the paper's method (its boundary points come
-    from the image alone), so off by default: on the paper table's bins it lifts the drilled
-    block under dark light a long way and costs the ridged plate, whose telling ridges the
-    sensor does not resolve, under good light (README, Measured)."""
+    from the image alone), so off by default.
+
+    ``dark_below``: they are added only when the image's median gray level where the cloud's
+    points land (the parts, inside the region of interest; ``Estimate.brightness``) is below
+    this fraction of full scale; None adds them to every image. Under good light the
+    detector already sees most of the edges the cloud shows, and adding the cloud's costs
+    points (the ridged plate, whose telling ridges the sensor does not resolve); in the dark
+    they are what is left (README, Measured). The default 0.3 (77 of 255) lies between the
+    simulator's light A (103-238 on the paper table's bins) and its B (9-53), which has a
+    fifth of A's light.
+    """
 
     jump_fraction: float = 0.02
     crease_angle_deg: float = 45.0
+    dark_below: float | None = 0.3
 
     def __post_init__(self) -> None:
         for name, (lo, hi) in {"jump_fraction": (1e-4, 1.0), "crease_angle_deg": (1.0, 180.0)}.items():
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (lo <= v <= hi):
                 raise InvalidInputError(f"CloudEdges `{name}` must be a number in [{lo}, {hi}], got {v!r}")
+        v = self.dark_below
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 < v <= 1.0)):
+            raise InvalidInputError(f"CloudEdges `dark_below` must be None (always add them) or a number in (0, 1], got {v!r}")
 
 
 @dataclass(frozen=True)
@@ -726,7 +747,9 @@ class Estimate:
     and the top K (the second stage's whole ranking, refined and rescored; without a second
     stage, the vote's detections): where an instance that is not among the outputs went.
     ``edges``: the edge map it worked on, the detector's with the cloud's own edges when
-    :class:`CloudEdges` are on."""
+    :class:`CloudEdges` added them (``cloud_edges_added``). ``brightness``: the median gray
+    level where the cloud's points land, as a fraction of full scale, which
+    ``CloudEdges.dark_below`` is weighed against (None when not measured)."""
 
     poses_sensor: np.ndarray = field(repr=False)
     poses_camera: np.ndarray = field(repr=False)
@@ -735,6 +758,8 @@ class Estimate:
     edges: np.ndarray = field(repr=False)
     boundary: np.ndarray = field(repr=False)
     candidates: tuple = field(default=(), repr=False)
+    cloud_edges_added: bool = False
+    brightness: float | None = None
 
     def __len__(self) -> int:
         return len(self.poses_sensor)
@@ -1294,16 +1319,19 @@ class PoseEstimator:
             raise InvalidInputError(f"`scene` is in {scene.units!r} but the model is in {self.model.units!r}: convert one of them")
         t = {}
         t0 = time.perf_counter()
-        edges = np.asarray(self.edges(scene.gray()), dtype=bool)
+        gray = scene.gray()
+        edges = np.asarray(self.edges(gray), dtype=bool)
         t["edges"] = (time.perf_counter() - t0) * 1e3
         t0 = time.perf_counter()
         d = self.model.diameter
         cfg = self.config
         given = scene
 
+        brightness, added = None, False
+
         def nothing(points: np.ndarray) -> Estimate:
             empty = np.zeros((0, 4, 4))
-            return Estimate(empty, empty, MatchResult((), 0, 0, 0, {}), t, edges, points)
+            return Estimate(empty, empty, MatchResult((), 0, 0, 0, {}), t, edges, points, cloud_edges_added=added, brightness=brightness)
 
         if scene.roi is not None:
             inside = scene.roi.contains(scene.cloud)
@@ -1320,8 +1348,12 @@ class PoseEstimator:
         normals = None
         if cfg.cloud_edges is not None:
             t0 = time.perf_counter()
-            normals = self._cloud_normals(scene)
-            edges = edges | _cloud_edge_map(scene, view, normals, cfg.cloud_edges, d, self.num_threads)
+            dark_below = cfg.cloud_edges.dark_below
+            brightness = None if dark_below is None else _median_gray(gray, view.flat)
+            if brightness is None or brightness < dark_below:
+                normals = self._cloud_normals(scene)
+                edges = edges | _cloud_edge_map(scene, view, normals, cfg.cloud_edges, d, self.num_threads)
+                added = True
             t["cloud_edges"] = (time.perf_counter() - t0) * 1e3
         t0 = time.perf_counter()
         pts = _points_on_edges(view, scene, edges, cfg.foreground_tolerance * d)
@@ -1376,4 +1408,4 @@ class PoseEstimator:
         else:
             candidates = res.detections
         poses = res.poses
-        return Estimate(poses, np.einsum("ij,njk->nik", scene.T_cam_sensor, poses), res, t, edges, pts, candidates)
+        return Estimate(poses, np.einsum("ij,njk->nik", scene.T_cam_sensor, poses), res, t, edges, pts, candidates, added, brightness)
