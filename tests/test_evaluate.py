@@ -138,6 +138,7 @@ def test_bin_demo_writes_its_table_and_overlays(tmp_path):
     assert {r.detector for r in rep.results} == {"DLED PPF-MEAM", "PPF-MEAM (Canny)"}
     assert (tmp_path / "results.md").is_file() and len(list((tmp_path / "overlays").glob("*.png"))) == 2
     assert any("light A" in x for x in lines)
+    assert not any(r.cloud_edges_added for r in rep.results) and all(r.brightness is None for r in rep.results)
 
 
 def test_bin_demo_can_add_the_clouds_edges(tmp_path):
@@ -148,3 +149,7 @@ def test_bin_demo_can_add_the_clouds_edges(tmp_path):
     canny = [r for r in rep.results if r.detector == "PPF-MEAM (Canny) + cloud edges"]
     assert {r.detector for r in rep.results} == {"DLED PPF-MEAM + cloud edges", "PPF-MEAM (Canny) + cloud edges"}
     assert len(canny) == 1 and canny[0].outputs > 0
+    # Each scene's record says they were added, and how dark the image was that decided it.
+    assert all(r.cloud_edges_added and 0 < r.brightness < 0.3 for r in rep.results)
+    saved = json.loads((tmp_path / "results.json").read_text())[0]["scenes"]
+    assert [(x["cloud_edges_added"], x["brightness"]) for x in saved] == [(r.cloud_edges_added, r.brightness) for r in rep.results]

@@ -61,6 +61,10 @@ class SceneResult:
     vsd_matched: tuple[int, ...] = field(default=(), repr=False)
     #: Each pose's :attr:`~ppf_meam.model.Detection.turn_confidence` (None where NaN).
     turn_confidences: tuple[float | None, ...] = field(default=(), repr=False)
+    #: :attr:`~ppf_meam.estimator.Estimate.cloud_edges_added` and ``brightness``: whether the
+    #: cloud's own edges were added (CloudEdges) and the image brightness that decided it.
+    cloud_edges_added: bool = False
+    brightness: float | None = None
 
 
 @dataclass(frozen=True)
@@ -330,7 +334,8 @@ def evaluate_dataset(
                                 tuple(float(d.score) for d in e.match.detections),
                                 tuple(None if np.isnan(d.turn_margin) else float(d.turn_margin) for d in e.match.detections),
                                 sum(m >= 0 for m in by_vsd), by_vsd,
-                                tuple(None if np.isnan(d.turn_confidence) else float(d.turn_confidence) for d in e.match.detections))
+                                tuple(None if np.isnan(d.turn_confidence) else float(d.turn_confidence) for d in e.match.detections),
+                                e.cloud_edges_added, e.brightness)
                 )
                 if out_dir is not None:
                     png = cv2.imencode(".png", draw_overlay(rec.images[light], mesh, e.poses_camera, rec.camera_K, rec.camera_dist))[1]
