@@ -11,12 +11,18 @@ turn) is at least 0.15, and those whose turn confidence (Detection.turn_confiden
 Datasets are simulated once into --cache (seed --seed + part index) and reused. The README's
 tables use the default seed; tune settings on other bins (e.g. ``--seed 5000 --scenes 60
 --lights A``, simulated under the given lights only) and confirm on the table's bins.
+
+``--parts`` also takes mesh files in millimetres (e.g. ``../shared/data/ipd_models/models/
+obj_000000.ply``): parts the settings were never chosen on. Their symmetries are not known
+here, so give parts without any (MSSD would count a symmetric twin wrong; the VSD column would
+not).
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +31,7 @@ from ppf_meam import InvalidInputError
 from ppf_meam.estimator import CannyEdges, EstimatorConfig, time_without_edges_ms
 from ppf_meam.evaluate import evaluate_dataset, write_report
 from ppf_meam.meam import build_meam_model
+from ppf_meam.mesh import load_mesh
 from ppf_meam.parts import BUILTIN_PARTS, builtin_part
 from ppf_meam.simulation.dataset import SimDataset, simulate_dataset
 
@@ -51,18 +58,33 @@ TABLE_SEED = 2026
 ALL_LIGHTS = ("A", "B", "C", "D")
 
 
+def part_named(name: str) -> tuple[str, object]:
+    """``(name, mesh)`` of a built-in part, or of a mesh file in millimetres (named by its
+    file's stem)."""
+    if name in BUILTIN_PARTS:
+        return name, builtin_part(name)
+    if Path(name).is_file():
+        return Path(name).stem, load_mesh(name, units="mm")
+    raise SystemExit(f"unknown part {name!r}: neither a built-in part ({', '.join(sorted(BUILTIN_PARTS))}) nor a mesh file")
+
+
 def cached_bins(name: str, cache: str, scenes: int, parts_per_scene: int, threads: int, *, seed: int = TABLE_SEED, lights: tuple[str, ...] = ALL_LIGHTS) -> SimDataset:
-    """The simulated bins of a built-in part in ``cache``, simulated there first if missing
-    (``seed`` + the part's index in PAPER_PARTS, so every benchmark sees the same bins)."""
+    """The simulated bins of a built-in part (or a mesh file, see :func:`part_named`) in
+    ``cache``, simulated there first if missing (``seed`` + the part's index in PAPER_PARTS,
+    so every benchmark sees the same bins; a mesh file's offset comes from its name)."""
+    stem, mesh = part_named(name)
     suffix = ("" if seed == TABLE_SEED else f"_seed{seed}") + ("" if tuple(lights) == ALL_LIGHTS else "_" + "".join(lights))
-    root = Path(cache) / f"{name}_{scenes}x{parts_per_scene}{suffix}"
+    root = Path(cache) / f"{stem}_{scenes}x{parts_per_scene}{suffix}"
     try:
         return SimDataset(root)
     except FileNotFoundError:
-        seed += PAPER_PARTS.index(name) if name in PAPER_PARTS else len(PAPER_PARTS) + sorted(BUILTIN_PARTS).index(name)
-        return simulate_dataset(
-            builtin_part(name), root, part_name=name, scenes=scenes, parts_per_scene=parts_per_scene, lights=tuple(lights), seed=seed, num_threads=threads
-        )
+        if name in PAPER_PARTS:
+            seed += PAPER_PARTS.index(name)
+        elif name in BUILTIN_PARTS:
+            seed += len(PAPER_PARTS) + sorted(BUILTIN_PARTS).index(name)
+        else:
+            seed += len(PAPER_PARTS) + len(BUILTIN_PARTS) + zlib.crc32(stem.encode()) % 1000
+        return simulate_dataset(mesh, root, part_name=stem, scenes=scenes, parts_per_scene=parts_per_scene, lights=tuple(lights), seed=seed, num_threads=threads)
 
 
 def estimator_config(surface: str, match: str = "", cloud_edges: str = "") -> EstimatorConfig | None:
@@ -116,11 +138,9 @@ def main() -> None:
     reports, merged_rows = [], []
     # The table's bins carry every light; other seeds are simulated under the lights asked for.
     lights_made = ALL_LIGHTS if args.seed == TABLE_SEED else tuple(lights)
-    for name in args.parts.split(","):
-        if name not in BUILTIN_PARTS:
-            raise SystemExit(f"unknown part {name!r}")
-        part = builtin_part(name)
-        ds = cached_bins(name, args.cache, args.scenes, args.parts_per_scene, args.threads, seed=args.seed, lights=lights_made)
+    for given in args.parts.split(","):
+        name, part = part_named(given)
+        ds = cached_bins(given, args.cache, args.scenes, args.parts_per_scene, args.threads, seed=args.seed, lights=lights_made)
         t0 = time.perf_counter()
         model = build_meam_model(part, num_threads=args.threads)
         build_s = time.perf_counter() - t0

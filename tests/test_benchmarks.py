@@ -40,6 +40,21 @@ def test_paper_table_and_pose_diagnosis_run_on_one_bin(cache):
     assert all("image edge score" in line for line in wrong)
 
 
+def test_paper_table_takes_a_mesh_file_for_a_part(cache, tmp_path):
+    # A part given as a mesh file (mm), named by its stem; an unknown name is refused.
+    from ppf_meam.parts import builtin_part
+
+    mesh_file = tmp_path / "my_bracket.ply"
+    builtin_part("l_bracket").export(mesh_file)
+    out = run_bench(
+        "bench_paper_table.py", "--scenes", "1", "--parts-per-scene", "3", "--lights", "A", "--parts", str(mesh_file), "--seed", "7",
+        "--no-merged", "--cache", str(cache), "--out", str(cache / "mesh_report"),
+    )
+    assert "**my_bracket**" in out and (cache / "my_bracket_1x3_seed7_A" / "dataset.json").is_file()
+    bad = subprocess.run([sys.executable, str(BENCH / "bench_paper_table.py"), "--parts", "no_such_part", "--cache", str(cache)], capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert bad.returncode != 0 and "no_such_part" in bad.stderr and "Traceback" not in bad.stderr
+
+
 @pytest.mark.parametrize(("flag", "setting", "named"), [("--surface", "no_such_field=1", "no_such_field"), ("--match", "no_such_field=1", "no_such_field"), ("--surface", "focus_factor=-1", "focus_factor"), ("--surface", "coarse_icp_points=lots", "coarse_icp_points"), ("--surface", "coarse_icp_points=4", "coarse_icp_points")])
 def test_paper_table_refuses_an_unknown_or_bad_setting(cache, flag, setting, named):
     out = subprocess.run(
