@@ -58,3 +58,22 @@ def test_symmetry_transforms_follow_the_bop_entry():
 
 def test_data_folder_is_referenced_not_copied():
     assert DATA.name == "data" and DATA.parent.name == "shared"
+
+
+def test_even_surface_samples_take_what_a_cad_mesh_gives_without_a_warning(caplog):
+    # IPD object 1 yields fewer than 600 even samples; trimesh would warn once per call (once
+    # per simulated scene). The samples are trimesh's own, and its logger's level comes back.
+    import logging
+
+    import trimesh
+
+    from ppf_meam.mesh import even_surface_samples
+
+    mesh = load_mesh(data_dir("ipd_models") / "models" / "obj_000001.ply", units="mm")
+    level = logging.getLogger("trimesh").level
+    with caplog.at_level(logging.WARNING):
+        pts, face = even_surface_samples(mesh, 600, seed=0)
+    assert not any("samples" in r.getMessage() for r in caplog.records)
+    assert logging.getLogger("trimesh").level == level
+    ref, ref_face = trimesh.sample.sample_surface_even(mesh, 600, seed=0)
+    assert 0 < len(pts) < 600 and np.array_equal(pts, ref) and np.array_equal(face, ref_face)

@@ -18,6 +18,7 @@ from scipy.spatial.transform import Rotation
 from . import _core
 from ._validate import InvalidInputError, as_directions, as_points, as_threads, finite_rows
 from .meam import seen_share
+from .mesh import even_surface_samples
 from .model import MatchConfig, MatchResult, PPFModel
 from .pointcloud import dominant_planes, estimate_normals_organized, organized_edges, sample_edge_points, voxel_downsample
 
@@ -782,7 +783,7 @@ def _surface_samples(surface, diameter: float) -> tuple[np.ndarray, np.ndarray]:
             raise InvalidInputError("`surface` mesh has no faces")
         # Even spacing of about 1.5 % of D over the whole surface.
         n = int(np.clip(surface.area / (0.015 * diameter) ** 2, 500, 20000))
-        pts, face = trimesh.sample.sample_surface_even(surface, n, seed=0)
+        pts, face = even_surface_samples(surface, n, seed=0)
         return pts.astype(np.float32), surface.face_normals[face].astype(np.float32)
     try:
         pts, nrm = surface

@@ -22,7 +22,7 @@ from typing import Union
 import numpy as np
 import trimesh
 
-__all__ = ["MESH_UNITS", "crease_edge_segments", "crease_edges", "load_mesh"]
+__all__ = ["MESH_UNITS", "crease_edge_segments", "crease_edges", "even_surface_samples", "load_mesh"]
 
 logger = logging.getLogger(__name__)
 
@@ -30,6 +30,19 @@ PathLike = Union[str, "os.PathLike[str]"]
 
 #: Length units accepted by :func:`load_mesh`, as millimetres per unit.
 MESH_UNITS: dict[str, float] = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "um": 1e-3, "in": 25.4}
+
+
+def even_surface_samples(mesh: trimesh.Trimesh, count: int, *, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """``trimesh.sample.sample_surface_even`` (points, face index), without its warning when a
+    mesh of thin faces yields fewer than ``count``: every caller here takes what it gets, and
+    a CAD part would otherwise print it once per simulated scene."""
+    quiet = logging.getLogger("trimesh")
+    level = quiet.level
+    quiet.setLevel(logging.ERROR)
+    try:
+        return trimesh.sample.sample_surface_even(mesh, count, seed=seed)
+    finally:
+        quiet.setLevel(level)
 
 
 def load_mesh(path: PathLike, *, units: str = "mm") -> trimesh.Trimesh:

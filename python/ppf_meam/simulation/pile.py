@@ -19,6 +19,7 @@ from scipy.spatial.transform import Rotation
 
 from .. import _core
 from .._validate import InvalidInputError
+from ..mesh import even_surface_samples
 
 __all__ = ["Bin", "Pile", "PileError", "drop_parts", "ray_scene", "BIN_INSTANCE"]
 
@@ -109,7 +110,7 @@ def ray_scene(vertices: np.ndarray, triangles: np.ndarray, instances: np.ndarray
 
 
 def _samples(mesh: trimesh.Trimesh, n: int, seed: int) -> np.ndarray:
-    pts, _ = trimesh.sample.sample_surface_even(mesh, n, seed=seed)
+    pts, _ = even_surface_samples(mesh, n, seed=seed)
     return np.concatenate([pts, mesh.vertices]).astype(np.float64)
 
 

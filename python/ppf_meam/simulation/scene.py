@@ -9,6 +9,7 @@ import numpy as np
 import trimesh
 
 from .._validate import InvalidInputError
+from ..mesh import even_surface_samples
 from .camera import Camera, look_at
 from .pile import BIN_INSTANCE, Bin, Pile, drop_parts, ray_scene
 from .render import LIGHT_CONDITIONS, MATERIALS, Material, SensorParams, geometric_edges, light_terms, render_geometry, render_image, render_sensor_cloud
@@ -76,7 +77,7 @@ def visible_fractions(scene, pile: Pile, camera: Camera, *, samples: int = 600, 
     the share not hidden by anything else (BOP's visible fraction, by ray casting)."""
     eye = camera.T_world_cam[:3, 3]
     out = np.zeros(pile.n_parts)
-    pts0, face = trimesh.sample.sample_surface_even(pile.part, samples, seed=0)
+    pts0, face = even_surface_samples(pile.part, samples, seed=0)
     for i in range(pile.n_parts):
         T = pile.poses[i]
         p = pts0 @ T[:3, :3].T + T[:3, 3]
