@@ -13,9 +13,8 @@ tables use the default seed; tune settings on other bins (e.g. ``--seed 5000 --s
 --lights A``, simulated under the given lights only) and confirm on the table's bins.
 
 ``--parts`` also takes mesh files in millimetres (e.g. ``../shared/data/ipd_models/models/
-obj_000000.ply``): parts the settings were never chosen on. Their symmetries are not known
-here, so give parts without any (MSSD would count a symmetric twin wrong; the VSD column would
-not).
+obj_000000.ply``): parts the settings were never chosen on. A BOP models folder's file brings
+its symmetries (models_info.json); any other file is taken to have none.
 """
 
 from __future__ import annotations
@@ -31,7 +30,7 @@ from ppf_meam import InvalidInputError
 from ppf_meam.estimator import CannyEdges, EstimatorConfig, time_without_edges_ms
 from ppf_meam.evaluate import evaluate_dataset, write_report
 from ppf_meam.meam import build_meam_model
-from ppf_meam.mesh import load_mesh
+from ppf_meam.mesh import bop_symmetries, load_mesh
 from ppf_meam.parts import BUILTIN_PARTS, builtin_part
 from ppf_meam.simulation.dataset import SimDataset, simulate_dataset
 
@@ -84,7 +83,8 @@ def cached_bins(name: str, cache: str, scenes: int, parts_per_scene: int, thread
             seed += len(PAPER_PARTS) + sorted(BUILTIN_PARTS).index(name)
         else:
             seed += len(PAPER_PARTS) + len(BUILTIN_PARTS) + zlib.crc32(stem.encode()) % 1000
-        return simulate_dataset(mesh, root, part_name=stem, scenes=scenes, parts_per_scene=parts_per_scene, lights=tuple(lights), seed=seed, num_threads=threads)
+        symmetries = None if name in BUILTIN_PARTS else bop_symmetries(name)
+        return simulate_dataset(mesh, root, part_name=stem, scenes=scenes, parts_per_scene=parts_per_scene, lights=tuple(lights), seed=seed, num_threads=threads, symmetries=symmetries)
 
 
 def estimator_config(surface: str, match: str = "", cloud_edges: str = "") -> EstimatorConfig | None:

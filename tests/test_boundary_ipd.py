@@ -77,3 +77,13 @@ def test_even_surface_samples_take_what_a_cad_mesh_gives_without_a_warning(caplo
     assert logging.getLogger("trimesh").level == level
     ref, ref_face = trimesh.sample.sample_surface_even(mesh, 600, seed=0)
     assert 0 < len(pts) < 600 and np.array_equal(pts, ref) and np.array_equal(face, ref_face)
+
+
+def test_bop_symmetries_read_the_ipd_models_info(models_info):
+    from ppf_meam.mesh import bop_symmetries
+
+    root, info = models_info
+    models = root / "models"
+    assert len(bop_symmetries(models / "obj_000008.ply")["symmetries_discrete"]) == len(info["8"]["symmetries_discrete"])
+    assert bop_symmetries(models / "obj_000014.ply")["symmetries_continuous"] == info["14"]["symmetries_continuous"]
+    assert bop_symmetries(models / "obj_000000.ply") == {}

@@ -349,3 +349,40 @@ def test_cad_models_from_the_shared_data_can_be_piled_and_rendered(rel, units):
         if sc.visib_camera[i] > 0.1:
             assert (sc.mask_camera == i).any()
     assert np.isfinite(sc.cloud).all(axis=2).mean() > 0.5
+
+
+def test_a_bop_models_folders_symmetries_go_into_the_dataset(tmp_path):
+    # A mesh file in a BOP models folder brings its models_info.json entry's symmetries, and
+    # `ppf-meam simulate` writes them into dataset.json, where the evaluation takes them.
+    import json
+    import subprocess
+    import sys
+
+    from ppf_meam.evaluation import symmetry_transforms
+    from ppf_meam.mesh import bop_symmetries
+
+    folder = tmp_path / "models"
+    folder.mkdir()
+    l_bracket().export(folder / "obj_000003.ply")
+    flip = [-1.0, 0, 0, 0, 0, -1.0, 0, 0, 0, 0, 1.0, 0, 0, 0, 0, 1.0]
+    (folder / "models_info.json").write_text(json.dumps({"3": {"diameter": 70.0, "symmetries_discrete": [flip]}, "4": {"symmetries_continuous": [{"axis": [0, 0, 1], "offset": [0, 0, 0]}]}}))
+    assert bop_symmetries(folder / "obj_000003.ply") == {"symmetries_discrete": [flip]}
+    assert bop_symmetries(folder / "obj_000004.ply") == {"symmetries_continuous": [{"axis": [0, 0, 1], "offset": [0, 0, 0]}]}
+    assert bop_symmetries(folder / "obj_000009.ply") == {} and bop_symmetries(tmp_path / "part.ply") == {}
+    r = subprocess.run(
+        [sys.executable, "-m", "ppf_meam.cli", "simulate", "--part", str(folder / "obj_000003.ply"), "--units", "mm", "--scenes", "1", "--parts", "2", "--lights", "A", "--out", str(tmp_path / "bins")],
+        capture_output=True, text=True, timeout=600,
+    )
+    assert r.returncode == 0, r.stderr
+    ds = SimDataset(tmp_path / "bins")
+    assert ds.info["symmetries_discrete"] == [flip] and len(symmetry_transforms(ds.info)) == 2
+    # Continuous ones too; and bad ones are refused before a scene is simulated.
+    ds = simulate_dataset(l_bracket(), tmp_path / "c", part_name="x", scenes=1, parts_per_scene=2, lights=("A",), symmetries=bop_symmetries(folder / "obj_000004.ply"))
+    assert ds.info["symmetries_continuous"] == [{"axis": [0.0, 0.0, 1.0], "offset": [0.0, 0.0, 0.0]}] and len(symmetry_transforms(ds.info)) == 360
+    for bad in ({"symmetries_discrete": [[1.0, 0.0]]}, {"symmetries_continuous": [{"offset": [0, 0, 0]}]}, {"turns": []}, [flip]):
+        with pytest.raises(InvalidInputError, match="symmetries"):
+            simulate_dataset(l_bracket(), tmp_path / "bad", part_name="x", scenes=1, symmetries=bad)
+    assert not (tmp_path / "bad").exists()
+    (folder / "models_info.json").write_text("{not json")
+    with pytest.raises(InvalidInputError, match="models_info.json"):
+        bop_symmetries(folder / "obj_000003.ply")

@@ -143,10 +143,15 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "simulate":
         from .simulation.dataset import simulate_dataset
 
+        from .mesh import bop_symmetries
+        from .parts import BUILTIN_PARTS
+
+        # A mesh file of a BOP models folder brings its symmetries for the evaluation.
+        symmetries = None if args.part in BUILTIN_PARTS else bop_symmetries(args.part)
         ds = simulate_dataset(
             part, args.out, part_name=args.part, scenes=args.scenes, parts_per_scene=args.parts,
             lights=tuple(x.strip() for x in args.lights.split(",") if x.strip()), seed=args.seed,
-            material=args.material, num_threads=args.threads or 0,
+            material=args.material, num_threads=args.threads or 0, symmetries=symmetries,
         )
         print(f"wrote {len(ds)} scenes to {ds.root}")
         return 0

@@ -22,7 +22,7 @@ from typing import Union
 import numpy as np
 import trimesh
 
-__all__ = ["MESH_UNITS", "crease_edge_segments", "crease_edges", "even_surface_samples", "load_mesh"]
+__all__ = ["MESH_UNITS", "bop_symmetries", "crease_edge_segments", "crease_edges", "even_surface_samples", "load_mesh"]
 
 logger = logging.getLogger(__name__)
 
@@ -43,6 +43,29 @@ def even_surface_samples(mesh: trimesh.Trimesh, count: int, *, seed: int) -> tup
         return trimesh.sample.sample_surface_even(mesh, count, seed=seed)
     finally:
         quiet.setLevel(level)
+
+
+def bop_symmetries(path: PathLike) -> dict:
+    """The BOP symmetries of a mesh file in a BOP models folder (``obj_000008.ply`` beside
+    ``models_info.json``): its entry's ``symmetries_discrete`` and ``symmetries_continuous``
+    (model frame, mm), or an empty dict where there is no such entry. A damaged
+    models_info.json is refused."""
+    import json
+
+    from ._validate import InvalidInputError
+
+    p = Path(path)
+    info = p.parent / "models_info.json"
+    stem = p.stem
+    if not (stem.startswith("obj_") and stem[4:].isdigit() and info.is_file()):
+        return {}
+    try:
+        entry = json.loads(info.read_text()).get(str(int(stem[4:])))
+    except (ValueError, AttributeError) as e:
+        raise InvalidInputError(f"{info} is not a BOP models_info.json: {e}") from None
+    if not isinstance(entry, dict):
+        return {}
+    return {k: entry[k] for k in ("symmetries_discrete", "symmetries_continuous") if entry.get(k)}
 
 
 def load_mesh(path: PathLike, *, units: str = "mm") -> trimesh.Trimesh:

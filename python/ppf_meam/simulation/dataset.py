@@ -3,7 +3,8 @@
 ::
 
     DIR/dataset.json                 what made it: part, units (mm), light knobs, seed, count,
-                                     symmetries_discrete (BOP style, built-in parts)
+                                     symmetries_discrete / _continuous (BOP style: built-in
+                                     parts', or those given)
     DIR/models/part.ply              the part's mesh (mm)
     DIR/scenes/000000/camera.json    2D camera and 3D sensor: K, dist, size; T_cam_sensor; roi
                                      (the bin's inside: T_sensor_roi, half_extents)
@@ -28,9 +29,10 @@ import json
 import logging
 import os
 import shutil
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -98,8 +100,28 @@ def write_scene(root: str | os.PathLike[str], index: int, scene: SimulatedScene)
     return final
 
 
-def write_dataset_info(root: str | os.PathLike[str], *, part: trimesh.Trimesh, part_name: str, n_scenes: int, seed: int, lights: Iterable[str], n_parts: int, material: str) -> None:
-    """Write the part mesh and ``dataset.json`` (last, atomically)."""
+def _symmetry_entry(part_name: str, symmetries: Mapping[str, Any] | None) -> dict:
+    """``symmetries`` (BOP style) as dataset.json holds them, checked; a built-in part's when None."""
+    if symmetries is None:
+        return {"symmetries_discrete": BUILTIN_SYMMETRIES.get(part_name, [])}
+    if not isinstance(symmetries, Mapping) or set(symmetries) - {"symmetries_discrete", "symmetries_continuous"}:
+        raise InvalidInputError(f"`symmetries` must be a mapping of symmetries_discrete / symmetries_continuous (BOP style), got {symmetries!r:.200}")
+    try:
+        out: dict = {"symmetries_discrete": [np.asarray(m, dtype=np.float64).reshape(16).tolist() for m in symmetries.get("symmetries_discrete", [])]}
+        cont = [{"axis": np.asarray(c["axis"], dtype=np.float64).reshape(3).tolist(), "offset": np.asarray(c.get("offset", [0, 0, 0]), dtype=np.float64).reshape(3).tolist()} for c in symmetries.get("symmetries_continuous", [])]
+    except (ValueError, TypeError, KeyError) as e:
+        raise InvalidInputError(f"`symmetries`: each discrete one is 16 numbers (a 4x4 matrix), each continuous one an axis (3) and an offset (3): {e}") from None
+    if cont:
+        out["symmetries_continuous"] = cont
+    return out
+
+
+def write_dataset_info(
+    root: str | os.PathLike[str], *, part: trimesh.Trimesh, part_name: str, n_scenes: int, seed: int, lights: Iterable[str], n_parts: int, material: str,
+    symmetries: Mapping[str, Any] | None = None,
+) -> None:
+    """Write the part mesh and ``dataset.json`` (last, atomically). ``symmetries``: BOP-style
+    ``symmetries_discrete`` / ``symmetries_continuous`` (default: a built-in part's)."""
     root = Path(root)
     (root / "models").mkdir(parents=True, exist_ok=True)
     part.export(root / "models" / "part.ply")
@@ -112,8 +134,8 @@ def write_dataset_info(root: str | os.PathLike[str], *, part: trimesh.Trimesh, p
         "seed": seed,
         "material": material,
         "lights": {k: list(LIGHT_CONDITIONS[k]) for k in lights},
-        # BOP-style symmetries of built-in parts, so evaluation knows them.
-        "symmetries_discrete": BUILTIN_SYMMETRIES.get(part_name, []),
+        # BOP-style symmetries, so evaluation knows them.
+        **_symmetry_entry(part_name, symmetries),
     }
     write_bytes_atomic(root / "dataset.json", json.dumps(info, indent=1).encode())
 
@@ -230,10 +252,13 @@ def simulate_dataset(
     material: str = "resin",
     num_threads: int = 0,
     progress: bool | None = None,
+    symmetries: Mapping[str, Any] | None = None,
 ) -> SimDataset:
     """Simulate ``scenes`` bins of ``part`` (mm) into ``out``; deterministic for a seed
     whatever the thread count (scene i draws from ``default_rng([seed, i])``). ``progress``:
-    a progress bar on stderr (None = only when stderr is a terminal)."""
+    a progress bar on stderr (None = only when stderr is a terminal). ``symmetries``: the
+    part's, BOP style, for the evaluation (default: a built-in part's; see
+    :func:`ppf_meam.mesh.bop_symmetries` for a BOP models folder's)."""
     from tqdm import tqdm
 
     from .scene import default_rig, simulate_scene
@@ -241,10 +266,11 @@ def simulate_dataset(
     if isinstance(scenes, bool) or not isinstance(scenes, int) or scenes < 1:
         raise InvalidInputError(f"`scenes` must be a positive int, got {scenes!r}")
     root = Path(out)
+    symmetries = _symmetry_entry(part_name, symmetries)  # checked before the first scene
     root.mkdir(parents=True, exist_ok=True)
     rig = default_rig()
     for i in tqdm(range(scenes), desc="simulating", unit="scene", disable=None if progress is None else not progress):
         sc = simulate_scene(part, parts_per_scene, rng=np.random.default_rng([seed, i]), lights=lights, material=material, rig=rig, num_threads=num_threads)
         write_scene(root, i, sc)
-    write_dataset_info(root, part=part, part_name=part_name, n_scenes=scenes, seed=seed, lights=lights, n_parts=parts_per_scene, material=material)
+    write_dataset_info(root, part=part, part_name=part_name, n_scenes=scenes, seed=seed, lights=lights, n_parts=parts_per_scene, material=material, symmetries=symmetries)
     return SimDataset(root)
