@@ -32,6 +32,7 @@ from ppf_meam.evaluate import evaluate_dataset, write_report
 from ppf_meam.meam import build_meam_model
 from ppf_meam.mesh import bop_symmetries, load_mesh
 from ppf_meam.parts import BUILTIN_PARTS, builtin_part
+from ppf_meam.simulation import PileError
 from ppf_meam.simulation.dataset import SimDataset, simulate_dataset
 
 PAPER_PARTS = ("ridged_plate", "l_bracket", "pipe_tee", "drilled_block")
@@ -140,7 +141,10 @@ def main() -> None:
     lights_made = ALL_LIGHTS if args.seed == TABLE_SEED else tuple(lights)
     for given in args.parts.split(","):
         name, part = part_named(given)
-        ds = cached_bins(given, args.cache, args.scenes, args.parts_per_scene, args.threads, seed=args.seed, lights=lights_made)
+        try:
+            ds = cached_bins(given, args.cache, args.scenes, args.parts_per_scene, args.threads, seed=args.seed, lights=lights_made)
+        except PileError as e:
+            raise SystemExit(f"{name}: {e} (a part this big needs fewer --parts-per-scene)") from None
         t0 = time.perf_counter()
         model = build_meam_model(part, num_threads=args.threads)
         build_s = time.perf_counter() - t0

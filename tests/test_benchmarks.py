@@ -53,6 +53,14 @@ def test_paper_table_takes_a_mesh_file_for_a_part(cache, tmp_path):
     assert "**my_bracket**" in out and (cache / "my_bracket_1x3_seed7_A" / "dataset.json").is_file()
     bad = subprocess.run([sys.executable, str(BENCH / "bench_paper_table.py"), "--parts", "no_such_part", "--cache", str(cache)], capture_output=True, text=True, timeout=120, cwd=REPO)
     assert bad.returncode != 0 and "no_such_part" in bad.stderr and "Traceback" not in bad.stderr
+    # A part too big for the bin's pile is told so, with what to change.
+    big = tmp_path / "big_bracket.ply"
+    builtin_part("l_bracket").apply_scale(5.0).export(big)
+    bad = subprocess.run(
+        [sys.executable, str(BENCH / "bench_paper_table.py"), "--parts", str(big), "--scenes", "1", "--parts-per-scene", "12", "--lights", "A", "--seed", "7", "--cache", str(cache)],
+        capture_output=True, text=True, timeout=300, cwd=REPO,
+    )
+    assert bad.returncode != 0 and "fewer --parts-per-scene" in bad.stderr and "Traceback" not in bad.stderr, bad.stderr[-2000:]
 
 
 @pytest.mark.parametrize(("flag", "setting", "named"), [("--surface", "no_such_field=1", "no_such_field"), ("--match", "no_such_field=1", "no_such_field"), ("--surface", "focus_factor=-1", "focus_factor"), ("--surface", "coarse_icp_points=lots", "coarse_icp_points"), ("--surface", "coarse_icp_points=4", "coarse_icp_points")])
