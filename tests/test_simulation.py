@@ -332,7 +332,8 @@ def test_open_meshes_are_warned_about(caplog):
     open_box.update_faces(np.arange(len(open_box.faces)) != 0)
     with caplog.at_level(logging.WARNING):
         drop_parts(open_box, 1, rng=np.random.default_rng(0))
-    assert "not watertight" in caplog.text
+        drop_parts(open_box, 1, rng=np.random.default_rng(1))  # the same mesh again: said once
+    assert caplog.text.count("not watertight") == 1
 
 
 @pytest.mark.parametrize("rel, units", [("ipd_models/models/obj_000004.ply", "mm"), ("tless_models/obj_05.stl", "mm")])

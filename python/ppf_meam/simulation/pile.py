@@ -11,6 +11,7 @@ touches, which is how parts lie in a pile that has settled.
 from __future__ import annotations
 
 import logging
+import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -109,6 +110,10 @@ def ray_scene(vertices: np.ndarray, triangles: np.ndarray, instances: np.ndarray
     )
 
 
+#: Open meshes already warned about (see :func:`drop_parts`).
+_warned_open: weakref.WeakSet = weakref.WeakSet()
+
+
 def _samples(mesh: trimesh.Trimesh, n: int, seed: int) -> np.ndarray:
     pts, _ = even_surface_samples(mesh, n, seed=seed)
     return np.concatenate([pts, mesh.vertices]).astype(np.float64)
@@ -136,7 +141,9 @@ def drop_parts(
         raise InvalidInputError("`part` must be a non-empty trimesh.Trimesh")
     if isinstance(n_parts, bool) or not isinstance(n_parts, (int, np.integer)) or n_parts < 1:
         raise InvalidInputError(f"`n_parts` must be a positive int, got {n_parts!r}")
-    if not part.is_watertight:
+    if not part.is_watertight and part not in _warned_open:
+        # Once per mesh: a dataset piles the same mesh scene after scene.
+        _warned_open.add(part)
         logger.warning("the part mesh is not watertight: contacts and visible fractions may be off where it has holes")
     bin = bin or Bin()
     bin_mesh = bin.mesh()
