@@ -13,6 +13,7 @@ returned.
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import os
@@ -21,6 +22,8 @@ from typing import Union
 
 import numpy as np
 import trimesh
+
+from ._validate import InvalidInputError
 
 __all__ = ["MESH_UNITS", "bop_symmetries", "crease_edge_segments", "crease_edges", "even_surface_samples", "load_mesh"]
 
@@ -50,10 +53,6 @@ def bop_symmetries(path: PathLike) -> dict:
     ``models_info.json``): its entry's ``symmetries_discrete`` and ``symmetries_continuous``
     (model frame, mm), or an empty dict where there is no such entry. A damaged
     models_info.json is refused."""
-    import json
-
-    from ._validate import InvalidInputError
-
     p = Path(path)
     info = p.parent / "models_info.json"
     stem = p.stem
