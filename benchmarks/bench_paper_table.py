@@ -58,21 +58,27 @@ TABLE_SEED = 2026
 ALL_LIGHTS = ("A", "B", "C", "D")
 
 
+def part_stem(name: str) -> str:
+    """The name of a built-in part, or a mesh file's stem; an unknown name exits."""
+    if name in BUILTIN_PARTS:
+        return name
+    if Path(name).is_file():
+        return Path(name).stem
+    raise SystemExit(f"unknown part {name!r}: neither a built-in part ({', '.join(sorted(BUILTIN_PARTS))}) nor a mesh file")
+
+
 def part_named(name: str) -> tuple[str, object]:
     """``(name, mesh)`` of a built-in part, or of a mesh file in millimetres (named by its
     file's stem)."""
-    if name in BUILTIN_PARTS:
-        return name, builtin_part(name)
-    if Path(name).is_file():
-        return Path(name).stem, load_mesh(name, units="mm")
-    raise SystemExit(f"unknown part {name!r}: neither a built-in part ({', '.join(sorted(BUILTIN_PARTS))}) nor a mesh file")
+    stem = part_stem(name)
+    return stem, builtin_part(name) if name in BUILTIN_PARTS else load_mesh(name, units="mm")
 
 
 def cached_bins(name: str, cache: str, scenes: int, parts_per_scene: int, threads: int, *, seed: int = TABLE_SEED, lights: tuple[str, ...] = ALL_LIGHTS) -> SimDataset:
     """The simulated bins of a built-in part (or a mesh file, see :func:`part_named`) in
     ``cache``, simulated there first if missing (``seed`` + the part's index in PAPER_PARTS,
     so every benchmark sees the same bins; a mesh file's offset comes from its name)."""
-    stem, mesh = part_named(name)
+    stem = part_stem(name)
     suffix = ("" if seed == TABLE_SEED else f"_seed{seed}") + ("" if tuple(lights) == ALL_LIGHTS else "_" + "".join(lights))
     root = Path(cache) / f"{stem}_{scenes}x{parts_per_scene}{suffix}"
     try:
@@ -85,7 +91,7 @@ def cached_bins(name: str, cache: str, scenes: int, parts_per_scene: int, thread
         else:
             seed += len(PAPER_PARTS) + len(BUILTIN_PARTS) + zlib.crc32(stem.encode()) % 1000
         symmetries = None if name in BUILTIN_PARTS else bop_symmetries(name)
-        return simulate_dataset(mesh, root, part_name=stem, scenes=scenes, parts_per_scene=parts_per_scene, lights=tuple(lights), seed=seed, num_threads=threads, symmetries=symmetries)
+        return simulate_dataset(part_named(name)[1], root, part_name=stem, scenes=scenes, parts_per_scene=parts_per_scene, lights=tuple(lights), seed=seed, num_threads=threads, symmetries=symmetries)
 
 
 def estimator_config(surface: str, match: str = "", cloud_edges: str = "") -> EstimatorConfig | None:

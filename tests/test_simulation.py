@@ -380,7 +380,7 @@ def test_a_bop_models_folders_symmetries_go_into_the_dataset(tmp_path):
     # Continuous ones too; and bad ones are refused before a scene is simulated.
     ds = simulate_dataset(l_bracket(), tmp_path / "c", part_name="x", scenes=1, parts_per_scene=2, lights=("A",), symmetries=bop_symmetries(folder / "obj_000004.ply"))
     assert ds.info["symmetries_continuous"] == [{"axis": [0.0, 0.0, 1.0], "offset": [0.0, 0.0, 0.0]}] and len(symmetry_transforms(ds.info)) == 360
-    for bad in ({"symmetries_discrete": [[1.0, 0.0]]}, {"symmetries_continuous": [{"offset": [0, 0, 0]}]}, {"turns": []}, [flip]):
+    for bad in ({"symmetries_discrete": [[1.0, 0.0]]}, {"symmetries_continuous": [{"offset": [0, 0, 0]}]}, {"symmetries_discrete": [[float("nan")] * 16]}, {"turns": []}, [flip]):
         with pytest.raises(InvalidInputError, match="symmetries"):
             simulate_dataset(l_bracket(), tmp_path / "bad", part_name="x", scenes=1, symmetries=bad)
     assert not (tmp_path / "bad").exists()

@@ -144,7 +144,6 @@ def main(argv: list[str] | None = None) -> int:
         from .simulation.dataset import simulate_dataset
 
         from .mesh import bop_symmetries
-        from .parts import BUILTIN_PARTS
 
         # A mesh file of a BOP models folder brings its symmetries for the evaluation.
         symmetries = None if args.part in BUILTIN_PARTS else bop_symmetries(args.part)

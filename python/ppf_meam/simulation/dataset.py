@@ -111,6 +111,8 @@ def _symmetry_entry(part_name: str, symmetries: Mapping[str, Any] | None) -> dic
         cont = [{"axis": np.asarray(c["axis"], dtype=np.float64).reshape(3).tolist(), "offset": np.asarray(c.get("offset", [0, 0, 0]), dtype=np.float64).reshape(3).tolist()} for c in symmetries.get("symmetries_continuous", [])]
     except (ValueError, TypeError, KeyError) as e:
         raise InvalidInputError(f"`symmetries`: each discrete one is 16 numbers (a 4x4 matrix), each continuous one an axis (3) and an offset (3): {e}") from None
+    if not np.isfinite([x for m in out["symmetries_discrete"] for x in m] + [x for c in cont for x in c["axis"] + c["offset"]]).all():
+        raise InvalidInputError("`symmetries` must be finite numbers")
     if cont:
         out["symmetries_continuous"] = cont
     return out
