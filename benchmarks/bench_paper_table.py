@@ -14,7 +14,9 @@ tables use the default seed; tune settings on other bins (e.g. ``--seed 5000 --s
 
 ``--parts`` also takes mesh files in millimetres (e.g. ``../shared/data/ipd_models/models/
 obj_000000.ply``): parts the settings were never chosen on. A BOP models folder's file brings
-its symmetries (models_info.json); any other file is taken to have none.
+its symmetries (models_info.json); any other file is taken to have none. ``--bin 560x420``
+drops the parts into a larger bin (inside, mm; default 400x300), for parts too long to pile
+``--parts-per-scene`` to the default one.
 """
 
 from __future__ import annotations
@@ -32,7 +34,8 @@ from ppf_meam.evaluate import evaluate_dataset, write_report
 from ppf_meam.meam import build_meam_model
 from ppf_meam.mesh import bop_symmetries, load_mesh
 from ppf_meam.parts import BUILTIN_PARTS, builtin_part
-from ppf_meam.simulation import PileError
+from ppf_meam.simulation import Bin, PileError
+from ppf_meam.simulation.pile import bin_sized
 from ppf_meam.simulation.dataset import SimDataset, simulate_dataset
 
 PAPER_PARTS = ("ridged_plate", "l_bracket", "pipe_tee", "drilled_block")
@@ -74,12 +77,16 @@ def part_named(name: str) -> tuple[str, object]:
     return stem, builtin_part(name) if name in BUILTIN_PARTS else load_mesh(name, units="mm")
 
 
-def cached_bins(name: str, cache: str, scenes: int, parts_per_scene: int, threads: int, *, seed: int = TABLE_SEED, lights: tuple[str, ...] = ALL_LIGHTS) -> SimDataset:
+def cached_bins(
+    name: str, cache: str, scenes: int, parts_per_scene: int, threads: int, *, seed: int = TABLE_SEED, lights: tuple[str, ...] = ALL_LIGHTS, bin: Bin | None = None
+) -> SimDataset:
     """The simulated bins of a built-in part (or a mesh file, see :func:`part_named`) in
     ``cache``, simulated there first if missing (``seed`` + the part's index in PAPER_PARTS,
-    so every benchmark sees the same bins; a mesh file's offset comes from its name)."""
+    so every benchmark sees the same bins; a mesh file's offset comes from its name), in
+    ``bin`` (None: the default one)."""
     stem = part_stem(name)
     suffix = ("" if seed == TABLE_SEED else f"_seed{seed}") + ("" if tuple(lights) == ALL_LIGHTS else "_" + "".join(lights))
+    suffix += "" if bin is None or bin == Bin() else f"_bin{bin.inner_width:g}x{bin.inner_depth:g}"
     root = Path(cache) / f"{stem}_{scenes}x{parts_per_scene}{suffix}"
     try:
         return SimDataset(root)
@@ -91,7 +98,9 @@ def cached_bins(name: str, cache: str, scenes: int, parts_per_scene: int, thread
         else:
             seed += len(PAPER_PARTS) + len(BUILTIN_PARTS) + zlib.crc32(stem.encode()) % 1000
         symmetries = None if name in BUILTIN_PARTS else bop_symmetries(name)
-        return simulate_dataset(part_named(name)[1], root, part_name=stem, scenes=scenes, parts_per_scene=parts_per_scene, lights=tuple(lights), seed=seed, num_threads=threads, symmetries=symmetries)
+        return simulate_dataset(
+            part_named(name)[1], root, part_name=stem, scenes=scenes, parts_per_scene=parts_per_scene, lights=tuple(lights), seed=seed, num_threads=threads, symmetries=symmetries, bin=bin
+        )
 
 
 def estimator_config(surface: str, match: str = "", cloud_edges: str = "") -> EstimatorConfig | None:
@@ -133,6 +142,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--seed", type=int, default=TABLE_SEED, help=f"bins' seed (part index added); {TABLE_SEED} = the README's tables")
     ap.add_argument("--no-merged", action="store_true", help="skip the merged-model comparison")
+    ap.add_argument("--bin", default=None, metavar="WxD", help="the bin's inside in mm (default 400x300)")
     ap.add_argument("--dled-model", default=None, help="the DLED detector's .onnx (default: the shipped model)")
     ap.add_argument("--evaluate-scenes", type=int, default=None, help="evaluate only the first N scenes of each dataset")
     ap.add_argument("--surface", default="", help="SurfaceRefinement overrides, e.g. free_space_weight=0,rounds=2")
@@ -140,6 +150,10 @@ def main() -> None:
     ap.add_argument("--cloud-edges", default="", help="the cloud's own edges added to dark images' (on), or CloudEdges fields, e.g. dark_below=none (every image), jump_fraction=0.03")
     args = ap.parse_args()
     config = estimator_config(args.surface, args.match, args.cloud_edges)
+    try:
+        bin = None if args.bin is None else bin_sized(args.bin)
+    except ValueError as e:
+        raise SystemExit(f"--bin: {e}") from None
     lights = args.lights.split(",")
     dets = detectors(args.detectors.split(","), args.dled_model)
     reports, merged_rows = [], []
@@ -148,9 +162,11 @@ def main() -> None:
     for given in args.parts.split(","):
         name, part = part_named(given)
         try:
-            ds = cached_bins(given, args.cache, args.scenes, args.parts_per_scene, args.threads, seed=args.seed, lights=lights_made)
+            ds = cached_bins(given, args.cache, args.scenes, args.parts_per_scene, args.threads, seed=args.seed, lights=lights_made, bin=bin)
         except PileError as e:
-            raise SystemExit(f"{name}: {e} (a part this big needs fewer --parts-per-scene)") from None
+            raise SystemExit(f"{name}: {e} (a part this big needs fewer --parts-per-scene, or a larger --bin)") from None
+        except InvalidInputError as e:
+            raise SystemExit(f"{name}: {e}") from None
         t0 = time.perf_counter()
         model = build_meam_model(part, num_threads=args.threads)
         build_s = time.perf_counter() - t0

@@ -13,7 +13,7 @@ from ppf_meam import InvalidInputError
 from ppf_meam.parts import l_bracket
 from ppf_meam.simulation import Bin, Camera, PileError, default_rig, drop_parts, look_at, simulate_scene
 from ppf_meam.simulation.dataset import SimDataset, simulate_dataset
-from ppf_meam.simulation.pile import ray_scene
+from ppf_meam.simulation.pile import bin_sized, ray_scene
 from ppf_meam.simulation.render import render_geometry
 
 
@@ -209,6 +209,39 @@ def test_a_pile_that_cannot_fit_says_so():
         drop_parts(l_bracket(), 40, rng=np.random.default_rng(0), bin=Bin(inner_width=100, inner_depth=100, wall_height=30))
     with pytest.raises(PileError, match="does not fit"):
         drop_parts(l_bracket(), 1, rng=np.random.default_rng(0), bin=Bin(inner_width=20, inner_depth=20))
+
+
+def test_a_larger_bin_holds_the_pile_and_one_the_views_cannot_hold_is_refused(tmp_path):
+    import subprocess
+    import sys
+
+    # Bars 300 mm long, 4 to a bin 560 x 420 mm: the dataset records the bin, its region of
+    # interest is the bin's inside, and every part lies in it.
+    bar = trimesh.creation.box(extents=(300.0, 24.0, 16.0))
+    ds = simulate_dataset(bar, tmp_path / "big", part_name="bar", scenes=1, parts_per_scene=4, lights=("A",), bin=bin_sized("560x420"), num_threads=2)
+    assert (ds.info["bin"]["inner_width"], ds.info["bin"]["inner_depth"]) == (560.0, 420.0)
+    rec = ds[0]
+    np.testing.assert_allclose(rec.roi.half_extents[:2], (277.0, 207.0))
+    T_world_model = np.einsum("ij,njk->nik", default_rig().sensor.T_world_cam, rec.T_sensor_model)
+    centres = T_world_model[:, :3, 3]
+    assert np.all(np.abs(centres[:, 0]) < 280) and np.all(np.abs(centres[:, 1]) < 210) and np.all(centres[:, 2] > 0)
+    # A bin wider than the sensor and the camera see is refused before anything is written,
+    # with the largest that fits.
+    with pytest.raises(InvalidInputError, match=r"`bin`.*at most \d+ x \d+ mm fits"):
+        simulate_dataset(bar, tmp_path / "huge", part_name="bar", scenes=1, bin=Bin(inner_width=900, inner_depth=700))
+    assert not (tmp_path / "huge").exists()
+    with pytest.raises(ValueError, match="WIDTHxDEPTH"):
+        bin_sized("560")
+    with pytest.raises(ValueError, match="inner_depth"):
+        bin_sized("560x0")
+    with pytest.raises(InvalidInputError, match="`bin` must be a Bin"):
+        simulate_dataset(bar, tmp_path / "x", part_name="bar", scenes=1, bin=(560, 420))
+    # The command line says what is wrong with its --bin, and exits with 2.
+    for given, said in (("560by420", "--bin"), ("900x700", "at most")):
+        r = subprocess.run(
+            [sys.executable, "-m", "ppf_meam.cli", "simulate", "--part", "drilled_block", "--bin", given, "--out", str(tmp_path / "cli")], capture_output=True, text=True, timeout=300
+        )
+        assert r.returncode == 2 and said in r.stderr, r.stderr
 
 
 def test_bad_simulator_input():

@@ -63,6 +63,7 @@ def main(argv: list[str] | None = None) -> int:
     sim.add_argument("--material", default="resin", help="resin, painted_metal or bare_metal (default resin)")
     sim.add_argument("--out", required=True, help="output folder")
     sim.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    sim.add_argument("--bin", default=None, metavar="WxD", help="the bin's inside, width x depth in mm (default 400x300; larger for long parts, up to what the sensor and camera see)")
     sim.add_argument("--threads", type=int, default=None, help="worker threads (default: all cores)")
     build = sub.add_parser(
         "build",
@@ -141,17 +142,27 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "evaluate":
         return _evaluate(args, parser)
     if args.command == "simulate":
-        from .simulation.dataset import simulate_dataset
-
+        from ._validate import InvalidInputError
         from .mesh import bop_symmetries
+        from .simulation.dataset import simulate_dataset
+        from .simulation.pile import PileError, bin_sized
 
         # A mesh file of a BOP models folder brings its symmetries for the evaluation.
         symmetries = None if args.part in BUILTIN_PARTS else bop_symmetries(args.part)
-        ds = simulate_dataset(
-            part, args.out, part_name=args.part, scenes=args.scenes, parts_per_scene=args.parts,
-            lights=tuple(x.strip() for x in args.lights.split(",") if x.strip()), seed=args.seed,
-            material=args.material, num_threads=args.threads or 0, symmetries=symmetries,
-        )
+        try:
+            bin = None if args.bin is None else bin_sized(args.bin)
+        except ValueError as e:
+            parser.error(f"--bin: {e}")
+        try:
+            ds = simulate_dataset(
+                part, args.out, part_name=args.part, scenes=args.scenes, parts_per_scene=args.parts,
+                lights=tuple(x.strip() for x in args.lights.split(",") if x.strip()), seed=args.seed,
+                material=args.material, num_threads=args.threads or 0, symmetries=symmetries, bin=bin,
+            )
+        except (InvalidInputError, PileError) as e:
+            hint = " (fewer --parts, or a larger --bin)" if isinstance(e, PileError) else ""
+            print(f"ppf-meam simulate: {e}{hint}", file=sys.stderr)
+            return 2
         print(f"wrote {len(ds)} scenes to {ds.root}")
         return 0
     return 2

@@ -2,8 +2,8 @@
 
 ::
 
-    DIR/dataset.json                 what made it: part, units (mm), light knobs, seed, count,
-                                     symmetries_discrete / _continuous (BOP style: built-in
+    DIR/dataset.json                 what made it: part, units (mm), light knobs, seed, count, bin
+                                     (its sizes, mm), symmetries_discrete / _continuous (BOP style: built-in
                                      parts', or those given)
     DIR/models/part.ply              the part's mesh (mm)
     DIR/scenes/000000/camera.json    2D camera and 3D sensor: K, dist, size; T_cam_sensor; roi
@@ -30,7 +30,7 @@ import logging
 import os
 import shutil
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +43,7 @@ from .._validate import InvalidInputError
 from ..parts import BUILTIN_SYMMETRIES
 from ..estimator import RegionOfInterest, Scene
 from .render import LIGHT_CONDITIONS
+from .pile import Bin
 from .scene import SimulatedScene, bin_roi
 
 __all__ = ["SceneRecord", "simulate_dataset", "write_scene", "write_dataset_info", "load_scene", "SimDataset", "DATASET_FORMAT"]
@@ -120,10 +121,11 @@ def _symmetry_entry(part_name: str, symmetries: Mapping[str, Any] | None) -> dic
 
 def write_dataset_info(
     root: str | os.PathLike[str], *, part: trimesh.Trimesh, part_name: str, n_scenes: int, seed: int, lights: Iterable[str], n_parts: int, material: str,
-    symmetries: Mapping[str, Any] | None = None,
+    symmetries: Mapping[str, Any] | None = None, bin: Bin | None = None,
 ) -> None:
     """Write the part mesh and ``dataset.json`` (last, atomically). ``symmetries``: BOP-style
-    ``symmetries_discrete`` / ``symmetries_continuous`` (default: a built-in part's)."""
+    ``symmetries_discrete`` / ``symmetries_continuous`` (default: a built-in part's); ``bin``:
+    the bin's size, for the record (default: the default bin's)."""
     root = Path(root)
     (root / "models").mkdir(parents=True, exist_ok=True)
     part.export(root / "models" / "part.ply")
@@ -136,6 +138,7 @@ def write_dataset_info(
         "seed": seed,
         "material": material,
         "lights": {k: list(LIGHT_CONDITIONS[k]) for k in lights},
+        "bin": asdict(bin or Bin()),
         # BOP-style symmetries, so evaluation knows them.
         **_symmetry_entry(part_name, symmetries),
     }
@@ -255,24 +258,33 @@ def simulate_dataset(
     num_threads: int = 0,
     progress: bool | None = None,
     symmetries: Mapping[str, Any] | None = None,
+    bin: Bin | None = None,
 ) -> SimDataset:
     """Simulate ``scenes`` bins of ``part`` (mm) into ``out``; deterministic for a seed
     whatever the thread count (scene i draws from ``default_rng([seed, i])``). ``progress``:
     a progress bar on stderr (None = only when stderr is a terminal). ``symmetries``: the
     part's, BOP style, for the evaluation (default: a built-in part's; see
-    :func:`ppf_meam.mesh.bop_symmetries` for a BOP models folder's)."""
+    :func:`ppf_meam.mesh.bop_symmetries` for a BOP models folder's). ``bin``: the bin the
+    parts are dropped into (default :class:`~ppf_meam.simulation.pile.Bin`'s 400 x 300 mm;
+    a larger one for long parts, up to what the sensor and the camera see whole)."""
     from tqdm import tqdm
 
-    from .scene import default_rig, simulate_scene
+    from .scene import check_bin_in_view, default_rig, simulate_scene
 
     if isinstance(scenes, bool) or not isinstance(scenes, int) or scenes < 1:
         raise InvalidInputError(f"`scenes` must be a positive int, got {scenes!r}")
+    if bin is not None and not isinstance(bin, Bin):
+        raise InvalidInputError(f"`bin` must be a Bin or None, got {type(bin).__name__}")
+    bin = bin or Bin()
     root = Path(out)
     symmetries = _symmetry_entry(part_name, symmetries)  # checked before the first scene
-    root.mkdir(parents=True, exist_ok=True)
     rig = default_rig()
+    check_bin_in_view(bin, rig)
+    root.mkdir(parents=True, exist_ok=True)
     for i in tqdm(range(scenes), desc="simulating", unit="scene", disable=None if progress is None else not progress):
-        sc = simulate_scene(part, parts_per_scene, rng=np.random.default_rng([seed, i]), lights=lights, material=material, rig=rig, num_threads=num_threads)
+        sc = simulate_scene(part, parts_per_scene, rng=np.random.default_rng([seed, i]), lights=lights, material=material, rig=rig, bin=bin, num_threads=num_threads)
         write_scene(root, i, sc)
-    write_dataset_info(root, part=part, part_name=part_name, n_scenes=scenes, seed=seed, lights=lights, n_parts=parts_per_scene, material=material, symmetries=symmetries)
+    write_dataset_info(
+        root, part=part, part_name=part_name, n_scenes=scenes, seed=seed, lights=lights, n_parts=parts_per_scene, material=material, symmetries=symmetries, bin=bin
+    )
     return SimDataset(root)

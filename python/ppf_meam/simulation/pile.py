@@ -22,7 +22,7 @@ from .. import _core
 from .._validate import InvalidInputError
 from ..mesh import even_surface_samples
 
-__all__ = ["Bin", "Pile", "PileError", "drop_parts", "ray_scene", "BIN_INSTANCE"]
+__all__ = ["Bin", "Pile", "PileError", "bin_sized", "drop_parts", "ray_scene", "BIN_INSTANCE"]
 
 logger = logging.getLogger(__name__)
 
@@ -68,6 +68,19 @@ class Bin:
             b.apply_translation(c)
             parts.append(b)
         return trimesh.util.concatenate(parts)
+
+
+def bin_sized(text: str) -> Bin:
+    """The default bin with its inside ``"WxD"`` mm (e.g. ``"560x420"``); ValueError, saying
+    what was expected, for anything else."""
+    try:
+        w, d = (float(x) for x in str(text).lower().split("x"))
+    except ValueError:
+        raise ValueError(f"expected the bin's inside as WIDTHxDEPTH in mm (e.g. 560x420), got {text!r}") from None
+    try:
+        return Bin(inner_width=w, inner_depth=d)
+    except InvalidInputError as e:
+        raise ValueError(f"{e} (from {text!r})") from None
 
 
 @dataclass(frozen=True)

@@ -60,6 +60,32 @@ class SimulatedScene:
     edges_camera: np.ndarray | None = field(default=None, repr=False)
 
 
+def check_bin_in_view(bin: Bin, rig: Rig) -> None:
+    """Refuses a bin whose inside, from its floor up to its rim, the rig's sensor or camera
+    does not see whole (parts there would lie outside the images), naming the largest bin of
+    its proportions that both see."""
+
+    def seen(scale: float) -> bool:
+        w, d = scale * bin.inner_width / 2, scale * bin.inner_depth / 2
+        corners = np.array([(x, y, z) for x in (-w, w) for y in (-d, d) for z in (0.0, bin.wall_height)])
+        for cam in (rig.sensor, rig.camera):
+            uv, z = cam.project(corners)
+            if not (np.all(z > 0) and np.all(uv >= 0) and np.all(uv[:, 0] <= cam.width - 1) and np.all(uv[:, 1] <= cam.height - 1)):
+                return False
+        return True
+
+    if seen(1.0):
+        return
+    lo, hi = 0.0, 1.0
+    for _ in range(30):
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if seen(mid) else (lo, mid)
+    raise InvalidInputError(
+        f"`bin`: its inside ({bin.inner_width:g} x {bin.inner_depth:g} mm, walls {bin.wall_height:g} mm) does not fit in the "
+        f"sensor's and the camera's views; at these proportions at most {lo * bin.inner_width:.0f} x {lo * bin.inner_depth:.0f} mm fits"
+    )
+
+
 def bin_roi(bin: Bin, T_sensor_world: np.ndarray, *, margin: float = 3.0, headroom: float = 50.0):
     """The bin's inside as a sensor-frame :class:`~ppf_meam.estimator.RegionOfInterest`: ``margin``
     mm inside the walls and above the floor, up to ``headroom`` mm above the rim."""
