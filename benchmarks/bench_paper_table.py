@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import time
 import zlib
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -89,18 +90,24 @@ def cached_bins(
     suffix += "" if bin is None or bin == Bin() else f"_bin{bin.inner_width:g}x{bin.inner_depth:g}"
     root = Path(cache) / f"{stem}_{scenes}x{parts_per_scene}{suffix}"
     try:
-        return SimDataset(root)
+        ds = SimDataset(root)
     except FileNotFoundError:
-        if name in PAPER_PARTS:
-            seed += PAPER_PARTS.index(name)
-        elif name in BUILTIN_PARTS:
-            seed += len(PAPER_PARTS) + sorted(BUILTIN_PARTS).index(name)
-        else:
-            seed += len(PAPER_PARTS) + len(BUILTIN_PARTS) + zlib.crc32(stem.encode()) % 1000
-        symmetries = None if name in BUILTIN_PARTS else bop_symmetries(name)
-        return simulate_dataset(
-            part_named(name)[1], root, part_name=stem, scenes=scenes, parts_per_scene=parts_per_scene, lights=tuple(lights), seed=seed, num_threads=threads, symmetries=symmetries, bin=bin
-        )
+        pass
+    else:
+        # Datasets from before the bin was recorded were all made in the default one.
+        if ds.info.get("bin", asdict(Bin())) != asdict(bin or Bin()):
+            raise InvalidInputError(f"{root} holds bins of another size ({ds.info.get('bin')}): give another --cache")
+        return ds
+    if name in PAPER_PARTS:
+        seed += PAPER_PARTS.index(name)
+    elif name in BUILTIN_PARTS:
+        seed += len(PAPER_PARTS) + sorted(BUILTIN_PARTS).index(name)
+    else:
+        seed += len(PAPER_PARTS) + len(BUILTIN_PARTS) + zlib.crc32(stem.encode()) % 1000
+    symmetries = None if name in BUILTIN_PARTS else bop_symmetries(name)
+    return simulate_dataset(
+        part_named(name)[1], root, part_name=stem, scenes=scenes, parts_per_scene=parts_per_scene, lights=tuple(lights), seed=seed, num_threads=threads, symmetries=symmetries, bin=bin
+    )
 
 
 def estimator_config(surface: str, match: str = "", cloud_edges: str = "") -> EstimatorConfig | None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import re
 
 import numpy as np
 import pytest
@@ -14,6 +15,7 @@ from ppf_meam.parts import l_bracket
 from ppf_meam.simulation import Bin, Camera, PileError, default_rig, drop_parts, look_at, simulate_scene
 from ppf_meam.simulation.dataset import SimDataset, simulate_dataset
 from ppf_meam.simulation.pile import bin_sized, ray_scene
+from ppf_meam.simulation.scene import check_bin_in_view
 from ppf_meam.simulation.render import render_geometry
 
 
@@ -226,10 +228,17 @@ def test_a_larger_bin_holds_the_pile_and_one_the_views_cannot_hold_is_refused(tm
     centres = T_world_model[:, :3, 3]
     assert np.all(np.abs(centres[:, 0]) < 280) and np.all(np.abs(centres[:, 1]) < 210) and np.all(centres[:, 2] > 0)
     # A bin wider than the sensor and the camera see is refused before anything is written,
-    # with the largest that fits.
-    with pytest.raises(InvalidInputError, match=r"`bin`.*at most \d+ x \d+ mm fits"):
+    # with the largest of its proportions that fits.
+    with pytest.raises(InvalidInputError, match=r"`bin`.*at most \d+ x \d+ mm fits") as refused:
         simulate_dataset(bar, tmp_path / "huge", part_name="bar", scenes=1, bin=Bin(inner_width=900, inner_depth=700))
     assert not (tmp_path / "huge").exists()
+    w, d = (float(x) for x in re.search(r"at most (\d+) x (\d+) mm", str(refused.value)).groups())
+    assert 600 < w < 700 and abs(w / d - 900 / 700) < 0.01
+    check_bin_in_view(Bin(inner_width=w, inner_depth=d), default_rig())
+    # The camera sees less than the sensor, and its lens draws the corners in: a bin whose
+    # corners it sees but not the middle of its side walls' rims is refused too.
+    with pytest.raises(InvalidInputError, match="`bin`"):
+        check_bin_in_view(Bin(inner_width=649, inner_depth=490), default_rig())
     with pytest.raises(ValueError, match="WIDTHxDEPTH"):
         bin_sized("560")
     with pytest.raises(ValueError, match="inner_depth"):

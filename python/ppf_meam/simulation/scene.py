@@ -3,6 +3,8 @@ several light conditions, with ground truth."""
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -63,13 +65,18 @@ class SimulatedScene:
 def check_bin_in_view(bin: Bin, rig: Rig) -> None:
     """Refuses a bin whose inside, from its floor up to its rim, the rig's sensor or camera
     does not see whole (parts there would lie outside the images), naming the largest bin of
-    its proportions that both see."""
+    its proportions that both see. (Parts piled above the rim, which ``drop_parts`` allows,
+    may reach out of view beside the walls.)"""
+    # Points along the inside's edges at the floor and at the rim: a lens's barrel distortion
+    # draws the corners in more than the middle of an edge.
+    t = np.linspace(-1.0, 1.0, 41)
+    edge = np.concatenate([np.column_stack([t, np.full_like(t, s)]) for s in (-1.0, 1.0)] + [np.column_stack([np.full_like(t, s), t]) for s in (-1.0, 1.0)])
 
     def seen(scale: float) -> bool:
-        w, d = scale * bin.inner_width / 2, scale * bin.inner_depth / 2
-        corners = np.array([(x, y, z) for x in (-w, w) for y in (-d, d) for z in (0.0, bin.wall_height)])
+        half = scale * np.array([bin.inner_width, bin.inner_depth]) / 2
+        rim = np.concatenate([np.column_stack([edge * half, np.full(len(edge), z)]) for z in (0.0, bin.wall_height)])
         for cam in (rig.sensor, rig.camera):
-            uv, z = cam.project(corners)
+            uv, z = cam.project(rim)
             if not (np.all(z > 0) and np.all(uv >= 0) and np.all(uv[:, 0] <= cam.width - 1) and np.all(uv[:, 1] <= cam.height - 1)):
                 return False
         return True
@@ -82,7 +89,7 @@ def check_bin_in_view(bin: Bin, rig: Rig) -> None:
         lo, hi = (mid, hi) if seen(mid) else (lo, mid)
     raise InvalidInputError(
         f"`bin`: its inside ({bin.inner_width:g} x {bin.inner_depth:g} mm, walls {bin.wall_height:g} mm) does not fit in the "
-        f"sensor's and the camera's views; at these proportions at most {lo * bin.inner_width:.0f} x {lo * bin.inner_depth:.0f} mm fits"
+        f"sensor's and the camera's views up to its rim; at these proportions at most {math.floor(lo * bin.inner_width)} x {math.floor(lo * bin.inner_depth)} mm fits"
     )
 
 
