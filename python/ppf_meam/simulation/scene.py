@@ -16,7 +16,7 @@ from .camera import Camera, look_at
 from .pile import BIN_INSTANCE, Bin, Pile, drop_parts, ray_scene
 from .render import LIGHT_CONDITIONS, MATERIALS, Material, SensorParams, geometric_edges, light_terms, render_geometry, render_image, render_sensor_cloud
 
-__all__ = ["Rig", "SimulatedScene", "default_rig", "simulate_scene", "visible_fractions"]
+__all__ = ["Rig", "SimulatedScene", "check_bin_in_view", "default_rig", "simulate_scene", "visible_fractions"]
 
 
 @dataclass(frozen=True)
