@@ -989,7 +989,20 @@ class PoseEstimator:
         that tell it from that turn which face the sensor (cosine at least 0.2) unhidden (no
         cloud point more than 0.03 D in front of them; a sample on a pixel where the sensor
         measured nothing counts as unseen). NaN where it cannot be judged (no half turns or
-        no lines of sight)."""
+        no lines of sight).
+
+        The depth a sample is compared with is the nearest within one sensor cell, as the
+        free-space check takes it: on a face slanted steeply from the line of sight (for the
+        drilled block, D = 62 mm, from about 50 degrees at 1 m), a cell or so across is a
+        step of more than 0.03 D in depth, so such a face counts as hidden and only faces
+        turned well towards the sensor decide a side. Taking the
+        farthest depth within the cell instead (the face seen whenever it is) raised the
+        evidence of decidable blocks from 0.002-0.04 to 0.05-0.09, but on 60 tuning bins
+        per part (light A, Canny) ridged plate / L bracket / pipe tee / drilled block went
+        79.3 / 99.0 / 92.7 / 97.0 -> 79.0 / 99.7 / 92.3 / 96.3 % (for the evidence alone:
+        plate 78.3, block 97.3 %; on the README's 20 bins the block lost 2-3 points): wrong
+        half turns of slanted blocks then pass as sure. Not kept; the caps' thresholds were
+        chosen with this test."""
         out = np.full(len(poses), np.nan)
         if len(poses) == 0 or not self._flip_evidence or sight is None:
             return out
