@@ -2,9 +2,9 @@
 
 ::
 
-    DIR/dataset.json                 what made it: part, units (mm), light knobs, seed, count, bin
-                                     (its sizes, mm), symmetries_discrete / _continuous (BOP style: built-in
-                                     parts', or those given)
+    DIR/dataset.json                 what made it: part, units (mm), light knobs, seed, count,
+                                     bin (its sizes, mm), symmetries_discrete / _continuous
+                                     (BOP style: built-in parts', or those given)
     DIR/models/part.ply              the part's mesh (mm)
     DIR/scenes/000000/camera.json    2D camera and 3D sensor: K, dist, size; T_cam_sensor; roi
                                      (the bin's inside: T_sensor_roi, half_extents)

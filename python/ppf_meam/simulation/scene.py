@@ -4,7 +4,6 @@ several light conditions, with ground truth."""
 from __future__ import annotations
 
 import math
-
 from dataclasses import dataclass, field
 
 import numpy as np
