@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import time
 import zlib
-from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -94,9 +93,8 @@ def cached_bins(
     except FileNotFoundError:
         pass
     else:
-        # Datasets from before the bin was recorded were all made in the default one.
-        if ds.info.get("bin", asdict(Bin())) != asdict(bin or Bin()):
-            raise InvalidInputError(f"{root} holds bins of another size ({ds.info.get('bin')}): give another --cache")
+        if ds.bin != (bin or Bin()):
+            raise InvalidInputError(f"{root} holds bins of another size ({ds.bin}): give another --cache")
         return ds
     if name in PAPER_PARTS:
         seed += PAPER_PARTS.index(name)

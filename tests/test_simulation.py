@@ -13,7 +13,7 @@ import trimesh
 from ppf_meam import InvalidInputError
 from ppf_meam.parts import l_bracket
 from ppf_meam.simulation import Bin, Camera, PileError, default_rig, drop_parts, look_at, simulate_scene
-from ppf_meam.simulation.dataset import SimDataset, simulate_dataset
+from ppf_meam.simulation.dataset import SimDataset, bin_of, simulate_dataset
 from ppf_meam.simulation.pile import bin_sized, ray_scene
 from ppf_meam.simulation.scene import check_bin_in_view
 from ppf_meam.simulation.render import render_geometry
@@ -222,6 +222,11 @@ def test_a_larger_bin_holds_the_pile_and_one_the_views_cannot_hold_is_refused(tm
     bar = trimesh.creation.box(extents=(300.0, 24.0, 16.0))
     ds = simulate_dataset(bar, tmp_path / "big", part_name="bar", scenes=1, parts_per_scene=4, lights=("A",), bin=bin_sized("560x420"), num_threads=2)
     assert (ds.info["bin"]["inner_width"], ds.info["bin"]["inner_depth"]) == (560.0, 420.0)
+    assert ds.bin == Bin(inner_width=560, inner_depth=420)
+    # A dataset from before the bin was recorded was made in the default one; a damaged entry is refused.
+    assert bin_of({}) == Bin()
+    with pytest.raises(InvalidInputError, match="damaged `bin`"):
+        bin_of({"bin": {"inner_width": -1}})
     rec = ds[0]
     np.testing.assert_allclose(rec.roi.half_extents[:2], (277.0, 207.0))
     T_world_model = np.einsum("ij,njk->nik", default_rig().sensor.T_world_cam, rec.T_sensor_model)

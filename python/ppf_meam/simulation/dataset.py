@@ -46,7 +46,7 @@ from .render import LIGHT_CONDITIONS
 from .pile import Bin
 from .scene import SimulatedScene, bin_roi
 
-__all__ = ["SceneRecord", "simulate_dataset", "write_scene", "write_dataset_info", "load_scene", "SimDataset", "DATASET_FORMAT"]
+__all__ = ["SceneRecord", "bin_of", "simulate_dataset", "write_scene", "write_dataset_info", "load_scene", "SimDataset", "DATASET_FORMAT"]
 
 logger = logging.getLogger(__name__)
 
@@ -221,9 +221,21 @@ def load_scene(folder: str | os.PathLike[str]) -> SceneRecord:
     )
 
 
+def bin_of(info: Mapping[str, Any]) -> Bin:
+    """The bin a dataset's parts were dropped into, from its ``dataset.json`` contents (the
+    default bin for datasets from before the bin was recorded, which were all made in it)."""
+    if "bin" not in info:
+        return Bin()
+    try:
+        return Bin(**info["bin"])
+    except (TypeError, InvalidInputError) as e:
+        raise InvalidInputError(f"dataset.json: a damaged `bin` entry ({info['bin']!r:.200}): {e}") from None
+
+
 class SimDataset:
     """A simulated dataset folder: ``len(ds)`` scenes, ``ds[i]`` a :class:`SceneRecord`,
-    ``ds.info`` the ``dataset.json`` contents, ``ds.part_mesh()`` the part."""
+    ``ds.info`` the ``dataset.json`` contents, ``ds.bin`` its :class:`Bin`, ``ds.part_mesh()``
+    the part."""
 
     def __init__(self, root: str | os.PathLike[str]) -> None:
         self.root = Path(root)
@@ -234,6 +246,10 @@ class SimDataset:
         if self.info.get("format") != DATASET_FORMAT:
             raise InvalidInputError(f"`root`: {self.root} holds format {self.info.get('format')!r}, expected {DATASET_FORMAT!r}")
         self._scenes = sorted(p for p in (self.root / "scenes").iterdir() if p.is_dir() and not p.name.startswith("."))
+
+    @property
+    def bin(self) -> Bin:
+        return bin_of(self.info)
 
     def __len__(self) -> int:
         return len(self._scenes)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 import logging
 import os
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 __all__ = ["SimSpec", "make_sim_data"]
@@ -35,13 +35,13 @@ def _matches(folder: Path, part: str, spec: SimSpec, seed: int) -> bool:
     if not info_path.is_file():
         return False
     from ppf_meam.simulation import Bin
+    from ppf_meam.simulation.dataset import bin_of
 
     info = json.loads(info_path.read_text())
-    # Made in the default bin (datasets from before the bin was recorded all were).
     return (
         info.get("part") == part and info.get("scenes") == spec.scenes and info.get("seed") == seed
         and info.get("parts_per_scene") == spec.parts_per_scene and sorted(info.get("lights", {})) == sorted(spec.lights)
-        and info.get("material") == spec.material and info.get("bin", asdict(Bin())) == asdict(Bin())
+        and info.get("material") == spec.material and bin_of(info) == Bin()
     )
 
 
