@@ -269,6 +269,8 @@ def test_bad_simulator_input():
         Camera(np.zeros((3, 3)), np.zeros(5), 10, 10, np.eye(4))
     with pytest.raises(InvalidInputError, match="wall_height"):
         Bin(wall_height=-1)
+    with pytest.raises(InvalidInputError, match="inner_width"):
+        Bin(inner_width=True)
     with pytest.raises(FileNotFoundError, match="root"):
         SimDataset("/nonexistent/dataset")
 

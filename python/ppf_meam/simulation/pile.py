@@ -48,7 +48,7 @@ class Bin:
     def __post_init__(self) -> None:
         for name in ("inner_width", "inner_depth", "wall_height", "wall_thickness", "floor_thickness"):
             v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
+            if isinstance(v, bool) or not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
                 raise InvalidInputError(f"`{name}` of the bin must be a positive length in mm, got {v!r}")
 
     def mesh(self) -> trimesh.Trimesh:
