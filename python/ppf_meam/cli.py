@@ -16,6 +16,31 @@ def _part_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--units", default=None, help="length unit of a mesh file: mm, cm, m, um or in")
 
 
+def _estimator_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--top", type=int, default=5, help="poses per scene (default 5, as the paper)")
+    p.add_argument("--threads", type=int, default=None, help="worker threads (default: all cores)")
+    p.add_argument("--surface", default="", help="second-stage settings, field=value,... of SurfaceRefinement (e.g. coarse_icp_points=250,focus_factor=1: faster, a little less accurate)")
+    p.add_argument("--match", default="", help="B2B-TL voting settings, field=value,... of MatchConfig (e.g. ref_fraction=0.1; max_results is --top)")
+    p.add_argument("--cloud-edges", default="", help="add the cloud's own edges (depth steps, creases) to the image's: on (to dark images: median gray over the parts below 0.3 of full scale), or CloudEdges fields (e.g. dark_below=none: to every image); off by default, as the paper")
+
+
+def _estimator_config(args: argparse.Namespace, parser: argparse.ArgumentParser):
+    """The EstimatorConfig that --surface, --match and --cloud-edges ask for (a bad one: the
+    parser's error, naming the flag)."""
+    from ._validate import InvalidInputError
+    from .estimator import EstimatorConfig
+
+    if isinstance(args.top, bool) or args.top < 1:
+        parser.error(f"--top must be a positive number of poses, got {args.top}")
+    config = EstimatorConfig()
+    for flag, settings in (("--surface", {"surface": args.surface}), ("--match", {"match": args.match}), ("--cloud-edges", {"cloud_edges": args.cloud_edges})):
+        try:
+            config = config.with_settings(**settings)
+        except InvalidInputError as e:
+            parser.error(f"{flag}: {e}")
+    return config
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="ppf-meam", description="6D pose estimation of parts in bins (DLED PPF-MEAM).")
     parser.add_argument("--version", action="version", version=__version__)
@@ -90,15 +115,30 @@ def main(argv: list[str] | None = None) -> int:
     ev.add_argument("--model", default=None, help="model file from `ppf-meam build` (default: build one from the dataset's part)")
     ev.add_argument("--edges", default="canny", help="edge detectors, comma-separated: dled, canny (default canny)")
     ev.add_argument("--lights", default=None, help="light conditions, comma-separated (default: all in the dataset)")
-    ev.add_argument("--top", type=int, default=5, help="poses per scene (default 5, as the paper)")
     ev.add_argument("--scenes", type=int, default=None, help="use only the first N scenes")
     ev.add_argument("--out", required=True, help="folder for the results")
     ev.add_argument("--overlays", action="store_true", help="write an overlay picture per scene")
-    ev.add_argument("--threads", type=int, default=None, help="worker threads (default: all cores)")
-    ev.add_argument("--surface", default="", help="second-stage settings, field=value,... of SurfaceRefinement (e.g. coarse_icp_points=250,focus_factor=1: faster, a little less accurate)")
-    ev.add_argument("--match", default="", help="B2B-TL voting settings, field=value,... of MatchConfig (e.g. ref_fraction=0.1; max_results is --top)")
-    ev.add_argument("--cloud-edges", default="", help="add the cloud's own edges (depth steps, creases) to the image's: on (to dark images: median gray over the parts below 0.3 of full scale), or CloudEdges fields (e.g. dark_below=none: to every image); off by default, as the paper")
+    _estimator_arguments(ev)
     ev.add_argument("--json", action="store_true", help="print the table cells as JSON")
+    est = sub.add_parser(
+        "estimate",
+        help="poses of a part in one captured scene: image, cloud and camera file -> poses (JSON)",
+        description="Estimates the part's poses in one scene: an image file (8-bit gray or colour), its organized cloud "
+        "(.npy, (H, W, 3) float32 in the sensor frame, NaN for no data) and a camera file (JSON: the camera's K and "
+        "dist, T_cam_sensor, the cloud's units, an optional region of interest; see README, Captured scenes). Prints "
+        "the poses best first; --out writes them as JSON (model -> sensor and model -> camera, score, turn "
+        "confidence, timings), --overlay the image with them drawn in rank colours. No pose found: an empty list, "
+        "exit status 0.",
+    )
+    _part_arguments(est)
+    est.add_argument("--model", default=None, help="model file from `ppf-meam build` of this part (default: build one, a few seconds)")
+    est.add_argument("--image", required=True, help="the 2D camera's image")
+    est.add_argument("--cloud", required=True, help="the organized cloud, .npy")
+    est.add_argument("--camera", required=True, help="the camera file, .json")
+    est.add_argument("--edges", default="dled", choices=("dled", "canny"), help="edge detector (default dled)")
+    est.add_argument("--out", default=None, help="write the poses here as JSON")
+    est.add_argument("--overlay", default=None, help="write the image with the poses drawn here (PNG)")
+    _estimator_arguments(est)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING)
     if args.command == "demo":
@@ -122,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
         total = sum(r.instances for r in rows)
         print(f"found {found} of {total} instances")
         return 0
-    if args.command in ("simulate", "build"):
+    if args.command in ("simulate", "build", "estimate"):
         from .mesh import load_mesh
         from .parts import BUILTIN_PARTS, builtin_part
 
@@ -141,6 +181,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.command == "evaluate":
         return _evaluate(args, parser)
+    if args.command == "estimate":
+        return _estimate(args, parser, part)
     if args.command == "simulate":
         from ._validate import InvalidInputError
         from .mesh import bop_symmetries
@@ -170,19 +212,13 @@ def main(argv: list[str] | None = None) -> int:
 
 def _evaluate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from .dled import DLED
-    from ._validate import InvalidInputError
-    from .estimator import CannyEdges, EstimatorConfig
+    from .estimator import CannyEdges
     from .evaluate import evaluate_dataset, write_report
     from .meam import build_meam_model
     from .model import PPFModel
     from .simulation.dataset import SimDataset
 
-    config = EstimatorConfig()
-    for flag, settings in (("--surface", {"surface": args.surface}), ("--match", {"match": args.match}), ("--cloud-edges", {"cloud_edges": args.cloud_edges})):
-        try:
-            config = config.with_settings(**settings)
-        except InvalidInputError as e:
-            parser.error(f"{flag}: {e}")
+    config = _estimator_config(args, parser)
     ds = SimDataset(args.dataset)
     known = {"canny": CannyEdges, "dled": DLED}
     names = [x.strip() for x in args.edges.split(",") if x.strip()]
@@ -201,6 +237,50 @@ def _evaluate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     if args.json:
         print(json.dumps(report.to_json()["cells"], indent=1))
     print(f"wrote {', '.join(str(p) for p in paths.values())}")
+    return 0
+
+
+def _estimate(args: argparse.Namespace, parser: argparse.ArgumentParser, part) -> int:
+    from dataclasses import replace
+
+    import cv2
+
+    from ._atomic import write_bytes_atomic
+    from ._validate import InvalidInputError
+    from .capture import load_capture
+    from .dled import DLED
+    from .estimator import CannyEdges, PoseEstimator
+    from .evaluate import draw_overlay
+    from .meam import build_meam_model
+    from .model import ModelFileError, PPFModel
+
+    config = _estimator_config(args, parser)
+    config = replace(config, match=replace(config.match, max_results=args.top))
+    try:
+        scene = load_capture(args.image, args.cloud, args.camera)
+        model = PPFModel.load(args.model) if args.model else build_meam_model(part, num_threads=args.threads, progress=False)
+        edges = DLED(num_threads=args.threads) if args.edges == "dled" else CannyEdges()
+        result = PoseEstimator(model, edges=edges, config=config, surface=part, num_threads=args.threads).estimate(scene)
+    except (InvalidInputError, ModelFileError) as e:
+        print(f"ppf-meam estimate: {e}", file=sys.stderr)
+        return 2
+    out = result.to_json()
+    if not out["poses"]:
+        print("no pose found")
+    for p in out["poses"]:
+        x, y, z = (p["T_sensor_model"][k][3] for k in range(3))
+        print(f"{p['rank']}: score {p['score']:.3f}, turn confidence {p['turn_confidence'] if p['turn_confidence'] is None else round(p['turn_confidence'], 2)}, "
+              f"at ({x:.1f}, {y:.1f}, {z:.1f}) {scene.units} in the sensor frame")
+    print(f"{result.timings_ms.get('edges', 0.0) + result.time_without_edges_ms:.0f} ms")
+    if args.out:
+        out["part"], out["edges"], out["units"] = args.part, args.edges, scene.units
+        write_bytes_atomic(args.out, (json.dumps(out, indent=1) + "\n").encode())
+    if args.overlay:
+        ok, png = cv2.imencode(".png", draw_overlay(scene.image, part, result.poses_camera, scene.K, scene.dist))
+        if not ok:
+            print(f"ppf-meam estimate: could not encode the overlay for {args.overlay}", file=sys.stderr)
+            return 2
+        write_bytes_atomic(args.overlay, png.tobytes())
     return 0
 
 

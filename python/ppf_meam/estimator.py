@@ -22,7 +22,7 @@ from .mesh import even_surface_samples
 from .model import MatchConfig, MatchResult, PPFModel
 from .pointcloud import dominant_planes, estimate_normals_organized, organized_edges, sample_edge_points, voxel_downsample
 
-__all__ = ["RegionOfInterest", "Scene", "EdgeDetector", "CannyEdges", "CloudEdges", "boundary_points", "EstimatorConfig", "Estimate", "PoseEstimator"]
+__all__ = ["RegionOfInterest", "Scene", "EdgeDetector", "CannyEdges", "CloudEdges", "boundary_points", "EstimatorConfig", "Estimate", "PoseEstimator", "check_model_fits"]
 
 logger = logging.getLogger(__name__)
 
@@ -770,11 +770,45 @@ class Estimate:
         """The estimate's time once the edges are known: see :func:`time_without_edges_ms`."""
         return time_without_edges_ms(self.timings_ms)
 
+    def to_json(self) -> dict:
+        """The poses, best first, and the figures a cell's log wants, as plain JSON types:
+        per pose its rank, score, turn confidence and margin (NaN: null), view, votes and the
+        4x4 poses model -> sensor and model -> camera; the timings, brightness and whether the
+        cloud's edges were added."""
+
+        def number(x: float) -> float | None:
+            return float(x) if np.isfinite(x) else None
+
+        poses = [
+            {
+                "rank": i + 1, "score": float(d.score), "turn_confidence": number(d.turn_confidence), "turn_margin": number(d.turn_margin),
+                "view": int(d.view), "votes": int(d.votes), "T_sensor_model": T_s.tolist(), "T_cam_model": T_c.tolist(),
+            }
+            for i, (d, T_s, T_c) in enumerate(zip(self.match.detections, self.poses_sensor, self.poses_camera))
+        ]
+        return {
+            "poses": poses, "timings_ms": {k: round(float(v), 3) for k, v in self.timings_ms.items()},
+            "brightness": None if self.brightness is None else float(self.brightness), "cloud_edges_added": bool(self.cloud_edges_added),
+        }
+
 
 def time_without_edges_ms(timings_ms: dict[str, float]) -> float:
     """The sum of an estimate's ``timings_ms`` (or their medians) but edge detection: every
     stage, the match counted once by ``match.total`` (its ``match.*`` parts are inside it)."""
     return float(sum(v for k, v in timings_ms.items() if k != "edges" and (k == "match.total" or not k.startswith("match."))))
+
+
+def check_model_fits(model: PPFModel, extents: np.ndarray, what: str) -> None:
+    """Refuse a model whose points do not span the part's box (``extents``, its sizes along
+    the model axes): a model of another part, or of this part in another frame or unit, would
+    give all-wrong poses that look like a detection failure."""
+    span = model.points.max(axis=0) - model.points.min(axis=0)
+    extents = np.asarray(extents, dtype=np.float64)
+    if np.any(np.abs(span - extents) > 0.1 * extents.max()):
+        raise InvalidInputError(
+            f"`model` does not fit {what}: its points span {np.round(span, 1).tolist()} {model.units}, "
+            f"the part {np.round(extents, 1).tolist()} (built from another part, or in another frame?)"
+        )
 
 
 def _surface_samples(surface, diameter: float) -> tuple[np.ndarray, np.ndarray]:
@@ -864,6 +898,8 @@ class PoseEstimator:
         self.config = config or EstimatorConfig()
         self.num_threads = num_threads
         self.surface = None if surface is None else _surface_samples(surface, model.diameter)
+        if self.surface is not None:
+            check_model_fits(model, self.surface[0].max(axis=0) - self.surface[0].min(axis=0), "the `surface` mesh")
         self._samples = None if self.surface is None else _core.SurfaceSamples(*self.surface)
         self._centre = model.centre
         if self.surface is not None:

@@ -27,7 +27,7 @@ import trimesh
 
 from ._atomic import write_bytes_atomic
 from ._validate import InvalidInputError, as_pose
-from .estimator import EdgeDetector, Estimate, EstimatorConfig, PoseEstimator
+from .estimator import EdgeDetector, Estimate, EstimatorConfig, PoseEstimator, check_model_fits
 from .evaluation import SuccessRates, match_greedy, mssd_matrix, score_poses, symmetry_transforms, vsd
 from .model import PPFModel
 
@@ -295,14 +295,7 @@ def evaluate_dataset(
         raise InvalidInputError(f"`dataset` {dataset.root} has no scenes")
     lights = list(lights) if lights is not None else list(dataset.info.get("lights", []))
     mesh = dataset.part_mesh()
-    # A model of another part (or of this part in another frame) would give an all-wrong table
-    # that looks like a detection failure: its points must span the part's box.
-    span = model.points.max(axis=0) - model.points.min(axis=0)
-    if np.any(np.abs(span - mesh.extents) > 0.1 * mesh.extents.max()):
-        raise InvalidInputError(
-            f"`model` does not fit the dataset's part: its points span {np.round(span, 1).tolist()} {model.units}, "
-            f"the part {np.round(mesh.extents, 1).tolist()} (built from another part, or in another frame?)"
-        )
+    check_model_fits(model, mesh.extents, "the dataset's part")
     points = np.asarray(mesh.sample(2000, seed=0)) if len(mesh.faces) else mesh.vertices
     if symmetries is None:
         symmetries = symmetry_transforms(dataset.info)

@@ -42,6 +42,7 @@ from .._atomic import write_bytes_atomic
 from .._validate import InvalidInputError
 from ..parts import BUILTIN_SYMMETRIES
 from ..estimator import RegionOfInterest, Scene
+from ..capture import read_camera_file, read_cloud, read_image
 from .render import LIGHT_CONDITIONS
 from .pile import Bin
 from .scene import SimulatedScene, bin_roi
@@ -178,17 +179,12 @@ def load_scene(folder: str | os.PathLike[str]) -> SceneRecord:
     f = Path(folder)
     if not (f / "gt.json").is_file() or not (f / "camera.json").is_file():
         raise FileNotFoundError(f"`folder`: {f} is not a simulated scene (no gt.json / camera.json)")
+    cam = read_camera_file(f / "camera.json")
     try:
-        cam = json.loads((f / "camera.json").read_text())
         gt = json.loads((f / "gt.json").read_text())
     except json.JSONDecodeError as e:
         raise InvalidInputError(f"`folder`: damaged scene metadata in {f}: {e}") from e
-    images = {}
-    for p in sorted(f.glob("image_*.png")):
-        img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
-        if img is None:
-            raise InvalidInputError(f"`folder`: damaged image {p}")
-        images[p.stem.split("_", 1)[1]] = img
+    images = {p.stem.split("_", 1)[1]: read_image(p) for p in sorted(f.glob("image_*.png"))}
     masks = {}
     for name in ("mask_camera", "mask_sensor"):
         m = cv2.imread(str(f / f"{name}.png"), cv2.IMREAD_UNCHANGED)
@@ -204,11 +200,11 @@ def load_scene(folder: str | os.PathLike[str]) -> SceneRecord:
     stack = lambda key: np.array([g[key] for g in gt], dtype=np.float64).reshape(-1, 4, 4)  # noqa: E731
     return SceneRecord(
         images=images,
-        cloud=np.load(f / "cloud.npy"),
-        camera_K=np.array(cam["camera"]["K"]),
-        camera_dist=np.array(cam["camera"]["dist"]),
-        sensor_K=np.array(cam["sensor"]["K"]),
-        T_cam_sensor=np.array(cam["T_cam_sensor"]),
+        cloud=read_cloud(f / "cloud.npy"),
+        camera_K=cam.K,
+        camera_dist=cam.dist,
+        sensor_K=np.array(cam.raw["sensor"]["K"]),
+        T_cam_sensor=cam.T_cam_sensor,
         T_sensor_model=stack("T_sensor_model"),
         T_cam_model=stack("T_cam_model"),
         visib_sensor=np.array([g["visib_sensor"] for g in gt]),
@@ -216,7 +212,7 @@ def load_scene(folder: str | os.PathLike[str]) -> SceneRecord:
         mask_camera=masks["mask_camera"],
         mask_sensor=masks["mask_sensor"],
         path=f,
-        roi=RegionOfInterest.from_json(cam["roi"]) if "roi" in cam else None,
+        roi=cam.roi,
         edges_camera=edges,
     )
 

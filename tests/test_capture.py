@@ -1,0 +1,137 @@
+"""A captured scene from files (camera file, image, cloud) and `ppf-meam estimate` on it."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import cv2
+import numpy as np
+import pytest
+
+from ppf_meam import InvalidInputError
+from ppf_meam.capture import load_capture, read_camera_file, read_cloud, read_image
+from ppf_meam.cli import main
+from ppf_meam.estimator import EstimatorConfig, PoseEstimator
+from ppf_meam.evaluate import RANK_COLOURS_BGR
+from ppf_meam.evaluation import score_poses
+from ppf_meam.meam import build_meam_model
+from ppf_meam.parts import builtin_part
+from ppf_meam.simulation.dataset import simulate_dataset
+
+
+@pytest.fixture(scope="module")
+def capture(tmp_path_factory):
+    """One simulated bin of L brackets, its files as a plant would hand them over, and a model file."""
+    part = builtin_part("l_bracket")
+    root = tmp_path_factory.mktemp("capture")
+    ds = simulate_dataset(part, root / "bins", part_name="l_bracket", scenes=1, parts_per_scene=8, lights=("A",), seed=5, num_threads=2, progress=False)
+    model = build_meam_model(part, num_threads=2, progress=False)
+    model.save(root / "part.ppfm")
+    folder = ds[0].path
+    return ds, model, {"image": folder / "image_A.png", "cloud": folder / "cloud.npy", "camera": folder / "camera.json", "model": root / "part.ppfm"}
+
+
+def test_a_capture_loads_as_the_scene_the_dataset_gives(capture):
+    ds, _, files = capture
+    scene, expected = load_capture(files["image"], files["cloud"], files["camera"]), ds[0].scene("A")
+    for name in ("image", "cloud", "K", "dist", "T_cam_sensor"):
+        np.testing.assert_array_equal(getattr(scene, name), getattr(expected, name), err_msg=name)
+    assert scene.units == "mm" and scene.roi is not None
+    np.testing.assert_array_equal(scene.roi.half_extents, expected.roi.half_extents)
+
+
+def test_cli_estimate_writes_right_poses_and_their_overlay(capture, tmp_path, capsys):
+    ds, model, files = capture
+    out, overlay = tmp_path / "poses.json", tmp_path / "overlay.png"
+    args = ["estimate", "--part", "l_bracket", "--model", str(files["model"]), "--image", str(files["image"]), "--cloud", str(files["cloud"]),
+            "--camera", str(files["camera"]), "--edges", "canny", "--top", "3", "--threads", "2", "--out", str(out), "--overlay", str(overlay)]
+    assert main(args) == 0
+    printed = capsys.readouterr().out
+    assert printed.startswith("1: score ") and "mm in the sensor frame" in printed
+    written = json.loads(out.read_text())
+    assert written["part"] == "l_bracket" and written["units"] == "mm" and 1 <= len(written["poses"]) <= 3
+    assert [p["rank"] for p in written["poses"]] == list(range(1, len(written["poses"]) + 1))
+    rec = ds[0]
+    poses = np.array([p["T_sensor_model"] for p in written["poses"]])
+    s = score_poses(poses, rec.T_sensor_model, ds.part_mesh().sample(1000, seed=0), model.diameter, visibility=rec.visib_sensor)
+    assert s.matched[0] >= 0 and s.true_positives >= 2, s
+    # The camera poses are the sensor poses moved by the calibration.
+    np.testing.assert_allclose(np.array([p["T_cam_model"] for p in written["poses"]]), rec.T_cam_sensor @ poses, atol=1e-6)
+    # The same as the API gives for the same scene and settings.
+    config = EstimatorConfig()
+    config = replace(config, match=replace(config.match, max_results=3))
+    api = PoseEstimator(model, surface=ds.part_mesh(), config=config, num_threads=2).estimate(rec.scene("A"))
+    np.testing.assert_allclose(poses, api.poses_sensor, atol=1e-9)
+    drawn = cv2.imread(str(overlay))
+    assert drawn.shape[:2] == rec.images["A"].shape[:2] and np.all(drawn == RANK_COLOURS_BGR[0], axis=2).sum() > 50
+
+
+def test_bad_capture_files_are_refused_with_the_file_and_entry(capture, tmp_path):
+    _, _, files = capture
+    cam = json.loads(files["camera"].read_text())
+
+    def camera_file(content) -> str:
+        p = tmp_path / "camera.json"
+        p.write_text(content if isinstance(content, str) else json.dumps(content))
+        return str(p)
+
+    cases = [
+        ("{not json", "not valid JSON"),
+        ([1, 2], "a JSON list"),
+        ({"T_cam_sensor": cam["T_cam_sensor"]}, 'needs a "camera" object with "K"'),
+        ({**cam, "camera": {**cam["camera"], "K": [[1, 0], [0, 1]]}}, '"camera.K" must be 3 x 3'),
+        ({**cam, "camera": {**cam["camera"], "dist": [0.1, "x", 0, 0, 0]}}, '"camera.dist" must be 5'),
+        ({**cam, "T_cam_sensor": [[1, 0, 0, 0]] * 4}, "rigid transform"),
+        ({**cam, "units": 1000}, '"units" must be a unit name'),
+        ({**cam, "roi": {"half_extents": [1, 2, 3]}}, '"roi" needs'),
+        ({**cam, "roi": {**cam["roi"], "half_extents": [10, -5, 3]}}, "roi: `half_extents`"),
+    ]
+    for content, message in cases:
+        with pytest.raises(InvalidInputError, match=message):
+            load_capture(files["image"], files["cloud"], camera_file(content))
+    with pytest.raises(InvalidInputError, match="cannot be read"):
+        read_camera_file(tmp_path / "absent.json")
+    (tmp_path / "noise.png").write_bytes(b"\x89PNG but not really")
+    with pytest.raises(InvalidInputError, match="not an image OpenCV can read"):
+        read_image(tmp_path / "noise.png")
+    np.savez(tmp_path / "cloud.npz", cloud=np.zeros((4, 4, 3), np.float32))
+    with pytest.raises(InvalidInputError, match="npz archive"):
+        read_cloud(tmp_path / "cloud.npz")
+    (tmp_path / "cloud.npy").write_text("x, y, z\n")
+    with pytest.raises(InvalidInputError, match="not a NumPy .npy array"):
+        read_cloud(tmp_path / "cloud.npy")
+    np.save(tmp_path / "flat.npy", np.zeros((100, 3), np.float32))
+    with pytest.raises(InvalidInputError, match="organized"):
+        load_capture(files["image"], tmp_path / "flat.npy", files["camera"])
+
+
+def test_a_camera_file_without_extrinsics_means_a_registered_cloud(capture, tmp_path):
+    _, _, files = capture
+    (tmp_path / "camera.json").write_text(json.dumps({"camera": {"K": [[500, 0, 32], [0, 500, 24], [0, 0, 1]]}}))
+    img = np.full((48, 64), 128, np.uint8)
+    cloud = np.full((48, 64, 3), np.nan, np.float32)
+    cloud[10:20, 10:20] = [0.0, 0.0, 500.0]
+    cv2.imwrite(str(tmp_path / "image.png"), img)
+    np.save(tmp_path / "cloud.npy", cloud)
+    scene = load_capture(tmp_path / "image.png", tmp_path / "cloud.npy", tmp_path / "camera.json")
+    assert scene.registered and scene.units == "mm" and scene.roi is None
+
+
+def test_cli_estimate_reports_bad_input_in_one_line(capture, tmp_path, capsys):
+    _, _, files = capture
+    base = ["estimate", "--part", "l_bracket", "--image", str(files["image"]), "--cloud", str(files["cloud"]), "--camera", str(files["camera"]), "--threads", "2"]
+    (tmp_path / "damaged.ppfm").write_bytes(files["model"].read_bytes()[:100])
+    for extra, message in ((["--model", str(tmp_path / "damaged.ppfm")], "damaged.ppfm"), (["--model", str(files["model"]), "--cloud", str(tmp_path / "x.npy")], "x.npy")):
+        assert main(base + extra) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("ppf-meam estimate: ") and message in err and "Traceback" not in err
+    with pytest.raises(SystemExit):
+        main(base + ["--top", "0"])
+    assert "--top" in capsys.readouterr().err
+
+
+def test_a_model_of_another_part_is_refused_by_the_estimator(capture):
+    _, model, _ = capture
+    with pytest.raises(InvalidInputError, match="does not fit the `surface` mesh"):
+        PoseEstimator(model, surface=builtin_part("pipe_tee"))
