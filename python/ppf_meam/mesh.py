@@ -25,7 +25,7 @@ import trimesh
 
 from ._validate import InvalidInputError
 
-__all__ = ["MESH_UNITS", "bop_symmetries", "crease_edge_segments", "crease_edges", "even_surface_samples", "load_mesh"]
+__all__ = ["MESH_UNITS", "bop_symmetries", "crease_edge_segments", "crease_edges", "even_surface_samples", "find_symmetries", "load_mesh", "part_symmetries"]
 
 logger = logging.getLogger(__name__)
 
@@ -48,23 +48,37 @@ def even_surface_samples(mesh: trimesh.Trimesh, count: int, *, seed: int) -> tup
         quiet.setLevel(level)
 
 
+def _bop_entry(path: PathLike) -> dict | None:
+    """A mesh file's entry in the BOP ``models_info.json`` beside it (``obj_000008.ply``:
+    entry ``"8"``), None where there is none. A damaged models_info.json is refused."""
+    p = Path(path)
+    info = p.parent / "models_info.json"
+    stem = p.stem
+    if not (stem.startswith("obj_") and stem[4:].isdigit() and info.is_file()):
+        return None
+    try:
+        entry = json.loads(info.read_text()).get(str(int(stem[4:])))
+    except (ValueError, AttributeError) as e:
+        raise InvalidInputError(f"{info} is not a BOP models_info.json: {e}") from None
+    return entry if isinstance(entry, dict) else None
+
+
 def bop_symmetries(path: PathLike) -> dict:
     """The BOP symmetries of a mesh file in a BOP models folder (``obj_000008.ply`` beside
     ``models_info.json``): its entry's ``symmetries_discrete`` and ``symmetries_continuous``
     (model frame, mm), or an empty dict where there is no such entry. A damaged
     models_info.json is refused."""
-    p = Path(path)
-    info = p.parent / "models_info.json"
-    stem = p.stem
-    if not (stem.startswith("obj_") and stem[4:].isdigit() and info.is_file()):
-        return {}
-    try:
-        entry = json.loads(info.read_text()).get(str(int(stem[4:])))
-    except (ValueError, AttributeError) as e:
-        raise InvalidInputError(f"{info} is not a BOP models_info.json: {e}") from None
-    if not isinstance(entry, dict):
-        return {}
+    entry = _bop_entry(path) or {}
     return {k: entry[k] for k in ("symmetries_discrete", "symmetries_continuous") if entry.get(k)}
+
+
+def part_symmetries(path: PathLike, mesh: trimesh.Trimesh) -> tuple[dict, str]:
+    """The symmetries a mesh file's part is evaluated with, and where they come from: its BOP
+    ``models_info.json`` entry's (``"models_info.json"``, see :func:`bop_symmetries`) where it
+    has one, else those :func:`find_symmetries` finds on ``mesh`` (``"found"``)."""
+    if _bop_entry(path) is not None:
+        return bop_symmetries(path), "models_info.json"
+    return find_symmetries(mesh), "found"
 
 
 def load_mesh(path: PathLike, *, units: str = "mm") -> trimesh.Trimesh:
@@ -414,3 +428,178 @@ def crease_edges(
         len(edges), len(chains), len(points), spacing_f,
     )
     return points, tangents
+
+
+def find_symmetries(
+    mesh: trimesh.Trimesh, *, tolerance: float = 0.015, share: float = 0.95, max_order: int = 36, samples: int = 3000, seed: int = 0
+) -> dict:
+    """The rotational symmetries of a part's surface, BOP style (model frame, mm): the turns
+    that land at least ``share`` of the surface within ``tolerance`` of D (the diagonal of the
+    part's box, as the MEAM model's) of the surface.
+
+    Where a part comes without its symmetries (a plant's own CAD file, T-LESS's re-exported
+    meshes), its evaluation still has to know them: a cylinder's pose about its axis, or a
+    box's half turns, are no mistakes. ``share`` below 1 lets a detail on less than 5 % of the
+    surface (a pin, a latch, a label's relief) leave a symmetry standing, as BOP's T-LESS
+    symmetries do; ``share=1`` takes every sample. The defaults give IPD's BOP annotations for
+    all ten of its parts in ``../shared/data`` (a sprocket's 17 turns, a capsule's axis and its
+    2 half turns, 3 parts' one half turn, none for 5) and the built-in parts' (the pipe tee's
+    half turn; the ridged plate's 3 mm ridges, on 5 % of its surface at 0.025 D, break its
+    turns).
+
+    A symmetry maps the surface onto itself, so it keeps its area centroid and its second
+    moments: its axis passes through the centroid along one of their principal axes, or
+    lies in a plane where two moments are equal. The axes tried are those, the part's tightest
+    box's, its largest faces' normals and, in a plane of equal moments, every 7.5 degrees.
+    Each is tried with turns of 360 / n degrees, n from ``max_order`` down, the first that
+    holds kept; one that also takes turns of 137.5 and 222.5 degrees is a continuous symmetry.
+    The discrete turns found are closed into their group (products of symmetries are
+    symmetries), those about a continuous axis left out.
+
+    Returns ``{"symmetries_discrete": [16 numbers per 4x4, identity left out],
+    "symmetries_continuous": [{"axis": [3], "offset": [3]}]}``, each key only when it has any:
+    an empty dict for a part with no symmetry.
+    """
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise InvalidInputError(f"`mesh` must be a trimesh.Trimesh with faces, got {type(mesh).__name__}")
+    for name, value, lo, hi in (("tolerance", tolerance, 1e-4, 0.2), ("share", share, 0.5, 1.0)):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not (lo <= value <= hi):
+            raise InvalidInputError(f"`{name}` must be a number in [{lo}, {hi}], got {value!r}")
+    for name, value, lo, hi in (("max_order", max_order, 2, 360), ("samples", samples, 100, 100000)):
+        if isinstance(value, bool) or not isinstance(value, int) or not (lo <= value <= hi):
+            raise InvalidInputError(f"`{name}` must be an int in [{lo}, {hi}], got {value!r}")
+    from scipy.spatial import cKDTree
+    from scipy.spatial.transform import Rotation
+
+    # Dense samples stand for the surface (a turned sample lands within about half their
+    # spacing of one when the turn is a symmetry); fewer are turned.
+    dense = np.asarray(mesh.sample(20 * samples, seed=seed), dtype=np.float64)
+    probe = np.asarray(mesh.sample(samples, seed=seed + 1), dtype=np.float64)
+    centre = dense.mean(axis=0)
+    limit = tolerance * float(np.linalg.norm(mesh.extents))
+    tree = cKDTree(dense)
+    quick = probe[:: max(1, len(probe) // 200)]
+
+    def turn(axis: np.ndarray, angle: float) -> np.ndarray:
+        T = np.eye(4)
+        T[:3, :3] = Rotation.from_rotvec(axis * angle).as_matrix()
+        T[:3, 3] = centre - T[:3, :3] @ centre
+        return T
+
+    def fits(T: np.ndarray, pts: np.ndarray, within: float, least: float) -> bool:
+        d = tree.query(pts @ T[:3, :3].T + T[:3, 3], distance_upper_bound=within)[0]
+        return bool(np.mean(d <= within) >= least)
+
+    def is_symmetry(T: np.ndarray) -> bool:
+        return fits(T, probe, limit, share)
+
+    def refined(T: np.ndarray) -> np.ndarray:
+        """The turn moved onto the true symmetry: point-to-point ICP of the turned samples
+        onto the surface (Kabsch on the pairs within 3 tolerances)."""
+        for _ in range(20):
+            d, i = tree.query(probe @ T[:3, :3].T + T[:3, 3], distance_upper_bound=3 * limit)
+            ok = np.isfinite(d)
+            if ok.sum() < 10:
+                return T
+            src, dst = probe[ok], dense[i[ok]]
+            cs, cd = src.mean(axis=0), dst.mean(axis=0)
+            U, _, Vt = np.linalg.svd((src - cs).T @ (dst - cd))
+            R = Vt.T @ np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))]) @ U.T
+            new = np.eye(4)
+            new[:3, :3], new[:3, 3] = R, cd - R @ cs
+            done = np.abs(new - T).max() < 1e-6 * max(1.0, limit)
+            T = new
+            if done:
+                break
+        return T
+
+    moments, vectors = np.linalg.eigh(np.cov((dense - centre).T))
+    axes = list(vectors.T)
+    try:
+        axes += list(np.asarray(trimesh.bounds.oriented_bounds(mesh)[0])[:3, :3])
+    except Exception:  # noqa: BLE001 - a degenerate hull: the moments' axes still stand
+        pass
+    keys, inverse = np.unique(np.round(mesh.face_normals, 3), axis=0, return_inverse=True)
+    by_area = np.bincount(inverse.ravel(), weights=mesh.area_faces)
+    axes += list(keys[np.argsort(-by_area)[:8]])
+    for i in range(3):
+        for j in range(i + 1, 3):
+            if abs(moments[i] - moments[j]) <= 0.02 * max(float(moments.max()), 1e-12):
+                a, b = vectors[:, i], vectors[:, j]
+                axes += [np.cos(t) * a + np.sin(t) * b for t in np.radians(np.arange(0.0, 180.0, 7.5))]
+    unique: list[np.ndarray] = []
+    for a in axes:
+        norm = float(np.linalg.norm(a))
+        if norm > 1e-9 and all(abs(np.dot(a, u)) / norm < 0.99995 for u in unique):
+            unique.append(np.asarray(a, dtype=np.float64) / norm)
+
+    def same(A: np.ndarray, B: np.ndarray) -> bool:
+        # Within 3 degrees: products of refined turns carry their small errors along.
+        cos = (np.trace(A[:3, :3].T @ B[:3, :3]) - 1) / 2
+        return bool(cos > np.cos(np.radians(3.0)) and np.linalg.norm(A[:3, 3] - B[:3, 3]) < 2 * limit)
+
+    def closure(turns: list[np.ndarray]) -> list[np.ndarray]:
+        group, frontier = [np.eye(4)], list(turns)
+        while frontier and len(group) <= 4 * max_order:
+            T = frontier.pop()
+            if not any(same(T, G) for G in group):
+                group.append(T)
+                frontier += [T @ g for g in turns]
+        return group
+
+    continuous: list[np.ndarray] = []
+    generators: list[np.ndarray] = []
+    group = [np.eye(4)]
+    for a in unique:
+        # An axis the symmetries found so far already turn about (its tightest-box or
+        # face-normal twin, or one their products make: a hexagon's six flips from one).
+        if any(abs(a @ _turn_axis(C)) > 0.998 for C in continuous):
+            continue
+        if is_symmetry(turn(a, np.radians(137.5))) and is_symmetry(turn(a, np.radians(222.5))):
+            continuous.append(turn(a, np.radians(137.5)))
+            continue
+        if any(abs(a @ _turn_axis(G)) > 0.998 for G in group[1:]):
+            continue
+        # The smallest turn of a cyclic group holds even about an axis a little off (the
+        # centroid and the moments move with a part's asymmetric details), its larger ones
+        # do not: the turn is refined onto the true axis, and then every turn of the group
+        # must hold (a part round up to its details takes a small turn without being symmetric).
+        for n in [n for n in range(max_order, 1, -1) if is_symmetry(turn(a, 2 * np.pi / n))]:
+            T = refined(turn(a, 2 * np.pi / n))
+            angle = float(np.arccos(np.clip((np.trace(T[:3, :3]) - 1) / 2, -1.0, 1.0)))
+            if abs(angle - 2 * np.pi / n) > np.radians(1.0) or abs(_turn_axis(T) @ a) < 0.998:
+                continue  # ICP slid to another turn
+            if all(is_symmetry(np.linalg.matrix_power(T, k)) for k in range(1, n // 2 + 1)):
+                generators.append(T)
+                group = closure(generators)
+                break
+    # A turn about a continuous axis keeps that axis: the continuous symmetry holds it; and
+    # half turns across it are one symmetry, up to a turn about it.
+    axes_continuous = [_turn_axis(c) for c in continuous]
+    discrete = [G for G in group[1:] if not any(np.allclose(G[:3, :3] @ c, c, atol=0.02) for c in axes_continuous) and is_symmetry(G)]
+    if continuous:
+        discrete = discrete[:1] if discrete and all(abs(_turn_axis(G) @ c) < 0.02 for G in discrete for c in axes_continuous) else discrete
+    out: dict = {}
+    if discrete:
+        out["symmetries_discrete"] = [np.round(G, 9).reshape(16).tolist() for G in discrete]
+    if continuous:
+        # The axis's point nearest the centroid: (I - R) x = t, x on the axis.
+        out["symmetries_continuous"] = [
+            {"axis": np.round(_turn_axis(C), 9).tolist(), "offset": np.round(_axis_point(C, centre), 9).tolist()} for C in continuous
+        ]
+    return out
+
+
+def _turn_axis(T: np.ndarray) -> np.ndarray:
+    """The unit axis of a 4x4 turn (its rotation's)."""
+    from scipy.spatial.transform import Rotation
+
+    v = Rotation.from_matrix(T[:3, :3]).as_rotvec()
+    return v / max(float(np.linalg.norm(v)), 1e-12)
+
+
+def _axis_point(T: np.ndarray, near: np.ndarray) -> np.ndarray:
+    """The point of a turn's axis nearest ``near`` (the turn's fixed line: (I - R) x = t)."""
+    a = _turn_axis(T)
+    x = np.linalg.lstsq(np.eye(3) - T[:3, :3], T[:3, 3], rcond=None)[0]
+    return x + a * float(a @ (near - x))
