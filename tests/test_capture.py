@@ -129,6 +129,10 @@ def test_cli_estimate_reports_bad_input_in_one_line(capture, tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(base + ["--top", "0"])
     assert "--top" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["estimate", "--part", str(tmp_path / "absent.stl"), "--units", "mm", *base[3:]])
+    err = capsys.readouterr().err
+    assert "--part" in err and "absent.stl" in err and "Traceback" not in err
 
 
 def test_a_model_of_another_part_is_refused_by_the_estimator(capture):

@@ -171,7 +171,10 @@ def main(argv: list[str] | None = None) -> int:
         else:
             if args.units is None:
                 parser.error(f"--part {args.part!r} is not a built-in part ({', '.join(sorted(BUILTIN_PARTS))}); for a mesh file give its --units")
-            part = load_mesh(args.part, units=args.units)
+            try:
+                part = load_mesh(args.part, units=args.units)
+            except (OSError, ValueError) as e:  # a missing or unreadable file, a bad unit (InvalidInputError is a ValueError)
+                parser.error(f"--part: {e}")
     if args.command == "build":
         from .meam import MEAMParams, build_meam_model
 
