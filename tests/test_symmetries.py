@@ -85,3 +85,11 @@ def test_bad_arguments_are_refused_by_name():
             find_symmetries(mesh, **kwargs)
     with pytest.raises(InvalidInputError, match="mesh"):
         find_symmetries("part.stl")  # type: ignore[arg-type]
+
+
+def test_the_t_less_parts_get_the_symmetries_the_readme_reports():
+    models = data_dir("tless_models")
+    expected = {"04": (0, 1), "05": (1, 0), "06": (1, 0), "07": (1, 0), "13": (0, 0), "19": (1, 0), "21": (0, 0), "23": (1, 0), "25": (0, 0), "30": (3, 0)}
+    for obj, (discrete, continuous) in expected.items():
+        s = find_symmetries(load_mesh(models / f"obj_{obj}.stl"))
+        assert (len(s.get("symmetries_discrete", [])), len(s.get("symmetries_continuous", []))) == (discrete, continuous), obj
