@@ -32,7 +32,7 @@ from ppf_meam import InvalidInputError
 from ppf_meam.estimator import CannyEdges, EstimatorConfig, time_without_edges_ms
 from ppf_meam.evaluate import evaluate_dataset, write_report
 from ppf_meam.meam import build_meam_model
-from ppf_meam.mesh import load_mesh, part_symmetries
+from ppf_meam.mesh import describe_symmetries, load_mesh, part_symmetries
 from ppf_meam.parts import BUILTIN_PARTS, builtin_part
 from ppf_meam.simulation import Bin, PileError
 from ppf_meam.simulation.pile import bin_sized
@@ -105,8 +105,8 @@ def cached_bins(
     mesh = part_named(name)[1]
     symmetries = None
     if name not in BUILTIN_PARTS:
-        symmetries, source = part_symmetries(name, mesh)
-        print(f"{stem}: symmetries ({source}): {len(symmetries.get('symmetries_discrete', []))} discrete, {len(symmetries.get('symmetries_continuous', []))} continuous", flush=True)
+        symmetries = part_symmetries(name, mesh)
+        print(f"{stem}: symmetries {describe_symmetries(symmetries)}", flush=True)
     return simulate_dataset(
         mesh, root, part_name=stem, scenes=scenes, parts_per_scene=parts_per_scene, lights=tuple(lights), seed=seed, num_threads=threads, symmetries=symmetries, bin=bin
     )

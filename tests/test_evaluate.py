@@ -101,6 +101,7 @@ def test_cli_evaluate_writes_results(bin_dataset, tmp_path, capsys):
     assert main(["evaluate", str(ds.root), "--model", str(model_file), "--lights", "A", "--scenes", "1", "--top", "2", "--out", str(tmp_path / "r"), "--threads", "2"]) == 0
     out = capsys.readouterr().out
     assert "light A" in out and (tmp_path / "r" / "results.md").is_file()
+    assert "symmetries: 0 discrete, 0 continuous (built-in)" in out
     with pytest.raises(SystemExit):
         main(["evaluate", str(ds.root), "--edges", "sobel", "--out", str(tmp_path / "r2")])
     # Second-stage settings reach the estimator: without focused voting its stages take no time.

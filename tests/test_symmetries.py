@@ -66,16 +66,16 @@ def test_the_ipd_parts_symmetries_match_their_bop_annotations():
     for key in info:
         path = models / f"obj_{int(key):06d}.ply"
         mesh = load_mesh(path)
-        symmetries, source = part_symmetries(path, mesh)
-        assert source == "models_info.json"
+        symmetries = part_symmetries(path, mesh)
+        assert symmetries.pop("symmetries_source") == "models_info.json"
         _same_set(find_symmetries(mesh), symmetries, float(np.linalg.norm(mesh.extents)))
 
 
 def test_a_mesh_without_annotations_gets_its_found_symmetries(tmp_path):
     part = builtin_part("pipe_tee")
     part.export(tmp_path / "obj_000003.ply")
-    symmetries, source = part_symmetries(tmp_path / "obj_000003.ply", part)
-    assert source == "found" and len(symmetries["symmetries_discrete"]) == 1
+    symmetries = part_symmetries(tmp_path / "obj_000003.ply", part)
+    assert symmetries["symmetries_source"] == "found" and len(symmetries["symmetries_discrete"]) == 1
 
 
 def test_bad_arguments_are_refused_by_name():
@@ -93,3 +93,19 @@ def test_the_t_less_parts_get_the_symmetries_the_readme_reports():
     for obj, (discrete, continuous) in expected.items():
         s = find_symmetries(load_mesh(models / f"obj_{obj}.stl"))
         assert (len(s.get("symmetries_discrete", [])), len(s.get("symmetries_continuous", []))) == (discrete, continuous), obj
+
+
+def test_a_dataset_records_its_symmetries_and_where_they_came_from(tmp_path):
+    from ppf_meam.mesh import describe_symmetries
+    from ppf_meam.simulation.dataset import simulate_dataset
+
+    tee = builtin_part("pipe_tee")
+    common = {"scenes": 1, "parts_per_scene": 2, "lights": ("A",), "num_threads": 2, "progress": False}
+    found = simulate_dataset(tee, tmp_path / "found", part_name="my_tee", **common).info
+    assert found["symmetries_source"] == "found" and len(found["symmetries_discrete"]) == 1
+    assert describe_symmetries(found) == "1 discrete, 0 continuous (found)"
+    assert simulate_dataset(tee, tmp_path / "builtin", part_name="pipe_tee", **common).info["symmetries_source"] == "built-in"
+    given = simulate_dataset(tee, tmp_path / "given", part_name="my_tee", symmetries={}, **common).info
+    assert given["symmetries_source"] == "given" and given["symmetries_discrete"] == []
+    with pytest.raises(InvalidInputError, match="symmetries_source"):
+        simulate_dataset(tee, tmp_path / "bad", part_name="my_tee", symmetries={"symmetries_source": 3}, **common)

@@ -188,15 +188,15 @@ def main(argv: list[str] | None = None) -> int:
         return _estimate(args, parser, part)
     if args.command == "simulate":
         from ._validate import InvalidInputError
-        from .mesh import part_symmetries
+        from .mesh import describe_symmetries, part_symmetries
         from .simulation.dataset import simulate_dataset
         from .simulation.pile import PileError, bin_sized
 
         # The evaluation needs the part's symmetries: a BOP models folder's, or found on the mesh.
         symmetries = None
         if args.part not in BUILTIN_PARTS:
-            symmetries, source = part_symmetries(args.part, part)
-            print(f"{args.part}: symmetries ({source}): {len(symmetries.get('symmetries_discrete', []))} discrete, {len(symmetries.get('symmetries_continuous', []))} continuous")
+            symmetries = part_symmetries(args.part, part)
+            print(f"{args.part}: symmetries {describe_symmetries(symmetries)}")
         try:
             bin = None if args.bin is None else bin_sized(args.bin)
         except ValueError as e:

@@ -28,6 +28,7 @@ import trimesh
 from ._atomic import write_bytes_atomic
 from ._validate import InvalidInputError, as_pose
 from .estimator import EdgeDetector, Estimate, EstimatorConfig, PoseEstimator, check_model_fits
+from .mesh import describe_symmetries
 from .evaluation import SuccessRates, match_greedy, mssd_matrix, score_poses, symmetry_transforms, vsd
 from .model import PPFModel
 
@@ -94,6 +95,8 @@ class EvaluationReport:
     diameter: float
     top_k: int
     results: tuple[SceneResult, ...]
+    #: The symmetries the poses were judged with, in a few words (see describe_symmetries).
+    symmetries: str = ""
 
     def cells(self) -> list[Cell]:
         keys = list(dict.fromkeys((r.detector, r.light) for r in self.results))
@@ -114,6 +117,7 @@ class EvaluationReport:
             "part": self.part,
             "diameter": self.diameter,
             "top_k": self.top_k,
+            "symmetries": self.symmetries,
             "cells": [asdict(c) | {"success_rate": c.success_rate, "vsd_success_rate": c.vsd_success_rate, "recall": c.recall} for c in self.cells()],
             "scenes": [asdict(r) for r in self.results],
         }
@@ -126,7 +130,8 @@ class EvaluationReport:
         by = {(c.detector, c.light): c for c in cells}
         head = (
             f"**{self.part}** (top {self.top_k} poses per scene; success rate = TP / output poses under MSSD, and under MSSD or VSD "
-            "too (what the sensor's view can judge); recall of instances >= 50 % visible; median time per scene)\n\n"
+            "too (what the sensor's view can judge); recall of instances >= 50 % visible; median time per scene"
+            + (f"; symmetries: {self.symmetries}" if self.symmetries else "") + ")\n\n"
         )
         lines = ["| method | " + " | ".join(f"light {x}" for x in lights) + " |", "|---|" + "---|" * len(lights)]
         for d in dets:
@@ -298,7 +303,10 @@ def evaluate_dataset(
     check_model_fits(model, mesh.extents, "the dataset's part")
     points = np.asarray(mesh.sample(2000, seed=0)) if len(mesh.faces) else mesh.vertices
     if symmetries is None:
+        judged_with = describe_symmetries(dataset.info)
         symmetries = symmetry_transforms(dataset.info)
+    else:
+        judged_with = f"{len(symmetries)} transforms, identity included (given)"
     cfg = estimator_config or EstimatorConfig()
     cfg = replace(cfg, match=replace(cfg.match, max_results=top_k))
     estimators = {name: PoseEstimator(model, edges=det, config=cfg, surface=mesh, num_threads=num_threads) for name, det in detectors.items()}
@@ -333,7 +341,7 @@ def evaluate_dataset(
                 if out_dir is not None:
                     png = cv2.imencode(".png", draw_overlay(rec.images[light], mesh, e.poses_camera, rec.camera_K, rec.camera_dist))[1]
                     write_bytes_atomic(out_dir / f"{name}_{light}_{i:06d}.png", png.tobytes())
-    return EvaluationReport(part or str(dataset.info.get("part", "part")), model.diameter, top_k, tuple(results))
+    return EvaluationReport(part or str(dataset.info.get("part", "part")), model.diameter, top_k, tuple(results), judged_with)
 
 
 def write_report(reports: Sequence[EvaluationReport], out: str | os.PathLike[str]) -> dict[str, Path]:

@@ -25,7 +25,7 @@ import trimesh
 
 from ._validate import InvalidInputError
 
-__all__ = ["MESH_UNITS", "bop_symmetries", "crease_edge_segments", "crease_edges", "even_surface_samples", "find_symmetries", "load_mesh", "part_symmetries"]
+__all__ = ["MESH_UNITS", "bop_symmetries", "crease_edge_segments", "crease_edges", "even_surface_samples", "describe_symmetries", "find_symmetries", "load_mesh", "part_symmetries"]
 
 logger = logging.getLogger(__name__)
 
@@ -72,13 +72,20 @@ def bop_symmetries(path: PathLike) -> dict:
     return {k: entry[k] for k in ("symmetries_discrete", "symmetries_continuous") if entry.get(k)}
 
 
-def part_symmetries(path: PathLike, mesh: trimesh.Trimesh) -> tuple[dict, str]:
-    """The symmetries a mesh file's part is evaluated with, and where they come from: its BOP
-    ``models_info.json`` entry's (``"models_info.json"``, see :func:`bop_symmetries`) where it
-    has one, else those :func:`find_symmetries` finds on ``mesh`` (``"found"``)."""
+def part_symmetries(path: PathLike, mesh: trimesh.Trimesh) -> dict:
+    """The symmetries a mesh file's part is evaluated with, BOP style, and where they come
+    from (``symmetries_source``): its BOP ``models_info.json`` entry's (``"models_info.json"``,
+    see :func:`bop_symmetries`) where it has one, else those :func:`find_symmetries` finds on
+    ``mesh`` (``"found"``)."""
     if _bop_entry(path) is not None:
-        return bop_symmetries(path), "models_info.json"
-    return find_symmetries(mesh), "found"
+        return {**bop_symmetries(path), "symmetries_source": "models_info.json"}
+    return {**find_symmetries(mesh), "symmetries_source": "found"}
+
+
+def describe_symmetries(symmetries: dict) -> str:
+    """``symmetries`` (BOP style) in a few words, e.g. ``"1 discrete, 0 continuous (found)"``."""
+    source = symmetries.get("symmetries_source")
+    return f"{len(symmetries.get('symmetries_discrete', []))} discrete, {len(symmetries.get('symmetries_continuous', []))} continuous" + (f" ({source})" if source else "")
 
 
 def load_mesh(path: PathLike, *, units: str = "mm") -> trimesh.Trimesh:

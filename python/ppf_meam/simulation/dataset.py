@@ -43,6 +43,7 @@ from .._validate import InvalidInputError
 from ..parts import BUILTIN_SYMMETRIES
 from ..estimator import RegionOfInterest, Scene
 from ..capture import read_camera_file, read_cloud, read_image
+from ..mesh import find_symmetries
 from .render import LIGHT_CONDITIONS
 from .pile import Bin
 from .scene import SimulatedScene, bin_roi
@@ -102,12 +103,20 @@ def write_scene(root: str | os.PathLike[str], index: int, scene: SimulatedScene)
     return final
 
 
-def _symmetry_entry(part_name: str, symmetries: Mapping[str, Any] | None) -> dict:
-    """``symmetries`` (BOP style) as dataset.json holds them, checked; a built-in part's when None."""
+def _symmetry_entry(part_name: str, symmetries: Mapping[str, Any] | None, part: trimesh.Trimesh | None = None) -> dict:
+    """``symmetries`` (BOP style) as dataset.json holds them, checked, with where they came
+    from (``symmetries_source``: the mapping's own, else ``"given"``). None: a built-in
+    part's (``"built-in"``), or those :func:`~ppf_meam.mesh.find_symmetries` finds on
+    ``part`` (``"found"``): a mesh without them would be scored as if it had none."""
     if symmetries is None:
-        return {"symmetries_discrete": BUILTIN_SYMMETRIES.get(part_name, [])}
-    if not isinstance(symmetries, Mapping) or set(symmetries) - {"symmetries_discrete", "symmetries_continuous"}:
+        if part_name in BUILTIN_SYMMETRIES or part is None:
+            return {"symmetries_discrete": BUILTIN_SYMMETRIES.get(part_name, []), "symmetries_source": "built-in"}
+        symmetries = {**find_symmetries(part), "symmetries_source": "found"}
+    if not isinstance(symmetries, Mapping) or set(symmetries) - {"symmetries_discrete", "symmetries_continuous", "symmetries_source"}:
         raise InvalidInputError(f"`symmetries` must be a mapping of symmetries_discrete / symmetries_continuous (BOP style), got {symmetries!r:.200}")
+    source = symmetries.get("symmetries_source", "given")
+    if not isinstance(source, str):
+        raise InvalidInputError(f"`symmetries`: symmetries_source must be a string, got {source!r}")
     try:
         out: dict = {"symmetries_discrete": [np.asarray(m, dtype=np.float64).reshape(16).tolist() for m in symmetries.get("symmetries_discrete", [])]}
         cont = [{"axis": np.asarray(c["axis"], dtype=np.float64).reshape(3).tolist(), "offset": np.asarray(c.get("offset", [0, 0, 0]), dtype=np.float64).reshape(3).tolist()} for c in symmetries.get("symmetries_continuous", [])]
@@ -117,6 +126,7 @@ def _symmetry_entry(part_name: str, symmetries: Mapping[str, Any] | None) -> dic
         raise InvalidInputError("`symmetries` must be finite numbers")
     if cont:
         out["symmetries_continuous"] = cont
+    out["symmetries_source"] = source
     return out
 
 
@@ -275,8 +285,9 @@ def simulate_dataset(
     """Simulate ``scenes`` bins of ``part`` (mm) into ``out``; deterministic for a seed
     whatever the thread count (scene i draws from ``default_rng([seed, i])``). ``progress``:
     a progress bar on stderr (None = only when stderr is a terminal). ``symmetries``: the
-    part's, BOP style, for the evaluation (default: a built-in part's; see
-    :func:`ppf_meam.mesh.bop_symmetries` for a BOP models folder's). ``bin``: the bin the
+    part's, BOP style, for the evaluation (default: a built-in part's, or those
+    :func:`ppf_meam.mesh.find_symmetries` finds on ``part``; see
+    :func:`ppf_meam.mesh.part_symmetries` for a BOP models folder's). ``bin``: the bin the
     parts are dropped into (default :class:`~ppf_meam.simulation.pile.Bin`'s 400 x 300 mm;
     a larger one for long parts, up to what the sensor and the camera see whole)."""
     from tqdm import tqdm
@@ -289,7 +300,7 @@ def simulate_dataset(
         raise InvalidInputError(f"`bin` must be a Bin or None, got {type(bin).__name__}")
     bin = bin or Bin()
     root = Path(out)
-    symmetries = _symmetry_entry(part_name, symmetries)  # checked before the first scene
+    symmetries = _symmetry_entry(part_name, symmetries, part)  # checked (or found) before the first scene
     rig = default_rig()
     check_bin_in_view(bin, rig)
     root.mkdir(parents=True, exist_ok=True)
