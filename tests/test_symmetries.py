@@ -85,6 +85,10 @@ def test_bad_arguments_are_refused_by_name():
             find_symmetries(mesh, **kwargs)
     with pytest.raises(InvalidInputError, match="mesh"):
         find_symmetries("part.stl")  # type: ignore[arg-type]
+    broken = mesh.copy()
+    broken.vertices[0] = np.nan
+    with pytest.raises(InvalidInputError, match="NaN"):
+        find_symmetries(broken)
 
 
 def test_the_t_less_parts_get_the_symmetries_the_readme_reports():

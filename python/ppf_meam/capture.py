@@ -53,6 +53,7 @@ def read_camera_file(path: str | os.PathLike[str]) -> CameraFile:
         raise InvalidInputError(f"camera file {p}: cannot be read ({e.strerror or e})") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise InvalidInputError(f"camera file {p}: not valid JSON ({e})") from None
+
     def describe(x) -> str:
         return f"keys {sorted(x)}" if isinstance(x, dict) else f"a JSON {type(x).__name__}"
 

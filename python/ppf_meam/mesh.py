@@ -449,8 +449,8 @@ def find_symmetries(
     box's half turns, are no mistakes. ``share`` below 1 lets a detail on less than 5 % of the
     surface (a pin, a latch, a label's relief) leave a symmetry standing, as BOP's T-LESS
     symmetries do; ``share=1`` takes every sample. The defaults give IPD's BOP annotations for
-    all ten of its parts in ``../shared/data`` (a sprocket's 17 turns, a capsule's axis and its
-    2 half turns, 3 parts' one half turn, none for 5) and the built-in parts' (the pipe tee's
+    all ten of its parts in ``../shared/data`` (a 17-tooth sprocket's 16 turns, a capsule's
+    axis and its half turn end for end, 3 parts' one half turn, none for 5) and the built-in parts' (the pipe tee's
     half turn; the ridged plate's 3 mm ridges, on 5 % of its surface at 0.025 D, break its
     turns).
 
@@ -469,6 +469,8 @@ def find_symmetries(
     """
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise InvalidInputError(f"`mesh` must be a trimesh.Trimesh with faces, got {type(mesh).__name__}")
+    if not np.isfinite(mesh.vertices).all():
+        raise InvalidInputError("`mesh` has NaN or infinite vertices")
     for name, value, lo, hi in (("tolerance", tolerance, 1e-4, 0.2), ("share", share, 0.5, 1.0)):
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not (lo <= value <= hi):
             raise InvalidInputError(f"`{name}` must be a number in [{lo}, {hi}], got {value!r}")
@@ -478,6 +480,8 @@ def find_symmetries(
     from scipy.spatial import cKDTree
     from scipy.spatial.transform import Rotation
 
+    from .evaluation import pose_error
+
     # Dense samples stand for the surface (a turned sample lands within about half their
     # spacing of one when the turn is a symmetry); fewer are turned.
     dense = np.asarray(mesh.sample(20 * samples, seed=seed), dtype=np.float64)
@@ -485,7 +489,6 @@ def find_symmetries(
     centre = dense.mean(axis=0)
     limit = tolerance * float(np.linalg.norm(mesh.extents))
     tree = cKDTree(dense)
-    quick = probe[:: max(1, len(probe) // 200)]
 
     def turn(axis: np.ndarray, angle: float) -> np.ndarray:
         T = np.eye(4)
@@ -493,12 +496,9 @@ def find_symmetries(
         T[:3, 3] = centre - T[:3, :3] @ centre
         return T
 
-    def fits(T: np.ndarray, pts: np.ndarray, within: float, least: float) -> bool:
-        d = tree.query(pts @ T[:3, :3].T + T[:3, 3], distance_upper_bound=within)[0]
-        return bool(np.mean(d <= within) >= least)
-
     def is_symmetry(T: np.ndarray) -> bool:
-        return fits(T, probe, limit, share)
+        d = tree.query(probe @ T[:3, :3].T + T[:3, 3], distance_upper_bound=limit)[0]
+        return bool(np.mean(d <= limit) >= share)
 
     def refined(T: np.ndarray) -> np.ndarray:
         """The turn moved onto the true symmetry: point-to-point ICP of the turned samples
@@ -542,8 +542,8 @@ def find_symmetries(
 
     def same(A: np.ndarray, B: np.ndarray) -> bool:
         # Within 3 degrees: products of refined turns carry their small errors along.
-        cos = (np.trace(A[:3, :3].T @ B[:3, :3]) - 1) / 2
-        return bool(cos > np.cos(np.radians(3.0)) and np.linalg.norm(A[:3, 3] - B[:3, 3]) < 2 * limit)
+        turned, shifted = pose_error(A, B)
+        return turned < 3.0 and shifted < 2 * limit
 
     def closure(turns: list[np.ndarray]) -> list[np.ndarray]:
         group, frontier = [np.eye(4)], list(turns)
@@ -573,8 +573,7 @@ def find_symmetries(
         # must hold (a part round up to its details takes a small turn without being symmetric).
         for n in [n for n in range(max_order, 1, -1) if is_symmetry(turn(a, 2 * np.pi / n))]:
             T = refined(turn(a, 2 * np.pi / n))
-            angle = float(np.arccos(np.clip((np.trace(T[:3, :3]) - 1) / 2, -1.0, 1.0)))
-            if abs(angle - 2 * np.pi / n) > np.radians(1.0) or abs(_turn_axis(T) @ a) < 0.998:
+            if abs(pose_error(T, np.eye(4))[0] - 360.0 / n) > 1.0 or abs(_turn_axis(T) @ a) < 0.998:
                 continue  # ICP slid to another turn
             if all(is_symmetry(np.linalg.matrix_power(T, k)) for k in range(1, n // 2 + 1)):
                 generators.append(T)

@@ -103,13 +103,13 @@ def write_scene(root: str | os.PathLike[str], index: int, scene: SimulatedScene)
     return final
 
 
-def _symmetry_entry(part_name: str, symmetries: Mapping[str, Any] | None, part: trimesh.Trimesh | None = None) -> dict:
+def _symmetry_entry(part_name: str, symmetries: Mapping[str, Any] | None, part: trimesh.Trimesh) -> dict:
     """``symmetries`` (BOP style) as dataset.json holds them, checked, with where they came
     from (``symmetries_source``: the mapping's own, else ``"given"``). None: a built-in
     part's (``"built-in"``), or those :func:`~ppf_meam.mesh.find_symmetries` finds on
     ``part`` (``"found"``): a mesh without them would be scored as if it had none."""
     if symmetries is None:
-        if part_name in BUILTIN_SYMMETRIES or part is None:
+        if part_name in BUILTIN_SYMMETRIES:
             return {"symmetries_discrete": BUILTIN_SYMMETRIES.get(part_name, []), "symmetries_source": "built-in"}
         symmetries = {**find_symmetries(part), "symmetries_source": "found"}
     if not isinstance(symmetries, Mapping) or set(symmetries) - {"symmetries_discrete", "symmetries_continuous", "symmetries_source"}:
@@ -151,7 +151,7 @@ def write_dataset_info(
         "lights": {k: list(LIGHT_CONDITIONS[k]) for k in lights},
         "bin": asdict(bin or Bin()),
         # BOP-style symmetries, so evaluation knows them.
-        **_symmetry_entry(part_name, symmetries),
+        **_symmetry_entry(part_name, symmetries, part),
     }
     write_bytes_atomic(root / "dataset.json", json.dumps(info, indent=1).encode())
 
