@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -153,6 +154,13 @@ def test_tangents_of_a_noisy_circle_are_perpendicular_to_the_radius():
 
 def test_native_stub_matches_the_module():
     r = subprocess.run([sys.executable, "-m", "mypy.stubtest", "ppf_meam._core"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_package_sources_type_check(tmp_path):
+    # The package ships py.typed: its own annotations must hold (settings: pyproject's [tool.mypy]).
+    root = Path(__file__).resolve().parents[1]
+    r = subprocess.run([sys.executable, "-m", "mypy", "--cache-dir", str(tmp_path)], capture_output=True, text=True, cwd=root)
     assert r.returncode == 0, r.stdout + r.stderr
 
 

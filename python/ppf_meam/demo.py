@@ -12,6 +12,7 @@ import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
@@ -69,7 +70,8 @@ def run_engine_demo(
     surf_p, face = mesh.sample(6000, return_index=True, seed=seed)
     surf_n = mesh.face_normals[face]
     rows: list[DemoRow] = []
-    for kind, (p, n) in (("boundary", (edge_p, edge_t)), ("surface", (surf_p, surf_n))):
+    models: list[tuple[Literal["boundary", "surface"], tuple[np.ndarray, np.ndarray]]] = [("boundary", (edge_p, edge_t)), ("surface", (surf_p, surf_n))]
+    for kind, (p, n) in models:
         t0 = time.perf_counter()
         model = PPFModel.build(p, n, kind=kind, units="mm", diameter=d, num_threads=num_threads)
         build_ms = (time.perf_counter() - t0) * 1e3

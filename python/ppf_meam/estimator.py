@@ -715,7 +715,7 @@ def _with_fields(defaults, settings: str, what: str):
         raise InvalidInputError(f"`{what}` settings must be a string 'field=value,...', got {type(settings).__name__}")
     hints = typing.get_type_hints(type(defaults))
     names = {f.name for f in fields(defaults)}
-    kw = {}
+    kw: dict[str, object] = {}
     for item in filter(str.strip, settings.split(",")):
         key, _, value = (x.strip() for x in item.partition("="))
         if key not in names:
@@ -897,7 +897,7 @@ class PoseEstimator:
         self.edges = edges or CannyEdges()
         self.config = config or EstimatorConfig()
         self.num_threads = num_threads
-        self.surface = None if surface is None else _surface_samples(surface, model.diameter)
+        self.surface: tuple[np.ndarray, np.ndarray] | None = None if surface is None else _surface_samples(surface, model.diameter)
         if self.surface is not None:
             check_model_fits(model, self.surface[0].max(axis=0) - self.surface[0].min(axis=0), "the `surface` mesh")
         self._samples = None if self.surface is None else _core.SurfaceSamples(*self.surface)
@@ -1001,7 +1001,7 @@ class PoseEstimator:
         that see none do not count). 0 where none can be judged, and when the check is off
         (``free_space_weight`` 0; ``sight`` may then be None)."""
         out = np.zeros(len(poses))
-        if len(poses) == 0 or sr.free_space_weight == 0 or sight is None:
+        if len(poses) == 0 or sr.free_space_weight == 0 or sight is None or self.surface is None:
             return out
         mpts, mnrm = self.surface
         # About 500 samples stand for the surface.
@@ -1040,7 +1040,7 @@ class PoseEstimator:
         half turns of slanted blocks then pass as sure. Not kept; the caps' thresholds were
         chosen with this test."""
         out = np.full(len(poses), np.nan)
-        if len(poses) == 0 or not self._flip_evidence or sight is None:
+        if len(poses) == 0 or not self._flip_evidence or sight is None or self.surface is None:
             return out
         mpts, mnrm = self.surface
         tol = 0.03 * self.model.diameter
@@ -1069,13 +1069,13 @@ class PoseEstimator:
             return out
         poses = np.asarray(poses, dtype=np.float64)
         # Every (pose, turn) group's telling points, placed at once.
-        ids, owner = [], []
+        id_parts, owner_parts = [], []
         for i, P in enumerate(poses):
             view = self.model.seen_view(P)
             for f, per_view in enumerate(self._telling_edges):
-                ids.append(per_view[view])
-                owner.append(np.full(len(per_view[view]), i * nf + f))
-        ids, owner = np.concatenate(ids), np.concatenate(owner)
+                id_parts.append(per_view[view])
+                owner_parts.append(np.full(len(per_view[view]), i * nf + f))
+        ids, owner = np.concatenate(id_parts), np.concatenate(owner_parts)
         placed = np.einsum("nij,nj->ni", poses[owner // nf, :3, :3], self._edge_points[ids]) + poses[owner // nf, :3, 3]
         keep = np.ones(len(placed), dtype=bool)
         if sight is not None:
@@ -1131,6 +1131,7 @@ class PoseEstimator:
     def _s2s_poses(self, spts: np.ndarray, snrm: np.ndarray, cfg: MatchConfig, sr: SurfaceRefinement) -> tuple:
         """The poses the S2S model votes for on the scene points ``spts`` (normals ``snrm``),
         sampled ``surface_sampling_fraction`` of D apart, each with its seen MEAM view."""
+        assert self._surface_model is not None, "S2S voting needs the S2S model (the callers check)"
         coarse = voxel_downsample(spts, sr.surface_sampling_fraction * self.model.diameter, num_threads=self.num_threads)
         found = self._surface_model.match(spts[coarse], snrm[coarse], cfg, num_threads=self.num_threads).detections
         return tuple(replace(h, view=self.model.seen_view(h.pose)) for h in found)
@@ -1169,7 +1170,7 @@ class PoseEstimator:
             return np.zeros((0, 3))
         free = np.ones(len(spts), bool)
         workers = as_threads(self.num_threads) or -1  # the queries are per point: the same whatever the split
-        if places:
+        if places and self.surface is not None:
             probe = self.surface[0][:: max(1, len(self.surface[0]) // 2000)].astype(np.float64)
             posed = np.concatenate([probe @ det.pose[:3, :3].T + det.pose[:3, 3] for det in places])
             free = cKDTree(posed).query(spts, distance_upper_bound=0.03 * d, workers=workers)[0] > 0.03 * d
@@ -1178,7 +1179,7 @@ class PoseEstimator:
             return np.zeros((0, 3))
         tree = cKDTree(left)
         density = tree.query_ball_point(left, 0.25 * d, return_length=True, workers=workers).astype(np.float64)
-        seeds = []
+        seeds: list[np.ndarray] = []
         # A fifth of a disc of 0.25 D full of samples: a plate seen whole fills more than half
         # of one, what the bin floor's removal leaves a fifteenth.
         least = 0.2 * np.pi * (0.25 / sr.sampling_fraction) ** 2
@@ -1194,6 +1195,7 @@ class PoseEstimator:
         """B2B-TL votes on the scene's boundary points around each of ``seeds`` alone, and
         S2S votes on its ``surface`` (points, normals) there."""
         sr = self.config.surface
+        assert sr is not None, "exploration is a step of the second stage"
         cfg = replace(self.config.match, max_results=sr.focus_candidates, instance_score_fraction=0.0, refine=False)
         found: list = []
         for c in seeds:
@@ -1222,6 +1224,7 @@ class PoseEstimator:
             ``coarse``) and ``rounds`` of joint surface and boundary ICP, in parallel in Rust."""
             if not starts:
                 return np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0), np.zeros(0, np.int64)
+            assert self._samples is not None, "the second stage runs only with a surface"
             return self.model._m.refine_poses(
                 self._samples, targets, np.ascontiguousarray(starts, dtype=np.float64), coarse=coarse, rounds=sr.rounds,
                 coarse_distance=sr.coarse_distance * d, fine_distance=sr.fine_distance * d, boundary_distance=self.config.match.verify_distance * d,
@@ -1377,7 +1380,8 @@ class PoseEstimator:
         cfg = self.config
         given = scene
 
-        brightness, added = None, False
+        brightness: float | None = None
+        added = False
 
         def nothing(points: np.ndarray) -> Estimate:
             empty = np.zeros((0, 4, 4))
@@ -1399,8 +1403,11 @@ class PoseEstimator:
         if cfg.cloud_edges is not None:
             t0 = time.perf_counter()
             dark_below = cfg.cloud_edges.dark_below
-            brightness = None if dark_below is None else _median_gray(gray, view.flat)
-            if brightness is None or brightness < dark_below:
+            dark = True
+            if dark_below is not None:
+                brightness = _median_gray(gray, view.flat)
+                dark = brightness < dark_below
+            if dark:
                 normals = self._cloud_normals(scene)
                 edges = edges | _cloud_edge_map(scene, view, normals, cfg.cloud_edges, d, self.num_threads)
                 added = True

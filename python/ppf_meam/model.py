@@ -284,10 +284,10 @@ class PPFModel:
             v = np.ascontiguousarray(va, dtype=np.uint32)
             if view_directions is None:
                 raise InvalidInputError("`view_directions` must be given with `views`: one (3,) direction per view id")
-            vd = np.asarray(view_directions, dtype=np.float64)
-            if vd.ndim != 2 or vd.shape[1] != 3 or (va.size and vd.shape[0] <= va.max()):
-                raise InvalidInputError(f"`view_directions` must be (V, 3) with a row for every view id (largest {va.max() if va.size else 0}), got shape {vd.shape}")
-            vd = np.ascontiguousarray(vd, dtype=np.float32)
+            given = np.asarray(view_directions, dtype=np.float64)
+            if given.ndim != 2 or given.shape[1] != 3 or (va.size and given.shape[0] <= va.max()):
+                raise InvalidInputError(f"`view_directions` must be (V, 3) with a row for every view id (largest {va.max() if va.size else 0}), got shape {given.shape}")
+            vd = np.ascontiguousarray(given, dtype=np.float32)
         elif view_directions is not None:
             raise InvalidInputError("`view_directions` needs `views`")
         else:

@@ -92,8 +92,8 @@ def _box_lattice_solid(xs: np.ndarray, ys: np.ndarray, zs: np.ndarray, occupied:
             for i, j, k in zip(*np.nonzero(mask)):
                 q = corners[axis](i, j, k)
                 quads.append(q if sign > 0 else q[::-1])
-    q = np.array(quads, dtype=np.int64)
-    faces = np.concatenate([q[:, [0, 1, 2]], q[:, [0, 2, 3]]])
+    quad_ids = np.array(quads, dtype=np.int64)
+    faces = np.concatenate([quad_ids[:, [0, 1, 2]], quad_ids[:, [0, 2, 3]]])
     vertices = np.stack(np.meshgrid(xs, ys, zs, indexing="ij"), axis=-1).reshape(-1, 3)
     mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
     mesh.remove_unreferenced_vertices()
@@ -207,7 +207,7 @@ def _rect_partition_with_holes(
         a1, b1 = np.roll(a, -1), np.roll(b, -1)
         one = np.stack([np.column_stack([a, b, b1]), np.column_stack([a, b1, a1])], axis=1)
         two = np.stack([np.column_stack([a, b, a1]), np.column_stack([a1, b, b1])], axis=1)
-        ok = (_signed_areas(arr, one.reshape(-1, 3)).reshape(-1, 2) > 0).all(axis=1)
+        ok = np.asarray((_signed_areas(arr, one.reshape(-1, 3)).reshape(-1, 2) > 0).all(axis=1))
         return np.where(ok[:, None, None], one, two).reshape(-1, 3)
 
     loop_ids = [np.array([add(float(u), float(v)) for u, v in loop], dtype=np.int64) for *_ij, _c, loop in holes]

@@ -68,7 +68,7 @@ def estimate_normals_organized(
     if isinstance(window, bool) or not isinstance(window, (int, np.integer)) or window < 1:
         raise InvalidInputError(f"`window` must be a positive int, got {window!r}")
     vp = as_points(np.asarray(viewpoint, dtype=np.float64).reshape(1, 3), "viewpoint")[0]
-    return _core.normals_organized(c, int(window), positive(max_distance, "max_distance"), tuple(float(x) for x in vp), as_threads(num_threads))
+    return _core.normals_organized(c, int(window), positive(max_distance, "max_distance"), (float(vp[0]), float(vp[1]), float(vp[2])), as_threads(num_threads))
 
 
 def estimate_normals(
@@ -86,7 +86,10 @@ def estimate_normals(
     pts = as_points(points, "points")
     if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 3:
         raise InvalidInputError(f"`k` must be an int >= 3, got {k!r}")
-    vp = None if viewpoint is None else tuple(float(x) for x in as_points(np.asarray(viewpoint, dtype=np.float64).reshape(1, 3), "viewpoint")[0])
+    vp = None
+    if viewpoint is not None:
+        x, y, z = as_points(np.asarray(viewpoint, dtype=np.float64).reshape(1, 3), "viewpoint")[0]
+        vp = (float(x), float(y), float(z))
     return _core.normals_knn(pts, int(k), vp, as_threads(num_threads))
 
 

@@ -86,7 +86,7 @@ class Camera:
         uv = np.stack([u.ravel(), v.ravel()], axis=1).reshape(-1, 1, 2)
         xy = cv2.undistortPoints(uv, self.K, self.dist, criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 1e-9)).reshape(-1, 2)
         d = np.concatenate([xy, np.ones((xy.shape[0], 1))], axis=1)
-        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        d = d / np.linalg.norm(d, axis=1, keepdims=True)
         d = d.reshape(self.height, self.width, 3)
         d.setflags(write=False)
         return d

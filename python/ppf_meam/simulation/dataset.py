@@ -43,7 +43,7 @@ from .._validate import InvalidInputError
 from ..parts import BUILTIN_SYMMETRIES
 from ..estimator import RegionOfInterest, Scene
 from ..capture import read_camera_file, read_cloud, read_image
-from ..mesh import find_symmetries
+from ..mesh import find_symmetries, load_mesh
 from .render import LIGHT_CONDITIONS
 from .pile import Bin
 from .scene import SimulatedScene, bin_roi
@@ -203,10 +203,10 @@ def load_scene(folder: str | os.PathLike[str]) -> SceneRecord:
         masks[name] = m.astype(np.int32) - 1
     edges = None
     if (f / "edges_camera.png").is_file():
-        e = cv2.imread(str(f / "edges_camera.png"), cv2.IMREAD_UNCHANGED)
-        if e is None or e.ndim != 2:
+        edge_image = cv2.imread(str(f / "edges_camera.png"), cv2.IMREAD_UNCHANGED)
+        if edge_image is None or edge_image.ndim != 2:
             raise InvalidInputError(f"`folder`: damaged edges_camera.png in {f}")
-        edges = e > 0
+        edges = edge_image > 0
     stack = lambda key: np.array([g[key] for g in gt], dtype=np.float64).reshape(-1, 4, 4)  # noqa: E731
     return SceneRecord(
         images=images,
@@ -264,7 +264,7 @@ class SimDataset:
         return load_scene(self._scenes[i])
 
     def part_mesh(self) -> trimesh.Trimesh:
-        return trimesh.load(self.root / "models" / "part.ply", force="mesh")
+        return load_mesh(self.root / "models" / "part.ply")
 
 
 def simulate_dataset(

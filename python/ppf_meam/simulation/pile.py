@@ -67,7 +67,9 @@ class Bin:
             b = trimesh.creation.box(extents=ext)
             b.apply_translation(c)
             parts.append(b)
-        return trimesh.util.concatenate(parts)
+        walls = trimesh.util.concatenate(parts)
+        assert isinstance(walls, trimesh.Trimesh)  # concatenating meshes gives a mesh
+        return walls
 
 
 def bin_sized(text: str) -> Bin:
