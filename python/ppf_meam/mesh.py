@@ -68,7 +68,11 @@ def bop_symmetries(path: PathLike) -> dict:
     ``models_info.json``): its entry's ``symmetries_discrete`` and ``symmetries_continuous``
     (model frame, mm), or an empty dict where there is no such entry. A damaged
     models_info.json is refused."""
-    entry = _bop_entry(path) or {}
+    return _entry_symmetries(_bop_entry(path) or {})
+
+
+def _entry_symmetries(entry: dict) -> dict:
+    """A models_info.json entry's non-empty symmetry lists."""
     return {k: entry[k] for k in ("symmetries_discrete", "symmetries_continuous") if entry.get(k)}
 
 
@@ -77,8 +81,9 @@ def part_symmetries(path: PathLike, mesh: trimesh.Trimesh) -> dict:
     from (``symmetries_source``): its BOP ``models_info.json`` entry's (``"models_info.json"``,
     see :func:`bop_symmetries`) where it has one, else those :func:`find_symmetries` finds on
     ``mesh`` (``"found"``)."""
-    if _bop_entry(path) is not None:
-        return {**bop_symmetries(path), "symmetries_source": "models_info.json"}
+    entry = _bop_entry(path)
+    if entry is not None:
+        return {**_entry_symmetries(entry), "symmetries_source": "models_info.json"}
     return {**find_symmetries(mesh), "symmetries_source": "found"}
 
 
@@ -502,18 +507,13 @@ def find_symmetries(
 
     def refined(T: np.ndarray) -> np.ndarray:
         """The turn moved onto the true symmetry: point-to-point ICP of the turned samples
-        onto the surface (Kabsch on the pairs within 3 tolerances)."""
+        onto the surface (the best rigid fit of the pairs within 3 tolerances)."""
         for _ in range(20):
             d, i = tree.query(probe @ T[:3, :3].T + T[:3, 3], distance_upper_bound=3 * limit)
             ok = np.isfinite(d)
             if ok.sum() < 10:
                 return T
-            src, dst = probe[ok], dense[i[ok]]
-            cs, cd = src.mean(axis=0), dst.mean(axis=0)
-            U, _, Vt = np.linalg.svd((src - cs).T @ (dst - cd))
-            R = Vt.T @ np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))]) @ U.T
-            new = np.eye(4)
-            new[:3, :3], new[:3, 3] = R, cd - R @ cs
+            new = trimesh.registration.procrustes(probe[ok], dense[i[ok]], reflection=False, scale=False, return_cost=False)
             done = np.abs(new - T).max() < 1e-6 * max(1.0, limit)
             T = new
             if done:

@@ -110,7 +110,7 @@ def _symmetry_entry(part_name: str, symmetries: Mapping[str, Any] | None, part: 
     ``part`` (``"found"``): a mesh without them would be scored as if it had none."""
     if symmetries is None:
         if part_name in BUILTIN_SYMMETRIES:
-            return {"symmetries_discrete": BUILTIN_SYMMETRIES.get(part_name, []), "symmetries_source": "built-in"}
+            return {"symmetries_discrete": BUILTIN_SYMMETRIES[part_name], "symmetries_source": "built-in"}
         symmetries = {**find_symmetries(part), "symmetries_source": "found"}
     if not isinstance(symmetries, Mapping) or set(symmetries) - {"symmetries_discrete", "symmetries_continuous", "symmetries_source"}:
         raise InvalidInputError(f"`symmetries` must be a mapping of symmetries_discrete / symmetries_continuous (BOP style), got {symmetries!r:.200}")
