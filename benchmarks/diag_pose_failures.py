@@ -1,6 +1,6 @@
 """Where the wrong poses of a simulated bin come from: the voting or the second stage.
 
-For each scene (light A, Canny) it prints how many of the voted candidates handed to the
+For each scene (light A, Canny unless told) it prints how many of the voted candidates handed to the
 second stage are right, how many of the final top poses are right, and for every wrong top
 pose: its MSSD to the nearest instance, the instance whose centre is nearest (its visible
 fraction, centre distance and rotation error), and the score that instance's true pose gets
@@ -12,7 +12,7 @@ discrepancy (:func:`ppf_meam.evaluation.vsd`, with the scene's occlusions, tau =
 the truth: a box seen from the side, with its holes out of sight, is the same box turned end
 for end.
 
-    python benchmarks/diag_pose_failures.py DATASET [--scenes 6] [--light A] [--threads 2]
+    python benchmarks/diag_pose_failures.py DATASET [--scenes 6] [--light A] [--edges canny|dled] [--surface field=value,...] [--threads 2]
 
 DATASET: a simulated dataset folder (e.g. from `ppf-meam simulate` or the bench_paper_table
 cache, /tmp/ppf-meam-bins/pipe_tee_20x12).
@@ -21,11 +21,14 @@ cache, /tmp/ppf-meam-bins/pipe_tee_20x12).
 from __future__ import annotations
 
 import argparse
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
+from typing import Any
 
 import cv2
 import numpy as np
+from bench_paper_table import estimator_config
 
+from ppf_meam.dled import DLED
 from ppf_meam.estimator import CannyEdges, PoseEstimator
 from ppf_meam.evaluate import VSD_DELTA, VSD_TAU, VSD_THRESHOLD, SensorDepth
 from ppf_meam.evaluation import mssd, symmetric_pose_error, symmetry_transforms, vsd
@@ -41,37 +44,64 @@ def _rotation_axis(R: np.ndarray) -> np.ndarray:
     return a / np.linalg.norm(a) * (1 if a[np.argmax(np.abs(a))] > 0 else -1)
 
 
+@dataclass
+class RecordingEstimator:
+    """A simulated dataset's part, its model and an estimator whose second stage keeps what it
+    was given (``seen``: the first call of a scene as ``"call"``, every candidate it refined
+    as ``"candidates"``), so that other poses can be put through the same second stage
+    (``second_stage``, the estimator's own). Clear ``seen`` before each scene."""
+
+    ds: SimDataset
+    mesh: Any
+    model: Any
+    points: np.ndarray
+    symmetries: Any
+    est: PoseEstimator
+    second_stage: Any
+    seen: dict = field(default_factory=dict)
+
+
+def recording_estimator(dataset: str, edges: str, surface: str, threads: int) -> RecordingEstimator:
+    """See :class:`RecordingEstimator`; ``edges``: canny or dled (the shipped model),
+    ``surface``: SurfaceRefinement overrides as bench_paper_table's --surface."""
+    ds = SimDataset(dataset)
+    mesh = ds.part_mesh()
+    model = build_meam_model(mesh, num_threads=threads)
+    detector = DLED(num_threads=threads) if edges == "dled" else CannyEdges()
+    est = PoseEstimator(model, edges=detector, surface=mesh, config=estimator_config(surface), num_threads=threads)
+    r = RecordingEstimator(ds, mesh, model, np.asarray(mesh.sample(2000, seed=0)), symmetry_transforms(ds.info), est, est._refine_on_surface)
+
+    def recording(detections, stage, sr, **options):
+        # The first call of a scene holds the voted candidates; focused voting adds its own.
+        r.seen.setdefault("call", (detections, stage, sr))
+        r.seen.setdefault("candidates", []).extend(detections)
+        return r.second_stage(detections, stage, sr, **options)
+
+    est._refine_on_surface = recording
+    return r
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("dataset")
     ap.add_argument("--scenes", type=int, default=6)
     ap.add_argument("--light", default="A")
+    ap.add_argument("--edges", choices=("canny", "dled"), default="canny", help="the edge detector (dled: the shipped model)")
+    ap.add_argument("--surface", default="", help="SurfaceRefinement overrides, e.g. image_weight=1")
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
-    ds = SimDataset(args.dataset)
-    mesh = ds.part_mesh()
-    model = build_meam_model(mesh, num_threads=args.threads)
-    points = np.asarray(mesh.sample(2000, seed=0))
-    symmetries = symmetry_transforms(ds.info)
-    diameter = model.diameter
-    est = PoseEstimator(model, edges=CannyEdges(), surface=mesh, num_threads=args.threads)
     # Keep what the second stage was given, to rescore true poses through it.
-    seen: dict = {}
-    second_stage = est._refine_on_surface
+    r = recording_estimator(args.dataset, args.edges, args.surface, args.threads)
+    ds, mesh, model, points, symmetries, est, seen, second_stage = r.ds, r.mesh, r.model, r.points, r.symmetries, r.est, r.seen, r.second_stage
+    diameter = model.diameter
 
-    def recording(detections, stage, sr, **options):
-        # The first call of a scene holds the voted candidates; focused voting adds its own.
-        seen.setdefault("call", (detections, stage, sr))
-        seen.setdefault("candidates", []).extend(detections)
-        return second_stage(detections, stage, sr, **options)
-
-    def second_stage_of(detection) -> float:
-        """The score ``detection`` gets through the second stage of the scene just estimated."""
+    def second_stage_of(detection):
+        """What ``detection`` becomes through the second stage of the scene just estimated
+        (None: dropped)."""
         _, stage, sr = seen["call"]
         out = second_stage((detection,), stage, sr)
-        return out[0].score if out else float("nan")
+        return out[0] if out else None
 
-    est._refine_on_surface = recording
     centre = mesh.centroid
     totals = {"candidates": 0, "right candidates": 0, "top": 0, "right top": 0, "wrong but alike": 0}
     for i in range(min(args.scenes, len(ds))):
@@ -100,7 +130,10 @@ def main() -> None:
             dc = [np.linalg.norm(c - (T[:3, :3] @ centre + T[:3, 3])) for T in truths]
             j = int(np.argmin(dc))
             rot, _ = symmetric_pose_error(d.pose, truths[j], symmetries)
-            true_score = second_stage_of(replace(d, pose=truths[j]))
+            rescored = second_stage_of(replace(d, pose=truths[j]))
+            true_score = rescored.score if rescored is not None else float("nan")
+            true_turn = rescored.turn_confidence if rescored is not None else float("nan")
+            true_moved = mssd(rescored.pose, truths[j], points, symmetries) / diameter if rescored is not None else float("nan")
             # How well each explains the image's edges: about equal = the image cannot tell
             # them apart (a scoring problem), the truth far higher = a search problem.
             edge_pose, edge_truth = est._image_edge_scores(np.array([d.pose, truths[j]]), scene, e.edges, edge_distance, est.config.surface.edge_tolerance_px)
@@ -113,9 +146,10 @@ def main() -> None:
             discrepancy = vsd(render(d.pose), render(truths[j]), rec.cloud[..., 2], tau=VSD_TAU * diameter, delta=VSD_DELTA * diameter)
             totals["wrong but alike"] += int(discrepancy < VSD_THRESHOLD)
             print(
-                f"  wrong: score {d.score:.3f}, MSSD {err:.2f} D; nearest instance {j} (visible {rec.visib_sensor[j]:.2f}) "
+                f"  wrong: score {d.score:.3f} (turn confidence {d.turn_confidence:.2f}), MSSD {err:.2f} D; nearest instance {j} (visible {rec.visib_sensor[j]:.2f}) "
                 f"centre {dc[j] / diameter:.2f} D away, turned {rot:.0f} deg about model axis {np.round(axis, 2).tolist()}; "
-                f"its +z faces the sensor by {facing:+.2f}; its true pose rescored {true_score:.3f}; "
+                f"its +z faces the sensor by {facing:+.2f}; its true pose rescored {true_score:.3f} "
+                f"(turn confidence {true_turn:.2f}, refined {true_moved:.3f} D from the truth); "
                 f"image edge score {edge_pose:.2f} against the truth's {edge_truth:.2f}; "
                 f"VSD {discrepancy:.2f}"
             )

@@ -254,6 +254,39 @@ def test_a_sparse_share_for_the_coarse_surface_icp_still_finds_the_part(bracket_
     assert [d.icp_iterations for d in whole.match.detections] != [d.icp_iterations for d in sparse.match.detections]
 
 
+def test_the_image_term_of_the_joint_icp_finds_the_part_and_is_used(bracket_model):
+    part, model = bracket_model
+    img, cloud, K, truth = render_alone(part, view_directions(MEAMParams().n_views)[5])
+    with_image, without = (
+        PoseEstimator(model, edges=CannyEdges(), surface=part, num_threads=2, config=EstimatorConfig(surface=SurfaceRefinement(image_weight=w))).estimate(Scene(img, cloud, K))
+        for w in (1.0, 0.0)
+    )
+    for est in (with_image, without):
+        rot, trans = pose_error(est.poses_sensor[0], truth)
+        assert rot < 2.0 and trans < 0.02 * model.diameter, (rot, trans)
+    assert not np.array_equal(with_image.poses_sensor[0], without.poses_sensor[0]), "the image term changed nothing"
+
+
+def test_bad_image_term_arguments_are_refused(bracket_model):
+    from ppf_meam import _core
+
+    part, model = bracket_model
+    samples = _core.SurfaceSamples(np.zeros((20, 3), np.float32) + np.arange(20, dtype=np.float32)[:, None], np.tile(np.float32([0, 0, 1]), (20, 1)))
+    targets = _core.RefineTargets(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32))
+    start = np.eye(4)[None].copy()
+    start[0, 2, 3] = 400.0
+    K = np.array([[800.0, 0, 320], [0, 800.0, 240], [0, 0, 1]])
+    edges, dist = np.zeros((480, 640), bool), np.ones((480, 640), np.float32)
+    kw = dict(coarse=False, rounds=1, coarse_distance=5.0, fine_distance=1.0, boundary_distance=2.0, max_shift=10.0, max_turn_deg=20.0, max_icp_points=100,
+              coarse_icp_points=None, translation_tolerance=1e-3, rotation_tolerance_deg=1e-3, num_threads=1)
+    ok = model._m.refine_poses(samples, targets, start, image=(K, np.zeros(5), np.eye(4), edges, dist, 0.05, 1.0), **kw)
+    assert ok[0].shape == (1, 4, 4)
+    for image, name in (((K, np.zeros(5), np.eye(4), edges, dist, 0.05, -1.0), "image_weight"), ((K, np.zeros(5), np.eye(4), edges, dist, 0.0, 1.0), "image_reach"),
+                        ((K, np.zeros(5), np.eye(3), edges, dist, 0.05, 1.0), "cam_from_sensor"), ((K, np.zeros(5), np.eye(4), edges, dist[:10], 0.05, 1.0), "edge_distance")):
+        with pytest.raises(InvalidInputError, match=name):
+            model._m.refine_poses(samples, targets, start, image=image, **kw)
+
+
 def test_a_coarse_icp_that_stops_when_its_fit_stops_improving_still_finds_the_part(bracket_model):
     part, model = bracket_model
     img, cloud, K, truth = render_alone(part, view_directions(MEAMParams().n_views)[5])
@@ -610,21 +643,25 @@ def _pile_of(name: str, *, seed: int, light: str = "A", also: tuple[str, ...] = 
 def test_the_clouds_edges_find_blocks_a_dark_image_hides():
     # Light D: fixed Canny finds no edge at all, so the image gives no boundary point and
     # the estimate is empty. The cloud's own depth steps and creases, added to the image's
-    # (CloudEdges), give them back, and most of the poses found are right.
+    # (CloudEdges), give them back, and most of the poses found are right (over three bins:
+    # one bin's 5 poses say little).
     from ppf_meam.estimator import CloudEdges
     from ppf_meam.evaluation import mssd, symmetry_transforms
     from ppf_meam.parts import BUILTIN_SYMMETRIES
 
-    part, sim, model, pe, scene = _pile_of("drilled_block", seed=1, light="D")
-    assert not CannyEdges()(scene.gray()).any()
-    assert len(pe.estimate(scene)) == 0
-    on = PoseEstimator(model, surface=part, num_threads=2, config=EstimatorConfig(cloud_edges=CloudEdges()))
-    est = on.estimate(scene)
-    assert est.edges.any() and len(est.boundary) > 100 and "cloud_edges" in est.timings_ms
-    points = np.asarray(part.sample(1000, seed=0))
-    symmetries = symmetry_transforms({"symmetries_discrete": BUILTIN_SYMMETRIES["drilled_block"]})
-    right = sum(min(mssd(p, t, points, symmetries) for t in sim.T_sensor_model) < 0.1 * model.diameter for p in est.poses_sensor)
-    assert len(est) == 5 and right >= 3, right
+    right, found = 0, 0
+    for seed in (1, 2, 3):
+        part, sim, model, pe, scene = _pile_of("drilled_block", seed=seed, light="D")
+        assert not CannyEdges()(scene.gray()).any()
+        assert len(pe.estimate(scene)) == 0
+        on = PoseEstimator(model, surface=part, num_threads=2, config=EstimatorConfig(cloud_edges=CloudEdges()))
+        est = on.estimate(scene)
+        assert est.edges.any() and len(est.boundary) > 100 and "cloud_edges" in est.timings_ms
+        points = np.asarray(part.sample(1000, seed=0))
+        symmetries = symmetry_transforms({"symmetries_discrete": BUILTIN_SYMMETRIES["drilled_block"]})
+        right += sum(min(mssd(p, t, points, symmetries) for t in sim.T_sensor_model) < 0.1 * model.diameter for p in est.poses_sensor)
+        found += len(est)
+    assert found == 15 and right > found / 2, (right, found)
 
 
 def test_the_clouds_edges_are_added_to_a_dark_image_only():

@@ -155,6 +155,7 @@ class PpfModel:
         rotation_tolerance_deg: float,
         num_threads: int,
         coarse_icp_patience: int = 0,
+        image: tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.bool_], npt.NDArray[np.float32], float, float] | None = None,
     ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.int64]]: ...
 
 @final

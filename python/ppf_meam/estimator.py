@@ -327,7 +327,22 @@ class SurfaceRefinement:
     line onto the scene's boundary points, each step fitting both at once. (Surface and edge
     ICP taken in turn undo each other's steps on a plate; on 80 simulated bins per part under
     light A, Canny, the joint ICP took the ridged plate from 44 to 61 %. A second round, with
-    the facing samples and the seen view chosen again, gained nothing.) An ICP stops as soon
+    the facing samples and the seen view chosen again, gained nothing.) The image's edges
+    join that ICP too (``image_weight``, 0 = off): each edge point of the seen view is pulled,
+    in the camera's image, onto the edge pixel nearest where it projects (point to line,
+    within ``image_reach`` of D; the same chamfer pull as the half turns' alignment below),
+    each pull weighing ``image_weight`` against a surface row's 1 (less the farther it has to
+    go), its error measured in millimetres at the point's depth. The sensor's depth is blurred
+    and the boundary points take their depth from it, so the surface and boundary ICP alone,
+    started at an instance's true pose, turns it a few degrees off and out of line with the
+    image (on the README's 20 bins, light A, Canny, drilled blocks at least half visible:
+    median 4.3 degrees, 127 of 222 more than 4, their image score from 0.91 to 0.79;
+    with the image's rows median 2.4 degrees, 38 more than 4, the score kept at 0.91;
+    ``python benchmarks/diag_refine_drift.py``), where the right pose then loses to its half
+    turn or to a wrong pose that the image likes. (On 60 other bins per part, light A, Canny,
+    ridged plate / L bracket / pipe tee / drilled block: 79.3 / 99.0 / 92.7 / 97.0 % without
+    the image's rows, 77.7 / 100.0 / 94.3 / 97.7 % at weight 1, 77.3 / 99.3 / 95.3 / 98.0 %
+    at 3; the plate lost at every weight and reach tried: see ``docs/history.md``.) An ICP stops as soon
     as it moves the pose more than ``max_shift`` (fraction of D) or ``max_turn_deg`` from
     where it started, and that step is not taken.
 
@@ -533,6 +548,8 @@ class SurfaceRefinement:
     flip_align: float = 0.12
     nudge_deg: float = 6.0
     rounds: int = 1
+    image_weight: float = 1.0
+    image_reach: float = 0.05
     max_icp_points: int = 1000
     coarse_icp_points: int | None = None
     coarse_icp_patience: int = 0
@@ -584,7 +601,7 @@ class SurfaceRefinement:
             "free_space_tolerance": (1e-3, 1.0), "free_space_weight": (0.0, 10.0),
             "surface_sampling_fraction": (0.01, 0.5), "surface_d_angle_deg": (0.5, 45.0), "surface_seen_share": (0.0, 1.0),
             "focus_radius": (0.05, 2.0), "explore_radius": (0.05, 2.0), "focus_ref_fraction": (1e-3, 1.0),
-            "min_turn_confidence": (0.0, 1.0),
+            "min_turn_confidence": (0.0, 1.0), "image_weight": (0.0, 100.0), "image_reach": (1e-3, 1.0),
         }
         for name, (lo, hi) in ranges.items():
             v = getattr(self, name)
@@ -1219,6 +1236,11 @@ class PoseEstimator:
         d = self.model.diameter
         scene, sight, edges, edge_distance, targets = stage.scene, stage.sight, stage.edges, stage.edge_distance, stage.targets
 
+        image_term = (
+            (scene.K, scene.dist, np.ascontiguousarray(scene.T_cam_sensor, dtype=np.float64), np.ascontiguousarray(edges), np.ascontiguousarray(edge_distance, dtype=np.float32), float(sr.image_reach), float(sr.image_weight))
+            if sr.image_weight > 0 else None
+        )
+
         def polish(starts: list[np.ndarray], coarse: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
             """Every pose of ``starts`` through surface ICP (point to point, when
             ``coarse``) and ``rounds`` of joint surface and boundary ICP, in parallel in Rust."""
@@ -1231,6 +1253,7 @@ class PoseEstimator:
                 max_shift=sr.max_shift * d, max_turn_deg=sr.max_turn_deg, max_icp_points=sr.max_icp_points,
                 coarse_icp_points=sr.coarse_icp_points, coarse_icp_patience=sr.coarse_icp_patience,
                 translation_tolerance=sr.icp_tolerance * d, rotation_tolerance_deg=float(np.degrees(sr.icp_tolerance)), num_threads=as_threads(self.num_threads),
+                image=image_term,
             )
 
         def scored(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

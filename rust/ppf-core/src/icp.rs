@@ -322,6 +322,36 @@ pub fn joint_icp(
     stop: &Convergence,
     allowed: impl Fn(&Pose) -> bool,
 ) -> Result<JointIcpResult> {
+    joint_icp_with(
+        terms,
+        init,
+        stop,
+        allowed,
+        |_: &Pose, _: &mut Vec<LinearRow>| {},
+    )
+}
+
+/// One more linearised error for [`joint_icp_with`]: the source `point` at the current pose
+/// (target frame) should move by `residual` along the unit `direction`; `weight` scales its
+/// say against the terms' rows (which weigh 1 each).
+#[derive(Clone, Copy, Debug)]
+pub struct LinearRow {
+    pub point: Vector3<f64>,
+    pub direction: Vector3<f64>,
+    pub residual: f64,
+    pub weight: f64,
+}
+
+/// [`joint_icp`] with rows that are not point correspondences added to every step:
+/// `extra(pose, rows)` appends them for the current pose (the image's edges, say, which pin
+/// a part across its outline in pixels where the sensor's depth is blurred).
+pub fn joint_icp_with(
+    terms: &[IcpTerm],
+    init: &Pose,
+    stop: &Convergence,
+    allowed: impl Fn(&Pose) -> bool,
+    extra: impl Fn(&Pose, &mut Vec<LinearRow>),
+) -> Result<JointIcpResult> {
     if terms.is_empty() {
         return Err(invalid("terms", "needs at least one term, got none"));
     }
@@ -330,6 +360,7 @@ pub fn joint_icp(
     }
     let mut pose = *init;
     let mut iterations = 0;
+    let mut rows: Vec<LinearRow> = Vec::new();
     while iterations < stop.max_iterations {
         let matched: Vec<(FeatureKind, Vec<Match>)> = terms
             .iter()
@@ -338,38 +369,44 @@ pub fn joint_icp(
                 (t.kind, m)
             })
             .collect();
+        rows.clear();
+        extra(&pose, &mut rows);
         let n: usize = matched.iter().map(|(_, m)| m.len()).sum();
-        if n < 6 {
+        if n + rows.len() < 6 {
             break;
         }
-        let c = matched
+        let c = (matched
             .iter()
             .flat_map(|(_, m)| m.iter().map(|x| to_v64(x.src)))
             .sum::<Vector3<f64>>()
-            / n as f64;
+            + rows.iter().map(|r| r.point).sum::<Vector3<f64>>())
+            / (n + rows.len()) as f64;
         let mut a = Matrix6::zeros();
         let mut b = Vector6::zeros();
-        // One row per constrained direction `e`: the residual e.(s - d) and its Jacobian
-        // [s x e, e] in (small rotation, translation) about the centroid.
-        let mut row = |s: &Vector3<f64>, d: &Vector3<f64>, e: &Vector3<f64>| {
-            let r = (s - d).dot(e);
+        // One row per constrained direction `e` at a source point `s` (about the centroid):
+        // the move `r` it should make along `e`, and its Jacobian [s x e, e] in (small
+        // rotation, translation) about the centroid.
+        let mut row = |s: &Vector3<f64>, e: &Vector3<f64>, r: f64, w: f64| {
             let se = s.cross(e);
             let j = Vector6::new(se.x, se.y, se.z, e.x, e.y, e.z);
-            a += j * j.transpose();
-            b -= j * r;
+            a += w * j * j.transpose();
+            b += w * r * j;
         };
         for (kind, m) in &matched {
             for x in m {
                 let (s, d, dir) = (to_v64(x.src) - c, to_v64(x.dst) - c, to_v64(x.normal));
                 match kind {
-                    FeatureKind::Surface => row(&s, &d, &dir),
+                    FeatureKind::Surface => row(&s, &dir, -(s - d).dot(&dir), 1.0),
                     FeatureKind::Boundary => {
                         for e in across(dir) {
-                            row(&s, &d, &e);
+                            row(&s, &e, -(s - d).dot(&e), 1.0);
                         }
                     }
                 }
             }
+        }
+        for r in &rows {
+            row(&(r.point - c), &r.direction, r.residual, r.weight);
         }
         let Some(solved) = a.cholesky() else { break };
         iterations += 1;

@@ -2,7 +2,8 @@
 //! where the camera resolves thin features (ridges, holes) that the sensor's depth blurs.
 
 use crate::error::{invalid, Result};
-use crate::geometry::Pose;
+use crate::geometry::{Pose, Vec3};
+use crate::icp::LinearRow;
 use crate::model::PpfModel;
 use nalgebra::{Matrix3, Point3, Translation3, Unit, UnitQuaternion, Vector3};
 use rayon::prelude::*;
@@ -237,6 +238,121 @@ struct Pull {
     q: Vector3<f64>,
 }
 
+/// How the image's edges pull the camera-frame point `q`: where it projects, the unit
+/// direction (px) towards its nearest edge pixel, how far that is and the pull's weight.
+/// None behind the camera, outside the image, farther than `reach_len` (model units, in
+/// pixels at the point's depth) from any edge pixel, or where the distance map has no slope
+/// (on an edge pixel, or on a ridge halfway between two edges: no direction to pull in).
+fn edge_pull(camera: &Camera, image: &EdgeImage, q: &Point3<f64>, reach_len: f64) -> Option<Pull> {
+    if q.z <= 0.0 {
+        return None;
+    }
+    let (w, h) = (image.width as i64, image.height as i64);
+    let dist = |u: i64, v: i64| {
+        image.distance[(v.clamp(0, h - 1) * w + u.clamp(0, w - 1)) as usize] as f64
+    };
+    let [u, v] = camera.project(q);
+    let (ui, vi) = (u.round() as i64, v.round() as i64);
+    if ui < 0 || vi < 0 || ui >= w || vi >= h {
+        return None;
+    }
+    let d = dist(ui, vi);
+    if d > camera.fx * reach_len / q.z {
+        return None;
+    }
+    // Sobel slope of the distance map: it points away from the nearest edge pixel.
+    let gx = (dist(ui + 1, vi - 1) + 2.0 * dist(ui + 1, vi) + dist(ui + 1, vi + 1)
+        - dist(ui - 1, vi - 1)
+        - 2.0 * dist(ui - 1, vi)
+        - dist(ui - 1, vi + 1))
+        / 8.0;
+    let gy = (dist(ui - 1, vi + 1) + 2.0 * dist(ui, vi + 1) + dist(ui + 1, vi + 1)
+        - dist(ui - 1, vi - 1)
+        - 2.0 * dist(ui, vi - 1)
+        - dist(ui + 1, vi - 1))
+        / 8.0;
+    let g = gx.hypot(gy);
+    if g <= 1e-3 {
+        return None;
+    }
+    Some(Pull {
+        uv: [u, v],
+        towards: [-gx / g, -gy / g],
+        distance: d,
+        weight: 1.0 / (1.0 + d / ALIGN_WEIGHT_PX),
+        q: q.coords,
+    })
+}
+
+/// The image's edges as a term of the second stage's joint ICP (see `refine_poses`): each
+/// edge point of the pose's seen view is pulled, in the image, onto the edge pixel nearest
+/// where it projects (point to line, as in [`align_in_image`]), within `reach` (a fraction
+/// of D). The camera resolves the outline and the thin features that the sensor's depth
+/// blurs, so this pins a pose across its edges where the surface fit alone leaves it a few
+/// degrees off. Each pull weighs `weight` (falling with its distance, as in the alignment)
+/// against a surface row's 1, its residual measured in model units at the point's depth.
+pub struct ImageTerm<'a> {
+    pub camera: Camera,
+    /// Sensor frame -> camera frame.
+    pub cam_from_sensor: Pose,
+    pub image: EdgeImage<'a>,
+    pub reach: f32,
+    pub weight: f64,
+}
+
+impl ImageTerm<'_> {
+    pub fn check(&self) -> Result<()> {
+        self.image.check()?;
+        if !(self.reach.is_finite() && self.reach > 0.0) {
+            return Err(invalid(
+                "image_reach",
+                format!("must be a positive fraction of D, got {}", self.reach),
+            ));
+        }
+        if !(self.weight.is_finite() && self.weight > 0.0) {
+            return Err(invalid(
+                "image_weight",
+                format!("must be positive and finite, got {}", self.weight),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Appends the pulls on `points` (model frame) at `pose` (model -> sensor) as rows of a
+    /// joint ICP in the sensor frame.
+    pub fn rows(&self, diameter: f32, points: &[Vec3], pose: &Pose, out: &mut Vec<LinearRow>) {
+        let to_cam = self.cam_from_sensor * pose;
+        let back = self.cam_from_sensor.rotation.inverse();
+        let reach_len = (self.reach * diameter) as f64;
+        let (fx, fy) = (self.camera.fx, self.camera.fy);
+        for &[x, y, z] in points {
+            let p = Point3::new(x as f64, y as f64, z as f64);
+            let q = to_cam.transform_point(&p);
+            let Some(pull) = edge_pull(&self.camera, &self.image, &q, reach_len) else {
+                continue;
+            };
+            // The pinhole's pixel motion along `towards` per camera-frame motion of q:
+            // moving q by s along its unit `g` moves the pixel by s |g| along `towards`.
+            let [tu, tv] = pull.towards;
+            let g = Vector3::new(
+                fx * tu / q.z,
+                fy * tv / q.z,
+                -(fx * tu * q.x + fy * tv * q.y) / (q.z * q.z),
+            );
+            let norm = g.norm();
+            if norm <= 0.0 {
+                continue;
+            }
+            out.push(LinearRow {
+                point: pose.transform_point(&p).coords,
+                direction: back * (g / norm),
+                residual: pull.distance / norm,
+                weight: self.weight * pull.weight,
+            });
+        }
+    }
+}
+
 fn align_one(
     model: &PpfModel,
     pose: &Pose,
@@ -246,10 +362,6 @@ fn align_one(
     max_steps: usize,
 ) -> Pose {
     let ids = &model.views[model.seen_view(pose) as usize];
-    let (w, h) = (image.width as i64, image.height as i64);
-    let dist = |u: i64, v: i64| {
-        image.distance[(v.clamp(0, h - 1) * w + u.clamp(0, w - 1)) as usize] as f64
-    };
     let reach_len = (reach * model.diameter) as f64;
     let mut p = *pose;
     let mut pulls: Vec<Pull> = Vec::with_capacity(ids.len());
@@ -258,42 +370,9 @@ fn align_one(
         for &i in ids {
             let [x, y, z] = model.points[i as usize];
             let q = p.transform_point(&Point3::new(x as f64, y as f64, z as f64));
-            if q.z <= 0.0 {
-                continue;
+            if let Some(pull) = edge_pull(camera, image, &q, reach_len) {
+                pulls.push(pull);
             }
-            let [u, v] = camera.project(&q);
-            let (ui, vi) = (u.round() as i64, v.round() as i64);
-            if ui < 0 || vi < 0 || ui >= w || vi >= h {
-                continue;
-            }
-            let d = dist(ui, vi);
-            if d > camera.fx * reach_len / q.z {
-                continue;
-            }
-            // Sobel slope of the distance map: it points away from the nearest edge pixel.
-            let gx = (dist(ui + 1, vi - 1) + 2.0 * dist(ui + 1, vi) + dist(ui + 1, vi + 1)
-                - dist(ui - 1, vi - 1)
-                - 2.0 * dist(ui - 1, vi)
-                - dist(ui - 1, vi + 1))
-                / 8.0;
-            let gy = (dist(ui - 1, vi + 1) + 2.0 * dist(ui, vi + 1) + dist(ui + 1, vi + 1)
-                - dist(ui - 1, vi - 1)
-                - 2.0 * dist(ui, vi - 1)
-                - dist(ui + 1, vi - 1))
-                / 8.0;
-            let g = gx.hypot(gy);
-            // On an edge pixel, or on a ridge of the distance map (halfway between two
-            // edges): no direction to pull in.
-            if g <= 1e-3 {
-                continue;
-            }
-            pulls.push(Pull {
-                uv: [u, v],
-                towards: [-gx / g, -gy / g],
-                distance: d,
-                weight: 1.0 / (1.0 + d / ALIGN_WEIGHT_PX),
-                q: q.coords,
-            });
         }
         if pulls.len() < MIN_ALIGN_POINTS {
             break;

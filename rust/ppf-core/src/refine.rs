@@ -9,7 +9,8 @@
 use crate::error::{invalid, Result};
 use crate::features::FeatureKind;
 use crate::geometry::{dot, rotation_distance, translation_distance, Pose, RigidF32, Vec3};
-use crate::icp::{icp_within, joint_icp, Convergence, IcpMethod, IcpParams, IcpTerm};
+use crate::icp::{icp_within, joint_icp_with, Convergence, IcpMethod, IcpParams, IcpTerm};
+use crate::image_score::ImageTerm;
 use crate::model::{check_oriented_points, PpfModel};
 use crate::scene::SceneCloud;
 use rayon::prelude::*;
@@ -164,7 +165,8 @@ impl RefineParams {
 /// `coarse_icp_points` of them, an even share) within `coarse_distance`; then `rounds` of
 /// joint ICP ([`joint_icp`]) of those samples, point to plane within `fine_distance`, and of
 /// the seen view's edge points, point to line onto the boundary points within
-/// `boundary_distance`. The facing samples and the seen view are
+/// `boundary_distance`, and, given an `image`, of the same edge points onto the image's
+/// edges (see [`ImageTerm`]). The facing samples and the seen view are
 /// chosen again each round. An ICP stops as soon as it moves a pose more than `max_shift` or
 /// turns it more than `max_turn` from its start, and that step is not taken.
 pub fn refine_poses(
@@ -174,14 +176,18 @@ pub fn refine_poses(
     starts: &[Pose],
     coarse: bool,
     params: &RefineParams,
+    image: Option<&ImageTerm>,
 ) -> Result<Vec<Refined>> {
     params.check()?;
+    if let Some(im) = image {
+        im.check()?;
+    }
     if model.params.kind != FeatureKind::Boundary {
         return Err(invalid("model", "must be a boundary (B2B-TL) model"));
     }
     starts
         .par_iter()
-        .map(|t0| refine_one(model, samples, targets, t0, coarse, params))
+        .map(|t0| refine_one(model, samples, targets, t0, coarse, params, image))
         .collect()
 }
 
@@ -198,6 +204,7 @@ fn refine_one(
     t0: &Pose,
     coarse: bool,
     p: &RefineParams,
+    image: Option<&ImageTerm>,
 ) -> Result<Refined> {
     let close = |q: &Pose| {
         translation_distance(q, t0) <= p.max_shift && rotation_distance(q, t0) <= p.max_turn
@@ -309,7 +316,12 @@ fn refine_one(
         let joint = if terms.is_empty() {
             None
         } else {
-            Some(joint_icp(&terms, &start, &stop, close)?)
+            let pulls = |pose: &Pose, rows: &mut Vec<_>| {
+                if let Some(im) = image {
+                    im.rows(model.diameter, &bsrc, pose, rows);
+                }
+            };
+            Some(joint_icp_with(&terms, &start, &stop, close, pulls)?)
         };
         match joint {
             Some(j) if close(&j.pose) => {
@@ -329,6 +341,7 @@ fn refine_one(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::image_score::{Camera, EdgeImage};
     use crate::model::ModelParams;
     use nalgebra::{Isometry3, Vector3};
 
@@ -429,7 +442,7 @@ mod tests {
         // The whole facing share, then a sparse one for the coarse ICP.
         for coarse_points in [None, Some(MIN_POINTS * 3)] {
             params.coarse_icp_points = coarse_points;
-            let r = refine_poses(&model, &samples, &targets, &[off], true, &params).unwrap();
+            let r = refine_poses(&model, &samples, &targets, &[off], true, &params, None).unwrap();
             assert!(
                 translation_distance(&r[0].pose, &truth) < 0.3,
                 "{}",
@@ -449,7 +462,7 @@ mod tests {
         params.max_shift = 0.0;
         params.max_turn = 0.0;
         let off = truth * Isometry3::new(Vector3::new(1.5, -1.0, 1.0), Vector3::zeros());
-        let r = refine_poses(&model, &samples, &targets, &[off], true, &params).unwrap();
+        let r = refine_poses(&model, &samples, &targets, &[off], true, &params, None).unwrap();
         assert_eq!(r[0].pose, off);
     }
 
@@ -471,7 +484,7 @@ mod tests {
                 .build()
                 .unwrap()
                 .install(|| {
-                    refine_poses(&model, &samples, &targets, &starts, true, &params).unwrap()
+                    refine_poses(&model, &samples, &targets, &starts, true, &params, None).unwrap()
                 })
         };
         let (a, b) = (run(1), run(3));
@@ -482,6 +495,121 @@ mod tests {
         }
     }
 
+    /// An edge map of `pts` (camera frame) projected by `camera` into `w` x `h` pixels, and its
+    /// distance map (two-pass chamfer, 1 and sqrt 2: close enough for a test).
+    fn edge_image(
+        camera: &Camera,
+        pts: &[Vector3<f64>],
+        w: usize,
+        h: usize,
+    ) -> (Vec<bool>, Vec<f32>) {
+        let mut edges = vec![false; w * h];
+        for q in pts {
+            let [u, v] = camera.project(&nalgebra::Point3::from(*q));
+            let (u, v) = (u.round() as i64, v.round() as i64);
+            if u >= 0 && v >= 0 && (u as usize) < w && (v as usize) < h {
+                edges[v as usize * w + u as usize] = true;
+            }
+        }
+        let mut d: Vec<f32> = edges.iter().map(|&e| if e { 0.0 } else { 1e9 }).collect();
+        let s = std::f32::consts::SQRT_2;
+        for pass in 0..2 {
+            for k in 0..w * h {
+                let i = if pass == 0 { k } else { w * h - 1 - k };
+                let (x, y) = ((i % w) as i64, (i / w) as i64);
+                let sgn = if pass == 0 { -1 } else { 1 };
+                for (dx, dy, c) in [(sgn, 0, 1.0), (0, sgn, 1.0), (sgn, sgn, s), (-sgn, sgn, s)] {
+                    let (nx, ny) = (x + dx, y + dy);
+                    if nx >= 0 && ny >= 0 && (nx as usize) < w && (ny as usize) < h {
+                        d[i] = d[i].min(d[ny as usize * w + nx as usize] + c);
+                    }
+                }
+            }
+        }
+        (edges, d)
+    }
+
+    #[test]
+    fn the_image_term_pins_what_a_biased_surface_turns_off() {
+        let (model, samples, _, truth, params) = setup();
+        let (ep, _, sp, sn) = box_part();
+        // The sensor's surface lies turned 3 degrees about the part's centre (a blurred,
+        // biased cloud); the image shows the part where it is. No boundary points.
+        let biased = truth
+            * Isometry3::new(
+                Vector3::zeros(),
+                Vector3::new(0.0, 3f64.to_radians(), 1f64.to_radians()),
+            );
+        let (tp, tn) = moved(&biased, &sp, &sn);
+        let seen: Vec<usize> = (0..tp.len()).filter(|&i| dot(tp[i], tn[i]) < 0.0).collect();
+        let targets = RefineTargets::new(
+            seen.iter().map(|&i| tp[i]).collect(),
+            &seen.iter().map(|&i| tn[i]).collect::<Vec<_>>(),
+            vec![],
+            &[],
+        )
+        .unwrap();
+        let camera = Camera {
+            fx: 500.0,
+            fy: 500.0,
+            cx: 160.0,
+            cy: 120.0,
+            dist: [0.0; 5],
+        };
+        // The camera a little off the sensor, as a real rig's.
+        let cam_from_sensor =
+            Isometry3::new(Vector3::new(-20.0, 5.0, 0.0), Vector3::new(0.0, 0.02, 0.0));
+        let wire: Vec<Vector3<f64>> = ep
+            .iter()
+            .map(|&[x, y, z]| {
+                (cam_from_sensor * truth)
+                    .transform_point(&nalgebra::Point3::new(x as f64, y as f64, z as f64))
+                    .coords
+            })
+            .collect();
+        let (edges, distance) = edge_image(&camera, &wire, 320, 240);
+        let term = ImageTerm {
+            camera,
+            cam_from_sensor,
+            image: EdgeImage {
+                width: 320,
+                height: 240,
+                edges: &edges,
+                distance: &distance,
+            },
+            reach: 0.1,
+            weight: 10.0,
+        };
+        let start = truth
+            * Isometry3::new(
+                Vector3::new(0.5, -0.5, 0.5),
+                Vector3::new(0.01, 0.01, -0.01),
+            );
+        let refine = |image: Option<&ImageTerm>| {
+            refine_poses(&model, &samples, &targets, &[start], false, &params, image)
+        };
+        let (without, with) = (refine(None).unwrap(), refine(Some(&term)).unwrap());
+        let (off_without, off_with) = (
+            rotation_distance(&without[0].pose, &truth).to_degrees(),
+            rotation_distance(&with[0].pose, &truth).to_degrees(),
+        );
+        assert!(
+            off_without > 2.0,
+            "the biased surface alone should leave it off, {off_without:.2} deg"
+        );
+        assert!(
+            off_with < 0.5 * off_without,
+            "{off_with:.2} deg with the image, {off_without:.2} without"
+        );
+        // A bad term is refused, not used.
+        let bad = ImageTerm {
+            weight: f64::NAN,
+            ..term
+        };
+        let err = refine(Some(&bad)).unwrap_err();
+        assert!(err.to_string().contains("image_weight"), "{err}");
+    }
+
     #[test]
     fn mismatched_or_bad_input_is_refused() {
         assert!(
@@ -490,13 +618,14 @@ mod tests {
         assert!(SurfaceSamples::new(vec![[f32::NAN, 0.0, 0.0]], &[[0.0, 0.0, 1.0]]).is_err());
         let (model, samples, targets, truth, mut params) = setup();
         params.fine_distance = 0.0;
-        assert!(refine_poses(&model, &samples, &targets, &[truth], true, &params).is_err());
+        assert!(refine_poses(&model, &samples, &targets, &[truth], true, &params, None).is_err());
         params.fine_distance = 1.0;
         params.rotation_tolerance = f64::NAN;
-        assert!(refine_poses(&model, &samples, &targets, &[truth], true, &params).is_err());
+        assert!(refine_poses(&model, &samples, &targets, &[truth], true, &params, None).is_err());
         params.rotation_tolerance = 1e-4;
         params.coarse_icp_points = Some(9);
-        let err = refine_poses(&model, &samples, &targets, &[truth], true, &params).unwrap_err();
+        let err =
+            refine_poses(&model, &samples, &targets, &[truth], true, &params, None).unwrap_err();
         assert!(err.to_string().contains("coarse_icp_points"), "{err}");
         assert!(
             RefineTargets::new(vec![[f32::NAN, 0.0, 0.0]], &[[0.0, 0.0, 1.0]], vec![], &[])

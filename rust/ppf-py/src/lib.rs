@@ -137,6 +137,18 @@ fn pose_of(a: &PyReadonlyArray2<f64>, name: &str) -> PyResult<ppf_core::Pose> {
     rigid_of(v, name, "")
 }
 
+/// What `refine_poses` takes for its image term: camera matrix, distortion, camera <- sensor,
+/// edge map, distance map, reach (fraction of D) and weight.
+type ImageArgs<'py> = (
+    PyReadonlyArray2<'py, f64>,
+    PyReadonlyArray1<'py, f64>,
+    PyReadonlyArray2<'py, f64>,
+    PyReadonlyArray2<'py, bool>,
+    PyReadonlyArray2<'py, f32>,
+    f32,
+    f64,
+);
+
 /// (N, 4, 4) rigid transforms.
 fn poses_of(a: &PyReadonlyArray3<f64>, name: &str) -> PyResult<Vec<ppf_core::Pose>> {
     let a = a.as_array();
@@ -553,7 +565,10 @@ impl PyPpfModel {
     /// Second stage: polishes each of `starts` (N, 4, 4; model -> sensor, sensor at the
     /// origin) on the scene's surface and boundary; see `ppf_core::refine_poses`. Returns
     /// (poses (N, 4, 4), fitness (N,), rmse (N,), iterations (N,)).
-    #[pyo3(signature = (samples, targets, starts, *, coarse, rounds, coarse_distance, fine_distance, boundary_distance, max_shift, max_turn_deg, max_icp_points, coarse_icp_points, translation_tolerance, rotation_tolerance_deg, num_threads, coarse_icp_patience=0))]
+    /// `image`: (camera matrix, distortion, camera <- sensor 4x4, edge map, distance map,
+    /// reach (fraction of D), weight) adds the image's edges to the joint ICP (see
+    /// `ppf_core::image_score::ImageTerm`); None leaves them out.
+    #[pyo3(signature = (samples, targets, starts, *, coarse, rounds, coarse_distance, fine_distance, boundary_distance, max_shift, max_turn_deg, max_icp_points, coarse_icp_points, translation_tolerance, rotation_tolerance_deg, num_threads, coarse_icp_patience=0, image=None))]
     #[allow(clippy::too_many_arguments)]
     fn refine_poses<'py>(
         &self,
@@ -574,6 +589,7 @@ impl PyPpfModel {
         rotation_tolerance_deg: f64,
         num_threads: usize,
         coarse_icp_patience: usize,
+        image: Option<ImageArgs<'py>>,
     ) -> PyResult<RefineOut<'py>> {
         let poses = poses_of(&starts, "starts")?;
         let params = ppf_core::RefineParams {
@@ -590,10 +606,36 @@ impl PyPpfModel {
             rotation_tolerance: rotation_tolerance_deg.to_radians(),
         };
         let (model, samples, targets) = (&self.inner, &samples.inner, &targets.inner);
+        let term = match &image {
+            None => None,
+            Some((camera_matrix, dist, cam_from_sensor, edges, edge_distance, reach, weight)) => {
+                let (width, height, edges, distance) = edge_maps(edges, edge_distance)?;
+                Some(ppf_core::image_score::ImageTerm {
+                    camera: camera_of(camera_matrix, dist)?,
+                    cam_from_sensor: pose_of(cam_from_sensor, "cam_from_sensor")?,
+                    image: ppf_core::image_score::EdgeImage {
+                        width,
+                        height,
+                        edges,
+                        distance,
+                    },
+                    reach: *reach,
+                    weight: *weight,
+                })
+            }
+        };
         let out = py
             .detach(|| {
                 with_pool(num_threads, || {
-                    ppf_core::refine_poses(model, samples, targets, &poses, coarse, &params)
+                    ppf_core::refine_poses(
+                        model,
+                        samples,
+                        targets,
+                        &poses,
+                        coarse,
+                        &params,
+                        term.as_ref(),
+                    )
                 })
             })?
             .map_err(to_py)?;
