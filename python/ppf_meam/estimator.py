@@ -328,7 +328,7 @@ class SurfaceRefinement:
     ICP taken in turn undo each other's steps on a plate; on 80 simulated bins per part under
     light A, Canny, the joint ICP took the ridged plate from 44 to 61 %. A second round, with
     the facing samples and the seen view chosen again, gained nothing.) The image's edges
-    join that ICP too (``image_weight``, 0 = off): each edge point of the seen view is pulled,
+    may join that ICP too (``image_weight``; 0, the default, leaves them out): each edge point of the seen view is pulled,
     in the camera's image, onto the edge pixel nearest where it projects (point to line,
     within ``image_reach`` of D; the same chamfer pull as the half turns' alignment below),
     each pull weighing ``image_weight`` against a surface row's 1 (less the farther it has to
@@ -339,10 +339,13 @@ class SurfaceRefinement:
     median 4.3 degrees, 127 of 222 more than 4, their image score from 0.91 to 0.79;
     with the image's rows median 2.4 degrees, 38 more than 4, the score kept at 0.91;
     ``python benchmarks/diag_refine_drift.py``), where the right pose then loses to its half
-    turn or to a wrong pose that the image likes. (On 60 other bins per part, light A, Canny,
-    ridged plate / L bracket / pipe tee / drilled block: 79.3 / 99.0 / 92.7 / 97.0 % without
-    the image's rows, 77.7 / 100.0 / 94.3 / 97.7 % at weight 1, 77.3 / 99.3 / 95.3 / 98.0 %
-    at 3; the plate lost at every weight and reach tried: see ``docs/history.md``.) An ICP stops as soon
+    turn or to a wrong pose that the image likes. But the image's rows also let wrong poses
+    slide onto edges that are not theirs, and the image's score, which ranks the poses, then
+    tells them less well from right ones, so it is an option per part, not the default. (On
+    60 other bins per part, light A, Canny, ridged plate / L bracket / pipe tee / drilled
+    block: 79.3 / 99.0 / 92.7 / 97.0 % without the image's rows, 77.7 / 100.0 / 94.3 /
+    97.7 % at weight 1; on the README's bins the drilled block gains 2-3 points in most cells
+    and the pipe tee with DLED under light A loses 8: see the README's Measured.) An ICP stops as soon
     as it moves the pose more than ``max_shift`` (fraction of D) or ``max_turn_deg`` from
     where it started, and that step is not taken.
 
@@ -548,7 +551,7 @@ class SurfaceRefinement:
     flip_align: float = 0.12
     nudge_deg: float = 6.0
     rounds: int = 1
-    image_weight: float = 1.0
+    image_weight: float = 0.0
     image_reach: float = 0.05
     max_icp_points: int = 1000
     coarse_icp_points: int | None = None
