@@ -344,8 +344,8 @@ class SurfaceRefinement:
     tells them less well from right ones, so it is an option per part, not the default. (On
     60 other bins per part, light A, Canny, ridged plate / L bracket / pipe tee / drilled
     block: 79.3 / 99.0 / 92.7 / 97.0 % without the image's rows, 77.7 / 100.0 / 94.3 /
-    97.7 % at weight 1; on the README's bins the drilled block gains 2-3 points in most cells
-    and the pipe tee with DLED under light A loses 8: see the README's Measured.) An ICP stops as soon
+    97.7 % at weight 1; on the README's bins the drilled block gains in 8 of 12 cells, up to 9
+    points, and the pipe tee with DLED under light A loses 8: see the README's Measured.) An ICP stops as soon
     as it moves the pose more than ``max_shift`` (fraction of D) or ``max_turn_deg`` from
     where it started, and that step is not taken.
 
