@@ -131,9 +131,10 @@ def main() -> None:
             j = int(np.argmin(dc))
             rot, _ = symmetric_pose_error(d.pose, truths[j], symmetries)
             rescored = second_stage_of(replace(d, pose=truths[j]))
-            true_score = rescored.score if rescored is not None else float("nan")
-            true_turn = rescored.turn_confidence if rescored is not None else float("nan")
-            true_moved = mssd(rescored.pose, truths[j], points, symmetries) / diameter if rescored is not None else float("nan")
+            true_score = true_turn = true_moved = float("nan")
+            if rescored is not None:
+                true_score, true_turn = rescored.score, rescored.turn_confidence
+                true_moved = mssd(rescored.pose, truths[j], points, symmetries) / diameter
             # How well each explains the image's edges: about equal = the image cannot tell
             # them apart (a scoring problem), the truth far higher = a search problem.
             edge_pose, edge_truth = est._image_edge_scores(np.array([d.pose, truths[j]]), scene, e.edges, edge_distance, est.config.surface.edge_tolerance_px)

@@ -26,12 +26,7 @@ from diag_pose_failures import recording_estimator
 from scipy.spatial import cKDTree
 
 from ppf_meam import _core
-from ppf_meam.evaluation import mssd
-
-
-def _turn_deg(a: np.ndarray, b: np.ndarray) -> float:
-    R = a[:3, :3].T @ b[:3, :3]
-    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0))))
+from ppf_meam.evaluation import mssd, pose_error
 
 
 def main() -> None:
@@ -59,6 +54,8 @@ def main() -> None:
             continue
         detections, stage, sr = seen["call"]
         spts, snrm = stage.surface
+        if args.targets == "surface":
+            surface_only = replace(stage, targets=_core.RefineTargets(spts, snrm, none, none))
         if args.targets == "own":
             cloud, label = rec.cloud.reshape(-1, 3), rec.mask_sensor.reshape(-1)
             valid = np.isfinite(cloud).all(axis=1)
@@ -67,10 +64,8 @@ def main() -> None:
         for j, truth in enumerate(rec.T_sensor_model):
             if rec.visib_sensor[j] < args.min_visible:
                 continue
-            on = stage
-            if args.targets == "surface":
-                on = replace(stage, targets=_core.RefineTargets(spts, snrm, none, none))
-            elif args.targets == "own":
+            on = surface_only if args.targets == "surface" else stage
+            if args.targets == "own":
                 mine = owner == j
                 on = replace(stage, targets=_core.RefineTargets(np.ascontiguousarray(spts[mine]), np.ascontiguousarray(snrm[mine]), none, none))
             out = second_stage((replace(detections[0], pose=truth),), on, sr, with_turns=False)
@@ -80,7 +75,7 @@ def main() -> None:
             if args.align > 0:
                 pose = est._aligned_in_image(pose[None], stage.scene, stage.edges, stage.edge_distance, args.align)[0]
             before, after = scores([truth, pose])
-            rows.append((before, after, _turn_deg(truth, pose), mssd(pose, truth, points, symmetries) / diameter))
+            rows.append((before, after, pose_error(pose, truth)[0], mssd(pose, truth, points, symmetries) / diameter))
     a = np.array(rows)
     if not len(a):
         print("no instance refined")
