@@ -38,6 +38,8 @@ def test_paper_table_and_pose_diagnosis_run_on_one_bin(cache):
     # Every wrong pose's line carries its image score against the truth's.
     wrong = [line for line in out.splitlines() if line.strip().startswith("wrong:")]
     assert all("image edge score" in line for line in wrong)
+    out = run_bench("diag_refine_drift.py", str(cache / "l_bracket_1x4_seed7_A"), "--scenes", "1", "--targets", "own", "--surface", "image_weight=1")
+    assert "instances (canny, light A, targets own" in out and "image score median" in out
 
 
 def test_paper_table_takes_a_mesh_file_for_a_part(cache, tmp_path):
