@@ -122,9 +122,16 @@ def test_whole_dled_estimate_timing_counts_the_network(cache):
     assert 0 < edges < total
 
 
-@pytest.mark.parametrize(("script", "args"), [("bench_dled.py", ("--repeats", "1")), ("bench_simulator.py", ("--parts", "4", "--repeats", "1"))])
+@pytest.mark.parametrize(("script", "args"), [("bench_simulator.py", ("--parts", "4", "--repeats", "1"))])
 def test_small_benchmarks_run(script, args):
     assert run_bench(script, *args).strip()
+
+
+def test_the_dled_benchmark_times_a_model_against_another():
+    from ppf_meam.dled import default_model_path
+
+    out = run_bench("bench_dled.py", "--repeats", "1", "--against", str(default_model_path()))
+    assert "DLED total" in out and "network + binarise" in out and "edges the same: True" in out
 
 
 def test_photo_benchmark_writes_captured_sets_and_scores_a_range(tmp_path):

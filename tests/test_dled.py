@@ -69,6 +69,31 @@ def test_odd_sizes_and_float_input_are_padded_and_cropped(dled, pile_images):
     assert np.array_equal(thin_edges(unthinned), dled(a))
 
 
+def test_the_shipped_models_blocks_give_the_edges_of_its_probability(dled, pile_images):
+    # The shipped model leaves its last depth-to-space and sigmoid to the Rust core, which
+    # thresholds the blocks' logits: the same map as thresholding the probability.
+    assert dled.output_block == 4
+    for light, a in pile_images.items():
+        a = a[:299, :509]  # cropped off the cells' grid
+        p = dled.probability(a)
+        near = np.abs(p - dled.threshold) < 1e-6  # where rounding may decide either way
+        unthinned = DLED(thin=False, num_threads=1)(a)
+        assert unthinned.shape == a.shape and near.sum() < 5, light
+        assert np.array_equal(unthinned[~near], (p > dled.threshold)[~near]), light
+        assert np.array_equal(dled(a), thin_edges(unthinned)), light
+
+
+def test_blocks_of_the_wrong_shape_are_refused():
+    from ppf_meam import _core
+
+    z = np.zeros((16, 4, 5), np.float32)
+    assert _core.edges_from_blocks(z + 1, 4, 0.0, 16, 20, False).all()
+    with pytest.raises(InvalidInputError, match="blocks"):
+        _core.edges_from_blocks(z[:9], 4, 0.0, 16, 20, True)
+    with pytest.raises(InvalidInputError, match="does not fit"):
+        _core.edges_from_blocks(z, 4, 0.0, 17, 20, True)
+
+
 def test_thread_count_does_not_change_the_edges(pile_images):
     a = pile_images["C"]
     assert np.array_equal(DLED(num_threads=1)(a), DLED(num_threads=2)(a))

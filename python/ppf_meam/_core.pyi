@@ -15,6 +15,7 @@ __all__ = [
     "RayScene",
     "RefineTargets",
     "SurfaceSamples",
+    "edges_from_blocks",
     "expose",
     "icp",
     "normals_knn",
@@ -205,6 +206,9 @@ def icp(
     num_threads: int,
 ) -> tuple[npt.NDArray[np.float64], float, float, int, bool]: ...
 def thin_edges(image: npt.NDArray[np.uint8] | npt.NDArray[np.bool_]) -> npt.NDArray[np.bool_]: ...
+def edges_from_blocks(
+    blocks: npt.NDArray[np.float32], block: int, threshold: float, height: int, width: int, thin: bool
+) -> npt.NDArray[np.bool_]: ...
 
 def expose(
     radiance: npt.NDArray[np.float32], electrons_per_unit: float, read_noise_electrons: float, gain: float, seed: int, num_threads: int

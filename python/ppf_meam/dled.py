@@ -5,6 +5,13 @@ probability per pixel. Here the image is padded to the network's stride, the out
 binarised at ``threshold`` (the paper's e_thre, 30 / 255) and thinned to one-pixel lines by the
 8-connectivity Hilditch algorithm in the Rust core. Same interface as
 :class:`~ppf_meam.estimator.CannyEdges`: ``DLED()(gray) -> bool edge map``.
+
+A model's output comes in one of two layouts (its metadata ``output_layout``; see
+``ppf_meam_train.export``): ``probability``, the (N, 1, H, W) map, or ``logit_blocks``, the
+logits before the network's last depth-to-space, (N, b * b, H / b, W / b). The shipped model has
+the second: the Rust core compares the blocks' logits with the threshold's logit and unshuffles
+the bits in the same pass as the crop, which costs less than onnxruntime's full-resolution
+DepthToSpace and Sigmoid over floats.
 """
 
 from __future__ import annotations
@@ -15,6 +22,7 @@ from importlib import resources
 from pathlib import Path
 
 import numpy as np
+from scipy.special import expit
 
 from . import _core
 from ._core import ModelFileError
@@ -78,6 +86,11 @@ class DLED:
         meta = self._session.get_modelmeta().custom_metadata_map
         self.stride = int(meta.get("stride", 8))
         self.variant = meta.get("variant", "unknown")
+        layout = meta.get("output_layout", "probability")
+        #: Pixels per side of the output's cells (1: the output is the probability map itself).
+        self.output_block = int(meta.get("output_block", 1)) if layout == "logit_blocks" else 1
+        if layout not in ("probability", "logit_blocks") or not 1 <= self.output_block <= self.stride or self.stride % self.output_block:
+            raise ModelFileError(f"`model_path`: {path} has an output this version cannot read (layout {layout!r}, block {meta.get('output_block')!r}, stride {self.stride})")
         self.path = path
         self.threshold = float(threshold)
         self.thin = bool(thin)
@@ -86,8 +99,9 @@ class DLED:
     def __repr__(self) -> str:
         return f"DLED(variant={self.variant!r}, stride={self.stride}, threshold={self.threshold:.3f}, thin={self.thin}, path={str(self.path)!r})"
 
-    def probability(self, gray: np.ndarray) -> np.ndarray:
-        """The network's edge probability (H, W) float32 in [0, 1] for a gray image."""
+    def _run(self, gray: np.ndarray) -> tuple[np.ndarray, int, int]:
+        """The network's raw output (C, rows, cols) for a gray image padded to the stride, and
+        the image's height and width."""
         if not isinstance(gray, np.ndarray) or gray.ndim != 2 or gray.size == 0:
             raise InvalidInputError(f"`gray` must be a non-empty (H, W) gray image, got {getattr(gray, 'shape', type(gray))}")
         if gray.dtype == np.uint8:
@@ -105,8 +119,25 @@ class DLED:
             # Reflect so the border does not look like an edge to the network.
             x = np.pad(x, ((0, ph), (0, pw)), mode="reflect" if min(h, w) > max(ph, pw) else "edge")
         out = self._session.run([self._output], {self._input: x[None, None]})[0]
-        return np.ascontiguousarray(out[0, 0, :h, :w], dtype=np.float32)
+        b = self.output_block
+        expected = (1, b * b, x.shape[0] // b, x.shape[1] // b)
+        if out.shape != expected or out.dtype != np.float32:
+            raise ModelFileError(f"`model_path`: {self.path} gave an output of shape {out.shape} ({out.dtype}), expected {expected} float32")
+        return out[0], h, w
+
+    def probability(self, gray: np.ndarray) -> np.ndarray:
+        """The network's edge probability (H, W) float32 in [0, 1] for a gray image."""
+        (out, h, w), b = self._run(gray), self.output_block
+        if b > 1:  # unshuffle the cells (depth-to-space, mode CRD), then the sigmoid
+            rows, cols = out.shape[1:]
+            out = expit(out.reshape(b, b, rows, cols).transpose(2, 0, 3, 1).reshape(1, rows * b, cols * b))
+        return np.ascontiguousarray(out[0, :h, :w], dtype=np.float32)
 
     def __call__(self, gray: np.ndarray) -> np.ndarray:
-        edges = self.probability(gray) > self.threshold
-        return thin_edges(edges) if self.thin else edges
+        if self.output_block == 1:
+            edges = self.probability(gray) > self.threshold
+            return thin_edges(edges) if self.thin else edges
+        out, h, w = self._run(gray)
+        # The sigmoid is monotone: probability > threshold where the logit > logit(threshold).
+        logit = float(np.log(self.threshold / (1.0 - self.threshold)))
+        return _core.edges_from_blocks(out, self.output_block, logit, h, w, self.thin)

@@ -9,7 +9,7 @@ import torch
 from _synth import write_captured
 
 from ppf_meam_train.cli import main
-from ppf_meam_train.export import export_onnx, load_onnx_net, onnx_parity, read_metadata
+from ppf_meam_train.export import LAYOUTS, export_onnx, load_onnx_net, onnx_parity, probability_of, read_metadata
 from ppf_meam_train.nets import build_net
 
 
@@ -22,24 +22,41 @@ def _perturbed_compact():
     return net.eval()
 
 
-def test_export_parity_dynamic_shapes_and_metadata(tmp_path):
+@pytest.mark.parametrize("layout", ["logit_blocks", "probability"])
+def test_export_parity_dynamic_shapes_and_metadata(tmp_path, layout):
     net = _perturbed_compact()
-    path = export_onnx(net, tmp_path / "m.onnx", metadata={"training_command": "ppf-meam-train train x"})
+    path = export_onnx(net, tmp_path / "m.onnx", metadata={"training_command": "ppf-meam-train train x"}, layout=layout)
     assert onnx_parity(net, path, shapes=((1, 1, 64, 96), (2, 1, 40, 56), (1, 1, 128, 8))) < 1e-4
     model = onnx.load(str(path))
-    assert [i.name for i in model.graph.input] == ["image"] and [o.name for o in model.graph.output] == ["edges"]
+    assert [i.name for i in model.graph.input] == ["image"] and [o.name for o in model.graph.output] == [LAYOUTS[layout]]
     dims = model.graph.input[0].type.tensor_type.shape.dim
     assert dims[1].dim_value == 1 and all(d.dim_param for d in (dims[0], dims[2], dims[3]))
     assert max(o.version for o in model.opset_import if o.domain in ("", "ai.onnx")) >= 17
     meta = read_metadata(path)
     assert meta["variant"] == "compact" and meta["stride"] == "8" and meta["training_command"] == "ppf-meam-train train x"
     assert json.loads(meta["net_config"]) == net.config()
+    assert meta["output_layout"] == layout and meta["output_block"] == ("4" if layout == "logit_blocks" else "1")
     assert not list(tmp_path.glob(".*"))
-    # Outputs are probabilities.
-    y = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"]).run(None, {"image": np.random.rand(1, 1, 16, 16).astype(np.float32)})[0]
-    assert y.dtype == np.float32 and 0 <= y.min() and y.max() <= 1
+    # Probabilities, or the logits of 4 x 4 cells whose unshuffled sigmoid is the probability.
+    x = np.random.rand(1, 1, 16, 24).astype(np.float32)
+    y = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"]).run(None, {"image": x})[0]
+    assert y.shape == ((1, 16, 4, 6) if layout == "logit_blocks" else (1, 1, 16, 24))
+    with torch.no_grad():
+        np.testing.assert_allclose(probability_of(y, meta), net(torch.from_numpy(x)).numpy(), atol=1e-5)
     with pytest.raises(ValueError, match="opset"):
         export_onnx(net, tmp_path / "old.onnx", opset=13)
+    with pytest.raises(ValueError, match="layout"):
+        export_onnx(net, tmp_path / "odd.onnx", layout="blocks")
+
+
+def test_an_exported_model_exports_again_in_the_other_layout_with_its_record(tmp_path):
+    net = _perturbed_compact()
+    first = export_onnx(net, tmp_path / "p.onnx", metadata={"training_command": "ppf-meam-train train x", "epochs": 7}, layout="probability")
+    again = tmp_path / "b.onnx"
+    assert main(["export", str(first), str(again)]) == 0  # includes the parity check
+    meta = read_metadata(again)
+    assert meta["output_layout"] == "logit_blocks" and meta["training_command"] == "ppf-meam-train train x" and meta["epochs"] == "7"
+    assert all(torch.equal(a, b) for a, b in zip(net.state_dict().values(), load_onnx_net(again).state_dict().values()))
 
 
 def test_an_exported_model_loads_back_as_the_same_network(tmp_path):
@@ -110,12 +127,13 @@ def test_cli_train_export_evaluate(tmp_path, capsys):
     assert all(torch.equal(a, b) for a, b in zip(start.state_dict().values(), tuned_net.state_dict().values()))
 
 
-def test_an_exported_model_runs_in_the_runtime_detector_with_the_same_edges(tmp_path):
+@pytest.mark.parametrize("layout", ["logit_blocks", "probability"])
+def test_an_exported_model_runs_in_the_runtime_detector_with_the_same_edges(tmp_path, layout):
     dled = pytest.importorskip("ppf_meam.dled", reason="the runtime package ppf-meam is not installed")
     net = _perturbed_compact()
-    path = export_onnx(net, tmp_path / "m.onnx")
+    path = export_onnx(net, tmp_path / "m.onnx", layout=layout)
     det = dled.DLED(path, num_threads=1)
-    assert (det.variant, det.stride) == ("compact", 8)
+    assert (det.variant, det.stride, det.output_block) == ("compact", 8, 4 if layout == "logit_blocks" else 1)
     # A gray image of blocks and noise whose size is no multiple of the stride: the runtime
     # pads it (reflecting) and crops the output back.
     rng = np.random.default_rng(3)
@@ -133,3 +151,23 @@ def test_an_exported_model_runs_in_the_runtime_detector_with_the_same_edges(tmp_
     assert edges.dtype == bool and edges.shape == (h, w) and 0 < edges.sum() < edges.size
     np.testing.assert_array_equal(edges, dled.thin_edges(p > det.threshold))
     np.testing.assert_array_equal(dled.DLED(path, thin=False, num_threads=1)(img), p > det.threshold)
+
+
+def test_the_runtime_refuses_an_output_layout_it_cannot_read(tmp_path):
+    dled = pytest.importorskip("ppf_meam.dled", reason="the runtime package ppf-meam is not installed")
+    model = onnx.load(str(export_onnx(_perturbed_compact(), tmp_path / "m.onnx")))
+    for key, value in (("output_layout", "rgb_blocks"), ("output_block", "3")):
+        odd = onnx.ModelProto()
+        odd.CopyFrom(model)
+        next(p for p in odd.metadata_props if p.key == key).value = value
+        onnx.save(odd, str(tmp_path / "odd.onnx"))
+        with pytest.raises(dled.ModelFileError, match="cannot read"):
+            dled.DLED(tmp_path / "odd.onnx")
+    # Metadata that names 4 x 4 cells on a model with 1-pixel output: refused when it runs.
+    odd = onnx.ModelProto()
+    odd.CopyFrom(onnx.load(str(export_onnx(_perturbed_compact(), tmp_path / "p.onnx", layout="probability"))))
+    next(p for p in odd.metadata_props if p.key == "output_layout").value = "logit_blocks"
+    next(p for p in odd.metadata_props if p.key == "output_block").value = "4"
+    onnx.save(odd, str(tmp_path / "odd.onnx"))
+    with pytest.raises(dled.ModelFileError, match="gave an output of shape"):
+        dled.DLED(tmp_path / "odd.onnx")(np.zeros((16, 16), np.uint8))

@@ -241,6 +241,75 @@ pub fn hilditch<T: Binary>(image: &[T], width: usize, height: usize) -> Result<V
     Ok(out)
 }
 
+/// The binary edge map of a network output left as depth-to-space blocks: `blocks` holds
+/// `block * block` planes of `rows x cols` cells (C-order), and plane `dy * block + dx` is the
+/// pixel at offset `(dy, dx)` of each `block x block` cell (ONNX DepthToSpace, mode CRD; torch's
+/// `pixel_shuffle`). Returns the top-left `height x width` pixels of the unshuffled map, 1 where
+/// the value exceeds `threshold` (NaN never does), ready for [`hilditch`].
+///
+/// An edge network ends in a 1/4-resolution map with one plane per pixel of a 4 x 4 cell;
+/// leaving the depth-to-space (and the sigmoid, a monotone map: threshold its inverse) to this
+/// one pass spares onnxruntime a full-resolution transpose of floats.
+///
+/// ```
+/// use ppf_core::thinning::blocks_above;
+/// // Two 2 x 2 cells side by side: plane k is the pixel (k / 2, k % 2) of each cell.
+/// let planes = [1.0, 0.0, /* (0, 0) */ 0.0, 0.0, /* (0, 1) */ 0.0, 0.0, /* (1, 0) */ 0.0, 1.0 /* (1, 1) */];
+/// let map = blocks_above(&planes, 2, 1, 2, 0.5, 2, 3).unwrap();
+/// assert_eq!(map, vec![1, 0, 0, /* second row */ 0, 0, 0]);
+/// ```
+pub fn blocks_above(
+    blocks: &[f32],
+    block: usize,
+    rows: usize,
+    cols: usize,
+    threshold: f32,
+    height: usize,
+    width: usize,
+) -> Result<Vec<u8>> {
+    if block == 0 || block > 64 {
+        return Err(invalid("block", format!("must lie in 1..=64, got {block}")));
+    }
+    let cells = rows.checked_mul(cols);
+    if cells.and_then(|c| c.checked_mul(block * block)) != Some(blocks.len()) {
+        return Err(invalid(
+            "blocks",
+            format!(
+                "expected {} planes of {rows} x {cols} cells, got {} values",
+                block * block,
+                blocks.len()
+            ),
+        ));
+    }
+    // rows * block and cols * block cannot overflow: rows * cols * block^2 did not.
+    if height > rows * block || width > cols * block {
+        return Err(invalid(
+            "height",
+            format!(
+                "the map of {height} x {width} pixels does not fit {rows} x {cols} cells of {block} px"
+            ),
+        ));
+    }
+    let plane = rows * cols;
+    let mut out = vec![0u8; height * width];
+    for (y, out_row) in out.chunks_exact_mut(width.max(1)).enumerate().take(height) {
+        let (cell_row, dy) = (y / block, y % block);
+        // The `block` planes of this pixel row, each read along its cell row.
+        let sources: Vec<&[f32]> = (0..block)
+            .map(|dx| {
+                let start = (dy * block + dx) * plane + cell_row * cols;
+                &blocks[start..start + cols]
+            })
+            .collect();
+        for (cell, pixels) in out_row.chunks_mut(block).enumerate() {
+            for (px, source) in pixels.iter_mut().zip(&sources) {
+                *px = (source[cell] > threshold) as u8;
+            }
+        }
+    }
+    Ok(out)
+}
+
 /// The lowest bit of each of 8 bytes, byte k to bit k.
 #[inline]
 fn low_bits(bytes: &[u8]) -> u64 {
@@ -665,5 +734,54 @@ mod tests {
         assert!(err.to_string().contains("`image`"), "{err}");
         assert!(hilditch(&[0u8; 4], usize::MAX, 2).is_err());
         assert!(hilditch::<u8>(&[], 0, 5).unwrap().is_empty());
+    }
+
+    #[test]
+    fn blocks_unshuffle_like_depth_to_space_and_crop() {
+        // Values that name their plane and cell, so that every pixel is checked for its source.
+        let (block, rows, cols) = (4, 3, 5);
+        let value = |k: usize, r: usize, c: usize| (k * 100 + r * 10 + c) as f32;
+        let mut blocks = vec![0.0; block * block * rows * cols];
+        for k in 0..block * block {
+            for r in 0..rows {
+                for c in 0..cols {
+                    blocks[(k * rows + r) * cols + c] = value(k, r, c);
+                }
+            }
+        }
+        let (height, width) = (10, 19); // cropped: the cells cover 12 x 20
+        for threshold in [-1.0, 555.0, 1e9, f32::NAN] {
+            let map = blocks_above(&blocks, block, rows, cols, threshold, height, width).unwrap();
+            assert_eq!(map.len(), height * width);
+            for y in 0..height {
+                for x in 0..width {
+                    let v = value((y % block) * block + x % block, y / block, x / block);
+                    assert_eq!(
+                        map[y * width + x],
+                        (v > threshold) as u8,
+                        "({y}, {x}) at {threshold}"
+                    );
+                }
+            }
+        }
+        // A NaN output is never an edge.
+        blocks[0] = f32::NAN;
+        assert_eq!(
+            blocks_above(&blocks, block, rows, cols, -1.0, 1, 1).unwrap(),
+            vec![0]
+        );
+    }
+
+    #[test]
+    fn blocks_of_the_wrong_size_are_refused() {
+        let err = blocks_above(&[0.0; 15], 2, 2, 2, 0.0, 4, 4).unwrap_err();
+        assert!(err.to_string().contains("`blocks`"), "{err}");
+        let err = blocks_above(&[0.0; 16], 2, 2, 2, 0.0, 5, 4).unwrap_err();
+        assert!(err.to_string().contains("does not fit"), "{err}");
+        assert!(blocks_above(&[], 0, 0, 0, 0.0, 0, 0).is_err());
+        assert!(blocks_above(&[], 1 << 40, 0, 0, 0.0, 0, 0).is_err());
+        assert!(blocks_above(&[0.0; 16], 2, 2, 2, 0.0, 0, 0)
+            .unwrap()
+            .is_empty());
     }
 }

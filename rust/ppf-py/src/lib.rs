@@ -905,6 +905,63 @@ fn window_average_depth<'py>(
         .into_pyarray(py))
 }
 
+/// An edge network's output left as depth-to-space blocks, `(block * block, rows, cols)`
+/// float32 (plane `dy * block + dx` is the pixel `(dy, dx)` of each cell, ONNX DepthToSpace
+/// mode CRD), binarised above `threshold`, cropped to `(height, width)` and, with `thin`,
+/// Hilditch-thinned: the bool edge map of [`thin_edges`] in one pass without the
+/// full-resolution float map.
+#[pyfunction]
+#[pyo3(signature = (blocks, block, threshold, height, width, thin))]
+fn edges_from_blocks<'py>(
+    py: Python<'py>,
+    blocks: PyReadonlyArray3<f32>,
+    block: usize,
+    threshold: f32,
+    height: usize,
+    width: usize,
+    thin: bool,
+) -> PyResult<Bound<'py, PyArray2<bool>>> {
+    let v = blocks.as_array();
+    let (planes, rows, cols) = v.dim();
+    if block == 0 || block > 64 {
+        return Err(bad("block", format!("must lie in 1..=64, got {block}")));
+    }
+    if planes != block * block {
+        return Err(bad(
+            "blocks",
+            format!(
+                "expected {} planes for blocks of {block} px, got {planes}",
+                block * block
+            ),
+        ));
+    }
+    let copy: Vec<f32>;
+    let values = match v.as_slice() {
+        Some(s) => s,
+        None => {
+            copy = v.iter().copied().collect();
+            &copy
+        }
+    };
+    let out = py
+        .detach(|| {
+            let map = ppf_core::thinning::blocks_above(
+                values, block, rows, cols, threshold, height, width,
+            )?;
+            if thin {
+                ppf_core::thinning::hilditch(&map, width, height)
+            } else {
+                Ok(map)
+            }
+        })
+        .map_err(to_py)?;
+    Ok(
+        Array2::from_shape_vec((height, width), out.into_iter().map(|v| v != 0).collect())
+            .map_err(|e| bad("blocks", e))?
+            .into_pyarray(py),
+    )
+}
+
 /// 8-bit camera image of a radiance image: Poisson shot noise, Gaussian read noise, gain,
 /// rounding; one random stream per row of `seed`.
 #[pyfunction]
@@ -1377,6 +1434,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(tangents, m)?)?;
     m.add_function(wrap_pyfunction!(icp, m)?)?;
     m.add_function(wrap_pyfunction!(thin_edges, m)?)?;
+    m.add_function(wrap_pyfunction!(edges_from_blocks, m)?)?;
     m.add_function(wrap_pyfunction!(expose, m)?)?;
     m.add("InvalidInputError", m.py().get_type::<InvalidInputError>())?;
     m.add("ModelFileError", m.py().get_type::<ModelFileError>())?;

@@ -91,12 +91,15 @@ def _cmd_train(a: argparse.Namespace) -> int:
 
 
 def _cmd_export(a: argparse.Namespace) -> int:
-    from .export import export_checkpoint, onnx_parity
+    from .export import export_checkpoint, load_onnx_net, onnx_parity, reexport_onnx
     from .train import load_checkpoint
 
-    path = export_checkpoint(a.checkpoint, a.out, opset=a.opset)
+    if str(a.checkpoint).endswith(".onnx"):
+        path = reexport_onnx(a.checkpoint, a.out, opset=a.opset, layout=a.layout)
+    else:
+        path = export_checkpoint(a.checkpoint, a.out, opset=a.opset, layout=a.layout)
     if a.check:
-        net, _ = load_checkpoint(a.checkpoint)
+        net = load_onnx_net(a.checkpoint) if str(a.checkpoint).endswith(".onnx") else load_checkpoint(a.checkpoint)[0]
         diff = onnx_parity(net, path)
         logging.getLogger("ppf_meam_train").info("torch vs onnxruntime: max abs difference %.2e", diff)
         if diff >= 1e-4:
@@ -165,12 +168,15 @@ def build_parser() -> argparse.ArgumentParser:
     _add_train_options(t)
     t.set_defaults(func=_cmd_train)
 
-    e = sub.add_parser("export", help="export a checkpoint to ONNX", description=(
-        "Write an ONNX model: input 'image' (N,1,H,W) float32 gray/255, output 'edges' (N,1,H,W) probability; N, H, W "
-        "dynamic, H and W multiples of the stride in the metadata. Written atomically."))
-    e.add_argument("checkpoint")
+    e = sub.add_parser("export", help="export a checkpoint (or an exported model, again) to ONNX", description=(
+        "Write an ONNX model: input 'image' (N,1,H,W) float32 gray/255; output 'edge_logits' (N,b*b,H/b,W/b), the logits before the "
+        "net's last depth-to-space (layout logit_blocks, the default where the net has one: the runtime unshuffles and thresholds "
+        "them), or 'edges' (N,1,H,W) probability (layout probability); N, H, W dynamic, H and W multiples of the stride in the "
+        "metadata. Written atomically. CHECKPOINT may be an exported .onnx: its weights and training record, exported again."))
+    e.add_argument("checkpoint", help="a training checkpoint (.pt) or a model exported by ppf-meam-train (.onnx)")
     e.add_argument("out", help="output .onnx file")
     e.add_argument("--opset", type=int, default=18, help="ONNX opset, >= 17 (default 18)")
+    e.add_argument("--layout", choices=("logit_blocks", "probability"), default=None, help="the output's layout (default: logit_blocks where the net ends in a depth-to-space)")
     e.add_argument("--check", action=argparse.BooleanOptionalAction, default=True, help="compare with onnxruntime, fail at max abs diff >= 1e-4 (default on)")
     e.set_defaults(func=_cmd_export)
 

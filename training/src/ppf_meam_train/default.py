@@ -188,9 +188,13 @@ of the down / flat / up-convolution family (Simo-Serra et al. 2016). Written by
 - input `image`: (N, 1, H, W) float32, gray / 255 in [0, 1]; H and W multiples of the stride (8):
   pad at the bottom and right (the runtime reflects; the scores below replicate the edge) and
   crop the output back;
-- output `edges`: (N, 1, H, W) float32 edge probability in [0, 1]; binarise at 30 / 255 (DLED's
-  e_thre), then thin;
-- ONNX opset 18; `metadata_props`: variant, stride, net_config, threshold, training_command, ...
+- output `edge_logits`: (N, 16, H / 4, W / 4) float32, the logits before the net's last
+  depth-to-space (`output_layout` logit_blocks, `output_block` 4): channel 4 dy + dx is the pixel
+  (dy, dx) of each 4 x 4 cell (ONNX DepthToSpace mode CRD) and the edge probability is the
+  sigmoid of the unshuffled map; binarise at 30 / 255 (DLED's e_thre: the runtime compares the
+  logits with its logit, -2.015, while it unshuffles them), then thin;
+- ONNX opset 18; `metadata_props`: variant, stride, net_config, threshold, output_layout,
+  output_block, training_command, ...
 
 Network: `{json.dumps(m['net'])}`, {m['parameters']:,} parameters, {m['size_bytes'] / 1024:.0f} KB.
 onnxruntime, {ms['threads']} threads, one 1280 x 1024 frame: {ms['min']:.1f} ms (min), {ms['median']:.1f} ms

@@ -54,12 +54,14 @@ class OnnxEdgeModel:
         self.thinning = thinning
 
     def prob(self, gray: np.ndarray) -> np.ndarray:
+        from .export import probability_of
+
         h, w = gray.shape
         x = to_input(gray)
         ph, pw = (-h) % self.stride, (-w) % self.stride
         if ph or pw:
             x = np.pad(x, ((0, ph), (0, pw)), mode="edge")
-        return self.session.run(["edges"], {"image": x[None, None]})[0][0, 0, :h, :w]
+        return probability_of(self.session.run(None, {"image": x[None, None]})[0], self.metadata)[0, 0, :h, :w]
 
     def __call__(self, gray: np.ndarray) -> np.ndarray:
         e = binarize(self.prob(gray), self.threshold)

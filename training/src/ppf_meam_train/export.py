@@ -1,15 +1,28 @@
 """ONNX export of a trained edge network, and a parity check against onnxruntime.
 
 The exported model has one input ``image``: ``(N, 1, H, W)`` float32 gray / 255 in [0, 1], and one
-output ``edges``: ``(N, 1, H, W)`` float32 edge probability in [0, 1]. N, H and W are dynamic; H
-and W must be multiples of the ``stride`` stored in the model's metadata (pad, run, crop back).
-``metadata_props`` also name the ``variant``, the network's ``net_config`` (JSON), the
-``training_command``, the suggested binarisation ``threshold`` (DLED's 30 / 255) and the
-``ground_truth`` rule it was trained on.
+output in one of two layouts (metadata ``output_layout``):
+
+``probability``
+    ``edges``: ``(N, 1, H, W)`` float32 edge probability in [0, 1].
+``logit_blocks`` (the default for nets that end in a depth-to-space, as the compact one)
+    ``edge_logits``: ``(N, b * b, H / b, W / b)`` float32, the logits before the last
+    depth-to-space (``b`` = metadata ``output_block``): channel ``dy * b + dx`` is the pixel
+    ``(dy, dx)`` of each ``b x b`` cell (ONNX DepthToSpace mode CRD, torch's ``pixel_shuffle``),
+    and the probability is the sigmoid of the unshuffled map (:func:`probability_of`). The
+    runtime thresholds the blocks' logits and unshuffles them in one pass; onnxruntime's
+    DepthToSpace and Sigmoid over the full-resolution floats cost more (about 6 of 38 ms per
+    1280 x 1024 frame on 2 cores).
+
+N, H and W are dynamic; H and W must be multiples of the ``stride`` stored in the model's
+metadata (pad, run, crop back). ``metadata_props`` also name the ``variant``, the network's
+``net_config`` (JSON), the ``training_command``, the suggested binarisation ``threshold``
+(DLED's 30 / 255) and the ``ground_truth`` rule it was trained on.
 """
 
 from __future__ import annotations
 
+import copy
 import json
 import logging
 import os
@@ -24,16 +37,22 @@ from . import __version__
 from .metrics import E_THRE
 from .nets import EdgeNet
 
-__all__ = ["DEFAULT_OPSET", "export_checkpoint", "export_onnx", "load_onnx_net", "onnx_parity", "read_metadata"]
+__all__ = ["DEFAULT_OPSET", "LAYOUTS", "export_checkpoint", "export_onnx", "load_onnx_net", "onnx_parity", "probability_of", "read_metadata", "reexport_onnx"]
 
 logger = logging.getLogger(__name__)
 
 DEFAULT_OPSET = 18
 INPUT_NAME = "image"
-OUTPUT_NAME = "edges"
+#: Output layout -> the output's name.
+LAYOUTS = {"probability": "edges", "logit_blocks": "edge_logits"}
 
 
-def _torch_export(net: EdgeNet, path: Path, opset: int) -> None:
+def _torch_export(net: EdgeNet, path: Path, opset: int, layout: str) -> None:
+    if layout == "logit_blocks":
+        # The same module with `block_logits` as its forward: the parameters keep their names
+        # (load_onnx_net reads them back by name), which a wrapper module would prefix.
+        net = copy.copy(net)
+        net.forward = net.block_logits  # type: ignore[method-assign]
     s = net.stride
     x = torch.zeros(1, 1, 4 * s, 5 * s)
     h, w = torch.export.Dim("h_blocks", min=1), torch.export.Dim("w_blocks", min=1)
@@ -47,7 +66,7 @@ def _torch_export(net: EdgeNet, path: Path, opset: int) -> None:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             torch.onnx.export(
-                net, (x,), os.fspath(path), input_names=[INPUT_NAME], output_names=[OUTPUT_NAME], opset_version=opset,
+                net, (x,), os.fspath(path), input_names=[INPUT_NAME], output_names=[LAYOUTS[layout]], opset_version=opset,
                 dynamic_shapes=shapes, dynamo=True, external_data=False, verbose=False,
             )
     finally:
@@ -55,20 +74,32 @@ def _torch_export(net: EdgeNet, path: Path, opset: int) -> None:
             q.setLevel(lv)
 
 
-def export_onnx(net: EdgeNet, out: str | os.PathLike[str], *, opset: int = DEFAULT_OPSET, metadata: dict[str, Any] | None = None) -> Path:
+def export_onnx(net: EdgeNet, out: str | os.PathLike[str], *, opset: int = DEFAULT_OPSET, metadata: dict[str, Any] | None = None, layout: str | None = None) -> Path:
     """Export ``net`` (moved to CPU, eval mode) to ``out`` atomically; returns the path.
 
-    ``metadata`` entries are added to ``metadata_props`` (values converted with ``str``)."""
+    ``layout``: the output's, ``probability`` or ``logit_blocks`` (see the module docstring;
+    default: ``logit_blocks`` for a net whose logits end in a depth-to-space, else
+    ``probability``). ``metadata`` entries are added to ``metadata_props`` (values converted
+    with ``str``)."""
     import onnx
 
     if opset < 17:
         raise ValueError(f"`opset` must be >= 17, got {opset}")
+    if layout is None:
+        layout = "logit_blocks" if net.out_block > 1 else "probability"
+    if layout not in LAYOUTS:
+        raise ValueError(f"`layout` must be one of {sorted(LAYOUTS)}, got {layout!r}")
+    b = net.out_block if layout == "logit_blocks" else 1
+    output_text = {
+        "probability": "edges: (N, 1, H, W) float32 edge probability",
+        "logit_blocks": f"edge_logits: (N, {b * b}, H / {b}, W / {b}) float32 logits before depth-to-space (mode CRD, block {b}); probability = sigmoid",
+    }[layout]
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
     net = net.cpu().eval()
     try:
-        _torch_export(net, tmp, opset)
+        _torch_export(net, tmp, opset, layout)
         model = onnx.load(os.fspath(tmp))
         props = {
             "variant": net.variant,
@@ -76,7 +107,9 @@ def export_onnx(net: EdgeNet, out: str | os.PathLike[str], *, opset: int = DEFAU
             "net_config": json.dumps(net.config(), sort_keys=True),
             "threshold": f"{E_THRE:.6f}",
             "input": f"{INPUT_NAME}: (N, 1, H, W) float32 gray / 255, H and W multiples of stride",
-            "output": f"{OUTPUT_NAME}: (N, 1, H, W) float32 edge probability",
+            "output": output_text,
+            "output_layout": layout,
+            "output_block": str(b),
             "ground_truth": "cv2.Canny(well-lit gray, 50, 100), reused for darker shots",
             "producer": f"ppf-meam-train {__version__}",
             **{k: str(v) for k, v in (metadata or {}).items()},
@@ -99,7 +132,7 @@ def export_onnx(net: EdgeNet, out: str | os.PathLike[str], *, opset: int = DEFAU
     return out
 
 
-def export_checkpoint(checkpoint: str | os.PathLike[str], out: str | os.PathLike[str], *, opset: int = DEFAULT_OPSET, extra: dict[str, Any] | None = None) -> Path:
+def export_checkpoint(checkpoint: str | os.PathLike[str], out: str | os.PathLike[str], *, opset: int = DEFAULT_OPSET, extra: dict[str, Any] | None = None, layout: str | None = None) -> Path:
     """Export the network of a training checkpoint, with its training command and history
     (epochs, loss) in the metadata."""
     from .train import load_checkpoint
@@ -112,7 +145,16 @@ def export_checkpoint(checkpoint: str | os.PathLike[str], out: str | os.PathLike
         "loss": cfg.get("loss", ""),
         **(extra or {}),
     }
-    return export_onnx(net, out, opset=opset, metadata=meta)
+    return export_onnx(net, out, opset=opset, metadata=meta, layout=layout)
+
+
+def reexport_onnx(source: str | os.PathLike[str], out: str | os.PathLike[str], *, opset: int = DEFAULT_OPSET, layout: str | None = None) -> Path:
+    """Export the network of an exported model again (e.g. in another output ``layout``), with
+    the same weights and the source's record of how it was trained (training command, epochs,
+    data, ...) in the metadata."""
+    regenerated = {"variant", "stride", "net_config", "input", "output", "output_layout", "output_block", "producer"}
+    kept = {k: v for k, v in read_metadata(source).items() if k not in regenerated}
+    return export_onnx(load_onnx_net(source), out, opset=opset, metadata=kept, layout=layout)
 
 
 def read_metadata(path: str | os.PathLike[str]) -> dict[str, str]:
@@ -162,22 +204,35 @@ def load_onnx_net(path: str | os.PathLike[str]) -> EdgeNet:
     return net.eval()
 
 
+def probability_of(output: np.ndarray, metadata: dict[str, str]) -> np.ndarray:
+    """The ``(N, 1, H, W)`` edge probability of a model's output, given its metadata (a
+    ``logit_blocks`` output is unshuffled and put through the sigmoid)."""
+    if metadata.get("output_layout", "probability") == "probability":
+        return output
+    b = int(metadata["output_block"])
+    n, _, rows, cols = output.shape
+    z = output.reshape(n, b, b, rows, cols).transpose(0, 3, 1, 4, 2).reshape(n, 1, rows * b, cols * b)
+    return (0.5 + 0.5 * np.tanh(0.5 * z)).astype(np.float32)  # the sigmoid, without exp's overflow
+
+
 def onnx_parity(net: EdgeNet, path: str | os.PathLike[str], *, shapes: tuple[tuple[int, int, int, int], ...] = ((1, 1, 64, 96), (2, 1, 40, 56)), seed: int = 0, threads: int = 1) -> float:
     """Largest absolute difference between torch and onnxruntime outputs on random inputs of
-    the given shapes (each H, W a multiple of the stride)."""
+    the given shapes (each H, W a multiple of the stride): probabilities, or logits for a
+    ``logit_blocks`` model."""
     import onnxruntime as ort
 
     so = ort.SessionOptions()
     so.intra_op_num_threads = threads
     sess = ort.InferenceSession(os.fspath(path), so, providers=["CPUExecutionProvider"])
+    layout = read_metadata(path).get("output_layout", "probability")
     rng = np.random.default_rng(seed)
     net = net.cpu().eval()
     worst = 0.0
     for shape in shapes:
         x = rng.random(shape, dtype=np.float32)
         with torch.no_grad():
-            ref = net(torch.from_numpy(x)).numpy()
-        got = sess.run([OUTPUT_NAME], {INPUT_NAME: x})[0]
+            ref = (net(torch.from_numpy(x)) if layout == "probability" else net.block_logits(torch.from_numpy(x))).numpy()
+        got = sess.run([LAYOUTS[layout]], {INPUT_NAME: x})[0]
         if got.shape != ref.shape:
             raise AssertionError(f"onnxruntime output shape {got.shape} differs from torch {ref.shape}")
         worst = max(worst, float(np.abs(got - ref).max()))

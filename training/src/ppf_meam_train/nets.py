@@ -2,9 +2,11 @@
 
 Every network maps a gray image ``(N, 1, H, W)`` float32 in [0, 1] to an edge probability map of
 the same shape. ``H`` and ``W`` must be multiples of the network's :attr:`stride` (pad before,
-crop after: :func:`pad_to_stride`). ``forward`` returns probabilities (sigmoid applied, as the
-exported ONNX model does); ``logits`` returns the pre-sigmoid map, which the losses use for
-numerically stable cross-entropy.
+crop after: :func:`pad_to_stride`). ``forward`` returns probabilities (sigmoid applied, as an
+export in the ``probability`` layout does); ``logits`` returns the pre-sigmoid map, which the losses use for
+numerically stable cross-entropy; ``block_logits`` the logits before the last depth-to-space,
+which the exported model leaves to the runtime (a full-resolution transpose of floats costs
+onnxruntime more than binarising the blocks costs the runtime).
 
 Variants (:data:`VARIANTS`):
 
@@ -38,6 +40,9 @@ class EdgeNet(nn.Module):
 
     variant: str = ""
     stride: int = 1
+    #: The block size of the depth-to-space that ends :meth:`logits` (1: none): the export
+    #: may leave it to the runtime (see :meth:`block_logits`).
+    out_block: int = 1
 
     def __init__(self) -> None:
         super().__init__()
@@ -47,8 +52,15 @@ class EdgeNet(nn.Module):
         """Keyword arguments that rebuild this network with :func:`build_net`."""
         return {"variant": self.variant, **self._config}
 
-    def logits(self, x: torch.Tensor) -> torch.Tensor:  # pragma: no cover - abstract
+    def block_logits(self, x: torch.Tensor) -> torch.Tensor:  # pragma: no cover - abstract
+        """The logits before the last depth-to-space: ``(N, out_block ** 2, H / out_block,
+        W / out_block)``, channel ``dy * out_block + dx`` holding the pixel ``(dy, dx)`` of each
+        cell (``pixel_shuffle`` / ONNX DepthToSpace mode CRD)."""
         raise NotImplementedError
+
+    def logits(self, x: torch.Tensor) -> torch.Tensor:
+        z = self.block_logits(x)
+        return F.pixel_shuffle(z, self.out_block) if self.out_block > 1 else z
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return torch.sigmoid(self.logits(x))
@@ -82,7 +94,7 @@ class PaperNet(EdgeNet):
         ]
         self.body = nn.Sequential(*layers)
 
-    def logits(self, x: torch.Tensor) -> torch.Tensor:
+    def block_logits(self, x: torch.Tensor) -> torch.Tensor:
         return self.body(x)
 
 
@@ -108,6 +120,7 @@ class CompactNet(EdgeNet):
 
     variant = "compact"
     stride = 8
+    out_block = 4
 
     def __init__(self, *, width: int = 16, width8: int = 24, pre4: int = 0, flat8: int = 2, flat4: int = 1, head_kernel: int = 1, local_norm: bool = True) -> None:
         super().__init__()
@@ -136,7 +149,7 @@ class CompactNet(EdgeNet):
         self.flat4 = _flat(c4, flat4)
         self.head = nn.Conv2d(c4, 16, head_kernel, 1, head_kernel // 2)  # 16 = 4 x 4 pixels per 1/4 cell
 
-    def logits(self, x: torch.Tensor) -> torch.Tensor:
+    def block_logits(self, x: torch.Tensor) -> torch.Tensor:
         f = self.stem(x)
         if self.local_norm:
             # Local mean brightness at 1/4 resolution over 9x9 cells (36 px); borders averaged
@@ -147,7 +160,7 @@ class CompactNet(EdgeNet):
         f8 = self.flat8(self.down8(f4))
         f4 = F.relu(f4 + F.pixel_shuffle(self.up4(f8), 2))  # skip from the 1/4 level: sharper edges
         f4 = self.flat4(f4)
-        return F.pixel_shuffle(self.head(f4), 4)
+        return self.head(f4)  # 16 = 4 x 4 pixels per 1/4 cell, shuffled by `logits`
 
 
 def _flat(c: int, n: int) -> nn.Sequential:
