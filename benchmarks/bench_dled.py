@@ -1,8 +1,11 @@
 """DLED per 1280 x 1024 camera frame on the given threads, on a simulated bin image under light
 C: the whole detector as ``estimate`` calls it (``DLED()(image)``), and apart, the network with
 its binarisation (``DLED(thin=False)``) and the Hilditch thinning of that map; median and
-minimum over --repeats runs. ``--against OTHER.onnx`` times a second model in the same runs
-(alternated per repeat, so both see the same machine) and says whether its edges are the same.
+minimum over --repeats runs; and the CPU time the process spends in the half second after a
+frame, while it waits (onnxruntime's threads spinning: time the Rust core's pool, which runs
+next in ``estimate``, would lose). ``--against OTHER.onnx`` times a second model in the same
+runs (alternated per repeat, so both see the same machine) and says whether its edges are the
+same.
 
     python benchmarks/bench_dled.py [--threads 2] [--repeats 30] [--model FILE.onnx] [--against FILE.onnx]
 """
@@ -52,6 +55,11 @@ def main() -> None:
         print(f"{k}: {whole!r}")
         for name, v in times[k].items():
             print(f"  {name:20s} median {np.median(v):6.1f} ms, min {np.min(v):6.1f} ms")
+    for k, (whole, _) in detectors.items():
+        whole(image)
+        c0 = time.process_time()
+        time.sleep(0.5)
+        print(f"{k}: CPU time in the 0.5 s after a frame {(time.process_time() - c0) * 1e3:.0f} ms")
     if args.against:
         same = np.array_equal(edges["model"], edges["against"])
         ratio = np.median(times["model"]["DLED total"]) / np.median(times["against"]["DLED total"])

@@ -59,7 +59,8 @@ class DLED:
         Hilditch-thin the binarised map (default True, as the paper).
     num_threads : int or None
         onnxruntime intra-op threads (None: all cores). It shares the cores with the Rust
-        core's pool, which runs after it, never at the same time.
+        core's pool, which runs after it, never at the same time (its threads do not spin
+        after a run).
     """
 
     def __init__(self, model_path: str | os.PathLike[str] | None = None, *, threshold: float = 30 / 255, thin: bool = True, num_threads: int | None = None) -> None:
@@ -75,6 +76,9 @@ class DLED:
         opts.intra_op_num_threads = threads
         opts.inter_op_num_threads = 1
         opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        # onnxruntime's threads spin for a while after a run by default (about 0.1 s of CPU on
+        # a 2-core machine): time taken from the Rust core's pool, which runs right after.
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
         try:
             self._session = ort.InferenceSession(str(path), sess_options=opts, providers=["CPUExecutionProvider"])
         except Exception as e:  # onnxruntime raises its own exception types for damaged files

@@ -41,3 +41,16 @@ def test_unknown_variant_and_padding():
         CompactNet(width=0)
     x, hw = pad_to_stride(torch.rand(1, 1, 13, 17), 8)
     assert x.shape[-2:] == (16, 24) and hw == (13, 17)
+
+
+def test_the_compact_up_step_is_the_1x1_conv_and_depth_to_space_it_stands_for():
+    import torch.nn.functional as F
+
+    torch.manual_seed(1)
+    net = build_net("compact", width=8, width8=12).eval()
+    with torch.no_grad():
+        net.up4.bias.normal_()  # a bias that differs per pixel of the 2 x 2 cell
+        f8 = torch.relu(torch.randn(2, 12, 5, 7))
+        assert torch.allclose(net._up(f8), F.pixel_shuffle(net.up4(f8), 2), atol=1e-5)
+        w, b = CompactNet.up_of_transposed(CompactNet.up_transposed(net.up4.weight, net.up4.bias))
+    assert torch.equal(w, net.up4.weight) and torch.equal(b, net.up4.bias)

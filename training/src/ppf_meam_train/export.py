@@ -11,8 +11,8 @@ output in one of two layouts (metadata ``output_layout``):
     ``(dy, dx)`` of each ``b x b`` cell (ONNX DepthToSpace mode CRD, torch's ``pixel_shuffle``),
     and the probability is the sigmoid of the unshuffled map (:func:`probability_of`). The
     runtime thresholds the blocks' logits and unshuffles them in one pass; onnxruntime's
-    DepthToSpace and Sigmoid over the full-resolution floats cost more (about 6 of 38 ms per
-    1280 x 1024 frame on 2 cores).
+    DepthToSpace and Sigmoid over the full-resolution floats cost more (about a tenth of the
+    network's time per 1280 x 1024 frame on 2 cores).
 
 N, H and W are dynamic; H and W must be multiples of the ``stride`` stored in the model's
 metadata (pad, run, crop back). ``metadata_props`` also name the ``variant``, the network's
@@ -35,7 +35,7 @@ import torch
 
 from . import __version__
 from .metrics import E_THRE
-from .nets import EdgeNet
+from .nets import CompactNet, EdgeNet
 
 __all__ = ["DEFAULT_OPSET", "LAYOUTS", "export_checkpoint", "export_onnx", "load_onnx_net", "onnx_parity", "probability_of", "read_metadata", "reexport_onnx"]
 
@@ -101,6 +101,8 @@ def export_onnx(net: EdgeNet, out: str | os.PathLike[str], *, opset: int = DEFAU
     try:
         _torch_export(net, tmp, opset, layout)
         model = onnx.load(os.fspath(tmp))
+        if isinstance(net, CompactNet):
+            _name_up_weights(model)
         props = {
             "variant": net.variant,
             "stride": str(net.stride),
@@ -130,6 +132,13 @@ def export_onnx(net: EdgeNet, out: str | os.PathLike[str], *, opset: int = DEFAU
             data.unlink()
     logger.info("exported %s (%s, stride %d, opset %d): %.0f KB", out, net.variant, net.stride, opset, out.stat().st_size / 1024)
     return out
+
+
+def _name_up_weights(model: Any) -> None:
+    """Give the compact net's folded up-step weights (the one ConvTranspose's) their name."""
+    (node,) = [n for n in model.graph.node if n.op_type == "ConvTranspose"]
+    (init,) = [t for t in model.graph.initializer if t.name == node.input[1]]
+    init.name = node.input[1] = CompactNet.UP_TRANSPOSED
 
 
 def export_checkpoint(checkpoint: str | os.PathLike[str], out: str | os.PathLike[str], *, opset: int = DEFAULT_OPSET, extra: dict[str, Any] | None = None, layout: str | None = None) -> Path:
@@ -188,7 +197,9 @@ def load_onnx_net(path: str | os.PathLike[str]) -> EdgeNet:
         net = build_net(cfg.pop("variant"), **cfg)
     except (json.JSONDecodeError, AttributeError, KeyError, TypeError, ValueError) as e:
         raise ValueError(f"{path}: its `net_config` metadata {text!r} is not a network this version builds ({e})") from None
-    weights = {t.name: t for t in model.graph.initializer}
+    weights = {t.name: torch.from_numpy(numpy_helper.to_array(t).copy()) for t in model.graph.initializer}
+    if isinstance(net, CompactNet) and "up4.weight" not in weights and CompactNet.UP_TRANSPOSED in weights:
+        weights["up4.weight"], weights["up4.bias"] = CompactNet.up_of_transposed(weights[CompactNet.UP_TRANSPOSED])
     state = {}
     for name, param in net.state_dict().items():
         if name not in weights:
@@ -196,7 +207,7 @@ def load_onnx_net(path: str | os.PathLike[str]) -> EdgeNet:
                 f"{path} lacks the weights `{name}` of its network {net.config()}: the exporter folds some away (batch norm "
                 "of the paper variant, parameters that are all zero); start from the training checkpoint (.pt) instead"
             )
-        value = torch.from_numpy(numpy_helper.to_array(weights[name]).copy())
+        value = weights[name]
         if value.shape != param.shape:
             raise ValueError(f"{path}: weights `{name}` are {tuple(value.shape)}, its network needs {tuple(param.shape)}")
         state[name] = value

@@ -158,9 +158,36 @@ class CompactNet(EdgeNet):
             f = f * self.gain(1.0 / m) + self.level(torch.log(m))
         f4 = self.pre4(F.relu(f))
         f8 = self.flat8(self.down8(f4))
-        f4 = F.relu(f4 + F.pixel_shuffle(self.up4(f8), 2))  # skip from the 1/4 level: sharper edges
+        f4 = F.relu(f4 + self._up(f8))  # skip from the 1/4 level: sharper edges
         f4 = self.flat4(f4)
         return self.head(f4)  # 16 = 4 x 4 pixels per 1/4 cell, shuffled by `logits`
+
+
+    def _up(self, f8: torch.Tensor) -> torch.Tensor:
+        """``pixel_shuffle(up4(f8), 2)``, computed as the same sum in one transposed conv:
+        onnxruntime's DepthToSpace is a slow transpose outside its blocked layout (about a
+        tenth of the network's time). The 1x1 conv's bias differs per pixel of the 2 x 2 cell,
+        so it enters as the weights of one more input channel of ones."""
+        ones = f8[:, :1] * 0 + 1
+        return F.conv_transpose2d(torch.cat([f8, ones], 1), self.up_transposed(self.up4.weight, self.up4.bias), stride=2)
+
+    #: The name of :meth:`up_transposed`'s weights in an exported model (the exporter folds
+    #: them into one initializer; :func:`~ppf_meam_train.export.load_onnx_net` unfolds them).
+    UP_TRANSPOSED = "up4.transposed"
+
+    @staticmethod
+    def up_transposed(weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
+        """The transposed conv's weights ``(c8 + 1, c4, 2, 2)`` of the up step's 1x1 conv
+        (``weight`` ``(4 c4, c8, 1, 1)``, ``bias`` ``(4 c4,)``): channel ``c * 4 + dy * 2 + dx``
+        of the 1x1 conv is the pixel ``(dy, dx)`` of channel ``c``; the bias is the last input's."""
+        w = torch.cat([weight[:, :, 0, 0], bias[:, None]], 1)  # (4 c4, c8 + 1)
+        return w.t().reshape(w.shape[1], weight.shape[0] // 4, 2, 2)
+
+    @staticmethod
+    def up_of_transposed(transposed: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The inverse of :meth:`up_transposed`: the 1x1 conv's weight and bias."""
+        w = transposed.reshape(transposed.shape[0], -1).t()  # (4 c4, c8 + 1)
+        return w[:, :-1, None, None].contiguous(), w[:, -1].contiguous()
 
 
 def _flat(c: int, n: int) -> nn.Sequential:
