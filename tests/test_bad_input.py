@@ -95,7 +95,8 @@ def test_bad_surface_refinement():
                    dict(clear_evidence=1.5), dict(clear_evidence=-0.1), dict(explore_places=-1), dict(explore_places=2.0), dict(explore_radius=0.0), dict(explore_surface_candidates=-1), dict(explore_surface_candidates=1.5),
                    dict(clear_telling_edges=1.5), dict(clear_telling_edges=0.1), dict(telling_edges_floor=-0.1), dict(telling_turn_gap=float("nan")),
                    dict(blind_toss_confidence=0.6), dict(blind_toss_confidence=float("nan")), dict(min_turn_confidence=1.5), dict(min_turn_confidence=float("nan")),
-                   dict(coarse_icp_patience=-1), dict(coarse_icp_patience=1.5), dict(image_weight=-1.0), dict(image_weight=float("nan")), dict(image_reach=0.0)]:
+                   dict(coarse_icp_patience=-1), dict(coarse_icp_patience=1.5), dict(image_weight=-1.0), dict(image_weight=float("nan")), dict(image_reach=0.0),
+                   dict(polish_weight=-0.5), dict(polish_weight=float("inf")), dict(polish_max_turn_deg=-1.0)]:
         with pytest.raises(InvalidInputError, match=next(iter(kwargs))):
             SurfaceRefinement(**kwargs)
 

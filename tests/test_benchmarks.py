@@ -110,6 +110,14 @@ def test_same_poses_whatever_the_thread_count_and_a_setting_that_changes_them(ca
     assert refused.returncode != 0 and "light" in refused.stderr and "Traceback" not in refused.stderr
 
 
+def test_pose_accuracy_compares_a_setting_with_the_default(cache):
+    out = run_bench("bench_pose_accuracy.py", "--parts", "l_bracket", "--scenes", "1", "--edges", "canny", "--cache", str(cache), "--surface", "polish_weight=0")
+    default = next(line for line in out.splitlines() if " canny default: " in line)
+    other = next(line for line in out.splitlines() if " canny polish_weight=0: " in line)
+    # Polished by default, not with the setting.
+    assert "polish 0 ms" in other and "polish 0 ms" not in default and " of 5 right" in default, out
+
+
 def test_whole_dled_estimate_timing_counts_the_network(cache):
     out = run_bench(
         "bench_estimate.py", "--parts", "l_bracket", "--scenes", "1", "--repeats", "1", "--bins", "1", "--cache", str(cache), "--surface", "focus_factor=0",

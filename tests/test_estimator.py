@@ -523,7 +523,8 @@ def test_a_pose_whose_half_turn_explains_the_image_as_well_scores_lower(plate_mo
     # A ridged plate seen from its plain side: turned about its normal it looks the same.
     part, model = plate_model
     scene, truth = scene_alone(part, PLAIN_SIDE)
-    pe = PoseEstimator(model, edges=CannyEdges(), surface=part, num_threads=2)
+    # Unpolished: the outputs' polish moves the poses after they are scored.
+    pe = PoseEstimator(model, edges=CannyEdges(), surface=part, num_threads=2, config=EstimatorConfig(surface=SurfaceRefinement(polish_weight=0.0)))
     est = pe.estimate(scene)
     sr = pe.config.surface
     sight = pe._sight_lines(scene, scene, _camera_view(scene, pe.config.band_px))
@@ -638,6 +639,29 @@ def _pile_of(name: str, *, seed: int, light: str = "A", also: tuple[str, ...] = 
     T_cam_sensor = sim.rig.camera.T_cam_world @ np.linalg.inv(sim.rig.sensor.T_cam_world)
     scene = Scene(sim.images[light], sim.cloud, sim.rig.camera.K, sim.rig.camera.dist, T_cam_sensor, roi=bin_roi(sim.pile.bin, sim.rig.sensor.T_cam_world))
     return part, sim, model, pe, scene
+
+
+def test_the_outputs_are_polished_on_the_image_without_changing_their_ranks():
+    # The K outputs get one more joint ICP with the image's edge rows (SurfaceRefinement's
+    # polish): their scores, order and the candidates weighed stay; their poses move, within
+    # polish_max_turn_deg, and the right ones stay right.
+    from ppf_meam.evaluation import mssd, symmetry_transforms
+    from ppf_meam.parts import BUILTIN_SYMMETRIES
+
+    part, sim, model, polished_pe, scene = _pile_of("drilled_block", seed=3)
+    unpolished_pe = PoseEstimator(model, surface=part, num_threads=2, config=EstimatorConfig(surface=SurfaceRefinement(polish_weight=0.0)))
+    polished, unpolished = polished_pe.estimate(scene), unpolished_pe.estimate(scene)
+    assert SurfaceRefinement().polish_weight > 0 and "surface.polish" in polished.timings_ms and "surface.polish" not in unpolished.timings_ms
+    assert len(polished) == len(unpolished) == 5
+    assert [d.score for d in polished.match.detections] == [d.score for d in unpolished.match.detections]
+    assert all(np.array_equal(a.pose, b.pose) for a, b in zip(polished.candidates, unpolished.candidates))
+    turns = [pose_error(a, b)[0] for a, b in zip(polished.poses_sensor, unpolished.poses_sensor)]
+    assert max(turns) <= SurfaceRefinement().polish_max_turn_deg + 1e-6 and sum(t > 0.1 for t in turns) >= 3, turns
+    points = np.asarray(part.sample(1000, seed=0))
+    symmetries = symmetry_transforms({"symmetries_discrete": BUILTIN_SYMMETRIES["drilled_block"]})
+    right = [min(mssd(p, t, points, symmetries) for t in sim.T_sensor_model) < 0.1 * model.diameter for p in unpolished.poses_sensor]
+    still = [min(mssd(p, t, points, symmetries) for t in sim.T_sensor_model) < 0.1 * model.diameter for p in polished.poses_sensor]
+    assert sum(right) >= 4 and still == right
 
 
 def test_the_clouds_edges_find_blocks_a_dark_image_hides():

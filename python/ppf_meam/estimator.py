@@ -531,6 +531,16 @@ class SurfaceRefinement:
     DLED, lights A / B / C: drilled block 93 / 86 / 85 % of 100 poses -> 99 / 98 / 98 % of
     69 / 62 / 50; but pipe tee 99 / 95 / 94 -> 99 / 94 / 94 %, and 93 -> 86 % under D: a
     choice per part; see Measured in the README.)
+
+    Last, the K outputs, ranked and one per place, are polished (``polish_weight``;
+    0 turns it off): one more joint ICP from each, with the image's edge rows at that weight,
+    turned at most ``polish_max_turn_deg`` from where it starts; their scores and ranks, and
+    :attr:`Estimate.candidates`, stay as they were. No pose can slide into another's place or
+    rank here, so the image's pull only straightens what the blurred depth turned: on the
+    README's 20 bins per part (light A, DLED), the right poses' median rotation error fell
+    from 4.10 to 2.66 degrees (drilled block), 2.00 to 1.70 (ridged plate), 2.42 to 2.24
+    (pipe tee), 2.11 to 1.85 (L bracket), the same poses right, for 13-50 ms a scene on a loaded machine (1-3 % of the estimate) (weight 3 with
+    10 degrees: the pipe tee lost 2 right poses of 99).
     """
 
     # 4, not 3: on 60 + 80 simulated bins per part (light A, Canny) the ridged plate gained
@@ -553,6 +563,8 @@ class SurfaceRefinement:
     rounds: int = 1
     image_weight: float = 0.0
     image_reach: float = 0.05
+    polish_weight: float = 1.0
+    polish_max_turn_deg: float = 6.0
     max_icp_points: int = 1000
     coarse_icp_points: int | None = None
     coarse_icp_patience: int = 0
@@ -605,6 +617,7 @@ class SurfaceRefinement:
             "surface_sampling_fraction": (0.01, 0.5), "surface_d_angle_deg": (0.5, 45.0), "surface_seen_share": (0.0, 1.0),
             "focus_radius": (0.05, 2.0), "explore_radius": (0.05, 2.0), "focus_ref_fraction": (1e-3, 1.0),
             "min_turn_confidence": (0.0, 1.0), "image_weight": (0.0, 100.0), "image_reach": (1e-3, 1.0),
+            "polish_weight": (0.0, 100.0), "polish_max_turn_deg": (0.0, 180.0),
         }
         for name, (lo, hi) in ranges.items():
             v = getattr(self, name)
@@ -1230,34 +1243,49 @@ class PoseEstimator:
         edge_distance = cv2.distanceTransform(np.where(edges, 0, 255).astype(np.uint8), cv2.DIST_L2, 3)
         return _SecondStage(scene, surface, _core.RefineTargets(*surface, boundary, tangents), sight, edges, edge_distance)
 
+    def _refine_poses(self, starts: list[np.ndarray], stage: _SecondStage, sr: SurfaceRefinement, *, coarse: bool, image_weight: float, max_turn_deg: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Every pose of ``starts`` through surface ICP (point to point, when ``coarse``) and
+        ``rounds`` of joint surface and boundary ICP (with the image's edge rows at
+        ``image_weight``, when above 0), none turned more than ``max_turn_deg``, in parallel in
+        Rust: poses, fitness, rmse, ICP steps."""
+        if not starts:
+            return np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0), np.zeros(0, np.int64)
+        assert self._samples is not None, "the second stage runs only with a surface"
+        d, scene = self.model.diameter, stage.scene
+        image_term = (
+            (scene.K, scene.dist, np.ascontiguousarray(scene.T_cam_sensor, dtype=np.float64), np.ascontiguousarray(stage.edges), np.ascontiguousarray(stage.edge_distance, dtype=np.float32), float(sr.image_reach), float(image_weight))
+            if image_weight > 0 else None
+        )
+        return self.model._m.refine_poses(
+            self._samples, stage.targets, np.ascontiguousarray(starts, dtype=np.float64), coarse=coarse, rounds=sr.rounds,
+            coarse_distance=sr.coarse_distance * d, fine_distance=sr.fine_distance * d, boundary_distance=self.config.match.verify_distance * d,
+            max_shift=sr.max_shift * d, max_turn_deg=max_turn_deg, max_icp_points=sr.max_icp_points,
+            coarse_icp_points=sr.coarse_icp_points, coarse_icp_patience=sr.coarse_icp_patience,
+            translation_tolerance=sr.icp_tolerance * d, rotation_tolerance_deg=float(np.degrees(sr.icp_tolerance)), num_threads=as_threads(self.num_threads),
+            image=image_term,
+        )
+
+    def _polished(self, outputs: tuple, stage: _SecondStage, sr: SurfaceRefinement) -> tuple:
+        """The outputs, ranked, each polished by one more joint ICP with the image's edge rows
+        (``polish_weight``), turned at most ``polish_max_turn_deg``; scores and ranks stay."""
+        if sr.polish_weight <= 0 or not outputs:
+            return outputs
+        poses, fitness, rmse, iters = self._refine_poses([det.pose for det in outputs], stage, sr, coarse=False, image_weight=sr.polish_weight, max_turn_deg=sr.polish_max_turn_deg)
+        return tuple(
+            replace(det, pose=poses[i], icp_fitness=float(fitness[i]), icp_rmse=float(rmse[i]), icp_iterations=det.icp_iterations + int(iters[i]))
+            for i, det in enumerate(outputs)
+        )
+
     def _refine_on_surface(self, detections: tuple, stage: _SecondStage, sr: SurfaceRefinement, *, with_turns: bool = True) -> list:
         """``detections`` through the second stage, best first, all of them (``min_score`` and
         one pose per place come after; see :class:`SurfaceRefinement`); their half turns and
         nudges are tried only ``with_turns`` (turn margins are measured either way)."""
         if not detections:
             return []
-        d = self.model.diameter
-        scene, sight, edges, edge_distance, targets = stage.scene, stage.sight, stage.edges, stage.edge_distance, stage.targets
-
-        image_term = (
-            (scene.K, scene.dist, np.ascontiguousarray(scene.T_cam_sensor, dtype=np.float64), np.ascontiguousarray(edges), np.ascontiguousarray(edge_distance, dtype=np.float32), float(sr.image_reach), float(sr.image_weight))
-            if sr.image_weight > 0 else None
-        )
+        scene, sight, edges, edge_distance = stage.scene, stage.sight, stage.edges, stage.edge_distance
 
         def polish(starts: list[np.ndarray], coarse: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-            """Every pose of ``starts`` through surface ICP (point to point, when
-            ``coarse``) and ``rounds`` of joint surface and boundary ICP, in parallel in Rust."""
-            if not starts:
-                return np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0), np.zeros(0, np.int64)
-            assert self._samples is not None, "the second stage runs only with a surface"
-            return self.model._m.refine_poses(
-                self._samples, targets, np.ascontiguousarray(starts, dtype=np.float64), coarse=coarse, rounds=sr.rounds,
-                coarse_distance=sr.coarse_distance * d, fine_distance=sr.fine_distance * d, boundary_distance=self.config.match.verify_distance * d,
-                max_shift=sr.max_shift * d, max_turn_deg=sr.max_turn_deg, max_icp_points=sr.max_icp_points,
-                coarse_icp_points=sr.coarse_icp_points, coarse_icp_patience=sr.coarse_icp_patience,
-                translation_tolerance=sr.icp_tolerance * d, rotation_tolerance_deg=float(np.degrees(sr.icp_tolerance)), num_threads=as_threads(self.num_threads),
-                image=image_term,
-            )
+            return self._refine_poses(starts, stage, sr, coarse=coarse, image_weight=sr.image_weight, max_turn_deg=sr.max_turn_deg)
 
         def scored(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             """Image edge scores of ``poses`` and, per pose, of its half turns."""
@@ -1487,7 +1515,11 @@ class PoseEstimator:
             candidates = tuple(ranked)
             # Only the outputs ask for a sure side: the places searched again above are all
             # those the ranking holds, whatever their side.
-            res = replace(res, detections=self._one_per_place(ranked, surface, k_out, least_confidence=surface.min_turn_confidence))
+            outputs = self._one_per_place(ranked, surface, k_out, least_confidence=surface.min_turn_confidence)
+            t0 = time.perf_counter()
+            res = replace(res, detections=self._polished(outputs, stage, surface))
+            if surface.polish_weight > 0:
+                t["surface.polish"] = (time.perf_counter() - t0) * 1e3
         else:
             candidates = res.detections
         poses = res.poses

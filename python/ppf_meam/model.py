@@ -141,7 +141,9 @@ class Detection:
         Model -> scene transform.
     score : float
         Share of the view's model points explained by scene points (distance and direction),
-        in [0, 1]; stable denominator: the number of model points of that view.
+        in [0, 1]; stable denominator: the number of model points of that view. (From the
+        estimator's second stage: the score it ranked the pose by, before the outputs' polish;
+        see :class:`~ppf_meam.estimator.SurfaceRefinement`.)
     votes : int
         Votes of the best voting peak of the pose's cluster.
     cluster_votes : int
@@ -150,7 +152,8 @@ class Detection:
         Appearance model (view) the pose was found with (for a pose from the estimator's
         surface voting: the view the sensor sees at that pose).
     icp_fitness, icp_rmse, icp_iterations
-        ICP's outcome (zeros without refinement).
+        ICP's outcome (zeros without refinement; after the outputs' polish, its fit and the
+        steps of every ICP the pose went through).
     turn_margin : float
         Set by :class:`~ppf_meam.estimator.PoseEstimator`'s second stage: how much better the
         pose explains the image's edges than its best half turn about an axis of the part's
