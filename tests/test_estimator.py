@@ -959,7 +959,9 @@ def test_the_exploration_gives_the_same_poses_whatever_the_thread_count():
     # the thread count too.
     scores = [c.score for c in two.candidates]
     assert len(two.candidates) > len(two) and scores == sorted(scores, reverse=True)
-    assert all(any(c is d for c in two.candidates) for d in two.match.detections)
+    # (The outputs as they were ranked: the polish moves them after, by a few degrees at most.)
+    turn = SurfaceRefinement().polish_max_turn_deg
+    assert all(any(c.score == d.score and c.view == d.view and pose_error(c.pose, d.pose)[0] <= turn + 1e-6 for c in two.candidates) for d in two.match.detections)
     assert scores == [c.score for c in one.candidates]
     # Without a second stage the candidates are the vote's detections.
     plain = PoseEstimator(model, num_threads=2).estimate(scene)

@@ -780,7 +780,8 @@ class Estimate:
     ``candidates``: every pose the estimator weighed, best first, before one pose per place
     and the top K (the second stage's whole ranking, refined and rescored; without a second
     stage, the vote's detections): where an instance that is not among the outputs went.
-    ``edges``: the edge map it worked on, the detector's with the cloud's own edges when
+    The outputs are among them as they were ranked, before the outputs' polish
+    (``SurfaceRefinement.polish_weight``) moved them. ``edges``: the edge map it worked on, the detector's with the cloud's own edges when
     :class:`CloudEdges` added them (``cloud_edges_added``). ``brightness``: the median gray
     level where the cloud's points land, as a fraction of full scale, which
     ``CloudEdges.dark_below`` is weighed against (None when not measured)."""
