@@ -292,7 +292,7 @@ pub fn blocks_above(
     }
     let plane = rows * cols;
     let mut out = vec![0u8; height * width];
-    for (y, out_row) in out.chunks_exact_mut(width.max(1)).enumerate().take(height) {
+    for (y, out_row) in out.chunks_exact_mut(width.max(1)).enumerate() {
         let (cell_row, dy) = (y / block, y % block);
         // The `block` planes of this pixel row, each read along its cell row.
         let sources: Vec<&[f32]> = (0..block)

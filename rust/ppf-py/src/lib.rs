@@ -1,7 +1,7 @@
 //! Python bindings of ppf-core: numpy arrays in, owned arrays out, the GIL released around
 //! every piece of heavy work, core errors mapped to Python exceptions.
 
-use numpy::ndarray::{Array1, Array2, Array3};
+use numpy::ndarray::{Array1, Array2, Array3, ArrayView, Dimension};
 use numpy::{
     IntoPyArray, PyArray1, PyArray2, PyArray3, PyArrayDescrMethods, PyArrayMethods,
     PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3, PyUntypedArray, PyUntypedArrayMethods,
@@ -15,6 +15,7 @@ use pyo3::create_exception;
 use pyo3::exceptions::{PyOSError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
+use std::borrow::Cow;
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex, OnceLock};
 
@@ -922,31 +923,13 @@ fn edges_from_blocks<'py>(
     thin: bool,
 ) -> PyResult<Bound<'py, PyArray2<bool>>> {
     let v = blocks.as_array();
-    let (planes, rows, cols) = v.dim();
-    if block == 0 || block > 64 {
-        return Err(bad("block", format!("must lie in 1..=64, got {block}")));
-    }
-    if planes != block * block {
-        return Err(bad(
-            "blocks",
-            format!(
-                "expected {} planes for blocks of {block} px, got {planes}",
-                block * block
-            ),
-        ));
-    }
-    let copy: Vec<f32>;
-    let values = match v.as_slice() {
-        Some(s) => s,
-        None => {
-            copy = v.iter().copied().collect();
-            &copy
-        }
-    };
+    // The planes' count against `block` is the core's to check: it sees the values' number.
+    let (_, rows, cols) = v.dim();
+    let values = c_order(&v);
     let out = py
         .detach(|| {
             let map = ppf_core::thinning::blocks_above(
-                values, block, rows, cols, threshold, height, width,
+                &values, block, rows, cols, threshold, height, width,
             )?;
             if thin {
                 ppf_core::thinning::hilditch(&map, width, height)
@@ -955,11 +938,7 @@ fn edges_from_blocks<'py>(
             }
         })
         .map_err(to_py)?;
-    Ok(
-        Array2::from_shape_vec((height, width), out.into_iter().map(|v| v != 0).collect())
-            .map_err(|e| bad("blocks", e))?
-            .into_pyarray(py),
-    )
+    bool_map(py, out, height, width, "blocks")
 }
 
 /// 8-bit camera image of a radiance image: Poisson shot noise, Gaussian read noise, gain,
@@ -1164,21 +1143,35 @@ fn thin_edges<'py>(
         .map_err(|e| bad("image", e))?;
     let v = a.as_array();
     let (h, w) = v.dim();
-    let out = match v.as_slice() {
-        // C-contiguous: read straight from the caller's buffer, without a copy.
-        Some(s) => py.detach(|| ppf_core::thinning::hilditch(s, w, h)),
-        None => {
-            let copy: Vec<u8> = v.iter().copied().collect();
-            py.detach(|| ppf_core::thinning::hilditch(&copy, w, h))
-        }
+    let pixels = c_order(&v);
+    let out = py
+        .detach(|| ppf_core::thinning::hilditch(&pixels, w, h))
+        .map_err(to_py)?;
+    bool_map(py, out, h, w, "image")
+}
+
+/// An array's values in C order: the caller's buffer itself where it is C-contiguous (no
+/// copy), else a copy.
+fn c_order<'a, T: Copy, D: Dimension>(v: &'a ArrayView<'_, T, D>) -> Cow<'a, [T]> {
+    match v.as_slice() {
+        Some(s) => Cow::Borrowed(s),
+        None => Cow::Owned(v.iter().copied().collect()),
     }
-    .map_err(to_py)?;
-    Ok(Array2::from_shape_vec(
-        (shape[0], shape[1]),
-        out.into_iter().map(|v| v != 0).collect(),
+}
+
+/// A `(height, width)` map of 0 / 1 bytes as a numpy bool array.
+fn bool_map<'py>(
+    py: Python<'py>,
+    map: Vec<u8>,
+    height: usize,
+    width: usize,
+    name: &str,
+) -> PyResult<Bound<'py, PyArray2<bool>>> {
+    Ok(
+        Array2::from_shape_vec((height, width), map.into_iter().map(|v| v != 0).collect())
+            .map_err(|e| bad(name, e))?
+            .into_pyarray(py),
     )
-    .map_err(|e| bad("image", e))?
-    .into_pyarray(py))
 }
 
 /// Triangles tagged with instance ids, for ray casting (rendering, sensors, shadows, piling).

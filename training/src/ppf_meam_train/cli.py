@@ -94,12 +94,11 @@ def _cmd_export(a: argparse.Namespace) -> int:
     from .export import export_checkpoint, load_onnx_net, onnx_parity, reexport_onnx
     from .train import load_checkpoint
 
-    if str(a.checkpoint).endswith(".onnx"):
-        path = reexport_onnx(a.checkpoint, a.out, opset=a.opset, layout=a.layout)
-    else:
-        path = export_checkpoint(a.checkpoint, a.out, opset=a.opset, layout=a.layout)
+    from_onnx = str(a.checkpoint).endswith(".onnx")
+    export = reexport_onnx if from_onnx else export_checkpoint
+    path = export(a.checkpoint, a.out, opset=a.opset, layout=a.layout)
     if a.check:
-        net = load_onnx_net(a.checkpoint) if str(a.checkpoint).endswith(".onnx") else load_checkpoint(a.checkpoint)[0]
+        net = load_onnx_net(a.checkpoint) if from_onnx else load_checkpoint(a.checkpoint)[0]
         diff = onnx_parity(net, path)
         logging.getLogger("ppf_meam_train").info("torch vs onnxruntime: max abs difference %.2e", diff)
         if diff >= 1e-4:
