@@ -132,7 +132,7 @@ def test_bad_cloud_edges():
             organized_edges(*args, **{"jump": 1.0, "crease_angle_deg": 30.0, **kw})
 
 def test_settings_from_text_are_parsed_or_refused_by_name():
-    from ppf_meam.estimator import EstimatorConfig
+    from ppf_meam.estimator import EstimatorConfig, SurfaceRefinement
 
     c = EstimatorConfig().with_settings(surface="coarse_icp_points=250, focus_factor=1,flip_align=0.1", match="ref_fraction=0.1,refine=false")
     assert (c.surface.coarse_icp_points, c.surface.focus_factor, c.surface.flip_align) == (250, 1, 0.1)
@@ -154,6 +154,10 @@ def test_settings_from_text_are_parsed_or_refused_by_name():
         EstimatorConfig().with_settings(match="refine=maybe")
     with pytest.raises(InvalidInputError, match="SurfaceRefinement"):
         EstimatorConfig(surface=None).with_settings(surface="focus_factor=1")
+    # "off": no second stage; "on": the config's own settings back, or the defaults.
+    assert EstimatorConfig().with_settings(surface=" OFF ").surface is None
+    assert EstimatorConfig(surface=None).with_settings(surface="on").surface == SurfaceRefinement()
+    assert c.with_settings(surface="on").surface == c.surface
 
 
 def test_bad_point_set_calls():

@@ -70,6 +70,13 @@ def test_evaluation_report_tables_and_pictures(bin_dataset, tmp_path):
         assert r.vsd_true_positives >= r.true_positives and len(r.vsd_matched) == r.outputs
         assert len({m for m in r.vsd_matched if m >= 0}) == r.vsd_true_positives
     assert "with VSD" in rep.to_markdown()
+    # Each right pose carries how far it is from its instance; the cell's medians are theirs.
+    for r in rep.results:
+        assert len(r.pose_errors) == r.outputs and [e is not None for e in r.pose_errors] == [m >= 0 for m in r.matched]
+    right = np.array([e for r in rep.results if r.light == "A" for e in r.pose_errors if e is not None])
+    assert np.all(right[:, 0] < 0.1) and np.all(right[:, 1] < 30) and np.all(right[:, 2] < 0.1)
+    assert a.median_right_mssd == pytest.approx(np.median(right[:, 0])) and a.median_right_rotation_deg == pytest.approx(np.median(right[:, 1]))
+    assert f"right poses {a.median_right_rotation_deg:.1f} deg" in rep.to_markdown()
     # Under the darkest light the fixed Canny thresholds see (almost) nothing: fewer right poses.
     assert cells["D"].true_positives < a.true_positives
     paths = write_report([rep], tmp_path / "out")
@@ -109,6 +116,10 @@ def test_cli_evaluate_writes_results(bin_dataset, tmp_path, capsys):
     assert main(["evaluate", str(ds.root), *common, "--surface", "focus_factor=0,coarse_icp_points=250", "--out", str(tmp_path / "r3")]) == 0
     timings = [json.loads((tmp_path / d / "results.json").read_text())[0]["scenes"][0]["timings_ms"] for d in ("r", "r3")]
     assert "surface.focus_voting" in timings[0] and "surface.focus_voting" not in timings[1]
+    # "--surface off": the first stage alone, no second stage's timings at all.
+    assert main(["evaluate", str(ds.root), *common, "--surface", "off", "--out", str(tmp_path / "r5")]) == 0
+    first_only = json.loads((tmp_path / "r5" / "results.json").read_text())[0]["scenes"][0]["timings_ms"]
+    assert "match.voting" in first_only and not any(k.startswith("surface.") for k in first_only)
     capsys.readouterr()
     for flag, setting, named in (("--surface", "focus_factor=many", "focus_factor"), ("--match", "refine=maybe", "refine")):
         with pytest.raises(SystemExit):

@@ -8,7 +8,7 @@ from scipy.spatial.transform import Rotation
 import pytest
 
 from ppf_meam import InvalidInputError
-from ppf_meam.evaluation import match_greedy, mssd, score_poses, symmetry_transforms, vsd
+from ppf_meam.evaluation import match_greedy, matched_pose_errors, mssd, mssd_matrix, score_poses, symmetry_transforms, vsd
 
 
 def pose(rotvec, t):
@@ -41,6 +41,25 @@ def test_each_instance_counts_once_and_rates_follow():
     # Instance 2 is 20 % visible: not counted for recall.
     assert s.visible_instances == 2 and s.recall == 1.0
     assert score_poses(np.zeros((0, 4, 4)), truths, BOX, 45.8).success_rate == 0.0
+
+
+def test_right_poses_say_how_far_they_are_from_their_instance():
+    truths = np.stack([pose([0, 0, 0], [0, 0, 500]), pose([0, 0.3, 0], [100, 0, 500])])
+    turned = truths[0] @ pose([0, 0, np.radians(4)], [0, 0, 0])
+    turned[:3, 3] += [1.5, 0, 0]
+    # The second output is the second instance's half turn about z: right only with that symmetry.
+    outputs = np.stack([turned, truths[1] @ pose([0, 0, np.pi], [0, 0, 0]), pose([0, 0, 0], [300, 300, 500])])
+    d = 45.8
+    for syms, right in ((None, (0, -1, -1)), (symmetry_transforms({"symmetries_discrete": [pose([0, 0, np.pi], [0, 0, 0]).ravel().tolist()]}), (0, 1, -1))):
+        errors = mssd_matrix(outputs, truths, BOX, syms)
+        matched = score_poses(outputs, truths, BOX, d, symmetries=syms, errors=errors).matched
+        assert matched == right
+        got = matched_pose_errors(outputs, truths, matched, errors, d, syms)
+        assert [g is None for g in got] == [m < 0 for m in matched]
+        shape, rot, trans = got[0]
+        assert shape == pytest.approx(mssd(turned, truths[0], BOX, syms) / d) and rot == pytest.approx(4.0) and trans == pytest.approx(1.5 / d)
+        if syms is not None:
+            assert got[1] == pytest.approx((0.0, 0.0, 0.0), abs=1e-6)
 
 
 def test_vsd_judges_only_what_the_sensor_sees():

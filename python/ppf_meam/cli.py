@@ -19,7 +19,7 @@ def _part_arguments(p: argparse.ArgumentParser) -> None:
 def _estimator_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--top", type=int, default=5, help="poses per scene (default 5, as the paper)")
     p.add_argument("--threads", type=int, default=None, help="worker threads (default: all cores)")
-    p.add_argument("--surface", default="", help="second-stage settings, field=value,... of SurfaceRefinement (e.g. coarse_icp_points=250,focus_factor=1: faster, a little less accurate)")
+    p.add_argument("--surface", default="", help="second-stage settings, field=value,... of SurfaceRefinement (e.g. coarse_icp_points=250,focus_factor=1: faster, a little less accurate), or off: no second stage (far faster, far less accurate)")
     p.add_argument("--match", default="", help="B2B-TL voting settings, field=value,... of MatchConfig (e.g. ref_fraction=0.1; max_results is --top)")
     p.add_argument("--cloud-edges", default="", help="add the cloud's own edges (depth steps, creases) to the image's: on (to dark images: median gray over the parts below 0.3 of full scale), or CloudEdges fields (e.g. dark_below=none: to every image); off by default, as the paper")
 

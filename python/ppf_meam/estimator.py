@@ -721,7 +721,9 @@ class EstimatorConfig:
         """This config with :class:`SurfaceRefinement` fields set from ``surface`` and the
         B2B-TL voting's :class:`~ppf_meam.model.MatchConfig` fields from ``match``, each
         written ``"field=value,..."`` (as ``ppf-meam evaluate --surface / --match`` take
-        them), e.g. ``with_settings(surface="coarse_icp_points=250,focus_factor=1")``.
+        them), e.g. ``with_settings(surface="coarse_icp_points=250,focus_factor=1")``;
+        ``surface="off"``: no second stage (the first stage's verified poses, ranked), ``"on"``:
+        :class:`SurfaceRefinement` as it is, its defaults when off.
         ``cloud_edges``: ``"on"`` (:class:`CloudEdges` as they are, their defaults when off),
         ``"off"``, or their fields (``"jump_fraction=0.03"``, which also turns them on).
         Raises InvalidInputError naming the field for an unknown field or a bad value."""
@@ -732,9 +734,13 @@ class EstimatorConfig:
             chosen = None if word == "off" else current if word == "on" else _with_fields(current, cloud_edges, "cloud_edges")
             config = replace(config, cloud_edges=chosen)
         if surface:
-            if config.surface is None:
+            word = surface.strip().lower() if isinstance(surface, str) else None
+            if word in ("on", "off"):
+                config = replace(config, surface=None if word == "off" else config.surface or SurfaceRefinement())
+            elif config.surface is None:
                 raise InvalidInputError("`surface` settings given, but this config has no SurfaceRefinement (surface=None)")
-            config = replace(config, surface=_with_fields(config.surface, surface, "surface"))
+            else:
+                config = replace(config, surface=_with_fields(config.surface, surface, "surface"))
         if match:
             config = replace(config, match=_with_fields(config.match, match, "match"))
         return config

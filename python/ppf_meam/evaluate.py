@@ -29,7 +29,7 @@ from ._atomic import write_bytes_atomic
 from ._validate import InvalidInputError, as_pose
 from .estimator import EdgeDetector, Estimate, EstimatorConfig, PoseEstimator, check_model_fits
 from .mesh import describe_symmetries
-from .evaluation import SuccessRates, match_greedy, mssd_matrix, score_poses, symmetry_transforms, vsd
+from .evaluation import SuccessRates, match_greedy, matched_pose_errors, mssd_matrix, score_poses, symmetry_transforms, vsd
 from .model import PPFModel
 
 __all__ = ["RANK_COLOURS_BGR", "VSD_TAU", "VSD_DELTA", "VSD_THRESHOLD", "SensorDepth", "SceneResult", "Cell", "EvaluationReport", "evaluate_dataset", "draw_overlay", "summary_plot"]
@@ -66,6 +66,9 @@ class SceneResult:
     #: cloud's own edges were added (CloudEdges) and the image brightness that decided it.
     cloud_edges_added: bool = False
     brightness: float | None = None
+    #: How far each right pose (under MSSD) is from its instance: (MSSD / D, rotation error
+    #: in degrees, translation error / D), symmetry-aware; None for a wrong pose.
+    pose_errors: tuple[tuple[float, float, float] | None, ...] = field(default=(), repr=False)
 
 
 @dataclass(frozen=True)
@@ -81,6 +84,10 @@ class Cell(SuccessRates):
     visible_instances: int
     median_time_ms: float
     vsd_true_positives: int = 0
+    #: Over the right poses (under MSSD): median MSSD / D and median rotation error in degrees
+    #: (None without right poses).
+    median_right_mssd: float | None = None
+    median_right_rotation_deg: float | None = None
 
     @property
     def vsd_success_rate(self) -> float:
@@ -103,11 +110,13 @@ class EvaluationReport:
         out = []
         for det, light in keys:
             rs = [r for r in self.results if r.detector == det and r.light == light]
+            right = np.array([e for r in rs for e in r.pose_errors if e is not None]).reshape(-1, 3)
             out.append(
                 Cell(
                     det, light, len(rs), sum(r.true_positives for r in rs), sum(r.outputs for r in rs),
                     sum(r.recalled for r in rs), sum(r.visible_instances for r in rs), float(np.median([r.time_ms for r in rs])),
                     sum(r.vsd_true_positives for r in rs),
+                    float(np.median(right[:, 0])) if len(right) else None, float(np.median(right[:, 1])) if len(right) else None,
                 )
             )
         return out
@@ -130,7 +139,8 @@ class EvaluationReport:
         by = {(c.detector, c.light): c for c in cells}
         head = (
             f"**{self.part}** (top {self.top_k} poses per scene; success rate = TP / output poses under MSSD, and under MSSD or VSD "
-            "too (what the sensor's view can judge); recall of instances >= 50 % visible; median time per scene"
+            "too (what the sensor's view can judge); recall of instances >= 50 % visible; the right poses' median rotation error "
+            "and median MSSD (fraction of D); median time per scene"
             + (f"; symmetries: {self.symmetries}" if self.symmetries else "") + ")\n\n"
         )
         lines = ["| method | " + " | ".join(f"light {x}" for x in lights) + " |", "|---|" + "---|" * len(lights)]
@@ -138,7 +148,11 @@ class EvaluationReport:
             row = []
             for x in lights:
                 c = by.get((d, x))
-                row.append("" if c is None else f"{100 * c.success_rate:.1f} % ({c.true_positives}/{c.outputs}), with VSD {100 * c.vsd_success_rate:.0f} %, recall {100 * c.recall:.0f} %, {c.median_time_ms:.0f} ms")
+                if c is None:
+                    row.append("")
+                    continue
+                accuracy = "" if c.median_right_rotation_deg is None else f", right poses {c.median_right_rotation_deg:.1f} deg / {c.median_right_mssd:.3f} D"
+                row.append(f"{100 * c.success_rate:.1f} % ({c.true_positives}/{c.outputs}), with VSD {100 * c.vsd_success_rate:.0f} %, recall {100 * c.recall:.0f} %{accuracy}, {c.median_time_ms:.0f} ms")
             lines.append(f"| {d} | " + " | ".join(row) + " |")
         return head + "\n".join(lines) + "\n"
 
@@ -336,7 +350,8 @@ def evaluate_dataset(
                                 tuple(None if np.isnan(d.turn_margin) else float(d.turn_margin) for d in e.match.detections),
                                 sum(m >= 0 for m in by_vsd), by_vsd,
                                 tuple(None if np.isnan(d.turn_confidence) else float(d.turn_confidence) for d in e.match.detections),
-                                e.cloud_edges_added, e.brightness)
+                                e.cloud_edges_added, e.brightness,
+                                matched_pose_errors(e.poses_sensor, rec.T_sensor_model, s.matched, shape_errors, model.diameter, symmetries))
                 )
                 if out_dir is not None:
                     png = cv2.imencode(".png", draw_overlay(rec.images[light], mesh, e.poses_camera, rec.camera_K, rec.camera_dist))[1]

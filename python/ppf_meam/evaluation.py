@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 
 from ._validate import InvalidInputError
 
-__all__ = ["pose_error", "symmetry_transforms", "symmetric_pose_error", "mssd", "mssd_matrix", "vsd", "match_greedy", "SuccessRates", "PoseScore", "score_poses"]
+__all__ = ["pose_error", "symmetry_transforms", "symmetric_pose_error", "mssd", "mssd_matrix", "vsd", "match_greedy", "SuccessRates", "PoseScore", "score_poses", "matched_pose_errors"]
 
 
 def pose_error(estimate: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
@@ -177,3 +177,21 @@ def score_poses(
         true_positives=sum(m >= 0 for m in matched), outputs=len(matched),
         recalled=len(visible & used), visible_instances=len(visible), matched=matched,
     )
+
+
+def matched_pose_errors(
+    estimates: np.ndarray, truths: np.ndarray, matched: Sequence[int], shape_errors: np.ndarray, diameter: float, symmetries: Sequence[np.ndarray] | np.ndarray | None = None
+) -> tuple[tuple[float, float, float] | None, ...]:
+    """How far each pose is from the instance it matched (``matched[k]``, -1 for none, as
+    :func:`score_poses` gives): (MSSD / ``diameter``, rotation error in degrees, translation
+    error / ``diameter``), symmetry-aware; None for a pose that matched none. ``shape_errors``:
+    the (poses, instances) matrix of :func:`mssd_matrix`."""
+    syms = np.eye(4)[None] if symmetries is None else symmetries
+    out: list[tuple[float, float, float] | None] = []
+    for k, i in enumerate(matched):
+        if i < 0:
+            out.append(None)
+            continue
+        rot, trans = symmetric_pose_error(estimates[k], truths[i], syms)
+        out.append((float(shape_errors[k, i]) / diameter, rot, trans / diameter))
+    return tuple(out)
