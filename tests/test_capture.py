@@ -82,7 +82,9 @@ def test_bad_capture_files_are_refused_with_the_file_and_entry(capture, tmp_path
         ({"T_cam_sensor": cam["T_cam_sensor"]}, 'needs a "camera" object with "K"'),
         ({**cam, "camera": {**cam["camera"], "K": [[1, 0], [0, 1]]}}, '"camera.K" must be 3 x 3'),
         ({**cam, "camera": {**cam["camera"], "dist": [0.1, "x", 0, 0, 0]}}, '"camera.dist" must be 5'),
-        ({**cam, "T_cam_sensor": [[1, 0, 0, 0]] * 4}, "rigid transform"),
+        ({**cam, "T_cam_sensor": [[1, 0, 0, 0]] * 4}, "rigid transform: its last row"),
+        ({**cam, "T_cam_sensor": [[-1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}, "reflection"),
+        ({**cam, "T_cam_sensor": [[1, 0.05, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}, "off orthonormal"),
         ({**cam, "units": 1000}, '"units" must be a unit name'),
         ({**cam, "roi": {"half_extents": [1, 2, 3]}}, '"roi" needs'),
         ({**cam, "roi": {**cam["roi"], "half_extents": [10, -5, 3]}}, "roi: `half_extents`"),
@@ -92,6 +94,12 @@ def test_bad_capture_files_are_refused_with_the_file_and_entry(capture, tmp_path
             load_capture(files["image"], files["cloud"], camera_file(content))
     with pytest.raises(InvalidInputError, match="cannot be read"):
         read_camera_file(tmp_path / "absent.json")
+    # A calibration written with 4 decimals is taken, its rotation made exact.
+    c, s_ = 0.998, 0.0599
+    rounded = read_camera_file(camera_file({**cam, "T_cam_sensor": [[c, 0, s_, -59.9], [0, 1, 0, 0], [-s_, 0, c, 3.59], [0, 0, 0, 1]]}))
+    R = rounded.T_cam_sensor[:3, :3]
+    assert np.allclose(R.T @ R, np.eye(3), atol=1e-12) and np.allclose(R, [[c, 0, s_], [0, 1, 0], [-s_, 0, c]], atol=1e-3)
+    assert rounded.T_cam_sensor[0, 3] == -59.9
     (tmp_path / "noise.png").write_bytes(b"\x89PNG but not really")
     with pytest.raises(InvalidInputError, match="not an image OpenCV can read"):
         read_image(tmp_path / "noise.png")

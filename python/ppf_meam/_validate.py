@@ -75,6 +75,28 @@ def as_pose(a: Any, name: str) -> np.ndarray:
     return np.ascontiguousarray(m)
 
 
+#: How far a rigid transform's rotation may be from orthonormal (largest entry of R^T R - I):
+#: a calibration written with 4 decimals is about 1e-4 off; a shear or a scale is far more.
+RIGID_TOLERANCE = 1e-3
+
+
+def as_rigid(a: Any, name: str) -> np.ndarray:
+    """A 4x4 float64 rigid transform (rotation, translation, last row 0 0 0 1), its rotation
+    replaced by the nearest exact one: calibration files carry rounded entries."""
+    m = as_pose(a, name).copy()
+    R = m[:3, :3]
+    off = float(np.abs(R.T @ R - np.eye(3)).max())
+    if off > RIGID_TOLERANCE or np.linalg.det(R) <= 0 or not np.allclose(m[3], [0, 0, 0, 1], atol=1e-9):
+        why = (f"its last row is {m[3].tolist()}, not [0, 0, 0, 1]" if not np.allclose(m[3], [0, 0, 0, 1], atol=1e-9)
+               else f"its rotation is a reflection (determinant {np.linalg.det(R):.3f})" if np.linalg.det(R) <= 0
+               else f"its rotation is {off:.1e} off orthonormal (R^T R - I; at most {RIGID_TOLERANCE:.0e} accepted)")
+        raise InvalidInputError(f"`{name}` must be a 4x4 rigid transform: {why}")
+    if off > 1e-12:  # an exact rotation stays bit for bit as given
+        U, _, Vt = np.linalg.svd(R)
+        m[:3, :3] = U @ Vt
+    return m
+
+
 def positive(v: Any, name: str) -> float:
     try:
         f = float(v)

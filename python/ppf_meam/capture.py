@@ -24,7 +24,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ._validate import InvalidInputError
+from ._validate import InvalidInputError, as_rigid
 from .estimator import RegionOfInterest, Scene
 
 __all__ = ["CameraFile", "read_camera_file", "read_image", "read_cloud", "load_capture"]
@@ -82,10 +82,15 @@ def read_camera_file(path: str | os.PathLike[str]) -> CameraFile:
             roi = RegionOfInterest(matrix(r["T_sensor_roi"], '"roi.T_sensor_roi"', (4, 4)), matrix(r["half_extents"], '"roi.half_extents"', (3,)))
         except InvalidInputError as e:
             raise InvalidInputError(f"camera file {p}: roi: {e}") from None
+    T_given = matrix(raw.get("T_cam_sensor", np.eye(4).tolist()), '"T_cam_sensor"', (4, 4))
+    try:
+        T_cam_sensor = as_rigid(T_given, "T_cam_sensor")
+    except InvalidInputError as e:
+        raise InvalidInputError(f"camera file {p}: {e}") from None
     return CameraFile(
         K=matrix(cam["K"], '"camera.K"', (3, 3)),
         dist=matrix(cam.get("dist", [0.0] * 5), '"camera.dist"', (5,)),
-        T_cam_sensor=matrix(raw.get("T_cam_sensor", np.eye(4).tolist()), '"T_cam_sensor"', (4, 4)),
+        T_cam_sensor=T_cam_sensor,
         units=units,
         roi=roi,
         raw=raw,

@@ -19,7 +19,7 @@ def _part_arguments(p: argparse.ArgumentParser) -> None:
 def _estimator_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--top", type=int, default=5, help="poses per scene (default 5, as the paper)")
     p.add_argument("--threads", type=int, default=None, help="worker threads (default: all cores)")
-    p.add_argument("--surface", default="", help="second-stage settings, field=value,... of SurfaceRefinement (e.g. coarse_icp_points=250,focus_factor=1: faster, a little less accurate), or off: no second stage (far faster, far less accurate)")
+    p.add_argument("--surface", default="", help="second-stage settings, field=value,... of SurfaceRefinement (e.g. explore_places=0,coarse_icp_points=250: faster, a little less accurate), or off: no second stage (far faster, far less accurate)")
     p.add_argument("--match", default="", help="B2B-TL voting settings, field=value,... of MatchConfig (e.g. ref_fraction=0.1; max_results is --top)")
     p.add_argument("--cloud-edges", default="", help="add the cloud's own edges (depth steps, creases) to the image's: on (to dark images: median gray over the parts below 0.3 of full scale), or CloudEdges fields (e.g. dark_below=none: to every image); off by default, as the paper")
 
@@ -95,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
         help="build a MEAM boundary model of a part and save it",
         description="Renders the part from --views viewpoints spread over the sphere, takes each view's "
         "silhouette, depth-jump and crease edges as one edge appearance model, and stores their B2B-TL "
-        "pairs in one hash table (DESIGN.md §3.2). Lengths in mm.",
+        "pairs in one hash table (the paper's MEAM). Lengths in mm.",
     )
     _part_arguments(build)
     build.add_argument("--views", type=int, default=26, help="viewpoints (default 26)")

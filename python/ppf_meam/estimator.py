@@ -16,7 +16,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from . import _core
-from ._validate import InvalidInputError, as_directions, as_points, as_threads, finite_rows
+from ._validate import InvalidInputError, as_directions, as_points, as_rigid, as_threads, finite_rows
 from .meam import seen_share
 from .mesh import even_surface_samples
 from .model import MatchConfig, MatchResult, PPFModel
@@ -39,9 +39,7 @@ class RegionOfInterest:
     half_extents: np.ndarray
 
     def __post_init__(self) -> None:
-        T = np.asarray(self.T_sensor_roi, dtype=np.float64)
-        if T.shape != (4, 4) or not np.allclose(T[:3, :3].T @ T[:3, :3], np.eye(3), atol=1e-6):
-            raise InvalidInputError("`T_sensor_roi` must be a 4x4 rigid transform")
+        T = as_rigid(self.T_sensor_roi, "T_sensor_roi")
         h = np.asarray(self.half_extents, dtype=np.float64).ravel()
         if h.shape != (3,) or not (np.isfinite(h).all() and (h > 0).all()):
             raise InvalidInputError(f"`half_extents` must be 3 positive lengths, got {self.half_extents!r}")
@@ -110,9 +108,7 @@ class Scene:
         K = np.asarray(self.K, dtype=np.float64)
         if K.shape != (3, 3) or not (K[0, 0] > 0 and K[1, 1] > 0 and K[2, 2] == 1):
             raise InvalidInputError(f"`K` must be calibrated intrinsics (fx, fy > 0, K[2, 2] = 1), got {K.tolist()}")
-        T = np.asarray(self.T_cam_sensor, dtype=np.float64)
-        if T.shape != (4, 4) or not np.allclose(T[:3, :3].T @ T[:3, :3], np.eye(3), atol=1e-6):
-            raise InvalidInputError("`T_cam_sensor` must be a 4x4 rigid transform")
+        T = as_rigid(self.T_cam_sensor, "T_cam_sensor")
         d = np.asarray(self.dist, dtype=np.float64).ravel()
         if d.shape != (5,):
             raise InvalidInputError(f"`dist` must hold 5 coefficients, got {d.shape}")
