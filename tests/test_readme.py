@@ -23,3 +23,21 @@ def test_readme_has_exactly_two_setup_commands():
 def test_ci_runs_the_readme_test_command():
     ci = (REPO / ".ci" / "run").read_text().splitlines()
     assert _commands()[1] in ci
+
+
+def test_the_readmes_camera_file_example_is_a_camera_file(tmp_path):
+    import numpy as np
+
+    from ppf_meam.capture import read_camera_file
+    from ppf_meam.estimator import Scene
+
+    text = (REPO / "README.md").read_text()
+    examples = re.findall(r"```json\n(.+?)\n```", text, flags=re.S)
+    assert examples, "the README shows a camera.json"
+    for i, example in enumerate(examples):
+        path = tmp_path / f"camera{i}.json"
+        path.write_text(example)
+        cam = read_camera_file(path)
+        # ... and a Scene takes it (the calibration's checks are the Scene's).
+        scene = Scene(np.zeros((8, 8), np.uint8), np.ones((4, 4, 3), np.float32), cam.K, cam.dist, cam.T_cam_sensor, units=cam.units, roi=cam.roi)
+        assert scene.T_cam_sensor.shape == (4, 4)
