@@ -269,3 +269,142 @@ def test_seen_share_names_the_bad_argument():
         seen_share(mesh, pts, nrm, np.zeros((2, 3)), diameter=50.0)
     with pytest.raises(InvalidInputError, match="`diameter`"):
         seen_share(mesh, pts, nrm, views, diameter=0.0)
+
+
+# A small registered scene (a raised patch on a plane) and a 4-view L-bracket model: enough to
+# reach every step of `estimate` quickly.
+_H, _W = 64, 80
+_K = np.array([[400.0, 0, 40], [0, 400.0, 32], [0, 0, 1]])
+
+
+def _patch_scene(**kw):
+    from ppf_meam.estimator import Scene
+
+    image = np.zeros((_H, _W), np.uint8)
+    image[20:44, 25:55] = 200
+    v, u = np.mgrid[0:_H, 0:_W].astype(np.float32)
+    z = np.full((_H, _W), 500.0, np.float32)
+    z[20:44, 25:55] = 480.0
+    cloud = np.stack([(u - 40) / 400 * z, (v - 32) / 400 * z, z], -1).astype(np.float32)
+    return Scene(**{"image": image, "cloud": cloud, "K": _K, **kw})
+
+
+@pytest.fixture(scope="module")
+def small_estimator():
+    from ppf_meam.estimator import PoseEstimator
+    from ppf_meam.meam import MEAMParams, build_meam_model
+
+    mesh = l_bracket()
+    model = build_meam_model(mesh, params=MEAMParams(n_views=4), num_threads=1, progress=False)
+    return model, mesh, PoseEstimator(model, surface=mesh, num_threads=1)
+
+
+def test_scenes_take_any_float_cloud_and_refuse_what_would_give_a_silent_empty_result(small_estimator):
+    _, _, est = small_estimator
+    scene = _patch_scene()
+    base = est.estimate(scene)
+    assert len(base) > 0
+    # float64 (or byte-swapped) clouds are the same scene to the core.
+    for dtype in (np.float64, ">f4"):
+        other = est.estimate(_patch_scene(cloud=scene.cloud.astype(dtype)))
+        assert np.array_equal(other.poses_sensor, base.poses_sensor)
+    for kw, named in [({"K": [[400, 0, np.nan], [0, 400, 32], [0, 0, 1]]}, "`K`"), ({"K": "abc"}, "`K`"),
+                      ({"K": _K * (1 + 1j)}, "`K`"), ({"dist": [np.nan, 0, 0, 0, 0]}, "`dist`"),
+                      ({"dist": [0.1, 0.0]}, "`dist`"), ({"image": np.zeros((0, 0), np.uint8)}, "empty"),
+                      # 0-255 levels in a float image would read as all white
+                      ({"image": np.full((_H, _W), 200.0, np.float32)}, r"\[0, 1\]")]:
+        with pytest.raises(InvalidInputError, match=named):
+            _patch_scene(**kw)
+
+
+def test_a_cloud_too_sparse_for_normals_finds_nothing_rather_than_failing(small_estimator):
+    _, _, est = small_estimator
+    # fx = fy = 100: the cloud's points lie 5 mm apart, no normal within the ICP distance.
+    sparse = _patch_scene(K=np.array([[100.0, 0, 40], [0, 100.0, 32], [0, 0, 1]]))
+    sparse = _patch_scene(cloud=sparse.cloud * np.array([4, 4, 1], np.float32))
+    result = est.estimate(sparse)
+    assert len(result) == 0 and result.poses_sensor.shape == (0, 4, 4)
+
+
+def test_estimator_settings_are_checked_where_they_are_given(small_estimator):
+    from ppf_meam.estimator import EstimatorConfig, PoseEstimator
+
+    model, mesh, _ = small_estimator
+    for kw, named in [({"band_px": -1}, "band_px"), ({"band_px": 2.5}, "band_px"), ({"band_px": 10**6}, "band_px"),
+                      ({"foreground_tolerance": float("nan")}, "foreground_tolerance"), ({"background_planes": 2.5}, "background_planes"),
+                      ({"sampling_fraction": "0.02"}, "sampling_fraction"), ({"match": "x"}, "match"), ({"surface": "x"}, "surface")]:
+        with pytest.raises(InvalidInputError, match=named):
+            EstimatorConfig(**kw)
+    for kw, named in [({"edges": "canny"}, "edges"), ({"config": "x"}, "config"), ({"num_threads": 10**5}, "num_threads")]:
+        with pytest.raises(InvalidInputError, match=named):
+            PoseEstimator(model, **kw)
+    wrong_size = PoseEstimator(model, edges=lambda gray: np.zeros((3, 3), bool), num_threads=1)
+    with pytest.raises(InvalidInputError, match="edge detector"):
+        wrong_size.estimate(_patch_scene())
+    for kw, named in [({"ref_fraction": "0.5"}, "ref_fraction"), ({"cluster_translation": "0.1"}, "cluster_translation"),
+                      ({"spread_keys": "no"}, "spread_keys"), ({"refine": None}, "refine"), ({"max_results": 2**64}, "max_results")]:
+        with pytest.raises(InvalidInputError, match=named):
+            pm.MatchConfig(**kw)
+
+
+def test_thread_counts_and_windows_are_bounded():
+    from ppf_meam.dled import DLED
+    from ppf_meam.pointcloud import estimate_normals_organized
+
+    pts = np.random.default_rng(0).random((100, 3)).astype(np.float32)
+    for n in (10**5, 10**9, 0, -1, 2.5, True):
+        with pytest.raises(InvalidInputError, match="num_threads"):
+            pm.voxel_downsample(pts, 0.1, num_threads=n)
+    with pytest.raises(InvalidInputError, match="num_threads"):
+        DLED(num_threads=10**5)
+    cloud = _patch_scene().cloud
+    with pytest.raises(InvalidInputError, match="window"):
+        estimate_normals_organized(cloud, max_distance=5.0, window=10**6)
+
+
+def test_model_building_and_files_refuse_bad_arguments_by_name(tmp_path):
+    from ppf_meam.meam import MEAMParams, build_meam_model
+    from ppf_meam.parts import builtin_part
+
+    mesh = l_bracket()
+    for kw, named in [({"diameter": 0}, "diameter"), ({"num_threads": -1}, "num_threads"), ({"params": "x"}, "params")]:
+        with pytest.raises(InvalidInputError, match=named):
+            build_meam_model(mesh, progress=False, **kw)
+    for kw, named in [({"n_views": 2.5}, "n_views"), ({"n_views": "4"}, "n_views"), ({"image_size": 10**6}, "image_size")]:
+        with pytest.raises(InvalidInputError, match=named):
+            MEAMParams(**kw)
+    # A diameter far below the points' spread leaves no pair to key: a model that could never match.
+    pts = np.random.default_rng(1).random((50, 3)).astype(np.float32) * 60
+    dirs = np.tile(np.float32([0, 0, 1]), (50, 1))
+    with pytest.raises(InvalidInputError, match="no point pairs"):
+        pm.PPFModel.build(pts, dirs, kind="surface", units="mm", diameter=1.0)
+    with pytest.raises(InvalidInputError, match="path"):
+        pm.PPFModel.load(None)
+    model = pm.PPFModel.build(pts, dirs, kind="surface", units="mm")
+    with pytest.raises(FileNotFoundError, match="no folder"):
+        model.save(tmp_path / "absent" / "m.ppfm")
+    with pytest.raises(InvalidInputError, match="unknown built-in part"):
+        builtin_part("nope")
+
+
+def test_capture_readers_and_regions_refuse_what_they_cannot_read(tmp_path):
+    from ppf_meam.capture import read_camera_file, read_cloud
+    from ppf_meam.estimator import RegionOfInterest, SurfaceRefinement
+
+    (tmp_path / "empty.npy").write_bytes(b"")
+    with pytest.raises(InvalidInputError, match="empty"):
+        read_cloud(tmp_path / "empty.npy")
+    for reader, what in ((read_cloud, "cloud"), (read_camera_file, "camera")):
+        with pytest.raises(InvalidInputError, match=what):
+            reader(None)
+    (tmp_path / "deep.json").write_text("[" * 100_000 + "]" * 100_000)
+    with pytest.raises(InvalidInputError, match="not valid JSON"):
+        read_camera_file(tmp_path / "deep.json")
+    with pytest.raises(InvalidInputError, match="T_sensor_roi"):
+        RegionOfInterest.from_json({})
+    for kw, named in [({"half_extents": "abc"}, "half_extents"), ({"half_extents": np.ones(3) * (1 + 1j)}, "half_extents"), ({"T_sensor_roi": "abc"}, "T_sensor_roi")]:
+        with pytest.raises(InvalidInputError, match=named):
+            RegionOfInterest(**{"T_sensor_roi": np.eye(4), "half_extents": [1.0, 2.0, 3.0], **kw})
+    for kw in ({"max_icp_points": 2**64}, {"candidate_factor": 2**62}, {"coarse_icp_points": 10**9}):
+        with pytest.raises(InvalidInputError, match=next(iter(kw))):
+            SurfaceRefinement(**kw)

@@ -8,7 +8,7 @@ import numpy as np
 
 from ._core import InvalidInputError
 
-__all__ = ["InvalidInputError", "as_points", "as_pose", "as_cloud", "positive", "fraction", "as_threads", "finite_rows"]
+__all__ = ["InvalidInputError", "as_points", "as_matrix", "as_pose", "as_rigid", "as_cloud", "positive", "fraction", "as_threads", "whole", "flag", "finite_rows"]
 
 
 def finite_rows(a: np.ndarray) -> np.ndarray:
@@ -65,14 +65,29 @@ def as_cloud(a: Any, name: str) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=np.float32)
 
 
-def as_pose(a: Any, name: str) -> np.ndarray:
-    """A 4x4 float64 rigid transform."""
-    m = np.asarray(a, dtype=np.float64) if not isinstance(a, np.ndarray) else a.astype(np.float64)
-    if m.shape != (4, 4):
-        raise InvalidInputError(f"`{name}` must be a 4x4 matrix, got {_describe(m)}")
+def as_matrix(a: Any, name: str, shape: tuple[int, ...]) -> np.ndarray:
+    """A C-contiguous float64 array of ``shape`` (any array of as many numbers is reshaped),
+    finite and real, or InvalidInputError naming `name`."""
+    what = " x ".join(map(str, shape))
+    try:
+        raw = np.asarray(a)
+        if raw.dtype == object or not (np.issubdtype(raw.dtype, np.number) or raw.dtype == bool) or np.iscomplexobj(raw):
+            raise TypeError
+        m = np.array(raw, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InvalidInputError(f"`{name}` must be {what} real numbers, got {_describe(a)}") from None
+    if m.size != int(np.prod(shape)):
+        raise InvalidInputError(f"`{name}` must be {what} numbers, got {_describe(m)}")
     if not np.isfinite(m).all():
         raise InvalidInputError(f"`{name}` holds NaN or inf")
-    return np.ascontiguousarray(m)
+    return np.ascontiguousarray(m.reshape(shape))
+
+
+def as_pose(a: Any, name: str) -> np.ndarray:
+    """A 4x4 float64 matrix (finite)."""
+    if getattr(a, "shape", (4, 4)) != (4, 4):
+        raise InvalidInputError(f"`{name}` must be a 4x4 matrix, got {_describe(a)}")
+    return as_matrix(a, name, (4, 4))
 
 
 #: How far a rigid transform's rotation may be from orthonormal (largest entry of R^T R - I):
@@ -97,31 +112,53 @@ def as_rigid(a: Any, name: str) -> np.ndarray:
     return m
 
 
+def _is_number(v: Any) -> bool:
+    """A real number (an int or float, numpy's too), not a bool or a string that reads as one."""
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
+
+
 def positive(v: Any, name: str) -> float:
-    try:
-        f = float(v)
-    except (TypeError, ValueError) as e:
-        raise InvalidInputError(f"`{name}` must be a positive number, got {v!r}") from e
+    if not _is_number(v):
+        raise InvalidInputError(f"`{name}` must be a positive number, got {v!r}")
+    f = float(v)
     if not (np.isfinite(f) and f > 0):
         raise InvalidInputError(f"`{name}` must be a positive number, got {v!r}")
     return f
 
 
 def fraction(v: Any, name: str, *, allow_zero: bool = False) -> float:
-    try:
-        f = float(v)
-    except (TypeError, ValueError) as e:
-        raise InvalidInputError(f"`{name}` must be a number in (0, 1], got {v!r}") from e
+    if not _is_number(v):
+        raise InvalidInputError(f"`{name}` must be a number in {'[0' if allow_zero else '(0'}, 1], got {v!r}")
+    f = float(v)
     lo_ok = f >= 0 if allow_zero else f > 0
     if not (np.isfinite(f) and lo_ok and f <= 1):
         raise InvalidInputError(f"`{name}` must be in {'[0' if allow_zero else '(0'}, 1], got {v!r}")
     return f
 
 
+#: The most worker threads a call may ask for: a pool is started per call, and thousands of
+#: threads take seconds to start (more than a machine's cores only slows the work).
+MAX_THREADS = 256
+
+
 def as_threads(v: Any) -> int:
-    """`None` = all cores (0 for the core); otherwise a positive int."""
+    """`None` = all cores (0 for the core); otherwise an int from 1 to MAX_THREADS."""
     if v is None:
         return 0
-    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-        raise InvalidInputError(f"`num_threads` must be None (all cores) or a positive int, got {v!r}")
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 1 <= v <= MAX_THREADS:
+        raise InvalidInputError(f"`num_threads` must be None (all cores) or an int from 1 to {MAX_THREADS}, got {v!r}")
     return int(v)
+
+
+def whole(v: Any, name: str, lowest: int, highest: int = 2**31 - 1) -> int:
+    """An int in [lowest, highest] (not a bool), or InvalidInputError naming `name`."""
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) or not lowest <= v <= highest:
+        raise InvalidInputError(f"`{name}` must be an int from {lowest} to {highest}, got {v!r}")
+    return int(v)
+
+
+def flag(v: Any, name: str) -> bool:
+    """A bool (numpy's too), or InvalidInputError naming `name`."""
+    if not isinstance(v, (bool, np.bool_)):
+        raise InvalidInputError(f"`{name}` must be True or False, got {v!r}")
+    return bool(v)

@@ -43,16 +43,22 @@ class CameraFile:
     raw: dict = field(repr=False)
 
 
+def _file_path(path, what: str) -> str:
+    if not isinstance(path, (str, os.PathLike)):
+        raise InvalidInputError(f"`{what}` must be a file path (str or os.PathLike), got {type(path).__name__}")
+    return os.fspath(path)
+
+
 def read_camera_file(path: str | os.PathLike[str]) -> CameraFile:
     """Read a camera file (see the module's docstring); a missing, damaged or incomplete
     one raises :class:`~ppf_meam.InvalidInputError` naming the file and the entry."""
-    p = Path(path)
+    p = Path(_file_path(path, "camera"))
     try:
         raw = json.loads(p.read_text())
     except OSError as e:
         raise InvalidInputError(f"camera file {p}: cannot be read ({e.strerror or e})") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise InvalidInputError(f"camera file {p}: not valid JSON ({e})") from None
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as e:
+        raise InvalidInputError(f"camera file {p}: not valid JSON ({type(e).__name__}: {e})") from None
 
     def describe(x) -> str:
         return f"keys {sorted(x)}" if isinstance(x, dict) else f"a JSON {type(x).__name__}"
@@ -99,7 +105,7 @@ def read_camera_file(path: str | os.PathLike[str]) -> CameraFile:
 
 def read_image(path: str | os.PathLike[str]) -> np.ndarray:
     """An image file as OpenCV reads it, unchanged (gray stays gray)."""
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    img = cv2.imread(_file_path(path, "image"), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise InvalidInputError(f"image {path}: missing, or not an image OpenCV can read")
     return img
@@ -108,9 +114,11 @@ def read_image(path: str | os.PathLike[str]) -> np.ndarray:
 def read_cloud(path: str | os.PathLike[str]) -> np.ndarray:
     """An organized cloud from a ``.npy`` file (no pickled objects)."""
     try:
-        cloud = np.load(path, allow_pickle=False)
+        cloud = np.load(_file_path(path, "cloud"), allow_pickle=False)
     except OSError as e:
         raise InvalidInputError(f"cloud {path}: cannot be read ({e.strerror or e})") from None
+    except EOFError:
+        raise InvalidInputError(f"cloud {path}: empty, not a NumPy .npy array") from None
     except ValueError as e:
         raise InvalidInputError(f"cloud {path}: not a NumPy .npy array ({e})") from None
     if not isinstance(cloud, np.ndarray):

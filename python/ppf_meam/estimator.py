@@ -16,7 +16,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from . import _core
-from ._validate import InvalidInputError, as_directions, as_points, as_rigid, as_threads, finite_rows
+from ._validate import InvalidInputError, as_directions, as_matrix, as_points, as_rigid, as_threads, finite_rows, fraction, positive, whole
 from .meam import seen_share
 from .mesh import even_surface_samples
 from .model import MatchConfig, MatchResult, PPFModel
@@ -40,15 +40,17 @@ class RegionOfInterest:
 
     def __post_init__(self) -> None:
         T = as_rigid(self.T_sensor_roi, "T_sensor_roi")
-        h = np.asarray(self.half_extents, dtype=np.float64).ravel()
-        if h.shape != (3,) or not (np.isfinite(h).all() and (h > 0).all()):
+        h = as_matrix(self.half_extents, "half_extents", (3,))
+        if not (h > 0).all():
             raise InvalidInputError(f"`half_extents` must be 3 positive lengths, got {self.half_extents!r}")
         object.__setattr__(self, "T_sensor_roi", T)
         object.__setattr__(self, "half_extents", h)
 
     @classmethod
     def from_json(cls, d: dict) -> RegionOfInterest:
-        return cls(np.array(d["T_sensor_roi"]), np.array(d["half_extents"]))
+        if not isinstance(d, dict) or not {"T_sensor_roi", "half_extents"} <= set(d):
+            raise InvalidInputError(f"a region of interest needs \"T_sensor_roi\" (4 x 4) and \"half_extents\" (3), got {d!r:.200}")
+        return cls(d["T_sensor_roi"], d["half_extents"])
 
     def to_json(self) -> dict:
         return {"T_sensor_roi": self.T_sensor_roi.tolist(), "half_extents": self.half_extents.tolist()}
@@ -98,24 +100,30 @@ class Scene:
             raise InvalidInputError(f"`image` must be (H, W) gray or (H, W, 3) colour, got {getattr(img, 'shape', type(img))}")
         if img.dtype != np.uint8 and not np.issubdtype(img.dtype, np.floating):
             raise InvalidInputError(f"`image` must be uint8 or float in [0, 1], got dtype {img.dtype}")
-        if img.dtype != np.uint8 and not np.isfinite(img).all():
-            raise InvalidInputError("`image` holds NaN or infinite values")
+        if img.shape[0] == 0 or img.shape[1] == 0:
+            raise InvalidInputError(f"`image` is empty: shape {img.shape}")
+        if img.dtype != np.uint8:
+            if not np.isfinite(img).all():
+                raise InvalidInputError("`image` holds NaN or infinite values")
+            # A float image of 0-255 levels would read as all white: no edges, no poses.
+            if float(img.min()) < 0 or float(img.max()) > 1 + 1e-6:
+                raise InvalidInputError(f"`image` is float, so its levels must lie in [0, 1] (got {float(img.min()):g} to {float(img.max()):g}); pass uint8 for 0-255")
         c = self.cloud
         if not isinstance(c, np.ndarray) or c.ndim != 3 or c.shape[2] != 3 or not np.issubdtype(c.dtype, np.floating):
             raise InvalidInputError(f"`cloud` must be an organized (H, W, 3) float array, got {getattr(c, 'shape', type(c))}")
         if not finite_rows(c).any():
             raise InvalidInputError("`cloud` has no valid point (all NaN)")
-        K = np.asarray(self.K, dtype=np.float64)
-        if K.shape != (3, 3) or not (K[0, 0] > 0 and K[1, 1] > 0 and K[2, 2] == 1):
+        c = np.ascontiguousarray(c, dtype=np.float32)  # the core's type; float64, float16 and byte-swapped floats too
+        K = as_matrix(self.K, "K", (3, 3))
+        if getattr(self.K, "shape", (3, 3)) != (3, 3) or not (K[0, 0] > 0 and K[1, 1] > 0 and K[2, 2] == 1):
             raise InvalidInputError(f"`K` must be calibrated intrinsics (fx, fy > 0, K[2, 2] = 1), got {K.tolist()}")
         T = as_rigid(self.T_cam_sensor, "T_cam_sensor")
-        d = np.asarray(self.dist, dtype=np.float64).ravel()
-        if d.shape != (5,):
-            raise InvalidInputError(f"`dist` must hold 5 coefficients, got {d.shape}")
+        d = as_matrix(self.dist, "dist", (5,))
         if self.roi is not None and not isinstance(self.roi, RegionOfInterest):
             raise InvalidInputError(f"`roi` must be a RegionOfInterest or None, got {type(self.roi).__name__}")
         if self.registered and c.shape[:2] != img.shape[:2]:
             raise InvalidInputError(f"`cloud` {c.shape[:2]} and `image` {img.shape[:2]} differ in size but no calibration (T_cam_sensor) relates them")
+        object.__setattr__(self, "cloud", c)
         object.__setattr__(self, "K", K)
         object.__setattr__(self, "T_cam_sensor", T)
         object.__setattr__(self, "dist", d)
@@ -184,7 +192,9 @@ class _CameraView:
 def _camera_view(scene: Scene, band_px: int | None) -> _CameraView:
     """``band_px`` None: the image pixels per cloud pixel (0 for a registered cloud), how far
     apart the cloud's points land in the image."""
-    cloud = scene.cloud.astype(np.float32)
+    if band_px is not None:
+        whole(band_px, "band_px", 0, 64)
+    cloud = scene.cloud  # float32 (the Scene's)
     h, w = scene.image.shape[:2]
     cells = np.flatnonzero(finite_rows(cloud).reshape(-1))
     pts = cloud.reshape(-1, 3)[cells].astype(np.float64)
@@ -597,10 +607,10 @@ class SurfaceRefinement:
                 raise InvalidInputError(f"SurfaceRefinement `{name}` must be a fraction in [0, 1), got {v!r}")
         for name, lowest in (("candidate_factor", 1), ("rounds", 1), ("max_icp_points", 1), ("surface_candidates", 0), ("focus_factor", 0), ("focus_candidates", 1), ("explore_places", 0), ("explore_surface_candidates", 0), ("coarse_icp_patience", 0)):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < lowest:
-                raise InvalidInputError(f"SurfaceRefinement `{name}` must be an int >= {lowest}, got {v!r}")
+            if isinstance(v, bool) or not isinstance(v, int) or not lowest <= v <= 100_000:
+                raise InvalidInputError(f"SurfaceRefinement `{name}` must be an int from {lowest} to 100000, got {v!r}")
         c = self.coarse_icp_points
-        if c is not None and (isinstance(c, bool) or not isinstance(c, int) or c < 10):
+        if c is not None and (isinstance(c, bool) or not isinstance(c, int) or not 10 <= c <= 100_000):
             raise InvalidInputError(f"SurfaceRefinement `coarse_icp_points` must be None (all the ICP's points) or an int >= 10, got {c!r}")
         if not isinstance(self.surface_match, MatchConfig):
             raise InvalidInputError(f"SurfaceRefinement `surface_match` must be a MatchConfig, got {type(self.surface_match).__name__}")
@@ -623,8 +633,7 @@ class SurfaceRefinement:
             raise InvalidInputError(
                 f"SurfaceRefinement `clear_telling_edges` must be 0 (off) or above `telling_edges_floor` ({self.telling_edges_floor!r}), got {self.clear_telling_edges!r}"
             )
-        if isinstance(self.normal_window, bool) or not isinstance(self.normal_window, int) or self.normal_window < 1:
-            raise InvalidInputError(f"SurfaceRefinement `normal_window` must be a positive int, got {self.normal_window!r}")
+        whole(self.normal_window, "normal_window", 1, 32)
 
 
 @dataclass(frozen=True)
@@ -712,6 +721,16 @@ class EstimatorConfig:
     def __post_init__(self) -> None:
         if self.cloud_edges is not None and not isinstance(self.cloud_edges, CloudEdges):
             raise InvalidInputError(f"EstimatorConfig `cloud_edges` must be a CloudEdges or None, got {type(self.cloud_edges).__name__}")
+        if not isinstance(self.match, MatchConfig):
+            raise InvalidInputError(f"EstimatorConfig `match` must be a MatchConfig, got {type(self.match).__name__}")
+        if self.surface is not None and not isinstance(self.surface, SurfaceRefinement):
+            raise InvalidInputError(f"EstimatorConfig `surface` must be a SurfaceRefinement or None, got {type(self.surface).__name__}")
+        for name in ("sampling_fraction", "tangent_inlier_fraction", "foreground_tolerance", "plane_distance_fraction", "plane_min_fraction"):
+            fraction(getattr(self, name), name)
+        whole(self.tangent_k, "tangent_k", 2, 1000)
+        whole(self.background_planes, "background_planes", 0, 100)
+        if self.band_px is not None:
+            whole(self.band_px, "band_px", 0, 64)
 
     def with_settings(self, surface: str = "", match: str = "", cloud_edges: str = "") -> EstimatorConfig:
         """This config with :class:`SurfaceRefinement` fields set from ``surface`` and the
@@ -929,6 +948,11 @@ class PoseEstimator:
     ) -> None:
         if not isinstance(model, PPFModel) or model.kind != "boundary":
             raise InvalidInputError("`model` must be a boundary PPFModel (e.g. from ppf_meam.meam.build_meam_model)")
+        if edges is not None and not callable(edges):
+            raise InvalidInputError(f"`edges` must be an edge detector (called with a gray image, e.g. CannyEdges() or DLED()), got {edges!r:.80}")
+        if config is not None and not isinstance(config, EstimatorConfig):
+            raise InvalidInputError(f"`config` must be an EstimatorConfig, got {type(config).__name__}")
+        as_threads(num_threads)
         self.model = model
         self.edges = edges or CannyEdges()
         self.config = config or EstimatorConfig()
@@ -1154,6 +1178,8 @@ class PoseEstimator:
             normals = self._cloud_normals(scene, sr)
         ok = finite_rows(scene.cloud) & finite_rows(normals)
         spts, snrm = scene.cloud[ok], normals[ok]
+        if not len(spts):  # a cloud too sparse for any normal
+            return spts.reshape(0, 3), snrm.reshape(0, 3)
         keep = voxel_downsample(spts, sr.sampling_fraction * d, num_threads=self.num_threads)
         return spts[keep], snrm[keep]
 
@@ -1423,6 +1449,10 @@ class PoseEstimator:
         return tuple(kept)
 
     def estimate(self, scene: Scene) -> Estimate:
+        """The top K poses in ``scene`` (``config.match.max_results``), best first. An empty
+        result where nothing is found: the region of interest holds no point, the edges give
+        too few boundary points, or (with the part's surface) the cloud's points lie too far
+        apart for any normal."""
         if not isinstance(scene, Scene):
             raise InvalidInputError(f"`scene` must be a ppf_meam.Scene, got {type(scene).__name__}")
         if scene.units != self.model.units:
@@ -1431,6 +1461,8 @@ class PoseEstimator:
         t0 = time.perf_counter()
         gray = scene.gray()
         edges = np.asarray(self.edges(gray), dtype=bool)
+        if edges.shape != gray.shape:
+            raise InvalidInputError(f"`edges`: the edge detector {self.edges!r:.60} gave a map of shape {edges.shape} for an image of {gray.shape}")
         t["edges"] = (time.perf_counter() - t0) * 1e3
         t0 = time.perf_counter()
         d = self.model.diameter
@@ -1490,6 +1522,10 @@ class PoseEstimator:
             t0 = time.perf_counter()
             scene_surface = self._scene_surface(scene, surface, normals)
             t["surface.normals"] = (time.perf_counter() - t0) * 1e3
+            if len(scene_surface[0]) < 3:
+                # No surface to judge a pose on (the cloud's points too far apart for normals):
+                # no pose the second stage could stand behind.
+                return nothing(pts)
             t0 = time.perf_counter()
             res = replace(res, detections=res.detections + self._surface_hypotheses(*scene_surface, surface))
             t["surface.voting"] = (time.perf_counter() - t0) * 1e3

@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 import trimesh
 
-from ._validate import InvalidInputError, as_directions, as_points
+from ._validate import InvalidInputError, as_directions, as_points, as_threads, fraction, positive, whole
 from .model import PPFModel
 from .pointcloud import organized_edges, sample_edge_points
 from .simulation.camera import Camera, look_at
@@ -60,6 +60,15 @@ class MEAMParams:
     sampling_fraction: float = 0.02
     tangent_k: int = 8
     tangent_inlier_fraction: float = 0.5
+
+    def __post_init__(self) -> None:
+        whole(self.n_views, "n_views", 1, 10_000)
+        whole(self.image_size, "image_size", 16, 4096)
+        whole(self.tangent_k, "tangent_k", 2, 1000)
+        if not (isinstance(self.crease_angle_deg, (int, float)) and not isinstance(self.crease_angle_deg, bool) and 0 < self.crease_angle_deg < 180):
+            raise InvalidInputError(f"`crease_angle_deg` must be an angle in (0, 180) degrees, got {self.crease_angle_deg!r}")
+        for name in ("depth_jump_fraction", "sampling_fraction", "tangent_inlier_fraction"):
+            fraction(getattr(self, name), name)
 
 
 def view_directions(n: int) -> np.ndarray:
@@ -149,12 +158,14 @@ def build_meam_model(
     from tqdm import tqdm
 
     params = params or MEAMParams()
+    if not isinstance(params, MEAMParams):
+        raise InvalidInputError(f"`params` must be a MEAMParams, got {type(params).__name__}")
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise InvalidInputError("`mesh` must be a non-empty trimesh.Trimesh")
-    if params.n_views < 1:
-        raise InvalidInputError(f"`n_views` must be at least 1, got {params.n_views}")
-    d = float(diameter) if diameter is not None else float(np.linalg.norm(mesh.extents))
-    threads = 0 if num_threads is None else int(num_threads)
+    d = positive(diameter, "diameter") if diameter is not None else float(np.linalg.norm(mesh.extents))
+    if not d > 0:
+        raise InvalidInputError(f"`mesh` has no extent (its vertices span {mesh.extents.tolist()})")
+    threads = as_threads(num_threads)
     voxel = params.sampling_fraction * d
 
     def sample(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -12,12 +12,12 @@ import logging
 import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
 from . import _core
-from ._validate import InvalidInputError, as_directions, as_points, as_threads, fraction, positive
+from ._validate import InvalidInputError, as_directions, as_points, as_threads, flag, fraction, positive, whole
 from ._version import __version__
 
 __all__ = ["PPFModel", "MatchConfig", "Detection", "MatchResult", "ModelFileError"]
@@ -27,6 +27,12 @@ logger = logging.getLogger(__name__)
 ModelFileError = _core.ModelFileError
 
 FeatureKind = Literal["surface", "boundary"]
+
+
+def _as_path(path: Any) -> Path:
+    if not isinstance(path, (str, os.PathLike)):
+        raise InvalidInputError(f"`path` must be a file path (str or os.PathLike), got {type(path).__name__}")
+    return Path(path)
 
 
 @dataclass(frozen=True)
@@ -126,9 +132,9 @@ class MatchConfig:
         if isinstance(v, bool) or not (isinstance(v, (int, float)) and 0 <= v <= 90):
             raise InvalidInputError(f"`sign_tolerance_deg` must be an angle in [0, 90] degrees, got {v!r}")
         for name, lowest in (("max_peaks_per_reference", 1), ("verify_points", 1), ("max_clusters", 1), ("max_results", 1), ("icp_max_iterations", 1), ("max_entries_per_key", 0)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lowest:
-                raise InvalidInputError(f"`{name}` must be an int >= {lowest}, got {v!r}")
+            whole(getattr(self, name), name, lowest)
+        for name in ("spread_keys", "spread_alpha", "suppress_duplicate_votes", "refine"):
+            flag(getattr(self, name), name)
 
 
 @dataclass(frozen=True)
@@ -287,7 +293,7 @@ class PPFModel:
             v = np.ascontiguousarray(va, dtype=np.uint32)
             if view_directions is None:
                 raise InvalidInputError("`view_directions` must be given with `views`: one (3,) direction per view id")
-            given = np.asarray(view_directions, dtype=np.float64)
+            given = as_points(view_directions, "view_directions").astype(np.float64)
             if given.ndim != 2 or given.shape[1] != 3 or (va.size and given.shape[0] <= va.max()):
                 raise InvalidInputError(f"`view_directions` must be (V, 3) with a row for every view id (largest {va.max() if va.size else 0}), got shape {given.shape}")
             vd = np.ascontiguousarray(given, dtype=np.float32)
@@ -303,6 +309,10 @@ class PPFModel:
             fraction(sampling_fraction, "sampling_fraction", allow_zero=True), d, units,
             as_threads(num_threads), __version__,
         )
+        if native.n_entries == 0:
+            # No pair of points lies within D of another at a distance the table keys: a
+            # model that could never match (a diameter far below the points' spread, or one point).
+            raise InvalidInputError(f"`points` make no point pairs ({native.n_points} points kept at sampling_fraction {sampling_fraction}, diameter {native.diameter:g} {units}): give more points, a smaller sampling_fraction or the part's true diameter")
         logger.info("built %r", native)
         return cls(native)
 
@@ -310,14 +320,18 @@ class PPFModel:
     def load(cls, path: str | os.PathLike[str]) -> PPFModel:
         """Read a model file. Raises ModelFileError for a foreign, damaged or newer file and
         FileNotFoundError when there is none."""
-        p = Path(path)
+        p = _as_path(path)
         if not p.is_file():
             raise FileNotFoundError(f"`path`: no model file at {p}")
         return cls(_core.PpfModel.load(p))
 
     def save(self, path: str | os.PathLike[str]) -> None:
-        """Write the model atomically (temporary file beside ``path``, then rename)."""
-        self._m.save(Path(path))
+        """Write the model atomically (temporary file beside ``path``, then rename); a folder
+        that does not exist raises FileNotFoundError naming it."""
+        p = _as_path(path)
+        if not p.parent.is_dir():
+            raise FileNotFoundError(f"`path`: no folder {p.parent} to write {p.name} in")
+        self._m.save(p)
 
     def match(
         self,

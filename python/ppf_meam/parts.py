@@ -23,6 +23,8 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import trimesh
 
+from ._validate import InvalidInputError
+
 __all__ = [
     "BUILTIN_SYMMETRIES",
     "BUILTIN_PARTS",
@@ -692,9 +694,9 @@ def builtin_part(name: str) -> trimesh.Trimesh:
 
     Raises
     ------
-    ValueError
-        If ``name`` is not a built-in part's name.
+    InvalidInputError
+        If ``name`` is not a built-in part's name (a ValueError).
     """
     if not isinstance(name, str) or name not in BUILTIN_PARTS:
-        raise ValueError(f"name: unknown built-in part {name!r}; valid names: {', '.join(sorted(BUILTIN_PARTS))}")
+        raise InvalidInputError(f"`name`: unknown built-in part {name!r}; valid names: {', '.join(sorted(BUILTIN_PARTS))}")
     return BUILTIN_PARTS[name]()

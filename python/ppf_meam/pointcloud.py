@@ -23,6 +23,7 @@ from ._validate import (
     finite_rows,
     fraction,
     positive,
+    whole,
 )
 
 __all__ = [
@@ -65,8 +66,8 @@ def estimate_normals_organized(
     Returns (H, W, 3) float32 unit normals, NaN where there is no data or no plane.
     """
     c = as_cloud(cloud, "cloud")
-    if isinstance(window, bool) or not isinstance(window, (int, np.integer)) or window < 1:
-        raise InvalidInputError(f"`window` must be a positive int, got {window!r}")
+    # (2 w + 1)^2 neighbours a point: beyond 32 (4225) a normal is no longer local.
+    whole(window, "window", 1, 32)
     vp = as_points(np.asarray(viewpoint, dtype=np.float64).reshape(1, 3), "viewpoint")[0]
     return _core.normals_organized(c, int(window), positive(max_distance, "max_distance"), (float(vp[0]), float(vp[1]), float(vp[2])), as_threads(num_threads))
 
