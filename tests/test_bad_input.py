@@ -408,3 +408,22 @@ def test_capture_readers_and_regions_refuse_what_they_cannot_read(tmp_path):
     for kw in ({"max_icp_points": 2**64}, {"candidate_factor": 2**62}, {"coarse_icp_points": 10**9}):
         with pytest.raises(InvalidInputError, match=next(iter(kw))):
             SurfaceRefinement(**kw)
+
+
+def test_point_set_helpers_check_their_counts_and_factors():
+    from ppf_meam.pointcloud import dominant_planes, estimate_normals, icp, sample_edge_points
+
+    pts = np.random.default_rng(2).random((60, 3)).astype(np.float32)
+    dirs = np.tile(np.float32([0, 0, 1]), (60, 1))
+    for kw, named in [({"max_iterations": 2**64}, "max_iterations"), ({"mad_factor": None}, "mad_factor"), ({"mad_factor": "3"}, "mad_factor"),
+                      ({"max_direction_angle_deg": "10"}, "max_direction_angle_deg"), ({"kind": None}, "kind")]:
+        with pytest.raises(InvalidInputError, match=named):
+            icp(pts, dirs, pts, dirs, max_correspondence_distance=0.1, **kw)
+    for kw, named in [({"max_planes": 2.5}, "max_planes"), ({"iterations": -1}, "iterations"), ({"sample": 0}, "sample"), ({"seed": "x"}, "seed")]:
+        with pytest.raises(InvalidInputError, match=named):
+            dominant_planes(pts, distance=0.01, **kw)
+    for kw, named in [({"k": "8"}, "`k`"), ({"inlier_fraction": "0.5"}, "inlier_fraction")]:
+        with pytest.raises(InvalidInputError, match=named):
+            sample_edge_points(pts, 0.05, **kw)
+    with pytest.raises(InvalidInputError, match="`k`"):
+        estimate_normals(pts, k=2**64)

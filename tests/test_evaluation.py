@@ -8,7 +8,7 @@ from scipy.spatial.transform import Rotation
 import pytest
 
 from ppf_meam import InvalidInputError
-from ppf_meam.evaluation import match_greedy, matched_pose_errors, mssd, mssd_matrix, score_poses, symmetry_transforms, vsd
+from ppf_meam.evaluation import match_greedy, matched_pose_errors, mssd, mssd_matrix, pose_error, score_poses, symmetry_transforms, vsd
 
 
 def pose(rotvec, t):
@@ -107,3 +107,17 @@ def test_sensor_depth_draws_the_part_where_it_projects_and_refuses_a_bad_pose():
     assert np.isfinite(depth[48, 64]) and not np.isfinite(depth[0, 0])
     with pytest.raises(InvalidInputError, match="pose"):
         render(np.eye(3))
+
+
+def test_bad_poses_and_sizes_are_refused_by_name():
+    truth = pose([0, 0, 0], [0, 0, 500])
+    for bad, named in [(np.full((4, 4), np.nan), "estimate"), (np.eye(3), "estimate"), (2 * np.eye(4), "estimate")]:
+        with pytest.raises(InvalidInputError, match=named):
+            pose_error(bad, truth)
+    with pytest.raises(InvalidInputError, match="axis"):
+        symmetry_transforms({"symmetries_continuous": [{"axis": [0, 0, 0]}]})
+    for kw, named in [({"diameter": 0.0}, "diameter"), ({"diameter": float("nan")}, "diameter"), ({"diameter": 45.8, "visibility": np.ones(1)}, "visibility")]:
+        with pytest.raises(InvalidInputError, match=named):
+            score_poses(truth[None], np.stack([truth, truth]), BOX, **kw)
+    with pytest.raises(InvalidInputError, match="diameter"):
+        matched_pose_errors(truth[None], truth[None], (0,), np.zeros((1, 1)), 0.0)

@@ -112,13 +112,13 @@ def as_rigid(a: Any, name: str) -> np.ndarray:
     return m
 
 
-def _is_number(v: Any) -> bool:
+def is_number(v: Any) -> bool:
     """A real number (an int or float, numpy's too), not a bool or a string that reads as one."""
     return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
 
 
 def positive(v: Any, name: str) -> float:
-    if not _is_number(v):
+    if not is_number(v):
         raise InvalidInputError(f"`{name}` must be a positive number, got {v!r}")
     f = float(v)
     if not (np.isfinite(f) and f > 0):
@@ -127,7 +127,7 @@ def positive(v: Any, name: str) -> float:
 
 
 def fraction(v: Any, name: str, *, allow_zero: bool = False) -> float:
-    if not _is_number(v):
+    if not is_number(v):
         raise InvalidInputError(f"`{name}` must be a number in {'[0' if allow_zero else '(0'}, 1], got {v!r}")
     f = float(v)
     lo_ok = f >= 0 if allow_zero else f > 0

@@ -10,13 +10,17 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ._validate import InvalidInputError
+from ._validate import InvalidInputError, as_matrix, as_rigid, positive
 
 __all__ = ["pose_error", "symmetry_transforms", "symmetric_pose_error", "mssd", "mssd_matrix", "vsd", "match_greedy", "SuccessRates", "PoseScore", "score_poses", "matched_pose_errors"]
 
 
 def pose_error(estimate: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
-    """(geodesic rotation error in degrees, translation error) between two 4x4 poses."""
+    """(geodesic rotation error in degrees, translation error) between two 4x4 rigid poses."""
+    return _pose_error(as_rigid(estimate, "estimate"), as_rigid(truth, "truth"))
+
+
+def _pose_error(estimate: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
     dR = estimate[:3, :3].T @ truth[:3, :3]
     # Through the quaternion: precise near 0, unlike arccos of the trace.
     angle = np.degrees(Rotation.from_matrix(dR).magnitude())
@@ -32,7 +36,9 @@ def symmetry_transforms(info: Mapping[str, Any], *, continuous_steps: int = 360)
     discrete = [np.eye(4)] + [np.asarray(m, dtype=np.float64).reshape(4, 4) for m in info.get("symmetries_discrete", [])]
     cont: list[np.ndarray] = [np.eye(4)]
     for sym in info.get("symmetries_continuous", []):
-        axis = np.asarray(sym["axis"], dtype=np.float64)
+        axis = as_matrix(sym.get("axis") if isinstance(sym, Mapping) else None, "symmetries_continuous axis", (3,))
+        if not np.linalg.norm(axis) > 0:
+            raise InvalidInputError(f"`symmetries_continuous`: an axis of length 0 ({axis.tolist()})")
         offset = np.asarray(sym.get("offset", [0.0, 0.0, 0.0]), dtype=np.float64)
         for k in range(1, continuous_steps):
             R = Rotation.from_rotvec(axis / np.linalg.norm(axis) * (2 * np.pi * k / continuous_steps)).as_matrix()
@@ -50,8 +56,9 @@ def symmetric_pose_error(estimate: np.ndarray, truth: np.ndarray, symmetries: Se
     differ only when a symmetry's axis is off the model origin).
     """
     best = (np.inf, np.inf)
+    estimate, truth = as_rigid(estimate, "estimate"), as_rigid(truth, "truth")
     for S in symmetries:
-        e = pose_error(estimate, truth @ S)
+        e = _pose_error(estimate, truth @ S)
         if e[0] < best[0]:
             best = e
     return best
@@ -168,10 +175,13 @@ def score_poses(
     when its MSSD to a not yet matched instance is below ``threshold * diameter`` (the nearest
     such instance is taken). ``matched[k]`` is the instance of pose k, or -1. ``errors``: the
     (poses, instances) matrix of :func:`mssd_matrix`, when the caller already has it."""
+    diameter = positive(diameter, "diameter")
     err = mssd_matrix(estimates, truths, points, symmetries) if errors is None else errors
     matched = match_greedy(len(estimates), len(truths), lambda k, i: err[k, i], threshold * diameter)
     used = {i for i in matched if i >= 0}
-    vis = np.ones(len(truths)) if visibility is None else np.asarray(visibility)
+    vis = np.ones(len(truths)) if visibility is None else np.asarray(visibility, dtype=np.float64).ravel()
+    if len(vis) != len(truths):
+        raise InvalidInputError(f"`visibility` needs one value per instance: {len(truths)}, got {len(vis)}")
     visible = {i for i in range(len(truths)) if vis[i] >= min_visibility}
     return PoseScore(
         true_positives=sum(m >= 0 for m in matched), outputs=len(matched),
@@ -187,6 +197,7 @@ def matched_pose_errors(
     error / ``diameter``), symmetry-aware; None for a pose that matched none. ``shape_errors``:
     the (poses, instances) matrix of :func:`mssd_matrix`."""
     syms = np.eye(4)[None] if symmetries is None else symmetries
+    diameter = positive(diameter, "diameter")
     out: list[tuple[float, float, float] | None] = []
     for k, i in enumerate(matched):
         if i < 0:

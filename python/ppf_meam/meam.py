@@ -64,7 +64,7 @@ class MEAMParams:
     def __post_init__(self) -> None:
         whole(self.n_views, "n_views", 1, 10_000)
         whole(self.image_size, "image_size", 16, 4096)
-        whole(self.tangent_k, "tangent_k", 2, 1000)
+        whole(self.tangent_k, "tangent_k", 3, 1000)
         if not (isinstance(self.crease_angle_deg, (int, float)) and not isinstance(self.crease_angle_deg, bool) and 0 < self.crease_angle_deg < 180):
             raise InvalidInputError(f"`crease_angle_deg` must be an angle in (0, 180) degrees, got {self.crease_angle_deg!r}")
         for name in ("depth_jump_fraction", "sampling_fraction", "tangent_inlier_fraction"):

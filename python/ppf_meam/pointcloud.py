@@ -22,6 +22,7 @@ from ._validate import (
     as_threads,
     finite_rows,
     fraction,
+    is_number,
     positive,
     whole,
 )
@@ -85,8 +86,7 @@ def estimate_normals(
     closed object). Returns (N, 3) float32; NaN where the neighbourhood has no plane.
     """
     pts = as_points(points, "points")
-    if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 3:
-        raise InvalidInputError(f"`k` must be an int >= 3, got {k!r}")
+    whole(k, "k", 3, 10_000)
     vp = None
     if viewpoint is not None:
         x, y, z = as_points(np.asarray(viewpoint, dtype=np.float64).reshape(1, 3), "viewpoint")[0]
@@ -116,8 +116,7 @@ def estimate_tangents(
         Unit directions; a tangent line has no sign, and nothing downstream depends on it.
     """
     pts = as_points(points, "points")
-    if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 3:
-        raise InvalidInputError(f"`k` must be an int >= 3, got {k!r}")
+    whole(k, "k", 3, 10_000)
     return _core.tangents(
         pts, int(k), positive(inlier_distance, "inlier_distance"), fraction(min_inlier_fraction, "min_inlier_fraction", allow_zero=True), as_threads(num_threads)
     )
@@ -132,6 +131,8 @@ def sample_edge_points(
     Returns ``(points, tangents)`` of the kept points; both empty when fewer than ``k`` points
     survive the voxel grid."""
     pts = as_points(points, "points", allow_empty=True)
+    whole(k, "k", 3, 10_000)
+    inlier_fraction = positive(inlier_fraction, "inlier_fraction")
     if len(pts):
         pts = pts[voxel_downsample(pts, voxel_size, num_threads=num_threads)]
     if len(pts) < k:
@@ -223,6 +224,10 @@ def dominant_planes(
     pts = as_points(points, "points", allow_empty=True).astype(np.float64)
     dist = positive(distance, "distance")
     frac = fraction(min_fraction, "min_fraction")
+    whole(max_planes, "max_planes", 0, 100)
+    whole(iterations, "iterations", 1, 10**7)
+    whole(sample, "sample", 3, 10**9)
+    whole(seed, "seed", 0, 2**63 - 1)
     on_plane = np.zeros(len(pts), dtype=bool)
     rng = np.random.default_rng(seed)
     for _ in range(max_planes):
@@ -284,11 +289,12 @@ def icp(
     tgt = as_points(target, "target")
     tgt_d = as_directions(target_directions, "target_directions", tgt.shape[0])
     init_m = np.eye(4) if init is None else as_pose(init, "init")
-    if isinstance(max_iterations, bool) or not isinstance(max_iterations, (int, np.integer)) or max_iterations < 1:
-        raise InvalidInputError(f"`max_iterations` must be a positive int, got {max_iterations!r}")
-    if not (np.isfinite(mad_factor) and mad_factor >= 0):
+    whole(max_iterations, "max_iterations", 1, 100_000)
+    if kind not in ("surface", "boundary") or method not in ("point_to_point", "point_to_plane"):
+        raise InvalidInputError(f"`kind` must be \"surface\" or \"boundary\" and `method` \"point_to_point\" or \"point_to_plane\", got {kind!r}, {method!r}")
+    if not (is_number(mad_factor) and np.isfinite(mad_factor) and mad_factor >= 0):
         raise InvalidInputError(f"`mad_factor` must be >= 0, got {mad_factor!r}")
-    if not (0 <= max_direction_angle_deg <= 180):
+    if not (is_number(max_direction_angle_deg) and 0 <= max_direction_angle_deg <= 180):
         raise InvalidInputError(f"`max_direction_angle_deg` must be in [0, 180], got {max_direction_angle_deg!r}")
     for name, v in (("translation_tolerance", translation_tolerance), ("rotation_tolerance_deg", rotation_tolerance_deg)):
         if isinstance(v, bool) or not isinstance(v, (int, float, np.floating)) or not (np.isfinite(v) and v >= 0):
