@@ -427,3 +427,13 @@ def test_point_set_helpers_check_their_counts_and_factors():
             sample_edge_points(pts, 0.05, **kw)
     with pytest.raises(InvalidInputError, match="`k`"):
         estimate_normals(pts, k=2**64)
+
+
+def test_a_mesh_whose_faces_index_no_vertex_is_refused():
+    import trimesh
+
+    from ppf_meam.meam import build_meam_model
+
+    broken = trimesh.Trimesh(vertices=np.eye(3), faces=[[0, 1, 5]], process=False, validate=False)
+    with pytest.raises(InvalidInputError, match="index no vertex"):
+        build_meam_model(broken, progress=False)

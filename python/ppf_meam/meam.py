@@ -162,6 +162,8 @@ def build_meam_model(
         raise InvalidInputError(f"`params` must be a MEAMParams, got {type(params).__name__}")
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise InvalidInputError("`mesh` must be a non-empty trimesh.Trimesh")
+    if mesh.faces.min() < 0 or mesh.faces.max() >= len(mesh.vertices) or not np.isfinite(mesh.vertices).all():
+        raise InvalidInputError(f"`mesh` has faces that index no vertex (of {len(mesh.vertices)}) or non-finite vertices")
     d = positive(diameter, "diameter") if diameter is not None else float(np.linalg.norm(mesh.extents))
     if not d > 0:
         raise InvalidInputError(f"`mesh` has no extent (its vertices span {mesh.extents.tolist()})")
