@@ -437,3 +437,23 @@ def test_a_mesh_whose_faces_index_no_vertex_is_refused():
     broken = trimesh.Trimesh(vertices=np.eye(3), faces=[[0, 1, 5]], process=False, validate=False)
     with pytest.raises(InvalidInputError, match="index no vertex"):
         build_meam_model(broken, progress=False)
+
+
+def test_viewpoints_views_and_region_queries_refuse_what_is_not_numbers(model_and_points):
+    from ppf_meam.estimator import RegionOfInterest
+    from ppf_meam.pointcloud import estimate_normals, estimate_normals_organized
+
+    roi = RegionOfInterest(np.eye(4), [1.0, 1.0, 1.0])
+    for bad in (np.array([[0, 0, "a"]], dtype=object), np.ones((2, 3)) * (1 + 1j)):
+        with pytest.raises(InvalidInputError, match="points"):
+            roi.contains(bad)
+    cloud = np.random.default_rng(3).random((8, 8, 3)).astype(np.float32)
+    for vp in ("abc", (0, 0)):
+        with pytest.raises(InvalidInputError, match="viewpoint"):
+            estimate_normals_organized(cloud, max_distance=1.0, viewpoint=vp)
+    with pytest.raises(InvalidInputError, match="viewpoint"):
+        estimate_normals(cloud.reshape(-1, 3), viewpoint="x")
+    model = model_and_points[0]
+    for bad in ("x", None, np.eye(3)):
+        with pytest.raises(InvalidInputError, match="T_viewer_model"):
+            model.seen_view(bad)

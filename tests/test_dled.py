@@ -102,6 +102,8 @@ def test_thread_count_does_not_change_the_edges(pile_images):
 def test_bad_model_files_and_images_are_refused(tmp_path, dled):
     with pytest.raises(ModelFileError, match="model_path"):
         DLED(tmp_path / "missing.onnx")
+    with pytest.raises(ModelFileError, match="model_path"):
+        DLED(5)
     bad = tmp_path / "bad.onnx"
     bad.write_bytes(default_model_path().read_bytes()[:500])
     with pytest.raises(ModelFileError, match="not a loadable ONNX"):

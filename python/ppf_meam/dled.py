@@ -66,6 +66,8 @@ class DLED:
     def __init__(self, model_path: str | os.PathLike[str] | None = None, *, threshold: float = 30 / 255, thin: bool = True, num_threads: int | None = None) -> None:
         import onnxruntime as ort
 
+        if model_path is not None and not isinstance(model_path, (str, os.PathLike)):
+            raise ModelFileError(f"`model_path` must be an ONNX file's path (str or os.PathLike), got {type(model_path).__name__}")
         path = Path(model_path) if model_path is not None else default_model_path()
         if not path.is_file():
             raise ModelFileError(f"`model_path`: no ONNX file at {path}")

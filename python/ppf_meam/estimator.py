@@ -57,8 +57,8 @@ class RegionOfInterest:
 
     def contains(self, points: np.ndarray) -> np.ndarray:
         """Boolean mask of the (..., 3) points inside the box (NaN points are outside)."""
-        if getattr(points, "shape", (0,))[-1:] != (3,):
-            raise InvalidInputError(f"`points` must be (..., 3), got {getattr(points, 'shape', type(points))}")
+        if getattr(points, "shape", (0,))[-1:] != (3,) or not (np.issubdtype(points.dtype, np.floating) or np.issubdtype(points.dtype, np.integer)):
+            raise InvalidInputError(f"`points` must be (..., 3) real numbers, got {getattr(points, 'shape', type(points))} {getattr(points, 'dtype', '')}")
         T = np.linalg.inv(self.T_sensor_roi)
         # Column by column in float32: a 1280 x 1024 cloud in a few ms (NaN compares False).
         p = np.asarray(points, dtype=np.float32)

@@ -17,7 +17,7 @@ from typing import Any, Literal
 import numpy as np
 
 from . import _core
-from ._validate import InvalidInputError, as_directions, as_points, as_threads, flag, fraction, positive, whole
+from ._validate import InvalidInputError, as_directions, as_points, as_pose, as_threads, flag, fraction, positive, whole
 from ._version import __version__
 
 __all__ = ["PPFModel", "MatchConfig", "Detection", "MatchResult", "ModelFileError"]
@@ -401,7 +401,7 @@ class PPFModel:
     def seen_view(self, T_viewer_model: np.ndarray) -> int:
         """The view whose camera direction is nearest to a viewer at the origin of the frame
         ``T_viewer_model`` (4x4) maps the model into: the sensor for a model -> sensor pose."""
-        return int(self._m.seen_view(np.ascontiguousarray(T_viewer_model, dtype=np.float64)))
+        return int(self._m.seen_view(as_pose(T_viewer_model, "T_viewer_model")))
 
     def __repr__(self) -> str:
         return repr(self._m).replace("PpfModel", "PPFModel", 1)

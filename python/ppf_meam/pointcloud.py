@@ -17,6 +17,7 @@ from ._validate import (
     InvalidInputError,
     as_cloud,
     as_directions,
+    as_matrix,
     as_points,
     as_pose,
     as_threads,
@@ -69,7 +70,7 @@ def estimate_normals_organized(
     c = as_cloud(cloud, "cloud")
     # (2 w + 1)^2 neighbours a point: beyond 32 (4225) a normal is no longer local.
     whole(window, "window", 1, 32)
-    vp = as_points(np.asarray(viewpoint, dtype=np.float64).reshape(1, 3), "viewpoint")[0]
+    vp = as_matrix(viewpoint, "viewpoint", (3,))
     return _core.normals_organized(c, int(window), positive(max_distance, "max_distance"), (float(vp[0]), float(vp[1]), float(vp[2])), as_threads(num_threads))
 
 
@@ -89,7 +90,7 @@ def estimate_normals(
     whole(k, "k", 3, 10_000)
     vp = None
     if viewpoint is not None:
-        x, y, z = as_points(np.asarray(viewpoint, dtype=np.float64).reshape(1, 3), "viewpoint")[0]
+        x, y, z = as_matrix(viewpoint, "viewpoint", (3,))
         vp = (float(x), float(y), float(z))
     return _core.normals_knn(pts, int(k), vp, as_threads(num_threads))
 
