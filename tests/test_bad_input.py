@@ -367,7 +367,8 @@ def test_model_building_and_files_refuse_bad_arguments_by_name(tmp_path):
     from ppf_meam.parts import builtin_part
 
     mesh = l_bracket()
-    for kw, named in [({"diameter": 0}, "diameter"), ({"num_threads": -1}, "num_threads"), ({"params": "x"}, "params")]:
+    for kw, named in [({"diameter": 0}, "diameter"), ({"diameter": 1.0}, "does not fit the mesh"), ({"diameter": 1e6}, "does not fit the mesh"),
+                      ({"num_threads": -1}, "num_threads"), ({"params": "x"}, "params")]:
         with pytest.raises(InvalidInputError, match=named):
             build_meam_model(mesh, progress=False, **kw)
     for kw, named in [({"n_views": 2.5}, "n_views"), ({"n_views": "4"}, "n_views"), ({"image_size": 10**6}, "image_size")]:

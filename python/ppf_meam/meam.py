@@ -167,6 +167,11 @@ def build_meam_model(
     d = positive(diameter, "diameter") if diameter is not None else float(np.linalg.norm(mesh.extents))
     if not d > 0:
         raise InvalidInputError(f"`mesh` has no extent (its vertices span {mesh.extents.tolist()})")
+    # D lies between the box's diagonal over sqrt(3) and the diagonal; a factor of 4 off is a
+    # unit mix-up (renders and edge sampling scale with D, and would show nothing).
+    diagonal = float(np.linalg.norm(mesh.extents))
+    if not diagonal / 4 <= d <= 4 * diagonal:
+        raise InvalidInputError(f"`diameter` {d:g} does not fit the mesh, whose bounding box diagonal is {diagonal:g} {units} (a unit mix-up?)")
     threads = as_threads(num_threads)
     voxel = params.sampling_fraction * d
 
