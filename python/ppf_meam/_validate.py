@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ._core import InvalidInputError
 
-__all__ = ["InvalidInputError", "as_points", "as_matrix", "as_pose", "as_rigid", "as_cloud", "positive", "fraction", "as_threads", "whole", "flag", "finite_rows"]
+__all__ = ["InvalidInputError", "as_points", "as_matrix", "as_pose", "as_rigid", "as_cloud", "positive", "fraction", "as_threads", "whole", "flag", "as_path", "finite_rows"]
 
 
 def finite_rows(a: np.ndarray) -> np.ndarray:
@@ -101,10 +103,12 @@ def as_rigid(a: Any, name: str) -> np.ndarray:
     m = as_pose(a, name).copy()
     R = m[:3, :3]
     off = float(np.abs(R.T @ R - np.eye(3)).max())
-    if off > RIGID_TOLERANCE or np.linalg.det(R) <= 0 or not np.allclose(m[3], [0, 0, 0, 1], atol=1e-9):
-        why = (f"its last row is {m[3].tolist()}, not [0, 0, 0, 1]" if not np.allclose(m[3], [0, 0, 0, 1], atol=1e-9)
-               else f"its rotation is a reflection (determinant {np.linalg.det(R):.3f})" if np.linalg.det(R) <= 0
-               else f"its rotation is {off:.1e} off orthonormal (R^T R - I; at most {RIGID_TOLERANCE:.0e} accepted)")
+    det = float(np.linalg.det(R))
+    why = (f"its last row is {m[3].tolist()}, not [0, 0, 0, 1]" if not np.allclose(m[3], [0, 0, 0, 1], atol=1e-9)
+           else f"its rotation is a reflection (determinant {det:.3f})" if det <= 0
+           else f"its rotation is {off:.1e} off orthonormal (R^T R - I; at most {RIGID_TOLERANCE:.0e} accepted)" if off > RIGID_TOLERANCE
+           else "")
+    if why:
         raise InvalidInputError(f"`{name}` must be a 4x4 rigid transform: {why}")
     if off > 1e-12:  # an exact rotation stays bit for bit as given
         U, _, Vt = np.linalg.svd(R)
@@ -115,6 +119,13 @@ def as_rigid(a: Any, name: str) -> np.ndarray:
 def is_number(v: Any) -> bool:
     """A real number (an int or float, numpy's too), not a bool or a string that reads as one."""
     return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
+
+
+def as_path(path: Any, name: str) -> Path:
+    """A file path (str or os.PathLike), or InvalidInputError naming `name`."""
+    if not isinstance(path, (str, os.PathLike)):
+        raise InvalidInputError(f"`{name}` must be a file path (str or os.PathLike), got {type(path).__name__}")
+    return Path(path)
 
 
 def positive(v: Any, name: str) -> float:

@@ -19,12 +19,11 @@ from __future__ import annotations
 import json
 import os
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import cv2
 import numpy as np
 
-from ._validate import InvalidInputError, as_rigid
+from ._validate import InvalidInputError, as_path, as_rigid
 from .estimator import RegionOfInterest, Scene
 
 __all__ = ["CameraFile", "read_camera_file", "read_image", "read_cloud", "load_capture"]
@@ -43,16 +42,10 @@ class CameraFile:
     raw: dict = field(repr=False)
 
 
-def _file_path(path, what: str) -> str:
-    if not isinstance(path, (str, os.PathLike)):
-        raise InvalidInputError(f"`{what}` must be a file path (str or os.PathLike), got {type(path).__name__}")
-    return os.fspath(path)
-
-
 def read_camera_file(path: str | os.PathLike[str]) -> CameraFile:
     """Read a camera file (see the module's docstring); a missing, damaged or incomplete
     one raises :class:`~ppf_meam.InvalidInputError` naming the file and the entry."""
-    p = Path(_file_path(path, "camera"))
+    p = as_path(path, "camera")
     try:
         raw = json.loads(p.read_text())
     except OSError as e:
@@ -105,7 +98,7 @@ def read_camera_file(path: str | os.PathLike[str]) -> CameraFile:
 
 def read_image(path: str | os.PathLike[str]) -> np.ndarray:
     """An image file as OpenCV reads it, unchanged (gray stays gray)."""
-    img = cv2.imread(_file_path(path, "image"), cv2.IMREAD_UNCHANGED)
+    img = cv2.imread(str(as_path(path, "image")), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise InvalidInputError(f"image {path}: missing, or not an image OpenCV can read")
     return img
@@ -114,7 +107,7 @@ def read_image(path: str | os.PathLike[str]) -> np.ndarray:
 def read_cloud(path: str | os.PathLike[str]) -> np.ndarray:
     """An organized cloud from a ``.npy`` file (no pickled objects)."""
     try:
-        cloud = np.load(_file_path(path, "cloud"), allow_pickle=False)
+        cloud = np.load(as_path(path, "cloud"), allow_pickle=False)
     except OSError as e:
         raise InvalidInputError(f"cloud {path}: cannot be read ({e.strerror or e})") from None
     except EOFError:

@@ -170,6 +170,8 @@ def boundary_points(scene: Scene, edges: np.ndarray, *, band_px: int | None = No
     (cloud units; default 1 % of its depth) lands within ``band_px`` of it. So an edge pixel on
     a part's outline takes the part's points, not the floor's just beside it.
     """
+    if band_px is not None:
+        whole(band_px, "band_px", 0, 64)
     return _points_on_edges(_camera_view(scene, band_px), scene, edges, depth_tolerance)
 
 
@@ -192,8 +194,6 @@ class _CameraView:
 def _camera_view(scene: Scene, band_px: int | None) -> _CameraView:
     """``band_px`` None: the image pixels per cloud pixel (0 for a registered cloud), how far
     apart the cloud's points land in the image."""
-    if band_px is not None:
-        whole(band_px, "band_px", 0, 64)
     cloud = scene.cloud  # float32 (the Scene's)
     h, w = scene.image.shape[:2]
     cells = np.flatnonzero(finite_rows(cloud).reshape(-1))
@@ -606,12 +606,9 @@ class SurfaceRefinement:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0 <= v < 1):
                 raise InvalidInputError(f"SurfaceRefinement `{name}` must be a fraction in [0, 1), got {v!r}")
         for name, lowest in (("candidate_factor", 1), ("rounds", 1), ("max_icp_points", 1), ("surface_candidates", 0), ("focus_factor", 0), ("focus_candidates", 1), ("explore_places", 0), ("explore_surface_candidates", 0), ("coarse_icp_patience", 0)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or not lowest <= v <= 100_000:
-                raise InvalidInputError(f"SurfaceRefinement `{name}` must be an int from {lowest} to 100000, got {v!r}")
-        c = self.coarse_icp_points
-        if c is not None and (isinstance(c, bool) or not isinstance(c, int) or not 10 <= c <= 100_000):
-            raise InvalidInputError(f"SurfaceRefinement `coarse_icp_points` must be None (all the ICP's points) or an int >= 10, got {c!r}")
+            whole(getattr(self, name), name, lowest, 100_000)
+        if self.coarse_icp_points is not None:  # None: all the ICP's points
+            whole(self.coarse_icp_points, "coarse_icp_points", 10, 100_000)
         if not isinstance(self.surface_match, MatchConfig):
             raise InvalidInputError(f"SurfaceRefinement `surface_match` must be a MatchConfig, got {type(self.surface_match).__name__}")
         # name: (lowest, highest) allowed, both inclusive.

@@ -164,12 +164,12 @@ def build_meam_model(
         raise InvalidInputError("`mesh` must be a non-empty trimesh.Trimesh")
     if mesh.faces.min() < 0 or mesh.faces.max() >= len(mesh.vertices) or not np.isfinite(mesh.vertices).all():
         raise InvalidInputError(f"`mesh` has faces that index no vertex (of {len(mesh.vertices)}) or non-finite vertices")
-    d = positive(diameter, "diameter") if diameter is not None else float(np.linalg.norm(mesh.extents))
-    if not d > 0:
+    diagonal = float(np.linalg.norm(mesh.extents))
+    if not diagonal > 0:
         raise InvalidInputError(f"`mesh` has no extent (its vertices span {mesh.extents.tolist()})")
+    d = positive(diameter, "diameter") if diameter is not None else diagonal
     # D lies between the box's diagonal over sqrt(3) and the diagonal; a factor of 4 off is a
     # unit mix-up (renders and edge sampling scale with D, and would show nothing).
-    diagonal = float(np.linalg.norm(mesh.extents))
     if not diagonal / 4 <= d <= 4 * diagonal:
         raise InvalidInputError(f"`diameter` {d:g} does not fit the mesh, whose bounding box diagonal is {diagonal:g} {units} (a unit mix-up?)")
     threads = as_threads(num_threads)

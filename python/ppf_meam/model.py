@@ -12,12 +12,12 @@ import logging
 import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
 
 from . import _core
-from ._validate import InvalidInputError, as_directions, as_points, as_pose, as_threads, flag, fraction, positive, whole
+from ._validate import InvalidInputError, as_directions, as_path, as_points, as_pose, as_threads, flag, fraction, positive, whole
 from ._version import __version__
 
 __all__ = ["PPFModel", "MatchConfig", "Detection", "MatchResult", "ModelFileError"]
@@ -27,12 +27,6 @@ logger = logging.getLogger(__name__)
 ModelFileError = _core.ModelFileError
 
 FeatureKind = Literal["surface", "boundary"]
-
-
-def _as_path(path: Any) -> Path:
-    if not isinstance(path, (str, os.PathLike)):
-        raise InvalidInputError(f"`path` must be a file path (str or os.PathLike), got {type(path).__name__}")
-    return Path(path)
 
 
 @dataclass(frozen=True)
@@ -320,7 +314,7 @@ class PPFModel:
     def load(cls, path: str | os.PathLike[str]) -> PPFModel:
         """Read a model file. Raises ModelFileError for a foreign, damaged or newer file and
         FileNotFoundError when there is none."""
-        p = _as_path(path)
+        p = as_path(path, "path")
         if not p.is_file():
             raise FileNotFoundError(f"`path`: no model file at {p}")
         return cls(_core.PpfModel.load(p))
@@ -328,7 +322,7 @@ class PPFModel:
     def save(self, path: str | os.PathLike[str]) -> None:
         """Write the model atomically (temporary file beside ``path``, then rename); a folder
         that does not exist raises FileNotFoundError naming it."""
-        p = _as_path(path)
+        p = as_path(path, "path")
         if not p.parent.is_dir():
             raise FileNotFoundError(f"`path`: no folder {p.parent} to write {p.name} in")
         self._m.save(p)
