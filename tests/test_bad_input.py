@@ -80,9 +80,24 @@ def test_all_points_identical_is_refused():
 
 
 def test_bad_match_config():
-    for kwargs in [dict(ref_fraction=0.0), dict(ref_fraction=1.5), dict(max_results=0), dict(verify_distance=-1.0), dict(cluster_rotation_deg=200.0), dict(max_entries_per_key=-1)]:
+    for kwargs in [dict(ref_fraction=0.0), dict(ref_fraction=1.5), dict(max_results=0), dict(verify_distance=-1.0), dict(cluster_rotation_deg=200.0), dict(max_entries_per_key=-1),
+                   dict(cluster_rotation_deg=True), dict(max_direction_angle_deg=float("nan")), dict(sign_tolerance_deg="5")]:
         with pytest.raises(InvalidInputError, match=next(iter(kwargs))):
             pm.MatchConfig(**kwargs)
+
+
+def test_the_estimators_vote_has_its_own_preset_to_change_a_field_of():
+    from ppf_meam.estimator import EstimatorConfig
+
+    assert pm.MatchConfig.for_estimator() == EstimatorConfig().match
+    changed = pm.MatchConfig.for_estimator(ref_fraction=0.1)
+    # One field changed, the estimator's others kept (a bare MatchConfig() votes with P_referred 1).
+    assert (changed.ref_fraction, changed.referred_fraction, changed.verify_distance) == (0.1, 0.2, 0.03)
+    assert pm.MatchConfig().referred_fraction == 1.0
+    with pytest.raises(InvalidInputError, match="no field 'reffraction'"):
+        pm.MatchConfig.for_estimator(reffraction=0.1)
+    with pytest.raises(InvalidInputError, match="ref_fraction"):
+        pm.MatchConfig.for_estimator(ref_fraction=2.0)
 
 
 def test_bad_surface_refinement():
@@ -96,7 +111,8 @@ def test_bad_surface_refinement():
                    dict(clear_telling_edges=1.5), dict(clear_telling_edges=0.1), dict(telling_edges_floor=-0.1), dict(telling_turn_gap=float("nan")),
                    dict(blind_toss_confidence=0.6), dict(blind_toss_confidence=float("nan")), dict(min_turn_confidence=1.5), dict(min_turn_confidence=float("nan")),
                    dict(coarse_icp_patience=-1), dict(coarse_icp_patience=1.5), dict(image_weight=-1.0), dict(image_weight=float("nan")), dict(image_reach=0.0),
-                   dict(polish_weight=-0.5), dict(polish_weight=float("inf")), dict(polish_max_turn_deg=-1.0)]:
+                   dict(polish_weight=-0.5), dict(polish_weight=float("inf")), dict(polish_max_turn_deg=-1.0),
+                   dict(rounds=10**4), dict(candidate_factor=10**4), dict(focus_candidates=10**4), dict(explore_places=10**4)]:
         with pytest.raises(InvalidInputError, match=next(iter(kwargs))):
             SurfaceRefinement(**kwargs)
 
@@ -204,6 +220,10 @@ def test_save_is_atomic_and_leaves_no_temporary_files(model_and_points, tmp_path
     pm.PPFModel.load(target)
     with pytest.raises(OSError):
         model.save(tmp_path / "missing-dir" / "m.ppfm")
+    # The operating system's refusal comes as its own OSError subclass, naming the path.
+    with pytest.raises(IsADirectoryError, match=str(tmp_path)):
+        model.save(tmp_path)
+    assert [x.name for x in tmp_path.iterdir()] == ["m.ppfm"]
 
 
 def test_truncated_files_are_refused_at_every_tenth(model_file, tmp_path):

@@ -137,6 +137,15 @@ def positive(v: Any, name: str) -> float:
     return f
 
 
+def in_range(v: Any, name: str, lowest: float, highest: float, *, owner: str = "") -> float:
+    """A real number in [lowest, highest] (not a bool, not NaN), or InvalidInputError naming
+    `name` (after `owner`, the class it is a field of, when given)."""
+    if not is_number(v) or not lowest <= float(v) <= highest:
+        where = f"{owner} `{name}`" if owner else f"`{name}`"
+        raise InvalidInputError(f"{where} must be a number in [{lowest}, {highest}], got {v!r}")
+    return float(v)
+
+
 def fraction(v: Any, name: str, *, allow_zero: bool = False) -> float:
     if not is_number(v):
         raise InvalidInputError(f"`{name}` must be a number in {'[0' if allow_zero else '(0'}, 1], got {v!r}")
@@ -147,8 +156,9 @@ def fraction(v: Any, name: str, *, allow_zero: bool = False) -> float:
     return f
 
 
-#: The most worker threads a call may ask for: a pool is started per call, and thousands of
-#: threads take seconds to start (more than a machine's cores only slows the work).
+#: The most worker threads a call may ask for: the core starts a pool for each count at its
+#: first call and keeps it, and thousands of threads take seconds to start (more than a
+#: machine's cores only slows the work).
 MAX_THREADS = 256
 
 

@@ -16,7 +16,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from . import _core
-from ._validate import InvalidInputError, as_directions, as_matrix, as_points, as_rigid, as_threads, finite_rows, fraction, positive, whole
+from ._validate import InvalidInputError, as_directions, as_matrix, as_points, as_rigid, as_threads, finite_rows, fraction, in_range, positive, whole
 from .meam import seen_share
 from .mesh import even_surface_samples
 from .model import MatchConfig, MatchResult, PPFModel
@@ -605,8 +605,14 @@ class SurfaceRefinement:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0 <= v < 1):
                 raise InvalidInputError(f"SurfaceRefinement `{name}` must be a fraction in [0, 1), got {v!r}")
-        for name, lowest in (("candidate_factor", 1), ("rounds", 1), ("max_icp_points", 1), ("surface_candidates", 0), ("focus_factor", 0), ("focus_candidates", 1), ("explore_places", 0), ("explore_surface_candidates", 0), ("coarse_icp_patience", 0)):
-            whole(getattr(self, name), name, lowest, 100_000)
+        # Bounds far above any useful setting, so that a typo is refused rather than run for hours.
+        counts = {
+            "candidate_factor": (1, 100), "rounds": (1, 100), "max_icp_points": (1, 100_000), "surface_candidates": (0, 1000),
+            "focus_factor": (0, 100), "focus_candidates": (1, 100), "explore_places": (0, 100), "explore_surface_candidates": (0, 100),
+            "coarse_icp_patience": (0, 1000),
+        }
+        for name, (lowest, highest) in counts.items():
+            whole(getattr(self, name), name, lowest, highest)
         if self.coarse_icp_points is not None:  # None: all the ICP's points
             whole(self.coarse_icp_points, "coarse_icp_points", 10, 100_000)
         if not isinstance(self.surface_match, MatchConfig):
@@ -623,9 +629,7 @@ class SurfaceRefinement:
             "polish_weight": (0.0, 100.0), "polish_max_turn_deg": (0.0, 180.0),
         }
         for name, (lo, hi) in ranges.items():
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (lo <= v <= hi):
-                raise InvalidInputError(f"SurfaceRefinement `{name}` must be a number in [{lo}, {hi}], got {v!r}")
+            in_range(getattr(self, name), name, lo, hi, owner="SurfaceRefinement")
         if 0 < self.clear_telling_edges <= self.telling_edges_floor:
             raise InvalidInputError(
                 f"SurfaceRefinement `clear_telling_edges` must be 0 (off) or above `telling_edges_floor` ({self.telling_edges_floor!r}), got {self.clear_telling_edges!r}"
@@ -660,9 +664,7 @@ class CloudEdges:
 
     def __post_init__(self) -> None:
         for name, (lo, hi) in {"jump_fraction": (1e-4, 1.0), "crease_angle_deg": (1.0, 180.0)}.items():
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (lo <= v <= hi):
-                raise InvalidInputError(f"CloudEdges `{name}` must be a number in [{lo}, {hi}], got {v!r}")
+            in_range(getattr(self, name), name, lo, hi, owner="CloudEdges")
         v = self.dark_below
         if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 < v <= 1.0)):
             raise InvalidInputError(f"CloudEdges `dark_below` must be None (always add them) or a number in (0, 1], got {v!r}")
@@ -675,7 +677,10 @@ class EstimatorConfig:
     Attributes
     ----------
     match : MatchConfig
-        The paper's P_ref / P_referred and the rest of the matching options.
+        The paper's P_ref / P_referred and the rest of the B2B-TL vote's options; the default
+        is :meth:`MatchConfig.for_estimator() <ppf_meam.model.MatchConfig.for_estimator>`
+        (P_ref = P_referred = 0.2, verification at 0.03 D), not a bare ``MatchConfig()``
+        (the engine's, P_referred 1): start from it to change one field.
     sampling_fraction : float
         Voxel size of the scene's boundary points.
     tangent_k, tangent_inlier_fraction
@@ -700,10 +705,8 @@ class EstimatorConfig:
         the paper).
     """
 
-    # P_ref 0.2 / P_referred 0.2 as the paper's Object 4. Sensor edges lie 1–3 mm off the
-    # true outline, so verification takes 0.03 D. Looking features up in neighbouring bins
-    # (spread_keys) costs 2-4x the voting time and gained nothing on the simulated bins.
-    match: MatchConfig = MatchConfig(ref_fraction=0.2, referred_fraction=0.2, verify_distance=0.03)
+    # Not a bare MatchConfig(): P_ref = P_referred = 0.2, verification at 0.03 D (why: there).
+    match: MatchConfig = MatchConfig.for_estimator()
     sampling_fraction: float = 0.02
     tangent_k: int = 8
     tangent_inlier_fraction: float = 0.5

@@ -23,7 +23,7 @@ from typing import Union
 import numpy as np
 import trimesh
 
-from ._validate import InvalidInputError
+from ._validate import InvalidInputError, in_range, whole
 
 __all__ = ["MESH_UNITS", "bop_symmetries", "crease_edge_segments", "crease_edges", "even_surface_samples", "describe_symmetries", "find_symmetries", "load_mesh", "part_symmetries"]
 
@@ -477,11 +477,9 @@ def find_symmetries(
     if not np.isfinite(mesh.vertices).all():
         raise InvalidInputError("`mesh` has NaN or infinite vertices")
     for name, value, lo, hi in (("tolerance", tolerance, 1e-4, 0.2), ("share", share, 0.5, 1.0)):
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not (lo <= value <= hi):
-            raise InvalidInputError(f"`{name}` must be a number in [{lo}, {hi}], got {value!r}")
-    for name, value, lo, hi in (("max_order", max_order, 2, 360), ("samples", samples, 100, 100000)):
-        if isinstance(value, bool) or not isinstance(value, int) or not (lo <= value <= hi):
-            raise InvalidInputError(f"`{name}` must be an int in [{lo}, {hi}], got {value!r}")
+        in_range(value, name, lo, hi)
+    whole(max_order, "max_order", 2, 360)
+    whole(samples, "samples", 100, 100000)
     from scipy.spatial import cKDTree
     from scipy.spatial.transform import Rotation
 

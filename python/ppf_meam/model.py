@@ -10,14 +10,14 @@ from __future__ import annotations
 
 import logging
 import os
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
 from . import _core
-from ._validate import InvalidInputError, as_directions, as_path, as_points, as_pose, as_threads, flag, fraction, positive, whole
+from ._validate import InvalidInputError, as_directions, as_path, as_points, as_pose, as_threads, flag, fraction, in_range, positive, whole
 from ._version import __version__
 
 __all__ = ["PPFModel", "MatchConfig", "Detection", "MatchResult", "ModelFileError"]
@@ -118,17 +118,29 @@ class MatchConfig:
         fraction(self.instance_score_fraction, "instance_score_fraction", allow_zero=True)
         positive(self.cluster_translation, "cluster_translation")
         positive(self.icp_distance, "icp_distance")
-        for name in ("max_direction_angle_deg", "cluster_rotation_deg"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and 0 <= v <= 180):
-                raise InvalidInputError(f"`{name}` must be an angle in [0, 180] degrees, got {v!r}")
-        v = self.sign_tolerance_deg
-        if isinstance(v, bool) or not (isinstance(v, (int, float)) and 0 <= v <= 90):
-            raise InvalidInputError(f"`sign_tolerance_deg` must be an angle in [0, 90] degrees, got {v!r}")
+        for name, highest in (("max_direction_angle_deg", 180), ("cluster_rotation_deg", 180), ("sign_tolerance_deg", 90)):
+            in_range(getattr(self, name), name, 0, highest)  # degrees
         for name, lowest in (("max_peaks_per_reference", 1), ("verify_points", 1), ("max_clusters", 1), ("max_results", 1), ("icp_max_iterations", 1), ("max_entries_per_key", 0)):
             whole(getattr(self, name), name, lowest)
         for name in ("spread_keys", "spread_alpha", "suppress_duplicate_votes", "refine"):
             flag(getattr(self, name), name)
+
+    @classmethod
+    def for_estimator(cls, **changes: Any) -> MatchConfig:
+        """The estimator's B2B-TL vote (``EstimatorConfig().match``), with ``changes`` (field=value).
+
+        A bare ``MatchConfig()`` is the engine's default, for :meth:`PPFModel.match` on clean
+        point sets (P_referred 1, verification at 0.01 D). The estimator votes with P_ref =
+        P_referred = 0.2, as the paper's Object 4, and verifies at 0.03 D, because a sensor's
+        edges lie 1-3 mm off the true outline. To change one field of the estimator's vote,
+        start from this one: ``EstimatorConfig(match=MatchConfig.for_estimator(ref_fraction=0.1))``.
+        (Looking features up in neighbouring bins, ``spread_keys``, costs 2-4x the voting time
+        and gained nothing on the simulated bins.)
+        """
+        unknown = sorted(set(changes) - {f.name for f in fields(cls)})
+        if unknown:
+            raise InvalidInputError(f"MatchConfig has no field {', '.join(map(repr, unknown))}")
+        return cls(**{"ref_fraction": 0.2, "referred_fraction": 0.2, "verify_distance": 0.03, **changes})
 
 
 @dataclass(frozen=True)

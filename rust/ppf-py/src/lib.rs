@@ -36,7 +36,19 @@ fn to_py(e: CoreError) -> PyErr {
     match e {
         CoreError::InvalidInput { .. } => InvalidInputError::new_err(e.to_string()),
         CoreError::ModelFile { .. } => ModelFileError::new_err(e.to_string()),
-        CoreError::Io { .. } => PyOSError::new_err(e.to_string()),
+        CoreError::Io { path, source } => match source.raw_os_error() {
+            // OSError(errno, strerror, filename) is Python's own form: it becomes the errno's
+            // subclass (PermissionError, FileNotFoundError, IsADirectoryError, ...).
+            Some(code) => {
+                let text = source.to_string();
+                let reason = text
+                    .strip_suffix(&format!(" (os error {code})"))
+                    .unwrap_or(&text)
+                    .to_string();
+                PyOSError::new_err((code, reason, path))
+            }
+            None => PyOSError::new_err(format!("i/o error on {path}: {source}")),
+        },
     }
 }
 
