@@ -478,3 +478,16 @@ def test_viewpoints_views_and_region_queries_refuse_what_is_not_numbers(model_an
     for bad in ("x", None, np.eye(3)):
         with pytest.raises(InvalidInputError, match="T_viewer_model"):
             model.seen_view(bad)
+
+
+def test_a_panic_in_the_core_comes_back_as_an_internal_error_not_a_panic_exception():
+    from ppf_meam import _core
+
+    # PanicException, pyo3's, is a BaseException: a cell's `except Exception` would miss it.
+    for worker in (True, False):
+        with pytest.raises(pm.InternalError, match="a bug in ppf-meam.*deliberate panic"):
+            _core._panic_for_tests(worker)
+    assert issubclass(pm.InternalError, RuntimeError)
+    # The pool the panic went through still works.
+    points = np.random.default_rng(0).normal(size=(200, 3)).astype(np.float32)
+    assert len(pm.voxel_downsample(points, 0.5, num_threads=2)) > 0

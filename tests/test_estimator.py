@@ -966,3 +966,19 @@ def test_the_exploration_gives_the_same_poses_whatever_the_thread_count():
     # Without a second stage the candidates are the vote's detections.
     plain = PoseEstimator(model, num_threads=2).estimate(scene)
     assert len(plain) > 0 and plain.candidates == plain.match.detections
+
+
+def test_a_cloud_with_zeros_for_no_data_gives_the_poses_of_one_with_nan():
+    # Some sensors write (0, 0, 0) where they have no depth; kept as points at the sensor's
+    # centre they would change the poses (without a region of interest to cut them away).
+    part, sim, model, pe, scene = _pile_of("l_bracket", seed=11)
+    with_nan = replace(scene, roi=None)
+    zeros = scene.cloud.copy()
+    missing = ~np.isfinite(zeros).all(axis=-1)
+    assert 0.05 < missing.mean() < 0.5
+    zeros[missing] = 0.0
+    with_zeros = replace(with_nan, cloud=zeros)
+    assert np.isnan(with_zeros.cloud[missing]).all() and (zeros[missing] == 0).all()  # the caller's array is left as it was
+    a, b = pe.estimate(with_nan), pe.estimate(with_zeros)
+    assert len(a) == 5 and np.array_equal(a.poses_sensor, b.poses_sensor)
+    assert [d.score for d in a.match.detections] == [d.score for d in b.match.detections]

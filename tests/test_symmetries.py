@@ -91,7 +91,7 @@ def test_bad_arguments_are_refused_by_name():
         find_symmetries(broken)
 
 
-def test_the_t_less_parts_get_the_symmetries_the_readme_reports():
+def test_the_t_less_parts_get_the_symmetries_the_docs_report():
     models = data_dir("tless_models")
     expected = {"04": (0, 1), "05": (1, 0), "06": (1, 0), "07": (1, 0), "13": (0, 0), "19": (1, 0), "21": (0, 0), "23": (1, 0), "25": (0, 0), "30": (3, 0)}
     for obj, (discrete, continuous) in expected.items():

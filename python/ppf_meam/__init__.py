@@ -4,7 +4,7 @@ The engine: point pair features on surface normals (S2S) or boundary tangent lin
 voting over appearance models, verification, clustering and ICP, in a Rust core.
 """
 
-from ._core import InvalidInputError, ModelFileError
+from ._core import InternalError, InvalidInputError, ModelFileError
 from ._version import __version__
 from .model import Detection, MatchConfig, MatchResult, PPFModel
 from .pointcloud import (
@@ -21,6 +21,7 @@ __all__ = [
     "__version__",
     "Detection",
     "ICPResult",
+    "InternalError",
     "InvalidInputError",
     "MatchConfig",
     "MatchResult",

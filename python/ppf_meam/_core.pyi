@@ -9,6 +9,7 @@ import numpy.typing as npt
 
 __all__ = [
     "MODEL_FORMAT_VERSION",
+    "InternalError",
     "InvalidInputError",
     "ModelFileError",
     "PpfModel",
@@ -25,12 +26,16 @@ __all__ = [
     "thin_edges",
     "voxel_downsample",
     "window_average_depth",
+    "_panic_for_tests",
 ]
 
 MODEL_FORMAT_VERSION: int
 
 class InvalidInputError(ValueError): ...
 class ModelFileError(ValueError): ...
+class InternalError(RuntimeError): ...
+
+def _panic_for_tests(worker: bool, num_threads: int = 2) -> int: ...
 
 @final
 class PpfModel:
@@ -51,6 +56,9 @@ class PpfModel:
     ) -> PpfModel: ...
     @staticmethod
     def load(path: str | PathLike[str]) -> PpfModel: ...
+    def to_bytes(self) -> bytes: ...
+    @staticmethod
+    def from_bytes(data: bytes) -> PpfModel: ...
     def save(self, path: str | PathLike[str]) -> None: ...
     @property
     def kind(self) -> str: ...

@@ -10,7 +10,7 @@ import numpy as np
 
 from ._core import InvalidInputError
 
-__all__ = ["InvalidInputError", "as_points", "as_matrix", "as_pose", "as_rigid", "as_cloud", "positive", "fraction", "as_threads", "whole", "flag", "as_path", "finite_rows"]
+__all__ = ["InvalidInputError", "as_points", "as_matrix", "as_pose", "as_rigid", "as_cloud", "positive", "fraction", "as_threads", "whole", "flag", "as_path", "finite_rows", "in_range", "is_number"]
 
 
 def finite_rows(a: np.ndarray) -> np.ndarray:

@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
         description="Drops parts into a bin and renders, per scene, the structured-light sensor's organized "
         "cloud (mm, sensor frame) and 8-bit camera images under the light conditions (knobs left/right: "
         "A 6/24, B 6/0, C 0/1, D 0/0.25), with ground-truth poses, visible fractions and instance masks, "
-        "into a BOP-like folder (see README).",
+        "into a BOP-like folder (see docs/simulator.md).",
     )
     _part_arguments(sim)
     sim.add_argument("--scenes", type=int, default=10, help="number of scenes (default 10)")

@@ -16,6 +16,7 @@ DepthToSpace and Sigmoid over floats.
 
 from __future__ import annotations
 
+import functools
 import logging
 import os
 from importlib import resources
@@ -101,6 +102,14 @@ class DLED:
         self.threshold = float(threshold)
         self.thin = bool(thin)
         self.num_threads = threads
+        # What a pickle remakes it from: the shipped model stays "the receiver's shipped model",
+        # and None threads "all of the receiver's cores".
+        self._arguments = (model_path, {"threshold": threshold, "thin": thin, "num_threads": num_threads})
+
+    def __reduce__(self):
+        # An onnxruntime session does not pickle: a pickled DLED opens its ONNX file again.
+        path, kwargs = self._arguments
+        return (functools.partial(DLED, **kwargs), (path,))
 
     def __repr__(self) -> str:
         return f"DLED(variant={self.variant!r}, stride={self.stride}, threshold={self.threshold:.3f}, thin={self.thin}, path={str(self.path)!r})"

@@ -3,6 +3,7 @@ lines -> B2B-TL matching against a MEAM model -> ranked poses (model -> sensor a
 
 from __future__ import annotations
 
+import functools
 import logging
 import time
 import typing
@@ -78,7 +79,8 @@ class Scene:
     Attributes
     ----------
     image : (H, W) uint8 or float in [0, 1], or (H, W, 3) uint8 BGR
-    cloud : (H', W', 3) float32, sensor frame, NaN = no data, in ``units``
+    cloud : (H', W', 3) float32, sensor frame, NaN = no data, in ``units``; a point at
+        exactly (0, 0, 0), as some sensors write for no data, is no data too
     K : (3, 3) camera intrinsics; dist : (5,) OpenCV distortion (k1, k2, p1, p2, k3)
     T_cam_sensor : (4, 4) maps sensor coordinates to camera coordinates (identity when the
         cloud is registered to the image)
@@ -111,9 +113,15 @@ class Scene:
         c = self.cloud
         if not isinstance(c, np.ndarray) or c.ndim != 3 or c.shape[2] != 3 or not np.issubdtype(c.dtype, np.floating):
             raise InvalidInputError(f"`cloud` must be an organized (H, W, 3) float array, got {getattr(c, 'shape', type(c))}")
-        if not finite_rows(c).any():
-            raise InvalidInputError("`cloud` has no valid point (all NaN)")
         c = np.ascontiguousarray(c, dtype=np.float32)  # the core's type; float64, float16 and byte-swapped floats too
+        # Sensors that write (0, 0, 0) for no data: no surface lies at the sensor's own centre.
+        # Kept as points, they would pull normals, boundary points and votes to the origin.
+        at_origin = ~c.any(axis=-1)
+        if at_origin.any():
+            c = c.copy() if np.shares_memory(c, self.cloud) else c
+            c[at_origin] = np.nan
+        if not finite_rows(c).any():
+            raise InvalidInputError("`cloud` has no valid point (all NaN or (0, 0, 0))")
         K = as_matrix(self.K, "K", (3, 3))
         if getattr(self.K, "shape", (3, 3)) != (3, 3) or not (K[0, 0] > 0 and K[1, 1] > 0 and K[2, 2] == 1):
             raise InvalidInputError(f"`K` must be calibrated intrinsics (fx, fy > 0, K[2, 2] = 1), got {K.tolist()}")
@@ -351,7 +359,7 @@ class SurfaceRefinement:
     60 other bins per part, light A, Canny, ridged plate / L bracket / pipe tee / drilled
     block: 79.3 / 99.0 / 92.7 / 97.0 % without the image's rows, 77.7 / 100.0 / 94.3 /
     97.7 % at weight 1; on the README's bins the drilled block gains in 8 of 12 cells, up to 9
-    points, and the pipe tee with DLED under light A loses 8: see the README's Measured.) An ICP stops as soon
+    points, and the pipe tee with DLED under light A loses 8: see docs/measured.md, The image's edges in the joint ICP.) An ICP stops as soon
     as it moves the pose more than ``max_shift`` (fraction of D) or ``max_turn_deg`` from
     where it started, and that step is not taken.
 
@@ -397,8 +405,8 @@ class SurfaceRefinement:
     pipe tee / drilled block: 78.3 / 98.7 / 91.3 / 97.0 -> 78.3 / 99.0 / 91.3 / 96.7 %; on 60
     fresh ones, ``--seed 7000``, ridged plate 74.3 -> 74.7 %, pipe tee 95.7 -> 95.3 %, drilled
     block 94.7 -> 95.0 %; but on the README's 20 bins the pipe tee lost 2-5 points in most
-    cells, Canny A 95 -> 92 %, while the drilled block gained up to 4: see the README's speed
-    settings.)
+    cells, Canny A 95 -> 92 %, while the drilled block gained up to 4: see docs/history.md,
+    Speed settings measured in earlier releases.)
 
     Surface hypotheses: besides the voted B2B-TL poses, the best ``surface_candidates``
     poses that surface point pair features (S2S, Drost et al.) vote for on the cloud join the
@@ -536,7 +544,7 @@ class SurfaceRefinement:
     :attr:`Estimate.candidates`; the search is the same. (On the README's 20 bins per part,
     DLED, lights A / B / C: drilled block 93 / 86 / 85 % of 100 poses -> 99 / 98 / 98 % of
     69 / 62 / 50; but pipe tee 99 / 95 / 94 -> 99 / 94 / 94 %, and 93 -> 86 % under D: a
-    choice per part; see Measured in the README.)
+    choice per part; see docs/measured.md, Only poses whose side the view decides.)
 
     Last, the K outputs, ranked and one per place, are polished (``polish_weight``;
     0 turns it off): one more joint ICP from each, with the image's edge rows at that weight,
@@ -653,7 +661,7 @@ class CloudEdges:
     this fraction of full scale; None adds them to every image. Under good light the
     detector already sees most of the edges the cloud shows, and adding the cloud's costs
     points (the ridged plate, whose telling ridges the sensor does not resolve); in the dark
-    they are what is left (README, Measured). The default 0.3 (77 of 255) lies between the
+    they are what is left (docs/measured.md, The cloud's own edges). The default 0.3 (77 of 255) lies between the
     simulator's light A (103-238 on the paper table's bins) and its B (9-53), which has a
     fifth of A's light.
     """
@@ -957,6 +965,9 @@ class PoseEstimator:
         self.edges = edges or CannyEdges()
         self.config = config or EstimatorConfig()
         self.num_threads = num_threads
+        # A pickle (multiprocessing, a process pool) remakes the estimator from these: the
+        # same surface argument gives the same samples, bit for bit.
+        self._surface_argument = surface
         self.surface: tuple[np.ndarray, np.ndarray] | None = None if surface is None else _surface_samples(surface, model.diameter)
         if self.surface is not None:
             check_model_fits(model, self.surface[0].max(axis=0) - self.surface[0].min(axis=0), "the `surface` mesh")
@@ -1010,6 +1021,10 @@ class PoseEstimator:
                 *voters, kind="surface", units=model.units, diameter=model.diameter,
                 sampling_fraction=sr.surface_sampling_fraction, d_angle_deg=sr.surface_d_angle_deg, num_threads=num_threads,
             )
+
+    def __reduce__(self):
+        kwargs = {"edges": self.edges, "config": self.config, "surface": self._surface_argument, "num_threads": self.num_threads}
+        return (functools.partial(PoseEstimator, **kwargs), (self.model,))
 
     def _without_background(self, scene: Scene) -> Scene:
         """The scene with the points of its largest planes (bin floor, ground) set to NaN."""

@@ -331,6 +331,22 @@ class PPFModel:
             raise FileNotFoundError(f"`path`: no model file at {p}")
         return cls(_core.PpfModel.load(p))
 
+    def to_bytes(self) -> bytes:
+        """The model file's bytes, as :meth:`save` writes them (checksummed)."""
+        return self._m.to_bytes()
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> PPFModel:
+        """A model from :meth:`to_bytes`' bytes (or a model file's); damaged, foreign or newer
+        ones raise ModelFileError."""
+        if not isinstance(data, (bytes, bytearray, memoryview)):
+            raise InvalidInputError(f"`data` must be bytes (a model file's), got {type(data).__name__}")
+        return cls(_core.PpfModel.from_bytes(bytes(data)))
+
+    def __reduce__(self):
+        # Pickles (multiprocessing, a process pool) as its model file's bytes: the same model back.
+        return (PPFModel.from_bytes, (self.to_bytes(),))
+
     def save(self, path: str | os.PathLike[str]) -> None:
         """Write the model atomically (temporary file beside ``path``, then rename); a folder
         that does not exist raises FileNotFoundError naming it."""

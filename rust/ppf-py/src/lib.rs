@@ -12,9 +12,9 @@ use ppf_core::{
     Vec3, ViewSpec, VotingParams,
 };
 use pyo3::create_exception;
-use pyo3::exceptions::{PyOSError, PyValueError};
+use pyo3::exceptions::{PyOSError, PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
-use pyo3::types::PyDict;
+use pyo3::types::{PyBytes, PyDict};
 use std::borrow::Cow;
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex, OnceLock};
@@ -31,6 +31,28 @@ create_exception!(
     PyValueError,
     "A model file is not a ppf-meam model, is damaged, or is from a newer version."
 );
+create_exception!(
+    _core,
+    InternalError,
+    PyRuntimeError,
+    "The Rust core failed where it never should: a bug in ppf-meam (please report it with the input)."
+);
+
+/// Runs `f`, a panic (a bug in the core, on this thread or a worker's) coming back as
+/// InternalError: past the boundary pyo3 would raise PanicException, a BaseException that a
+/// robot cell's `except Exception` does not catch.
+fn guarded<R>(f: impl FnOnce() -> R) -> PyResult<R> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).map_err(|payload| {
+        let what = payload
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| payload.downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "no message".into());
+        InternalError::new_err(format!(
+            "the Rust core failed (a bug in ppf-meam; please report it with the input): {what}"
+        ))
+    })
+}
 
 fn to_py(e: CoreError) -> PyErr {
     match e {
@@ -85,7 +107,7 @@ fn with_pool<R: Send>(num_threads: usize, f: impl FnOnce() -> R + Send) -> PyRes
             }
         }
     };
-    Ok(pool.install(f))
+    guarded(|| pool.install(f))
 }
 
 fn points_of(a: &PyReadonlyArray2<f32>, name: &str) -> PyResult<Vec<Vec3>> {
@@ -353,8 +375,28 @@ impl PyPpfModel {
     #[staticmethod]
     fn load(py: Python<'_>, path: std::path::PathBuf) -> PyResult<Self> {
         let (model, info) = py
-            .detach(|| ppf_core::model_file::load(&path))
+            .detach(|| guarded(|| ppf_core::model_file::load(&path)))?
             .map_err(to_py)?;
+        Ok(PyPpfModel {
+            inner: Arc::new(model),
+            library_version: info.library_version,
+        })
+    }
+
+    /// The model file's bytes (what `save` writes): for pickling.
+    fn to_bytes<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyBytes>> {
+        let m = self.inner.clone();
+        let v = self.library_version.clone();
+        let bytes = py.detach(|| guarded(|| ppf_core::model_file::to_bytes(&m, &v)))?;
+        Ok(PyBytes::new(py, &bytes))
+    }
+
+    /// A model from a model file's bytes; damaged, foreign or newer ones raise ModelFileError.
+    #[staticmethod]
+    fn from_bytes(py: Python<'_>, data: &[u8]) -> PyResult<Self> {
+        let (model, info) = py
+            .detach(|| guarded(|| ppf_core::model_file::from_bytes(data)))?
+            .map_err(|message| ModelFileError::new_err(format!("model bytes: {message}")))?;
         Ok(PyPpfModel {
             inner: Arc::new(model),
             library_version: info.library_version,
@@ -365,7 +407,7 @@ impl PyPpfModel {
     fn save(&self, py: Python<'_>, path: std::path::PathBuf) -> PyResult<()> {
         let m = self.inner.clone();
         let v = self.library_version.clone();
-        py.detach(|| ppf_core::model_file::save(&m, &path, &v))
+        py.detach(|| guarded(|| ppf_core::model_file::save(&m, &path, &v)))?
             .map_err(to_py)
     }
 
@@ -784,7 +826,7 @@ impl PyRefineTargets {
         let bp = points_of(&boundary_points, "boundary_points")?;
         let bt = points_of(&boundary_tangents, "boundary_tangents")?;
         let inner = py
-            .detach(|| ppf_core::RefineTargets::new(sp, &sn, bp, &bt))
+            .detach(|| guarded(|| ppf_core::RefineTargets::new(sp, &sn, bp, &bt)))?
             .map_err(to_py)?;
         Ok(PyRefineTargets { inner })
     }
@@ -940,15 +982,17 @@ fn edges_from_blocks<'py>(
     let values = c_order(&v);
     let out = py
         .detach(|| {
-            let map = ppf_core::thinning::blocks_above(
-                &values, block, rows, cols, threshold, height, width,
-            )?;
-            if thin {
-                ppf_core::thinning::hilditch(&map, width, height)
-            } else {
-                Ok(map)
-            }
-        })
+            guarded(|| {
+                let map = ppf_core::thinning::blocks_above(
+                    &values, block, rows, cols, threshold, height, width,
+                )?;
+                if thin {
+                    ppf_core::thinning::hilditch(&map, width, height)
+                } else {
+                    Ok(map)
+                }
+            })
+        })?
         .map_err(to_py)?;
     bool_map(py, out, height, width, "blocks")
 }
@@ -1157,7 +1201,7 @@ fn thin_edges<'py>(
     let (h, w) = v.dim();
     let pixels = c_order(&v);
     let out = py
-        .detach(|| ppf_core::thinning::hilditch(&pixels, w, h))
+        .detach(|| guarded(|| ppf_core::thinning::hilditch(&pixels, w, h)))?
         .map_err(to_py)?;
     bool_map(py, out, h, w, "image")
 }
@@ -1425,6 +1469,32 @@ impl PyRayScene {
     }
 }
 
+/// For the tests only: panics on a worker thread of the pool (`worker`) or the calling thread,
+/// to show that a panic in the core comes back as InternalError.
+#[pyfunction]
+#[pyo3(signature = (worker, num_threads=2))]
+fn _panic_for_tests(py: Python<'_>, worker: bool, num_threads: usize) -> PyResult<usize> {
+    use rayon::prelude::*;
+    if worker {
+        py.detach(|| {
+            with_pool(num_threads, || {
+                (0..64usize)
+                    .into_par_iter()
+                    .map(|i| {
+                        if i == 37 {
+                            panic!("deliberate panic {i}")
+                        } else {
+                            i
+                        }
+                    })
+                    .sum()
+            })
+        })
+    } else {
+        py.detach(|| guarded(|| -> usize { panic!("deliberate panic on the caller") }))
+    }
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyPpfModel>()?;
@@ -1443,6 +1513,8 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(expose, m)?)?;
     m.add("InvalidInputError", m.py().get_type::<InvalidInputError>())?;
     m.add("ModelFileError", m.py().get_type::<ModelFileError>())?;
+    m.add("InternalError", m.py().get_type::<InternalError>())?;
+    m.add_function(wrap_pyfunction!(_panic_for_tests, m)?)?;
     m.add("MODEL_FORMAT_VERSION", ppf_core::model_file::FORMAT_VERSION)?;
     Ok(())
 }
