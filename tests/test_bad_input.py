@@ -491,3 +491,25 @@ def test_a_panic_in_the_core_comes_back_as_an_internal_error_not_a_panic_excepti
     # The pool the panic went through still works.
     points = np.random.default_rng(0).normal(size=(200, 3)).astype(np.float32)
     assert len(pm.voxel_downsample(points, 0.5, num_threads=2)) > 0
+
+
+def test_opencv_keeps_to_the_estimators_thread_count_and_the_callers_comes_back(small_estimator):
+    import cv2
+    from ppf_meam.estimator import CannyEdges, PoseEstimator
+
+    model, mesh, _ = small_estimator
+    seen = []
+
+    def recording_canny(gray):
+        seen.append(cv2.getNumThreads())
+        return CannyEdges()(gray)
+
+    before = cv2.getNumThreads()
+    try:
+        cv2.setNumThreads(3)
+        PoseEstimator(model, edges=recording_canny, surface=mesh, num_threads=1).estimate(_patch_scene())
+        assert seen == [1] and cv2.getNumThreads() == 3
+        PoseEstimator(model, edges=recording_canny, surface=mesh).estimate(_patch_scene())  # None: left as it is
+        assert seen == [1, 3] and cv2.getNumThreads() == 3
+    finally:
+        cv2.setNumThreads(before)

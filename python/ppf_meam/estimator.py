@@ -1468,6 +1468,17 @@ class PoseEstimator:
         result where nothing is found: the region of interest holds no point, the edges give
         too few boundary points, or (with the part's surface) the cloud's points lie too far
         apart for any normal."""
+        # OpenCV's own pool (Canny, dilations, the distance transform) keeps to this
+        # estimator's thread count too, for the call; its setting is the process's, so the
+        # caller's comes back after. (Its results do not depend on the count.)
+        before = cv2.getNumThreads()
+        cv2.setNumThreads(as_threads(self.num_threads) or before)
+        try:
+            return self._estimate(scene)
+        finally:
+            cv2.setNumThreads(before)
+
+    def _estimate(self, scene: Scene) -> Estimate:
         if not isinstance(scene, Scene):
             raise InvalidInputError(f"`scene` must be a ppf_meam.Scene, got {type(scene).__name__}")
         if scene.units != self.model.units:
