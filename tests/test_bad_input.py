@@ -513,3 +513,31 @@ def test_opencv_keeps_to_the_estimators_thread_count_and_the_callers_comes_back(
         assert seen == [1, 3] and cv2.getNumThreads() == 3
     finally:
         cv2.setNumThreads(before)
+
+
+def test_edge_detectors_refuse_float_images_of_0_255_levels_as_the_scene_does():
+    from ppf_meam.dled import DLED
+    from ppf_meam.estimator import CannyEdges
+
+    rng = np.random.default_rng(0)
+    image = np.zeros((64, 80), np.uint8)
+    image[20:44, 25:55] = 200
+    for detector in (CannyEdges(), DLED(num_threads=1)):
+        # float levels in [0, 1] are the same image as its uint8 (Canny's thresholds on 8 bits)
+        assert np.array_equal(detector(image / 255.0), detector(image)) and detector(image).any()
+        for bad, named in ((image.astype(np.float32), r"\[0, 1\]"), (np.full((8, 8), np.nan), "NaN"), (image.astype(np.int16), "dtype"),
+                           (rng.random((4, 4, 3)), "gray")):
+            with pytest.raises(InvalidInputError, match=named):
+                detector(bad)
+
+
+def test_the_simulator_takes_none_for_all_cores_and_refuses_other_counts():
+    from ppf_meam.simulation.scene import simulate_scene
+
+    part = l_bracket()
+    a = simulate_scene(part, 2, rng=np.random.default_rng(1), lights=("A",), num_threads=None)
+    b = simulate_scene(part, 2, rng=np.random.default_rng(1), lights=("A",), num_threads=1)
+    assert np.array_equal(a.images["A"], b.images["A"]) and np.array_equal(a.cloud, b.cloud, equal_nan=True)
+    for bad in (-1, 2.0, "2", 10**5):
+        with pytest.raises(InvalidInputError, match="num_threads"):
+            simulate_scene(part, 2, rng=np.random.default_rng(1), lights=("A",), num_threads=bad)

@@ -130,7 +130,9 @@ def test_cli_estimate_reports_bad_input_in_one_line(capture, tmp_path, capsys):
     _, _, files = capture
     base = ["estimate", "--part", "l_bracket", "--image", str(files["image"]), "--cloud", str(files["cloud"]), "--camera", str(files["camera"]), "--threads", "2"]
     (tmp_path / "damaged.ppfm").write_bytes(files["model"].read_bytes()[:100])
-    for extra, message in ((["--model", str(tmp_path / "damaged.ppfm")], "damaged.ppfm"), (["--model", str(files["model"]), "--cloud", str(tmp_path / "x.npy")], "x.npy")):
+    for extra, message in ((["--model", str(tmp_path / "damaged.ppfm")], "damaged.ppfm"), (["--model", str(files["model"]), "--cloud", str(tmp_path / "x.npy")], "x.npy"),
+                           (["--model", str(tmp_path / "absent.ppfm")], "absent.ppfm"),
+                           (["--model", str(files["model"]), "--out", str(tmp_path / "no-such-folder" / "poses.json")], "no-such-folder")):
         assert main(base + extra) == 2
         err = capsys.readouterr().err
         assert err.startswith("ppf-meam estimate: ") and message in err and "Traceback" not in err
@@ -147,3 +149,14 @@ def test_a_model_of_another_part_is_refused_by_the_estimator(capture):
     _, model, _ = capture
     with pytest.raises(InvalidInputError, match="does not fit the `surface` mesh"):
         PoseEstimator(model, surface=builtin_part("pipe_tee"))
+
+
+def test_an_image_saved_with_an_alpha_channel_is_read_as_its_colour(capture, tmp_path):
+    _, _, files = capture
+    gray = cv2.imread(str(files["image"]), cv2.IMREAD_UNCHANGED)
+    bgra = cv2.cvtColor(cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR), cv2.COLOR_BGR2BGRA)
+    cv2.imwrite(str(tmp_path / "rgba.png"), bgra)
+    image = read_image(tmp_path / "rgba.png")
+    assert image.shape == (*gray.shape, 3)
+    scene = load_capture(tmp_path / "rgba.png", files["cloud"], files["camera"])
+    np.testing.assert_array_equal(scene.gray(), gray)

@@ -10,7 +10,7 @@ import numpy as np
 
 from ._core import InvalidInputError
 
-__all__ = ["InvalidInputError", "as_points", "as_matrix", "as_pose", "as_rigid", "as_cloud", "positive", "fraction", "as_threads", "whole", "flag", "as_path", "finite_rows", "in_range", "is_number"]
+__all__ = ["InvalidInputError", "as_points", "as_matrix", "as_pose", "as_rigid", "as_cloud", "positive", "fraction", "as_threads", "whole", "flag", "as_path", "finite_rows", "in_range", "is_number", "check_levels"]
 
 
 def finite_rows(a: np.ndarray) -> np.ndarray:
@@ -65,6 +65,19 @@ def as_cloud(a: Any, name: str) -> np.ndarray:
     if a.shape[0] == 0 or a.shape[1] == 0:
         raise InvalidInputError(f"`{name}` is empty: shape {a.shape}")
     return np.ascontiguousarray(a, dtype=np.float32)
+
+
+def check_levels(img: np.ndarray, name: str) -> None:
+    """An image's levels: uint8, or float in [0, 1] (a float image of 0-255 levels would read as
+    all white: no edges, no poses), finite; else InvalidInputError naming `name`."""
+    if img.dtype == np.uint8:
+        return
+    if not np.issubdtype(img.dtype, np.floating):
+        raise InvalidInputError(f"`{name}` must be uint8 or float in [0, 1], got dtype {img.dtype}")
+    if not np.isfinite(img).all():
+        raise InvalidInputError(f"`{name}` holds NaN or infinite values")
+    if float(img.min()) < 0 or float(img.max()) > 1 + 1e-6:
+        raise InvalidInputError(f"`{name}` is float, so its levels must lie in [0, 1] (got {float(img.min()):g} to {float(img.max()):g}); pass uint8 for 0-255")
 
 
 def as_matrix(a: Any, name: str, shape: tuple[int, ...]) -> np.ndarray:
@@ -162,12 +175,13 @@ def fraction(v: Any, name: str, *, allow_zero: bool = False) -> float:
 MAX_THREADS = 256
 
 
-def as_threads(v: Any) -> int:
-    """`None` = all cores (0 for the core); otherwise an int from 1 to MAX_THREADS."""
-    if v is None:
+def as_threads(v: Any, *, zero_is_all: bool = False) -> int:
+    """`None` = all cores (0 for the core); otherwise an int from 1 to MAX_THREADS (or 0, all
+    cores too, where ``zero_is_all``: the simulator's convention)."""
+    if v is None or (zero_is_all and isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v == 0):
         return 0
     if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 1 <= v <= MAX_THREADS:
-        raise InvalidInputError(f"`num_threads` must be None (all cores) or an int from 1 to {MAX_THREADS}, got {v!r}")
+        raise InvalidInputError(f"`num_threads` must be None (all cores){' or 0' if zero_is_all else ''} or an int from 1 to {MAX_THREADS}, got {v!r}")
     return int(v)
 
 

@@ -97,10 +97,13 @@ def read_camera_file(path: str | os.PathLike[str]) -> CameraFile:
 
 
 def read_image(path: str | os.PathLike[str]) -> np.ndarray:
-    """An image file as OpenCV reads it, unchanged (gray stays gray)."""
+    """An image file as OpenCV reads it, unchanged (gray stays gray), less an alpha channel
+    (a PNG saved with one: the picture is the colour)."""
     img = cv2.imread(str(as_path(path, "image")), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise InvalidInputError(f"image {path}: missing, or not an image OpenCV can read")
+    if img.ndim == 3 and img.shape[2] == 4:
+        img = cv2.cvtColor(img, cv2.COLOR_BGRA2BGR)
     return img
 
 

@@ -139,6 +139,20 @@ def main(argv: list[str] | None = None) -> int:
     est.add_argument("--out", default=None, help="write the poses here as JSON")
     est.add_argument("--overlay", default=None, help="write the image with the poses drawn here (PNG)")
     _estimator_arguments(est)
+    chk = sub.add_parser(
+        "check-calibration",
+        help="does a capture's camera file fit? the cloud's depth steps against the image's edges",
+        description="Projects the organized cloud's depth steps (parts' outlines over the floor and each other) into "
+        "the image with the camera file's K, dist and T_cam_sensor, and measures how far they land from the image's "
+        "edges, and which shift in the image would fit them best. Exit status 0 when the calibration fits within "
+        "about 2 px, 1 when it looks off, 2 for input it cannot read.",
+    )
+    chk.add_argument("--image", required=True, help="the 2D camera's image")
+    chk.add_argument("--cloud", required=True, help="the organized cloud, .npy")
+    chk.add_argument("--camera", required=True, help="the camera file, .json")
+    chk.add_argument("--edges", default="canny", choices=("dled", "canny"), help="edge detector (default canny; dled for a dark image)")
+    chk.add_argument("--search", type=int, default=8, help="largest shift tried, pixels (default 8)")
+    chk.add_argument("--threads", type=int, default=None, help="worker threads (default: all cores)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING)
     if args.command == "demo":
@@ -186,6 +200,8 @@ def main(argv: list[str] | None = None) -> int:
         return _evaluate(args, parser)
     if args.command == "estimate":
         return _estimate(args, parser, part)
+    if args.command == "check-calibration":
+        return _check_calibration(args)
     if args.command == "simulate":
         from ._validate import InvalidInputError
         from .mesh import describe_symmetries, part_symmetries
@@ -235,7 +251,7 @@ def _evaluate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     lights = [x.strip() for x in args.lights.split(",")] if args.lights else None
     scenes = range(min(args.scenes, len(ds))) if args.scenes else None
     report = evaluate_dataset(
-        ds, model, detectors={n: known[n]() for n in names}, lights=lights, top_k=args.top, scenes=scenes,
+        ds, model, detectors={n: DLED(num_threads=args.threads) if n == "dled" else known[n]() for n in names}, lights=lights, top_k=args.top, scenes=scenes,
         overlay_dir=f"{args.out}/overlays" if args.overlays else None, num_threads=args.threads, estimator_config=config,
     )
     paths = write_report([report], args.out)
@@ -267,7 +283,7 @@ def _estimate(args: argparse.Namespace, parser: argparse.ArgumentParser, part) -
         model = PPFModel.load(args.model) if args.model else build_meam_model(part, num_threads=args.threads, progress=False)
         edges = DLED(num_threads=args.threads) if args.edges == "dled" else CannyEdges()
         result = PoseEstimator(model, edges=edges, config=config, surface=part, num_threads=args.threads).estimate(scene)
-    except (InvalidInputError, ModelFileError) as e:
+    except (InvalidInputError, ModelFileError, OSError) as e:  # OSError: a missing --model, say
         print(f"ppf-meam estimate: {e}", file=sys.stderr)
         return 2
     out = result.to_json()
@@ -278,16 +294,42 @@ def _estimate(args: argparse.Namespace, parser: argparse.ArgumentParser, part) -
         print(f"{p['rank']}: score {p['score']:.3f}, turn confidence {p['turn_confidence'] if p['turn_confidence'] is None else round(p['turn_confidence'], 2)}, "
               f"at ({x:.1f}, {y:.1f}, {z:.1f}) {scene.units} in the sensor frame")
     print(f"{result.timings_ms.get('edges', 0.0) + result.time_without_edges_ms:.0f} ms")
+    files = []
     if args.out:
         out["part"], out["edges"], out["units"] = args.part, args.edges, scene.units
-        write_bytes_atomic(args.out, (json.dumps(out, indent=1) + "\n").encode())
+        files.append((args.out, (json.dumps(out, indent=1) + "\n").encode()))
     if args.overlay:
         ok, png = cv2.imencode(".png", draw_overlay(scene.image, part, result.poses_camera, scene.K, scene.dist))
         if not ok:
             print(f"ppf-meam estimate: could not encode the overlay for {args.overlay}", file=sys.stderr)
             return 2
-        write_bytes_atomic(args.overlay, png.tobytes())
+        files.append((args.overlay, png.tobytes()))
+    for target, data in files:
+        try:
+            write_bytes_atomic(target, data)
+        except OSError as e:  # a folder that is not there, a read-only one
+            print(f"ppf-meam estimate: cannot write {target}: {e.strerror or e}", file=sys.stderr)
+            return 2
     return 0
+
+
+def _check_calibration(args: argparse.Namespace) -> int:
+    from ._validate import InvalidInputError
+    from .calibration import check_calibration
+    from .capture import load_capture
+    from .dled import DLED
+    from .estimator import CannyEdges
+    from .model import ModelFileError
+
+    try:
+        scene = load_capture(args.image, args.cloud, args.camera)
+        edges = DLED(num_threads=args.threads) if args.edges == "dled" else CannyEdges()
+        check = check_calibration(scene, edges, search_px=args.search)
+    except (InvalidInputError, ModelFileError, OSError) as e:
+        print(f"ppf-meam check-calibration: {e}", file=sys.stderr)
+        return 2
+    print(check.summary())
+    return 0 if check.consistent else 1
 
 
 if __name__ == "__main__":

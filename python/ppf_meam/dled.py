@@ -27,7 +27,7 @@ from scipy.special import expit
 
 from . import _core
 from ._core import ModelFileError
-from ._validate import InvalidInputError, as_threads
+from ._validate import InvalidInputError, as_threads, check_levels
 
 __all__ = ["DLED", "default_model_path", "thin_edges"]
 
@@ -119,14 +119,8 @@ class DLED:
         the image's height and width."""
         if not isinstance(gray, np.ndarray) or gray.ndim != 2 or gray.size == 0:
             raise InvalidInputError(f"`gray` must be a non-empty (H, W) gray image, got {getattr(gray, 'shape', type(gray))}")
-        if gray.dtype == np.uint8:
-            x = gray.astype(np.float32) / 255.0
-        elif np.issubdtype(gray.dtype, np.floating):
-            if not np.isfinite(gray).all():
-                raise InvalidInputError("`gray` holds NaN or infinite values")
-            x = np.clip(gray.astype(np.float32), 0.0, 1.0)
-        else:
-            raise InvalidInputError(f"`gray` must be uint8 or float in [0, 1], got dtype {gray.dtype}")
+        check_levels(gray, "gray")
+        x = gray.astype(np.float32) / 255.0 if gray.dtype == np.uint8 else np.clip(gray.astype(np.float32), 0.0, 1.0)
         h, w = x.shape
         s = self.stride
         ph, pw = (-h) % s, (-w) % s

@@ -17,7 +17,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from . import _core
-from ._validate import InvalidInputError, as_directions, as_matrix, as_points, as_rigid, as_threads, finite_rows, fraction, in_range, positive, whole
+from ._validate import InvalidInputError, as_directions, as_matrix, as_points, as_rigid, as_threads, check_levels, finite_rows, fraction, in_range, positive, whole
 from .meam import seen_share
 from .mesh import even_surface_samples
 from .model import MatchConfig, MatchResult, PPFModel
@@ -104,12 +104,7 @@ class Scene:
             raise InvalidInputError(f"`image` must be uint8 or float in [0, 1], got dtype {img.dtype}")
         if img.shape[0] == 0 or img.shape[1] == 0:
             raise InvalidInputError(f"`image` is empty: shape {img.shape}")
-        if img.dtype != np.uint8:
-            if not np.isfinite(img).all():
-                raise InvalidInputError("`image` holds NaN or infinite values")
-            # A float image of 0-255 levels would read as all white: no edges, no poses.
-            if float(img.min()) < 0 or float(img.max()) > 1 + 1e-6:
-                raise InvalidInputError(f"`image` is float, so its levels must lie in [0, 1] (got {float(img.min()):g} to {float(img.max()):g}); pass uint8 for 0-255")
+        check_levels(img, "image")
         c = self.cloud
         if not isinstance(c, np.ndarray) or c.ndim != 3 or c.shape[2] != 3 or not np.issubdtype(c.dtype, np.floating):
             raise InvalidInputError(f"`cloud` must be an organized (H, W, 3) float array, got {getattr(c, 'shape', type(c))}")
@@ -142,10 +137,13 @@ class Scene:
         return bool(np.allclose(self.T_cam_sensor, np.eye(4)) and not np.any(self.dist))
 
     def gray(self) -> np.ndarray:
-        img = self.image
-        if np.issubdtype(img.dtype, np.floating):
-            img = np.clip(np.round(img * 255), 0, 255).astype(np.uint8)
+        img = _eight_bit(self.image)
         return cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img
+
+
+def _eight_bit(img: np.ndarray) -> np.ndarray:
+    """uint8 as it is; float levels in [0, 1] rounded to 0-255."""
+    return img if img.dtype == np.uint8 else np.clip(np.round(img * 255), 0, 255).astype(np.uint8)
 
 
 class EdgeDetector(Protocol):
@@ -165,7 +163,11 @@ class CannyEdges:
     high: float = 100.0
 
     def __call__(self, gray: np.ndarray) -> np.ndarray:
-        return cv2.Canny(gray, self.low, self.high) > 0
+        if not isinstance(gray, np.ndarray) or gray.ndim != 2 or gray.size == 0:
+            raise InvalidInputError(f"`gray` must be a non-empty (H, W) gray image, got {getattr(gray, 'shape', type(gray))}")
+        check_levels(gray, "gray")
+        # Float levels in [0, 1] become the 8-bit ones Canny's thresholds are in.
+        return cv2.Canny(_eight_bit(gray), self.low, self.high) > 0
 
 
 def boundary_points(scene: Scene, edges: np.ndarray, *, band_px: int | None = None, depth_tolerance: float | None = None) -> np.ndarray:

@@ -116,24 +116,24 @@ def load_mesh(path: PathLike, *, units: str = "mm") -> trimesh.Trimesh:
     ------
     FileNotFoundError
         If ``path`` does not exist.
-    ValueError
+    InvalidInputError (a ValueError)
         If ``path`` is a directory, cannot be read as a mesh, is not a
         triangle mesh (e.g. a point cloud) or has no faces, or if ``units``
         is unknown.
     """
     if units not in MESH_UNITS:
-        raise ValueError(f"units must be one of {sorted(MESH_UNITS)}, got {units!r}")
+        raise InvalidInputError(f"`units` must be one of {sorted(MESH_UNITS)}, got {units!r}")
     p = Path(os.fspath(path))
     if not p.exists():
         raise FileNotFoundError(f"path: mesh file not found: {str(p)!r}")
     if not p.is_file():
-        raise ValueError(f"path: not a regular file: {str(p)!r}")
+        raise InvalidInputError(f"path: not a regular file: {str(p)!r}")
     try:
         mesh = trimesh.load(str(p), force="mesh")
     except Exception as exc:  # trimesh raises many different exception types
-        raise ValueError(f"path: cannot load {str(p)!r} as a mesh: {exc}") from exc
+        raise InvalidInputError(f"path: cannot load {str(p)!r} as a mesh: {exc}") from exc
     if not isinstance(mesh, trimesh.Trimesh):
-        raise ValueError(
+        raise InvalidInputError(
             f"path: {str(p)!r} is not a triangle mesh (trimesh returned {type(mesh).__name__})"
         )
     if len(mesh.faces) == 0 or len(mesh.vertices) == 0:
@@ -144,7 +144,7 @@ def load_mesh(path: PathLike, *, units: str = "mm") -> trimesh.Trimesh:
                 kind = f"a point cloud ({len(raw.vertices)} points, no faces)"
         except Exception as exc:  # noqa: BLE001 - diagnostics only
             logger.debug("%s: re-load for diagnostics failed: %s", p, exc)
-        raise ValueError(f"path: {str(p)!r} is {kind}; need a mesh with triangle faces")
+        raise InvalidInputError(f"path: {str(p)!r} is {kind}; need a mesh with triangle faces")
     scale = MESH_UNITS[units]
     if scale != 1.0:
         mesh.apply_scale(scale)
@@ -171,7 +171,7 @@ def _clean_copy(mesh: trimesh.Trimesh, merge_digits: int | None) -> trimesh.Trim
         n_v, len(m.vertices), n_f - len(m.faces),
     )
     if len(m.faces) == 0:
-        raise ValueError("mesh has no non-degenerate faces")
+        raise InvalidInputError("mesh has no non-degenerate faces")
     if not m.is_winding_consistent:
         logger.info("crease_edges: mesh winding is inconsistent; fixing it on a copy")
         trimesh.repair.fix_winding(m)
@@ -218,15 +218,15 @@ def crease_edge_segments(
         ``min_angle_deg`` is out of range.
     """
     if not isinstance(mesh, trimesh.Trimesh):
-        raise ValueError(f"mesh must be a trimesh.Trimesh, got {type(mesh).__name__}")
+        raise InvalidInputError(f"mesh must be a trimesh.Trimesh, got {type(mesh).__name__}")
     if len(mesh.faces) == 0:
-        raise ValueError("mesh has no faces")
+        raise InvalidInputError("mesh has no faces")
     if not (math.isfinite(min_angle_deg) and 0.0 <= min_angle_deg < 180.0):
-        raise ValueError(f"min_angle_deg must be in [0, 180), got {min_angle_deg!r}")
+        raise InvalidInputError(f"min_angle_deg must be in [0, 180), got {min_angle_deg!r}")
     try:
         m = _clean_copy(mesh, merge_digits)
     except ValueError as exc:
-        raise ValueError(f"mesh: {exc}") from None
+        raise InvalidInputError(f"mesh: {exc}") from None
 
     edges_sorted = np.asarray(m.edges_sorted, dtype=np.int64)  # (3F, 2)
     edges_face = np.asarray(m.edges_face, dtype=np.int64)  # (3F,)
@@ -396,11 +396,11 @@ def crease_edges(
     try:
         spacing_f = float(spacing)
     except (TypeError, ValueError):
-        raise ValueError(f"spacing must be a positive number, got {spacing!r}") from None
+        raise InvalidInputError(f"spacing must be a positive number, got {spacing!r}") from None
     if not (math.isfinite(spacing_f) and spacing_f > 0.0):
-        raise ValueError(f"spacing must be a positive finite number, got {spacing!r}")
+        raise InvalidInputError(f"spacing must be a positive finite number, got {spacing!r}")
     if not (math.isfinite(max_turn_deg) and 0.0 <= max_turn_deg <= 180.0):
-        raise ValueError(f"max_turn_deg must be in [0, 180], got {max_turn_deg!r}")
+        raise InvalidInputError(f"max_turn_deg must be in [0, 180], got {max_turn_deg!r}")
     vertices, edges = crease_edge_segments(
         mesh, min_angle_deg=min_angle_deg, include_boundary=include_boundary,
         merge_digits=merge_digits,

@@ -39,7 +39,7 @@ import numpy as np
 import trimesh
 
 from .._atomic import write_bytes_atomic
-from .._validate import InvalidInputError
+from .._validate import InvalidInputError, as_threads
 from ..parts import BUILTIN_SYMMETRIES
 from ..estimator import RegionOfInterest, Scene
 from ..capture import read_camera_file, read_cloud, read_image
@@ -277,7 +277,7 @@ def simulate_dataset(
     lights: tuple[str, ...] = ("A", "B", "C", "D"),
     seed: int = 0,
     material: str = "resin",
-    num_threads: int = 0,
+    num_threads: int | None = 0,
     progress: bool | None = None,
     symmetries: Mapping[str, Any] | None = None,
     bin: Bin | None = None,
@@ -294,6 +294,7 @@ def simulate_dataset(
 
     from .scene import check_bin_in_view, default_rig, simulate_scene
 
+    num_threads = as_threads(num_threads, zero_is_all=True)
     if isinstance(scenes, bool) or not isinstance(scenes, int) or scenes < 1:
         raise InvalidInputError(f"`scenes` must be a positive int, got {scenes!r}")
     if bin is not None and not isinstance(bin, Bin):

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import trimesh
 
-from .._validate import InvalidInputError
+from .._validate import InvalidInputError, as_threads
 from ..mesh import even_surface_samples
 from .camera import Camera, look_at
 from .pile import BIN_INSTANCE, Bin, Pile, drop_parts, ray_scene
@@ -136,10 +136,11 @@ def simulate_scene(
     material: str = "resin",
     rig: Rig | None = None,
     bin: Bin | None = None,
-    num_threads: int = 0,
+    num_threads: int | None = 0,
 ) -> SimulatedScene:
     """Drop ``n_parts`` parts into the bin and render the sensor cloud and one camera image
     per light condition (names from ``LIGHT_CONDITIONS``)."""
+    num_threads = as_threads(num_threads, zero_is_all=True)
     unknown = [x for x in lights if x not in LIGHT_CONDITIONS]
     if unknown or not lights:
         raise InvalidInputError(f"`lights` must name conditions among {sorted(LIGHT_CONDITIONS)}, got {list(lights)!r}")

@@ -1,0 +1,78 @@
+"""check_calibration: the cloud's depth steps against the image's edges tell a calibration that
+fits from one a few pixels off, and which way it is off."""
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from ppf_meam import InvalidInputError
+from ppf_meam.calibration import check_calibration
+from ppf_meam.capture import load_capture
+from ppf_meam.cli import main
+from ppf_meam.estimator import Scene
+from ppf_meam.parts import builtin_part
+
+
+@pytest.fixture(scope="module")
+def capture(tmp_path_factory):
+    """The files of one simulated bin of 8 drilled blocks (lights A and D) and its Scene under A."""
+    from ppf_meam.simulation.dataset import simulate_dataset
+
+    root = tmp_path_factory.mktemp("bin")
+    simulate_dataset(builtin_part("drilled_block"), root, part_name="drilled_block", scenes=1, parts_per_scene=8, lights=("A", "D"), seed=4, num_threads=2, progress=False)
+    files = {name: root / "scenes" / "000000" / name for name in ("image_A.png", "image_D.png", "cloud.npy", "camera.json")}
+    return files, load_capture(files["image_A.png"], files["cloud.npy"], files["camera.json"])
+
+
+def _moved(scene: Scene, shift_mm) -> Scene:
+    T = scene.T_cam_sensor.copy()
+    T[:3, 3] += shift_mm
+    return replace(scene, T_cam_sensor=T)
+
+
+def test_a_calibration_that_fits_reads_as_one(capture):
+    check = check_calibration(capture[1])
+    assert check.consistent and check.best_shift_px == (0, 0), check
+    assert check.median_px <= 1.5 and check.step_points > 1000
+    assert "the calibration fits" in check.summary()
+
+
+@pytest.mark.parametrize("shift_mm, axis, sign", [((3.0, 0.0, 0.0), 0, -1), ((-3.0, 0.0, 0.0), 0, 1), ((0.0, 3.0, 0.0), 1, -1)])
+def test_a_camera_3_mm_off_is_found_and_its_direction_told(capture, shift_mm, axis, sign):
+    # 3 mm at about a metre, fx = 1700 px: the cloud lands about 5 px off in the image; the best
+    # shift brings it back, the other axis stays.
+    check = check_calibration(_moved(capture[1], shift_mm))
+    assert not check.consistent, check
+    assert 3 <= sign * check.best_shift_px[axis] <= 7 and abs(check.best_shift_px[1 - axis]) <= 1, check
+    assert check.best_median_px < check.median_px and "looks off" in check.summary()
+
+
+def test_what_cannot_be_checked_is_refused(capture):
+    files, scene = capture
+    with pytest.raises(InvalidInputError, match="registered"):
+        check_calibration(replace(scene, image=np.zeros(scene.cloud.shape[:2], np.uint8), K=np.array([[500.0, 0, 320], [0, 500, 256], [0, 0, 1]]), dist=np.zeros(5), T_cam_sensor=np.eye(4)))
+    with pytest.raises(InvalidInputError, match="no edge"):
+        check_calibration(replace(scene, image=np.full_like(scene.image, 90)))
+    with pytest.raises(InvalidInputError, match="search_px"):
+        check_calibration(scene, search_px=0)
+    with pytest.raises(InvalidInputError, match="`edges`"):
+        check_calibration(scene, lambda gray: np.ones((3, 3), bool))
+    with pytest.raises(InvalidInputError, match="land in the image"):
+        check_calibration(_moved(scene, (5000.0, 0.0, 0.0)))
+
+
+def test_the_command_says_so_in_its_exit_status(capture, tmp_path, capsys):
+    files, scene = capture
+    args = ["check-calibration", "--image", str(files["image_A.png"]), "--cloud", str(files["cloud.npy"]), "--camera", str(files["camera.json"])]
+    assert main(args) == 0 and "fits" in capsys.readouterr().out
+    camera = json.loads(files["camera.json"].read_text())
+    camera["T_cam_sensor"][0][3] += 3.0
+    off = tmp_path / "off.json"
+    off.write_text(json.dumps(camera))
+    assert main(args[:-1] + [str(off)]) == 1 and "looks off" in capsys.readouterr().out
+    # Light D: fixed Canny finds nothing to compare with (exit 2); DLED does.
+    dark = ["--image", str(files["image_D.png"])] + args[3:]
+    assert main(["check-calibration"] + dark) == 2 and "no edge" in capsys.readouterr().err
+    assert main(["check-calibration"] + dark + ["--edges", "dled"]) == 0
