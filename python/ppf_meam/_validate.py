@@ -10,7 +10,7 @@ import numpy as np
 
 from ._core import InvalidInputError
 
-__all__ = ["InvalidInputError", "as_points", "as_matrix", "as_pose", "as_rigid", "as_cloud", "positive", "fraction", "as_threads", "whole", "flag", "as_path", "finite_rows", "in_range", "is_number", "check_levels"]
+__all__ = ["InvalidInputError", "as_points", "as_matrix", "as_pose", "as_rigid", "as_cloud", "positive", "fraction", "as_threads", "whole", "flag", "as_path", "finite_rows", "in_range", "is_number", "check_levels", "check_gray"]
 
 
 def finite_rows(a: np.ndarray) -> np.ndarray:
@@ -78,6 +78,14 @@ def check_levels(img: np.ndarray, name: str) -> None:
         raise InvalidInputError(f"`{name}` holds NaN or infinite values")
     if float(img.min()) < 0 or float(img.max()) > 1 + 1e-6:
         raise InvalidInputError(f"`{name}` is float, so its levels must lie in [0, 1] (got {float(img.min()):g} to {float(img.max()):g}); pass uint8 for 0-255")
+
+
+def check_gray(gray: Any, name: str = "gray") -> None:
+    """A non-empty (H, W) gray image of uint8 or float levels in [0, 1] (what an edge detector
+    takes), or InvalidInputError naming `name`."""
+    if not isinstance(gray, np.ndarray) or gray.ndim != 2 or gray.size == 0:
+        raise InvalidInputError(f"`{name}` must be a non-empty (H, W) gray image, got {getattr(gray, 'shape', type(gray))}")
+    check_levels(gray, name)
 
 
 def as_matrix(a: Any, name: str, shape: tuple[int, ...]) -> np.ndarray:

@@ -12,13 +12,12 @@ land from the image's edge pixels, and which shift of them in the image would fi
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
 
 import cv2
 import numpy as np
 
-from ._validate import InvalidInputError, finite_rows, whole
-from .estimator import CannyEdges, Scene, _camera_view
+from ._validate import InvalidInputError, finite_rows, in_range, whole
+from .estimator import CannyEdges, EdgeDetector, Scene, _camera_view, edge_map
 
 __all__ = ["CalibrationCheck", "check_calibration"]
 
@@ -78,9 +77,7 @@ def _depth_steps(depth: np.ndarray, jump: float, *, max_gap: int) -> np.ndarray:
     is the outline."""
     marks = np.zeros(depth.shape, bool)
     for z, out in ((depth, marks), (depth.T, marks.T)):
-        h, w = z.shape
-        seen = np.isfinite(z)
-        rows, cols = np.nonzero(seen)  # row-major: each row's points with data, left to right
+        rows, cols = np.nonzero(np.isfinite(z))  # row-major: each row's points with data, left to right
         same_row = rows[1:] == rows[:-1]
         gap = cols[1:] - cols[:-1] - 1
         pair = same_row & (gap <= max_gap)
@@ -95,7 +92,7 @@ def _depth_steps(depth: np.ndarray, jump: float, *, max_gap: int) -> np.ndarray:
 
 def check_calibration(
     scene: Scene,
-    edges: Callable[[np.ndarray], np.ndarray] | None = None,
+    edges: EdgeDetector | None = None,
     *,
     search_px: int = 8,
     jump_fraction: float = 0.01,
@@ -115,16 +112,12 @@ def check_calibration(
     if not isinstance(scene, Scene):
         raise InvalidInputError(f"`scene` must be a ppf_meam.Scene, got {type(scene).__name__}")
     whole(search_px, "search_px", 1, 64)
-    if isinstance(jump_fraction, bool) or not isinstance(jump_fraction, (int, float)) or not 1e-4 <= jump_fraction <= 0.5:
-        raise InvalidInputError(f"`jump_fraction` must be a number in [0.0001, 0.5], got {jump_fraction!r}")
+    in_range(jump_fraction, "jump_fraction", 1e-4, 0.5)
     if scene.registered:
         raise InvalidInputError("`scene`: the cloud is registered to the image (identity T_cam_sensor, no distortion): there is no calibration to check")
     gray = scene.gray()
-    detector = edges or CannyEdges()
-    edge_map = np.asarray(detector(gray), dtype=bool)
-    if edge_map.shape != gray.shape:
-        raise InvalidInputError(f"`edges` gave a map of shape {edge_map.shape} for an image of {gray.shape}")
-    if not edge_map.any():
+    image_edges = edge_map(edges or CannyEdges(), gray)
+    if not image_edges.any():
         raise InvalidInputError("`edges` found no edge in the image: nothing to check the cloud against (for a dark image, DLED edges)")
     cloud = scene.cloud
     depth = np.where(finite_rows(cloud), cloud[..., 2], np.nan)
@@ -136,7 +129,7 @@ def check_calibration(
     if len(u) < 50:
         raise InvalidInputError(f"`scene`: only {len(u)} of the cloud's depth-step points land in the image (50 needed): is T_cam_sensor the sensor -> camera transform?")
     # Distance (px) from every pixel to the nearest edge pixel, and the steps shifted over it.
-    distance = cv2.distanceTransform((~edge_map).astype(np.uint8), cv2.DIST_L2, 5)
+    distance = cv2.distanceTransform((~image_edges).astype(np.uint8), cv2.DIST_L2, 5)
     # Capped there: a point with no edge near (a step the image does not show) weighs the same
     # at any shift, and one shifted out of the image counts as that far off.
     cap = np.float32(search_px)

@@ -135,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
     est.add_argument("--image", required=True, help="the 2D camera's image")
     est.add_argument("--cloud", required=True, help="the organized cloud, .npy")
     est.add_argument("--camera", required=True, help="the camera file, .json")
-    est.add_argument("--edges", default="dled", choices=("dled", "canny"), help="edge detector (default dled)")
+    est.add_argument("--edges", default="dled", choices=EDGE_DETECTORS, help="edge detector (default dled)")
     est.add_argument("--out", default=None, help="write the poses here as JSON")
     est.add_argument("--overlay", default=None, help="write the image with the poses drawn here (PNG)")
     _estimator_arguments(est)
@@ -150,7 +150,7 @@ def main(argv: list[str] | None = None) -> int:
     chk.add_argument("--image", required=True, help="the 2D camera's image")
     chk.add_argument("--cloud", required=True, help="the organized cloud, .npy")
     chk.add_argument("--camera", required=True, help="the camera file, .json")
-    chk.add_argument("--edges", default="canny", choices=("dled", "canny"), help="edge detector (default canny; dled for a dark image)")
+    chk.add_argument("--edges", default="canny", choices=EDGE_DETECTORS, help="edge detector (default canny; dled for a dark image)")
     chk.add_argument("--search", type=int, default=8, help="largest shift tried, pixels (default 8)")
     chk.add_argument("--threads", type=int, default=None, help="worker threads (default: all cores)")
     args = parser.parse_args(argv)
@@ -232,9 +232,19 @@ def main(argv: list[str] | None = None) -> int:
     return 2
 
 
-def _evaluate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+#: The edge detectors the commands take by name (`--edges`).
+EDGE_DETECTORS = ("canny", "dled")
+
+
+def _edge_detector(name: str, threads: int | None):
+    """``--edges``' detector: DLED with the command's thread count, or fixed Canny."""
     from .dled import DLED
     from .estimator import CannyEdges
+
+    return DLED(num_threads=threads) if name == "dled" else CannyEdges()
+
+
+def _evaluate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from .evaluate import evaluate_dataset, write_report
     from .meam import build_meam_model
     from .model import PPFModel
@@ -242,16 +252,15 @@ def _evaluate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
 
     config = _estimator_config(args, parser)
     ds = SimDataset(args.dataset)
-    known = {"canny": CannyEdges, "dled": DLED}
     names = [x.strip() for x in args.edges.split(",") if x.strip()]
-    unknown = [x for x in names if x not in known]
+    unknown = [x for x in names if x not in EDGE_DETECTORS]
     if unknown or not names:
-        parser.error(f"--edges: unknown detector(s) {unknown}; choose from {sorted(known)}")
+        parser.error(f"--edges: unknown detector(s) {unknown}; choose from {sorted(EDGE_DETECTORS)}")
     model = PPFModel.load(args.model) if args.model else build_meam_model(ds.part_mesh(), num_threads=args.threads)
     lights = [x.strip() for x in args.lights.split(",")] if args.lights else None
     scenes = range(min(args.scenes, len(ds))) if args.scenes else None
     report = evaluate_dataset(
-        ds, model, detectors={n: DLED(num_threads=args.threads) if n == "dled" else known[n]() for n in names}, lights=lights, top_k=args.top, scenes=scenes,
+        ds, model, detectors={n: _edge_detector(n, args.threads) for n in names}, lights=lights, top_k=args.top, scenes=scenes,
         overlay_dir=f"{args.out}/overlays" if args.overlays else None, num_threads=args.threads, estimator_config=config,
     )
     paths = write_report([report], args.out)
@@ -270,8 +279,7 @@ def _estimate(args: argparse.Namespace, parser: argparse.ArgumentParser, part) -
     from ._atomic import write_bytes_atomic
     from ._validate import InvalidInputError
     from .capture import load_capture
-    from .dled import DLED
-    from .estimator import CannyEdges, PoseEstimator
+    from .estimator import PoseEstimator
     from .evaluate import draw_overlay
     from .meam import build_meam_model
     from .model import ModelFileError, PPFModel
@@ -281,7 +289,7 @@ def _estimate(args: argparse.Namespace, parser: argparse.ArgumentParser, part) -
     try:
         scene = load_capture(args.image, args.cloud, args.camera)
         model = PPFModel.load(args.model) if args.model else build_meam_model(part, num_threads=args.threads, progress=False)
-        edges = DLED(num_threads=args.threads) if args.edges == "dled" else CannyEdges()
+        edges = _edge_detector(args.edges, args.threads)
         result = PoseEstimator(model, edges=edges, config=config, surface=part, num_threads=args.threads).estimate(scene)
     except (InvalidInputError, ModelFileError, OSError) as e:  # OSError: a missing --model, say
         print(f"ppf-meam estimate: {e}", file=sys.stderr)
@@ -317,13 +325,11 @@ def _check_calibration(args: argparse.Namespace) -> int:
     from ._validate import InvalidInputError
     from .calibration import check_calibration
     from .capture import load_capture
-    from .dled import DLED
-    from .estimator import CannyEdges
     from .model import ModelFileError
 
     try:
         scene = load_capture(args.image, args.cloud, args.camera)
-        edges = DLED(num_threads=args.threads) if args.edges == "dled" else CannyEdges()
+        edges = _edge_detector(args.edges, args.threads)
         check = check_calibration(scene, edges, search_px=args.search)
     except (InvalidInputError, ModelFileError, OSError) as e:
         print(f"ppf-meam check-calibration: {e}", file=sys.stderr)

@@ -27,7 +27,7 @@ from scipy.special import expit
 
 from . import _core
 from ._core import ModelFileError
-from ._validate import InvalidInputError, as_threads, check_levels
+from ._validate import InvalidInputError, as_threads, check_gray
 
 __all__ = ["DLED", "default_model_path", "thin_edges"]
 
@@ -117,9 +117,7 @@ class DLED:
     def _run(self, gray: np.ndarray) -> tuple[np.ndarray, int, int]:
         """The network's raw output (C, rows, cols) for a gray image padded to the stride, and
         the image's height and width."""
-        if not isinstance(gray, np.ndarray) or gray.ndim != 2 or gray.size == 0:
-            raise InvalidInputError(f"`gray` must be a non-empty (H, W) gray image, got {getattr(gray, 'shape', type(gray))}")
-        check_levels(gray, "gray")
+        check_gray(gray)
         x = gray.astype(np.float32) / 255.0 if gray.dtype == np.uint8 else np.clip(gray.astype(np.float32), 0.0, 1.0)
         h, w = x.shape
         s = self.stride

@@ -8,7 +8,7 @@ import logging
 import time
 import typing
 from dataclasses import dataclass, field, fields, replace
-from typing import Protocol
+from typing import Any, Protocol
 
 import cv2
 import numpy as np
@@ -17,7 +17,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from . import _core
-from ._validate import InvalidInputError, as_directions, as_matrix, as_points, as_rigid, as_threads, check_levels, finite_rows, fraction, in_range, positive, whole
+from ._validate import InvalidInputError, as_directions, as_matrix, as_points, as_rigid, as_threads, check_gray, check_levels, finite_rows, fraction, in_range, positive, whole
 from .meam import seen_share
 from .mesh import even_surface_samples
 from .model import MatchConfig, MatchResult, PPFModel
@@ -100,8 +100,6 @@ class Scene:
         img = self.image
         if not isinstance(img, np.ndarray) or img.ndim not in (2, 3) or (img.ndim == 3 and img.shape[2] != 3):
             raise InvalidInputError(f"`image` must be (H, W) gray or (H, W, 3) colour, got {getattr(img, 'shape', type(img))}")
-        if img.dtype != np.uint8 and not np.issubdtype(img.dtype, np.floating):
-            raise InvalidInputError(f"`image` must be uint8 or float in [0, 1], got dtype {img.dtype}")
         if img.shape[0] == 0 or img.shape[1] == 0:
             raise InvalidInputError(f"`image` is empty: shape {img.shape}")
         check_levels(img, "image")
@@ -113,7 +111,7 @@ class Scene:
         # Kept as points, they would pull normals, boundary points and votes to the origin.
         at_origin = ~c.any(axis=-1)
         if at_origin.any():
-            c = c.copy() if np.shares_memory(c, self.cloud) else c
+            c = c.copy() if np.may_share_memory(c, self.cloud) else c
             c[at_origin] = np.nan
         if not finite_rows(c).any():
             raise InvalidInputError("`cloud` has no valid point (all NaN or (0, 0, 0))")
@@ -163,11 +161,23 @@ class CannyEdges:
     high: float = 100.0
 
     def __call__(self, gray: np.ndarray) -> np.ndarray:
-        if not isinstance(gray, np.ndarray) or gray.ndim != 2 or gray.size == 0:
-            raise InvalidInputError(f"`gray` must be a non-empty (H, W) gray image, got {getattr(gray, 'shape', type(gray))}")
-        check_levels(gray, "gray")
+        check_gray(gray)
         # Float levels in [0, 1] become the 8-bit ones Canny's thresholds are in.
         return cv2.Canny(_eight_bit(gray), self.low, self.high) > 0
+
+
+def _as_detector(detector: Any) -> EdgeDetector:
+    if not callable(detector):
+        raise InvalidInputError(f"`edges` must be an edge detector (called with a gray image, e.g. CannyEdges() or DLED()), got {detector!r:.80}")
+    return detector
+
+
+def edge_map(detector: EdgeDetector, gray: np.ndarray) -> np.ndarray:
+    """``detector``'s boolean edge map of ``gray``, checked to be the image's size."""
+    edges = np.asarray(_as_detector(detector)(gray), dtype=bool)
+    if edges.shape != gray.shape:
+        raise InvalidInputError(f"`edges`: the edge detector {detector!r:.60} gave a map of shape {edges.shape} for an image of {gray.shape}")
+    return edges
 
 
 def boundary_points(scene: Scene, edges: np.ndarray, *, band_px: int | None = None, depth_tolerance: float | None = None) -> np.ndarray:
@@ -958,8 +968,8 @@ class PoseEstimator:
     ) -> None:
         if not isinstance(model, PPFModel) or model.kind != "boundary":
             raise InvalidInputError("`model` must be a boundary PPFModel (e.g. from ppf_meam.meam.build_meam_model)")
-        if edges is not None and not callable(edges):
-            raise InvalidInputError(f"`edges` must be an edge detector (called with a gray image, e.g. CannyEdges() or DLED()), got {edges!r:.80}")
+        if edges is not None:
+            _as_detector(edges)
         if config is not None and not isinstance(config, EstimatorConfig):
             raise InvalidInputError(f"`config` must be an EstimatorConfig, got {type(config).__name__}")
         as_threads(num_threads)
@@ -1488,9 +1498,7 @@ class PoseEstimator:
         t = {}
         t0 = time.perf_counter()
         gray = scene.gray()
-        edges = np.asarray(self.edges(gray), dtype=bool)
-        if edges.shape != gray.shape:
-            raise InvalidInputError(f"`edges`: the edge detector {self.edges!r:.60} gave a map of shape {edges.shape} for an image of {gray.shape}")
+        edges = edge_map(self.edges, gray)
         t["edges"] = (time.perf_counter() - t0) * 1e3
         t0 = time.perf_counter()
         d = self.model.diameter

@@ -23,6 +23,7 @@ from ._validate import (
     as_threads,
     finite_rows,
     fraction,
+    in_range,
     is_number,
     positive,
     whole,
@@ -295,8 +296,7 @@ def icp(
         raise InvalidInputError(f"`kind` must be \"surface\" or \"boundary\" and `method` \"point_to_point\" or \"point_to_plane\", got {kind!r}, {method!r}")
     if not (is_number(mad_factor) and np.isfinite(mad_factor) and mad_factor >= 0):
         raise InvalidInputError(f"`mad_factor` must be >= 0, got {mad_factor!r}")
-    if not (is_number(max_direction_angle_deg) and 0 <= max_direction_angle_deg <= 180):
-        raise InvalidInputError(f"`max_direction_angle_deg` must be in [0, 180], got {max_direction_angle_deg!r}")
+    in_range(max_direction_angle_deg, "max_direction_angle_deg", 0, 180)
     for name, v in (("translation_tolerance", translation_tolerance), ("rotation_tolerance_deg", rotation_tolerance_deg)):
         if isinstance(v, bool) or not isinstance(v, (int, float, np.floating)) or not (np.isfinite(v) and v >= 0):
             raise InvalidInputError(f"`{name}` must be a length or angle >= 0, got {v!r}")
