@@ -1,12 +1,15 @@
-"""`check_calibration` on simulated bins: does it read the true calibration as fitting, and a
-camera moved by a few millimetres or turned by a fraction of a degree as off, in the right
-direction? And how long does it take?
+"""`check_calibration` and `fit_calibration` on simulated bins: does the check read the true
+calibration as fitting, and a camera moved by a few millimetres or turned by a fraction of a
+degree as off, in the right direction? Does the fit put it back? And how long do they take?
 
 For each part and scene, the scene's true `T_cam_sensor` and the same moved by each offset
-(the camera's frame shifted 3 mm along x, -3 mm along x, 3 mm along y, turned 0.3 deg about y);
-prints per offset the best shifts found (dx, dy px), how many read as fitting, and where the
-moved cloud's points land on average (px, from projecting them both ways: what a perfect check
-would report, with the opposite sign), then the check's median time.
+(the camera's frame shifted 3 mm along x, -3 mm along x, 3 mm along y, turned 0.3 deg about y,
+and all of 4, -3, 2 mm and 0.15 deg, which lands the cloud 12 px off, beyond the check's 8 px
+search); prints per offset the best shifts found (dx, dy px), how many read as fitting, and
+where the moved cloud's points land on average (px, from projecting them both ways: what a
+perfect check would report, with the opposite sign); then the fit's table: per offset how many
+fits read as fitting, and how far the fitted calibration lands the cloud's points from where the
+true one lands them (px, mean over points, worst scene); then the median times.
 
     python benchmarks/bench_calibration.py [--parts ridged_plate,l_bracket,pipe_tee,drilled_block]
         [--scenes 3] [--light A] [--edges canny|dled] [--cache /tmp/ppf-meam-bins] [--bins 20]
@@ -23,10 +26,17 @@ from dataclasses import replace
 import numpy as np
 from bench_paper_table import PAPER_PARTS, cached_bins
 
-from ppf_meam.calibration import check_calibration
-from ppf_meam.estimator import CannyEdges, _camera_view
+from ppf_meam._validate import finite_rows
+from ppf_meam.calibration import _landing_moves, check_calibration, fit_calibration
+from ppf_meam.estimator import CannyEdges
 
-OFFSETS = {"x +3 mm": ((3.0, 0.0, 0.0), 0.0), "x -3 mm": ((-3.0, 0.0, 0.0), 0.0), "y +3 mm": ((0.0, 3.0, 0.0), 0.0), "turn 0.3 deg": ((0.0, 0.0, 0.0), 0.3)}
+OFFSETS = {
+    "x +3 mm": ((3.0, 0.0, 0.0), 0.0),
+    "x -3 mm": ((-3.0, 0.0, 0.0), 0.0),
+    "y +3 mm": ((0.0, 3.0, 0.0), 0.0),
+    "turn 0.3 deg": ((0.0, 0.0, 0.0), 0.3),
+    "all, 12 px": ((4.0, -3.0, 2.0), 0.15),
+}
 
 
 def moved(T: np.ndarray, shift_mm, turn_deg: float) -> np.ndarray:
@@ -39,12 +49,10 @@ def moved(T: np.ndarray, shift_mm, turn_deg: float) -> np.ndarray:
     return out
 
 
-def pixel_move(scene, other) -> tuple[float, float]:
-    """Mean (du, dv) the cloud's points land apart in ``other`` from ``scene`` (px)."""
-    a, b = _camera_view(scene, 0), _camera_view(other, 0)
-    _, ia, ib = np.intersect1d(a.cells, b.cells, return_indices=True)
-    w = scene.image.shape[1]
-    return float(np.mean(b.flat[ib] % w - a.flat[ia] % w)), float(np.mean(b.flat[ib] // w - a.flat[ia] // w))
+def pixel_moves(scene, other) -> np.ndarray:
+    """(N, 2): how far (du, dv px) each of the cloud's points lands in ``other`` from where it
+    lands in ``scene``."""
+    return _landing_moves(scene, scene.cloud[finite_rows(scene.cloud)], scene.T_cam_sensor, other.T_cam_sensor)
 
 
 def main() -> None:
@@ -68,20 +76,28 @@ def main() -> None:
     print(f"check_calibration, {args.edges} edges, light {args.light}: best shift (dx, dy) px per scene; 'fits' = read as fitting")
     print("| part | true calibration | " + " | ".join(f"{name} (lands at)" for name in OFFSETS) + " | ms |")
     print("|---|---|" + "---|" * len(OFFSETS) + "---|")
+    fit_rows = []
     for part in [p.strip() for p in args.parts.split(",") if p.strip()]:
         ds = cached_bins(part, args.cache, args.bins, 12, args.threads)
         cells: dict[str, list] = {"true": [], **{name: [] for name in OFFSETS}}
+        fits: dict[str, list] = {"true": [], **{name: [] for name in OFFSETS}}
         lands: dict[str, list] = {name: [] for name in OFFSETS}
-        times = []
+        times, fit_times = [], []
         for i in range(min(args.scenes, len(ds))):
             scene = ds[i].scene(args.light)
             t = time.perf_counter()
             cells["true"].append(check_calibration(scene, detector))
             times.append((time.perf_counter() - t) * 1e3)
-            for name, (shift, turn) in OFFSETS.items():
+            for name, (shift, turn) in {"true": ((0.0, 0.0, 0.0), 0.0), **OFFSETS}.items():
                 other = replace(scene, T_cam_sensor=moved(scene.T_cam_sensor, shift, turn))
-                cells[name].append(check_calibration(other, detector))
-                lands[name].append(pixel_move(scene, other))
+                if name != "true":
+                    cells[name].append(check_calibration(other, detector))
+                    lands[name].append(pixel_moves(scene, other).mean(axis=0))
+                t = time.perf_counter()
+                fit = fit_calibration(other, detector)
+                fit_times.append((time.perf_counter() - t) * 1e3)
+                apart = float(np.linalg.norm(pixel_moves(scene, replace(scene, T_cam_sensor=fit.T_cam_sensor)), axis=1).mean())
+                fits[name].append((fit.fits, apart))
 
         def cell(checks) -> str:
             shifts = " ".join(f"({c.best_shift_px[0]:+d}, {c.best_shift_px[1]:+d})" for c in checks)
@@ -90,6 +106,11 @@ def main() -> None:
         moves = {name: np.mean(v, axis=0) for name, v in lands.items()}
         print(f"| {part} | {cell(cells['true'])} | " + " | ".join(f"{cell(cells[n])} ({moves[n][0]:+.1f}, {moves[n][1]:+.1f})" for n in OFFSETS)
               + f" | {np.median(times):.0f} |", flush=True)
+        fit_rows.append(f"| {part} | " + " | ".join(f"{sum(ok for ok, _ in v)}/{len(v)}, {max(a for _, a in v):.2f} px" for v in fits.values()) + f" | {np.median(fit_times):.0f} |")
+    print("\nfit_calibration (search 16 px): fits read as fitting, and how far the fitted calibration lands the cloud from the true one (mean px, worst scene)")
+    print("| part | true calibration | " + " | ".join(OFFSETS) + " | ms |")
+    print("|---|---|" + "---|" * len(OFFSETS) + "---|")
+    print("\n".join(fit_rows))
 
 
 if __name__ == "__main__":

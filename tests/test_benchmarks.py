@@ -112,7 +112,7 @@ def test_same_poses_whatever_the_thread_count_and_a_setting_that_changes_them(ca
 
 def test_calibration_check_benchmark_runs_on_one_bin(cache):
     out = run_bench("bench_calibration.py", "--parts", "l_bracket", "--scenes", "1", "--bins", "1", "--cache", str(cache))
-    assert "| l_bracket |" in out and "x +3 mm" in out
+    assert "| l_bracket |" in out and "x +3 mm" in out and "fit_calibration" in out
 
 
 def test_pose_accuracy_compares_a_setting_with_the_default(cache):

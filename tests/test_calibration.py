@@ -1,5 +1,6 @@
 """check_calibration: the cloud's depth steps against the image's edges tell a calibration that
-fits from one a few pixels off, and which way it is off."""
+fits from one a few pixels off, and which way it is off; fit_calibration fits T_cam_sensor so
+that they land where the true calibration lands them."""
 
 import json
 from dataclasses import replace
@@ -8,8 +9,9 @@ import numpy as np
 import pytest
 
 from ppf_meam import InvalidInputError
-from ppf_meam.calibration import check_calibration
+from ppf_meam.calibration import _landing_moves, check_calibration, fit_calibration
 from ppf_meam.capture import load_capture
+from ppf_meam._validate import finite_rows
 from ppf_meam.cli import main
 from ppf_meam.estimator import Scene
 from ppf_meam.parts import builtin_part
@@ -26,10 +28,20 @@ def capture(tmp_path_factory):
     return files, load_capture(files["image_A.png"], files["cloud.npy"], files["camera.json"])
 
 
-def _moved(scene: Scene, shift_mm) -> Scene:
-    T = scene.T_cam_sensor.copy()
+def _moved(scene: Scene, shift_mm, turn_deg: float = 0.0) -> Scene:
+    """The camera's frame shifted by ``shift_mm`` and turned about its y axis."""
+    a = np.radians(turn_deg)
+    T = np.eye(4)
+    T[:3, :3] = [[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]]
+    T = T @ scene.T_cam_sensor
     T[:3, 3] += shift_mm
     return replace(scene, T_cam_sensor=T)
+
+
+def _landing_apart_px(scene: Scene, T_cam_sensor: np.ndarray) -> float:
+    """Mean distance (px) between where ``T_cam_sensor`` and the scene's own land its cloud."""
+    moves = _landing_moves(scene, scene.cloud[finite_rows(scene.cloud)], scene.T_cam_sensor, T_cam_sensor)
+    return float(np.linalg.norm(moves, axis=1).mean())
 
 
 def test_a_calibration_that_fits_reads_as_one(capture):
@@ -47,6 +59,34 @@ def test_a_camera_3_mm_off_is_found_and_its_direction_told(capture, shift_mm, ax
     assert not check.consistent, check
     assert 3 <= sign * check.best_shift_px[axis] <= 7 and abs(check.best_shift_px[1 - axis]) <= 1, check
     assert check.best_median_px < check.median_px and "looks off" in check.summary()
+
+
+@pytest.mark.parametrize("shift_mm, turn_deg", [((3.0, 0.0, 0.0), 0.0), ((0.0, 0.0, 0.0), 0.3), ((4.0, -3.0, 2.0), 0.15)])
+def test_a_camera_that_moved_is_fitted_back(capture, shift_mm, turn_deg):
+    # 5, 9 and 12 px off in the image (the last beyond the check's 8 px search, inside the
+    # fit's 16); the fit lands the cloud within a pixel of the true calibration (its points
+    # land 2 px apart; 0.74-0.86 px here), though the split into moving and turning is loosely
+    # determined.
+    scene = capture[1]
+    off = _moved(scene, shift_mm, turn_deg)
+    assert _landing_apart_px(scene, off.T_cam_sensor) > 4
+    fit = fit_calibration(off)
+    assert fit.fits and fit.after.consistent and fit.after.median_px <= 1.0, fit
+    assert fit.before.median_px > fit.after.median_px and fit.moved_px > 4
+    assert _landing_apart_px(scene, fit.T_cam_sensor) < 1.2
+    assert "the fitted calibration fits" in fit.summary()
+
+
+def test_a_fit_beyond_its_search_is_not_called_one(capture):
+    # 12 px off with an 8 px search: the start lies at the search's limit, so the camera may be
+    # off by more than the search sees, and the fit is not called one (here it found the edges
+    # all the same; 16 px off, from the same limit, a fit caught on others 15 px away).
+    scene = capture[1]
+    fit = fit_calibration(_moved(scene, (4.0, -3.0, 2.0), 0.15), search_px=8)
+    assert fit.at_search_limit and not fit.fits
+    assert "search's limit" in fit.summary()
+    with pytest.raises(InvalidInputError, match="rounds"):
+        fit_calibration(scene, rounds=0)
 
 
 def test_what_cannot_be_checked_is_refused(capture):
@@ -76,3 +116,23 @@ def test_the_command_says_so_in_its_exit_status(capture, tmp_path, capsys):
     dark = ["--image", str(files["image_D.png"])] + args[3:]
     assert main(["check-calibration"] + dark) == 2 and "no edge" in capsys.readouterr().err
     assert main(["check-calibration"] + dark + ["--edges", "dled"]) == 0
+
+
+def test_the_command_writes_the_fitted_camera_file(capture, tmp_path, capsys):
+    files, scene = capture
+    camera = json.loads(files["camera.json"].read_text())
+    camera["T_cam_sensor"][0][3] += 3.0
+    off = tmp_path / "off.json"
+    off.write_text(json.dumps(camera))
+    args = ["check-calibration", "--image", str(files["image_A.png"]), "--cloud", str(files["cloud.npy"]), "--camera", str(off)]
+    fitted = tmp_path / "fitted.json"
+    assert main(args + ["--fit", str(fitted)]) == 0
+    assert "the fitted calibration fits" in capsys.readouterr().out
+    written = json.loads(fitted.read_text())
+    assert {k: v for k, v in written.items() if k != "T_cam_sensor"} == {k: v for k, v in camera.items() if k != "T_cam_sensor"}
+    assert _landing_apart_px(scene, np.array(written["T_cam_sensor"])) < 1.2
+    assert main(args[:-1] + [str(fitted)]) == 0 and "the calibration fits" in capsys.readouterr().out
+    # A fit that is not one writes nothing.
+    never = tmp_path / "never.json"
+    assert main(args + ["--fit", str(never), "--search", "2"]) == 1 and not never.exists()
+    assert main(args + ["--fit", str(tmp_path / "no" / "such" / "dir.json")]) == 2

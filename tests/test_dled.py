@@ -87,11 +87,11 @@ def test_blocks_of_the_wrong_shape_are_refused():
     from ppf_meam import _core
 
     z = np.zeros((16, 4, 5), np.float32)
-    assert _core.edges_from_blocks(z + 1, 4, 0.0, 16, 20, False).all()
+    assert _core.edges_from_blocks(z + 1, 4, 0.0, 16, 20, False, 2).all()
     with pytest.raises(InvalidInputError, match="blocks"):
-        _core.edges_from_blocks(z[:9], 4, 0.0, 16, 20, True)
+        _core.edges_from_blocks(z[:9], 4, 0.0, 16, 20, True, 2)
     with pytest.raises(InvalidInputError, match="does not fit"):
-        _core.edges_from_blocks(z, 4, 0.0, 17, 20, True)
+        _core.edges_from_blocks(z, 4, 0.0, 17, 20, True, 2)
 
 
 def test_thread_count_does_not_change_the_edges(pile_images):

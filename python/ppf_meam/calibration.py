@@ -7,19 +7,21 @@ beside a part's outline instead of the part, and the poses get worse with no err
 :func:`check_calibration` measures how far the cloud's depth steps (the outlines of parts over
 the floor and over each other, which the image shows whatever the light, if it shows anything)
 land from the image's edge pixels, and which shift of them in the image would fit best.
+:func:`fit_calibration` goes on from there: it fits ``T_cam_sensor`` itself, so that the steps
+land on the edges, and says how far the fit moves the camera.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
 from ._validate import InvalidInputError, finite_rows, in_range, whole
-from .estimator import CannyEdges, EdgeDetector, Scene, _camera_view, edge_map
+from .estimator import CannyEdges, EdgeDetector, Scene, _pixels, edge_map
 
-__all__ = ["CalibrationCheck", "check_calibration"]
+__all__ = ["CalibrationCheck", "CalibrationFit", "check_calibration", "fit_calibration"]
 
 
 @dataclass(frozen=True)
@@ -90,6 +92,84 @@ def _depth_steps(depth: np.ndarray, jump: float, *, max_gap: int) -> np.ndarray:
     return marks
 
 
+@dataclass(frozen=True)
+class _ImageEdges:
+    """Per pixel of the image: the distance (px) to the nearest edge pixel and which that is."""
+
+    distance: np.ndarray  # (H, W) float32
+    nearest: np.ndarray  # (H, W) int64: flat index of that edge pixel
+
+
+@dataclass(frozen=True)
+class _Steps:
+    """The cloud's depth-step points that land in the image, and where."""
+
+    points: np.ndarray  # (N, 3) float64, sensor frame
+    u: np.ndarray  # (N,) int64: the pixel each lands on with the scene's calibration
+    v: np.ndarray
+
+
+def _validated(scene: Scene, search_px: int, jump_fraction: float) -> None:
+    if not isinstance(scene, Scene):
+        raise InvalidInputError(f"`scene` must be a ppf_meam.Scene, got {type(scene).__name__}")
+    whole(search_px, "search_px", 1, 64)
+    in_range(jump_fraction, "jump_fraction", 1e-4, 0.5)
+    if scene.registered:
+        raise InvalidInputError("`scene`: the cloud is registered to the image (identity T_cam_sensor, no distortion): there is no calibration to check")
+
+
+def _image_edges(scene: Scene, edges: EdgeDetector | None) -> _ImageEdges:
+    image_edges = edge_map(edges or CannyEdges(), scene.gray())
+    if not image_edges.any():
+        raise InvalidInputError("`edges` found no edge in the image: nothing to check the cloud against (for a dark image, DLED edges)")
+    distance, labels = cv2.distanceTransformWithLabels((~image_edges).astype(np.uint8), cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL)
+    # The labels number the edge pixels from 1 in row-major order.
+    edge_flat = np.flatnonzero(image_edges.reshape(-1))
+    return _ImageEdges(distance, edge_flat[labels.astype(np.int64) - 1])
+
+
+def _step_points(scene: Scene, jump_fraction: float) -> np.ndarray:
+    """(N, 3) float64, sensor frame: the cloud's points on depth steps."""
+    cloud = scene.cloud
+    depth = np.where(finite_rows(cloud), cloud[..., 2], np.nan)
+    steps = _depth_steps(depth, jump_fraction * float(np.nanmedian(depth)), max_gap=_MAX_GAP)
+    return cloud[steps].astype(np.float64)
+
+
+def _landing(scene: Scene, points: np.ndarray, T_cam_sensor: np.ndarray) -> _Steps:
+    """The ``points`` that land in the image with ``T_cam_sensor`` (and the scene's K, dist)."""
+    pc = points @ T_cam_sensor[:3, :3].T + T_cam_sensor[:3, 3]
+    front = pc[:, 2] > 0
+    flat, inside = _pixels(pc[front], scene.K, scene.dist, scene.image.shape[:2])
+    v, u = np.divmod(flat[inside], scene.image.shape[1])
+    if len(u) < 50:
+        raise InvalidInputError(f"`scene`: only {len(u)} of the cloud's depth-step points land in the image (50 needed): is T_cam_sensor the sensor -> camera transform?")
+    return _Steps(points[front][inside], u, v)
+
+
+def _check(steps: _Steps, image: _ImageEdges, search_px: int) -> CalibrationCheck:
+    u, v, distance = steps.u, steps.v, image.distance
+    h, w = distance.shape
+    # Capped there: a point with no edge near (a step the image does not show) weighs the same
+    # at any shift, and one shifted out of the image counts as that far off.
+    cap = np.float32(search_px)
+
+    def distances_at(dx: int, dy: int) -> np.ndarray:
+        uu, vv = u + dx, v + dy
+        inside = (uu >= 0) & (uu < w) & (vv >= 0) & (vv < h)
+        d = np.full(len(u), cap, np.float32)
+        d[inside] = np.minimum(distance[vv[inside], uu[inside]], cap)
+        return d
+
+    shifts = [(dx, dy) for dy in range(-search_px, search_px + 1) for dx in range(-search_px, search_px + 1)]
+    # The best shift by the capped mean (the median moves in the distance transform's steps of
+    # 0.4-1 px); of equal ones the smallest (so a fitting calibration reads 0, 0).
+    means = [float(distances_at(dx, dy).mean()) for dx, dy in shifts]
+    best = min(range(len(shifts)), key=lambda i: (round(means[i], 4), np.hypot(*shifts[i])))
+    as_given = float(np.median(distances_at(0, 0)))
+    return CalibrationCheck(as_given, shifts[best], float(np.median(distances_at(*shifts[best]))), int(len(u)))
+
+
 def check_calibration(
     scene: Scene,
     edges: EdgeDetector | None = None,
@@ -109,42 +189,140 @@ def check_calibration(
     shows edges (under very dark light use ``DLED()`` as ``edges``).
     Raises InvalidInputError for a registered cloud (identity ``T_cam_sensor``, the same grid:
     there is nothing to check) or when too few steps land in the image."""
-    if not isinstance(scene, Scene):
-        raise InvalidInputError(f"`scene` must be a ppf_meam.Scene, got {type(scene).__name__}")
-    whole(search_px, "search_px", 1, 64)
-    in_range(jump_fraction, "jump_fraction", 1e-4, 0.5)
-    if scene.registered:
-        raise InvalidInputError("`scene`: the cloud is registered to the image (identity T_cam_sensor, no distortion): there is no calibration to check")
-    gray = scene.gray()
-    image_edges = edge_map(edges or CannyEdges(), gray)
-    if not image_edges.any():
-        raise InvalidInputError("`edges` found no edge in the image: nothing to check the cloud against (for a dark image, DLED edges)")
-    cloud = scene.cloud
-    depth = np.where(finite_rows(cloud), cloud[..., 2], np.nan)
-    steps = _depth_steps(depth, jump_fraction * float(np.nanmedian(depth)), max_gap=_MAX_GAP)
-    view = _camera_view(scene, 0)
-    on_step = steps.reshape(-1)[view.cells]
-    h, w = gray.shape
-    v, u = np.divmod(view.flat[on_step], w)
-    if len(u) < 50:
-        raise InvalidInputError(f"`scene`: only {len(u)} of the cloud's depth-step points land in the image (50 needed): is T_cam_sensor the sensor -> camera transform?")
-    # Distance (px) from every pixel to the nearest edge pixel, and the steps shifted over it.
-    distance = cv2.distanceTransform((~image_edges).astype(np.uint8), cv2.DIST_L2, 5)
-    # Capped there: a point with no edge near (a step the image does not show) weighs the same
-    # at any shift, and one shifted out of the image counts as that far off.
-    cap = np.float32(search_px)
+    _validated(scene, search_px, jump_fraction)
+    steps = _landing(scene, _step_points(scene, jump_fraction), scene.T_cam_sensor)
+    return _check(steps, _image_edges(scene, edges), search_px)
 
-    def distances_at(dx: int, dy: int) -> np.ndarray:
-        uu, vv = u + dx, v + dy
-        inside = (uu >= 0) & (uu < w) & (vv >= 0) & (vv < h)
-        d = np.full(len(u), cap, np.float32)
-        d[inside] = np.minimum(distance[vv[inside], uu[inside]], cap)
-        return d
 
-    shifts = [(dx, dy) for dy in range(-search_px, search_px + 1) for dx in range(-search_px, search_px + 1)]
-    # The best shift by the capped mean (the median moves in the distance transform's steps of
-    # 0.4-1 px); of equal ones the smallest (so a fitting calibration reads 0, 0).
-    means = [float(distances_at(dx, dy).mean()) for dx, dy in shifts]
-    best = min(range(len(shifts)), key=lambda i: (round(means[i], 4), np.hypot(*shifts[i])))
-    as_given = float(np.median(distances_at(0, 0)))
-    return CalibrationCheck(as_given, shifts[best], float(np.median(distances_at(*shifts[best]))), int(len(u)))
+@dataclass(frozen=True)
+class CalibrationFit:
+    """What :func:`fit_calibration` found.
+
+    Attributes
+    ----------
+    T_cam_sensor : (4, 4) ndarray
+        The fitted sensor -> camera transform (the scene's units).
+    before, after : CalibrationCheck
+        :func:`check_calibration` with the scene's ``T_cam_sensor`` and with the fitted one.
+    moved_px : float
+        How far (pixels, mean) the fit moves the steps' points in the image.
+    camera_moved : float
+        How far the fit moves the camera's centre relative to the sensor (the scene's units).
+    camera_turned_deg : float
+        How far it turns the camera (degrees).
+    pairs : int
+        Step points paired with an image edge pixel in the last round of the fit.
+    at_search_limit : bool
+        The best shift of :attr:`before` lies at ``search_px`` on an axis: the camera may be
+        off by more, and the fit catch on other edges (seen: 15 px off with an 8 px search).
+    fits : bool
+        The fit started inside the search (not :attr:`at_search_limit`), the fitted
+        calibration reads as fitting (:attr:`CalibrationCheck.consistent`) and its steps land
+        a median of at most 1.5 px from the image's edges (or 0.75 of the spacing of the
+        cloud's points in the image, where that is more; a right fit lands them 1.0 px away on
+        the simulated bins, whose cloud points land 2 px apart).
+
+    The split of a correction into moving and turning the camera is weakly determined (at a
+    metre, 3 mm across moves the image about as 0.17 deg does); where the points land, which
+    is what boundary points need, is not.
+    """
+
+    T_cam_sensor: np.ndarray = field(repr=False)
+    before: CalibrationCheck
+    after: CalibrationCheck
+    moved_px: float
+    camera_moved: float
+    camera_turned_deg: float
+    pairs: int
+    fits: bool
+    at_search_limit: bool = field(repr=False)
+
+    def summary(self, units: str = "mm") -> str:
+        head = (f"the fit moves the cloud's depth steps {self.moved_px:.1f} px in the image (the camera {self.camera_moved:.2f} {units} "
+                f"and {self.camera_turned_deg:.2f} deg against T_cam_sensor as given): median {self.before.median_px:.1f} -> {self.after.median_px:.1f} px")
+        if self.fits:
+            return f"{head}; the fitted calibration fits"
+        if self.at_search_limit:
+            return f"{head}; not a fit: the best shift lies at the search's limit, the camera may be off by more (a larger search)"
+        return f"{head}; the fitted calibration does not fit either"
+
+
+def _landing_moves(scene: Scene, points: np.ndarray, T_from: np.ndarray, T_to: np.ndarray) -> np.ndarray:
+    """(N, 2): how far (du, dv px) each of ``points`` (sensor frame) lands in the image with
+    ``T_to`` from where it lands with ``T_from`` (unrounded projections)."""
+    pts = points.astype(np.float64).reshape(-1, 1, 3)
+
+    def land(T: np.ndarray) -> np.ndarray:
+        return cv2.projectPoints(pts, cv2.Rodrigues(T[:3, :3])[0], T[:3, 3], scene.K, scene.dist)[0].reshape(-1, 2)
+
+    return land(T_to) - land(T_from)
+
+
+def _camera_centre(T: np.ndarray) -> np.ndarray:
+    return -T[:3, :3].T @ T[:3, 3]
+
+
+def fit_calibration(
+    scene: Scene,
+    edges: EdgeDetector | None = None,
+    *,
+    search_px: int = 16,
+    jump_fraction: float = 0.01,
+    rounds: int = 30,
+) -> CalibrationFit:
+    """Fit ``scene``'s ``T_cam_sensor`` so that the cloud's depth steps land on the image's
+    edges (``K`` and ``dist`` are taken as given), for a camera that moved on its mount.
+
+    Starts where :func:`check_calibration`'s best shift puts the steps (the camera turned by
+    that many pixels), then alternates pairing each step point with the nearest image edge
+    pixel (pairs farther than a bound that shrinks from ``search_px`` to 2 px left out: steps
+    the image does not show) and OpenCV's ``solvePnP`` (Levenberg-Marquardt from the current
+    pose) on the pairs, for up to ``rounds`` rounds or until the pose stops moving. Arguments
+    and errors as :func:`check_calibration`'s; the result's :attr:`CalibrationFit.after` is
+    the check of the fitted calibration."""
+    _validated(scene, search_px, jump_fraction)
+    whole(rounds, "rounds", 1, 1000)
+    step_points = _step_points(scene, jump_fraction)
+    steps = _landing(scene, step_points, scene.T_cam_sensor)
+    image = _image_edges(scene, edges)
+    before = _check(steps, image, search_px)
+    K, dist = scene.K, scene.dist
+    h, w = image.distance.shape
+    T_given = scene.T_cam_sensor
+    # The best shift as a small turn of the camera: turning by (-dy / fy, dx / fx, 0) rad moves
+    # a point's image by about (dx, dy) px.
+    dx, dy = before.best_shift_px
+    turn, _ = cv2.Rodrigues(np.array([-dy / K[1, 1], dx / K[0, 0], 0.0]))
+    rvec, _ = cv2.Rodrigues(turn @ T_given[:3, :3])
+    tvec = (turn @ T_given[:3, 3]).reshape(3, 1)
+    points = steps.points
+    pairs = 0
+    for i in range(rounds):
+        bound = max(2.0, search_px / 2.0 ** (i / 2))
+        uv, _ = cv2.projectPoints(points.reshape(-1, 1, 3), rvec, tvec, K, dist)
+        pix = np.round(uv.reshape(-1, 2)).astype(np.int64)
+        inside = (pix[:, 0] >= 0) & (pix[:, 0] < w) & (pix[:, 1] >= 0) & (pix[:, 1] < h)
+        keep = np.zeros(len(points), bool)
+        keep[inside] = image.distance[pix[inside, 1], pix[inside, 0]] <= bound
+        pairs = int(keep.sum())
+        if pairs < 50:
+            break
+        target = np.divmod(image.nearest[pix[keep, 1], pix[keep, 0]], w)
+        image_points = np.stack([target[1], target[0]], axis=1).astype(np.float64)
+        ok, r_new, t_new = cv2.solvePnP(points[keep], image_points, K, dist, rvec.copy(), tvec.copy(), useExtrinsicGuess=True, flags=cv2.SOLVEPNP_ITERATIVE)
+        if not ok:
+            break
+        step = float(np.linalg.norm(r_new - rvec)) * K[0, 0] + float(np.linalg.norm(t_new - tvec)) * K[0, 0] / float(np.median(points[:, 2]))
+        rvec, tvec = r_new, t_new
+        if step < 0.01 and bound <= 2.0:  # the pose moves the image by under 0.01 px
+            break
+    T = np.eye(4)
+    T[:3, :3] = cv2.Rodrigues(rvec)[0]
+    T[:3, 3] = tvec.reshape(3)
+    after = _check(_landing(scene, step_points, T), image, search_px)
+    moved_px = float(np.linalg.norm(_landing_moves(scene, points, T_given, T), axis=1).mean())
+    turned = np.degrees(np.linalg.norm(cv2.Rodrigues(T[:3, :3] @ T_given[:3, :3].T)[0]))
+    spacing_px = max(scene.image.shape[0] / scene.cloud.shape[0], scene.image.shape[1] / scene.cloud.shape[1])
+    at_limit = max(abs(dx), abs(dy)) >= search_px
+    fits = not at_limit and after.consistent and after.median_px <= max(1.5, 0.75 * spacing_px)
+    return CalibrationFit(T, before, after, moved_px, float(np.linalg.norm(_camera_centre(T) - _camera_centre(T_given))), float(turned), pairs, fits, at_limit)

@@ -145,13 +145,16 @@ def main(argv: list[str] | None = None) -> int:
         description="Projects the organized cloud's depth steps (parts' outlines over the floor and each other) into "
         "the image with the camera file's K, dist and T_cam_sensor, and measures how far they land from the image's "
         "edges, and which shift in the image would fit them best. Exit status 0 when the calibration fits within "
-        "about 2 px, 1 when it looks off, 2 for input it cannot read.",
+        "about 2 px, 1 when it looks off, 2 for input it cannot read. With --fit FILE it fits T_cam_sensor so that the "
+        "steps land on the edges and writes the camera file with the fitted T_cam_sensor to FILE (exit 0), or "
+        "writes nothing when the fit does not fit either (exit 1).",
     )
     chk.add_argument("--image", required=True, help="the 2D camera's image")
     chk.add_argument("--cloud", required=True, help="the organized cloud, .npy")
     chk.add_argument("--camera", required=True, help="the camera file, .json")
     chk.add_argument("--edges", default="canny", choices=EDGE_DETECTORS, help="edge detector (default canny; dled for a dark image)")
-    chk.add_argument("--search", type=int, default=8, help="largest shift tried, pixels (default 8)")
+    chk.add_argument("--search", type=int, default=None, help="largest shift tried, pixels (default 8; 16 with --fit)")
+    chk.add_argument("--fit", default=None, metavar="FILE", help="fit T_cam_sensor and write the camera file with it here (.json)")
     chk.add_argument("--threads", type=int, default=None, help="worker threads (default: all cores)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING)
@@ -322,20 +325,30 @@ def _estimate(args: argparse.Namespace, parser: argparse.ArgumentParser, part) -
 
 
 def _check_calibration(args: argparse.Namespace) -> int:
+    from ._atomic import write_bytes_atomic
     from ._validate import InvalidInputError
-    from .calibration import check_calibration
-    from .capture import load_capture
+    from .calibration import check_calibration, fit_calibration
+    from .capture import load_capture, read_camera_file
     from .model import ModelFileError
 
     try:
         scene = load_capture(args.image, args.cloud, args.camera)
         edges = _edge_detector(args.edges, args.threads)
-        check = check_calibration(scene, edges, search_px=args.search)
+        if args.fit is None:
+            check = check_calibration(scene, edges, search_px=8 if args.search is None else args.search)
+            print(check.summary())
+            return 0 if check.consistent else 1
+        fit = fit_calibration(scene, edges, search_px=16 if args.search is None else args.search)
+        print(fit.summary(scene.units))
+        if not fit.fits:
+            return 1
+        camera = dict(read_camera_file(args.camera).raw, T_cam_sensor=fit.T_cam_sensor.tolist())
+        write_bytes_atomic(args.fit, (json.dumps(camera, indent=2) + "\n").encode())
     except (InvalidInputError, ModelFileError, OSError) as e:
         print(f"ppf-meam check-calibration: {e}", file=sys.stderr)
         return 2
-    print(check.summary())
-    return 0 if check.consistent else 1
+    print(f"wrote {args.fit}")
+    return 0
 
 
 if __name__ == "__main__":

@@ -118,7 +118,8 @@ class DLED:
         """The network's raw output (C, rows, cols) for a gray image padded to the stride, and
         the image's height and width."""
         check_gray(gray)
-        x = gray.astype(np.float32) / 255.0 if gray.dtype == np.uint8 else np.clip(gray.astype(np.float32), 0.0, 1.0)
+        # One pass from 8 bits (the same values as astype then / 255).
+        x = np.divide(gray, np.float32(255.0), dtype=np.float32) if gray.dtype == np.uint8 else np.clip(gray.astype(np.float32), 0.0, 1.0)
         h, w = x.shape
         s = self.stride
         ph, pw = (-h) % s, (-w) % s
@@ -147,4 +148,4 @@ class DLED:
         out, h, w = self._run(gray)
         # The sigmoid is monotone: probability > threshold where the logit > logit(threshold).
         logit = float(np.log(self.threshold / (1.0 - self.threshold)))
-        return _core.edges_from_blocks(out, self.output_block, logit, h, w, self.thin)
+        return _core.edges_from_blocks(out, self.output_block, logit, h, w, self.thin, self.num_threads)

@@ -27,10 +27,12 @@
 //! Only pixels whose neighbourhood changed are visited again: those beside a pixel removed in
 //! the previous pass, and those after (in raster order) a pixel marked in the current pass.
 //! Any other pixel would see the same neighbourhood as when it was last kept, so the result is
-//! exactly that of scanning every foreground pixel in every pass. The work is sequential, so
-//! the result does not depend on a thread pool.
+//! exactly that of scanning every foreground pixel in every pass. The thinning is sequential
+//! (it does not depend on a thread pool); [`blocks_above`], the network output's binarisation
+//! before it, runs rows in parallel, each from its own cells.
 
 use crate::error::{invalid, Result};
+use rayon::prelude::*;
 
 /// A pixel type of a binary image: `u8` (any non-zero value is foreground) or `bool`.
 pub trait Binary: Copy {
@@ -292,21 +294,25 @@ pub fn blocks_above(
     }
     let plane = rows * cols;
     let mut out = vec![0u8; height * width];
-    for (y, out_row) in out.chunks_exact_mut(width.max(1)).enumerate() {
-        let (cell_row, dy) = (y / block, y % block);
-        // The `block` planes of this pixel row, each read along its cell row.
-        let sources: Vec<&[f32]> = (0..block)
-            .map(|dx| {
-                let start = (dy * block + dx) * plane + cell_row * cols;
-                &blocks[start..start + cols]
-            })
-            .collect();
-        for (cell, pixels) in out_row.chunks_mut(block).enumerate() {
-            for (px, source) in pixels.iter_mut().zip(&sources) {
-                *px = (source[cell] > threshold) as u8;
+    // Rows in parallel on the caller's pool (each row is written from its own planes' cells:
+    // the same map whatever the thread count).
+    out.par_chunks_exact_mut(width.max(1))
+        .enumerate()
+        .for_each(|(y, out_row)| {
+            let (cell_row, dy) = (y / block, y % block);
+            // The `block` planes of this pixel row, each read along its cell row.
+            let sources: Vec<&[f32]> = (0..block)
+                .map(|dx| {
+                    let start = (dy * block + dx) * plane + cell_row * cols;
+                    &blocks[start..start + cols]
+                })
+                .collect();
+            for (cell, pixels) in out_row.chunks_mut(block).enumerate() {
+                for (px, source) in pixels.iter_mut().zip(&sources) {
+                    *px = (source[cell] > threshold) as u8;
+                }
             }
-        }
-    }
+        });
     Ok(out)
 }
 

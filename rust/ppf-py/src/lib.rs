@@ -966,7 +966,8 @@ fn window_average_depth<'py>(
 /// Hilditch-thinned: the bool edge map of [`thin_edges`] in one pass without the
 /// full-resolution float map.
 #[pyfunction]
-#[pyo3(signature = (blocks, block, threshold, height, width, thin))]
+#[pyo3(signature = (blocks, block, threshold, height, width, thin, num_threads))]
+#[allow(clippy::too_many_arguments)]
 fn edges_from_blocks<'py>(
     py: Python<'py>,
     blocks: PyReadonlyArray3<f32>,
@@ -975,6 +976,7 @@ fn edges_from_blocks<'py>(
     height: usize,
     width: usize,
     thin: bool,
+    num_threads: usize,
 ) -> PyResult<Bound<'py, PyArray2<bool>>> {
     let v = blocks.as_array();
     // The planes' count against `block` is the core's to check: it sees the values' number.
@@ -982,7 +984,7 @@ fn edges_from_blocks<'py>(
     let values = c_order(&v);
     let out = py
         .detach(|| {
-            guarded(|| {
+            with_pool(num_threads, || {
                 let map = ppf_core::thinning::blocks_above(
                     &values, block, rows, cols, threshold, height, width,
                 )?;
