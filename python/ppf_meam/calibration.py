@@ -94,10 +94,16 @@ def _depth_steps(depth: np.ndarray, jump: float, *, max_gap: int) -> np.ndarray:
 
 @dataclass(frozen=True)
 class _ImageEdges:
-    """Per pixel of the image: the distance (px) to the nearest edge pixel and which that is."""
+    """The image's edge map and, per pixel, the distance (px) to the nearest edge pixel."""
 
+    edges: np.ndarray  # (H, W) bool
     distance: np.ndarray  # (H, W) float32
-    nearest: np.ndarray  # (H, W) int64: flat index of that edge pixel
+
+    def nearest(self) -> np.ndarray:
+        """(H, W) int64: per pixel, the flat index of the nearest edge pixel."""
+        _, labels = cv2.distanceTransformWithLabels((~self.edges).astype(np.uint8), cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL)
+        # The labels number the edge pixels from 1 in row-major order.
+        return np.flatnonzero(self.edges.reshape(-1))[labels.astype(np.int64) - 1]
 
 
 @dataclass(frozen=True)
@@ -122,10 +128,7 @@ def _image_edges(scene: Scene, edges: EdgeDetector | None) -> _ImageEdges:
     image_edges = edge_map(edges or CannyEdges(), scene.gray())
     if not image_edges.any():
         raise InvalidInputError("`edges` found no edge in the image: nothing to check the cloud against (for a dark image, DLED edges)")
-    distance, labels = cv2.distanceTransformWithLabels((~image_edges).astype(np.uint8), cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL)
-    # The labels number the edge pixels from 1 in row-major order.
-    edge_flat = np.flatnonzero(image_edges.reshape(-1))
-    return _ImageEdges(distance, edge_flat[labels.astype(np.int64) - 1])
+    return _ImageEdges(image_edges, cv2.distanceTransform((~image_edges).astype(np.uint8), cv2.DIST_L2, 5))
 
 
 def _step_points(scene: Scene, jump_fraction: float) -> np.ndarray:
@@ -296,6 +299,7 @@ def fit_calibration(
     rvec, _ = cv2.Rodrigues(turn @ T_given[:3, :3])
     tvec = (turn @ T_given[:3, 3]).reshape(3, 1)
     points = steps.points
+    nearest = image.nearest()
     pairs = 0
     for i in range(rounds):
         bound = max(2.0, search_px / 2.0 ** (i / 2))
@@ -307,7 +311,7 @@ def fit_calibration(
         pairs = int(keep.sum())
         if pairs < 50:
             break
-        target = np.divmod(image.nearest[pix[keep, 1], pix[keep, 0]], w)
+        target = np.divmod(nearest[pix[keep, 1], pix[keep, 0]], w)
         image_points = np.stack([target[1], target[0]], axis=1).astype(np.float64)
         ok, r_new, t_new = cv2.solvePnP(points[keep], image_points, K, dist, rvec.copy(), tvec.copy(), useExtrinsicGuess=True, flags=cv2.SOLVEPNP_ITERATIVE)
         if not ok:
