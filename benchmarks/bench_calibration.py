@@ -5,7 +5,7 @@ degree as off, in the right direction? Does the fit put it back? And how long do
 For each part and scene, the scene's true `T_cam_sensor` and the same moved by each offset
 (the camera's frame shifted 3 mm along x, -3 mm along x, 3 mm along y, turned 0.3 deg about y,
 and all of 4, -3, 2 mm and 0.15 deg, which lands the cloud 12 px off, beyond the check's 8 px
-search); prints per offset the best shifts found (dx, dy px), how many read as fitting, and
+search); prints per offset the best shifts found (dx, dy px; "beyond:" a better one beyond the search), how many read as fitting, and
 where the moved cloud's points land on average (px, from projecting them both ways: what a
 perfect check would report, with the opposite sign); then the fit's table: per offset how many
 fits read as fitting, and how far the fitted calibration lands the cloud's points from where the
@@ -100,7 +100,11 @@ def main() -> None:
                 fits[name].append((fit.fits, apart))
 
         def cell(checks) -> str:
-            shifts = " ".join(f"({c.best_shift_px[0]:+d}, {c.best_shift_px[1]:+d})" for c in checks)
+            def shift(c) -> str:
+                text = f"({c.best_shift_px[0]:+d}, {c.best_shift_px[1]:+d})"
+                return text if c.better_beyond_px is None else f"{text} beyond: ({c.better_beyond_px[0]:+d}, {c.better_beyond_px[1]:+d})"
+
+            shifts = " ".join(shift(c) for c in checks)
             return f"{shifts}, {sum(c.consistent for c in checks)}/{len(checks)} fit"
 
         moves = {name: np.mean(v, axis=0) for name, v in lands.items()}

@@ -77,12 +77,25 @@ def test_a_camera_that_moved_is_fitted_back(capture, shift_mm, turn_deg):
     assert "the fitted calibration fits" in fit.summary()
 
 
-def test_a_fit_beyond_its_search_is_not_called_one(capture):
-    # 12 px off with an 8 px search: the start lies at the search's limit, so the camera may be
-    # off by more than the search sees, and the fit is not called one (here it found the edges
-    # all the same; 16 px off, from the same limit, a fit caught on others 15 px away).
+def test_a_camera_off_by_more_than_the_search_is_told_and_fitted_back(capture):
+    # Turned 0.55 deg: 17 px off. Within the 8 px search the steps fit other edges best at
+    # (1, 0), with a median of 1.4 px; the look beyond the search (24 px) finds the right shift,
+    # so the check reads it as off and the fit starts there.
     scene = capture[1]
-    fit = fit_calibration(_moved(scene, (4.0, -3.0, 2.0), 0.15), search_px=8)
+    off = _moved(scene, (0.0, 0.0, 0.0), 0.55)
+    check = check_calibration(off)
+    assert not check.consistent and check.better_beyond_px is not None, check
+    assert abs(check.better_beyond_px[0] + 17) <= 1 and abs(check.better_beyond_px[1]) <= 1, check
+    assert "by more than the search" in check.summary()
+    fit = fit_calibration(off, search_px=8)
+    assert fit.fits and _landing_apart_px(scene, fit.T_cam_sensor) < 1.2, fit
+
+
+def test_a_fit_at_the_limit_of_its_reach_is_not_called_one(capture):
+    # Turned 1.1 deg (34 px) with a 4 px search, which looks 16 px beyond: the best shift lies
+    # at that limit, and the fit catches on other edges (16 px from the truth); it says so.
+    scene = capture[1]
+    fit = fit_calibration(_moved(scene, (0.0, 0.0, 0.0), 1.1), search_px=4)
     assert fit.at_search_limit and not fit.fits
     assert "search's limit" in fit.summary()
     with pytest.raises(InvalidInputError, match="rounds"):
@@ -101,6 +114,11 @@ def test_what_cannot_be_checked_is_refused(capture):
         check_calibration(scene, lambda gray: np.ones((3, 3), bool))
     with pytest.raises(InvalidInputError, match="land in the image"):
         check_calibration(_moved(scene, (5000.0, 0.0, 0.0)))
+    # A flat cloud: no steps to check with, said as such (for the fit too).
+    flat = scene.cloud.copy()
+    flat[..., 2] = np.float32(1000.0)
+    with pytest.raises(InvalidInputError, match="depth steps of more than `jump_fraction`"):
+        fit_calibration(replace(scene, cloud=flat))
 
 
 def test_the_command_says_so_in_its_exit_status(capture, tmp_path, capsys):
@@ -132,7 +150,10 @@ def test_the_command_writes_the_fitted_camera_file(capture, tmp_path, capsys):
     assert {k: v for k, v in written.items() if k != "T_cam_sensor"} == {k: v for k, v in camera.items() if k != "T_cam_sensor"}
     assert _landing_apart_px(scene, np.array(written["T_cam_sensor"])) < 1.2
     assert main(args[:-1] + [str(fitted)]) == 0 and "the calibration fits" in capsys.readouterr().out
-    # A fit that is not one writes nothing.
+    # A fit that is not one writes nothing (a camera turned 1.1 deg, 34 px, with a 4 px search).
+    camera["T_cam_sensor"] = _moved(scene, (0.0, 0.0, 0.0), 1.1).T_cam_sensor.tolist()
+    off.write_text(json.dumps(camera))
     never = tmp_path / "never.json"
-    assert main(args + ["--fit", str(never), "--search", "2"]) == 1 and not never.exists()
-    assert main(args + ["--fit", str(tmp_path / "no" / "such" / "dir.json")]) == 2
+    assert main(args + ["--fit", str(never), "--search", "4"]) == 1 and not never.exists()
+    assert main(args + ["--fit", str(tmp_path / "no" / "such" / "dir.json")]) == 2 and "`--fit`" in capsys.readouterr().err
+    assert main(args + ["--fit", str(tmp_path)]) == 2 and "`--fit`" in capsys.readouterr().err

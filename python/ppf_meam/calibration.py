@@ -40,12 +40,20 @@ class CalibrationCheck:
         That median after the best shift.
     step_points : int
         Cloud points on depth steps that land in the image (what the figures are measured on).
+    better_beyond_px : (int, int) or None
+        A shift beyond the search, within ``2 search_px + 8`` px (tried on a sample of 500 of
+        the points), that fits them better than the best shift (by 0.1 px of capped mean
+        distance) and lies more than 2 px from it; None when there is none. A calibration off by more than the search can fit other
+        edges inside it (a camera turned 0.55 deg, 16 px, read as fitting at (1, 0) with an
+        8 px search): this is what tells. A calibration off by more than that reach can
+        still read as fitting.
     """
 
     median_px: float
     best_shift_px: tuple[int, int]
     best_median_px: float
     step_points: int
+    better_beyond_px: tuple[int, int] | None = None
 
     @property
     def off_px(self) -> float:
@@ -55,12 +63,17 @@ class CalibrationCheck:
     @property
     def consistent(self) -> bool:
         """The calibration as given fits within a pixel or two: the best shift is at most 2 px
-        and gains at most half a pixel of median distance."""
-        return self.off_px <= 2 and self.median_px - self.best_median_px <= 0.5
+        and gains at most half a pixel of median distance, and no shift beyond the search fits
+        better (:attr:`better_beyond_px`)."""
+        return self.off_px <= 2 and self.median_px - self.best_median_px <= 0.5 and self.better_beyond_px is None
 
     def summary(self) -> str:
         dx, dy = self.best_shift_px
         head = f"the cloud's depth steps ({self.step_points} points) land a median {self.median_px:.1f} px from the image's edges"
+        if self.better_beyond_px is not None:
+            bx, by = self.better_beyond_px
+            return (f"{head}: the calibration looks off, by more than the search: the steps fit better after a shift of ({bx:+d}, {by:+d}) px "
+                    f"than at the search's best, ({dx:+d}, {dy:+d}) px (a larger search; check T_cam_sensor, K and dist)")
         if self.consistent:
             return f"{head}; the calibration fits (best shift ({dx:+d}, {dy:+d}) px, {self.best_median_px:.1f} px)"
         return (f"{head}, {self.best_median_px:.1f} px after a shift of ({dx:+d}, {dy:+d}) px: the calibration looks off "
@@ -136,6 +149,9 @@ def _step_points(scene: Scene, jump_fraction: float) -> np.ndarray:
     cloud = scene.cloud
     depth = np.where(finite_rows(cloud), cloud[..., 2], np.nan)
     steps = _depth_steps(depth, jump_fraction * float(np.nanmedian(depth)), max_gap=_MAX_GAP)
+    if steps.sum() < 50:
+        raise InvalidInputError(f"`scene`: the cloud has only {int(steps.sum())} points on depth steps of more than `jump_fraction` "
+                                f"({jump_fraction:g}) of its median depth (50 needed): nothing to check the image against")
     return cloud[steps].astype(np.float64)
 
 
@@ -151,13 +167,13 @@ def _landing(scene: Scene, points: np.ndarray, T_cam_sensor: np.ndarray) -> _Ste
 
 
 def _check(steps: _Steps, image: _ImageEdges, search_px: int) -> CalibrationCheck:
-    u, v, distance = steps.u, steps.v, image.distance
+    distance = image.distance
     h, w = distance.shape
     # Capped there: a point with no edge near (a step the image does not show) weighs the same
     # at any shift, and one shifted out of the image counts as that far off.
     cap = np.float32(search_px)
 
-    def distances_at(dx: int, dy: int) -> np.ndarray:
+    def distances_at(dx: int, dy: int, u: np.ndarray = steps.u, v: np.ndarray = steps.v) -> np.ndarray:
         uu, vv = u + dx, v + dy
         inside = (uu >= 0) & (uu < w) & (vv >= 0) & (vv < h)
         d = np.full(len(u), cap, np.float32)
@@ -167,10 +183,25 @@ def _check(steps: _Steps, image: _ImageEdges, search_px: int) -> CalibrationChec
     shifts = [(dx, dy) for dy in range(-search_px, search_px + 1) for dx in range(-search_px, search_px + 1)]
     # The best shift by the capped mean (the median moves in the distance transform's steps of
     # 0.4-1 px); of equal ones the smallest (so a fitting calibration reads 0, 0).
-    means = [float(distances_at(dx, dy).mean()) for dx, dy in shifts]
-    best = min(range(len(shifts)), key=lambda i: (round(means[i], 4), np.hypot(*shifts[i])))
+    shift_means = [float(distances_at(dx, dy).mean()) for dx, dy in shifts]
+    best = shifts[min(range(len(shifts)), key=lambda i: (round(shift_means[i], 4), np.hypot(*shifts[i])))]
+    # Beyond the search, on a sample of the points, every shift at once (2 search_px + 8 px
+    # around: 2401 shifts at 8 px) over the capped distances padded by that much.
+    k = max(1, len(steps.u) // 500)
+    us, vs = steps.u[::k], steps.v[::k]
+    reach = 2 * search_px + 8
+    padded = np.full((h + 2 * reach, w + 2 * reach), cap, np.float32)
+    padded[reach:reach + h, reach:reach + w] = np.minimum(distance, cap)
+    dy, dx = (g.reshape(-1, 1) for g in np.mgrid[-reach:reach + 1, -reach:reach + 1])
+    means = padded[vs + dy + reach, us + dx + reach].mean(axis=1)
+    i = int(np.argmin(np.round(means, 4) + 1e-9 * np.hypot(dx, dy).ravel()))
+    beyond = (int(dx[i, 0]), int(dy[i, 0]))
+    far = np.hypot(beyond[0] - best[0], beyond[1] - best[1]) > 2
+    # Better by a tenth of a pixel at least (a right fit's capped mean is 1.1-1.3 px, one on
+    # other edges' 1.5-2 or more): not a near tie of a repeating pattern.
+    better = far and distances_at(*beyond, us, vs).mean() < distances_at(*best, us, vs).mean() - 0.1
     as_given = float(np.median(distances_at(0, 0)))
-    return CalibrationCheck(as_given, shifts[best], float(np.median(distances_at(*shifts[best]))), int(len(u)))
+    return CalibrationCheck(as_given, best, float(np.median(distances_at(*best))), int(len(steps.u)), beyond if better else None)
 
 
 def check_calibration(
@@ -193,8 +224,8 @@ def check_calibration(
     Raises InvalidInputError for a registered cloud (identity ``T_cam_sensor``, the same grid:
     there is nothing to check) or when too few steps land in the image."""
     _validated(scene, search_px, jump_fraction)
-    steps = _landing(scene, _step_points(scene, jump_fraction), scene.T_cam_sensor)
-    return _check(steps, _image_edges(scene, edges), search_px)
+    image = _image_edges(scene, edges)
+    return _check(_landing(scene, _step_points(scene, jump_fraction), scene.T_cam_sensor), image, search_px)
 
 
 @dataclass(frozen=True)
@@ -206,7 +237,8 @@ class CalibrationFit:
     T_cam_sensor : (4, 4) ndarray
         The fitted sensor -> camera transform (the scene's units).
     before, after : CalibrationCheck
-        :func:`check_calibration` with the scene's ``T_cam_sensor`` and with the fitted one.
+        :func:`check_calibration` with the scene's ``T_cam_sensor`` and with the fitted one (at
+        the fit's ``search_px``).
     moved_px : float
         How far (pixels, mean) the fit moves the steps' points in the image.
     camera_moved : float
@@ -216,8 +248,10 @@ class CalibrationFit:
     pairs : int
         Step points paired with an image edge pixel in the last round of the fit.
     at_search_limit : bool
-        The best shift of :attr:`before` lies at ``search_px`` on an axis: the camera may be
-        off by more, and the fit catch on other edges (seen: 15 px off with an 8 px search).
+        The shift the fit started from (:attr:`before`'s best, or its
+        :attr:`~CalibrationCheck.better_beyond_px`) lies at the limit of the search it came
+        from on an axis: the camera may be off by more, and the fit catch on other edges
+        (seen: 15 px off with an 8 px search).
     fits : bool
         The fit started inside the search (not :attr:`at_search_limit`), the fitted
         calibration reads as fitting (:attr:`CalibrationCheck.consistent`) and its steps land
@@ -285,16 +319,16 @@ def fit_calibration(
     the check of the fitted calibration."""
     _validated(scene, search_px, jump_fraction)
     whole(rounds, "rounds", 1, 1000)
+    image = _image_edges(scene, edges)
     step_points = _step_points(scene, jump_fraction)
     steps = _landing(scene, step_points, scene.T_cam_sensor)
-    image = _image_edges(scene, edges)
     before = _check(steps, image, search_px)
     K, dist = scene.K, scene.dist
     h, w = image.distance.shape
     T_given = scene.T_cam_sensor
-    # The best shift as a small turn of the camera: turning by (-dy / fy, dx / fx, 0) rad moves
-    # a point's image by about (dx, dy) px.
-    dx, dy = before.best_shift_px
+    # The best shift (beyond the search where one fits better) as a small turn of the camera:
+    # turning by (-dy / fy, dx / fx, 0) rad moves a point's image by about (dx, dy) px.
+    dx, dy = before.better_beyond_px or before.best_shift_px
     turn, _ = cv2.Rodrigues(np.array([-dy / K[1, 1], dx / K[0, 0], 0.0]))
     rvec, _ = cv2.Rodrigues(turn @ T_given[:3, :3])
     tvec = (turn @ T_given[:3, 3]).reshape(3, 1)
@@ -327,6 +361,7 @@ def fit_calibration(
     moved_px = float(np.linalg.norm(_landing_moves(scene, points, T_given, T), axis=1).mean())
     turned = np.degrees(np.linalg.norm(cv2.Rodrigues(T[:3, :3] @ T_given[:3, :3].T)[0]))
     spacing_px = max(scene.image.shape[0] / scene.cloud.shape[0], scene.image.shape[1] / scene.cloud.shape[1])
-    at_limit = max(abs(dx), abs(dy)) >= search_px
+    # The search beyond saw 2 px short of its reach.
+    at_limit = max(abs(dx), abs(dy)) >= 2 * search_px + 6
     fits = not at_limit and after.consistent and after.median_px <= max(1.5, 0.75 * spacing_px)
     return CalibrationFit(T, before, after, moved_px, float(np.linalg.norm(_camera_centre(T) - _camera_centre(T_given))), float(turned), pairs, fits, at_limit)

@@ -7,6 +7,7 @@ import json
 import logging
 import sys
 from dataclasses import asdict
+from pathlib import Path
 
 from ._version import __version__
 
@@ -338,6 +339,9 @@ def _check_calibration(args: argparse.Namespace) -> int:
             check = check_calibration(scene, edges, search_px=8 if args.search is None else args.search)
             print(check.summary())
             return 0 if check.consistent else 1
+        out = Path(args.fit)
+        if out.is_dir() or not out.parent.is_dir():
+            raise InvalidInputError(f"`--fit`: {out} must be a file in an existing folder")
         fit = fit_calibration(scene, edges, search_px=16 if args.search is None else args.search)
         print(fit.summary(scene.units))
         if not fit.fits:
