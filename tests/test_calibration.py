@@ -79,7 +79,7 @@ def test_a_camera_that_moved_is_fitted_back(capture, shift_mm, turn_deg):
 
 def test_a_camera_off_by_more_than_the_search_is_told_and_fitted_back(capture):
     # Turned 0.55 deg: 17 px off. Within the 8 px search the steps fit other edges best at
-    # (1, 0), with a median of 1.4 px; the look beyond the search (24 px) finds the right shift,
+    # (1, 0), with a median of 1.4 px; the look beyond the search (48 px) finds the right shift,
     # so the check reads it as off and the fit starts there.
     scene = capture[1]
     off = _moved(scene, (0.0, 0.0, 0.0), 0.55)
@@ -91,13 +91,15 @@ def test_a_camera_off_by_more_than_the_search_is_told_and_fitted_back(capture):
     assert fit.fits and _landing_apart_px(scene, fit.T_cam_sensor) < 1.2, fit
 
 
-def test_a_fit_at_the_limit_of_its_reach_is_not_called_one(capture):
-    # Turned 1.1 deg (34 px) with a 4 px search, which looks 16 px beyond: the best shift lies
-    # at that limit, and the fit catches on other edges (16 px from the truth); it says so.
+def test_a_camera_beyond_the_checks_reach_is_off_and_not_fitted(capture):
+    # Turned 2 deg: 62 px off, beyond the 48 px the check looks: it reads as off all the same,
+    # and the fit, caught on other edges or at the limit, is not called one.
     scene = capture[1]
-    fit = fit_calibration(_moved(scene, (0.0, 0.0, 0.0), 1.1), search_px=4)
-    assert fit.at_search_limit and not fit.fits
-    assert "search's limit" in fit.summary()
+    off = _moved(scene, (0.0, 0.0, 0.0), 2.0)
+    assert not check_calibration(off).consistent
+    fit = fit_calibration(off, search_px=8)
+    assert not fit.fits, fit
+    assert _landing_apart_px(scene, fit.T_cam_sensor) > 5
     with pytest.raises(InvalidInputError, match="rounds"):
         fit_calibration(scene, rounds=0)
 
@@ -150,10 +152,10 @@ def test_the_command_writes_the_fitted_camera_file(capture, tmp_path, capsys):
     assert {k: v for k, v in written.items() if k != "T_cam_sensor"} == {k: v for k, v in camera.items() if k != "T_cam_sensor"}
     assert _landing_apart_px(scene, np.array(written["T_cam_sensor"])) < 1.2
     assert main(args[:-1] + [str(fitted)]) == 0 and "the calibration fits" in capsys.readouterr().out
-    # A fit that is not one writes nothing (a camera turned 1.1 deg, 34 px, with a 4 px search).
-    camera["T_cam_sensor"] = _moved(scene, (0.0, 0.0, 0.0), 1.1).T_cam_sensor.tolist()
+    # A fit that is not one writes nothing (a camera turned 2 deg, 62 px off).
+    camera["T_cam_sensor"] = _moved(scene, (0.0, 0.0, 0.0), 2.0).T_cam_sensor.tolist()
     off.write_text(json.dumps(camera))
     never = tmp_path / "never.json"
-    assert main(args + ["--fit", str(never), "--search", "4"]) == 1 and not never.exists()
+    assert main(args + ["--fit", str(never), "--search", "8"]) == 1 and not never.exists()
     assert main(args + ["--fit", str(tmp_path / "no" / "such" / "dir.json")]) == 2 and "`--fit`" in capsys.readouterr().err
     assert main(args + ["--fit", str(tmp_path)]) == 2 and "`--fit`" in capsys.readouterr().err

@@ -41,8 +41,8 @@ class CalibrationCheck:
     step_points : int
         Cloud points on depth steps that land in the image (what the figures are measured on).
     better_beyond_px : (int, int) or None
-        A shift beyond the search, within ``2 search_px + 8`` px (tried on a sample of 500 of
-        the points), that fits them better than the best shift (by 0.1 px of capped mean
+        A shift beyond the search, within ``max(2 search_px + 8, 48)`` px (tried on a sample of
+        500 of the points), that fits them better than the best shift (by 0.1 px of capped mean
         distance) and lies more than 2 px from it; None when there is none. A calibration off by more than the search can fit other
         edges inside it (a camera turned 0.55 deg, 16 px, read as fitting at (1, 0) with an
         8 px search): this is what tells. A calibration off by more than that reach can
@@ -166,6 +166,12 @@ def _landing(scene: Scene, points: np.ndarray, T_cam_sensor: np.ndarray) -> _Ste
     return _Steps(points[front][inside], u, v)
 
 
+def _reach(search_px: int) -> int:
+    """How far (px) the check looks beyond its search: a camera knocked by a degree lands its
+    cloud some 30 px off."""
+    return max(2 * search_px + 8, 48)
+
+
 def _check(steps: _Steps, image: _ImageEdges, search_px: int) -> CalibrationCheck:
     distance = image.distance
     h, w = distance.shape
@@ -185,17 +191,19 @@ def _check(steps: _Steps, image: _ImageEdges, search_px: int) -> CalibrationChec
     # 0.4-1 px); of equal ones the smallest (so a fitting calibration reads 0, 0).
     shift_means = [float(distances_at(dx, dy).mean()) for dx, dy in shifts]
     best = shifts[min(range(len(shifts)), key=lambda i: (round(shift_means[i], 4), np.hypot(*shifts[i])))]
-    # Beyond the search, on a sample of the points, every shift at once (2 search_px + 8 px
-    # around: 2401 shifts at 8 px) over the capped distances padded by that much.
+    # Beyond the search, on a sample of the points, a row of shifts at a time over the capped
+    # distances padded by the reach (9409 shifts at the default 8 px).
     k = max(1, len(steps.u) // 500)
     us, vs = steps.u[::k], steps.v[::k]
-    reach = 2 * search_px + 8
+    reach = _reach(search_px)
     padded = np.full((h + 2 * reach, w + 2 * reach), cap, np.float32)
     padded[reach:reach + h, reach:reach + w] = np.minimum(distance, cap)
-    dy, dx = (g.reshape(-1, 1) for g in np.mgrid[-reach:reach + 1, -reach:reach + 1])
-    means = padded[vs + dy + reach, us + dx + reach].mean(axis=1)
-    i = int(np.argmin(np.round(means, 4) + 1e-9 * np.hypot(dx, dy).ravel()))
-    beyond = (int(dx[i, 0]), int(dy[i, 0]))
+    offsets = np.arange(-reach, reach + 1)
+    columns = us[None, :] + offsets[:, None] + reach
+    means = np.stack([padded[(vs + dy + reach)[None, :], columns].mean(axis=1) for dy in offsets])  # (dy, dx)
+    dyy, dxx = np.meshgrid(offsets, offsets, indexing="ij")
+    i = np.unravel_index(int(np.argmin(np.round(means, 4) + 1e-9 * np.hypot(dxx, dyy))), means.shape)
+    beyond = (int(dxx[i]), int(dyy[i]))
     far = np.hypot(beyond[0] - best[0], beyond[1] - best[1]) > 2
     # Better by a tenth of a pixel at least (a right fit's capped mean is 1.1-1.3 px, one on
     # other edges' 1.5-2 or more): not a near tie of a repeating pattern.
@@ -219,8 +227,10 @@ def check_calibration(
     projected into the image as :class:`~ppf_meam.estimator.Scene` relates them (the region of
     interest is not applied: the bin's walls and rim help). Their distance to the nearest edge
     pixel of ``edges(gray)`` (default: :class:`~ppf_meam.estimator.CannyEdges`) is measured as
-    they land and for every integer shift within ``search_px`` pixels. Needs an image that
-    shows edges (under very dark light use ``DLED()`` as ``edges``).
+    they land and for every integer shift within ``search_px`` pixels, and on a sample of them
+    for every shift to ``max(2 search_px + 8, 48)`` px
+    (:attr:`CalibrationCheck.better_beyond_px`). Needs an image that shows edges (under very
+    dark light use ``DLED()`` as ``edges``).
     Raises InvalidInputError for a registered cloud (identity ``T_cam_sensor``, the same grid:
     there is nothing to check) or when too few steps land in the image."""
     _validated(scene, search_px, jump_fraction)
@@ -310,8 +320,8 @@ def fit_calibration(
     """Fit ``scene``'s ``T_cam_sensor`` so that the cloud's depth steps land on the image's
     edges (``K`` and ``dist`` are taken as given), for a camera that moved on its mount.
 
-    Starts where :func:`check_calibration`'s best shift puts the steps (the camera turned by
-    that many pixels), then alternates pairing each step point with the nearest image edge
+    Starts where :func:`check_calibration`'s best shift (or its better shift beyond the
+    search) puts the steps (the camera turned by that many pixels), then alternates pairing each step point with the nearest image edge
     pixel (pairs farther than a bound that shrinks from ``search_px`` to 2 px left out: steps
     the image does not show) and OpenCV's ``solvePnP`` (Levenberg-Marquardt from the current
     pose) on the pairs, for up to ``rounds`` rounds or until the pose stops moving. Arguments
@@ -362,6 +372,6 @@ def fit_calibration(
     turned = np.degrees(np.linalg.norm(cv2.Rodrigues(T[:3, :3] @ T_given[:3, :3].T)[0]))
     spacing_px = max(scene.image.shape[0] / scene.cloud.shape[0], scene.image.shape[1] / scene.cloud.shape[1])
     # The search beyond saw 2 px short of its reach.
-    at_limit = max(abs(dx), abs(dy)) >= 2 * search_px + 6
+    at_limit = max(abs(dx), abs(dy)) >= _reach(search_px) - 2
     fits = not at_limit and after.consistent and after.median_px <= max(1.5, 0.75 * spacing_px)
     return CalibrationFit(T, before, after, moved_px, float(np.linalg.norm(_camera_centre(T) - _camera_centre(T_given))), float(turned), pairs, fits, at_limit)
