@@ -43,10 +43,10 @@ class CalibrationCheck:
     better_beyond_px : (int, int) or None
         A shift beyond the search, within ``max(2 search_px + 8, 48)`` px (tried on a sample of
         500 of the points), that fits them better than the best shift (by 0.1 px of capped mean
-        distance) and lies more than 2 px from it; None when there is none. A calibration off by more than the search can fit other
-        edges inside it (a camera turned 0.55 deg, 16 px, read as fitting at (1, 0) with an
-        8 px search): this is what tells. A calibration off by more than that reach can
-        still read as fitting.
+        distance) and lies more than 2 px from it; None when there is none. A calibration off
+        by more than the search can fit other edges inside it (a camera turned 0.55 deg, 17 px,
+        read as fitting at (1, 0) with an 8 px search): this is what tells. A calibration off
+        by more than that reach can still read as fitting.
     """
 
     median_px: float
@@ -207,7 +207,7 @@ def _check(steps: _Steps, image: _ImageEdges, search_px: int) -> CalibrationChec
     far = np.hypot(beyond[0] - best[0], beyond[1] - best[1]) > 2
     # Better by a tenth of a pixel at least (a right fit's capped mean is 1.1-1.3 px, one on
     # other edges' 1.5-2 or more): not a near tie of a repeating pattern.
-    better = far and distances_at(*beyond, us, vs).mean() < distances_at(*best, us, vs).mean() - 0.1
+    better = far and means[i] < means[best[1] + reach, best[0] + reach] - 0.1
     as_given = float(np.median(distances_at(0, 0)))
     return CalibrationCheck(as_given, best, float(np.median(distances_at(*best))), int(len(steps.u)), beyond if better else None)
 
@@ -259,9 +259,9 @@ class CalibrationFit:
         Step points paired with an image edge pixel in the last round of the fit.
     at_search_limit : bool
         The shift the fit started from (:attr:`before`'s best, or its
-        :attr:`~CalibrationCheck.better_beyond_px`) lies at the limit of the search it came
-        from on an axis: the camera may be off by more, and the fit catch on other edges
-        (seen: 15 px off with an 8 px search).
+        :attr:`~CalibrationCheck.better_beyond_px`) lies within 2 px of the check's reach
+        beyond the search (``max(2 search_px + 8, 48)``) on an axis: the camera may be off by
+        more, and the fit catch on other edges.
     fits : bool
         The fit started inside the search (not :attr:`at_search_limit`), the fitted
         calibration reads as fitting (:attr:`CalibrationCheck.consistent`) and its steps land
@@ -321,8 +321,8 @@ def fit_calibration(
     edges (``K`` and ``dist`` are taken as given), for a camera that moved on its mount.
 
     Starts where :func:`check_calibration`'s best shift (or its better shift beyond the
-    search) puts the steps (the camera turned by that many pixels), then alternates pairing each step point with the nearest image edge
-    pixel (pairs farther than a bound that shrinks from ``search_px`` to 2 px left out: steps
+    search) puts the steps (the camera turned by that many pixels), then alternates pairing
+    each step point with the nearest image edge pixel (pairs farther than a bound that shrinks from ``search_px`` to 2 px left out: steps
     the image does not show) and OpenCV's ``solvePnP`` (Levenberg-Marquardt from the current
     pose) on the pairs, for up to ``rounds`` rounds or until the pose stops moving. Arguments
     and errors as :func:`check_calibration`'s; the result's :attr:`CalibrationFit.after` is
