@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import ppf_meam as pm
-from ppf_meam.dled import DLED
+from ppf_meam.dled import DLED, default_model_path
 from ppf_meam.estimator import EstimatorConfig, PoseEstimator, Scene, SurfaceRefinement
 from ppf_meam.meam import MEAMParams, build_meam_model
 from ppf_meam.parts import builtin_part
@@ -63,6 +63,23 @@ def test_a_pickled_dled_opens_its_network_again_with_its_settings(bin_of_bracket
     assert np.array_equal(again(scene.gray()), dled(scene.gray()))
     custom = DLED(dled.path, threshold=0.2, thin=False, num_threads=1)
     assert (pickle.loads(pickle.dumps(custom)).threshold, pickle.loads(pickle.dumps(custom)).thin) == (0.2, False)
+
+
+def test_a_pickled_custom_dled_carries_its_network(bin_of_brackets, tmp_path):
+    # A network of one's own travels as its bytes: the receiver needs no copy of the file,
+    # and a file changed after the DLED was made changes neither it nor its pickle.
+    estimator, scene = bin_of_brackets
+    own = tmp_path / "own.onnx"
+    own.write_bytes(default_model_path().read_bytes())
+    custom = DLED(own, threshold=0.2)
+    data = pickle.dumps(custom)
+    own.write_bytes(b"not a network any more")
+    again = pickle.loads(data)
+    assert (again.path, again.threshold, again.thin) == (own, 0.2, True)
+    assert np.array_equal(again(scene.gray()), custom(scene.gray()))
+    assert np.array_equal(pickle.loads(pickle.dumps(again))(scene.gray()), custom(scene.gray()))
+    with pytest.raises(pm.ModelFileError, match="not a loadable ONNX model"):
+        DLED(own)
 
 
 def test_a_pickled_estimator_gives_the_same_poses_here_and_in_another_process(bin_of_brackets):

@@ -65,13 +65,22 @@ class DLED:
     """
 
     def __init__(self, model_path: str | os.PathLike[str] | None = None, *, threshold: float = 30 / 255, thin: bool = True, num_threads: int | None = None) -> None:
-        import onnxruntime as ort
-
         if model_path is not None and not isinstance(model_path, (str, os.PathLike)):
             raise ModelFileError(f"`model_path` must be an ONNX file's path (str or os.PathLike), got {type(model_path).__name__}")
         path = Path(model_path) if model_path is not None else default_model_path()
         if not path.is_file():
             raise ModelFileError(f"`model_path`: no ONNX file at {path}")
+        try:
+            network = path.read_bytes()
+        except OSError as e:
+            raise ModelFileError(f"`model_path`: {path} cannot be read ({e.strerror or e})") from None
+        self._open(network, path, shipped=model_path is None, threshold=threshold, thin=thin, num_threads=num_threads)
+
+    def _open(self, network: bytes, path: Path, *, shipped: bool, threshold: float, thin: bool, num_threads: int | None) -> None:
+        """Starts the onnxruntime session on the network's bytes (read once: a file changed
+        or removed afterwards changes nothing) and checks the settings."""
+        import onnxruntime as ort
+
         if not (isinstance(threshold, (int, float)) and 0 < threshold < 1):
             raise InvalidInputError(f"`threshold` must lie in (0, 1), got {threshold!r}")
         opts = ort.SessionOptions()
@@ -83,7 +92,7 @@ class DLED:
         # a 2-core machine): time taken from the Rust core's pool, which runs right after.
         opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
         try:
-            self._session = ort.InferenceSession(str(path), sess_options=opts, providers=["CPUExecutionProvider"])
+            self._session = ort.InferenceSession(network, sess_options=opts, providers=["CPUExecutionProvider"])
         except Exception as e:  # onnxruntime raises its own exception types for damaged files
             raise ModelFileError(f"`model_path`: {path} is not a loadable ONNX model ({type(e).__name__}: {e})") from None
         inputs, outputs = self._session.get_inputs(), self._session.get_outputs()
@@ -103,13 +112,16 @@ class DLED:
         self.thin = bool(thin)
         self.num_threads = threads
         # What a pickle remakes it from: the shipped model stays "the receiver's shipped model",
-        # and None threads "all of the receiver's cores".
-        self._arguments = (model_path, {"threshold": threshold, "thin": thin, "num_threads": num_threads})
+        # a custom one travels as its bytes (the receiver need not have the file), and None
+        # threads stay "all of the receiver's cores".
+        self._settings = {"threshold": threshold, "thin": thin, "num_threads": num_threads}
+        self._network = None if shipped else network
 
     def __reduce__(self):
-        # An onnxruntime session does not pickle: a pickled DLED opens its ONNX file again.
-        path, kwargs = self._arguments
-        return (functools.partial(DLED, **kwargs), (path,))
+        # An onnxruntime session does not pickle: a pickled DLED starts a new one.
+        if self._network is None:
+            return (functools.partial(DLED, **self._settings), ())
+        return (_dled_from_bytes, (self._network, str(self.path), self._settings))
 
     def __repr__(self) -> str:
         return f"DLED(variant={self.variant!r}, stride={self.stride}, threshold={self.threshold:.3f}, thin={self.thin}, path={str(self.path)!r})"
@@ -149,3 +161,11 @@ class DLED:
         # The sigmoid is monotone: probability > threshold where the logit > logit(threshold).
         logit = float(np.log(self.threshold / (1.0 - self.threshold)))
         return _core.edges_from_blocks(out, self.output_block, logit, h, w, self.thin, self.num_threads)
+
+
+def _dled_from_bytes(network: bytes, path: str, settings: dict) -> DLED:
+    """A pickled custom DLED: its network from the bytes it carried, ``path`` kept as where it
+    was read from."""
+    dled = DLED.__new__(DLED)
+    dled._open(network, Path(path), shipped=False, **settings)
+    return dled

@@ -277,7 +277,7 @@ def simulate_dataset(
     lights: tuple[str, ...] = ("A", "B", "C", "D"),
     seed: int = 0,
     material: str = "resin",
-    num_threads: int | None = 0,
+    num_threads: int | None = None,
     progress: bool | None = None,
     symmetries: Mapping[str, Any] | None = None,
     bin: Bin | None = None,
@@ -289,7 +289,8 @@ def simulate_dataset(
     :func:`ppf_meam.mesh.find_symmetries` finds on ``part``; see
     :func:`ppf_meam.mesh.part_symmetries` for a BOP models folder's). ``bin``: the bin the
     parts are dropped into (default :class:`~ppf_meam.simulation.pile.Bin`'s 400 x 300 mm;
-    a larger one for long parts, up to what the sensor and the camera see whole)."""
+    a larger one for long parts, up to what the sensor and the camera see whole).
+    ``num_threads``: None for all cores (0 too, as :func:`simulate_scene`)."""
     from tqdm import tqdm
 
     from .scene import check_bin_in_view, default_rig, simulate_scene

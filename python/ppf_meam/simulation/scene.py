@@ -136,10 +136,11 @@ def simulate_scene(
     material: str = "resin",
     rig: Rig | None = None,
     bin: Bin | None = None,
-    num_threads: int | None = 0,
+    num_threads: int | None = None,
 ) -> SimulatedScene:
     """Drop ``n_parts`` parts into the bin and render the sensor cloud and one camera image
-    per light condition (names from ``LIGHT_CONDITIONS``)."""
+    per light condition (names from ``LIGHT_CONDITIONS``). ``num_threads``: None for all
+    cores, as in the rest of the API (0, the simulator's older spelling, too)."""
     num_threads = as_threads(num_threads, zero_is_all=True)
     unknown = [x for x in lights if x not in LIGHT_CONDITIONS]
     if unknown or not lights:
