@@ -4,8 +4,10 @@ degree as off, in the right direction? Does the fit put it back? And how long do
 
 For each part and scene, the scene's true `T_cam_sensor` and the same moved by each offset
 (the camera's frame shifted 3 mm along x, -3 mm along x, 3 mm along y, turned 0.3 deg about y,
-and all of 4, -3, 2 mm and 0.15 deg, which lands the cloud 12 px off, beyond the check's 8 px
-search); prints per offset the best shifts found (dx, dy px; "beyond:" a better one beyond the search), how many read as fitting, and
+all of 4, -3, 2 mm and 0.15 deg, which lands the cloud 12 px off, beyond the check's 8 px
+search; turned 5 deg, 155 px off; rolled 1 deg about its axis; turned 2 and rolled 3 deg);
+prints per offset the best shifts found (dx, dy px; "beyond:" a better one beyond the search,
+with the turn of the image about its centre that goes with it), how many read as fitting, and
 where the moved cloud's points land on average (px, from projecting them both ways: what a
 perfect check would report, with the opposite sign); then the fit's table: per offset how many
 fits read as fitting, and how far the fitted calibration lands the cloud's points from where the
@@ -30,20 +32,25 @@ from ppf_meam._validate import finite_rows
 from ppf_meam.calibration import _landing_moves, check_calibration, fit_calibration
 from ppf_meam.estimator import CannyEdges
 
+#: name: (shift mm, turn about the camera's y axis deg, roll about its optical axis deg)
 OFFSETS = {
-    "x +3 mm": ((3.0, 0.0, 0.0), 0.0),
-    "x -3 mm": ((-3.0, 0.0, 0.0), 0.0),
-    "y +3 mm": ((0.0, 3.0, 0.0), 0.0),
-    "turn 0.3 deg": ((0.0, 0.0, 0.0), 0.3),
-    "all, 12 px": ((4.0, -3.0, 2.0), 0.15),
+    "x +3 mm": ((3.0, 0.0, 0.0), 0.0, 0.0),
+    "x -3 mm": ((-3.0, 0.0, 0.0), 0.0, 0.0),
+    "y +3 mm": ((0.0, 3.0, 0.0), 0.0, 0.0),
+    "turn 0.3 deg": ((0.0, 0.0, 0.0), 0.3, 0.0),
+    "all, 12 px": ((4.0, -3.0, 2.0), 0.15, 0.0),
+    "turn 5 deg": ((0.0, 0.0, 0.0), 5.0, 0.0),
+    "roll 1 deg": ((0.0, 0.0, 0.0), 0.0, 1.0),
+    "turn 2, roll 3 deg": ((0.0, 0.0, 0.0), 2.0, 3.0),
 }
 
 
-def moved(T: np.ndarray, shift_mm, turn_deg: float) -> np.ndarray:
-    """``T_cam_sensor`` with the camera's frame shifted by ``shift_mm`` and turned about its y axis."""
-    a = np.radians(turn_deg)
+def moved(T: np.ndarray, shift_mm, turn_deg: float, roll_deg: float = 0.0) -> np.ndarray:
+    """``T_cam_sensor`` with the camera's frame shifted by ``shift_mm``, turned about its y axis
+    and rolled about its z axis."""
+    a, r = np.radians(turn_deg), np.radians(roll_deg)
     R = np.eye(4)
-    R[:3, :3] = [[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]]
+    R[:3, :3] = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]]) @ np.array([[np.cos(r), -np.sin(r), 0], [np.sin(r), np.cos(r), 0], [0, 0, 1]])
     out = R @ T
     out[:3, 3] += shift_mm
     return out
@@ -88,8 +95,8 @@ def main() -> None:
             t = time.perf_counter()
             cells["true"].append(check_calibration(scene, detector))
             times.append((time.perf_counter() - t) * 1e3)
-            for name, (shift, turn) in {"true": ((0.0, 0.0, 0.0), 0.0), **OFFSETS}.items():
-                other = replace(scene, T_cam_sensor=moved(scene.T_cam_sensor, shift, turn))
+            for name, (shift, turn, roll) in {"true": ((0.0, 0.0, 0.0), 0.0, 0.0), **OFFSETS}.items():
+                other = replace(scene, T_cam_sensor=moved(scene.T_cam_sensor, shift, turn, roll))
                 if name != "true":
                     cells[name].append(check_calibration(other, detector))
                     lands[name].append(pixel_moves(scene, other).mean(axis=0))
@@ -102,7 +109,10 @@ def main() -> None:
         def cell(checks) -> str:
             def shift(c) -> str:
                 text = f"({c.best_shift_px[0]:+d}, {c.best_shift_px[1]:+d})"
-                return text if c.better_beyond_px is None else f"{text} beyond: ({c.better_beyond_px[0]:+d}, {c.better_beyond_px[1]:+d})"
+                if c.better_beyond_px is None:
+                    return text
+                rolled = f" {c.better_roll_deg:+.2f} deg" if c.better_roll_deg else ""
+                return f"{text} beyond: ({c.better_beyond_px[0]:+d}, {c.better_beyond_px[1]:+d}){rolled}"
 
             shifts = " ".join(shift(c) for c in checks)
             return f"{shifts}, {sum(c.consistent for c in checks)}/{len(checks)} fit"

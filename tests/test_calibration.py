@@ -28,11 +28,12 @@ def capture(tmp_path_factory):
     return files, load_capture(files["image_A.png"], files["cloud.npy"], files["camera.json"])
 
 
-def _moved(scene: Scene, shift_mm, turn_deg: float = 0.0) -> Scene:
-    """The camera's frame shifted by ``shift_mm`` and turned about its y axis."""
-    a = np.radians(turn_deg)
+def _moved(scene: Scene, shift_mm, turn_deg: float = 0.0, roll_deg: float = 0.0) -> Scene:
+    """The camera's frame shifted by ``shift_mm``, turned about its y axis and rolled about its
+    optical axis."""
+    a, r = np.radians(turn_deg), np.radians(roll_deg)
     T = np.eye(4)
-    T[:3, :3] = [[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]]
+    T[:3, :3] = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]]) @ np.array([[np.cos(r), -np.sin(r), 0], [np.sin(r), np.cos(r), 0], [0, 0, 1]])
     T = T @ scene.T_cam_sensor
     T[:3, 3] += shift_mm
     return replace(scene, T_cam_sensor=T)
@@ -79,7 +80,7 @@ def test_a_camera_that_moved_is_fitted_back(capture, shift_mm, turn_deg):
 
 def test_a_camera_off_by_more_than_the_search_is_told_and_fitted_back(capture):
     # Turned 0.55 deg: 17 px off. Within the 8 px search the steps fit other edges best at
-    # (1, 0), with a median of 1.4 px; the look beyond the search (48 px) finds the right shift,
+    # (1, 0), with a median of 1.4 px; the look beyond the search finds the right shift,
     # so the check reads it as off and the fit starts there.
     scene = capture[1]
     off = _moved(scene, (0.0, 0.0, 0.0), 0.55)
@@ -91,11 +92,42 @@ def test_a_camera_off_by_more_than_the_search_is_told_and_fitted_back(capture):
     assert fit.fits and _landing_apart_px(scene, fit.T_cam_sensor) < 1.2, fit
 
 
-def test_a_camera_beyond_the_checks_reach_is_off_and_not_fitted(capture):
-    # Turned 2 deg: 62 px off, beyond the 48 px the check looks: it reads as off all the same,
-    # and the fit, caught on other edges or at the limit, is not called one.
+@pytest.mark.parametrize("turn_deg, shift_px", [(2.0, -62), (6.0, -186)])
+def test_a_camera_turned_far_is_told_and_fitted_back(capture, turn_deg, shift_px):
+    # 62 and 186 px off, far beyond the 8 px search (and the 48 px of the look at full
+    # resolution): the coarse look over half the image names the shift within 2 px (the shift
+    # is not the same over the whole image), and the fit starts there.
     scene = capture[1]
-    off = _moved(scene, (0.0, 0.0, 0.0), 2.0)
+    off = _moved(scene, (0.0, 0.0, 0.0), turn_deg)
+    check = check_calibration(off)
+    assert not check.consistent and check.better_beyond_px is not None, check
+    assert abs(check.better_beyond_px[0] - shift_px) <= 2 and abs(check.better_beyond_px[1]) <= 1 and check.better_roll_deg == 0, check
+    fit = fit_calibration(off)
+    assert fit.fits and _landing_apart_px(scene, fit.T_cam_sensor) < 1.2, fit
+
+
+def test_a_camera_rolled_about_its_axis_is_told_and_fitted_back(capture):
+    # Rolled 1 deg: the image turns about its centre (its corners 14 px), no shift fits, and the
+    # steps' median is 2 px at (0, 0): without the rolled look it read as fitting. Turned 2 deg
+    # and rolled 3 as well: both found together.
+    scene = capture[1]
+    off = _moved(scene, (0.0, 0.0, 0.0), 0.0, 1.0)
+    check = check_calibration(off)
+    assert not check.consistent and check.better_beyond_px is not None and abs(check.better_roll_deg + 1.0) <= 0.25, check
+    assert "turn of -1" in check.summary()
+    fit = fit_calibration(off)
+    assert fit.fits and _landing_apart_px(scene, fit.T_cam_sensor) < 1.2, fit
+    both = fit_calibration(_moved(scene, (0.0, 0.0, 0.0), 2.0, 3.0))
+    assert abs(both.before.better_roll_deg + 3.0) <= 0.5 and both.fits, both
+    assert _landing_apart_px(scene, both.T_cam_sensor) < 1.2
+
+
+def test_a_camera_beyond_the_checks_reach_is_off_and_not_fitted(capture):
+    # Rolled 8 deg, beyond the 4 deg (and the 4.5 searched around) the check turns the image:
+    # it reads as off all the same, and the fit, caught on other edges or at the limit, is not
+    # called one.
+    scene = capture[1]
+    off = _moved(scene, (0.0, 0.0, 0.0), 0.0, 8.0)
     assert not check_calibration(off).consistent
     fit = fit_calibration(off, search_px=8)
     assert not fit.fits, fit
@@ -152,8 +184,8 @@ def test_the_command_writes_the_fitted_camera_file(capture, tmp_path, capsys):
     assert {k: v for k, v in written.items() if k != "T_cam_sensor"} == {k: v for k, v in camera.items() if k != "T_cam_sensor"}
     assert _landing_apart_px(scene, np.array(written["T_cam_sensor"])) < 1.2
     assert main(args[:-1] + [str(fitted)]) == 0 and "the calibration fits" in capsys.readouterr().out
-    # A fit that is not one writes nothing (a camera turned 2 deg, 62 px off).
-    camera["T_cam_sensor"] = _moved(scene, (0.0, 0.0, 0.0), 2.0).T_cam_sensor.tolist()
+    # A fit that is not one writes nothing (a camera rolled 8 deg, beyond the check's turns).
+    camera["T_cam_sensor"] = _moved(scene, (0.0, 0.0, 0.0), 0.0, 8.0).T_cam_sensor.tolist()
     off.write_text(json.dumps(camera))
     never = tmp_path / "never.json"
     assert main(args + ["--fit", str(never), "--search", "8"]) == 1 and not never.exists()

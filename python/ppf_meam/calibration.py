@@ -41,12 +41,21 @@ class CalibrationCheck:
     step_points : int
         Cloud points on depth steps that land in the image (what the figures are measured on).
     better_beyond_px : (int, int) or None
-        A shift beyond the search, within ``max(2 search_px + 8, 48)`` px (tried on a sample of
-        500 of the points), that fits them better than the best shift (by 0.1 px of capped mean
-        distance) and lies more than 2 px from it; None when there is none. A calibration off
-        by more than the search can fit other edges inside it (a camera turned 0.55 deg, 17 px,
-        read as fitting at (1, 0) with an 8 px search): this is what tells. A calibration off
-        by more than that reach can still read as fitting.
+        A shift the search did not try (beyond it, to half the image's size each way), with
+        the image turned by :attr:`better_roll_deg`, that fits the points better than the best
+        shift (by 0.1 px of capped mean distance, on a sample of 500 of them) and lies more
+        than 2 px from it or needs the turn; None when there is none. A calibration off by more
+        than the search can fit other edges inside it (a camera turned 0.55 deg, 17 px, read as
+        fitting at (1, 0) with an 8 px search; one rolled 1 deg about its axis, at (0, 0) with
+        a median of 2 px): this is what tells. Found by a look at every shift to
+        ``max(2 search_px + 8, 48)`` px and by a coarse one (a quarter of the resolution) to
+        half the image and with turns of up to 4 deg, whose best places are searched around
+        at full resolution.
+    better_roll_deg : float
+        The turn of the steps' points about the image's principal point (degrees, clockwise
+        as the image is shown, u to the right and v down) that goes with
+        :attr:`better_beyond_px` (a camera rolled on its mount: rolled by +1 deg about its
+        optical axis, it reads about -1); 0 when there is none.
     """
 
     median_px: float
@@ -54,6 +63,7 @@ class CalibrationCheck:
     best_median_px: float
     step_points: int
     better_beyond_px: tuple[int, int] | None = None
+    better_roll_deg: float = 0.0
 
     @property
     def off_px(self) -> float:
@@ -72,8 +82,9 @@ class CalibrationCheck:
         head = f"the cloud's depth steps ({self.step_points} points) land a median {self.median_px:.1f} px from the image's edges"
         if self.better_beyond_px is not None:
             bx, by = self.better_beyond_px
-            return (f"{head}: the calibration looks off, by more than the search: the steps fit better after a shift of ({bx:+d}, {by:+d}) px "
-                    f"than at the search's best, ({dx:+d}, {dy:+d}) px (a larger search; check T_cam_sensor, K and dist)")
+            turned = f" and a turn of {self.better_roll_deg:+.2f} deg about the image's centre" if self.better_roll_deg else ""
+            return (f"{head}: the calibration looks off, by more than the search: the steps fit better after a shift of ({bx:+d}, {by:+d}) px{turned} "
+                    f"than at the search's best, ({dx:+d}, {dy:+d}) px (check T_cam_sensor, K and dist; fit_calibration or --fit starts from there)")
         if self.consistent:
             return f"{head}; the calibration fits (best shift ({dx:+d}, {dy:+d}) px, {self.best_median_px:.1f} px)"
         return (f"{head}, {self.best_median_px:.1f} px after a shift of ({dx:+d}, {dy:+d}) px: the calibration looks off "
@@ -166,13 +177,108 @@ def _landing(scene: Scene, points: np.ndarray, T_cam_sensor: np.ndarray) -> _Ste
     return _Steps(points[front][inside], u, v)
 
 
+def _principal_point(scene: Scene) -> tuple[float, float]:
+    return float(scene.K[0, 2]), float(scene.K[1, 2])
+
+
 def _reach(search_px: int) -> int:
-    """How far (px) the check looks beyond its search: a camera knocked by a degree lands its
-    cloud some 30 px off."""
+    """How far (px) the check looks beyond its search at full resolution: a camera knocked by
+    a degree lands its cloud some 30 px off (the coarse look goes farther)."""
     return max(2 * search_px + 8, 48)
 
 
-def _check(steps: _Steps, image: _ImageEdges, search_px: int) -> CalibrationCheck:
+#: The coarse look's cells (pixels per side).
+_COARSE = 4
+#: Turns of the image about its principal point (a camera rolled on its mount) the coarse look
+#: tries besides none (degrees), each with shifts to ``_ROLL_REACH`` cells around two places.
+_ROLLS_DEG = (-4.0, -3.0, -2.0, -1.0, 1.0, 2.0, 3.0, 4.0)
+_ROLL_REACH = 16
+
+
+def _coarse_reach(size: int) -> int:
+    """How far (px) the coarse look shifts the steps along an axis of ``size`` pixels: about
+    half of it (whole cells)."""
+    return (-(-size // _COARSE) // 2) * _COARSE
+
+
+def _rolled(u: np.ndarray, v: np.ndarray, centre: tuple[float, float], roll_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels ``u``, ``v`` turned by ``roll_deg`` about ``centre`` (what rolling the camera by
+    that much about its axis does to the image, distortion aside), rounded."""
+    if roll_deg == 0:
+        return u, v
+    c, s = np.cos(np.radians(roll_deg)), np.sin(np.radians(roll_deg))
+    x, y = u - centre[0], v - centre[1]
+    return np.round(centre[0] + c * x - s * y).astype(np.int64), np.round(centre[1] + s * x + c * y).astype(np.int64)
+
+
+class _CoarseLook:
+    """The image's edges at a quarter of the resolution: the capped distance (cells) to the
+    nearest edge cell, padded by half the image with the cap, so that the steps' count per
+    cell correlated with it (``cv2.matchTemplate``) gives the mean distance at every shift at
+    once."""
+
+    cap = 4.0  # cells: beyond that every distance weighs the same
+
+    def __init__(self, edges: np.ndarray) -> None:
+        f = _COARSE
+        h, w = edges.shape
+        self.rows, self.cols = -(-h // f), -(-w // f)
+        grid = np.zeros((self.rows * f, self.cols * f), bool)
+        grid[:h, :w] = edges
+        cells = np.asarray(grid.reshape(self.rows, f, self.cols, f).any(axis=(1, 3)))
+        distance = np.minimum(cv2.distanceTransform((~cells).astype(np.uint8), cv2.DIST_L2, 5), np.float32(self.cap))
+        self.ry, self.rx = _coarse_reach(h) // f, _coarse_reach(w) // f
+        self.padded = cv2.copyMakeBorder(distance, self.ry, self.ry, self.rx, self.rx, cv2.BORDER_CONSTANT, value=self.cap)
+
+    def means(self, u: np.ndarray, v: np.ndarray, around: tuple[int, int] = (0, 0), reach: tuple[int, int] | None = None) -> np.ndarray:
+        """(2 reach_y + 1, 2 reach_x + 1): the mean capped distance (cells) of the pixels
+        ``u``, ``v`` shifted by ``around`` (dx, dy cells) and each shift to ``reach``
+        (reach_x, reach_y cells; default: half the image)."""
+        f = _COARSE
+        inside = (u >= 0) & (v >= 0) & (u < self.cols * f) & (v < self.rows * f)
+        counts = np.bincount((v[inside] // f) * self.cols + u[inside] // f, minlength=self.rows * self.cols).astype(np.float32).reshape(self.rows, self.cols)
+        rx, ry = reach or (self.rx, self.ry)
+        y0, x0 = self.ry + around[1] - ry, self.rx + around[0] - rx
+        window = self.padded[max(0, y0):y0 + self.rows + 2 * ry, max(0, x0):x0 + self.cols + 2 * rx]
+        window = cv2.copyMakeBorder(window, max(0, -y0), 2 * ry + self.rows - window.shape[0] - max(0, -y0),
+                                    max(0, -x0), 2 * rx + self.cols - window.shape[1] - max(0, -x0), cv2.BORDER_CONSTANT, value=self.cap)
+        # A point that left the image counts as the cap, as in the fine look.
+        return (cv2.matchTemplate(window, counts, cv2.TM_CCORR) + self.cap * float((~inside).sum())) / len(u)
+
+
+def _coarse_places(means: np.ndarray, around: tuple[int, int], reach: tuple[int, int], count: int) -> list[tuple[float, int, int]]:
+    """The ``count`` best (mean, dx, dy px) of :meth:`_CoarseLook.means` (with its ``around``
+    and ``reach``), each at least 3 cells from the others."""
+    means = means.copy()
+    picked = []
+    for _ in range(count):
+        y, x = np.unravel_index(int(np.argmin(means)), means.shape)
+        picked.append((float(means[y, x]), (int(x) - reach[0] + around[0]) * _COARSE, (int(y) - reach[1] + around[1]) * _COARSE))
+        means[max(0, y - 3):y + 4, max(0, x - 3):x + 4] = np.inf
+    return picked
+
+
+def _coarse_candidates(steps: _Steps, edges: np.ndarray, centre: tuple[float, float]) -> list[tuple[int, int, float]]:
+    """Where (dx, dy px, roll deg) the coarse look finds the steps nearest the image's edges:
+    its 3 best shifts to half the image without a roll, and its 2 best with a roll (each roll of
+    ``_ROLLS_DEG``, shifts to ``_ROLL_REACH`` cells around no shift and, where it lies farther,
+    around the best unrolled one)."""
+    look = _CoarseLook(edges)
+    flat = _coarse_places(look.means(steps.u, steps.v), (0, 0), (look.rx, look.ry), 3)
+    best_cell = (flat[0][1] // _COARSE, flat[0][2] // _COARSE)
+    # Around the best unrolled place too where it lies outside half the rolled look's reach.
+    arounds = [(0, 0)] + ([best_cell] if max(abs(best_cell[0]), abs(best_cell[1])) > _ROLL_REACH // 2 else [])
+    rolled: list[tuple[float, int, int, float]] = []
+    for roll in _ROLLS_DEG:
+        u, v = _rolled(steps.u, steps.v, centre, roll)
+        for around in arounds:
+            m, dx, dy = _coarse_places(look.means(u, v, around, (_ROLL_REACH, _ROLL_REACH)), around, (_ROLL_REACH, _ROLL_REACH), 1)[0]
+            rolled.append((m, dx, dy, float(roll)))
+    rolled.sort()
+    return [(dx, dy, 0.0) for _, dx, dy in flat] + [(dx, dy, roll) for _, dx, dy, roll in rolled[:2]]
+
+
+def _check(steps: _Steps, image: _ImageEdges, search_px: int, centre: tuple[float, float]) -> CalibrationCheck:
     distance = image.distance
     h, w = distance.shape
     # Capped there: a point with no edge near (a step the image does not show) weighs the same
@@ -203,13 +309,28 @@ def _check(steps: _Steps, image: _ImageEdges, search_px: int) -> CalibrationChec
     means = np.stack([padded[(vs + dy + reach)[None, :], columns].mean(axis=1) for dy in offsets])  # (dy, dx)
     dyy, dxx = np.meshgrid(offsets, offsets, indexing="ij")
     i = np.unravel_index(int(np.argmin(np.round(means, 4) + 1e-9 * np.hypot(dxx, dyy))), means.shape)
-    beyond = (int(dxx[i]), int(dyy[i]))
-    far = np.hypot(beyond[0] - best[0], beyond[1] - best[1]) > 2
+    beyond, roll, beyond_mean = (int(dxx[i]), int(dyy[i])), 0.0, float(means[i])
+    # Farther still (to half the image) and with the image turned: the coarse look's best
+    # places, each searched around at full resolution on the same sample.
+    around_x, around_y = (a.reshape(-1, 1) for a in np.meshgrid(np.arange(-_COARSE, _COARSE + 1), np.arange(-_COARSE, _COARSE + 1)))
+    for cx, cy, r in _coarse_candidates(steps, image.edges, centre):
+        if r == 0 and max(abs(cx), abs(cy)) <= reach - _COARSE:
+            continue  # the look above has been there
+        for rr in r + np.arange(-0.5, 0.51, 0.125) if r else (0.0,):
+            ur, vr = _rolled(us, vs, centre, float(rr))
+            uu, vv = ur[None, :] + cx + around_x, vr[None, :] + cy + around_y  # (shifts, points)
+            inside = (uu >= 0) & (uu < w) & (vv >= 0) & (vv < h)
+            place_means = np.where(inside, np.minimum(distance[np.clip(vv, 0, h - 1), np.clip(uu, 0, w - 1)], cap), cap).mean(axis=1)
+            j = int(np.argmin(place_means))
+            if place_means[j] < beyond_mean - 1e-4:
+                beyond, roll, beyond_mean = (cx + int(around_x[j, 0]), cy + int(around_y[j, 0])), float(rr), float(place_means[j])
+    far = roll != 0 or np.hypot(beyond[0] - best[0], beyond[1] - best[1]) > 2
     # Better by a tenth of a pixel at least (a right fit's capped mean is 1.1-1.3 px, one on
     # other edges' 1.5-2 or more): not a near tie of a repeating pattern.
-    better = far and means[i] < means[best[1] + reach, best[0] + reach] - 0.1
+    better = far and beyond_mean < means[best[1] + reach, best[0] + reach] - 0.1
     as_given = float(np.median(distances_at(0, 0)))
-    return CalibrationCheck(as_given, best, float(np.median(distances_at(*best))), int(len(steps.u)), beyond if better else None)
+    return CalibrationCheck(as_given, best, float(np.median(distances_at(*best))), int(len(steps.u)),
+                            beyond if better else None, roll if better else 0.0)
 
 
 def check_calibration(
@@ -228,14 +349,15 @@ def check_calibration(
     interest is not applied: the bin's walls and rim help). Their distance to the nearest edge
     pixel of ``edges(gray)`` (default: :class:`~ppf_meam.estimator.CannyEdges`) is measured as
     they land and for every integer shift within ``search_px`` pixels, and on a sample of them
-    for every shift to ``max(2 search_px + 8, 48)`` px
-    (:attr:`CalibrationCheck.better_beyond_px`). Needs an image that shows edges (under very
-    dark light use ``DLED()`` as ``edges``).
+    for every shift to ``max(2 search_px + 8, 48)`` px and, at a quarter of the resolution, to
+    half the image and with the image turned by up to 4 deg about its centre
+    (:attr:`CalibrationCheck.better_beyond_px`, :attr:`CalibrationCheck.better_roll_deg`).
+    Needs an image that shows edges (under very dark light use ``DLED()`` as ``edges``).
     Raises InvalidInputError for a registered cloud (identity ``T_cam_sensor``, the same grid:
     there is nothing to check) or when too few steps land in the image."""
     _validated(scene, search_px, jump_fraction)
     image = _image_edges(scene, edges)
-    return _check(_landing(scene, _step_points(scene, jump_fraction), scene.T_cam_sensor), image, search_px)
+    return _check(_landing(scene, _step_points(scene, jump_fraction), scene.T_cam_sensor), image, search_px, _principal_point(scene))
 
 
 @dataclass(frozen=True)
@@ -259,11 +381,11 @@ class CalibrationFit:
         Step points paired with an image edge pixel in the last round of the fit.
     at_search_limit : bool
         The shift the fit started from (:attr:`before`'s best, or its
-        :attr:`~CalibrationCheck.better_beyond_px`) lies within 2 px of the check's reach
-        beyond the search (``max(2 search_px + 8, 48)``) on an axis: the camera may be off by
-        more, and the fit catch on other edges.
+        :attr:`~CalibrationCheck.better_beyond_px`) lies within 8 px of half the image on an
+        axis, or its turn (:attr:`~CalibrationCheck.better_roll_deg`) at the 4.25 deg or more
+        the check reaches: the camera may be off by more, and the fit catch on other edges.
     fits : bool
-        The fit started inside the search (not :attr:`at_search_limit`), the fitted
+        The fit started inside what the check looks at (not :attr:`at_search_limit`), the fitted
         calibration reads as fitting (:attr:`CalibrationCheck.consistent`) and its steps land
         a median of at most 1.5 px from the image's edges (or 0.75 of the spacing of the
         cloud's points in the image, where that is more; a right fit lands them 1.0 px away on
@@ -320,8 +442,9 @@ def fit_calibration(
     """Fit ``scene``'s ``T_cam_sensor`` so that the cloud's depth steps land on the image's
     edges (``K`` and ``dist`` are taken as given), for a camera that moved on its mount.
 
-    Starts where :func:`check_calibration`'s best shift (or its better shift beyond the
-    search) puts the steps (the camera turned by that many pixels), then alternates pairing
+    Starts where :func:`check_calibration`'s best shift (or its better shift and turn beyond
+    the search) puts the steps (the camera turned by that many pixels, and rolled), then
+    alternates pairing
     each step point with the nearest image edge pixel (pairs farther than a bound that shrinks from ``search_px`` to 2 px left out: steps
     the image does not show) and OpenCV's ``solvePnP`` (Levenberg-Marquardt from the current
     pose) on the pairs, for up to ``rounds`` rounds or until the pose stops moving. Arguments
@@ -332,24 +455,28 @@ def fit_calibration(
     image = _image_edges(scene, edges)
     step_points = _step_points(scene, jump_fraction)
     steps = _landing(scene, step_points, scene.T_cam_sensor)
-    before = _check(steps, image, search_px)
+    before = _check(steps, image, search_px, _principal_point(scene))
     K, dist = scene.K, scene.dist
     h, w = image.distance.shape
     T_given = scene.T_cam_sensor
     # The best shift (beyond the search where one fits better) as a small turn of the camera:
     # turning by (-dy / fy, dx / fx, 0) rad moves a point's image by about (dx, dy) px.
+    # A turn of the image about its principal point is a roll of the camera about its axis.
     dx, dy = before.better_beyond_px or before.best_shift_px
-    turn, _ = cv2.Rodrigues(np.array([-dy / K[1, 1], dx / K[0, 0], 0.0]))
+    turn, _ = cv2.Rodrigues(np.array([-dy / K[1, 1], dx / K[0, 0], np.radians(before.better_roll_deg)]))
     rvec, _ = cv2.Rodrigues(turn @ T_given[:3, :3])
     tvec = (turn @ T_given[:3, 3]).reshape(3, 1)
-    points = steps.points
+    # All the steps' points, not only those that land in the image as given: for a camera
+    # turned far, those that come into the image as the fit goes on pin it on their side too.
+    points = step_points
     nearest = image.nearest()
     pairs = 0
     for i in range(rounds):
         bound = max(2.0, search_px / 2.0 ** (i / 2))
+        front = points @ cv2.Rodrigues(rvec)[0][2] + tvec[2, 0] > 0
         uv, _ = cv2.projectPoints(points.reshape(-1, 1, 3), rvec, tvec, K, dist)
         pix = np.round(uv.reshape(-1, 2)).astype(np.int64)
-        inside = (pix[:, 0] >= 0) & (pix[:, 0] < w) & (pix[:, 1] >= 0) & (pix[:, 1] < h)
+        inside = front & (pix[:, 0] >= 0) & (pix[:, 0] < w) & (pix[:, 1] >= 0) & (pix[:, 1] < h)
         keep = np.zeros(len(points), bool)
         keep[inside] = image.distance[pix[inside, 1], pix[inside, 0]] <= bound
         pairs = int(keep.sum())
@@ -367,11 +494,13 @@ def fit_calibration(
     T = np.eye(4)
     T[:3, :3] = cv2.Rodrigues(rvec)[0]
     T[:3, 3] = tvec.reshape(3)
-    after = _check(_landing(scene, step_points, T), image, search_px)
-    moved_px = float(np.linalg.norm(_landing_moves(scene, points, T_given, T), axis=1).mean())
+    after = _check(_landing(scene, step_points, T), image, search_px, _principal_point(scene))
+    moved_px = float(np.linalg.norm(_landing_moves(scene, steps.points, T_given, T), axis=1).mean())
     turned = np.degrees(np.linalg.norm(cv2.Rodrigues(T[:3, :3] @ T_given[:3, :3].T)[0]))
     spacing_px = max(scene.image.shape[0] / scene.cloud.shape[0], scene.image.shape[1] / scene.cloud.shape[1])
-    # The search beyond saw 2 px short of its reach.
-    at_limit = max(abs(dx), abs(dy)) >= _reach(search_px) - 2
+    # The coarse look saw two cells short of half the image, and turns to 4 deg (searched
+    # around to 4.5).
+    at_limit = (abs(dx) >= _coarse_reach(w) - 2 * _COARSE or abs(dy) >= _coarse_reach(h) - 2 * _COARSE
+                or abs(before.better_roll_deg) >= max(_ROLLS_DEG) + 0.25)
     fits = not at_limit and after.consistent and after.median_px <= max(1.5, 0.75 * spacing_px)
     return CalibrationFit(T, before, after, moved_px, float(np.linalg.norm(_camera_centre(T) - _camera_centre(T_given))), float(turned), pairs, fits, at_limit)
