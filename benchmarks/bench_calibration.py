@@ -5,11 +5,12 @@ degree as off, in the right direction? Does the fit put it back? And how long do
 For each part and scene, the scene's true `T_cam_sensor` and the same moved by each offset
 (the camera's frame shifted 3 mm along x, -3 mm along x, 3 mm along y, turned 0.3 deg about y,
 all of 4, -3, 2 mm and 0.15 deg, which lands the cloud 12 px off, beyond the check's 8 px
-search; turned 5 deg, 155 px off; rolled 1 deg about its axis; turned 2 and rolled 3 deg);
-prints per offset the best shifts found (dx, dy px; "beyond:" a better one beyond the search,
-with the turn of the image about its centre that goes with it), how many read as fitting, and
-where the moved cloud's points land on average (px, from projecting them both ways: what a
-perfect check would report, with the opposite sign); then the fit's table: per offset how many
+search; turned 5 deg, 155 px off; moved 10 mm along its axis; rolled 1 deg about it; turned 2
+and rolled 3 deg); prints per offset the best shifts found (dx, dy px; "beyond:" a better one
+beyond the search, with the turn or scaling of the image about its principal point that goes
+with it), how many read as fitting, and where the moved cloud's points land on average (the
+mean move, px, from projecting them both ways: what a perfect check would report as a shift,
+with the opposite sign; and the mean distance they move); then the fit's table: per offset how many
 fits read as fitting, and how far the fitted calibration lands the cloud's points from where the
 true one lands them (px, mean over points, worst scene); then the median times.
 
@@ -40,6 +41,7 @@ OFFSETS = {
     "turn 0.3 deg": ((0.0, 0.0, 0.0), 0.3, 0.0),
     "all, 12 px": ((4.0, -3.0, 2.0), 0.15, 0.0),
     "turn 5 deg": ((0.0, 0.0, 0.0), 5.0, 0.0),
+    "z +10 mm": ((0.0, 0.0, 10.0), 0.0, 0.0),
     "roll 1 deg": ((0.0, 0.0, 0.0), 0.0, 1.0),
     "turn 2, roll 3 deg": ((0.0, 0.0, 0.0), 2.0, 3.0),
 }
@@ -89,6 +91,7 @@ def main() -> None:
         cells: dict[str, list] = {"true": [], **{name: [] for name in OFFSETS}}
         fits: dict[str, list] = {"true": [], **{name: [] for name in OFFSETS}}
         lands: dict[str, list] = {name: [] for name in OFFSETS}
+        lands_far: dict[str, list] = {name: [] for name in OFFSETS}
         times, fit_times = [], []
         for i in range(min(args.scenes, len(ds))):
             scene = ds[i].scene(args.light)
@@ -100,6 +103,7 @@ def main() -> None:
                 if name != "true":
                     cells[name].append(check_calibration(other, detector))
                     lands[name].append(pixel_moves(scene, other).mean(axis=0))
+                    lands_far[name].append(np.linalg.norm(pixel_moves(scene, other), axis=1).mean())
                 t = time.perf_counter()
                 fit = fit_calibration(other, detector)
                 fit_times.append((time.perf_counter() - t) * 1e3)
@@ -111,14 +115,14 @@ def main() -> None:
                 text = f"({c.best_shift_px[0]:+d}, {c.best_shift_px[1]:+d})"
                 if c.better_beyond_px is None:
                     return text
-                rolled = f" {c.better_roll_deg:+.2f} deg" if c.better_roll_deg else ""
-                return f"{text} beyond: ({c.better_beyond_px[0]:+d}, {c.better_beyond_px[1]:+d}){rolled}"
+                turned = (f" {c.better_roll_deg:+.2f} deg" if c.better_roll_deg else "") + (f" x{c.better_scale:.4f}" if c.better_scale != 1 else "")
+                return f"{text} beyond: ({c.better_beyond_px[0]:+d}, {c.better_beyond_px[1]:+d}){turned}"
 
             shifts = " ".join(shift(c) for c in checks)
             return f"{shifts}, {sum(c.consistent for c in checks)}/{len(checks)} fit"
 
         moves = {name: np.mean(v, axis=0) for name, v in lands.items()}
-        print(f"| {part} | {cell(cells['true'])} | " + " | ".join(f"{cell(cells[n])} ({moves[n][0]:+.1f}, {moves[n][1]:+.1f})" for n in OFFSETS)
+        print(f"| {part} | {cell(cells['true'])} | " + " | ".join(f"{cell(cells[n])} ({moves[n][0]:+.1f}, {moves[n][1]:+.1f}), {np.mean(lands_far[n]):.1f} px" for n in OFFSETS)
               + f" | {np.median(times):.0f} |", flush=True)
         fit_rows.append(f"| {part} | " + " | ".join(f"{sum(ok for ok, _ in v)}/{len(v)}, {max(a for _, a in v):.2f} px" for v in fits.values()) + f" | {np.median(fit_times):.0f} |")
     print("\nfit_calibration (search 16 px): fits read as fitting, and how far the fitted calibration lands the cloud from the true one (mean px, worst scene)")

@@ -13,7 +13,7 @@ from ppf_meam.calibration import _landing_moves, check_calibration, fit_calibrat
 from ppf_meam.capture import load_capture
 from ppf_meam._validate import finite_rows
 from ppf_meam.cli import main
-from ppf_meam.estimator import Scene
+from ppf_meam.estimator import CannyEdges, Scene
 from ppf_meam.parts import builtin_part
 
 
@@ -49,7 +49,26 @@ def test_a_calibration_that_fits_reads_as_one(capture):
     check = check_calibration(capture[1])
     assert check.consistent and check.best_shift_px == (0, 0), check
     assert check.median_px <= 1.5 and check.step_points > 1000
-    assert "the calibration fits" in check.summary()
+    assert "the calibration fits" in check.summary() and check.near_share > 0.7
+    # Nothing to fit: kept as given.
+    fit = fit_calibration(capture[1])
+    assert fit.fits and fit.moved_px == 0 and np.array_equal(fit.T_cam_sensor, capture[1].T_cam_sensor)
+
+
+def test_an_image_that_shows_few_of_the_steps_cannot_tell(capture):
+    # Canny's edges only in a band along the image's border: none of the steps lands near one
+    # at the true calibration, and a place found on a few scattered edges is not called better.
+    scene = capture[1]
+
+    def rim_edges(gray):
+        edges = CannyEdges()(gray)
+        edges[120:-120, 120:-120] = False
+        return edges
+
+    check = check_calibration(scene, rim_edges)
+    assert not check.consistent and check.better_beyond_px is None and check.near_share < 0.3, check
+    assert "too few to tell" in check.summary()
+    assert not fit_calibration(scene, rim_edges).fits
 
 
 @pytest.mark.parametrize("shift_mm, axis, sign", [((3.0, 0.0, 0.0), 0, -1), ((-3.0, 0.0, 0.0), 0, 1), ((0.0, 3.0, 0.0), 1, -1)])
@@ -120,6 +139,19 @@ def test_a_camera_rolled_about_its_axis_is_told_and_fitted_back(capture):
     both = fit_calibration(_moved(scene, (0.0, 0.0, 0.0), 2.0, 3.0))
     assert abs(both.before.better_roll_deg + 3.0) <= 0.5 and both.fits, both
     assert _landing_apart_px(scene, both.T_cam_sensor) < 1.2
+
+
+@pytest.mark.parametrize("dz_mm", [10.0, -10.0])
+def test_a_camera_moved_along_its_axis_is_told_and_fitted_back(capture, dz_mm):
+    # 10 mm at a metre scales the image about its centre by about 1 % (its corners 8 px; no
+    # shift fits, the steps' median 2-3 px at (0, 0)): read as a scaling, fitted back.
+    scene = capture[1]
+    off = _moved(scene, (0.0, 0.0, dz_mm))
+    check = check_calibration(off)
+    assert not check.consistent and check.better_beyond_px is not None and 0.005 <= abs(check.better_scale - 1) <= 0.02, check
+    assert "a scaling by" in check.summary()
+    fit = fit_calibration(off)
+    assert fit.fits and _landing_apart_px(scene, fit.T_cam_sensor) < 1.2, fit
 
 
 def test_a_camera_beyond_the_checks_reach_is_off_and_not_fitted(capture):

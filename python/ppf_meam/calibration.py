@@ -40,30 +40,46 @@ class CalibrationCheck:
         That median after the best shift.
     step_points : int
         Cloud points on depth steps that land in the image (what the figures are measured on).
+    near_share : float
+        The share of them within 2 px of an image edge pixel after the best shift (a right
+        calibration: 0.55-0.95 on the simulated bins). Under 0.3 the check cannot tell (the
+        image shows too few of the steps) and does not read as fitting.
     better_beyond_px : (int, int) or None
-        A shift the search did not try (beyond it, to half the image's size each way), with
-        the image turned by :attr:`better_roll_deg`, that fits the points better than the best
-        shift (by 0.1 px of capped mean distance, on a sample of 500 of them) and lies more
-        than 2 px from it or needs the turn; None when there is none. A calibration off by more
-        than the search can fit other edges inside it (a camera turned 0.55 deg, 17 px, read as
-        fitting at (1, 0) with an 8 px search; one rolled 1 deg about its axis, at (0, 0) with
-        a median of 2 px): this is what tells. Found by a look at every shift to
+        A shift the search did not try (beyond it, to about half the image's size each way), with
+        the image turned by :attr:`better_roll_deg` or scaled by :attr:`better_scale`, that
+        fits the points better than the best shift (by 0.1 px of capped mean distance, on a
+        sample of 500 of them) and lies more than 2 px from it or needs the turn or scaling;
+        None when there is none. A calibration off by more than the search can fit other
+        edges inside it (a camera turned 0.55 deg, 17 px, read as fitting at (1, 0) with an 8
+        px search; one rolled 1 deg about its axis or moved 10 mm along it, at (0, 0) with a
+        median of 2-3 px): this is what tells. Found by a look at every shift to
         ``max(2 search_px + 8, 48)`` px and by a coarse one (a quarter of the resolution) to
-        half the image and with turns of up to 4 deg, whose best places are searched around
-        at full resolution.
+        half the image, and with turns of up to 4 deg or scalings of up to 3 % (shifts to 64
+        px around), whose best places are searched around at full resolution (to 4.75 deg,
+        3.75 %). Only a place where at least 0.3 of the points land within 2 px of an edge
+        counts (an image that shows few of the steps is not read as off by a place on a few
+        scattered edges).
     better_roll_deg : float
         The turn of the steps' points about the image's principal point (degrees, clockwise
         as the image is shown, u to the right and v down) that goes with
-        :attr:`better_beyond_px` (a camera rolled on its mount: rolled by +1 deg about its
-        optical axis, it reads about -1); 0 when there is none.
+        :attr:`better_beyond_px`: the correction, as the shift is (a camera rolled on its mount:
+        for a ``T_cam_sensor`` that turns the camera frame's points by +1 deg about its z axis,
+        it reads about -1); 0 when there is none.
+    better_scale : float
+        The scaling of the steps' points about the principal point that goes with
+        :attr:`better_beyond_px` (the coarse look tries 0.97-1.03, searched around to
+        0.9625-1.0375, without a turn; 1 when there is none): a camera moved along its axis
+        (by 10 mm at a metre: about 0.99 or 1.01) or a focal length off.
     """
 
     median_px: float
     best_shift_px: tuple[int, int]
     best_median_px: float
     step_points: int
+    near_share: float
     better_beyond_px: tuple[int, int] | None = None
     better_roll_deg: float = 0.0
+    better_scale: float = 1.0
 
     @property
     def off_px(self) -> float:
@@ -73,18 +89,25 @@ class CalibrationCheck:
     @property
     def consistent(self) -> bool:
         """The calibration as given fits within a pixel or two: the best shift is at most 2 px
-        and gains at most half a pixel of median distance, and no shift beyond the search fits
-        better (:attr:`better_beyond_px`)."""
-        return self.off_px <= 2 and self.median_px - self.best_median_px <= 0.5 and self.better_beyond_px is None
+        and gains at most half a pixel of median distance, no shift beyond the search fits
+        better (:attr:`better_beyond_px`), and enough of the steps land near an edge to tell
+        (:attr:`near_share` at least 0.3)."""
+        return (self.off_px <= 2 and self.median_px - self.best_median_px <= 0.5 and self.better_beyond_px is None
+                and self.near_share >= _EVIDENCE)
 
     def summary(self) -> str:
         dx, dy = self.best_shift_px
         head = f"the cloud's depth steps ({self.step_points} points) land a median {self.median_px:.1f} px from the image's edges"
         if self.better_beyond_px is not None:
             bx, by = self.better_beyond_px
-            turned = f" and a turn of {self.better_roll_deg:+.2f} deg about the image's centre" if self.better_roll_deg else ""
-            return (f"{head}: the calibration looks off, by more than the search: the steps fit better after a shift of ({bx:+d}, {by:+d}) px{turned} "
+            turns = [f"a turn of {self.better_roll_deg:+.2f} deg about the principal point"] * bool(self.better_roll_deg)
+            turns += [f"a scaling by {self.better_scale:.4f} about the principal point"] * (self.better_scale != 1)
+            moves = " and ".join([f"a shift of ({bx:+d}, {by:+d}) px"] * ((bx, by) != (0, 0) or not turns) + turns)
+            return (f"{head}: the calibration looks off, by more than the search: the steps fit better after {moves} "
                     f"than at the search's best, ({dx:+d}, {dy:+d}) px (check T_cam_sensor, K and dist; fit_calibration or --fit starts from there)")
+        if self.near_share < _EVIDENCE and self.off_px <= 2 and self.median_px - self.best_median_px <= 0.5:
+            return (f"{head}: only {100 * self.near_share:.0f} % of them within 2 px of an edge, too few to tell whether the calibration fits "
+                    f"(the image shows few of the steps: another light, or DLED's edges)")
         if self.consistent:
             return f"{head}; the calibration fits (best shift ({dx:+d}, {dy:+d}) px, {self.best_median_px:.1f} px)"
         return (f"{head}, {self.best_median_px:.1f} px after a shift of ({dx:+d}, {dy:+d}) px: the calibration looks off "
@@ -187,12 +210,22 @@ def _reach(search_px: int) -> int:
     return max(2 * search_px + 8, 48)
 
 
+#: The least share of the steps' points within 2 px of an edge that tells anything: at a right
+#: calibration 0.55-0.95 on the simulated bins; a place found on a few edges scattered over an
+#: image that shows few (10 %) is not one.
+_EVIDENCE = 0.3
 #: The coarse look's cells (pixels per side).
 _COARSE = 4
 #: Turns of the image about its principal point (a camera rolled on its mount) the coarse look
-#: tries besides none (degrees), each with shifts to ``_ROLL_REACH`` cells around two places.
+#: tries besides none (degrees), and scalings about it (a camera moved along its axis, 1 % per
+#: 10 mm at a metre, or a focal length off), each with shifts to ``_ROLL_REACH`` cells around
+#: two places; their best are searched around at full resolution by the steps below, to 0.75
+#: deg and 0.0075 beyond.
 _ROLLS_DEG = (-4.0, -3.0, -2.0, -1.0, 1.0, 2.0, 3.0, 4.0)
+_SCALES = (0.97, 0.98, 0.99, 1.01, 1.02, 1.03)
 _ROLL_REACH = 16
+_ROLL_STEPS = np.arange(-0.75, 0.76, 0.125)
+_SCALE_STEPS = np.arange(-0.0075, 0.0076, 0.0025)
 
 
 def _coarse_reach(size: int) -> int:
@@ -201,12 +234,13 @@ def _coarse_reach(size: int) -> int:
     return (-(-size // _COARSE) // 2) * _COARSE
 
 
-def _rolled(u: np.ndarray, v: np.ndarray, centre: tuple[float, float], roll_deg: float) -> tuple[np.ndarray, np.ndarray]:
-    """Pixels ``u``, ``v`` turned by ``roll_deg`` about ``centre`` (what rolling the camera by
-    that much about its axis does to the image, distortion aside), rounded."""
-    if roll_deg == 0:
+def _rolled(u: np.ndarray, v: np.ndarray, centre: tuple[float, float], roll_deg: float, scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels ``u``, ``v`` turned by ``roll_deg`` about ``centre`` and scaled about it by
+    ``scale`` (what rolling the camera about its axis, or moving it along it, does to the
+    image, distortion and depth aside), rounded."""
+    if roll_deg == 0 and scale == 1:
         return u, v
-    c, s = np.cos(np.radians(roll_deg)), np.sin(np.radians(roll_deg))
+    c, s = scale * np.cos(np.radians(roll_deg)), scale * np.sin(np.radians(roll_deg))
     x, y = u - centre[0], v - centre[1]
     return np.round(centre[0] + c * x - s * y).astype(np.int64), np.round(centre[1] + s * x + c * y).astype(np.int64)
 
@@ -258,24 +292,24 @@ def _coarse_places(means: np.ndarray, around: tuple[int, int], reach: tuple[int,
     return picked
 
 
-def _coarse_candidates(steps: _Steps, edges: np.ndarray, centre: tuple[float, float]) -> list[tuple[int, int, float]]:
-    """Where (dx, dy px, roll deg) the coarse look finds the steps nearest the image's edges:
-    its 3 best shifts to half the image without a roll, and its 2 best with a roll (each roll of
-    ``_ROLLS_DEG``, shifts to ``_ROLL_REACH`` cells around no shift and, where it lies farther,
-    around the best unrolled one)."""
+def _coarse_candidates(steps: _Steps, edges: np.ndarray, centre: tuple[float, float]) -> list[tuple[int, int, float, float]]:
+    """Where (dx, dy px, roll deg, scale) the coarse look finds the steps nearest the image's
+    edges: its 3 best shifts to half the image without a turn, and its 2 best with a roll of
+    ``_ROLLS_DEG`` or a scale of ``_SCALES`` (shifts to ``_ROLL_REACH`` cells around no shift
+    and, where it lies farther, around the best unturned one)."""
     look = _CoarseLook(edges)
     flat = _coarse_places(look.means(steps.u, steps.v), (0, 0), (look.rx, look.ry), 3)
     best_cell = (flat[0][1] // _COARSE, flat[0][2] // _COARSE)
     # Around the best unrolled place too where it lies outside half the rolled look's reach.
     arounds = [(0, 0)] + ([best_cell] if max(abs(best_cell[0]), abs(best_cell[1])) > _ROLL_REACH // 2 else [])
-    rolled: list[tuple[float, int, int, float]] = []
-    for roll in _ROLLS_DEG:
-        u, v = _rolled(steps.u, steps.v, centre, roll)
+    turned: list[tuple[float, int, int, float, float]] = []
+    for roll, scale in [(r, 1.0) for r in _ROLLS_DEG] + [(0.0, s) for s in _SCALES]:
+        u, v = _rolled(steps.u, steps.v, centre, roll, scale)
         for around in arounds:
             m, dx, dy = _coarse_places(look.means(u, v, around, (_ROLL_REACH, _ROLL_REACH)), around, (_ROLL_REACH, _ROLL_REACH), 1)[0]
-            rolled.append((m, dx, dy, float(roll)))
-    rolled.sort()
-    return [(dx, dy, 0.0) for _, dx, dy in flat] + [(dx, dy, roll) for _, dx, dy, roll in rolled[:2]]
+            turned.append((m, dx, dy, roll, scale))
+    turned.sort()
+    return [(dx, dy, 0.0, 1.0) for _, dx, dy in flat] + [(dx, dy, roll, scale) for _, dx, dy, roll, scale in turned[:2]]
 
 
 def _check(steps: _Steps, image: _ImageEdges, search_px: int, centre: tuple[float, float]) -> CalibrationCheck:
@@ -309,28 +343,31 @@ def _check(steps: _Steps, image: _ImageEdges, search_px: int, centre: tuple[floa
     means = np.stack([padded[(vs + dy + reach)[None, :], columns].mean(axis=1) for dy in offsets])  # (dy, dx)
     dyy, dxx = np.meshgrid(offsets, offsets, indexing="ij")
     i = np.unravel_index(int(np.argmin(np.round(means, 4) + 1e-9 * np.hypot(dxx, dyy))), means.shape)
-    beyond, roll, beyond_mean = (int(dxx[i]), int(dyy[i])), 0.0, float(means[i])
+    beyond, roll, scale, beyond_mean = (int(dxx[i]), int(dyy[i])), 0.0, 1.0, float(means[i])
     # Farther still (to half the image) and with the image turned: the coarse look's best
     # places, each searched around at full resolution on the same sample.
     around_x, around_y = (a.reshape(-1, 1) for a in np.meshgrid(np.arange(-_COARSE, _COARSE + 1), np.arange(-_COARSE, _COARSE + 1)))
-    for cx, cy, r in _coarse_candidates(steps, image.edges, centre):
-        if r == 0 and max(abs(cx), abs(cy)) <= reach - _COARSE:
+    for cx, cy, r, sc in _coarse_candidates(steps, image.edges, centre):
+        if r == 0 and sc == 1 and max(abs(cx), abs(cy)) <= reach - _COARSE:
             continue  # the look above has been there
-        for rr in r + np.arange(-0.5, 0.51, 0.125) if r else (0.0,):
-            ur, vr = _rolled(us, vs, centre, float(rr))
+        turns = [(float(r + d), sc) for d in _ROLL_STEPS] if r else [(0.0, float(sc + d)) for d in _SCALE_STEPS] if sc != 1 else [(0.0, 1.0)]
+        for rr, ss in turns:
+            ur, vr = _rolled(us, vs, centre, rr, ss)
             uu, vv = ur[None, :] + cx + around_x, vr[None, :] + cy + around_y  # (shifts, points)
             inside = (uu >= 0) & (uu < w) & (vv >= 0) & (vv < h)
             place_means = np.where(inside, np.minimum(distance[np.clip(vv, 0, h - 1), np.clip(uu, 0, w - 1)], cap), cap).mean(axis=1)
             j = int(np.argmin(place_means))
             if place_means[j] < beyond_mean - 1e-4:
-                beyond, roll, beyond_mean = (cx + int(around_x[j, 0]), cy + int(around_y[j, 0])), float(rr), float(place_means[j])
-    far = roll != 0 or np.hypot(beyond[0] - best[0], beyond[1] - best[1]) > 2
+                beyond, roll, scale, beyond_mean = (cx + int(around_x[j, 0]), cy + int(around_y[j, 0])), rr, ss, float(place_means[j])
+    far = roll != 0 or abs(scale - 1) > 1e-9 or np.hypot(beyond[0] - best[0], beyond[1] - best[1]) > 2
     # Better by a tenth of a pixel at least (a right fit's capped mean is 1.1-1.3 px, one on
-    # other edges' 1.5-2 or more): not a near tie of a repeating pattern.
-    better = far and beyond_mean < means[best[1] + reach, best[0] + reach] - 0.1
-    as_given = float(np.median(distances_at(0, 0)))
-    return CalibrationCheck(as_given, best, float(np.median(distances_at(*best))), int(len(steps.u)),
-                            beyond if better else None, roll if better else 0.0)
+    # other edges' 1.5-2 or more): not a near tie of a repeating pattern; and on edges enough.
+    ur, vr = _rolled(us, vs, centre, roll, scale)
+    better = (far and beyond_mean < means[best[1] + reach, best[0] + reach] - 0.1
+              and float(np.mean(distances_at(beyond[0], beyond[1], ur, vr) <= 2)) >= _EVIDENCE)
+    at_best = distances_at(*best)
+    return CalibrationCheck(float(np.median(distances_at(0, 0))), best, float(np.median(at_best)), int(len(steps.u)), float(np.mean(at_best <= 2)),
+                            beyond if better else None, roll if better else 0.0, scale if better else 1.0)
 
 
 def check_calibration(
@@ -350,7 +387,7 @@ def check_calibration(
     pixel of ``edges(gray)`` (default: :class:`~ppf_meam.estimator.CannyEdges`) is measured as
     they land and for every integer shift within ``search_px`` pixels, and on a sample of them
     for every shift to ``max(2 search_px + 8, 48)`` px and, at a quarter of the resolution, to
-    half the image and with the image turned by up to 4 deg about its centre
+    half the image and with the image turned by up to 4 deg about its principal point
     (:attr:`CalibrationCheck.better_beyond_px`, :attr:`CalibrationCheck.better_roll_deg`).
     Needs an image that shows edges (under very dark light use ``DLED()`` as ``edges``).
     Raises InvalidInputError for a registered cloud (identity ``T_cam_sensor``, the same grid:
@@ -378,22 +415,28 @@ class CalibrationFit:
     camera_turned_deg : float
         How far it turns the camera (degrees).
     pairs : int
-        Step points paired with an image edge pixel in the last round of the fit.
+        Step points paired with an image edge pixel in the last round of the fit (for a
+        calibration kept as given: those within 2 px of an edge).
     at_search_limit : bool
         The shift the fit started from (:attr:`before`'s best, or its
         :attr:`~CalibrationCheck.better_beyond_px`) lies within 8 px of half the image on an
-        axis, or its turn (:attr:`~CalibrationCheck.better_roll_deg`) at the 4.25 deg or more
-        the check reaches: the camera may be off by more, and the fit catch on other edges.
+        axis, or its turn (:attr:`~CalibrationCheck.better_roll_deg`) at 4.5 deg or more (the
+        check reaches 4.75): the camera may be off by more, and the fit catch on other edges.
     fits : bool
         The fit started inside what the check looks at (not :attr:`at_search_limit`), the fitted
-        calibration reads as fitting (:attr:`CalibrationCheck.consistent`) and its steps land
+        calibration reads as fitting (:attr:`CalibrationCheck.consistent`), its steps land
         a median of at most 1.5 px from the image's edges (or 0.75 of the spacing of the
         cloud's points in the image, where that is more; a right fit lands them 1.0 px away on
-        the simulated bins, whose cloud points land 2 px apart).
+        the simulated bins, whose cloud points land 2 px apart) and at least 0.7 of them within
+        2 px (:attr:`CalibrationCheck.near_share`; right fits 0.81-0.95 there, fits caught on
+        other edges 0.47-0.62). True also for a calibration that reads as fitting as given:
+        it is kept (:attr:`moved_px` 0).
 
     The split of a correction into moving and turning the camera is weakly determined (at a
-    metre, 3 mm across moves the image about as 0.17 deg does); where the points land, which
-    is what boundary points need, is not.
+    metre, 3 mm across moves the image about as 0.17 deg does); where the steps' points land,
+    which is what boundary points need, is not, where they spread over the image (in a small
+    image, a quarter of the bin, a fit has moved the camera 23 mm and landed the cloud's other
+    points 6 px off).
     """
 
     T_cam_sensor: np.ndarray = field(repr=False)
@@ -407,12 +450,15 @@ class CalibrationFit:
     at_search_limit: bool = field(repr=False)
 
     def summary(self, units: str = "mm") -> str:
+        if self.fits and self.after is self.before:
+            return f"{self.before.summary()}: kept as given, nothing to fit"
         head = (f"the fit moves the cloud's depth steps {self.moved_px:.1f} px in the image (the camera {self.camera_moved:.2f} {units} "
                 f"and {self.camera_turned_deg:.2f} deg against T_cam_sensor as given): median {self.before.median_px:.1f} -> {self.after.median_px:.1f} px")
         if self.fits:
             return f"{head}; the fitted calibration fits"
         if self.at_search_limit:
-            return f"{head}; not a fit: the best shift lies at the search's limit, the camera may be off by more (a larger search)"
+            return (f"{head}; not a fit: the check's best place lies at the limit of what it looks at (half the image, a turn of 4.75 deg "
+                    f"about the principal point): the camera may be off by more")
         return f"{head}; the fitted calibration does not fit either"
 
 
@@ -431,46 +477,20 @@ def _camera_centre(T: np.ndarray) -> np.ndarray:
     return -T[:3, :3].T @ T[:3, 3]
 
 
-def fit_calibration(
-    scene: Scene,
-    edges: EdgeDetector | None = None,
-    *,
-    search_px: int = 16,
-    jump_fraction: float = 0.01,
-    rounds: int = 30,
-) -> CalibrationFit:
-    """Fit ``scene``'s ``T_cam_sensor`` so that the cloud's depth steps land on the image's
-    edges (``K`` and ``dist`` are taken as given), for a camera that moved on its mount.
+#: The least share of the steps' points within 2 px of an edge that a fit must leave: right
+#: fits leave 0.81-0.95 on the simulated bins (light A and D), fits caught on other edges
+#: 0.47-0.62.
+_FIT_SHARE = 0.7
 
-    Starts where :func:`check_calibration`'s best shift (or its better shift and turn beyond
-    the search) puts the steps (the camera turned by that many pixels, and rolled), then
-    alternates pairing
-    each step point with the nearest image edge pixel (pairs farther than a bound that shrinks from ``search_px`` to 2 px left out: steps
-    the image does not show) and OpenCV's ``solvePnP`` (Levenberg-Marquardt from the current
-    pose) on the pairs, for up to ``rounds`` rounds or until the pose stops moving. Arguments
-    and errors as :func:`check_calibration`'s; the result's :attr:`CalibrationFit.after` is
-    the check of the fitted calibration."""
-    _validated(scene, search_px, jump_fraction)
-    whole(rounds, "rounds", 1, 1000)
-    image = _image_edges(scene, edges)
-    step_points = _step_points(scene, jump_fraction)
-    steps = _landing(scene, step_points, scene.T_cam_sensor)
-    before = _check(steps, image, search_px, _principal_point(scene))
-    K, dist = scene.K, scene.dist
+
+def _fit_from(points: np.ndarray, rvec: np.ndarray, tvec: np.ndarray, image: _ImageEdges, nearest: np.ndarray, K: np.ndarray, dist: np.ndarray,
+              search_px: int, rounds: int) -> tuple[np.ndarray, np.ndarray, int, float]:
+    """Rounds of pairing the step ``points`` that land in the image with their nearest edge
+    pixel (farther than a bound shrinking from ``search_px`` to 2 px: left out) and
+    ``solvePnP`` on the pairs, from the pose (``rvec``, ``tvec``): the pose, the last round's
+    pairs and their share of the points that landed in the image."""
     h, w = image.distance.shape
-    T_given = scene.T_cam_sensor
-    # The best shift (beyond the search where one fits better) as a small turn of the camera:
-    # turning by (-dy / fy, dx / fx, 0) rad moves a point's image by about (dx, dy) px.
-    # A turn of the image about its principal point is a roll of the camera about its axis.
-    dx, dy = before.better_beyond_px or before.best_shift_px
-    turn, _ = cv2.Rodrigues(np.array([-dy / K[1, 1], dx / K[0, 0], np.radians(before.better_roll_deg)]))
-    rvec, _ = cv2.Rodrigues(turn @ T_given[:3, :3])
-    tvec = (turn @ T_given[:3, 3]).reshape(3, 1)
-    # All the steps' points, not only those that land in the image as given: for a camera
-    # turned far, those that come into the image as the fit goes on pin it on their side too.
-    points = step_points
-    nearest = image.nearest()
-    pairs = 0
+    pairs, share = 0, 0.0
     for i in range(rounds):
         bound = max(2.0, search_px / 2.0 ** (i / 2))
         front = points @ cv2.Rodrigues(rvec)[0][2] + tvec[2, 0] > 0
@@ -479,7 +499,7 @@ def fit_calibration(
         inside = front & (pix[:, 0] >= 0) & (pix[:, 0] < w) & (pix[:, 1] >= 0) & (pix[:, 1] < h)
         keep = np.zeros(len(points), bool)
         keep[inside] = image.distance[pix[inside, 1], pix[inside, 0]] <= bound
-        pairs = int(keep.sum())
+        pairs, share = int(keep.sum()), float(keep.sum() / max(1, inside.sum()))
         if pairs < 50:
             break
         target = np.divmod(nearest[pix[keep, 1], pix[keep, 0]], w)
@@ -491,6 +511,61 @@ def fit_calibration(
         rvec, tvec = r_new, t_new
         if step < 0.01 and bound <= 2.0:  # the pose moves the image by under 0.01 px
             break
+    return rvec, tvec, pairs, share
+
+
+def fit_calibration(
+    scene: Scene,
+    edges: EdgeDetector | None = None,
+    *,
+    search_px: int = 16,
+    jump_fraction: float = 0.01,
+    rounds: int = 30,
+) -> CalibrationFit:
+    """Fit ``scene``'s ``T_cam_sensor`` so that the cloud's depth steps land on the image's
+    edges (``K`` and ``dist`` are taken as given), for a camera that moved on its mount.
+
+    A calibration that the check reads as fitting is kept as given. Otherwise the fit starts
+    where :func:`check_calibration`'s best shift (or its better shift and turn beyond the
+    search) puts the steps (the camera turned by that many pixels, and rolled), and from the
+    calibration as given; from each, rounds of pairing each step point that lands in the image
+    with the nearest image edge pixel (pairs farther than a bound that shrinks from
+    ``search_px`` to 2 px left out: steps the image does not show) and OpenCV's ``solvePnP``
+    (Levenberg-Marquardt from the current pose) on the pairs, for up to ``rounds`` rounds or
+    until the pose stops moving; the one that leaves more of the steps on edges is kept.
+    Arguments and errors as :func:`check_calibration`'s; the result's
+    :attr:`CalibrationFit.after` is the check of the fitted calibration."""
+    _validated(scene, search_px, jump_fraction)
+    whole(rounds, "rounds", 1, 1000)
+    image = _image_edges(scene, edges)
+    step_points = _step_points(scene, jump_fraction)
+    steps = _landing(scene, step_points, scene.T_cam_sensor)
+    before = _check(steps, image, search_px, _principal_point(scene))
+    K, dist = scene.K, scene.dist
+    h, w = image.distance.shape
+    T_given = scene.T_cam_sensor
+    if before.consistent:
+        # Nothing to fit: a fit lands the points within about a pixel of a right calibration
+        # (0.8-1.2 px on the simulated bins), no closer than the check's own 2 px.
+        return CalibrationFit(T_given.copy(), before, before, 0.0, 0.0, 0.0, int(round(before.near_share * before.step_points)), True, False)
+    # The best shift (beyond the search where one fits better) as a small turn of the camera:
+    # turning by (-dy / fy, dx / fx, 0) rad moves a point's image by about (dx, dy) px; a turn
+    # of the image about its principal point is a roll of the camera about its axis (the
+    # check turns the image first, then shifts it).
+    dx, dy = before.better_beyond_px or before.best_shift_px
+    shift, _ = cv2.Rodrigues(np.array([-dy / K[1, 1], dx / K[0, 0], 0.0]))
+    roll, _ = cv2.Rodrigues(np.array([0.0, 0.0, np.radians(before.better_roll_deg)]))
+    turn = shift @ roll
+    starts = [(cv2.Rodrigues(turn @ T_given[:3, :3])[0], (turn @ T_given[:3, 3]).reshape(3, 1))]
+    if (dx, dy) != (0, 0) or before.better_roll_deg:
+        # And from the calibration as given: a camera moved along its axis (the image scaled
+        # about its centre) has no best shift, and a fit from one can settle on other edges.
+        starts.append((cv2.Rodrigues(T_given[:3, :3])[0], T_given[:3, 3].reshape(3, 1).copy()))
+    # All the steps' points, not only those that land in the image as given: for a camera
+    # turned far, those that come into the image as the fit goes on pin it on their side too.
+    nearest = image.nearest()
+    fitted = [_fit_from(step_points, rvec, tvec, image, nearest, K, dist, search_px, rounds) for rvec, tvec in starts]
+    rvec, tvec, pairs, _ = max(fitted, key=lambda f: f[3])  # the most of the steps on edges
     T = np.eye(4)
     T[:3, :3] = cv2.Rodrigues(rvec)[0]
     T[:3, 3] = tvec.reshape(3)
@@ -498,9 +573,10 @@ def fit_calibration(
     moved_px = float(np.linalg.norm(_landing_moves(scene, steps.points, T_given, T), axis=1).mean())
     turned = np.degrees(np.linalg.norm(cv2.Rodrigues(T[:3, :3] @ T_given[:3, :3].T)[0]))
     spacing_px = max(scene.image.shape[0] / scene.cloud.shape[0], scene.image.shape[1] / scene.cloud.shape[1])
-    # The coarse look saw two cells short of half the image, and turns to 4 deg (searched
-    # around to 4.5).
+    # The coarse look saw two cells short of half the image, turns to 4 deg (searched around
+    # to 4.75) and scales to 3 % (to 3.75 %).
     at_limit = (abs(dx) >= _coarse_reach(w) - 2 * _COARSE or abs(dy) >= _coarse_reach(h) - 2 * _COARSE
-                or abs(before.better_roll_deg) >= max(_ROLLS_DEG) + 0.25)
-    fits = not at_limit and after.consistent and after.median_px <= max(1.5, 0.75 * spacing_px)
+                or abs(before.better_roll_deg) >= max(_ROLLS_DEG) + 0.5 or abs(before.better_scale - 1) >= max(_SCALES) - 1 + 0.005)
+    fits = (not at_limit and after.consistent and after.median_px <= max(1.5, 0.75 * spacing_px)
+            and after.near_share >= _FIT_SHARE)
     return CalibrationFit(T, before, after, moved_px, float(np.linalg.norm(_camera_centre(T) - _camera_centre(T_given))), float(turned), pairs, fits, at_limit)
