@@ -120,7 +120,9 @@ def test_a_camera_turned_far_is_told_and_fitted_back(capture, turn_deg, shift_px
     off = _moved(scene, (0.0, 0.0, 0.0), turn_deg)
     check = check_calibration(off)
     assert not check.consistent and check.better_beyond_px is not None, check
-    assert abs(check.better_beyond_px[0] - shift_px) <= 2 and abs(check.better_beyond_px[1]) <= 1 and check.better_roll_deg == 0, check
+    # (A turn is not quite a shift in the image: a touch of roll and scaling may go with it.)
+    assert abs(check.better_beyond_px[0] - shift_px) <= 2 and abs(check.better_beyond_px[1]) <= 1, check
+    assert abs(check.better_roll_deg) <= 0.25 and abs(check.better_scale - 1) <= 0.01, check
     fit = fit_calibration(off)
     assert fit.fits and _landing_apart_px(scene, fit.T_cam_sensor) < 1.2, fit
 
@@ -152,6 +154,20 @@ def test_a_camera_moved_along_its_axis_is_told_and_fitted_back(capture, dz_mm):
     assert "a scaling by" in check.summary()
     fit = fit_calibration(off)
     assert fit.fits and _landing_apart_px(scene, fit.T_cam_sensor) < 1.2, fit
+    assert "focal length" in fit.summary()
+
+
+def test_a_focal_length_off_reads_as_a_scaling_and_the_fit_says_it_cannot_tell(capture):
+    # K's focal length 2 % short scales the image as a camera moved along its axis does: the
+    # fit of T_cam_sensor lands the steps, and says that K may be what is off.
+    scene = capture[1]
+    K = scene.K.copy()
+    K[0, 0] *= 0.98
+    K[1, 1] *= 0.98
+    short = replace(scene, K=K)
+    check = check_calibration(short)
+    assert not check.consistent and abs(check.better_scale - 1 / 0.98) <= 0.01, check
+    assert "K's focal length is off" in fit_calibration(short).summary()
 
 
 def test_a_camera_beyond_the_checks_reach_is_off_and_not_fitted(capture):

@@ -347,10 +347,11 @@ def _check(steps: _Steps, image: _ImageEdges, search_px: int, centre: tuple[floa
     # Farther still (to half the image) and with the image turned: the coarse look's best
     # places, each searched around at full resolution on the same sample.
     around_x, around_y = (a.reshape(-1, 1) for a in np.meshgrid(np.arange(-_COARSE, _COARSE + 1), np.arange(-_COARSE, _COARSE + 1)))
-    for cx, cy, r, sc in _coarse_candidates(steps, image.edges, centre):
-        if r == 0 and sc == 1 and max(abs(cx), abs(cy)) <= reach - _COARSE:
-            continue  # the look above has been there
-        turns = [(float(r + d), sc) for d in _ROLL_STEPS] if r else [(0.0, float(sc + d)) for d in _SCALE_STEPS] if sc != 1 else [(0.0, 1.0)]
+
+    def search_around(cx: int, cy: int, turns: list[tuple[float, float]]) -> None:
+        """Every shift within _COARSE px of (cx, cy) with each (roll, scale) of ``turns``;
+        keeps the best in ``beyond``, ``roll``, ``scale``, ``beyond_mean``."""
+        nonlocal beyond, roll, scale, beyond_mean
         for rr, ss in turns:
             ur, vr = _rolled(us, vs, centre, rr, ss)
             uu, vv = ur[None, :] + cx + around_x, vr[None, :] + cy + around_y  # (shifts, points)
@@ -359,10 +360,21 @@ def _check(steps: _Steps, image: _ImageEdges, search_px: int, centre: tuple[floa
             j = int(np.argmin(place_means))
             if place_means[j] < beyond_mean - 1e-4:
                 beyond, roll, scale, beyond_mean = (cx + int(around_x[j, 0]), cy + int(around_y[j, 0])), rr, ss, float(place_means[j])
-    far = roll != 0 or abs(scale - 1) > 1e-9 or np.hypot(beyond[0] - best[0], beyond[1] - best[1]) > 2
+
+    for cx, cy, r, sc in _coarse_candidates(steps, image.edges, centre):
+        if r == 0 and sc == 1 and max(abs(cx), abs(cy)) <= reach - _COARSE:
+            continue  # the look above has been there
+        search_around(cx, cy, [(float(r + d), sc) for d in _ROLL_STEPS] if r else [(0.0, float(sc + d)) for d in _SCALE_STEPS] if sc != 1 else [(0.0, 1.0)])
+    # Polished together (the coarse look tries a roll and a scaling one at a time, a camera
+    # can be both rolled and moved along its axis): the scaling at the best place's roll, then
+    # the roll at that scaling.
+    search_around(*beyond, [(roll, float(scale + d)) for d in np.arange(-0.03, 0.0301, 0.0025)])
+    search_around(*beyond, [(float(roll + d), scale) for d in np.arange(-0.25, 0.26, 0.125)])
+    # Far from the search's best: somewhere more than 2 px from where the best puts the points.
+    ur, vr = _rolled(us, vs, centre, roll, scale)
+    far = float(np.max(np.hypot(ur + beyond[0] - us - best[0], vr + beyond[1] - vs - best[1]))) > 2
     # Better by a tenth of a pixel at least (a right fit's capped mean is 1.1-1.3 px, one on
     # other edges' 1.5-2 or more): not a near tie of a repeating pattern; and on edges enough.
-    ur, vr = _rolled(us, vs, centre, roll, scale)
     better = (far and beyond_mean < means[best[1] + reach, best[0] + reach] - 0.1
               and float(np.mean(distances_at(beyond[0], beyond[1], ur, vr) <= 2)) >= _EVIDENCE)
     at_best = distances_at(*best)
@@ -387,8 +399,9 @@ def check_calibration(
     pixel of ``edges(gray)`` (default: :class:`~ppf_meam.estimator.CannyEdges`) is measured as
     they land and for every integer shift within ``search_px`` pixels, and on a sample of them
     for every shift to ``max(2 search_px + 8, 48)`` px and, at a quarter of the resolution, to
-    half the image and with the image turned by up to 4 deg about its principal point
-    (:attr:`CalibrationCheck.better_beyond_px`, :attr:`CalibrationCheck.better_roll_deg`).
+    half the image and with the image turned by up to 4 deg or scaled by up to 3 % about its
+    principal point (:attr:`CalibrationCheck.better_beyond_px`,
+    :attr:`CalibrationCheck.better_roll_deg`, :attr:`CalibrationCheck.better_scale`).
     Needs an image that shows edges (under very dark light use ``DLED()`` as ``edges``).
     Raises InvalidInputError for a registered cloud (identity ``T_cam_sensor``, the same grid:
     there is nothing to check) or when too few steps land in the image."""
@@ -416,12 +429,13 @@ class CalibrationFit:
         How far it turns the camera (degrees).
     pairs : int
         Step points paired with an image edge pixel in the last round of the fit (for a
-        calibration kept as given: those within 2 px of an edge).
+        calibration kept as given: those within 2 px of an edge at the check's best shift).
     at_search_limit : bool
         The shift the fit started from (:attr:`before`'s best, or its
         :attr:`~CalibrationCheck.better_beyond_px`) lies within 8 px of half the image on an
-        axis, or its turn (:attr:`~CalibrationCheck.better_roll_deg`) at 4.5 deg or more (the
-        check reaches 4.75): the camera may be off by more, and the fit catch on other edges.
+        axis, its turn (:attr:`~CalibrationCheck.better_roll_deg`) at 4.5 deg or more (the
+        check reaches 4.75) or its scaling (:attr:`~CalibrationCheck.better_scale`) 3.5 % or
+        more from 1: the camera may be off by more, and the fit catch on other edges.
     fits : bool
         The fit started inside what the check looks at (not :attr:`at_search_limit`), the fitted
         calibration reads as fitting (:attr:`CalibrationCheck.consistent`), its steps land
@@ -450,10 +464,14 @@ class CalibrationFit:
     at_search_limit: bool = field(repr=False)
 
     def summary(self, units: str = "mm") -> str:
-        if self.fits and self.after is self.before:
+        if self.fits and self.moved_px == 0 and self.after == self.before:
             return f"{self.before.summary()}: kept as given, nothing to fit"
         head = (f"the fit moves the cloud's depth steps {self.moved_px:.1f} px in the image (the camera {self.camera_moved:.2f} {units} "
                 f"and {self.camera_turned_deg:.2f} deg against T_cam_sensor as given): median {self.before.median_px:.1f} -> {self.after.median_px:.1f} px")
+        if self.fits and self.before.better_scale != 1:
+            return (f"{head}; the fitted calibration fits, but the steps were scaled in the image ({self.before.better_scale:.4f}): "
+                    f"if the camera did not move along its axis, K's focal length is off, which a fit of T_cam_sensor cannot put right "
+                    f"(the steps land, the rest of the cloud may not: check K)")
         if self.fits:
             return f"{head}; the fitted calibration fits"
         if self.at_search_limit:
@@ -488,18 +506,23 @@ def _fit_from(points: np.ndarray, rvec: np.ndarray, tvec: np.ndarray, image: _Im
     """Rounds of pairing the step ``points`` that land in the image with their nearest edge
     pixel (farther than a bound shrinking from ``search_px`` to 2 px: left out) and
     ``solvePnP`` on the pairs, from the pose (``rvec``, ``tvec``): the pose, the last round's
-    pairs and their share of the points that landed in the image."""
+    pairs, and how many of the points land within 2 px of an edge at the pose."""
     h, w = image.distance.shape
-    pairs, share = 0, 0.0
-    for i in range(rounds):
-        bound = max(2.0, search_px / 2.0 ** (i / 2))
+
+    def near(bound: float) -> tuple[np.ndarray, np.ndarray]:
+        """The points within ``bound`` px of an edge at the pose, and their pixels."""
         front = points @ cv2.Rodrigues(rvec)[0][2] + tvec[2, 0] > 0
         uv, _ = cv2.projectPoints(points.reshape(-1, 1, 3), rvec, tvec, K, dist)
         pix = np.round(uv.reshape(-1, 2)).astype(np.int64)
         inside = front & (pix[:, 0] >= 0) & (pix[:, 0] < w) & (pix[:, 1] >= 0) & (pix[:, 1] < h)
         keep = np.zeros(len(points), bool)
         keep[inside] = image.distance[pix[inside, 1], pix[inside, 0]] <= bound
-        pairs, share = int(keep.sum()), float(keep.sum() / max(1, inside.sum()))
+        return keep, pix
+
+    pairs = 0
+    for i in range(rounds):
+        keep, pix = near(max(2.0, search_px / 2.0 ** (i / 2)))
+        pairs = int(keep.sum())
         if pairs < 50:
             break
         target = np.divmod(nearest[pix[keep, 1], pix[keep, 0]], w)
@@ -509,9 +532,9 @@ def _fit_from(points: np.ndarray, rvec: np.ndarray, tvec: np.ndarray, image: _Im
             break
         step = float(np.linalg.norm(r_new - rvec)) * K[0, 0] + float(np.linalg.norm(t_new - tvec)) * K[0, 0] / float(np.median(points[:, 2]))
         rvec, tvec = r_new, t_new
-        if step < 0.01 and bound <= 2.0:  # the pose moves the image by under 0.01 px
+        if step < 0.01 and search_px / 2.0 ** (i / 2) <= 2.0:  # the pose moves the image by under 0.01 px
             break
-    return rvec, tvec, pairs, share
+    return rvec, tvec, pairs, int(near(2.0)[0].sum())
 
 
 def fit_calibration(
@@ -527,14 +550,17 @@ def fit_calibration(
 
     A calibration that the check reads as fitting is kept as given. Otherwise the fit starts
     where :func:`check_calibration`'s best shift (or its better shift and turn beyond the
-    search) puts the steps (the camera turned by that many pixels, and rolled), and from the
-    calibration as given; from each, rounds of pairing each step point that lands in the image
+    search) puts the steps (the camera turned by that many pixels, rolled, and moved along its
+    axis for a scaling), and from the calibration as given; from each, rounds of pairing each step point that lands in the image
     with the nearest image edge pixel (pairs farther than a bound that shrinks from
     ``search_px`` to 2 px left out: steps the image does not show) and OpenCV's ``solvePnP``
     (Levenberg-Marquardt from the current pose) on the pairs, for up to ``rounds`` rounds or
     until the pose stops moving; the one that leaves more of the steps on edges is kept.
     Arguments and errors as :func:`check_calibration`'s; the result's
-    :attr:`CalibrationFit.after` is the check of the fitted calibration."""
+    :attr:`CalibrationFit.after` is the check of the fitted calibration. A scaling of the
+    steps in the image may be a focal length off in ``K`` rather than a camera moved along its
+    axis: the fit moves the camera and lands the steps, not the rest of the cloud (a focal
+    length 2 % short: the steps within a pixel, the cloud 2-3 px off); the summary says so."""
     _validated(scene, search_px, jump_fraction)
     whole(rounds, "rounds", 1, 1000)
     image = _image_edges(scene, edges)
@@ -548,24 +574,31 @@ def fit_calibration(
         # Nothing to fit: a fit lands the points within about a pixel of a right calibration
         # (0.8-1.2 px on the simulated bins), no closer than the check's own 2 px.
         return CalibrationFit(T_given.copy(), before, before, 0.0, 0.0, 0.0, int(round(before.near_share * before.step_points)), True, False)
-    # The best shift (beyond the search where one fits better) as a small turn of the camera:
-    # turning by (-dy / fy, dx / fx, 0) rad moves a point's image by about (dx, dy) px; a turn
-    # of the image about its principal point is a roll of the camera about its axis (the
-    # check turns the image first, then shifts it).
+    # The check's place as a small move of the camera: turning it by (-dy / fy, dx / fx, 0)
+    # rad moves a point's image by about (dx, dy) px; a turn of the image about its principal
+    # point is a roll about its axis (the check turns the image first, then shifts it); a
+    # scaling by s, a move along the axis by (1 - 1 / s) of the steps' median depth, where it
+    # moves the points more than the shift does (with a far shift it is the turn's
+    # perspective: a camera turned 6 deg reads a scaling of 0.9925).
     dx, dy = before.better_beyond_px or before.best_shift_px
     shift, _ = cv2.Rodrigues(np.array([-dy / K[1, 1], dx / K[0, 0], 0.0]))
     roll, _ = cv2.Rodrigues(np.array([0.0, 0.0, np.radians(before.better_roll_deg)]))
     turn = shift @ roll
-    starts = [(cv2.Rodrigues(turn @ T_given[:3, :3])[0], (turn @ T_given[:3, 3]).reshape(3, 1))]
-    if (dx, dy) != (0, 0) or before.better_roll_deg:
-        # And from the calibration as given: a camera moved along its axis (the image scaled
-        # about its centre) has no best shift, and a fit from one can settle on other edges.
+    depth = float(np.median(steps.points @ T_given[2, :3] + T_given[2, 3]))
+    start_t = (turn @ T_given[:3, 3]).reshape(3, 1)
+    corner = float(np.hypot(max(K[0, 2], w - K[0, 2]), max(K[1, 2], h - K[1, 2])))
+    if abs(before.better_scale - 1) * corner > np.hypot(dx, dy):
+        start_t[2, 0] += depth * (1 / before.better_scale - 1)
+    starts = [(cv2.Rodrigues(turn @ T_given[:3, :3])[0], start_t)]
+    if (dx, dy) != (0, 0) or before.better_roll_deg or before.better_scale != 1:
+        # And from the calibration as given: a fit from a best shift that means nothing (a
+        # camera moved in a way the check does not try) can settle on other edges.
         starts.append((cv2.Rodrigues(T_given[:3, :3])[0], T_given[:3, 3].reshape(3, 1).copy()))
     # All the steps' points, not only those that land in the image as given: for a camera
     # turned far, those that come into the image as the fit goes on pin it on their side too.
     nearest = image.nearest()
     fitted = [_fit_from(step_points, rvec, tvec, image, nearest, K, dist, search_px, rounds) for rvec, tvec in starts]
-    rvec, tvec, pairs, _ = max(fitted, key=lambda f: f[3])  # the most of the steps on edges
+    rvec, tvec, pairs, _ = max(fitted, key=lambda f: f[3])  # the most of the steps within 2 px of an edge
     T = np.eye(4)
     T[:3, :3] = cv2.Rodrigues(rvec)[0]
     T[:3, 3] = tvec.reshape(3)
@@ -574,9 +607,10 @@ def fit_calibration(
     turned = np.degrees(np.linalg.norm(cv2.Rodrigues(T[:3, :3] @ T_given[:3, :3].T)[0]))
     spacing_px = max(scene.image.shape[0] / scene.cloud.shape[0], scene.image.shape[1] / scene.cloud.shape[1])
     # The coarse look saw two cells short of half the image, turns to 4 deg (searched around
-    # to 4.75) and scales to 3 % (to 3.75 %).
+    # to 4.75) and scalings to 3 % (to 3.75 %; the polish can go 3 % beyond a place, but a
+    # scaling so far is not trusted).
     at_limit = (abs(dx) >= _coarse_reach(w) - 2 * _COARSE or abs(dy) >= _coarse_reach(h) - 2 * _COARSE
-                or abs(before.better_roll_deg) >= max(_ROLLS_DEG) + 0.5 or abs(before.better_scale - 1) >= max(_SCALES) - 1 + 0.005)
+                or abs(before.better_roll_deg) >= max(_ROLLS_DEG) + 0.5 or round(abs(before.better_scale - 1), 6) >= 0.035)
     fits = (not at_limit and after.consistent and after.median_px <= max(1.5, 0.75 * spacing_px)
             and after.near_share >= _FIT_SHARE)
     return CalibrationFit(T, before, after, moved_px, float(np.linalg.norm(_camera_centre(T) - _camera_centre(T_given))), float(turned), pairs, fits, at_limit)
