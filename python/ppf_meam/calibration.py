@@ -56,7 +56,7 @@ class CalibrationCheck:
         ``max(2 search_px + 8, 48)`` px and by a coarse one (a quarter of the resolution) to
         half the image, and with turns of up to 4 deg or scalings of up to 3 % (shifts to 64
         px around), whose best places are searched around at full resolution (to 4.75 deg,
-        3.75 %). Only a place where at least 0.3 of the points land within 2 px of an edge
+        3.75 %; the best one's scaling and turn then polished, to 3 % and 0.25 deg more). Only a place where at least 0.3 of the points land within 2 px of an edge
         counts (an image that shows few of the steps is not read as off by a place on a few
         scattered edges).
     better_roll_deg : float
@@ -68,7 +68,8 @@ class CalibrationCheck:
     better_scale : float
         The scaling of the steps' points about the principal point that goes with
         :attr:`better_beyond_px` (the coarse look tries 0.97-1.03, searched around to
-        0.9625-1.0375, without a turn; 1 when there is none): a camera moved along its axis
+        0.9625-1.0375, without a turn, and the best place's polished by up to 3 % more; 1 when
+        there is none): a camera moved along its axis
         (by 10 mm at a metre: about 0.99 or 1.01) or a focal length off.
     """
 
@@ -434,8 +435,9 @@ class CalibrationFit:
         The shift the fit started from (:attr:`before`'s best, or its
         :attr:`~CalibrationCheck.better_beyond_px`) lies within 8 px of half the image on an
         axis, its turn (:attr:`~CalibrationCheck.better_roll_deg`) at 4.5 deg or more (the
-        check reaches 4.75) or its scaling (:attr:`~CalibrationCheck.better_scale`) 3.5 % or
-        more from 1: the camera may be off by more, and the fit catch on other edges.
+        look tries 4, searched around and polished to 5) or its scaling
+        (:attr:`~CalibrationCheck.better_scale`) 3.5 % or more from 1: the camera may be off
+        by more, and the fit catch on other edges.
     fits : bool
         The fit started inside what the check looks at (not :attr:`at_search_limit`), the fitted
         calibration reads as fitting (:attr:`CalibrationCheck.consistent`), its steps land
@@ -475,8 +477,8 @@ class CalibrationFit:
         if self.fits:
             return f"{head}; the fitted calibration fits"
         if self.at_search_limit:
-            return (f"{head}; not a fit: the check's best place lies at the limit of what it looks at (half the image, a turn of 4.75 deg "
-                    f"about the principal point): the camera may be off by more")
+            return (f"{head}; not a fit: the check's best place lies at the limit of what it looks at (half the image, a turn of 4.5 deg "
+                    f"or a scaling of 3.5 % about the principal point): the camera may be off by more")
         return f"{head}; the fitted calibration does not fit either"
 
 
@@ -606,9 +608,8 @@ def fit_calibration(
     moved_px = float(np.linalg.norm(_landing_moves(scene, steps.points, T_given, T), axis=1).mean())
     turned = np.degrees(np.linalg.norm(cv2.Rodrigues(T[:3, :3] @ T_given[:3, :3].T)[0]))
     spacing_px = max(scene.image.shape[0] / scene.cloud.shape[0], scene.image.shape[1] / scene.cloud.shape[1])
-    # The coarse look saw two cells short of half the image, turns to 4 deg (searched around
-    # to 4.75) and scalings to 3 % (to 3.75 %; the polish can go 3 % beyond a place, but a
-    # scaling so far is not trusted).
+    # The coarse look saw two cells short of half the image, turns to 4 deg and scalings to
+    # 3 % (searched around and polished a little farther, where a place is not trusted).
     at_limit = (abs(dx) >= _coarse_reach(w) - 2 * _COARSE or abs(dy) >= _coarse_reach(h) - 2 * _COARSE
                 or abs(before.better_roll_deg) >= max(_ROLLS_DEG) + 0.5 or round(abs(before.better_scale - 1), 6) >= 0.035)
     fits = (not at_limit and after.consistent and after.median_px <= max(1.5, 0.75 * spacing_px)
