@@ -248,8 +248,9 @@ def _rolled(u: np.ndarray, v: np.ndarray, centre: tuple[float, float], roll_deg:
 
 class _CoarseLook:
     """The image's edges at a quarter of the resolution: the capped distance (cells) to the
-    nearest edge cell, padded by half the image with the cap, so that the steps' count per
-    cell correlated with it (``cv2.matchTemplate``) gives the mean distance at every shift at
+    nearest edge cell, padded with the cap by half the image and the turned looks' reach (so
+    every window :meth:`means` takes lies inside), so that the steps' count per cell
+    correlated with it (``cv2.matchTemplate``) gives the mean distance at every shift at
     once."""
 
     cap = 4.0  # cells: beyond that every distance weighs the same
@@ -263,20 +264,20 @@ class _CoarseLook:
         cells = np.asarray(grid.reshape(self.rows, f, self.cols, f).any(axis=(1, 3)))
         distance = np.minimum(cv2.distanceTransform((~cells).astype(np.uint8), cv2.DIST_L2, 5), np.float32(self.cap))
         self.ry, self.rx = _coarse_reach(h) // f, _coarse_reach(w) // f
-        self.padded = cv2.copyMakeBorder(distance, self.ry, self.ry, self.rx, self.rx, cv2.BORDER_CONSTANT, value=self.cap)
+        self.margin_y, self.margin_x = self.ry + _ROLL_REACH, self.rx + _ROLL_REACH
+        self.padded = cv2.copyMakeBorder(distance, self.margin_y, self.margin_y, self.margin_x, self.margin_x, cv2.BORDER_CONSTANT, value=self.cap)
 
     def means(self, u: np.ndarray, v: np.ndarray, around: tuple[int, int] = (0, 0), reach: tuple[int, int] | None = None) -> np.ndarray:
         """(2 reach_y + 1, 2 reach_x + 1): the mean capped distance (cells) of the pixels
-        ``u``, ``v`` shifted by ``around`` (dx, dy cells) and each shift to ``reach``
-        (reach_x, reach_y cells; default: half the image)."""
+        ``u``, ``v`` shifted by ``around`` (dx, dy cells, at most half the image) and each
+        shift to ``reach`` (reach_x, reach_y cells: half the image, the default, or at most
+        ``_ROLL_REACH``)."""
         f = _COARSE
         inside = (u >= 0) & (v >= 0) & (u < self.cols * f) & (v < self.rows * f)
         counts = np.bincount((v[inside] // f) * self.cols + u[inside] // f, minlength=self.rows * self.cols).astype(np.float32).reshape(self.rows, self.cols)
         rx, ry = reach or (self.rx, self.ry)
-        y0, x0 = self.ry + around[1] - ry, self.rx + around[0] - rx
-        window = self.padded[max(0, y0):y0 + self.rows + 2 * ry, max(0, x0):x0 + self.cols + 2 * rx]
-        window = cv2.copyMakeBorder(window, max(0, -y0), 2 * ry + self.rows - window.shape[0] - max(0, -y0),
-                                    max(0, -x0), 2 * rx + self.cols - window.shape[1] - max(0, -x0), cv2.BORDER_CONSTANT, value=self.cap)
+        y0, x0 = self.margin_y + around[1] - ry, self.margin_x + around[0] - rx
+        window = self.padded[y0:y0 + self.rows + 2 * ry, x0:x0 + self.cols + 2 * rx]
         # A point that left the image counts as the cap, as in the fine look.
         return (cv2.matchTemplate(window, counts, cv2.TM_CCORR) + self.cap * float((~inside).sum())) / len(u)
 
@@ -363,9 +364,12 @@ def _check(steps: _Steps, image: _ImageEdges, search_px: int, centre: tuple[floa
                 beyond, roll, scale, beyond_mean = (cx + int(around_x[j, 0]), cy + int(around_y[j, 0])), rr, ss, float(place_means[j])
 
     for cx, cy, r, sc in _coarse_candidates(steps, image.edges, centre):
-        if r == 0 and sc == 1 and max(abs(cx), abs(cy)) <= reach - _COARSE:
-            continue  # the look above has been there
-        search_around(cx, cy, [(float(r + d), sc) for d in _ROLL_STEPS] if r else [(0.0, float(sc + d)) for d in _SCALE_STEPS] if sc != 1 else [(0.0, 1.0)])
+        if r:
+            search_around(cx, cy, [(float(r + d), sc) for d in _ROLL_STEPS])
+        elif sc != 1:
+            search_around(cx, cy, [(0.0, float(sc + d)) for d in _SCALE_STEPS])
+        elif max(abs(cx), abs(cy)) > reach - _COARSE:  # nearer, the look above has been there
+            search_around(cx, cy, [(0.0, 1.0)])
     # Polished together (the coarse look tries a roll and a scaling one at a time, a camera
     # can be both rolled and moved along its axis): the scaling at the best place's roll, then
     # the roll at that scaling.
