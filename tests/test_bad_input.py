@@ -344,6 +344,67 @@ def test_a_cloud_too_sparse_for_normals_finds_nothing_rather_than_failing(small_
     sparse = _patch_scene(cloud=sparse.cloud * np.array([4, 4, 1], np.float32))
     result = est.estimate(sparse)
     assert len(result) == 0 and result.poses_sensor.shape == (0, 4, 4)
+    assert "too far apart for surface normals" in result.empty_reason and result.to_json()["empty_reason"] == result.empty_reason
+    # One that voted has no reason to give.
+    assert est.estimate(_patch_scene()).empty_reason is None
+
+
+def test_a_region_of_interest_that_holds_no_point_says_so(small_estimator):
+    from ppf_meam.estimator import RegionOfInterest
+
+    _, _, est = small_estimator
+    T = np.eye(4)
+    T[2, 3] = 0.49  # metres: the box lies by the sensor, no cloud point in it
+    result = est.estimate(_patch_scene(roi=RegionOfInterest(T, np.full(3, 0.2))))
+    assert len(result) == 0 and "no cloud point lies in the region of interest" in result.empty_reason
+
+
+def test_a_cloud_in_another_unit_than_it_says_is_refused(small_estimator):
+    _, _, est = small_estimator
+    scene = _patch_scene()
+    for factor, unit in ((1e-3, "metres read as mm"), (1e4, "micrometres read as mm")):
+        with pytest.raises(InvalidInputError, match=r"the cloud's points span .* is the cloud in mm"):
+            est.estimate(_patch_scene(cloud=scene.cloud * np.float32(factor)))
+
+
+def test_k_must_be_upper_triangular_with_its_last_row_0_0_1():
+    K = np.array(_K, dtype=float)
+    with pytest.raises(InvalidInputError, match=r"\(transposed\?\)"):
+        _patch_scene(K=K.T)
+    skewed = K.copy()
+    skewed[1, 0] = 3.0
+    with pytest.raises(InvalidInputError, match=r"\[0, fy, cy\]"):
+        _patch_scene(K=skewed)
+    # Nine numbers in any shape are K row by row, as a flat list from a file is.
+    np.testing.assert_array_equal(_patch_scene(K=K.ravel()).K, K)
+
+
+def test_a_mesh_in_the_wrong_unit_is_refused_before_the_build():
+    from ppf_meam.meam import build_meam_model
+
+    metres = l_bracket().copy()
+    metres.apply_scale(1e-3)  # a CAD file in metres read as mm: an 0.1 mm part
+    with pytest.raises(InvalidInputError, match=r"no part for a bin is that small; is the mesh in another unit"):
+        build_meam_model(metres, progress=False)
+    huge = l_bracket().copy()
+    huge.apply_scale(1e3)
+    with pytest.raises(InvalidInputError, match="that large"):
+        build_meam_model(huge, progress=False)
+    # Labelled in metres, the 0.1 m part is a part.
+    with pytest.raises(InvalidInputError, match="`diameter`"):
+        build_meam_model(metres, units="m", diameter=1.0, progress=False)
+
+
+def test_a_binary_stl_cut_short_is_refused_by_its_triangle_count(tmp_path):
+    from ppf_meam.mesh import load_mesh
+
+    whole_file = tmp_path / "part.stl"
+    l_bracket().export(whole_file)
+    assert len(load_mesh(whole_file).faces) == len(l_bracket().faces)
+    cut = tmp_path / "cut.stl"
+    cut.write_bytes(whole_file.read_bytes()[:-120])  # the last two triangles and some
+    with pytest.raises(InvalidInputError, match=r"damaged binary STL: its header counts \d+ triangles"):
+        load_mesh(cut)
 
 
 def test_estimator_settings_are_checked_where_they_are_given(small_estimator):

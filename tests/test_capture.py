@@ -85,13 +85,22 @@ def test_bad_capture_files_are_refused_with_the_file_and_entry(capture, tmp_path
         ({**cam, "T_cam_sensor": [[1, 0, 0, 0]] * 4}, "rigid transform: its last row"),
         ({**cam, "T_cam_sensor": [[-1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}, "reflection"),
         ({**cam, "T_cam_sensor": [[1, 0.05, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}, "off orthonormal"),
-        ({**cam, "units": 1000}, '"units" must be a unit name'),
+        ({**cam, "units": 1000}, '"units" must be one of'),
+        ({**cam, "units": "millimetres"}, r'"units" must be one of \[.*\] .*got \'millimetres\''),
+        ({**cam, "camera": {**cam["camera"], "width": 640}}, r"image .* is 1280 x 1024 px, the camera file .* says 640 x 1024"),
+        ({**cam, "camera": {**cam["camera"], "height": "1024"}}, '"camera.height" must both be positive whole numbers'),
         ({**cam, "roi": {"half_extents": [1, 2, 3]}}, '"roi" needs'),
         ({**cam, "roi": {**cam["roi"], "half_extents": [10, -5, 3]}}, "roi: `half_extents`"),
     ]
     for content, message in cases:
         with pytest.raises(InvalidInputError, match=message):
             load_capture(files["image"], files["cloud"], camera_file(content))
+    # Named once, with the entry.
+    with pytest.raises(InvalidInputError) as refused:
+        load_capture(files["image"], files["cloud"], camera_file({**cam, "roi": {**cam["roi"], "half_extents": [1, 2]}}))
+    assert str(refused.value).count("camera file") == 1 and '"roi.half_extents"' in str(refused.value)
+    # A unit written as people write it is the model's.
+    assert load_capture(files["image"], files["cloud"], camera_file({**cam, "units": " MM"})).units == "mm"
     with pytest.raises(InvalidInputError, match="cannot be read"):
         read_camera_file(tmp_path / "absent.json")
     # A calibration written with 4 decimals is taken, its rotation made exact.
@@ -107,8 +116,18 @@ def test_bad_capture_files_are_refused_with_the_file_and_entry(capture, tmp_path
     with pytest.raises(InvalidInputError, match="npz archive"):
         read_cloud(tmp_path / "cloud.npz")
     (tmp_path / "cloud.npy").write_text("x, y, z\n")
-    with pytest.raises(InvalidInputError, match="not a NumPy .npy array"):
+    with pytest.raises(InvalidInputError, match="not a NumPy .npy file"):
         read_cloud(tmp_path / "cloud.npy")
+    (tmp_path / "cloud.ply").write_text("ply\nformat ascii 1.0\nelement vertex 0\nend_header\n")
+    with pytest.raises(InvalidInputError, match=r"a PLY file; give the organized \(H, W, 3\) cloud as a .npy"):
+        read_cloud(tmp_path / "cloud.ply")
+    np.save(tmp_path / "cut.npy", np.zeros((8, 8, 3), np.float32))
+    (tmp_path / "cut.npy").write_bytes((tmp_path / "cut.npy").read_bytes()[:-40])
+    with pytest.raises(InvalidInputError, match="cut.npy"):
+        read_cloud(tmp_path / "cut.npy")
+    cv2.imwrite(str(tmp_path / "deep.png"), np.full((8, 8), 4000, np.uint16))
+    with pytest.raises(InvalidInputError, match=r"deep.png: uint16 pixels; give an 8-bit image"):
+        read_image(tmp_path / "deep.png")
     np.save(tmp_path / "flat.npy", np.zeros((100, 3), np.float32))
     with pytest.raises(InvalidInputError, match="organized"):
         load_capture(files["image"], tmp_path / "flat.npy", files["camera"])
@@ -143,6 +162,58 @@ def test_cli_estimate_reports_bad_input_in_one_line(capture, tmp_path, capsys):
         main(["estimate", "--part", str(tmp_path / "absent.stl"), "--units", "mm", *base[3:]])
     err = capsys.readouterr().err
     assert "--part" in err and "absent.stl" in err and "Traceback" not in err
+
+
+def test_cli_commands_refuse_bad_input_in_one_line_before_their_work(capture, tmp_path, capsys, monkeypatch):
+    import ppf_meam.meam
+
+    _, _, files = capture
+
+    def no_build(*args, **kwargs):
+        raise AssertionError("the model was built before the bad argument was refused")
+
+    monkeypatch.setattr(ppf_meam.meam, "build_meam_model", no_build)
+    (tmp_path / "a_file").write_text("x")
+    ds_root = str(files["image"].parents[2])
+    for args, message in (
+        (["build", "--part", "l_bracket", "--out", str(tmp_path / "no-such-folder" / "part.ppfm")], "`--out`: "),
+        (["build", "--part", "l_bracket", "--out", str(tmp_path)], "must be a file in an existing folder"),
+        (["evaluate", str(tmp_path), "--out", str(tmp_path / "e")], "`DATASET`: no dataset.json"),
+        (["evaluate", ds_root, "--model", str(tmp_path / "absent.ppfm"), "--out", str(tmp_path / "e")], "`--model`: no model file"),
+        (["evaluate", ds_root, "--model", str(files["model"]), "--out", str(tmp_path / "a_file" / "e")], "`--out`: cannot make the folder"),
+        (["check-calibration", "--image", str(files["image"]), "--cloud", str(files["cloud"]), "--camera", str(tmp_path / "absent.json")], "absent.json"),
+    ):
+        assert main(args) == 2, args
+        err = capsys.readouterr().err
+        assert err.startswith(f"ppf-meam {args[0]}: ") and message in err and "Traceback" not in err, err
+    for args, flag in ((["build", "--part", "l_bracket", "--out", "x.ppfm", "--threads", "0"], "--threads"),
+                       (["evaluate", ds_root, "--out", "e", "--scenes", "0"], "--scenes"),
+                       (["build", "--part", "l_bracket", "--out", "x.ppfm", "--views", "-2"], "--views"),
+                       (["check-calibration", "--image", "a", "--cloud", "b", "--camera", "c", "--search", "100"], "--search")):
+        with pytest.raises(SystemExit):
+            main(args)
+        assert flag in capsys.readouterr().err
+
+
+def test_cli_estimate_says_why_it_found_nothing_and_warns_without_a_roi(capture, tmp_path, capsys):
+    _, _, files = capture
+    cam = json.loads(files["camera"].read_text())
+    far = json.loads(json.dumps(cam))
+    far["roi"]["T_sensor_roi"][2][3] = -5000.0  # behind the sensor: holds no point
+    (tmp_path / "far.json").write_text(json.dumps(far))
+    base = ["estimate", "--part", "l_bracket", "--model", str(files["model"]), "--image", str(files["image"]), "--cloud", str(files["cloud"]),
+            "--edges", "canny", "--threads", "2", "--out", str(tmp_path / "poses.json")]
+    assert main(base + ["--camera", str(tmp_path / "far.json")]) == 0
+    assert "no pose found: no cloud point lies in the region of interest" in capsys.readouterr().out
+    assert json.loads((tmp_path / "poses.json").read_text())["empty_reason"].startswith("no cloud point lies in the region")
+    # Without a roi: a warning naming the way out (the run itself goes on).
+    del cam["roi"]
+    (tmp_path / "no_roi.json").write_text(json.dumps(cam))
+    assert main(base + ["--camera", str(tmp_path / "no_roi.json"), "--surface", "off", "--top", "1"]) == 0
+    err = capsys.readouterr().err
+    assert "has no roi" in err and "--background-planes 2" in err
+    assert main(base + ["--camera", str(tmp_path / "no_roi.json"), "--surface", "off", "--top", "1", "--background-planes", "2"]) == 0
+    assert "has no roi" not in capsys.readouterr().err
 
 
 def test_a_model_of_another_part_is_refused_by_the_estimator(capture):

@@ -118,3 +118,29 @@ def test_bad_model_files_and_images_are_refused(tmp_path, dled):
         dled(np.zeros((0, 10), np.uint8))
     with pytest.raises(InvalidInputError, match="NaN"):
         dled(np.full((16, 16), np.nan, np.float32))
+
+
+def test_an_onnx_file_that_is_not_an_edge_network_is_refused_when_opened(tmp_path):
+    onnx = pytest.importorskip("onnx", reason="onnx (a test dependency, with training/) is not installed")
+    from onnx import TensorProto, helper
+
+    def identity(path, channels: int, dtype: int, metadata: dict[str, str]) -> str:
+        x = helper.make_tensor_value_info("x", dtype, ["n", channels, "h", "w"])
+        y = helper.make_tensor_value_info("y", dtype, ["n", channels, "h", "w"])
+        model = helper.make_model(helper.make_graph([helper.make_node("Identity", ["x"], ["y"])], "g", [x], [y]),
+                                  opset_imports=[helper.make_opsetid("", 18)])
+        model.ir_version = 8
+        for key, value in metadata.items():
+            model.metadata_props.add(key=key, value=value)
+        onnx.save(model, str(path))
+        return str(path)
+
+    for name, channels, dtype, metadata, message in (
+        ("rgb.onnx", 3, TensorProto.FLOAT, {"stride": "8"}, r"one \(N, 1, H, W\) float image"),
+        ("bytes.onnx", 1, TensorProto.UINT8, {"stride": "8"}, r"one \(N, 1, H, W\) float image"),
+        ("foreign.onnx", 1, TensorProto.FLOAT, {}, "not an edge network from `ppf-meam-train export`"),
+    ):
+        with pytest.raises(ModelFileError, match=message):
+            DLED(identity(tmp_path / name, channels, dtype, metadata))
+    # With the export's metadata the same graph opens (and runs: its "probability" is the image).
+    assert DLED(identity(tmp_path / "ok.onnx", 1, TensorProto.FLOAT, {"stride": "8"}), thin=False)(np.full((16, 16), 200, np.uint8)).all()

@@ -197,7 +197,8 @@ def _landing(scene: Scene, points: np.ndarray, T_cam_sensor: np.ndarray) -> _Ste
     flat, inside = _pixels(pc[front], scene.K, scene.dist, scene.image.shape[:2])
     v, u = np.divmod(flat[inside], scene.image.shape[1])
     if len(u) < 50:
-        raise InvalidInputError(f"`scene`: only {len(u)} of the cloud's depth-step points land in the image (50 needed): is T_cam_sensor the sensor -> camera transform?")
+        raise InvalidInputError(f"`scene`: only {len(u)} of the cloud's depth-step points land in the image (50 needed): is T_cam_sensor the sensor -> camera transform, "
+                                f"and the cloud in the camera file's units ({scene.units})?")
     return _Steps(points[front][inside], u, v)
 
 

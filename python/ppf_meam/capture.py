@@ -4,14 +4,16 @@ The camera file (JSON) holds what relates the image to the cloud; the simulator 
 same file with every scene (``camera.json``, with its 3D sensor's intrinsics beside)::
 
     {
-      "camera": {"K": [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], "dist": [k1, k2, p1, p2, k3]},
+      "camera": {"K": [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], "dist": [k1, k2, p1, p2, k3],
+                 "width": W, "height": H},   # the image's size, optional (checked when given)
       "T_cam_sensor": [[...4 x 4...]],   # sensor -> camera; left out: identity (registered cloud)
-      "units": "mm",                     # the cloud's unit; left out: mm
+      "units": "mm",                     # the cloud's unit (mm, cm, m, um or in); left out: mm
       "roi": {"T_sensor_roi": [[...4 x 4...]], "half_extents": [hx, hy, hz]}   # optional
     }
 
 ``dist`` may be left out (no distortion). The image is any file OpenCV reads (8-bit gray or
-colour); the cloud a NumPy ``.npy`` file of shape (H, W, 3), sensor frame, NaN for no data.
+colour; a 16-bit one is refused: scale it to 8 bits by the sensor's depth); the cloud a NumPy
+``.npy`` file of shape (H, W, 3), sensor frame, NaN for no data.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ import numpy as np
 
 from ._validate import InvalidInputError, as_path, as_rigid
 from .estimator import RegionOfInterest, Scene
+from .mesh import MESH_UNITS
 
 __all__ = ["CameraFile", "read_camera_file", "read_image", "read_cloud", "load_capture"]
 
@@ -32,7 +35,8 @@ __all__ = ["CameraFile", "read_camera_file", "read_image", "read_cloud", "load_c
 @dataclass(frozen=True)
 class CameraFile:
     """A camera file's contents: ``K``, ``dist``, ``T_cam_sensor``, ``units``, ``roi`` (or
-    None), and ``raw``, the whole JSON object (a simulated scene's also holds its sensor's)."""
+    None), ``size`` (the image's (height, width) where the file gives it, else None) and
+    ``raw``, the whole JSON object (a simulated scene's also holds its sensor's)."""
 
     K: np.ndarray = field(repr=False)
     dist: np.ndarray = field(repr=False)
@@ -40,6 +44,7 @@ class CameraFile:
     units: str
     roi: RegionOfInterest | None
     raw: dict = field(repr=False)
+    size: tuple[int, int] | None = None
 
 
 def read_camera_file(path: str | os.PathLike[str]) -> CameraFile:
@@ -70,15 +75,24 @@ def read_camera_file(path: str | os.PathLike[str]) -> CameraFile:
 
     cam = raw["camera"]
     units = raw.get("units", "mm")
-    if not isinstance(units, str):
-        raise InvalidInputError(f'camera file {p}: "units" must be a unit name such as "mm", got {units!r}')
+    # Written as people write them ("MM", " mm"), read as the model's ("mm").
+    if not isinstance(units, str) or units.strip().lower() not in MESH_UNITS:
+        raise InvalidInputError(f'camera file {p}: "units" must be one of {sorted(MESH_UNITS)} (the cloud\'s length unit), got {units!r}')
+    units = units.strip().lower()
+    size = None
+    if "width" in cam or "height" in cam:
+        w, h = cam.get("width"), cam.get("height")
+        if not all(isinstance(x, int) and not isinstance(x, bool) and x > 0 for x in (w, h)):
+            raise InvalidInputError(f'camera file {p}: "camera.width" and "camera.height" must both be positive whole numbers (pixels), got {w!r} and {h!r}')
+        size = (h, w)
     roi = None
     if raw.get("roi") is not None:
         r = raw["roi"]
         if not isinstance(r, dict) or not {"T_sensor_roi", "half_extents"} <= set(r):
             raise InvalidInputError(f'camera file {p}: "roi" needs "T_sensor_roi" (4 x 4) and "half_extents" (3), got {r!r:.200}')
+        T_roi, half = matrix(r["T_sensor_roi"], '"roi.T_sensor_roi"', (4, 4)), matrix(r["half_extents"], '"roi.half_extents"', (3,))
         try:
-            roi = RegionOfInterest(matrix(r["T_sensor_roi"], '"roi.T_sensor_roi"', (4, 4)), matrix(r["half_extents"], '"roi.half_extents"', (3,)))
+            roi = RegionOfInterest(T_roi, half)
         except InvalidInputError as e:
             raise InvalidInputError(f"camera file {p}: roi: {e}") from None
     T_given = matrix(raw.get("T_cam_sensor", np.eye(4).tolist()), '"T_cam_sensor"', (4, 4))
@@ -93,6 +107,7 @@ def read_camera_file(path: str | os.PathLike[str]) -> CameraFile:
         units=units,
         roi=roi,
         raw=raw,
+        size=size,
     )
 
 
@@ -102,6 +117,9 @@ def read_image(path: str | os.PathLike[str]) -> np.ndarray:
     img = cv2.imread(str(as_path(path, "image")), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise InvalidInputError(f"image {path}: missing, or not an image OpenCV can read")
+    if img.dtype.kind in "iu" and img.dtype != np.uint8:
+        raise InvalidInputError(f"image {path}: {img.dtype} pixels; give an 8-bit image (a 16-bit camera's scaled down by its bit depth, "
+                                f"e.g. (image >> 4).astype(np.uint8) for 12-bit data)")
     if img.ndim == 3 and img.shape[2] == 4:
         img = cv2.cvtColor(img, cv2.COLOR_BGRA2BGR)
     return img
@@ -109,8 +127,17 @@ def read_image(path: str | os.PathLike[str]) -> np.ndarray:
 
 def read_cloud(path: str | os.PathLike[str]) -> np.ndarray:
     """An organized cloud from a ``.npy`` file (no pickled objects)."""
+    p = as_path(path, "cloud")
     try:
-        cloud = np.load(as_path(path, "cloud"), allow_pickle=False)
+        with open(p, "rb") as f:
+            head = f.read(6)
+    except OSError as e:
+        raise InvalidInputError(f"cloud {path}: cannot be read ({e.strerror or e})") from None
+    if head and not head.startswith((b"\x93NUMPY", b"PK")):  # a .npy's magic; a .npz (a zip) is named below
+        kind = "a PLY file" if head.startswith(b"ply") else "a PCD file" if head.startswith((b"# .PC", b"VERSIO")) else "not a NumPy .npy file"
+        raise InvalidInputError(f"cloud {path}: {kind}; give the organized (H, W, 3) cloud as a .npy file (numpy.save)")
+    try:
+        cloud = np.load(p, allow_pickle=False)
     except OSError as e:
         raise InvalidInputError(f"cloud {path}: cannot be read ({e.strerror or e})") from None
     except EOFError:
@@ -126,4 +153,8 @@ def load_capture(image: str | os.PathLike[str], cloud: str | os.PathLike[str], c
     """The :class:`Scene` of an image file, a cloud file and a camera file (see the module's
     docstring); every check of :class:`Scene` applies."""
     cam = read_camera_file(camera)
-    return Scene(read_image(image), read_cloud(cloud), cam.K, cam.dist, cam.T_cam_sensor, units=cam.units, roi=cam.roi)
+    img = read_image(image)
+    if cam.size is not None and img.shape[:2] != cam.size:
+        raise InvalidInputError(f"image {image} is {img.shape[1]} x {img.shape[0]} px, the camera file {camera} says {cam.size[1]} x {cam.size[0]}: "
+                                f"K is for that size (a scaled or cropped image needs its own K)")
+    return Scene(img, read_cloud(cloud), cam.K, cam.dist, cam.T_cam_sensor, units=cam.units, roi=cam.roi)

@@ -12,33 +12,71 @@ from pathlib import Path
 from ._version import __version__
 
 
+def _count(text: str) -> int:
+    """argparse type: a whole number of at least 1 (the parser's error names the flag)."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {n}")
+    return n
+
+
+def _threads_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--threads", type=_count, default=None, help="worker threads (default: all cores)")
+
+
+def _output_file(path: str, flag: str) -> None:
+    """Refuse, before any work, an output file that cannot be written: a folder, or one in a
+    folder that is not there."""
+    from ._validate import InvalidInputError
+
+    out = Path(path)
+    if out.is_dir() or not out.parent.is_dir():
+        raise InvalidInputError(f"`{flag}`: {path} must be a file in an existing folder")
+
+
+def _output_folder(path: str, flag: str) -> None:
+    """Make the output folder now (a run's results are not lost to a bad path at its end)."""
+    from ._validate import InvalidInputError
+
+    try:
+        Path(path).mkdir(parents=True, exist_ok=True)
+    except OSError as e:  # a file in the way, a read-only parent
+        raise InvalidInputError(f"`{flag}`: cannot make the folder {path}: {e.strerror or e}") from e
+
+
 def _part_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--part", required=True, help="built-in part name or a mesh file (STL/PLY/OBJ; give --units)")
     p.add_argument("--units", default=None, help="length unit of a mesh file: mm, cm, m, um or in")
 
 
 def _estimator_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--top", type=int, default=5, help="poses per scene (default 5, as the paper)")
-    p.add_argument("--threads", type=int, default=None, help="worker threads (default: all cores)")
+    p.add_argument("--top", type=_count, default=5, help="poses per scene (default 5, as the paper)")
+    _threads_argument(p)
     p.add_argument("--surface", default="", help="second-stage settings, field=value,... of SurfaceRefinement (e.g. explore_places=0,coarse_icp_points=250: faster, a little less accurate), or off: no second stage (far faster, far less accurate)")
     p.add_argument("--match", default="", help="B2B-TL voting settings, field=value,... of MatchConfig (e.g. ref_fraction=0.1; max_results is --top)")
+    p.add_argument("--background-planes", type=_count, default=None, metavar="N", help="drop the N largest planes of the cloud (the floor, the bin's walls) before matching: for a camera file without a roi (default: none)")
     p.add_argument("--cloud-edges", default="", help="add the cloud's own edges (depth steps, creases) to the image's: on (to dark images: median gray over the parts below 0.3 of full scale), or CloudEdges fields (e.g. dark_below=none: to every image); off by default, as the paper")
 
 
 def _estimator_config(args: argparse.Namespace, parser: argparse.ArgumentParser):
-    """The EstimatorConfig that --surface, --match and --cloud-edges ask for (a bad one: the
-    parser's error, naming the flag)."""
+    """The EstimatorConfig that --surface, --match, --cloud-edges and --background-planes ask
+    for (a bad one: the parser's error, naming the flag)."""
+    from dataclasses import replace
+
     from ._validate import InvalidInputError
     from .estimator import EstimatorConfig
 
-    if isinstance(args.top, bool) or args.top < 1:
-        parser.error(f"--top must be a positive number of poses, got {args.top}")
     config = EstimatorConfig()
     for flag, settings in (("--surface", {"surface": args.surface}), ("--match", {"match": args.match}), ("--cloud-edges", {"cloud_edges": args.cloud_edges})):
         try:
             config = config.with_settings(**settings)
         except InvalidInputError as e:
             parser.error(f"{flag}: {e}")
+    if args.background_planes is not None:
+        config = replace(config, background_planes=args.background_planes)
     return config
 
 
@@ -55,12 +93,12 @@ def main(argv: list[str] | None = None) -> int:
         "Needs no data files.",
     )
     bdemo.add_argument("--part", default="l_bracket", help="built-in part: l_bracket (default), ridged_plate, pipe_tee, drilled_block")
-    bdemo.add_argument("--scenes", type=int, default=3, help="bins to simulate (default 3)")
-    bdemo.add_argument("--parts", type=int, default=10, help="parts per bin (default 10)")
+    bdemo.add_argument("--scenes", type=_count, default=3, help="bins to simulate (default 3)")
+    bdemo.add_argument("--parts", type=_count, default=10, help="parts per bin (default 10)")
     bdemo.add_argument("--lights", default="A,B,C", help="light conditions (default A,B,C)")
     bdemo.add_argument("--out", default="ppf-meam-demo", help="output folder (default ./ppf-meam-demo)")
     bdemo.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    bdemo.add_argument("--threads", type=int, default=None, help="worker threads (default: all cores)")
+    _threads_argument(bdemo)
     bdemo.add_argument("--cloud-edges", action="store_true", help="add the cloud's own edges (depth steps, creases) to a dark image's (CloudEdges; off by default, as the paper)")
     demo = sub.add_parser(
         "engine-demo",
@@ -69,10 +107,10 @@ def main(argv: list[str] | None = None) -> int:
         "matches scenes of several instances with 50%% occlusion, noise and clutter, and prints "
         "pose errors (true pose known) and timings. Needs no data files.",
     )
-    demo.add_argument("--scenes", type=int, default=3, help="scenes per model kind (default 3)")
-    demo.add_argument("--instances", type=int, default=3, help="instances per scene (default 3)")
+    demo.add_argument("--scenes", type=_count, default=3, help="scenes per model kind (default 3)")
+    demo.add_argument("--instances", type=_count, default=3, help="instances per scene (default 3)")
     demo.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    demo.add_argument("--threads", type=int, default=None, help="worker threads (default: all cores)")
+    _threads_argument(demo)
     demo.add_argument("--json", action="store_true", help="print the rows as JSON at the end")
     sim = sub.add_parser(
         "simulate",
@@ -83,14 +121,14 @@ def main(argv: list[str] | None = None) -> int:
         "into a BOP-like folder (see docs/simulator.md).",
     )
     _part_arguments(sim)
-    sim.add_argument("--scenes", type=int, default=10, help="number of scenes (default 10)")
-    sim.add_argument("--parts", type=int, default=12, help="parts per scene (default 12)")
+    sim.add_argument("--scenes", type=_count, default=10, help="number of scenes (default 10)")
+    sim.add_argument("--parts", type=_count, default=12, help="parts per scene (default 12)")
     sim.add_argument("--lights", default="A,B,C,D", help="light conditions, comma-separated (default A,B,C,D)")
     sim.add_argument("--material", default="resin", help="resin, painted_metal or bare_metal (default resin)")
     sim.add_argument("--out", required=True, help="output folder")
     sim.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     sim.add_argument("--bin", default=None, metavar="WxD", help="the bin's inside, width x depth in mm (default 400x300; larger for long parts, up to what the sensor and camera see)")
-    sim.add_argument("--threads", type=int, default=None, help="worker threads (default: all cores)")
+    _threads_argument(sim)
     build = sub.add_parser(
         "build",
         help="build a MEAM boundary model of a part and save it",
@@ -99,9 +137,9 @@ def main(argv: list[str] | None = None) -> int:
         "pairs in one hash table (the paper's MEAM). Lengths in mm.",
     )
     _part_arguments(build)
-    build.add_argument("--views", type=int, default=26, help="viewpoints (default 26)")
+    build.add_argument("--views", type=_count, default=26, help="viewpoints (default 26)")
     build.add_argument("--out", required=True, help="model file to write (e.g. part.ppfm)")
-    build.add_argument("--threads", type=int, default=None, help="worker threads (default: all cores)")
+    _threads_argument(build)
     ev = sub.add_parser(
         "evaluate",
         help="estimate poses in a simulated dataset and report the paper's success rate per light",
@@ -116,7 +154,7 @@ def main(argv: list[str] | None = None) -> int:
     ev.add_argument("--model", default=None, help="model file from `ppf-meam build` (default: build one from the dataset's part)")
     ev.add_argument("--edges", default="canny", help="edge detectors, comma-separated: dled, canny (default canny)")
     ev.add_argument("--lights", default=None, help="light conditions, comma-separated (default: all in the dataset)")
-    ev.add_argument("--scenes", type=int, default=None, help="use only the first N scenes")
+    ev.add_argument("--scenes", type=_count, default=None, help="use only the first N scenes")
     ev.add_argument("--out", required=True, help="folder for the results")
     ev.add_argument("--overlays", action="store_true", help="write an overlay picture per scene")
     _estimator_arguments(ev)
@@ -154,17 +192,34 @@ def main(argv: list[str] | None = None) -> int:
     chk.add_argument("--cloud", required=True, help="the organized cloud, .npy")
     chk.add_argument("--camera", required=True, help="the camera file, .json")
     chk.add_argument("--edges", default="canny", choices=EDGE_DETECTORS, help="edge detector (default canny; dled for a dark image)")
-    chk.add_argument("--search", type=int, default=None, help="largest shift tried, pixels (default 8; 16 with --fit)")
+    chk.add_argument("--search", type=_count, default=None, help="largest shift tried, pixels (default 8; 16 with --fit)")
     chk.add_argument("--fit", default=None, metavar="FILE", help="fit T_cam_sensor and write the camera file with it here (.json)")
-    chk.add_argument("--threads", type=int, default=None, help="worker threads (default: all cores)")
+    _threads_argument(chk)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING)
+    from ._validate import InvalidInputError
+    from .model import ModelFileError
+    from .simulation.pile import PileError
+
+    try:
+        return _run(args, parser)
+    except (InvalidInputError, ModelFileError, PileError, OSError) as e:
+        # Bad input, a damaged file, a pile that does not fit, a missing or unwritable path:
+        # one line naming what is wrong, exit status 2 (a traceback is for the library's own bugs).
+        hint = " (fewer --parts, or a larger --bin)" if isinstance(e, PileError) else ""
+        print(f"ppf-meam {args.command}: {e}{hint}", file=sys.stderr)
+        return 2
+
+
+def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    """The command ``args`` asks for; its exit status."""
     if args.command == "demo":
         from .demo import run_bin_demo
         from .parts import BUILTIN_PARTS
 
         if args.part not in BUILTIN_PARTS:
             parser.error(f"--part must be a built-in part ({', '.join(sorted(BUILTIN_PARTS))}), got {args.part!r}")
+        _output_folder(args.out, "--out")
         run_bin_demo(
             args.out, part=args.part, scenes=args.scenes, parts_per_scene=args.parts, lights=tuple(x.strip() for x in args.lights.split(",") if x.strip()),
             seed=args.seed, num_threads=args.threads, cloud_edges=args.cloud_edges, report=print,
@@ -180,6 +235,8 @@ def main(argv: list[str] | None = None) -> int:
         total = sum(r.instances for r in rows)
         print(f"found {found} of {total} instances")
         return 0
+    if args.command == "build":
+        _output_file(args.out, "--out")  # before the build's seconds
     if args.command in ("simulate", "build", "estimate"):
         from .mesh import load_mesh
         from .parts import BUILTIN_PARTS, builtin_part
@@ -205,12 +262,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "estimate":
         return _estimate(args, parser, part)
     if args.command == "check-calibration":
-        return _check_calibration(args)
+        return _check_calibration(args, parser)
     if args.command == "simulate":
-        from ._validate import InvalidInputError
         from .mesh import describe_symmetries, part_symmetries
         from .simulation.dataset import simulate_dataset
-        from .simulation.pile import PileError, bin_sized
+        from .simulation.pile import bin_sized
 
         # The evaluation needs the part's symmetries: a BOP models folder's, or found on the mesh.
         symmetries = None
@@ -221,16 +277,11 @@ def main(argv: list[str] | None = None) -> int:
             bin = None if args.bin is None else bin_sized(args.bin)
         except ValueError as e:
             parser.error(f"--bin: {e}")
-        try:
-            ds = simulate_dataset(
-                part, args.out, part_name=args.part, scenes=args.scenes, parts_per_scene=args.parts,
-                lights=tuple(x.strip() for x in args.lights.split(",") if x.strip()), seed=args.seed,
-                material=args.material, num_threads=args.threads or 0, symmetries=symmetries, bin=bin,
-            )
-        except (InvalidInputError, PileError) as e:
-            hint = " (fewer --parts, or a larger --bin)" if isinstance(e, PileError) else ""
-            print(f"ppf-meam simulate: {e}{hint}", file=sys.stderr)
-            return 2
+        ds = simulate_dataset(
+            part, args.out, part_name=args.part, scenes=args.scenes, parts_per_scene=args.parts,
+            lights=tuple(x.strip() for x in args.lights.split(",") if x.strip()), seed=args.seed,
+            material=args.material, num_threads=args.threads, symmetries=symmetries, bin=bin,
+        )
         print(f"wrote {len(ds)} scenes to {ds.root}")
         return 0
     return 2
@@ -248,21 +299,36 @@ def _edge_detector(name: str, threads: int | None):
     return DLED(num_threads=threads) if name == "dled" else CannyEdges()
 
 
+def _model_file(path: str):
+    """``--model``'s model (a missing file named by the flag; a damaged one refused by the loader)."""
+    from ._validate import InvalidInputError
+    from .model import PPFModel
+
+    if not Path(path).is_file():
+        raise InvalidInputError(f"`--model`: no model file at {path}")
+    return PPFModel.load(path)
+
+
 def _evaluate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from ._validate import InvalidInputError
     from .evaluate import evaluate_dataset, write_report
     from .meam import build_meam_model
-    from .model import PPFModel
     from .simulation.dataset import SimDataset
 
     config = _estimator_config(args, parser)
-    ds = SimDataset(args.dataset)
     names = [x.strip() for x in args.edges.split(",") if x.strip()]
     unknown = [x for x in names if x not in EDGE_DETECTORS]
     if unknown or not names:
         parser.error(f"--edges: unknown detector(s) {unknown}; choose from {sorted(EDGE_DETECTORS)}")
-    model = PPFModel.load(args.model) if args.model else build_meam_model(ds.part_mesh(), num_threads=args.threads)
+    if not (Path(args.dataset) / "dataset.json").is_file():
+        raise InvalidInputError(f"`DATASET`: no dataset.json in {args.dataset} (not a folder `ppf-meam simulate` wrote, or still being written)")
+    ds = SimDataset(args.dataset)
+    model = _model_file(args.model) if args.model else None
+    _output_folder(args.out, "--out")
+    if model is None:
+        model = build_meam_model(ds.part_mesh(), num_threads=args.threads)
     lights = [x.strip() for x in args.lights.split(",")] if args.lights else None
-    scenes = range(min(args.scenes, len(ds))) if args.scenes else None
+    scenes = range(min(args.scenes, len(ds))) if args.scenes is not None else None
     report = evaluate_dataset(
         ds, model, detectors={n: _edge_detector(n, args.threads) for n in names}, lights=lights, top_k=args.top, scenes=scenes,
         overlay_dir=f"{args.out}/overlays" if args.overlays else None, num_threads=args.threads, estimator_config=config,
@@ -281,26 +347,26 @@ def _estimate(args: argparse.Namespace, parser: argparse.ArgumentParser, part) -
     import cv2
 
     from ._atomic import write_bytes_atomic
-    from ._validate import InvalidInputError
     from .capture import load_capture
     from .estimator import PoseEstimator
     from .evaluate import draw_overlay
     from .meam import build_meam_model
-    from .model import ModelFileError, PPFModel
 
     config = _estimator_config(args, parser)
     config = replace(config, match=replace(config.match, max_results=args.top))
-    try:
-        scene = load_capture(args.image, args.cloud, args.camera)
-        model = PPFModel.load(args.model) if args.model else build_meam_model(part, num_threads=args.threads, progress=False)
-        edges = _edge_detector(args.edges, args.threads)
-        result = PoseEstimator(model, edges=edges, config=config, surface=part, num_threads=args.threads).estimate(scene)
-    except (InvalidInputError, ModelFileError, OSError) as e:  # OSError: a missing --model, say
-        print(f"ppf-meam estimate: {e}", file=sys.stderr)
-        return 2
+    for path, flag in ((args.out, "--out"), (args.overlay, "--overlay")):
+        if path:
+            _output_file(path, flag)  # before the estimate's seconds
+    scene = load_capture(args.image, args.cloud, args.camera)
+    if scene.roi is None and config.background_planes == 0:
+        print(f"ppf-meam estimate: {args.camera} has no roi: the whole cloud is searched, the floor and the bin's walls too (slower, "
+              f"and a pose may land on them); give the bin's inside as its roi, or --background-planes 2", file=sys.stderr)
+    model = _model_file(args.model) if args.model else build_meam_model(part, num_threads=args.threads, progress=False)
+    edges = _edge_detector(args.edges, args.threads)
+    result = PoseEstimator(model, edges=edges, config=config, surface=part, num_threads=args.threads).estimate(scene)
     out = result.to_json()
     if not out["poses"]:
-        print("no pose found")
+        print("no pose found" + (f": {result.empty_reason}" if result.empty_reason else ""))
     for p in out["poses"]:
         x, y, z = (p["T_sensor_model"][k][3] for k in range(3))
         print(f"{p['rank']}: score {p['score']:.3f}, turn confidence {p['turn_confidence'] if p['turn_confidence'] is None else round(p['turn_confidence'], 2)}, "
@@ -311,46 +377,40 @@ def _estimate(args: argparse.Namespace, parser: argparse.ArgumentParser, part) -
         out["part"], out["edges"], out["units"] = args.part, args.edges, scene.units
         files.append((args.out, (json.dumps(out, indent=1) + "\n").encode()))
     if args.overlay:
-        ok, png = cv2.imencode(".png", draw_overlay(scene.image, part, result.poses_camera, scene.K, scene.dist))
+        # In the format the file's name asks for (PNG where it names none OpenCV writes).
+        ext = Path(args.overlay).suffix.lower()
+        ext = ext if ext in (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff") else ".png"
+        ok, encoded = cv2.imencode(ext, draw_overlay(scene.image, part, result.poses_camera, scene.K, scene.dist))
         if not ok:
             print(f"ppf-meam estimate: could not encode the overlay for {args.overlay}", file=sys.stderr)
             return 2
-        files.append((args.overlay, png.tobytes()))
+        files.append((args.overlay, encoded.tobytes()))
     for target, data in files:
-        try:
-            write_bytes_atomic(target, data)
-        except OSError as e:  # a folder that is not there, a read-only one
-            print(f"ppf-meam estimate: cannot write {target}: {e.strerror or e}", file=sys.stderr)
-            return 2
+        write_bytes_atomic(target, data)
     return 0
 
 
-def _check_calibration(args: argparse.Namespace) -> int:
+def _check_calibration(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from ._atomic import write_bytes_atomic
-    from ._validate import InvalidInputError
     from .calibration import check_calibration, fit_calibration
     from .capture import load_capture, read_camera_file
-    from .model import ModelFileError
 
-    try:
-        scene = load_capture(args.image, args.cloud, args.camera)
-        edges = _edge_detector(args.edges, args.threads)
-        if args.fit is None:
-            check = check_calibration(scene, edges, search_px=8 if args.search is None else args.search)
-            print(check.summary())
-            return 0 if check.consistent else 1
-        out = Path(args.fit)
-        if out.is_dir() or not out.parent.is_dir():
-            raise InvalidInputError(f"`--fit`: {out} must be a file in an existing folder")
-        fit = fit_calibration(scene, edges, search_px=16 if args.search is None else args.search)
-        print(fit.summary(scene.units))
-        if not fit.fits:
-            return 1
-        camera = dict(read_camera_file(args.camera).raw, T_cam_sensor=fit.T_cam_sensor.tolist())
-        write_bytes_atomic(args.fit, (json.dumps(camera, indent=2) + "\n").encode())
-    except (InvalidInputError, ModelFileError, OSError) as e:
-        print(f"ppf-meam check-calibration: {e}", file=sys.stderr)
-        return 2
+    if args.search is not None and args.search > 64:
+        parser.error(f"--search must be at most 64 px, got {args.search}")
+    if args.fit is not None:
+        _output_file(args.fit, "--fit")
+    scene = load_capture(args.image, args.cloud, args.camera)
+    edges = _edge_detector(args.edges, args.threads)
+    if args.fit is None:
+        check = check_calibration(scene, edges, search_px=8 if args.search is None else args.search)
+        print(check.summary())
+        return 0 if check.consistent else 1
+    fit = fit_calibration(scene, edges, search_px=16 if args.search is None else args.search)
+    print(fit.summary(scene.units))
+    if not fit.fits:
+        return 1
+    camera = dict(read_camera_file(args.camera).raw, T_cam_sensor=fit.T_cam_sensor.tolist())
+    write_bytes_atomic(args.fit, (json.dumps(camera, indent=2) + "\n").encode())
     print(f"wrote {args.fit}")
     return 0
 

@@ -96,11 +96,16 @@ class DLED:
         except Exception as e:  # onnxruntime raises its own exception types for damaged files
             raise ModelFileError(f"`model_path`: {path} is not a loadable ONNX model ({type(e).__name__}: {e})") from None
         inputs, outputs = self._session.get_inputs(), self._session.get_outputs()
-        if len(inputs) != 1 or len(outputs) < 1 or len(inputs[0].shape) != 4:
-            raise ModelFileError(f"`model_path`: {path} does not take one (N, 1, H, W) image")
+        if len(inputs) != 1 or len(outputs) < 1 or len(inputs[0].shape) != 4 or inputs[0].shape[1] != 1 or inputs[0].type != "tensor(float)":
+            got = ", ".join(f"{i.name} {i.shape} {i.type}" for i in inputs)
+            raise ModelFileError(f"`model_path`: {path} does not take one (N, 1, H, W) float image (its inputs: {got})")
         self._input, self._output = inputs[0].name, outputs[0].name
         meta = self._session.get_modelmeta().custom_metadata_map
-        self.stride = int(meta.get("stride", 8))
+        # What ppf-meam-train's export writes: without it, how to pad the image and read the
+        # output is a guess.
+        if not str(meta.get("stride", "")).isdigit() or int(meta["stride"]) < 1:
+            raise ModelFileError(f"`model_path`: {path} is not an edge network from `ppf-meam-train export` (no `stride` in its metadata)")
+        self.stride = int(meta["stride"])
         self.variant = meta.get("variant", "unknown")
         layout = meta.get("output_layout", "probability")
         #: Pixels per side of the output's cells (1: the output is the probability map itself).

@@ -105,7 +105,8 @@ class Scene:
         check_levels(img, "image")
         c = self.cloud
         if not isinstance(c, np.ndarray) or c.ndim != 3 or c.shape[2] != 3 or not np.issubdtype(c.dtype, np.floating):
-            raise InvalidInputError(f"`cloud` must be an organized (H, W, 3) float array, got {getattr(c, 'shape', type(c))}")
+            got = f"shape {c.shape}, dtype {c.dtype}" if isinstance(c, np.ndarray) else type(c).__name__
+            raise InvalidInputError(f"`cloud` must be an organized (H, W, 3) float array, got {got}")
         c = np.ascontiguousarray(c, dtype=np.float32)  # the core's type; float64, float16 and byte-swapped floats too
         # Sensors that write (0, 0, 0) for no data: no surface lies at the sensor's own centre.
         # Kept as points, they would pull normals, boundary points and votes to the origin.
@@ -115,9 +116,12 @@ class Scene:
             c[at_origin] = np.nan
         if not finite_rows(c).any():
             raise InvalidInputError("`cloud` has no valid point (all NaN or (0, 0, 0))")
-        K = as_matrix(self.K, "K", (3, 3))
-        if getattr(self.K, "shape", (3, 3)) != (3, 3) or not (K[0, 0] > 0 and K[1, 1] > 0 and K[2, 2] == 1):
-            raise InvalidInputError(f"`K` must be calibrated intrinsics (fx, fy > 0, K[2, 2] = 1), got {K.tolist()}")
+        K = as_matrix(self.K, "K", (3, 3))  # 9 numbers in any shape, row by row
+        # [[fx, s, cx], [0, fy, cy], [0, 0, 1]]: a transposed K (cx, cy in the last row) or an
+        # uncalibrated one (zeros) would project every point wrong with no error.
+        if not (K[0, 0] > 0 and K[1, 1] > 0 and K[1, 0] == 0 and K[2, 0] == 0 and K[2, 1] == 0 and K[2, 2] == 1):
+            raise InvalidInputError(f"`K` must be calibrated intrinsics [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, got {K.tolist()}"
+                                    + (" (transposed?)" if K[0, 2] == 0 and K[1, 2] == 0 and (K[2, 0] or K[2, 1]) else ""))
         T = as_rigid(self.T_cam_sensor, "T_cam_sensor")
         d = as_matrix(self.dist, "dist", (5,))
         if self.roi is not None and not isinstance(self.roi, RegionOfInterest):
@@ -825,7 +829,10 @@ class Estimate:
     (``SurfaceRefinement.polish_weight``) moved them. ``edges``: the edge map it worked on, the detector's with the cloud's own edges when
     :class:`CloudEdges` added them (``cloud_edges_added``). ``brightness``: the median gray
     level where the cloud's points land, as a fraction of full scale, which
-    ``CloudEdges.dark_below`` is weighed against (None when not measured)."""
+    ``CloudEdges.dark_below`` is weighed against (None when not measured). ``empty_reason``:
+    why the estimate stopped before voting, with no pose (no cloud point in the region of
+    interest, too few boundary points, no surface for normals); None when it voted (an empty
+    result then means no pose scored enough)."""
 
     poses_sensor: np.ndarray = field(repr=False)
     poses_camera: np.ndarray = field(repr=False)
@@ -836,6 +843,7 @@ class Estimate:
     candidates: tuple = field(default=(), repr=False)
     cloud_edges_added: bool = False
     brightness: float | None = None
+    empty_reason: str | None = None
 
     def __len__(self) -> int:
         return len(self.poses_sensor)
@@ -848,8 +856,8 @@ class Estimate:
     def to_json(self) -> dict:
         """The poses, best first, and the figures a cell's log wants, as plain JSON types:
         per pose its rank, score, turn confidence and margin (NaN: null), view, votes and the
-        4x4 poses model -> sensor and model -> camera; the timings, brightness and whether the
-        cloud's edges were added."""
+        4x4 poses model -> sensor and model -> camera; the timings, brightness, whether the
+        cloud's edges were added, and why there is no pose where it stopped early."""
 
         def number(x: float) -> float | None:
             return float(x) if np.isfinite(x) else None
@@ -864,7 +872,22 @@ class Estimate:
         return {
             "poses": poses, "timings_ms": {k: round(float(v), 3) for k, v in self.timings_ms.items()},
             "brightness": None if self.brightness is None else float(self.brightness), "cloud_edges_added": bool(self.cloud_edges_added),
+            "empty_reason": self.empty_reason,
         }
+
+
+def _check_cloud_size(scene: Scene, diameter: float) -> None:
+    """Refuse a cloud whose points span under a tenth of the part's diameter or over 10000
+    times it: a cloud in another unit than its ``units`` says (metres read as millimetres: a
+    bin of 0.4 "mm") would give no pose and no error."""
+    points = scene.cloud.reshape(-1, 3)
+    points = points[finite_rows(points)]
+    if len(points) < 100:  # too few to say what they span (and to find a part on)
+        return
+    span = float(np.max(points.max(axis=0) - points.min(axis=0)))
+    if not 0.1 * diameter <= span <= 1e4 * diameter:
+        raise InvalidInputError(f"`scene`: the cloud's points span {span:.4g} {scene.units}, the part's diameter is {diameter:.4g} {scene.units}: "
+                                f"is the cloud in {scene.units}, as its `units` say?")
 
 
 def time_without_edges_ms(timings_ms: dict[str, float]) -> float:
@@ -1508,14 +1531,15 @@ class PoseEstimator:
         brightness: float | None = None
         added = False
 
-        def nothing(points: np.ndarray) -> Estimate:
+        def nothing(points: np.ndarray, reason: str) -> Estimate:
             empty = np.zeros((0, 4, 4))
-            return Estimate(empty, empty, MatchResult((), 0, 0, 0, {}), t, edges, points, cloud_edges_added=added, brightness=brightness)
+            return Estimate(empty, empty, MatchResult((), 0, 0, 0, {}), t, edges, points, cloud_edges_added=added, brightness=brightness, empty_reason=reason)
 
+        _check_cloud_size(scene, d)
         if scene.roi is not None:
             inside = scene.roi.contains(scene.cloud)
             if not inside.any():
-                return nothing(np.zeros((0, 3), np.float32))
+                return nothing(np.zeros((0, 3), np.float32), f"no cloud point lies in the region of interest (is it in the cloud's units, {scene.units}, and sensor frame?)")
             # A new cloud (the caller's stays as it was), in one pass.
             scene = replace(scene, cloud=np.where(inside[..., None], scene.cloud.astype(np.float32, copy=False), np.float32(np.nan)))
         if cfg.background_planes > 0:
@@ -1541,12 +1565,13 @@ class PoseEstimator:
         pts = _points_on_edges(view, scene, edges, cfg.foreground_tolerance * d)
         t["boundary"] += (time.perf_counter() - t0) * 1e3
         if len(pts) < cfg.tangent_k:
-            return nothing(pts)
+            return nothing(pts, f"{len(pts)} boundary points (cloud points under the image's edges; {cfg.tangent_k} needed): "
+                                f"the image shows few edges where the cloud has points (too dark for the edge detector, or the calibration off)")
         t0 = time.perf_counter()
         pts, tan = sample_edge_points(pts, cfg.sampling_fraction * d, k=cfg.tangent_k, inlier_fraction=cfg.tangent_inlier_fraction, num_threads=self.num_threads)
         t["tangents"] = (time.perf_counter() - t0) * 1e3
         if len(pts) < 2:
-            return nothing(pts)
+            return nothing(pts, f"{len(pts)} boundary point(s) left after sampling them {cfg.sampling_fraction:g} D apart: too few to pair")
         surface = cfg.surface if self.surface is not None else None
         k_out = cfg.match.max_results
         # With surface refinement the match hands on more candidates and lets the rescoring choose.
@@ -1561,7 +1586,7 @@ class PoseEstimator:
             if len(scene_surface[0]) < 3:
                 # No surface to judge a pose on (the cloud's points too far apart for normals):
                 # no pose the second stage could stand behind.
-                return nothing(pts)
+                return nothing(pts, "the cloud's points lie too far apart for surface normals (is the cloud in the model's units?)")
             t0 = time.perf_counter()
             res = replace(res, detections=res.detections + self._surface_hypotheses(*scene_surface, surface))
             t["surface.voting"] = (time.perf_counter() - t0) * 1e3

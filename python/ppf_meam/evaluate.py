@@ -127,7 +127,9 @@ class EvaluationReport:
             "diameter": self.diameter,
             "top_k": self.top_k,
             "symmetries": self.symmetries,
-            "cells": [asdict(c) | {"success_rate": c.success_rate, "vsd_success_rate": c.vsd_success_rate, "recall": c.recall} for c in self.cells()],
+            # A cell with no pose output has no success rate (null), not one of 0.
+            "cells": [asdict(c) | {"success_rate": c.success_rate if c.outputs else None, "vsd_success_rate": c.vsd_success_rate if c.outputs else None,
+                                   "recall": c.recall} for c in self.cells()],
             "scenes": [asdict(r) for r in self.results],
         }
 
@@ -152,7 +154,9 @@ class EvaluationReport:
                     row.append("")
                     continue
                 accuracy = "" if c.median_right_rotation_deg is None else f", right poses {c.median_right_rotation_deg:.1f} deg / {c.median_right_mssd:.3f} D"
-                row.append(f"{100 * c.success_rate:.1f} % ({c.true_positives}/{c.outputs}), with VSD {100 * c.vsd_success_rate:.0f} %, recall {100 * c.recall:.0f} %{accuracy}, {c.median_time_ms:.0f} ms")
+                rates = (f"{100 * c.success_rate:.1f} % ({c.true_positives}/{c.outputs}), with VSD {100 * c.vsd_success_rate:.0f} %" if c.outputs
+                         else "no pose output (0/0)")
+                row.append(f"{rates}, recall {100 * c.recall:.0f} %{accuracy}, {c.median_time_ms:.0f} ms")
             lines.append(f"| {d} | " + " | ".join(row) + " |")
         return head + "\n".join(lines) + "\n"
 

@@ -20,6 +20,7 @@ import numpy as np
 import trimesh
 
 from ._validate import InvalidInputError, as_directions, as_points, as_threads, fraction, positive, whole
+from .mesh import MESH_UNITS
 from .model import PPFModel
 from .pointcloud import organized_edges, sample_edge_points
 from .simulation.camera import Camera, look_at
@@ -167,6 +168,13 @@ def build_meam_model(
     diagonal = float(np.linalg.norm(mesh.extents))
     if not diagonal > 0:
         raise InvalidInputError(f"`mesh` has no extent (its vertices span {mesh.extents.tolist()})")
+    # In millimetres, a part a bin-picking sensor resolves spans a few mm to a few metres: a
+    # mesh read in the wrong unit (metres as mm: a part of 0.08 mm) would build a model that
+    # finds nothing.
+    size_mm = diagonal * MESH_UNITS.get(units, 1.0)
+    if units in MESH_UNITS and not 1.0 <= size_mm <= 1e4:
+        raise InvalidInputError(f"`mesh` spans {diagonal:.4g} {units}" + (f" ({size_mm:.4g} mm)" if units != "mm" else "")
+                                + f" across: no part for a bin is that {'small' if size_mm < 1 else 'large'}; is the mesh in another unit (load_mesh's `units`, --units)?")
     d = positive(diameter, "diameter") if diameter is not None else diagonal
     # D lies between the box's diagonal over sqrt(3) and the diagonal; a factor of 4 off is a
     # unit mix-up (renders and edge sampling scale with D, and would show nothing).

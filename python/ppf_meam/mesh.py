@@ -93,6 +93,22 @@ def describe_symmetries(symmetries: dict) -> str:
     return f"{len(symmetries.get('symmetries_discrete', []))} discrete, {len(symmetries.get('symmetries_continuous', []))} continuous" + (f" ({source})" if source else "")
 
 
+def _check_binary_stl(p: Path) -> None:
+    """Refuse a binary STL cut short or padded: its size must be 84 + 50 bytes per triangle
+    its header counts (trimesh would read it as ASCII and fail on the bytes)."""
+    if p.suffix.lower() != ".stl":
+        return
+    size = p.stat().st_size
+    with open(p, "rb") as f:
+        head = f.read(1024)
+    if size < 84 or b"\0" not in head and all(b < 128 for b in head):  # ASCII STL (or too short for binary: trimesh's error)
+        return
+    count = int(np.frombuffer(head[80:84], "<u4")[0])
+    if size != 84 + 50 * count:
+        raise InvalidInputError(f"path: {str(p)!r} is a damaged binary STL: its header counts {count} triangles "
+                                f"({84 + 50 * count} bytes), the file holds {size} bytes (cut short in a copy?)")
+
+
 def load_mesh(path: PathLike, *, units: str = "mm") -> trimesh.Trimesh:
     """Load a triangle mesh and scale it to millimetres.
 
@@ -128,6 +144,7 @@ def load_mesh(path: PathLike, *, units: str = "mm") -> trimesh.Trimesh:
         raise FileNotFoundError(f"path: mesh file not found: {str(p)!r}")
     if not p.is_file():
         raise InvalidInputError(f"path: not a regular file: {str(p)!r}")
+    _check_binary_stl(p)
     try:
         mesh = trimesh.load(str(p), force="mesh")
     except Exception as exc:  # trimesh raises many different exception types
