@@ -880,10 +880,14 @@ def _check_cloud_size(scene: Scene, diameter: float) -> None:
     """Refuse a cloud whose points span under a tenth of the part's diameter or over 10000
     times it: a cloud in another unit than its ``units`` says (metres read as millimetres: a
     bin of 0.4 "mm") would give no pose and no error."""
-    points = scene.cloud.reshape(-1, 3)
+    # Every 8th row and column (about a millisecond): the same span to a few points' spacing.
+    points = scene.cloud[::8, ::8].reshape(-1, 3)
     points = points[finite_rows(points)]
     if len(points) < 100:  # too few to say what they span (and to find a part on)
-        return
+        points = scene.cloud.reshape(-1, 3)
+        points = points[finite_rows(points)]
+        if len(points) < 100:
+            return
     span = float(np.max(points.max(axis=0) - points.min(axis=0)))
     if not 0.1 * diameter <= span <= 1e4 * diameter:
         raise InvalidInputError(f"`scene`: the cloud's points span {span:.4g} {scene.units}, the part's diameter is {diameter:.4g} {scene.units}: "
