@@ -331,6 +331,7 @@ def test_scenes_take_any_float_cloud_and_refuse_what_would_give_a_silent_empty_r
     for kw, named in [({"K": [[400, 0, np.nan], [0, 400, 32], [0, 0, 1]]}, "`K`"), ({"K": "abc"}, "`K`"),
                       ({"K": _K * (1 + 1j)}, "`K`"), ({"dist": [np.nan, 0, 0, 0, 0]}, "`dist`"),
                       ({"dist": [0.1, 0.0]}, "`dist`"), ({"image": np.zeros((0, 0), np.uint8)}, "empty"),
+                      ({"units": None}, "`units`"), ({"units": ""}, "`units`"),
                       # 0-255 levels in a float image would read as all white
                       ({"image": np.full((_H, _W), 200.0, np.float32)}, r"\[0, 1\]")]:
         with pytest.raises(InvalidInputError, match=named):

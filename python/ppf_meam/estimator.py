@@ -124,6 +124,8 @@ class Scene:
                                     + (" (transposed?)" if K[0, 2] == 0 and K[1, 2] == 0 and (K[2, 0] or K[2, 1]) else ""))
         T = as_rigid(self.T_cam_sensor, "T_cam_sensor")
         d = as_matrix(self.dist, "dist", (5,))
+        if not isinstance(self.units, str) or not self.units.strip():
+            raise InvalidInputError(f"`units` must name the cloud's length unit, e.g. 'mm', got {self.units!r}")
         if self.roi is not None and not isinstance(self.roi, RegionOfInterest):
             raise InvalidInputError(f"`roi` must be a RegionOfInterest or None, got {type(self.roi).__name__}")
         if self.registered and c.shape[:2] != img.shape[:2]:
