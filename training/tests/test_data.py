@@ -1,4 +1,5 @@
 import json
+import re
 
 import cv2
 import numpy as np
@@ -107,10 +108,62 @@ def test_reads_real_simulator_output(tmp_path):
 
 
 def test_geometric_ground_truth_refuses_captured_sets(tmp_path):
-    d = tmp_path / "cap" / "s"
-    d.mkdir(parents=True)
-    for name in ("bright", "dark_1"):
-        cv2.imwrite(str(d / f"{name}.png"), np.zeros((8, 8), np.uint8))
+    write_captured(tmp_path / "cap", 1)
     assert len(load_image_sets(tmp_path / "cap")) == 1
     with pytest.raises(ValueError, match="captured sets have no geometry"):
         load_image_sets(tmp_path / "cap", ground_truth="geometric")
+
+
+def test_shot_names_ignore_case_and_every_set_needs_its_bright_shot(tmp_path):
+    root = write_captured(tmp_path / "cap", 2, darks=1)
+    (root / "set00" / "bright.png").rename(root / "set00" / "Bright.PNG")
+    (root / "set00" / "dark_0.png").rename(root / "set00" / "Dark_Q.png")
+    assert [s.lights for s in load_image_sets(root)] == [["Dark_Q", "bright"], ["bright", "dark_0"]]
+    for dup, light in (("BRIGHT.jpg", "'bright': ['BRIGHT.jpg', 'Bright.PNG']"), ("dark_q.tif", "'Dark_Q': ['Dark_Q.png', 'dark_q.tif']")):
+        cv2.imwrite(str(root / "set00" / dup), np.zeros((64, 96), np.uint8))
+        with pytest.raises(ValueError, match=re.escape(f"set00: two files for light {light}")):
+            load_image_sets(root)
+        (root / "set00" / dup).unlink()
+    (root / "set01" / "bright.png").unlink()  # dark shots only: no ground truth, refused by name
+    with pytest.raises(ValueError, match=r"set01: no bright.png .*dark_0.png"):
+        load_image_sets(root)
+
+
+def test_a_set_folder_given_as_the_data_folder_is_refused(tmp_path):
+    root = write_captured(tmp_path / "cap", 1)
+    with pytest.raises(ValueError, match=r"set00 looks like an image set itself .*pass the folder above it"):
+        load_image_sets(root / "set00")
+
+
+def test_unknown_light_names_are_refused_with_the_lights_there(tmp_path):
+    cap = write_captured(tmp_path / "cap", 1, darks=2)
+    sim = _fake_sim(tmp_path / "sim", 1)
+    assert [s.lights for s in load_image_sets([cap, sim], lights=("dark_1", "C"))] == [["dark_1"], ["C"]]
+    with pytest.raises(ValueError, match=r"--lights: no shots of dark_l in .*; its lights: A, C, bright, dark_0, dark_1"):
+        load_image_sets([cap, sim], lights=("dark_1", "dark_l"))
+
+
+def test_a_set_without_ground_truth_edges_is_refused(tmp_path):
+    root = write_captured(tmp_path / "cap", 1, darks=1)
+    bright = cv2.imread(str(root / "set00" / "bright.png"), cv2.IMREAD_GRAYSCALE)
+    cv2.imwrite(str(root / "set00" / "bright.png"), bright.astype(np.uint16) * 16)  # 12-bit data in a 16-bit file
+    with pytest.raises(ValueError, match=r"cap/set00: its ground truth has no edge pixels.*12-bit data"):
+        load_image_sets(root)
+    cv2.imwrite(str(root / "set00" / "bright.png"), np.zeros_like(bright))
+    with pytest.raises(ValueError, match=r"no edge pixels: the well-lit shot 'bright' has values 0-0$"):
+        load_image_sets(root)
+
+
+@pytest.mark.parametrize("suffix", [".png", ".jpg"])
+def test_truncated_images_are_refused(tmp_path, suffix):
+    root = write_captured(tmp_path / "cap", 1, darks=1)
+    png, shot = root / "set00" / "dark_0.png", root / "set00" / f"dark_0{suffix}"
+    img = cv2.imread(str(png))
+    png.unlink()
+    cv2.imwrite(str(shot), img)
+    data = shot.read_bytes()
+    shot.write_bytes(data + b"\0" * 7)  # zero padding after the end marker is fine
+    assert load_image_sets(root)[0].lights == ["bright", "dark_0"]
+    shot.write_bytes(data[: len(data) * 3 // 4])
+    with pytest.raises(ValueError, match=r"dark_0\.... is truncated or damaged: it does not end with the (PNG|JPEG) end marker"):
+        load_image_sets(root)

@@ -1,13 +1,15 @@
 import json
+import zipfile
 
 import pytest
 import torch
 from _synth import synthetic_sets
 
+from ppf_meam_train.augment import DarkenConfig
 from ppf_meam_train.data import CropDataset
 from ppf_meam_train.losses import LOSSES, get_loss
 from ppf_meam_train.nets import build_net
-from ppf_meam_train.train import TrainConfig, load_checkpoint, train
+from ppf_meam_train.train import TrainConfig, load_checkpoint, save_checkpoint, train
 
 
 def _fixed_batch(sets, n=16, crop=32):
@@ -114,6 +116,42 @@ def test_checkpoint_errors(tmp_path):
     torch.save({"something": 1}, tmp_path / "foreign.pt")
     with pytest.raises(ValueError, match="not a ppf-meam-train"):
         load_checkpoint(tmp_path / "foreign.pt")
+    # Flipped bytes inside the weights: torch.load reads them, the zip's CRCs do not match.
+    path = tmp_path / "flipped.pt"
+    save_checkpoint(path, {"net": {"variant": "compact"}, "model": {"w": torch.arange(256.0)}})
+    data = bytearray(path.read_bytes())
+    with zipfile.ZipFile(path) as z:
+        member = next(i for i in z.infolist() if i.filename.endswith("/data/0"))
+    start = member.header_offset + 30 + len(member.filename) + len(member.extra)
+    data[start + 100 : start + 110] = bytes(b ^ 0x55 for b in data[start + 100 : start + 110])
+    path.write_bytes(bytes(data))
+    with pytest.raises(ValueError, match=r"checkpoint .*flipped.pt is damaged: its part .*data/0 fails its CRC check"):
+        load_checkpoint(path)
+
+
+def test_the_run_folder_and_a_resume_are_checked_before_training(tmp_path, tiny_sets, caplog):
+    common = dict(data=("unused",), epochs=1, batch=2, loss="bce", optimizer="adam", crop=32, val_every=0, seed=0, progress=False)
+    run = lambda out, **kw: train(TrainConfig(out=str(out), **(common | kw)), train_sets=tiny_sets[:2], val_sets=[])
+    (tmp_path / "file").write_text("")
+    with pytest.raises(ValueError, match=r"--out .*file is a file"):
+        run(tmp_path / "file")
+    run(tmp_path / "r")
+    config = (tmp_path / "r" / "config.json").read_text()
+    with pytest.raises(ValueError, match=r"--out .*r already holds a run \(checkpoint.pt, best.pt, log.jsonl\): pass --resume"):
+        run(tmp_path / "r")
+    # Other settings than the run's are named with the saved value; the run is left as it was.
+    with pytest.raises(ValueError, match=r"--batch: 4 here, 2 in the run; --optimizer: adadelta here, adam in the run; --lr: 1.0 here, 0.001 in the run"):
+        run(tmp_path / "r", resume="auto", epochs=2, batch=4, optimizer="adadelta")
+    with pytest.raises(ValueError, match=r"--exposure: \[0.5, 1.0\] here, \[0.025, 1.0\] in the run"):
+        run(tmp_path / "r", resume="auto", epochs=2, darken=DarkenConfig(exposure=(0.5, 1.0)))
+    assert (tmp_path / "r" / "config.json").read_text() == config
+    run(tmp_path / "r", resume="auto", epochs=2, lr=1e-3, threads=1)  # the default lr given explicitly, another thread count: the same run
+    assert len((tmp_path / "r" / "log.jsonl").read_text().splitlines()) == 2
+    with pytest.raises(ValueError, match=r"already has 2 epochs, more than --epochs 1"):
+        run(tmp_path / "r", resume="auto")
+    log = (tmp_path / "r" / "log.jsonl").read_text()
+    run(tmp_path / "r", resume="auto", epochs=2)  # nothing left to train: it says so, and trains nothing
+    assert (tmp_path / "r" / "log.jsonl").read_text() == log and "already has its 2 epochs: nothing to train" in caplog.text
 
 
 def test_config_round_trips_through_json(tmp_path):

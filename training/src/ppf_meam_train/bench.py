@@ -31,16 +31,16 @@ class BenchResult:
 
 
 def bench_onnx(path: str | os.PathLike[str], *, height: int = 1024, width: int = 1280, threads: int = 2, runs: int = 30, warmup: int = 5) -> BenchResult:
-    """Run the model ``warmup + runs`` times on a random ``(1, 1, height, width)`` frame."""
-    import onnxruntime as ort
+    """Run the model ``warmup + runs`` times on a random ``(1, 1, height, width)`` frame; any
+    model with one 4-D float input (``ValueError`` for another, or a file that is none)."""
+    from .export import onnx_session
 
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = threads
-    so.inter_op_num_threads = 1
-    so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-    sess = ort.InferenceSession(os.fspath(path), so, providers=["CPUExecutionProvider"])
+    sess = onnx_session(path, threads=threads, sequential=True, exported=False)
+    inputs = sess.get_inputs()
+    if len(inputs) != 1 or inputs[0].type != "tensor(float)" or len(inputs[0].shape) != 4:
+        raise ValueError(f"{path}: bench feeds one (1, 1, H, W) float32 frame, the model takes {[(i.name, i.type, i.shape) for i in inputs]}")
     x = np.random.default_rng(0).random((1, 1, height, width), dtype=np.float32)
-    name = sess.get_inputs()[0].name
+    name = inputs[0].name
     for _ in range(warmup):
         sess.run(None, {name: x})
     times = []

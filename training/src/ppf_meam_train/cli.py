@@ -13,7 +13,18 @@ __all__ = ["main"]
 
 
 def _floats(text: str) -> tuple[float, ...]:
-    return tuple(float(t) for t in text.split(",") if t)
+    try:
+        return tuple(float(t) for t in text.split(",") if t)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"takes comma-separated numbers, got {text!r}") from None
+
+
+def _range(text: str) -> tuple[float, float]:
+    try:
+        low, high = (float(t) for t in text.split(","))
+    except ValueError:  # not two parts, or not numbers
+        raise argparse.ArgumentTypeError(f"takes LOW,HIGH (two numbers, e.g. 0.008333,1), got {text!r}") from None
+    return low, high
 
 
 _ARGV: list[str] = []
@@ -45,7 +56,7 @@ def _add_train_options(p: argparse.ArgumentParser) -> None:
     d.add_argument("--crop", type=int, default=256, help="square crop side in px, a multiple of the net's stride (default 256)")
     d.add_argument("--repeats", type=int, default=1, help="passes over every (set, light) pair per epoch, each with new crops (default 1)")
     d.add_argument("--synthetic", type=int, default=2, help="darkened copies of each well-lit image per pass (default 2; 0 = off)")
-    d.add_argument("--exposure", type=_floats, default=(1 / 40, 1.0), help="darkening exposure factor range, log-uniform (default 0.025,1)")
+    d.add_argument("--exposure", type=_range, default=(1 / 40, 1.0), help="darkening exposure factor range, log-uniform (default 0.025,1)")
     d.add_argument("--gradient", type=float, default=0.5, help="largest relative illumination change centre -> side (default 0.5)")
     d.add_argument("--no-flips", action="store_true", help="no random horizontal / vertical flips")
     d.add_argument("--lights", default=None, help="comma-separated light names to use (default all)")
@@ -112,8 +123,7 @@ def _cmd_evaluate(a: argparse.Namespace) -> int:
     from .evaluate import BASELINES, OnnxEdgeModel, evaluate_methods, format_table, results_to_json
 
     tol = a.tolerances
-    sets = load_image_sets(a.data, lights=tuple(a.lights.split(",")) if a.lights else None, ground_truth=a.ground_truth)
-    methods = {}
+    methods = {}  # the models first: a wrong file fails before the data is read
     if a.onnx:
         methods["dled"] = OnnxEdgeModel(a.onnx, threads=a.threads, threshold=a.threshold, thinning=not a.no_thinning)
     if a.checkpoint:
@@ -131,6 +141,7 @@ def _cmd_evaluate(a: argparse.Namespace) -> int:
         methods.update(BASELINES)
     if not methods:
         raise SystemExit("nothing to evaluate: give --onnx or --checkpoint, or drop --no-baselines")
+    sets = load_image_sets(a.data, lights=tuple(a.lights.split(",")) if a.lights else None, ground_truth=a.ground_truth)
     res = evaluate_methods(sets, methods, tol)
     print(json.dumps(results_to_json(res), indent=1) if a.json else format_table(res, tol))
     return 0
@@ -225,7 +236,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.getLogger("ppf_meam_train").setLevel(logging.DEBUG if a.verbose else logging.WARNING if quiet_rank else logging.INFO)
     try:
         return a.func(a)
-    except (ValueError, FileNotFoundError, RuntimeError) as e:
+    except (ValueError, OSError, RuntimeError) as e:
         if a.verbose:
             raise
         print(f"ppf-meam-train {a.command}: error: {e}", file=sys.stderr)

@@ -15,8 +15,12 @@ Captured sets::
     DIR/<set>/bright.png        the well-lit image (light name "bright")
     DIR/<set>/dark_<name>.png   darker shots of the same view (light name "dark_<name>")
 
-    8- or 16-bit, gray or colour (converted to gray; 16-bit scaled by 1/257); .png, .jpg, .jpeg,
-    .tif, .tiff or .bmp. Every image of a set must have the same size.
+    8- or 16-bit, gray or colour (converted to gray; 16-bit scaled by 1/257, so 12-bit data in
+    16-bit files must first be scaled to 0-65535); .png, .jpg, .jpeg, .tif, .tiff or .bmp. The
+    names ``bright`` and ``dark_`` and the suffixes are matched ignoring case ("Bright.PNG" is
+    light "bright"; a dark shot's light name is its file's stem, "Dark_Q"). Every image of a set must have the same size, and a set folder with dark
+    shots but no bright image, a truncated PNG or JPEG file, or a well-lit image without a
+    single ground-truth edge pixel is refused.
 
 Simulated datasets (``ppf_meam.simulation.simulate_dataset``)::
 
@@ -103,12 +107,30 @@ class ImageSet:
             raise ValueError(f"image set {name}: shots differ in size: {shapes}")
         if edges is not None and edges.shape != shots[bright].shape:
             raise ValueError(f"image set {name}: its edge map is {edges.shape}, its shots {shots[bright].shape}")
-        return ImageSet(name, bright, shots, shots[bright], ground_truth(shots[bright]) if edges is None else edges)
+        ref = shots[bright]
+        edges = ground_truth(ref) if edges is None else edges
+        if not edges.any():  # nothing to learn or score: blank, black or far too dark data
+            hint = " (12-bit data in 16-bit files? 16-bit images are scaled by 1/257: scale such data to 0-65535 first)" if 0 < ref.max() <= 16 else ""
+            raise ValueError(f"image set {name}: its ground truth has no edge pixels: the well-lit shot {bright!r} has values {ref.min()}-{ref.max()}{hint}")
+        return ImageSet(name, bright, shots, ref, edges)
+
+
+#: The bytes a complete file of these formats ends with: OpenCV decodes a truncated JPEG with
+#: its missing rows grey (libjpeg only prints a warning).
+_END_MARKERS = {".png": ("PNG", b"IEND\xaeB`\x82"), ".jpg": ("JPEG", b"\xff\xd9"), ".jpeg": ("JPEG", b"\xff\xd9")}
 
 
 def read_gray(path: str | os.PathLike[str]) -> np.ndarray:
-    """An image file as 2-D uint8 gray (colour converted, 16-bit scaled by 1/257)."""
-    img = cv2.imread(os.fspath(path), cv2.IMREAD_UNCHANGED)
+    """An image file as 2-D uint8 gray (colour converted, 16-bit scaled by 1/257). Raises
+    ``ValueError`` for an unreadable file, or a PNG / JPEG without its end marker (truncated)."""
+    try:
+        data = Path(path).read_bytes()
+    except OSError as e:
+        raise ValueError(f"cannot read image {path}: {e}") from e
+    fmt, end = _END_MARKERS.get(Path(path).suffix.lower(), ("", b""))
+    if end and not data.rstrip(b"\0").endswith(end):
+        raise ValueError(f"image {path} is truncated or damaged: it does not end with the {fmt} end marker")
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise ValueError(f"cannot read image {path}")
     if img.ndim == 3:
@@ -125,25 +147,38 @@ def _image_files(folder: Path) -> list[Path]:
     return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
 
 
-def _is_captured_set(folder: Path) -> bool:
-    return folder.is_dir() and any(p.stem == "bright" for p in _image_files(folder))
+def _shot_files(folder: Path) -> dict[str, list[Path]]:
+    """The captured shots' files in ``folder`` by light: ``bright.*`` (light "bright") and
+    ``dark_*.*`` (light: the file's stem), matched ignoring case like the suffixes, so that
+    ``Bright.PNG`` is the well-lit shot and ``dark_q.png`` and ``DARK_Q.jpg`` one light twice.
+    Other files (notes, masks) are not shots."""
+    shots: dict[str, list[Path]] = {}
+    for p in _image_files(folder):
+        key = p.stem.lower()
+        if key == "bright" or key.startswith("dark_"):
+            shots.setdefault(key, []).append(p)
+    return {"bright" if k == "bright" else v[0].stem: v for k, v in shots.items()}
 
 
-def _load_captured(root: Path) -> list[ImageSet]:
+def _load_captured(root: Path, seen: set[str]) -> list[ImageSet]:
     sets = []
-    for folder in sorted(p for p in root.iterdir() if _is_captured_set(p)):
+    for folder in sorted(p for p in root.iterdir() if p.is_dir()):
+        files = _shot_files(folder)
+        if not files:
+            continue
+        if "bright" not in files:
+            raise ValueError(f"image set {folder}: no bright.png (the well-lit shot, for the ground truth) beside {sorted(p.name for f in files.values() for p in f)}")
         shots = {}
-        for p in _image_files(folder):
-            if p.stem != "bright" and not p.stem.startswith("dark_"):
-                continue  # anything else in the folder (notes, masks) is not a shot
-            if p.stem in shots:
-                raise ValueError(f"image set {folder}: two files for light {p.stem!r}")
-            shots[p.stem] = read_gray(p)
+        for light, paths in files.items():
+            if len(paths) > 1:
+                raise ValueError(f"image set {folder}: two files for light {light!r}: {sorted(p.name for p in paths)}")
+            shots[light] = read_gray(paths[0])
+        seen.update(shots)
         sets.append(ImageSet.from_shots(f"{root.name}/{folder.name}", "bright", shots))
     return sets
 
 
-def _load_simulated(root: Path, lights: tuple[str, ...] | None, truth: str) -> list[ImageSet]:
+def _load_simulated(root: Path, lights: tuple[str, ...] | None, truth: str, seen: set[str]) -> list[ImageSet]:
     info = json.loads((root / "dataset.json").read_text())
     if not str(info.get("format", "")).startswith("ppf-meam-sim/"):
         raise ValueError(f"{root}: dataset.json has format {info.get('format')!r}, not a ppf-meam simulated dataset")
@@ -152,6 +187,7 @@ def _load_simulated(root: Path, lights: tuple[str, ...] | None, truth: str) -> l
         shots = {}
         for p in sorted(folder.glob("image_*.png")):
             light = p.stem.split("_", 1)[1]
+            seen.add(light)
             if lights is None or light in lights or light == SIM_BRIGHT_LIGHT:
                 shots[light] = read_gray(p)
         edges = None
@@ -170,22 +206,25 @@ def load_image_sets(
     docstring). ``lights`` keeps only those light names (the well-lit one is always read, for
     the ground truth). ``ground_truth``: one of :data:`GROUND_TRUTHS` ("geometric" reads the
     simulator's edge maps and refuses captured sets). Raises ``ValueError`` for a folder that
-    holds neither layout."""
+    holds neither layout, and for a light in ``lights`` that no set has."""
     if ground_truth not in GROUND_TRUTHS:
         raise ValueError(f"`ground_truth` must be one of {GROUND_TRUTHS}, got {ground_truth!r}")
     if isinstance(paths, (str, os.PathLike)):
         paths = [paths]
     sets: list[ImageSet] = []
+    seen: set[str] = set()  # every light name in the data, to refuse a mistyped one in `lights`
     for p in map(Path, paths):
         if not p.is_dir():
             raise ValueError(f"data folder {p} does not exist")
         if (p / "dataset.json").is_file():
-            found = _load_simulated(p, lights, ground_truth)
+            found = _load_simulated(p, lights, ground_truth, seen)
         else:
             sims = sorted(c for c in p.iterdir() if (c / "dataset.json").is_file())
             if not sims and ground_truth == "geometric":
                 raise ValueError(f"data folder {p}: the geometric ground truth needs simulated datasets (dataset.json); captured sets have no geometry")
-            found = [s for c in sims for s in _load_simulated(c, lights, ground_truth)] if sims else _load_captured(p)
+            found = [s for c in sims for s in _load_simulated(c, lights, ground_truth, seen)] if sims else _load_captured(p, seen)
+        if not found and (own := _shot_files(p)):
+            raise ValueError(f"data folder {p} looks like an image set itself (it holds shots {', '.join(sorted(own))}): pass the folder above it")
         if not found:
             raise ValueError(
                 f"data folder {p}: no image sets (expected <set>/bright.png + <set>/dark_*.png, or a simulated dataset with dataset.json)"
@@ -193,6 +232,9 @@ def load_image_sets(
         if lights is not None:
             found = [ImageSet(s.name, s.bright, {k: v for k, v in s.shots.items() if k in lights}, s.reference, s.edges) for s in found]
         sets.extend(found)
+    unknown = sorted(set(lights or ()) - seen)
+    if unknown:
+        raise ValueError(f"--lights: no shots of {', '.join(unknown)} in {', '.join(map(str, paths))}; its lights: {', '.join(sorted(seen))}")
     logger.info("read %d image sets from %s", len(sets), ", ".join(map(str, paths)))
     return sets
 

@@ -40,15 +40,10 @@ class OnnxEdgeModel:
     the binarised, thinned boolean edge map. Pads to the model's stride (edge replication)."""
 
     def __init__(self, path: str | os.PathLike[str], *, threads: int = 2, threshold: float = E_THRE, thinning: bool = True) -> None:
-        import onnxruntime as ort
+        from .export import onnx_session
 
-        from .export import read_metadata
-
-        so = ort.SessionOptions()
-        so.intra_op_num_threads = threads
-        so.inter_op_num_threads = 1
-        self.session = ort.InferenceSession(os.fspath(path), so, providers=["CPUExecutionProvider"])
-        self.metadata = read_metadata(path)
+        self.session = onnx_session(path, threads=threads)  # ValueError for a missing, damaged or foreign file
+        self.metadata = self.session.get_modelmeta().custom_metadata_map
         self.stride = int(self.metadata.get("stride", "1"))
         self.threshold = threshold
         self.thinning = thinning

@@ -37,7 +37,10 @@ from . import __version__
 from .metrics import E_THRE
 from .nets import CompactNet, EdgeNet
 
-__all__ = ["DEFAULT_OPSET", "LAYOUTS", "export_checkpoint", "export_onnx", "load_onnx_net", "onnx_parity", "probability_of", "read_metadata", "reexport_onnx"]
+__all__ = [
+    "DEFAULT_OPSET", "LAYOUTS", "export_checkpoint", "export_onnx", "load_onnx_net", "onnx_parity", "onnx_session", "probability_of", "read_metadata",
+    "reexport_onnx",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -95,6 +98,8 @@ def export_onnx(net: EdgeNet, out: str | os.PathLike[str], *, opset: int = DEFAU
         "logit_blocks": f"edge_logits: (N, {b * b}, H / {b}, W / {b}) float32 logits before depth-to-space (mode CRD, block {b}); probability = sigmoid",
     }[layout]
     out = Path(out)
+    if out.is_dir():  # before the export, which takes a while
+        raise ValueError(f"output {out} is a folder: give the .onnx file to write")
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
     net = net.cpu().eval()
@@ -166,11 +171,49 @@ def reexport_onnx(source: str | os.PathLike[str], out: str | os.PathLike[str], *
     return export_onnx(load_onnx_net(source), out, opset=opset, metadata=kept, layout=layout)
 
 
-def read_metadata(path: str | os.PathLike[str]) -> dict[str, str]:
-    """The ``metadata_props`` of an ONNX file as a dict."""
+def _model_file(path: str | os.PathLike[str]) -> str:
+    if not Path(path).is_file():
+        raise ValueError(f"no ONNX model file {path}")
+    return os.fspath(path)
+
+
+def _load_model(path: str | os.PathLike[str]) -> Any:
+    """The ONNX ModelProto in ``path``; ``ValueError`` naming the file when it is missing or damaged."""
     import onnx
 
-    return {p.key: p.value for p in onnx.load(os.fspath(path), load_external_data=False).metadata_props}
+    file = _model_file(path)
+    try:
+        return onnx.load(file, load_external_data=False)
+    except Exception as e:  # onnx raises DecodeError, OSError, ... for a damaged file
+        raise ValueError(f"cannot read ONNX model {path}: {e}") from e
+
+
+def read_metadata(path: str | os.PathLike[str]) -> dict[str, str]:
+    """The ``metadata_props`` of an ONNX file as a dict."""
+    return {p.key: p.value for p in _load_model(path).metadata_props}
+
+
+def onnx_session(path: str | os.PathLike[str], *, threads: int = 1, sequential: bool = False, exported: bool = True) -> Any:
+    """An onnxruntime CPU session of the model in ``path`` (``threads`` intra-op threads, one
+    inter-op). ``ValueError`` naming the file when it is missing or no ONNX model, or, with
+    ``exported``, not a model of this package (input ``image``, an output named by its layout)."""
+    import onnxruntime as ort
+
+    file = _model_file(path)
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = threads
+    so.inter_op_num_threads = 1
+    if sequential:
+        so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    try:
+        sess = ort.InferenceSession(file, so, providers=["CPUExecutionProvider"])
+    except Exception as e:  # onnxruntime's own InvalidProtobuf, Fail, ... (no ValueError / OSError)
+        raise ValueError(f"cannot read ONNX model {path}: {e}") from e
+    layout = sess.get_modelmeta().custom_metadata_map.get("output_layout", "probability")
+    ins, outs = [i.name for i in sess.get_inputs()], [o.name for o in sess.get_outputs()]
+    if exported and (ins != [INPUT_NAME] or LAYOUTS.get(layout) not in outs):
+        raise ValueError(f"{path} is not a model exported by ppf-meam-train: its inputs are {ins} and outputs {outs}, an export's input is {INPUT_NAME!r}")
+    return sess
 
 
 def load_onnx_net(path: str | os.PathLike[str]) -> EdgeNet:
@@ -180,15 +223,11 @@ def load_onnx_net(path: str | os.PathLike[str]) -> EdgeNet:
     from it (``TrainConfig.init``). Trained compact nets load; the exporter folds the paper
     variant's batch norm into its convolutions (and drops all-zero parameters), so those
     exports are refused with a ValueError: start from their checkpoint."""
-    import onnx
     from onnx import numpy_helper
 
     from .nets import build_net
 
-    try:
-        model = onnx.load(os.fspath(path), load_external_data=False)
-    except Exception as e:  # onnx raises DecodeError, OSError, ... for a damaged or missing file
-        raise ValueError(f"cannot read ONNX model {path}: {e}") from e
+    model = _load_model(path)
     text = {p.key: p.value for p in model.metadata_props}.get("net_config")
     if text is None:
         raise ValueError(f"{path} has no `net_config` metadata: not a model exported by ppf-meam-train")
@@ -230,12 +269,8 @@ def onnx_parity(net: EdgeNet, path: str | os.PathLike[str], *, shapes: tuple[tup
     """Largest absolute difference between torch and onnxruntime outputs on random inputs of
     the given shapes (each H, W a multiple of the stride): probabilities, or logits for a
     ``logit_blocks`` model."""
-    import onnxruntime as ort
-
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = threads
-    sess = ort.InferenceSession(os.fspath(path), so, providers=["CPUExecutionProvider"])
-    layout = read_metadata(path).get("output_layout", "probability")
+    sess = onnx_session(path, threads=threads)
+    layout = sess.get_modelmeta().custom_metadata_map.get("output_layout", "probability")
     rng = np.random.default_rng(seed)
     net = net.cpu().eval()
     worst = 0.0

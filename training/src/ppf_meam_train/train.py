@@ -13,7 +13,9 @@ Output folder::
     OUT/log.jsonl         one JSON line per epoch: train loss, learning rate, seconds, and
                           validation precision / recall / F per light and tolerance
 
-Every file is written to a temporary name and renamed, so a crash never leaves a torn file.
+Every file is written to a temporary name and renamed, so a crash never leaves a torn file. A
+fresh run refuses an OUT that holds a run; a resumed one refuses settings (:data:`RESUME_SAME`)
+other than its checkpoint's, and fewer epochs than it has.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ import math
 import os
 import pickle
 import time
+import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -50,6 +53,15 @@ logger = logging.getLogger(__name__)
 CHECKPOINT_FORMAT = "ppf-meam-train/1"
 OPTIMIZERS = ("adadelta", "adam")
 DEFAULT_LR = {"adadelta": 1.0, "adam": 1e-3}
+#: Options (flag -> TrainConfig field) a resumed run must share with its checkpoint's: they shape
+#: the optimisation and the crops. --epochs may grow; data folders, validation and run options
+#: (threads, device, ...) may change. The network itself is compared separately.
+RESUME_SAME = {
+    "--variant": "variant", "--batch": "batch", "--loss": "loss", "--optimizer": "optimizer", "--lr": "lr", "--lr-schedule": "lr_schedule",
+    "--weight-decay": "weight_decay", "--crop": "crop", "--repeats": "repeats", "--synthetic": "synthetic", "--exposure": "darken.exposure",
+    "--gradient": "darken.gradient", "flips (--no-flips)": "flips", "--lights": "lights", "--ground-truth": "ground_truth", "--seed": "seed",
+}
+RUN_FILES = ("checkpoint.pt", "best.pt", "log.jsonl")
 
 
 @dataclass(frozen=True)
@@ -180,8 +192,22 @@ def save_checkpoint(path: str | os.PathLike[str], state: dict[str, Any]) -> None
     _atomic_torch_save({"format": CHECKPOINT_FORMAT, **state}, Path(path))
 
 
+def _check_crcs(path: str | os.PathLike[str]) -> None:
+    """torch.load does not check the CRCs of a checkpoint's zip members: flipped bytes in the
+    weights would load. Not a zip file: left to torch.load to refuse."""
+    try:
+        with zipfile.ZipFile(path) as z:
+            bad = z.testzip()
+    except (OSError, zipfile.BadZipFile):
+        return
+    if bad is not None:
+        raise ValueError(f"checkpoint {path} is damaged: its part {bad} fails its CRC check")
+
+
 def load_checkpoint(path: str | os.PathLike[str], map_location: str | torch.device = "cpu") -> tuple[EdgeNet, dict[str, Any]]:
-    """The network of a checkpoint (eval mode, on ``map_location``) and the whole checkpoint dict."""
+    """The network of a checkpoint (eval mode, on ``map_location``) and the whole checkpoint
+    dict. ``ValueError`` for a missing, damaged or foreign file."""
+    _check_crcs(path)
     try:
         ckpt = torch.load(os.fspath(path), map_location=map_location, weights_only=False)
     except (OSError, RuntimeError, EOFError, pickle.UnpicklingError) as e:
@@ -276,6 +302,43 @@ def _initial_net(path: str) -> EdgeNet:
     return load_checkpoint(path)[0]
 
 
+def _saved_run(config: TrainConfig, out: Path, net: EdgeNet, device: torch.device) -> tuple[Path, dict[str, Any]] | None:
+    """The checkpoint (path, dict) a resumed run continues, or None for a fresh run; refuses an
+    output folder that cannot take the run, and a resume with other settings than the saved run's."""
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file: give a folder for the run")
+    if config.resume is None:
+        old = [n for n in RUN_FILES if (out / n).exists()]
+        if old:
+            raise ValueError(f"--out {out} already holds a run ({', '.join(old)}): pass --resume to continue it, or give another --out")
+        return None
+    path = out / "checkpoint.pt" if config.resume in ("", "auto") else Path(config.resume)
+    _, ckpt = load_checkpoint(path, map_location=device)
+    if ckpt["net"] != net.config():
+        raise ValueError(f"--resume: checkpoint {path} holds network {ckpt['net']}, this run builds {net.config()}")
+
+    def settings(cfg: dict[str, Any]) -> dict[str, Any]:
+        cfg = json.loads(json.dumps(cfg))  # tuples as lists
+        if cfg.get("lr", 0) is None:
+            cfg["lr"] = DEFAULT_LR.get(cfg.get("optimizer", ""))
+        d = {}
+        for flag, key in RESUME_SAME.items():
+            name, _, sub = key.partition(".")
+            if name in cfg and (not sub or sub in cfg[name]):  # a field added since that run: not compared
+                d[flag] = cfg[name][sub] if sub else cfg[name]
+        return d
+
+    saved, here = settings(ckpt.get("config", {})), settings(config.to_json())
+    differ = [f"{flag}: {here[flag]} here, {v} in the run" for flag, v in saved.items() if v != here[flag]]
+    if differ:
+        raise ValueError(
+            f"--resume: {path} was trained with other settings: {'; '.join(differ)}. Resume with the run's settings (only --epochs may grow) or train into another --out"
+        )
+    if ckpt["epoch"] > config.epochs:
+        raise ValueError(f"--resume: the run in {path} already has {ckpt['epoch']} epochs, more than --epochs {config.epochs}: give a larger --epochs to train longer")
+    return path, ckpt
+
+
 def train(config: TrainConfig, *, train_sets: list[ImageSet] | None = None, val_sets: list[ImageSet] | None = None) -> EdgeNet:
     """Train (or resume) a network as ``config`` says; returns it (eval mode, unwrapped).
 
@@ -284,6 +347,22 @@ def train(config: TrainConfig, *, train_sets: list[ImageSet] | None = None, val_
     if config.threads > 0:
         torch.set_num_threads(config.threads)
     out = Path(config.out)
+    torch.manual_seed(config.seed)
+    net = build_net(config.variant, **config.net_kwargs)
+    if config.crop % net.stride:
+        raise ValueError(f"`crop` {config.crop} must be a multiple of the network's stride {net.stride}")
+    # The output folder, the checkpoint and the starting weights before the data: a wrong one fails at once.
+    saved = _saved_run(config, out, net, device)
+    if saved is not None and saved[1]["epoch"] == config.epochs:
+        logger.warning("the run in %s already has its %d epochs: nothing to train (give a larger --epochs to train longer)", saved[0], config.epochs)
+        net.load_state_dict(saved[1]["model"])
+        return net.to(device).eval()
+    if config.init is not None and saved is None:
+        start = _initial_net(config.init)
+        if start.config() != net.config():
+            raise ValueError(f"`init`: {config.init} holds network {start.config()}, this run builds {net.config()}")
+        net.load_state_dict(start.state_dict())
+        logger.info("starting from the weights of %s", config.init)
     if rank == 0:
         out.mkdir(parents=True, exist_ok=True)
     if train_sets is None:
@@ -293,10 +372,6 @@ def train(config: TrainConfig, *, train_sets: list[ImageSet] | None = None, val_
     if config.val_max_sets:
         val_sets = val_sets[: config.val_max_sets]
 
-    torch.manual_seed(config.seed)
-    net = build_net(config.variant, **config.net_kwargs)
-    if config.crop % net.stride:
-        raise ValueError(f"`crop` {config.crop} must be a multiple of the network's stride {net.stride}")
     net.to(device)
     loss_fn = get_loss(config.loss)
     optimizer = _make_optimizer(net, config)
@@ -311,18 +386,8 @@ def train(config: TrainConfig, *, train_sets: list[ImageSet] | None = None, val_
     )
 
     start_epoch, history, best = 0, [], {"epoch": -1, "val_f2_mean": -1.0}
-    resume = config.resume
-    if config.init is not None and resume is None:
-        start = _initial_net(config.init)
-        if start.config() != net.config():
-            raise ValueError(f"`init`: {config.init} holds network {start.config()}, this run builds {net.config()}")
-        net.load_state_dict(start.state_dict())
-        logger.info("starting from the weights of %s", config.init)
-    if resume is not None:
-        path = out / "checkpoint.pt" if resume in ("", "auto") else Path(resume)
-        _, ckpt = load_checkpoint(path, map_location=device)
-        if ckpt["net"] != net.config():
-            raise ValueError(f"--resume: checkpoint {path} holds network {ckpt['net']}, this run builds {net.config()}")
+    if saved is not None:
+        path, ckpt = saved
         net.load_state_dict(ckpt["model"])
         optimizer.load_state_dict(ckpt["optimizer"])
         scheduler.load_state_dict(ckpt["scheduler"])
