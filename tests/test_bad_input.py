@@ -331,7 +331,7 @@ def test_scenes_take_any_float_cloud_and_refuse_what_would_give_a_silent_empty_r
     for kw, named in [({"K": [[400, 0, np.nan], [0, 400, 32], [0, 0, 1]]}, "`K`"), ({"K": "abc"}, "`K`"),
                       ({"K": _K * (1 + 1j)}, "`K`"), ({"dist": [np.nan, 0, 0, 0, 0]}, "`dist`"),
                       ({"dist": [0.1, 0.0]}, "`dist`"), ({"image": np.zeros((0, 0), np.uint8)}, "empty"),
-                      ({"units": None}, "`units`"), ({"units": ""}, "`units`"),
+                      ({"units": None}, "`units`"), ({"units": ""}, "`units`"), ({"units": "metres"}, "`units` must be a length unit"),
                       # 0-255 levels in a float image would read as all white
                       ({"image": np.full((_H, _W), 200.0, np.float32)}, r"\[0, 1\]")]:
         with pytest.raises(InvalidInputError, match=named):
@@ -363,9 +363,13 @@ def test_a_region_of_interest_that_holds_no_point_says_so(small_estimator):
 def test_a_cloud_in_another_unit_than_it_says_is_refused(small_estimator):
     _, _, est = small_estimator
     scene = _patch_scene()
-    for factor, unit in ((1e-3, "metres read as mm"), (1e4, "micrometres read as mm")):
+    for factor in (1e-3, 1e5):  # metres read as mm; a span of 10^7 mm
         with pytest.raises(InvalidInputError, match=r"the cloud's points span .* is the cloud in mm"):
             est.estimate(_patch_scene(cloud=scene.cloud * np.float32(factor)))
+    # A few stray points far off do not decide it.
+    stray = scene.cloud.copy()
+    stray[::16, ::16] = (0.0, 0.0, 1e9)
+    assert est.estimate(_patch_scene(cloud=stray)).empty_reason is None
 
 
 def test_k_must_be_upper_triangular_with_its_last_row_0_0_1():
@@ -391,6 +395,11 @@ def test_a_mesh_in_the_wrong_unit_is_refused_before_the_build():
     huge.apply_scale(1e3)
     with pytest.raises(InvalidInputError, match="that large"):
         build_meam_model(huge, progress=False)
+    # The unit's name in any case (a model and a scene written apart agree); an unknown one refused.
+    with pytest.raises(InvalidInputError, match="that small"):
+        build_meam_model(metres, units=" MM", progress=False)
+    with pytest.raises(InvalidInputError, match="`units` must be a length unit"):
+        build_meam_model(metres, units="millimetre", progress=False)
     # Labelled in metres, the 0.1 m part is a part.
     with pytest.raises(InvalidInputError, match="`diameter`"):
         build_meam_model(metres, units="m", diameter=1.0, progress=False)

@@ -85,10 +85,10 @@ def test_bad_capture_files_are_refused_with_the_file_and_entry(capture, tmp_path
         ({**cam, "T_cam_sensor": [[1, 0, 0, 0]] * 4}, "rigid transform: its last row"),
         ({**cam, "T_cam_sensor": [[-1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}, "reflection"),
         ({**cam, "T_cam_sensor": [[1, 0.05, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}, "off orthonormal"),
-        ({**cam, "units": 1000}, '"units" must be one of'),
-        ({**cam, "units": "millimetres"}, r'"units" must be one of \[.*\] .*got \'millimetres\''),
+        ({**cam, "units": 1000}, r'camera file .*: `"units" \(the cloud\'s length unit\)` must be a length unit'),
+        ({**cam, "units": "millimetres"}, r"must be a length unit, one of \[.*\] \(any case\), got 'millimetres'"),
         ({**cam, "camera": {**cam["camera"], "width": 640}}, r"image .* is 1280 x 1024 px, the camera file .* says 640 x 1024"),
-        ({**cam, "camera": {**cam["camera"], "height": "1024"}}, '"camera.height" must both be positive whole numbers'),
+        ({**cam, "camera": {**cam["camera"], "height": 1024.5}}, '"camera.height" must both be positive whole numbers'),
         ({**cam, "roi": {"half_extents": [1, 2, 3]}}, '"roi" needs'),
         ({**cam, "roi": {**cam["roi"], "half_extents": [10, -5, 3]}}, "roi: `half_extents`"),
     ]
@@ -99,6 +99,9 @@ def test_bad_capture_files_are_refused_with_the_file_and_entry(capture, tmp_path
     with pytest.raises(InvalidInputError) as refused:
         load_capture(files["image"], files["cloud"], camera_file({**cam, "roi": {**cam["roi"], "half_extents": [1, 2]}}))
     assert str(refused.value).count("camera file") == 1 and '"roi.half_extents"' in str(refused.value)
+    # The size as other writers put it (a float, a string) or left null.
+    for width, height in ((1280.0, "1024"), (None, None)):
+        load_capture(files["image"], files["cloud"], camera_file({**cam, "camera": {**cam["camera"], "width": width, "height": height}}))
     # A unit written as people write it is the model's.
     assert load_capture(files["image"], files["cloud"], camera_file({**cam, "units": " MM"})).units == "mm"
     with pytest.raises(InvalidInputError, match="cannot be read"):
@@ -178,7 +181,8 @@ def test_cli_commands_refuse_bad_input_in_one_line_before_their_work(capture, tm
     for args, message in (
         (["build", "--part", "l_bracket", "--out", str(tmp_path / "no-such-folder" / "part.ppfm")], "`--out`: "),
         (["build", "--part", "l_bracket", "--out", str(tmp_path)], "must be a file in an existing folder"),
-        (["evaluate", str(tmp_path), "--out", str(tmp_path / "e")], "`DATASET`: no dataset.json"),
+        (["evaluate", str(tmp_path), "--out", str(tmp_path / "e")], "DATASET " + str(tmp_path)),
+        (["simulate", "--part", "l_bracket", "--out", str(tmp_path / "a_file" / "sim")], "`--out`: cannot make the folder"),
         (["evaluate", ds_root, "--model", str(tmp_path / "absent.ppfm"), "--out", str(tmp_path / "e")], "`--model`: no model file"),
         (["evaluate", ds_root, "--model", str(files["model"]), "--out", str(tmp_path / "a_file" / "e")], "`--out`: cannot make the folder"),
         (["check-calibration", "--image", str(files["image"]), "--cloud", str(files["cloud"]), "--camera", str(tmp_path / "absent.json")], "absent.json"),
@@ -186,7 +190,7 @@ def test_cli_commands_refuse_bad_input_in_one_line_before_their_work(capture, tm
         assert main(args) == 2, args
         err = capsys.readouterr().err
         assert err.startswith(f"ppf-meam {args[0]}: ") and message in err and "Traceback" not in err, err
-    for args, flag in ((["build", "--part", "l_bracket", "--out", "x.ppfm", "--threads", "0"], "--threads"),
+    for args, flag in ((["build", "--part", "l_bracket", "--out", "x.ppfm", "--threads", "-1"], "--threads"),
                        (["evaluate", ds_root, "--out", "e", "--scenes", "0"], "--scenes"),
                        (["build", "--part", "l_bracket", "--out", "x.ppfm", "--views", "-2"], "--views"),
                        (["check-calibration", "--image", "a", "--cloud", "b", "--camera", "c", "--search", "100"], "--search")):

@@ -92,6 +92,20 @@ def test_evaluation_report_tables_and_pictures(bin_dataset, tmp_path):
     assert red.sum() > 100
 
 
+def test_a_cell_with_no_pose_output_has_no_success_rate(bin_dataset):
+    from dataclasses import replace
+
+    ds, model = bin_dataset
+    rep = evaluate_dataset(ds, model, detectors={"canny": CannyEdges()}, lights=["A"], scenes=range(1), top_k=3, num_threads=2, progress=False)
+    none = replace(rep, results=tuple(replace(r, light="dark", true_positives=0, outputs=0, vsd_true_positives=0, matched=(), vsd_matched=(),
+                                              scores=(), turn_margins=(), turn_confidences=(), pose_errors=()) for r in rep.results))
+    both = replace(rep, results=rep.results + none.results)
+    cells = {c["light"]: c for c in both.to_json()["cells"]}
+    assert cells["dark"]["success_rate"] is None and cells["dark"]["vsd_success_rate"] is None and cells["A"]["success_rate"] > 0
+    dark_cell = both.to_markdown().splitlines()[-1].split("|")[-2]
+    assert dark_cell.strip().startswith("no pose output (0/0)") and "%," not in dark_cell.split("recall")[0]
+
+
 def test_overlay_draws_each_rank_in_its_colour(bin_dataset):
     ds, _ = bin_dataset
     rec = ds[0]

@@ -10,7 +10,20 @@ import numpy as np
 
 from ._core import InvalidInputError
 
-__all__ = ["InvalidInputError", "as_points", "as_matrix", "as_pose", "as_rigid", "as_cloud", "positive", "fraction", "as_threads", "whole", "flag", "as_path", "finite_rows", "in_range", "is_number", "check_levels", "check_gray"]
+__all__ = ["InvalidInputError", "LENGTH_UNITS", "length_unit", "as_points", "as_matrix", "as_pose", "as_rigid", "as_cloud", "positive", "fraction", "as_threads", "whole", "flag", "as_path", "finite_rows", "in_range", "is_number", "check_levels", "check_gray"]
+
+
+#: The length units a model, mesh, scene or camera file may be in, and their size in mm.
+LENGTH_UNITS: dict[str, float] = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "um": 1e-3, "in": 25.4}
+
+
+def length_unit(value: Any, name: str = "units") -> str:
+    """``value`` as one of :data:`LENGTH_UNITS`' names, read in any case and spacing ("MM" is
+    "mm", so that a model and a scene written apart agree), or InvalidInputError naming ``name``."""
+    unit = value.strip().lower() if isinstance(value, str) else None
+    if unit not in LENGTH_UNITS:
+        raise InvalidInputError(f"`{name}` must be a length unit, one of {sorted(LENGTH_UNITS)} (any case), got {value!r}")
+    return unit
 
 
 def finite_rows(a: np.ndarray) -> np.ndarray:

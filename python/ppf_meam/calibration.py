@@ -21,7 +21,7 @@ import numpy as np
 from ._validate import InvalidInputError, finite_rows, in_range, whole
 from .estimator import CannyEdges, EdgeDetector, Scene, _pixels, edge_map
 
-__all__ = ["CalibrationCheck", "CalibrationFit", "check_calibration", "fit_calibration"]
+__all__ = ["MAX_SEARCH_PX", "CalibrationCheck", "CalibrationFit", "check_calibration", "fit_calibration"]
 
 
 @dataclass(frozen=True)
@@ -163,10 +163,14 @@ class _Steps:
     v: np.ndarray
 
 
+#: The largest search the check and the fit take (pixels each way).
+MAX_SEARCH_PX = 64
+
+
 def _validated(scene: Scene, search_px: int, jump_fraction: float) -> None:
     if not isinstance(scene, Scene):
         raise InvalidInputError(f"`scene` must be a ppf_meam.Scene, got {type(scene).__name__}")
-    whole(search_px, "search_px", 1, 64)
+    whole(search_px, "search_px", 1, MAX_SEARCH_PX)
     in_range(jump_fraction, "jump_fraction", 1e-4, 0.5)
     if scene.registered:
         raise InvalidInputError("`scene`: the cloud is registered to the image (identity T_cam_sensor, no distortion): there is no calibration to check")

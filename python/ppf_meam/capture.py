@@ -25,9 +25,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from ._validate import InvalidInputError, as_path, as_rigid
+from ._validate import InvalidInputError, as_path, as_rigid, length_unit
 from .estimator import RegionOfInterest, Scene
-from .mesh import MESH_UNITS
 
 __all__ = ["CameraFile", "read_camera_file", "read_image", "read_cloud", "load_capture"]
 
@@ -74,17 +73,25 @@ def read_camera_file(path: str | os.PathLike[str]) -> CameraFile:
         return a.reshape(shape)
 
     cam = raw["camera"]
-    units = raw.get("units", "mm")
-    # Written as people write them ("MM", " mm"), read as the model's ("mm").
-    if not isinstance(units, str) or units.strip().lower() not in MESH_UNITS:
-        raise InvalidInputError(f'camera file {p}: "units" must be one of {sorted(MESH_UNITS)} (the cloud\'s length unit), got {units!r}')
-    units = units.strip().lower()
+    try:
+        units = length_unit(raw.get("units", "mm"), '"units" (the cloud\'s length unit)')
+    except InvalidInputError as e:
+        raise InvalidInputError(f"camera file {p}: {e}") from None
     size = None
-    if "width" in cam or "height" in cam:
+    if cam.get("width") is not None or cam.get("height") is not None:
         w, h = cam.get("width"), cam.get("height")
-        if not all(isinstance(x, int) and not isinstance(x, bool) and x > 0 for x in (w, h)):
+
+        def pixels(x) -> int | None:  # 1280, 1280.0 or "1280", as other writers put it
+            try:
+                n = float(x)
+            except (TypeError, ValueError):
+                return None
+            return int(n) if not isinstance(x, bool) and n.is_integer() and n > 0 else None
+
+        width, height = pixels(w), pixels(h)
+        if width is None or height is None:
             raise InvalidInputError(f'camera file {p}: "camera.width" and "camera.height" must both be positive whole numbers (pixels), got {w!r} and {h!r}')
-        size = (h, w)
+        size = (height, width)
     roi = None
     if raw.get("roi") is not None:
         r = raw["roi"]

@@ -23,8 +23,13 @@ def _count(text: str) -> int:
     return n
 
 
+def _threads(text: str) -> int | None:
+    """argparse type: a thread count, 0 for all cores (None, as the library takes it)."""
+    return None if text.strip() == "0" else _count(text)
+
+
 def _threads_argument(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--threads", type=_count, default=None, help="worker threads (default: all cores)")
+    p.add_argument("--threads", type=_threads, default=None, help="worker threads (default, or 0: all cores)")
 
 
 def _output_file(path: str, flag: str) -> None:
@@ -237,6 +242,8 @@ def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         return 0
     if args.command == "build":
         _output_file(args.out, "--out")  # before the build's seconds
+    if args.command == "simulate":
+        _output_folder(args.out, "--out")  # before the symmetry search and the renders
     if args.command in ("simulate", "build", "estimate"):
         from .mesh import load_mesh
         from .parts import BUILTIN_PARTS, builtin_part
@@ -320,9 +327,10 @@ def _evaluate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     unknown = [x for x in names if x not in EDGE_DETECTORS]
     if unknown or not names:
         parser.error(f"--edges: unknown detector(s) {unknown}; choose from {sorted(EDGE_DETECTORS)}")
-    if not (Path(args.dataset) / "dataset.json").is_file():
-        raise InvalidInputError(f"`DATASET`: no dataset.json in {args.dataset} (not a folder `ppf-meam simulate` wrote, or still being written)")
-    ds = SimDataset(args.dataset)
+    try:
+        ds = SimDataset(args.dataset)
+    except FileNotFoundError as e:
+        raise InvalidInputError(f"DATASET {args.dataset}: {e}") from None
     model = _model_file(args.model) if args.model else None
     _output_folder(args.out, "--out")
     if model is None:
@@ -392,11 +400,11 @@ def _estimate(args: argparse.Namespace, parser: argparse.ArgumentParser, part) -
 
 def _check_calibration(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from ._atomic import write_bytes_atomic
-    from .calibration import check_calibration, fit_calibration
+    from .calibration import MAX_SEARCH_PX, check_calibration, fit_calibration
     from .capture import load_capture, read_camera_file
 
-    if args.search is not None and args.search > 64:
-        parser.error(f"--search must be at most 64 px, got {args.search}")
+    if args.search is not None and args.search > MAX_SEARCH_PX:
+        parser.error(f"--search must be at most {MAX_SEARCH_PX} px, got {args.search}")
     if args.fit is not None:
         _output_file(args.fit, "--fit")
     scene = load_capture(args.image, args.cloud, args.camera)

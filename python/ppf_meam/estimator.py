@@ -17,7 +17,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from . import _core
-from ._validate import InvalidInputError, as_directions, as_matrix, as_points, as_rigid, as_threads, check_gray, check_levels, finite_rows, fraction, in_range, positive, whole
+from ._validate import InvalidInputError, as_directions, as_matrix, as_points, as_rigid, as_threads, check_gray, check_levels, finite_rows, fraction, in_range, length_unit, positive, whole
 from .meam import seen_share
 from .mesh import even_surface_samples
 from .model import MatchConfig, MatchResult, PPFModel
@@ -124,8 +124,7 @@ class Scene:
                                     + (" (transposed?)" if K[0, 2] == 0 and K[1, 2] == 0 and (K[2, 0] or K[2, 1]) else ""))
         T = as_rigid(self.T_cam_sensor, "T_cam_sensor")
         d = as_matrix(self.dist, "dist", (5,))
-        if not isinstance(self.units, str) or not self.units.strip():
-            raise InvalidInputError(f"`units` must name the cloud's length unit, e.g. 'mm', got {self.units!r}")
+        object.__setattr__(self, "units", length_unit(self.units))
         if self.roi is not None and not isinstance(self.roi, RegionOfInterest):
             raise InvalidInputError(f"`roi` must be a RegionOfInterest or None, got {type(self.roi).__name__}")
         if self.registered and c.shape[:2] != img.shape[:2]:
@@ -879,19 +878,23 @@ class Estimate:
 
 
 def _check_cloud_size(scene: Scene, diameter: float) -> None:
-    """Refuse a cloud whose points span under a tenth of the part's diameter or over 10000
+    """Refuse a cloud whose points span under a hundredth of the part's diameter or over 10000
     times it: a cloud in another unit than its ``units`` says (metres read as millimetres: a
-    bin of 0.4 "mm") would give no pose and no error."""
-    # Every 8th row and column (about a millisecond): the same span to a few points' spacing.
-    points = scene.cloud[::8, ::8].reshape(-1, 3)
+    bin of 0.4 "mm", 0.004 D) would give no pose and no error. A cloud cropped to one slender
+    part seen end on spans a tenth of D; the span is read between the 1st and 99th percentile
+    of about 5000 of the points, so that a few stray points do not decide it."""
+    h, w = scene.cloud.shape[:2]
+    step = max(1, int(np.sqrt(h * w / 5000)))
+    points = scene.cloud[::step, ::step].reshape(-1, 3)
     points = points[finite_rows(points)]
     if len(points) < 100:  # too few to say what they span (and to find a part on)
         points = scene.cloud.reshape(-1, 3)
         points = points[finite_rows(points)]
         if len(points) < 100:
             return
-    span = float(np.max(points.max(axis=0) - points.min(axis=0)))
-    if not 0.1 * diameter <= span <= 1e4 * diameter:
+    low, high = np.percentile(points, [1, 99], axis=0)
+    span = float(np.max(high - low))
+    if not 0.01 * diameter <= span <= 1e4 * diameter:
         raise InvalidInputError(f"`scene`: the cloud's points span {span:.4g} {scene.units}, the part's diameter is {diameter:.4g} {scene.units}: "
                                 f"is the cloud in {scene.units}, as its `units` say?")
 

@@ -203,7 +203,7 @@ def summary_plot(reports: Sequence[EvaluationReport], *, width: int = 900, bar_h
         x0 = margin_l + g * gw + gw * 0.1
         for k, det in enumerate(dets):
             c = by.get((part, light, det))
-            if c is None:
+            if c is None or not c.outputs:  # no pose output: no rate to draw (not one of 0)
                 continue
             y = int(top + bar_height * (1 - c.success_rate))
             cv2.rectangle(img, (int(x0 + k * bw), y), (int(x0 + (k + 1) * bw) - 2, top + bar_height), colours[k % len(colours)], -1)

@@ -19,8 +19,7 @@ import cv2
 import numpy as np
 import trimesh
 
-from ._validate import InvalidInputError, as_directions, as_points, as_threads, fraction, positive, whole
-from .mesh import MESH_UNITS
+from ._validate import LENGTH_UNITS, InvalidInputError, as_directions, as_points, as_threads, fraction, length_unit, positive, whole
 from .model import PPFModel
 from .pointcloud import organized_edges, sample_edge_points
 from .simulation.camera import Camera, look_at
@@ -171,8 +170,9 @@ def build_meam_model(
     # In millimetres, a part a bin-picking sensor resolves spans a few mm to a few metres: a
     # mesh read in the wrong unit (metres as mm: a part of 0.08 mm) would build a model that
     # finds nothing.
-    size_mm = diagonal * MESH_UNITS.get(units, 1.0)
-    if units in MESH_UNITS and not 1.0 <= size_mm <= 1e4:
+    units = length_unit(units)
+    size_mm = diagonal * LENGTH_UNITS[units]
+    if not 1.0 <= size_mm <= 1e4:
         raise InvalidInputError(f"`mesh` spans {diagonal:.4g} {units}" + (f" ({size_mm:.4g} mm)" if units != "mm" else "")
                                 + f" across: no part for a bin is that {'small' if size_mm < 1 else 'large'}; is the mesh in another unit (load_mesh's `units`, --units)?")
     d = positive(diameter, "diameter") if diameter is not None else diagonal

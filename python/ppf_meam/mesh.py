@@ -23,7 +23,7 @@ from typing import Union
 import numpy as np
 import trimesh
 
-from ._validate import InvalidInputError, in_range, whole
+from ._validate import LENGTH_UNITS, InvalidInputError, in_range, length_unit, whole
 
 __all__ = ["MESH_UNITS", "bop_symmetries", "crease_edge_segments", "crease_edges", "even_surface_samples", "describe_symmetries", "find_symmetries", "load_mesh", "part_symmetries"]
 
@@ -32,7 +32,7 @@ logger = logging.getLogger(__name__)
 PathLike = Union[str, "os.PathLike[str]"]
 
 #: Length units accepted by :func:`load_mesh`, as millimetres per unit.
-MESH_UNITS: dict[str, float] = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "um": 1e-3, "in": 25.4}
+MESH_UNITS = LENGTH_UNITS
 
 
 def even_surface_samples(mesh: trimesh.Trimesh, count: int, *, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -95,18 +95,22 @@ def describe_symmetries(symmetries: dict) -> str:
 
 def _check_binary_stl(p: Path) -> None:
     """Refuse a binary STL cut short or padded: its size must be 84 + 50 bytes per triangle
-    its header counts (trimesh would read it as ASCII and fail on the bytes)."""
+    its header counts (trimesh would read it as ASCII and fail on the bytes). An ASCII STL
+    starts with ``solid`` (after a byte-order mark or spaces; its name may be any text)."""
     if p.suffix.lower() != ".stl":
         return
     size = p.stat().st_size
     with open(p, "rb") as f:
         head = f.read(1024)
-    if size < 84 or b"\0" not in head and all(b < 128 for b in head):  # ASCII STL (or too short for binary: trimesh's error)
-        return
+    if size < 84:
+        return  # trimesh's error
     count = int(np.frombuffer(head[80:84], "<u4")[0])
-    if size != 84 + 50 * count:
-        raise InvalidInputError(f"path: {str(p)!r} is a damaged binary STL: its header counts {count} triangles "
-                                f"({84 + 50 * count} bytes), the file holds {size} bytes (cut short in a copy?)")
+    expected = 84 + 50 * count
+    if size == expected or head.removeprefix(b"\xef\xbb\xbf").lstrip().lower().startswith(b"solid") and b"\0" not in head:
+        return
+    what = "cut short (in a copy?)" if size < expected else f"{size - expected} bytes longer than that"
+    raise InvalidInputError(f"path: {str(p)!r} is a damaged binary STL: its header counts {count} triangles "
+                            f"({expected} bytes), the file holds {size} bytes: {what}")
 
 
 def load_mesh(path: PathLike, *, units: str = "mm") -> trimesh.Trimesh:
@@ -137,8 +141,7 @@ def load_mesh(path: PathLike, *, units: str = "mm") -> trimesh.Trimesh:
         triangle mesh (e.g. a point cloud) or has no faces, or if ``units``
         is unknown.
     """
-    if units not in MESH_UNITS:
-        raise InvalidInputError(f"`units` must be one of {sorted(MESH_UNITS)}, got {units!r}")
+    units = length_unit(units)
     p = Path(os.fspath(path))
     if not p.exists():
         raise FileNotFoundError(f"path: mesh file not found: {str(p)!r}")

@@ -17,7 +17,7 @@ from typing import Any, Literal
 import numpy as np
 
 from . import _core
-from ._validate import InvalidInputError, as_directions, as_path, as_points, as_pose, as_threads, flag, fraction, in_range, positive, whole
+from ._validate import InvalidInputError, as_directions, as_path, as_points, as_pose, as_threads, flag, fraction, in_range, length_unit, positive, whole
 from ._version import __version__
 
 __all__ = ["PPFModel", "MatchConfig", "Detection", "MatchResult", "ModelFileError"]
@@ -287,8 +287,7 @@ class PPFModel:
         """
         if kind not in ("surface", "boundary"):
             raise InvalidInputError(f"`kind` must be \"surface\" or \"boundary\", got {kind!r}")
-        if not isinstance(units, str) or not units.strip():
-            raise InvalidInputError(f"`units` must name a length unit such as \"mm\", got {units!r}")
+        units = length_unit(units)
         pts = as_points(points, "points")
         dirs = as_directions(directions, "directions", pts.shape[0])
         v = None

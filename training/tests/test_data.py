@@ -141,6 +141,8 @@ def test_unknown_light_names_are_refused_with_the_lights_there(tmp_path):
     assert [s.lights for s in load_image_sets([cap, sim], lights=("dark_1", "C"))] == [["dark_1"], ["C"]]
     with pytest.raises(ValueError, match=r"--lights: no shots of dark_l in .*; its lights: A, C, bright, dark_0, dark_1"):
         load_image_sets([cap, sim], lights=("dark_1", "dark_l"))
+    # Validation data scores those of the training data's lights it has.
+    assert [s.lights for s in load_image_sets([cap], lights=("dark_1", "C"), require_lights=False)] == [["dark_1"]]
 
 
 def test_a_set_without_ground_truth_edges_is_refused(tmp_path):
@@ -162,8 +164,9 @@ def test_truncated_images_are_refused(tmp_path, suffix):
     png.unlink()
     cv2.imwrite(str(shot), img)
     data = shot.read_bytes()
-    shot.write_bytes(data + b"\0" * 7)  # zero padding after the end marker is fine
-    assert load_image_sets(root)[0].lights == ["bright", "dark_0"]
+    for trailer in (b"\0" * 7, b"\n", b"SEFH" + bytes(range(256)) * 4 + b"SEFT"):  # padding, a newline, a camera's appended data
+        shot.write_bytes(data + trailer)
+        assert load_image_sets(root)[0].lights == ["bright", "dark_0"]
     shot.write_bytes(data[: len(data) * 3 // 4])
-    with pytest.raises(ValueError, match=r"dark_0\.... is truncated or damaged: it does not end with the (PNG|JPEG) end marker"):
+    with pytest.raises(ValueError, match=r"dark_0\.... is truncated or damaged: its image data has no end marker"):
         load_image_sets(root)

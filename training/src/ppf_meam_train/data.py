@@ -115,9 +115,18 @@ class ImageSet:
         return ImageSet(name, bright, shots, ref, edges)
 
 
-#: The bytes a complete file of these formats ends with: OpenCV decodes a truncated JPEG with
-#: its missing rows grey (libjpeg only prints a warning).
-_END_MARKERS = {".png": ("PNG", b"IEND\xaeB`\x82"), ".jpg": ("JPEG", b"\xff\xd9"), ".jpeg": ("JPEG", b"\xff\xd9")}
+def _complete(data: bytes, suffix: str) -> bool:
+    """Whether a PNG / JPEG file's image data ends as it should (OpenCV decodes a truncated JPEG
+    with its missing rows grey; libjpeg only prints a warning): a PNG holds its IEND chunk, a
+    JPEG an end-of-image marker after its first scan (entropy-coded data never holds one; a
+    thumbnail in its header and trailers after it, as cameras append, do not count). Other
+    formats: True."""
+    if suffix == ".png":
+        return b"IEND\xaeB`\x82" in data
+    if suffix in (".jpg", ".jpeg"):
+        scan = data.find(b"\xff\xda")
+        return scan >= 0 and data.find(b"\xff\xd9", scan) >= 0
+    return True
 
 
 def read_gray(path: str | os.PathLike[str]) -> np.ndarray:
@@ -127,9 +136,8 @@ def read_gray(path: str | os.PathLike[str]) -> np.ndarray:
         data = Path(path).read_bytes()
     except OSError as e:
         raise ValueError(f"cannot read image {path}: {e}") from e
-    fmt, end = _END_MARKERS.get(Path(path).suffix.lower(), ("", b""))
-    if end and not data.rstrip(b"\0").endswith(end):
-        raise ValueError(f"image {path} is truncated or damaged: it does not end with the {fmt} end marker")
+    if not _complete(data, Path(path).suffix.lower()):
+        raise ValueError(f"image {path} is truncated or damaged: its image data has no end marker")
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise ValueError(f"cannot read image {path}")
@@ -201,12 +209,13 @@ def _load_simulated(root: Path, lights: tuple[str, ...] | None, truth: str, seen
 
 def load_image_sets(
     paths: list[str | os.PathLike[str]] | str | os.PathLike[str], *, lights: tuple[str, ...] | None = None, ground_truth: str = "canny",
+    require_lights: bool = True,
 ) -> list[ImageSet]:
     """Read every image set under ``paths`` (captured or simulated layouts, see the module
     docstring). ``lights`` keeps only those light names (the well-lit one is always read, for
     the ground truth). ``ground_truth``: one of :data:`GROUND_TRUTHS` ("geometric" reads the
     simulator's edge maps and refuses captured sets). Raises ``ValueError`` for a folder that
-    holds neither layout, and for a light in ``lights`` that no set has."""
+    holds neither layout, and (``require_lights``) for a light in ``lights`` that no set has."""
     if ground_truth not in GROUND_TRUTHS:
         raise ValueError(f"`ground_truth` must be one of {GROUND_TRUTHS}, got {ground_truth!r}")
     if isinstance(paths, (str, os.PathLike)):
@@ -233,7 +242,7 @@ def load_image_sets(
             found = [ImageSet(s.name, s.bright, {k: v for k, v in s.shots.items() if k in lights}, s.reference, s.edges) for s in found]
         sets.extend(found)
     unknown = sorted(set(lights or ()) - seen)
-    if unknown:
+    if unknown and require_lights:
         raise ValueError(f"--lights: no shots of {', '.join(unknown)} in {', '.join(map(str, paths))}; its lights: {', '.join(sorted(seen))}")
     logger.info("read %d image sets from %s", len(sets), ", ".join(map(str, paths)))
     return sets

@@ -368,7 +368,8 @@ def train(config: TrainConfig, *, train_sets: list[ImageSet] | None = None, val_
     if train_sets is None:
         train_sets = load_image_sets(list(config.data), lights=config.lights, ground_truth=config.ground_truth)
     if val_sets is None:
-        val_sets = load_image_sets(list(config.val), lights=config.lights, ground_truth=config.ground_truth) if config.val else []
+        # The lights are the training data's: validation scores those of them it has.
+        val_sets = load_image_sets(list(config.val), lights=config.lights, ground_truth=config.ground_truth, require_lights=False) if config.val else []
     if config.val_max_sets:
         val_sets = val_sets[: config.val_max_sets]
 
