@@ -382,6 +382,8 @@ def test_k_must_be_upper_triangular_with_its_last_row_0_0_1():
         _patch_scene(K=skewed)
     # Nine numbers in any shape are K row by row, as a flat list from a file is.
     np.testing.assert_array_equal(_patch_scene(K=K.ravel()).K, K)
+    # A unit in any case is the model's.
+    assert _patch_scene(units=" MM").units == "mm"
 
 
 def test_a_mesh_in_the_wrong_unit_is_refused_before_the_build():

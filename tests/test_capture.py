@@ -81,6 +81,7 @@ def test_bad_capture_files_are_refused_with_the_file_and_entry(capture, tmp_path
         ([1, 2], "a JSON list"),
         ({"T_cam_sensor": cam["T_cam_sensor"]}, 'needs a "camera" object with "K"'),
         ({**cam, "camera": {**cam["camera"], "K": [[1, 0], [0, 1]]}}, '"camera.K" must be 3 x 3'),
+        ({**cam, "camera": {**cam["camera"], "K": np.array(cam["camera"]["K"]).T.tolist()}}, r'camera file .*: `"camera.K"` must be calibrated intrinsics .* \(transposed\?\)'),
         ({**cam, "camera": {**cam["camera"], "dist": [0.1, "x", 0, 0, 0]}}, '"camera.dist" must be 5'),
         ({**cam, "T_cam_sensor": [[1, 0, 0, 0]] * 4}, "rigid transform: its last row"),
         ({**cam, "T_cam_sensor": [[-1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}, "reflection"),

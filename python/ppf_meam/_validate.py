@@ -10,7 +10,7 @@ import numpy as np
 
 from ._core import InvalidInputError
 
-__all__ = ["InvalidInputError", "LENGTH_UNITS", "length_unit", "as_points", "as_matrix", "as_pose", "as_rigid", "as_cloud", "positive", "fraction", "as_threads", "whole", "flag", "as_path", "finite_rows", "in_range", "is_number", "check_levels", "check_gray"]
+__all__ = ["InvalidInputError", "LENGTH_UNITS", "length_unit", "as_intrinsics", "as_points", "as_matrix", "as_pose", "as_rigid", "as_cloud", "positive", "fraction", "as_threads", "whole", "flag", "as_path", "finite_rows", "in_range", "is_number", "check_levels", "check_gray"]
 
 
 #: The length units a model, mesh, scene or camera file may be in, and their size in mm.
@@ -129,6 +129,18 @@ def as_pose(a: Any, name: str) -> np.ndarray:
 #: How far a rigid transform's rotation may be from orthonormal (largest entry of R^T R - I):
 #: a calibration written with 4 decimals is about 1e-4 off; a shear or a scale is far more.
 RIGID_TOLERANCE = 1e-3
+
+
+def as_intrinsics(a: Any, name: str = "K") -> np.ndarray:
+    """A camera matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0 (9 numbers in any
+    shape, row by row), float64: a transposed K (cx, cy in the last row) or an uncalibrated one
+    (zeros) would project every point wrong with no error."""
+    K = as_matrix(a, name, (3, 3))
+    if not (K[0, 0] > 0 and K[1, 1] > 0 and K[1, 0] == 0 and K[2, 0] == 0 and K[2, 1] == 0 and K[2, 2] == 1):
+        transposed = K[0, 2] == 0 and K[1, 2] == 0 and (K[2, 0] or K[2, 1])
+        raise InvalidInputError(f"`{name}` must be calibrated intrinsics [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, got {K.tolist()}"
+                                + (" (transposed?)" if transposed else ""))
+    return K
 
 
 def as_rigid(a: Any, name: str) -> np.ndarray:

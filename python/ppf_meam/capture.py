@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from ._validate import InvalidInputError, as_path, as_rigid, length_unit
+from ._validate import InvalidInputError, as_intrinsics, as_path, as_rigid, length_unit
 from .estimator import RegionOfInterest, Scene
 
 __all__ = ["CameraFile", "read_camera_file", "read_image", "read_cloud", "load_capture"]
@@ -103,12 +103,14 @@ def read_camera_file(path: str | os.PathLike[str]) -> CameraFile:
         except InvalidInputError as e:
             raise InvalidInputError(f"camera file {p}: roi: {e}") from None
     T_given = matrix(raw.get("T_cam_sensor", np.eye(4).tolist()), '"T_cam_sensor"', (4, 4))
+    K_given = matrix(cam["K"], '"camera.K"', (3, 3))
     try:
         T_cam_sensor = as_rigid(T_given, "T_cam_sensor")
+        K = as_intrinsics(K_given, '"camera.K"')
     except InvalidInputError as e:
         raise InvalidInputError(f"camera file {p}: {e}") from None
     return CameraFile(
-        K=matrix(cam["K"], '"camera.K"', (3, 3)),
+        K=K,
         dist=matrix(cam.get("dist", [0.0] * 5), '"camera.dist"', (5,)),
         T_cam_sensor=T_cam_sensor,
         units=units,

@@ -17,7 +17,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from . import _core
-from ._validate import InvalidInputError, as_directions, as_matrix, as_points, as_rigid, as_threads, check_gray, check_levels, finite_rows, fraction, in_range, length_unit, positive, whole
+from ._validate import InvalidInputError, as_directions, as_intrinsics, as_matrix, as_points, as_rigid, as_threads, check_gray, check_levels, finite_rows, fraction, in_range, length_unit, positive, whole
 from .meam import seen_share
 from .mesh import even_surface_samples
 from .model import MatchConfig, MatchResult, PPFModel
@@ -116,12 +116,7 @@ class Scene:
             c[at_origin] = np.nan
         if not finite_rows(c).any():
             raise InvalidInputError("`cloud` has no valid point (all NaN or (0, 0, 0))")
-        K = as_matrix(self.K, "K", (3, 3))  # 9 numbers in any shape, row by row
-        # [[fx, s, cx], [0, fy, cy], [0, 0, 1]]: a transposed K (cx, cy in the last row) or an
-        # uncalibrated one (zeros) would project every point wrong with no error.
-        if not (K[0, 0] > 0 and K[1, 1] > 0 and K[1, 0] == 0 and K[2, 0] == 0 and K[2, 1] == 0 and K[2, 2] == 1):
-            raise InvalidInputError(f"`K` must be calibrated intrinsics [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, got {K.tolist()}"
-                                    + (" (transposed?)" if K[0, 2] == 0 and K[1, 2] == 0 and (K[2, 0] or K[2, 1]) else ""))
+        K = as_intrinsics(self.K)
         T = as_rigid(self.T_cam_sensor, "T_cam_sensor")
         d = as_matrix(self.dist, "dist", (5,))
         object.__setattr__(self, "units", length_unit(self.units))
