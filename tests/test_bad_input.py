@@ -384,6 +384,10 @@ def test_k_must_be_upper_triangular_with_its_last_row_0_0_1():
     np.testing.assert_array_equal(_patch_scene(K=K.ravel()).K, K)
     # A unit in any case is the model's.
     assert _patch_scene(units=" MM").units == "mm"
+    # K in this image's pixels: a placeholder, or a principal point outside the image.
+    for bad in (np.eye(3), np.array([[400.0, 0, 400], [0, 400, 32], [0, 0, 1]])):
+        with pytest.raises(InvalidInputError, match="is not in the pixels of this 80 x 64 image"):
+            _patch_scene(K=bad)
 
 
 def test_a_mesh_in_the_wrong_unit_is_refused_before_the_build():

@@ -39,5 +39,5 @@ def test_the_readmes_camera_file_example_is_a_camera_file(tmp_path):
         path.write_text(example)
         cam = read_camera_file(path)
         # ... and a Scene takes it (the calibration's checks are the Scene's).
-        scene = Scene(np.zeros((8, 8), np.uint8), np.ones((4, 4, 3), np.float32), cam.K, cam.dist, cam.T_cam_sensor, units=cam.units, roi=cam.roi)
+        scene = Scene(np.zeros((1024, 1280), np.uint8), np.ones((4, 4, 3), np.float32), cam.K, cam.dist, cam.T_cam_sensor, units=cam.units, roi=cam.roi)
         assert scene.T_cam_sensor.shape == (4, 4)

@@ -117,6 +117,14 @@ class Scene:
         if not finite_rows(c).any():
             raise InvalidInputError("`cloud` has no valid point (all NaN or (0, 0, 0))")
         K = as_intrinsics(self.K)
+        # K in this image's pixels: a lens as wide as a fisheye has a focal length of a third of
+        # the image's width, and the principal point lies in the image (a placeholder eye(3),
+        # or the K of the full frame for a crop or a scaled copy, would land every point wrong).
+        h, w = img.shape[:2]
+        if min(K[0, 0], K[1, 1]) < 0.1 * max(h, w) or not (0 <= K[0, 2] <= w and 0 <= K[1, 2] <= h):
+            raise InvalidInputError(f"`K` (fx {K[0, 0]:g}, fy {K[1, 1]:g}, principal point ({K[0, 2]:g}, {K[1, 2]:g})) is not in the pixels of this "
+                                    f"{w} x {h} image: focal lengths under a tenth of its size, or a principal point outside it (a placeholder K, "
+                                    f"or the K of another image size?)")
         T = as_rigid(self.T_cam_sensor, "T_cam_sensor")
         d = as_matrix(self.dist, "dist", (5,))
         object.__setattr__(self, "units", length_unit(self.units))
