@@ -888,13 +888,12 @@ def _check_cloud_size(scene: Scene, diameter: float) -> None:
     of about 5000 of the points, so that a few stray points do not decide it."""
     h, w = scene.cloud.shape[:2]
     step = max(1, int(np.sqrt(h * w / 5000)))
-    points = scene.cloud[::step, ::step].reshape(-1, 3)
-    points = points[finite_rows(points)]
+    sample = scene.cloud[::step, ::step].reshape(-1, 3)
+    points = sample[finite_rows(sample)]
+    if len(points) < 100:  # a sparse cloud: all its points
+        points = scene.cloud.reshape(-1, 3)[finite_rows(scene.cloud.reshape(-1, 3))]
     if len(points) < 100:  # too few to say what they span (and to find a part on)
-        points = scene.cloud.reshape(-1, 3)
-        points = points[finite_rows(points)]
-        if len(points) < 100:
-            return
+        return
     low, high = np.percentile(points, [1, 99], axis=0)
     span = float(np.max(high - low))
     if not 0.01 * diameter <= span <= 1e4 * diameter:
