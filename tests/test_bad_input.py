@@ -6,6 +6,7 @@ import struct
 
 import numpy as np
 import pytest
+import trimesh
 
 import ppf_meam as pm
 from ppf_meam import InvalidInputError, ModelFileError
@@ -409,6 +410,39 @@ def test_a_mesh_in_the_wrong_unit_is_refused_before_the_build():
     # Labelled in metres, the 0.1 m part is a part.
     with pytest.raises(InvalidInputError, match="`diameter`"):
         build_meam_model(metres, units="m", diameter=1.0, progress=False)
+
+
+def test_an_open_mesh_is_measured_and_warned_of(caplog):
+    from ppf_meam.meam import MEAMParams, build_meam_model
+    from ppf_meam.mesh import open_border_length
+
+    closed = l_bracket()
+    assert open_border_length(closed) == 0.0
+    # Split at its creases (each face its own vertices, as a CAD export writes them): still closed.
+    assert open_border_length(trimesh.Trimesh(closed.triangles.reshape(-1, 3), np.arange(3 * len(closed.faces)).reshape(-1, 3), process=False)) == 0.0
+    triangle = trimesh.Trimesh([[0, 0, 0], [3, 0, 0], [0, 4, 0]], [[0, 1, 2]], process=False)
+    assert open_border_length(triangle) == pytest.approx(12.0)
+    # A face of the export missing: its rim is the border, and the build says so (and goes on).
+    holed = trimesh.Trimesh(closed.vertices, closed.faces[np.argsort(-closed.area_faces)[2:]], process=False)
+    assert open_border_length(holed) > 0.1 * np.linalg.norm(closed.extents)
+    with caplog.at_level("WARNING", logger="ppf_meam.meam"):
+        build_meam_model(holed, params=MEAMParams(n_views=4), num_threads=1, progress=False)
+    assert "`mesh` is open" in caplog.text and "missing faces" in caplog.text
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="ppf_meam.meam"):
+        build_meam_model(closed, params=MEAMParams(n_views=4), num_threads=1, progress=False)
+    assert "open" not in caplog.text
+
+
+def test_a_mesh_wound_both_ways_gives_its_crease_edges():
+    # A CAD export with half its triangles facing inwards: cleaning rewinds it (trimesh's
+    # fix_winding, which needs networkx, a dependency of ours for that).
+    mesh = l_bracket()
+    flipped = mesh.faces.copy()
+    flipped[::2] = flipped[::2, ::-1]
+    p, t = crease_edges(trimesh.Trimesh(mesh.vertices, flipped, process=False), min_angle_deg=30.0, spacing=2.0)
+    p0, _ = crease_edges(mesh, min_angle_deg=30.0, spacing=2.0)
+    assert len(p) == len(p0) and np.allclose(np.sort(p, axis=0), np.sort(p0, axis=0), atol=1e-4)
 
 
 def test_a_binary_stl_cut_short_is_refused_by_its_triangle_count(tmp_path):

@@ -108,6 +108,14 @@ def test_bad_model_files_and_images_are_refused(tmp_path, dled):
     bad.write_bytes(default_model_path().read_bytes()[:500])
     with pytest.raises(ModelFileError, match="not a loadable ONNX"):
         DLED(bad)
+    # One flipped bit in a weight keeps the file's form (it loads and runs, with other edges):
+    # refused by the sha256 the export wrote into it.
+    flipped = bytearray(default_model_path().read_bytes())
+    assert b"content_sha256" in flipped
+    flipped[len(flipped) // 2] ^= 0x04
+    bad.write_bytes(bytes(flipped))
+    with pytest.raises(ModelFileError, match=r"bad\.onnx is damaged: its bytes do not match the sha256"):
+        DLED(bad)
     with pytest.raises(InvalidInputError, match="threshold"):
         DLED(threshold=1.5)
     with pytest.raises(InvalidInputError, match="gray"):

@@ -12,11 +12,16 @@ logits before the network's last depth-to-space, (N, b * b, H / b, W / b). The s
 the second: the Rust core compares the blocks' logits with the threshold's logit and unshuffles
 the bits in the same pass as the crop, which costs less than onnxruntime's full-resolution
 DepthToSpace and Sigmoid over floats.
+
+An export's metadata ``content_sha256`` is the sha256 of its file with that value written as 64
+zeros: a file damaged after its export (a flipped byte in a weight changes the edges, not the
+file's form) is refused when opened. Exports from before the entry have none and open unchecked.
 """
 
 from __future__ import annotations
 
 import functools
+import hashlib
 import logging
 import os
 from importlib import resources
@@ -101,6 +106,7 @@ class DLED:
             raise ModelFileError(f"`model_path`: {path} does not take one (N, 1, H, W) float image (its inputs: {got})")
         self._input, self._output = inputs[0].name, outputs[0].name
         meta = self._session.get_modelmeta().custom_metadata_map
+        _check_digest(network, meta.get("content_sha256"), path)
         # What ppf-meam-train's export writes: without it, how to pad the image and read the
         # output is a guess.
         if not str(meta.get("stride", "")).isdigit() or int(meta["stride"]) < 1:
@@ -166,6 +172,17 @@ class DLED:
         # The sigmoid is monotone: probability > threshold where the logit > logit(threshold).
         logit = float(np.log(self.threshold / (1.0 - self.threshold)))
         return _core.edges_from_blocks(out, self.output_block, logit, h, w, self.thin, self.num_threads)
+
+
+def _check_digest(network: bytes, digest: str | None, path: Path) -> None:
+    """Refuses a network whose bytes do not match its ``content_sha256`` (see the module
+    docstring; ``ppf_meam_train.export`` writes it)."""
+    if digest is None:
+        return
+    mark = digest.encode()
+    if network.count(mark) != 1 or hashlib.sha256(network.replace(mark, b"0" * 64)).hexdigest() != digest:
+        raise ModelFileError(f"`model_path`: {path} is damaged: its bytes do not match the sha256 it was exported with"
+                             " (one edited on purpose is stamped again by ppf_meam_train.export.add_digest)")
 
 
 def _dled_from_bytes(network: bytes, path: str, settings: dict) -> DLED:

@@ -20,6 +20,7 @@ import numpy as np
 import trimesh
 
 from ._validate import LENGTH_UNITS, InvalidInputError, as_directions, as_points, as_threads, fraction, length_unit, positive, whole
+from .mesh import open_border_length
 from .model import PPFModel
 from .pointcloud import organized_edges, sample_edge_points
 from .simulation.camera import Camera, look_at
@@ -29,6 +30,10 @@ from .simulation.render import render_geometry
 __all__ = ["MEAMParams", "view_directions", "view_edge_points", "build_meam_model"]
 
 logger = logging.getLogger(__name__)
+
+#: An open mesh's border, as a multiple of D, above which the build warns: the T-LESS and IPD
+#: CAD meshes have 0-0.014 D (a few tiny gaps), a mesh missing a face about 1 D or more.
+OPEN_BORDER_WARNING = 0.1
 
 
 @dataclass(frozen=True)
@@ -180,6 +185,12 @@ def build_meam_model(
     # unit mix-up (renders and edge sampling scale with D, and would show nothing).
     if not diagonal / 4 <= d <= 4 * diagonal:
         raise InvalidInputError(f"`diameter` {d:g} does not fit the mesh, whose bounding box diagonal is {diagonal:g} {units} (a unit mix-up?)")
+    # A closed part has no border; an export with missing faces shows the holes' rims as
+    # edges in every view that sees them, and the renders see through them.
+    border = open_border_length(mesh)
+    if border > OPEN_BORDER_WARNING * d:
+        logger.warning("`mesh` is open: %.4g %s of its edges border one face only (%.1f x its size D); the model takes the holes' rims"
+                       " for the part's edges. Is the CAD export missing faces?", border, units, border / d)
     threads = as_threads(num_threads)
     voxel = params.sampling_fraction * d
 

@@ -25,7 +25,7 @@ import trimesh
 
 from ._validate import LENGTH_UNITS, InvalidInputError, in_range, length_unit, whole
 
-__all__ = ["MESH_UNITS", "bop_symmetries", "crease_edge_segments", "crease_edges", "even_surface_samples", "describe_symmetries", "find_symmetries", "load_mesh", "part_symmetries"]
+__all__ = ["MESH_UNITS", "bop_symmetries", "crease_edge_segments", "crease_edges", "even_surface_samples", "describe_symmetries", "find_symmetries", "load_mesh", "open_border_length", "part_symmetries"]
 
 logger = logging.getLogger(__name__)
 
@@ -172,16 +172,31 @@ def load_mesh(path: PathLike, *, units: str = "mm") -> trimesh.Trimesh:
     return mesh
 
 
-def _clean_copy(mesh: trimesh.Trimesh, merge_digits: int | None) -> trimesh.Trimesh:
-    """Position-merged, degenerate-free, consistently wound copy of ``mesh``."""
+def _merged_copy(mesh: trimesh.Trimesh, merge_digits: int | None = None) -> trimesh.Trimesh:
+    """Copy of ``mesh`` with its vertices merged by position only (not by normal or uv), so
+    that the faces of a CAD export split at its creases join up."""
     m = trimesh.Trimesh(
         vertices=np.asarray(mesh.vertices, dtype=np.float64).copy(),
         faces=np.asarray(mesh.faces, dtype=np.int64).copy(),
         process=False,
     )
-    n_v = len(m.vertices)
-    # merge by position only (ignore normals / uv), so split CAD faces join up
     m.merge_vertices(merge_tex=True, merge_norm=True, digits_vertex=merge_digits)
+    return m
+
+
+def open_border_length(mesh: trimesh.Trimesh) -> float:
+    """Total length of the edges that border one face only, once the vertices are merged by
+    position: 0 for a closed part (a CAD export's split faces are joined first)."""
+    m = _merged_copy(mesh)
+    unique, counts = np.unique(np.asarray(m.edges_sorted, dtype=np.int64), axis=0, return_counts=True)
+    border = unique[counts == 1]
+    return float(np.linalg.norm(m.vertices[border[:, 0]] - m.vertices[border[:, 1]], axis=1).sum())
+
+
+def _clean_copy(mesh: trimesh.Trimesh, merge_digits: int | None) -> trimesh.Trimesh:
+    """Position-merged, degenerate-free, consistently wound copy of ``mesh``."""
+    n_v = len(mesh.vertices)
+    m = _merged_copy(mesh, merge_digits)
     n_f = len(m.faces)
     m.update_faces(m.nondegenerate_faces())
     m.update_faces(m.unique_faces())

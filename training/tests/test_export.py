@@ -9,7 +9,7 @@ import torch
 from _synth import write_captured
 
 from ppf_meam_train.cli import main
-from ppf_meam_train.export import LAYOUTS, export_onnx, load_onnx_net, onnx_parity, probability_of, read_metadata
+from ppf_meam_train.export import DIGEST_KEY, LAYOUTS, add_digest, export_onnx, load_onnx_net, onnx_parity, onnx_session, probability_of, read_metadata
 from ppf_meam_train.nets import build_net
 
 
@@ -97,6 +97,36 @@ def test_a_damaged_or_foreign_model_is_refused(tmp_path):
         load_onnx_net(paper)
 
 
+def test_a_model_damaged_after_its_export_is_refused_by_its_digest(tmp_path):
+    path = export_onnx(_perturbed_compact(), tmp_path / "m.onnx")
+    assert len(read_metadata(path)[DIGEST_KEY]) == 64
+    onnx_session(path)  # its own digest matches
+    # One flipped bit in a weight: the file still parses and runs, with other edges.
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0x04
+    bad = tmp_path / "bad.onnx"
+    bad.write_bytes(bytes(data))
+    onnx.load(str(bad))
+    for read in (load_onnx_net, onnx_session, read_metadata):
+        with pytest.raises(ValueError, match=r"bad\.onnx is damaged: its bytes do not match the sha256"):
+            read(bad)
+    # A model exported before the entry existed opens unchecked; add_digest stamps it in place,
+    # weights unchanged, and a re-export writes its own.
+    model = onnx.load(str(path))
+    kept = [(p.key, p.value) for p in model.metadata_props if p.key != DIGEST_KEY]
+    del model.metadata_props[:]
+    for k, v in kept:
+        model.metadata_props.add(key=k, value=v)
+    old = tmp_path / "old.onnx"
+    onnx.save(model, str(old))
+    assert DIGEST_KEY not in read_metadata(old)
+    before = load_onnx_net(old).state_dict()
+    add_digest(old)
+    assert read_metadata(old)[DIGEST_KEY] == read_metadata(path)[DIGEST_KEY]  # the same bytes as the fresh export
+    assert all(torch.equal(a, b) for a, b in zip(before.values(), load_onnx_net(old).state_dict().values()))
+    assert not list(tmp_path.glob(".*"))
+
+
 def test_cli_train_export_evaluate(tmp_path, capsys):
     data = write_captured(tmp_path / "data", 4, seed=3)
     val = write_captured(tmp_path / "val", 1, seed=4)
@@ -161,6 +191,7 @@ def test_the_runtime_refuses_an_output_layout_it_cannot_read(tmp_path):
         odd.CopyFrom(model)
         next(p for p in odd.metadata_props if p.key == key).value = value
         onnx.save(odd, str(tmp_path / "odd.onnx"))
+        add_digest(tmp_path / "odd.onnx")  # edited metadata no longer matches the export's digest
         with pytest.raises(dled.ModelFileError, match="cannot read"):
             dled.DLED(tmp_path / "odd.onnx")
     # Metadata that names 4 x 4 cells on a model with 1-pixel output: refused when it runs.
@@ -169,5 +200,6 @@ def test_the_runtime_refuses_an_output_layout_it_cannot_read(tmp_path):
     next(p for p in odd.metadata_props if p.key == "output_layout").value = "logit_blocks"
     next(p for p in odd.metadata_props if p.key == "output_block").value = "4"
     onnx.save(odd, str(tmp_path / "odd.onnx"))
+    add_digest(tmp_path / "odd.onnx")
     with pytest.raises(dled.ModelFileError, match="gave an output of shape"):
         dled.DLED(tmp_path / "odd.onnx")(np.zeros((16, 16), np.uint8))

@@ -194,7 +194,8 @@ of the down / flat / up-convolution family (Simo-Serra et al. 2016). Written by
   sigmoid of the unshuffled map; binarise at 30 / 255 (DLED's e_thre: the runtime compares the
   logits with its logit, -2.015, while it unshuffles them), then thin;
 - ONNX opset 18; `metadata_props`: variant, stride, net_config, threshold, output_layout,
-  output_block, training_command, ...
+  output_block, training_command, ..., content_sha256 (the file's sha256 with that value as 64
+  zeros: a damaged file is refused when opened).
 
 Network: `{json.dumps(m['net'])}`, {m['parameters']:,} parameters, {m['size_bytes'] / 1024:.0f} KB.
 onnxruntime, {ms['threads']} threads, one 1280 x 1024 frame: {ms['min']:.1f} ms (min), {ms['median']:.1f} ms

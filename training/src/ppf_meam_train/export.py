@@ -17,12 +17,15 @@ output in one of two layouts (metadata ``output_layout``):
 N, H and W are dynamic; H and W must be multiples of the ``stride`` stored in the model's
 metadata (pad, run, crop back). ``metadata_props`` also name the ``variant``, the network's
 ``net_config`` (JSON), the ``training_command``, the suggested binarisation ``threshold``
-(DLED's 30 / 255) and the ``ground_truth`` rule it was trained on.
+(DLED's 30 / 255) and the ``ground_truth`` rule it was trained on; ``content_sha256`` is the
+sha256 of the file with that value written as 64 zeros, so that a damaged file is refused where
+it is read (here and in the runtime's ``DLED``) rather than giving other edges.
 """
 
 from __future__ import annotations
 
 import copy
+import hashlib
 import json
 import logging
 import os
@@ -38,7 +41,7 @@ from .metrics import E_THRE
 from .nets import CompactNet, EdgeNet
 
 __all__ = [
-    "DEFAULT_OPSET", "LAYOUTS", "export_checkpoint", "export_onnx", "load_onnx_net", "onnx_parity", "onnx_session", "probability_of", "read_metadata",
+    "DEFAULT_OPSET", "DIGEST_KEY", "LAYOUTS", "add_digest", "export_checkpoint", "export_onnx", "load_onnx_net", "onnx_parity", "onnx_session", "probability_of", "read_metadata",
     "reexport_onnx",
 ]
 
@@ -48,6 +51,9 @@ DEFAULT_OPSET = 18
 INPUT_NAME = "image"
 #: Output layout -> the output's name.
 LAYOUTS = {"probability": "edges", "logit_blocks": "edge_logits"}
+#: The metadata entry holding the file's own sha256 (see the module docstring).
+DIGEST_KEY = "content_sha256"
+_DIGEST_UNSET = "0" * 64
 
 
 def _torch_export(net: EdgeNet, path: Path, opset: int, layout: str) -> None:
@@ -127,7 +133,7 @@ def export_onnx(net: EdgeNet, out: str | os.PathLike[str], *, opset: int = DEFAU
         model.producer_name = "ppf-meam-train"
         model.producer_version = __version__
         onnx.checker.check_model(model)
-        onnx.save(model, os.fspath(tmp))
+        tmp.write_bytes(_with_digest(model))
         os.replace(tmp, out)
     finally:
         if tmp.exists():
@@ -137,6 +143,66 @@ def export_onnx(net: EdgeNet, out: str | os.PathLike[str], *, opset: int = DEFAU
             data.unlink()
     logger.info("exported %s (%s, stride %d, opset %d): %.0f KB", out, net.variant, net.stride, opset, out.stat().st_size / 1024)
     return out
+
+
+def _with_digest(model: Any) -> bytes:
+    """The model's bytes with its ``content_sha256`` entry (set in ``model``, replaced if it
+    has one)."""
+    kept = [(p.key, p.value) for p in model.metadata_props if p.key != DIGEST_KEY]
+    del model.metadata_props[:]
+    for k, v in [*kept, (DIGEST_KEY, _DIGEST_UNSET)]:
+        model.metadata_props.add(key=k, value=v)
+    data = model.SerializeToString()
+    if data.count(_DIGEST_UNSET.encode()) != 1:  # 64 bytes of "0" in the weights: never seen, but then the digest would be ambiguous
+        raise RuntimeError("cannot place the content digest: the model's bytes hold its placeholder elsewhere")
+    return data.replace(_DIGEST_UNSET.encode(), hashlib.sha256(data).hexdigest().encode())
+
+
+def add_digest(path: str | os.PathLike[str]) -> Path:
+    """Write the ``content_sha256`` entry into an exported model in place (atomically), its
+    weights and other metadata unchanged: for a model exported before the entry existed, or
+    one whose metadata was edited on purpose (which no longer matches its old entry)."""
+    path = Path(path)
+    model = _read_bytes(path)[1]
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        tmp.write_bytes(_with_digest(model))
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+def _matches_digest(data: bytes, digest: str) -> bool:
+    """Whether ``data`` holds ``digest`` once and is, with it written as the placeholder, the
+    bytes whose sha256 it is."""
+    mark = digest.encode()
+    return data.count(mark) == 1 and hashlib.sha256(data.replace(mark, _DIGEST_UNSET.encode())).hexdigest() == digest
+
+
+def _read_bytes(path: str | os.PathLike[str]) -> tuple[bytes, Any]:
+    """The bytes of the ONNX file in ``path`` and its ModelProto; ``ValueError`` naming the file
+    when it is missing or does not parse."""
+    import onnx
+
+    file = _model_file(path)
+    try:
+        data = Path(file).read_bytes()
+        return data, onnx.load_from_string(data)
+    except Exception as e:  # onnx raises DecodeError, OSError, ... for a damaged file
+        raise ValueError(f"cannot read ONNX model {path}: {e}") from e
+
+
+def _checked_bytes(path: str | os.PathLike[str]) -> tuple[bytes, Any]:
+    """``_read_bytes``, its ``content_sha256`` (where it has one: exports before it have none)
+    checked: ``ValueError`` naming the file when its bytes do not match it."""
+    data, model = _read_bytes(path)
+    digest = {p.key: p.value for p in model.metadata_props}.get(DIGEST_KEY)
+    if digest is not None and not _matches_digest(data, digest):
+        raise ValueError(f"ONNX model {path} is damaged: its bytes do not match the sha256 it was exported with"
+                         " (one edited on purpose is stamped again by add_digest)")
+    return data, model
 
 
 def _name_up_weights(model: Any) -> None:
@@ -166,7 +232,7 @@ def reexport_onnx(source: str | os.PathLike[str], out: str | os.PathLike[str], *
     """Export the network of an exported model again (e.g. in another output ``layout``), with
     the same weights and the source's record of how it was trained (training command, epochs,
     data, ...) in the metadata."""
-    regenerated = {"variant", "stride", "net_config", "input", "output", "output_layout", "output_block", "producer"}
+    regenerated = {"variant", "stride", "net_config", "input", "output", "output_layout", "output_block", "producer", DIGEST_KEY}
     kept = {k: v for k, v in read_metadata(source).items() if k not in regenerated}
     return export_onnx(load_onnx_net(source), out, opset=opset, metadata=kept, layout=layout)
 
@@ -179,13 +245,7 @@ def _model_file(path: str | os.PathLike[str]) -> str:
 
 def _load_model(path: str | os.PathLike[str]) -> Any:
     """The ONNX ModelProto in ``path``; ``ValueError`` naming the file when it is missing or damaged."""
-    import onnx
-
-    file = _model_file(path)
-    try:
-        return onnx.load(file, load_external_data=False)
-    except Exception as e:  # onnx raises DecodeError, OSError, ... for a damaged file
-        raise ValueError(f"cannot read ONNX model {path}: {e}") from e
+    return _checked_bytes(path)[1]
 
 
 def read_metadata(path: str | os.PathLike[str]) -> dict[str, str]:
@@ -199,14 +259,14 @@ def onnx_session(path: str | os.PathLike[str], *, threads: int = 1, sequential: 
     ``exported``, not a model of this package (input ``image``, an output named by its layout)."""
     import onnxruntime as ort
 
-    file = _model_file(path)
+    data, _ = _checked_bytes(path)
     so = ort.SessionOptions()
     so.intra_op_num_threads = threads
     so.inter_op_num_threads = 1
     if sequential:
         so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
     try:
-        sess = ort.InferenceSession(file, so, providers=["CPUExecutionProvider"])
+        sess = ort.InferenceSession(data, so, providers=["CPUExecutionProvider"])
     except Exception as e:  # onnxruntime's own InvalidProtobuf, Fail, ... (no ValueError / OSError)
         raise ValueError(f"cannot read ONNX model {path}: {e}") from e
     layout = sess.get_modelmeta().custom_metadata_map.get("output_layout", "probability")
