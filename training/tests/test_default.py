@@ -53,3 +53,22 @@ def test_a_run_saved_before_a_new_config_field_is_still_the_same_run(tmp_path):
     saved["no_such_field"] = 1  # written by a version with a field this one lacks
     torch.save({"config": saved}, tmp_path / "checkpoint.pt")
     assert not default._same_run(tmp_path / "checkpoint.pt", cfg)
+
+
+def test_a_damaged_checkpoint_is_not_continued(tmp_path, caplog):
+    import torch
+
+    from ppf_meam_train.train import TrainConfig
+
+    cfg = TrainConfig(data=("d",), out=str(tmp_path), epochs=3)
+    path = tmp_path / "checkpoint.pt"
+    torch.save({"config": cfg.to_json(), "model": {"w": torch.full((256,), 7.0)}}, path)
+    assert default._same_run(path, cfg)
+    # A flipped bit in the weights: torch.load takes it (a zip member's CRC it does not check).
+    data = bytearray(path.read_bytes())
+    data[data.index(torch.full((4,), 7.0).numpy().tobytes()) + 6] ^= 0x10
+    path.write_bytes(bytes(data))
+    assert torch.load(path, weights_only=False)["model"]["w"].sum() != 7.0 * 256
+    with caplog.at_level("WARNING", logger="ppf_meam_train.default"):
+        assert not default._same_run(path, cfg)
+    assert "fails its CRC check" in caplog.text

@@ -154,11 +154,15 @@ def _same_run(checkpoint: Path, cfg: Any) -> bool:
     """Whether ``checkpoint`` was written by a run of the same configuration."""
     import torch
 
+    from .train import check_crcs
+
     if not checkpoint.is_file():
         return False
     try:
+        check_crcs(checkpoint)  # torch.load would take flipped bytes in the weights, and resume from them
         old = torch.load(checkpoint, map_location="cpu", weights_only=False).get("config", {})
-    except Exception:  # noqa: BLE001 - a damaged checkpoint is simply not reused
+    except Exception as e:  # noqa: BLE001 - a damaged checkpoint is not reused: the run starts afresh
+        logger.warning("not continuing the run of %s: %s", checkpoint, e)
         return False
     ignore = ("command", "progress", "resume")
     try:

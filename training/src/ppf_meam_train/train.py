@@ -46,7 +46,7 @@ from .losses import get_loss
 from .metrics import E_THRE, EdgeCounts, binarize, edge_counts, thin
 from .nets import EdgeNet, build_net, pad_to_stride
 
-__all__ = ["CHECKPOINT_FORMAT", "TrainConfig", "evaluate_sets", "load_checkpoint", "predict", "save_checkpoint", "train"]
+__all__ = ["CHECKPOINT_FORMAT", "TrainConfig", "check_crcs", "evaluate_sets", "load_checkpoint", "predict", "save_checkpoint", "train"]
 
 logger = logging.getLogger(__name__)
 
@@ -192,9 +192,9 @@ def save_checkpoint(path: str | os.PathLike[str], state: dict[str, Any]) -> None
     _atomic_torch_save({"format": CHECKPOINT_FORMAT, **state}, Path(path))
 
 
-def _check_crcs(path: str | os.PathLike[str]) -> None:
-    """torch.load does not check the CRCs of a checkpoint's zip members: flipped bytes in the
-    weights would load. Not a zip file: left to torch.load to refuse."""
+def check_crcs(path: str | os.PathLike[str]) -> None:
+    """``ValueError`` when a zip member of a checkpoint fails its CRC: torch.load does not check
+    them, and would load flipped bytes in the weights. Not a zip file: left to torch.load."""
     try:
         with zipfile.ZipFile(path) as z:
             bad = z.testzip()
@@ -207,7 +207,7 @@ def _check_crcs(path: str | os.PathLike[str]) -> None:
 def load_checkpoint(path: str | os.PathLike[str], map_location: str | torch.device = "cpu") -> tuple[EdgeNet, dict[str, Any]]:
     """The network of a checkpoint (eval mode, on ``map_location``) and the whole checkpoint
     dict. ``ValueError`` for a missing, damaged or foreign file."""
-    _check_crcs(path)
+    check_crcs(path)
     try:
         ckpt = torch.load(os.fspath(path), map_location=map_location, weights_only=False)
     except (OSError, RuntimeError, EOFError, pickle.UnpicklingError) as e:
