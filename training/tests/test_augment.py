@@ -69,3 +69,14 @@ def test_crop_dataset_ranges_dtypes_and_alignment():
     b = ds[1][0]
     ds.set_epoch(3)
     assert np.array_equal(a.numpy(), ds[1][0].numpy()) and not np.array_equal(a.numpy(), b.numpy())
+
+
+def test_image_sets_smaller_than_the_crop_are_warned_of(caplog):
+    img = np.zeros((48, 64), np.uint8)
+    s = ImageSet("small/0", "bright", {"bright": img}, img, img.copy())
+    with caplog.at_level("WARNING", logger="ppf_meam_train.data"):
+        CropDataset([s], crop=48)
+    assert not caplog.text
+    with caplog.at_level("WARNING", logger="ppf_meam_train.data"):
+        CropDataset([s], crop=56)
+    assert "1 of 1 image sets are smaller than the 56 px crop (first: small/0)" in caplog.text

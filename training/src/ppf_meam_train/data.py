@@ -279,6 +279,11 @@ class CropDataset(Dataset):
             raise ValueError("`sets` is empty: no training images")
         if crop < 8 or repeats < 1 or synthetic < 0:
             raise ValueError(f"`crop` must be >= 8, `repeats` >= 1, `synthetic` >= 0; got {crop}, {repeats}, {synthetic}")
+        small = [s.name for s in sets if min(s.shape) < crop]
+        if small:
+            # Edge-replicated padding makes up the rest: streaks the net learns as image.
+            logger.warning("%d of %d image sets are smaller than the %d px crop (first: %s): their crops are padded by edge replication;"
+                           " a smaller --crop trains on the images alone", len(small), len(sets), crop, small[0])
         self.sets = sets
         self.crop = crop
         self.darken_config = darken_config
