@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from ppf_meam import InvalidInputError, ModelFileError
+from ppf_meam import dled as dled_module
 from ppf_meam.dled import DLED, default_model_path, thin_edges
 from ppf_meam.estimator import CannyEdges
 from ppf_meam.parts import builtin_part
@@ -99,7 +100,7 @@ def test_thread_count_does_not_change_the_edges(pile_images):
     assert np.array_equal(DLED(num_threads=1)(a), DLED(num_threads=2)(a))
 
 
-def test_bad_model_files_and_images_are_refused(tmp_path, dled):
+def test_bad_model_files_and_images_are_refused(tmp_path, dled, monkeypatch):
     with pytest.raises(ModelFileError, match="model_path"):
         DLED(tmp_path / "missing.onnx")
     with pytest.raises(ModelFileError, match="model_path"):
@@ -116,6 +117,20 @@ def test_bad_model_files_and_images_are_refused(tmp_path, dled):
     bad.write_bytes(bytes(flipped))
     with pytest.raises(ModelFileError, match=r"bad\.onnx is damaged: its bytes do not match the sha256"):
         DLED(bad)
+    # A damaged byte in the digest's value: not text, refused as damage (not a UnicodeDecodeError).
+    shipped = default_model_path().read_bytes()
+    at = shipped.index(b"content_sha256") + len(b"content_sha256") + 4
+    bad.write_bytes(shipped[:at] + b"\xff" + shipped[at + 1:])
+    with pytest.raises(ModelFileError, match=r"bad\.onnx is damaged"):
+        DLED(bad)
+    # A damaged key name: a custom export then opens unchecked (as one from before the digest),
+    # but the shipped network, known to carry its digest, is refused.
+    renamed = tmp_path / "renamed.onnx"
+    renamed.write_bytes(shipped.replace(b"content_sha256", b"content_sha257"))
+    assert DLED(renamed).stride == 8
+    monkeypatch.setattr(dled_module, "default_model_path", lambda: renamed)
+    with pytest.raises(ModelFileError, match="renamed.onnx is damaged: it has lost its content_sha256 entry"):
+        DLED()
     with pytest.raises(InvalidInputError, match="threshold"):
         DLED(threshold=1.5)
     with pytest.raises(InvalidInputError, match="gray"):

@@ -15,7 +15,8 @@ DepthToSpace and Sigmoid over floats.
 
 An export's metadata ``content_sha256`` is the sha256 of its file with that value written as 64
 zeros: a file damaged after its export (a flipped byte in a weight changes the edges, not the
-file's form) is refused when opened. Exports from before the entry have none and open unchecked.
+file's form) is refused when opened. Exports from before the entry have none and open unchecked;
+the shipped network has one, and is refused without it.
 """
 
 from __future__ import annotations
@@ -100,13 +101,18 @@ class DLED:
             self._session = ort.InferenceSession(network, sess_options=opts, providers=["CPUExecutionProvider"])
         except Exception as e:  # onnxruntime raises its own exception types for damaged files
             raise ModelFileError(f"`model_path`: {path} is not a loadable ONNX model ({type(e).__name__}: {e})") from None
+        try:
+            meta = self._session.get_modelmeta().custom_metadata_map
+        except UnicodeDecodeError:  # a damaged byte in a metadata key or value
+            raise ModelFileError(f"`model_path`: {path} is damaged: its metadata is not text") from None
+        # Before the graph's form: damage anywhere is reported as damage. The shipped network
+        # has its digest: one that lacks it has lost it (a damaged key).
+        _check_digest(network, meta.get("content_sha256"), path, required=shipped)
         inputs, outputs = self._session.get_inputs(), self._session.get_outputs()
         if len(inputs) != 1 or len(outputs) < 1 or len(inputs[0].shape) != 4 or inputs[0].shape[1] != 1 or inputs[0].type != "tensor(float)":
             got = ", ".join(f"{i.name} {i.shape} {i.type}" for i in inputs)
             raise ModelFileError(f"`model_path`: {path} does not take one (N, 1, H, W) float image (its inputs: {got})")
         self._input, self._output = inputs[0].name, outputs[0].name
-        meta = self._session.get_modelmeta().custom_metadata_map
-        _check_digest(network, meta.get("content_sha256"), path)
         # What ppf-meam-train's export writes: without it, how to pad the image and read the
         # output is a guess.
         if not str(meta.get("stride", "")).isdigit() or int(meta["stride"]) < 1:
@@ -174,11 +180,13 @@ class DLED:
         return _core.edges_from_blocks(out, self.output_block, logit, h, w, self.thin, self.num_threads)
 
 
-def _check_digest(network: bytes, digest: str | None, path: Path) -> None:
+def _check_digest(network: bytes, digest: str | None, path: Path, *, required: bool) -> None:
     """Refuses a network whose bytes do not match its ``content_sha256`` (see the module
-    docstring; ``ppf_meam_train.export`` writes it)."""
-    if digest is None:
+    docstring; ``ppf_meam_train.export`` writes it), or that lacks one where ``required``."""
+    if digest is None and not required:
         return
+    if digest is None:
+        raise ModelFileError(f"`model_path`: {path} is damaged: it has lost its content_sha256 entry")
     mark = digest.encode()
     if network.count(mark) != 1 or hashlib.sha256(network.replace(mark, b"0" * 64)).hexdigest() != digest:
         raise ModelFileError(f"`model_path`: {path} is damaged: its bytes do not match the sha256 it was exported with"

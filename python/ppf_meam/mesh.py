@@ -186,7 +186,8 @@ def _merged_copy(mesh: trimesh.Trimesh, merge_digits: int | None = None) -> trim
 
 def open_border_length(mesh: trimesh.Trimesh) -> float:
     """Total length of the edges that border one face only, once the vertices are merged by
-    position: 0 for a closed part (a CAD export's split faces are joined first)."""
+    position: 0 for a closed part (a CAD export's split faces are joined first). An open sheet
+    exported with both sides' faces reads as closed: each edge borders two faces."""
     m = _merged_copy(mesh)
     unique, counts = np.unique(np.asarray(m.edges_sorted, dtype=np.int64), axis=0, return_counts=True)
     border = unique[counts == 1]

@@ -110,6 +110,12 @@ def test_a_model_damaged_after_its_export_is_refused_by_its_digest(tmp_path):
     for read in (load_onnx_net, onnx_session, read_metadata):
         with pytest.raises(ValueError, match=r"bad\.onnx is damaged: its bytes do not match the sha256"):
             read(bad)
+    # A byte of the digest itself damaged (no longer text): the same.
+    good = path.read_bytes()
+    at = good.index(DIGEST_KEY.encode()) + len(DIGEST_KEY) + 4
+    bad.write_bytes(good[:at] + b"\xff" + good[at + 1:])
+    with pytest.raises(ValueError, match=r"bad\.onnx is damaged"):
+        load_onnx_net(bad)
     # A model exported before the entry existed opens unchecked; add_digest stamps it in place,
     # weights unchanged, and a re-export writes its own.
     model = onnx.load(str(path))

@@ -199,7 +199,7 @@ def _checked_bytes(path: str | os.PathLike[str]) -> tuple[bytes, Any]:
     checked: ``ValueError`` naming the file when its bytes do not match it."""
     data, model = _read_bytes(path)
     digest = {p.key: p.value for p in model.metadata_props}.get(DIGEST_KEY)
-    if digest is not None and not _matches_digest(data, digest):
+    if digest is not None and not (isinstance(digest, str) and _matches_digest(data, digest)):  # onnx gives bytes for a value that is not UTF-8
         raise ValueError(f"ONNX model {path} is damaged: its bytes do not match the sha256 it was exported with"
                          " (one edited on purpose is stamped again by add_digest)")
     return data, model
@@ -259,14 +259,15 @@ def onnx_session(path: str | os.PathLike[str], *, threads: int = 1, sequential: 
     ``exported``, not a model of this package (input ``image``, an output named by its layout)."""
     import onnxruntime as ort
 
-    data, _ = _checked_bytes(path)
+    _checked_bytes(path)
     so = ort.SessionOptions()
     so.intra_op_num_threads = threads
     so.inter_op_num_threads = 1
     if sequential:
         so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
     try:
-        sess = ort.InferenceSession(data, so, providers=["CPUExecutionProvider"])
+        # From the file, not its bytes: a model's external data is found beside it.
+        sess = ort.InferenceSession(_model_file(path), so, providers=["CPUExecutionProvider"])
     except Exception as e:  # onnxruntime's own InvalidProtobuf, Fail, ... (no ValueError / OSError)
         raise ValueError(f"cannot read ONNX model {path}: {e}") from e
     layout = sess.get_modelmeta().custom_metadata_map.get("output_layout", "probability")
