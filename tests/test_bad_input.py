@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import os
 import struct
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -225,6 +227,16 @@ def test_save_is_atomic_and_leaves_no_temporary_files(model_and_points, tmp_path
     with pytest.raises(IsADirectoryError, match=str(tmp_path)):
         model.save(tmp_path)
     assert [x.name for x in tmp_path.iterdir()] == ["m.ppfm"]
+    # A device or pipe is not replaced by a regular file (as root, /dev/null would be).
+    fifo = tmp_path / "pipe"
+    os.mkfifo(fifo)
+    with pytest.raises(InvalidInputError, match=r"`path`: .*pipe is not a regular file"):
+        model.save(fifo)
+    link = tmp_path / "null"
+    link.symlink_to("/dev/null")
+    with pytest.raises(InvalidInputError, match="is not a regular file"):
+        model.save(link)
+    assert fifo.is_fifo() and link.is_symlink() and Path("/dev/null").is_char_device()
 
 
 def test_truncated_files_are_refused_at_every_tenth(model_file, tmp_path):
@@ -386,9 +398,25 @@ def test_k_must_be_upper_triangular_with_its_last_row_0_0_1():
     # A unit in any case is the model's.
     assert _patch_scene(units=" MM").units == "mm"
     # K in this image's pixels: a placeholder, or a principal point outside the image.
-    for bad in (np.eye(3), np.array([[400.0, 0, 400], [0, 400, 32], [0, 0, 1]])):
+    for bad in (np.eye(3), np.array([[400.0, 0, 400], [0, 400, 32], [0, 0, 1]]), np.array([[1e300, 0, 40], [0, 1e300, 32], [0, 0, 1]])):
         with pytest.raises(InvalidInputError, match="is not in the pixels of this 80 x 64 image"):
             _patch_scene(K=bad)
+
+
+def test_a_cloud_behind_the_camera_is_refused():
+    scene = _patch_scene()
+    with pytest.raises(InvalidInputError, match=r"`cloud`: 100% of its points lie behind the camera \(z <= 0 in the camera frame\)"):
+        _patch_scene(cloud=scene.cloud * np.float32([1, 1, -1]))
+    flip = np.diag([1.0, -1.0, -1.0, 1.0])  # a half turn about x: the sensor looks away
+    with pytest.raises(InvalidInputError, match="after T_cam_sensor"):
+        _patch_scene(T_cam_sensor=flip)
+    # The same turn applied to the cloud too: in front again (T given as a flat list of 16).
+    cloud = scene.cloud * np.float32([1, -1, -1])
+    assert not _patch_scene(cloud=cloud, T_cam_sensor=flip.ravel().tolist()).registered
+    # A few points behind it (a sensor's stray returns) do not decide it.
+    stray = scene.cloud.copy()
+    stray[::8] *= np.float32([1, 1, -1])
+    _patch_scene(cloud=stray)
 
 
 def test_a_mesh_in_the_wrong_unit_is_refused_before_the_build():
@@ -567,8 +595,54 @@ def test_a_mesh_whose_faces_index_no_vertex_is_refused():
     from ppf_meam.meam import build_meam_model
 
     broken = trimesh.Trimesh(vertices=np.eye(3), faces=[[0, 1, 5]], process=False, validate=False)
-    with pytest.raises(InvalidInputError, match="index no vertex"):
+    with pytest.raises(InvalidInputError, match="`mesh` has faces that index no vertex"):
         build_meam_model(broken, progress=False)
+    with pytest.raises(InvalidInputError, match="`merged` must be True or False"):
+        build_meam_model(l_bracket(), merged="no", progress=False)
+
+
+def test_a_surface_mesh_that_cannot_be_sampled_is_refused(model_and_points):
+    from ppf_meam.estimator import PoseEstimator
+
+    model = model_and_points[0]
+    mesh = l_bracket()
+    nan = trimesh.Trimesh(mesh.vertices.copy(), mesh.faces, process=False)
+    nan.vertices[0] = np.nan
+    off = trimesh.Trimesh(mesh.vertices, mesh.faces.copy(), process=False, validate=False)
+    off.faces[0, 0] = len(mesh.vertices)
+    for bad in (nan, off):
+        with pytest.raises(InvalidInputError, match="`surface` has faces that index no vertex .* or non-finite vertices"):
+            PoseEstimator(model, surface=bad, num_threads=1)
+    with pytest.raises(InvalidInputError, match="`surface` must be a non-empty trimesh.Trimesh"):
+        PoseEstimator(model, surface=trimesh.Trimesh(), num_threads=1)
+
+
+def test_mesh_paths_and_detector_settings_are_checked(tmp_path):
+    import importlib.util
+
+    from ppf_meam.dled import DLED
+    from ppf_meam.estimator import CannyEdges
+    from ppf_meam.mesh import load_mesh
+
+    for bad in (None, 3, b"x.stl"):
+        with pytest.raises(InvalidInputError, match="`path` must be a file path"):
+            load_mesh(bad)
+    # An OBJ with a comment in a Windows code page: trimesh guesses its encoding with
+    # charset_normalizer, a package of its extras; without it, the message says so.
+    obj = tmp_path / "part.obj"
+    obj.write_bytes(b"# Bauteil \xfc\nv 0 0 0\nv 9 0 0\nv 0 9 0\nv 0 0 9\nf 1 3 2\nf 1 2 4\nf 1 4 3\nf 2 3 4\n")
+    if importlib.util.find_spec("charset_normalizer") is None:
+        with pytest.raises(InvalidInputError, match="needs the Python package 'charset_normalizer'"):
+            load_mesh(obj)
+    else:
+        assert len(load_mesh(obj).faces) == 4
+    for kw, named in (({"low": float("nan")}, "`low`"), ({"high": "100"}, "`high`"), ({"low": -1.0}, "`low`"), ({"high": 5000}, "`high`")):
+        with pytest.raises(InvalidInputError, match=f"CannyEdges {named} must be a number in"):
+            CannyEdges(**kw)
+    with pytest.raises(InvalidInputError, match="must not exceed"):
+        CannyEdges(low=120, high=60)
+    with pytest.raises(InvalidInputError, match="`thin` must be True or False"):
+        DLED(thin="no")
 
 
 def test_viewpoints_views_and_region_queries_refuse_what_is_not_numbers(model_and_points):

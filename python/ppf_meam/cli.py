@@ -33,13 +33,15 @@ def _threads_argument(p: argparse.ArgumentParser) -> None:
 
 
 def _output_file(path: str, flag: str) -> None:
-    """Refuse, before any work, an output file that cannot be written: a folder, or one in a
-    folder that is not there."""
+    """Refuse, before any work, an output file that cannot be written: a folder, a device or
+    pipe, or one in a folder that is not there."""
+    from ._atomic import replaceable
     from ._validate import InvalidInputError
 
     out = Path(path)
     if out.is_dir() or not out.parent.is_dir():
         raise InvalidInputError(f"`{flag}`: {path} must be a file in an existing folder")
+    replaceable(out, flag)
 
 
 def _output_folder(path: str, flag: str) -> None:

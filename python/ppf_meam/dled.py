@@ -33,7 +33,7 @@ from scipy.special import expit
 
 from . import _core
 from ._core import ModelFileError
-from ._validate import InvalidInputError, as_threads, check_gray
+from ._validate import InvalidInputError, as_threads, check_gray, flag
 
 __all__ = ["DLED", "default_model_path", "thin_edges"]
 
@@ -126,7 +126,7 @@ class DLED:
             raise ModelFileError(f"`model_path`: {path} has an output this version cannot read (layout {layout!r}, block {meta.get('output_block')!r}, stride {self.stride})")
         self.path = path
         self.threshold = float(threshold)
-        self.thin = bool(thin)
+        self.thin = flag(thin, "thin")
         self.num_threads = threads
         # What a pickle remakes it from: the shipped model stays "the receiver's shipped model",
         # a custom one travels as its bytes (the receiver need not have the file), and None

@@ -19,7 +19,7 @@ from scipy.spatial.transform import Rotation
 from . import _core
 from ._validate import InvalidInputError, as_directions, as_intrinsics, as_matrix, as_points, as_rigid, as_threads, check_gray, check_levels, finite_rows, fraction, in_range, length_unit, positive, whole
 from .meam import seen_share
-from .mesh import even_surface_samples
+from .mesh import checked_mesh, even_surface_samples
 from .model import MatchConfig, MatchResult, PPFModel
 from .pointcloud import dominant_planes, estimate_normals_organized, organized_edges, sample_edge_points, voxel_downsample
 
@@ -121,21 +121,29 @@ class Scene:
         # the image's width, and the principal point lies in the image (a placeholder eye(3),
         # or the K of the full frame for a crop or a scaled copy, would land every point wrong).
         h, w = img.shape[:2]
-        if min(K[0, 0], K[1, 1]) < 0.1 * max(h, w) or not (0 <= K[0, 2] <= w and 0 <= K[1, 2] <= h):
+        # (A focal length of 100 image widths sees a field of 0.6 degrees: no bin camera.)
+        if not 0.1 * max(h, w) <= min(K[0, 0], K[1, 1]) <= max(K[0, 0], K[1, 1]) <= 100 * max(h, w) or not (0 <= K[0, 2] <= w and 0 <= K[1, 2] <= h):
             raise InvalidInputError(f"`K` (fx {K[0, 0]:g}, fy {K[1, 1]:g}, principal point ({K[0, 2]:g}, {K[1, 2]:g})) is not in the pixels of this "
-                                    f"{w} x {h} image: focal lengths under a tenth of its size, or a principal point outside it (a placeholder K, "
-                                    f"or the K of another image size?)")
+                                    f"{w} x {h} image: focal lengths under a tenth of its size or over 100 times it, or a principal point outside it "
+                                    f"(a placeholder K, or the K of another image size?)")
         T = as_rigid(self.T_cam_sensor, "T_cam_sensor")
-        d = as_matrix(self.dist, "dist", (5,))
+        object.__setattr__(self, "T_cam_sensor", T)
+        object.__setattr__(self, "dist", as_matrix(self.dist, "dist", (5,)))
         object.__setattr__(self, "units", length_unit(self.units))
         if self.roi is not None and not isinstance(self.roi, RegionOfInterest):
             raise InvalidInputError(f"`roi` must be a RegionOfInterest or None, got {type(self.roi).__name__}")
         if self.registered and c.shape[:2] != img.shape[:2]:
             raise InvalidInputError(f"`cloud` {c.shape[:2]} and `image` {img.shape[:2]} differ in size but no calibration (T_cam_sensor) relates them")
+        # The camera sees only what lies in front of it: a cloud mostly behind it has its z axis
+        # flipped, or T_cam_sensor inverted (a sample of the grid: the check costs no time).
+        sample = c[::4, ::4].reshape(-1, 3)
+        sample = sample[finite_rows(sample)]
+        behind = float(np.mean(sample @ T[2, :3] + T[2, 3] <= 0)) if len(sample) else 0.0
+        if behind > 0.5:
+            raise InvalidInputError(f"`cloud`: {behind:.0%} of its points lie behind the camera (z <= 0 in the "
+                                    f"camera frame{', after T_cam_sensor' if not self.registered else ''}): is the cloud's z axis flipped, or T_cam_sensor inverted?")
         object.__setattr__(self, "cloud", c)
         object.__setattr__(self, "K", K)
-        object.__setattr__(self, "T_cam_sensor", T)
-        object.__setattr__(self, "dist", d)
 
     @property
     def registered(self) -> bool:
@@ -167,6 +175,13 @@ class CannyEdges:
 
     low: float = 50.0
     high: float = 100.0
+
+    def __post_init__(self) -> None:
+        # The 3x3 Sobel's L1 magnitude on 8-bit levels reaches 2040: above that, no edge.
+        for name in ("low", "high"):
+            object.__setattr__(self, name, in_range(getattr(self, name), name, 0, 2040, owner="CannyEdges"))
+        if self.low > self.high:
+            raise InvalidInputError(f"CannyEdges `low` {self.low:g} must not exceed `high` {self.high:g}")
 
     def __call__(self, gray: np.ndarray) -> np.ndarray:
         check_gray(gray)
@@ -922,8 +937,7 @@ def check_model_fits(model: PPFModel, extents: np.ndarray, what: str) -> None:
 
 def _surface_samples(surface, diameter: float) -> tuple[np.ndarray, np.ndarray]:
     if isinstance(surface, trimesh.Trimesh):
-        if len(surface.faces) == 0:
-            raise InvalidInputError("`surface` mesh has no faces")
+        checked_mesh(surface, "surface")
         # Even spacing of about 1.5 % of D over the whole surface.
         n = int(np.clip(surface.area / (0.015 * diameter) ** 2, 500, 20000))
         pts, face = even_surface_samples(surface, n, seed=0)

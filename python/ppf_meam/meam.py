@@ -19,8 +19,8 @@ import cv2
 import numpy as np
 import trimesh
 
-from ._validate import LENGTH_UNITS, InvalidInputError, as_directions, as_points, as_threads, fraction, length_unit, positive, whole
-from .mesh import open_border_length
+from ._validate import LENGTH_UNITS, InvalidInputError, as_directions, as_points, as_threads, flag, fraction, length_unit, positive, whole
+from .mesh import checked_mesh, open_border_length
 from .model import PPFModel
 from .pointcloud import organized_edges, sample_edge_points
 from .simulation.camera import Camera, look_at
@@ -165,13 +165,9 @@ def build_meam_model(
     params = params or MEAMParams()
     if not isinstance(params, MEAMParams):
         raise InvalidInputError(f"`params` must be a MEAMParams, got {type(params).__name__}")
-    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
-        raise InvalidInputError("`mesh` must be a non-empty trimesh.Trimesh")
-    if mesh.faces.min() < 0 or mesh.faces.max() >= len(mesh.vertices) or not np.isfinite(mesh.vertices).all():
-        raise InvalidInputError(f"`mesh` has faces that index no vertex (of {len(mesh.vertices)}) or non-finite vertices")
+    checked_mesh(mesh, "mesh")
+    merged = flag(merged, "merged")
     diagonal = float(np.linalg.norm(mesh.extents))
-    if not diagonal > 0:
-        raise InvalidInputError(f"`mesh` has no extent (its vertices span {mesh.extents.tolist()})")
     # In millimetres, a part a bin-picking sensor resolves spans a few mm to a few metres: a
     # mesh read in the wrong unit (metres as mm: a part of 0.08 mm) would build a model that
     # finds nothing.

@@ -18,14 +18,14 @@ import logging
 import math
 import os
 from pathlib import Path
-from typing import Union
+from typing import Any, Union
 
 import numpy as np
 import trimesh
 
-from ._validate import LENGTH_UNITS, InvalidInputError, in_range, length_unit, whole
+from ._validate import LENGTH_UNITS, InvalidInputError, as_path, in_range, length_unit, whole
 
-__all__ = ["MESH_UNITS", "bop_symmetries", "crease_edge_segments", "crease_edges", "even_surface_samples", "describe_symmetries", "find_symmetries", "load_mesh", "open_border_length", "part_symmetries"]
+__all__ = ["MESH_UNITS", "bop_symmetries", "crease_edge_segments", "crease_edges", "even_surface_samples", "describe_symmetries", "find_symmetries", "checked_mesh", "load_mesh", "open_border_length", "part_symmetries"]
 
 logger = logging.getLogger(__name__)
 
@@ -142,7 +142,7 @@ def load_mesh(path: PathLike, *, units: str = "mm") -> trimesh.Trimesh:
         is unknown.
     """
     units = length_unit(units)
-    p = Path(os.fspath(path))
+    p = as_path(path, "path")
     if not p.exists():
         raise FileNotFoundError(f"path: mesh file not found: {str(p)!r}")
     if not p.is_file():
@@ -150,6 +150,9 @@ def load_mesh(path: PathLike, *, units: str = "mm") -> trimesh.Trimesh:
     _check_binary_stl(p)
     try:
         mesh = trimesh.load(str(p), force="mesh")
+    except ImportError as exc:  # trimesh reads some formats (3MF, OBJ not in UTF-8, ...) with packages of its extras
+        raise InvalidInputError(f"path: reading {str(p)!r} needs the Python package {exc.name!r}, which trimesh uses for it and"
+                                f" ppf-meam does not install (pip install {exc.name}), or export the mesh as STL or PLY") from exc
     except Exception as exc:  # trimesh raises many different exception types
         raise InvalidInputError(f"path: cannot load {str(p)!r} as a mesh: {exc}") from exc
     if not isinstance(mesh, trimesh.Trimesh):
@@ -169,6 +172,19 @@ def load_mesh(path: PathLike, *, units: str = "mm") -> trimesh.Trimesh:
     if scale != 1.0:
         mesh.apply_scale(scale)
     logger.debug("%s: %d vertices, %d faces (x%g to mm)", p, len(mesh.vertices), len(mesh.faces), scale)
+    return mesh
+
+
+def checked_mesh(mesh: Any, name: str) -> trimesh.Trimesh:
+    """``mesh`` when it is a triangle mesh ray casting and sampling can take: InvalidInputError
+    naming ``name`` for anything else, no faces, faces that index no vertex, non-finite
+    vertices or no extent."""
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise InvalidInputError(f"`{name}` must be a non-empty trimesh.Trimesh, got {type(mesh).__name__}{' without faces' if isinstance(mesh, trimesh.Trimesh) else ''}")
+    if mesh.faces.min() < 0 or mesh.faces.max() >= len(mesh.vertices) or not np.isfinite(mesh.vertices).all():
+        raise InvalidInputError(f"`{name}` has faces that index no vertex (of {len(mesh.vertices)}) or non-finite vertices")
+    if not np.linalg.norm(mesh.extents) > 0:
+        raise InvalidInputError(f"`{name}` has no extent (its vertices span {mesh.extents.tolist()})")
     return mesh
 
 

@@ -17,6 +17,7 @@ from typing import Any, Literal
 import numpy as np
 
 from . import _core
+from ._atomic import replaceable
 from ._validate import InvalidInputError, as_directions, as_path, as_points, as_pose, as_threads, flag, fraction, in_range, length_unit, positive, whole
 from ._version import __version__
 
@@ -349,7 +350,7 @@ class PPFModel:
     def save(self, path: str | os.PathLike[str]) -> None:
         """Write the model atomically (temporary file beside ``path``, then rename); a folder
         that does not exist raises FileNotFoundError naming it."""
-        p = as_path(path, "path")
+        p = replaceable(as_path(path, "path"), "path")
         if not p.parent.is_dir():
             raise FileNotFoundError(f"`path`: no folder {p.parent} to write {p.name} in")
         self._m.save(p)
