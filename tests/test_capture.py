@@ -92,6 +92,9 @@ def test_bad_capture_files_are_refused_with_the_file_and_entry(capture, tmp_path
         ({**cam, "camera": {**cam["camera"], "height": 1024.5}}, '"camera.height" must both be positive whole numbers'),
         ({**cam, "roi": {"half_extents": [1, 2, 3]}}, '"roi" needs'),
         ({**cam, "roi": {**cam["roi"], "half_extents": [10, -5, 3]}}, "roi: `half_extents`"),
+        # An integer of hundreds of digits (no float holds it).
+        ({**cam, "camera": {**cam["camera"], "K": [[10**400, 0, 640], [0, 1000, 512], [0, 0, 1]]}}, '"camera.K" must be 3 x 3 finite numbers'),
+        ({**cam, "camera": {**cam["camera"], "width": 10**400}}, '"camera.width" and "camera.height" must both be positive whole numbers'),
     ]
     for content, message in cases:
         with pytest.raises(InvalidInputError, match=message):
@@ -129,6 +132,13 @@ def test_bad_capture_files_are_refused_with_the_file_and_entry(capture, tmp_path
     (tmp_path / "cut.npy").write_bytes((tmp_path / "cut.npy").read_bytes()[:-40])
     with pytest.raises(InvalidInputError, match="cut.npy"):
         read_cloud(tmp_path / "cut.npy")
+    # A damaged header declaring 2 TB of floats.
+    header = np.lib.format.header_data_from_array_1_0(np.zeros((8, 8, 3), np.float32))
+    with open(tmp_path / "huge.npy", "wb") as f:
+        np.lib.format.write_array_header_1_0(f, {**header, "shape": (999999, 99999, 3)})
+        f.write(bytes(64))
+    with pytest.raises(InvalidInputError, match=r"huge.npy: (its header declares an array too large to load|not a NumPy .npy array)"):
+        read_cloud(tmp_path / "huge.npy")
     cv2.imwrite(str(tmp_path / "deep.png"), np.full((8, 8), 4000, np.uint16))
     with pytest.raises(InvalidInputError, match=r"deep.png: uint16 pixels; give an 8-bit image"):
         read_image(tmp_path / "deep.png")
@@ -194,7 +204,8 @@ def test_cli_commands_refuse_bad_input_in_one_line_before_their_work(capture, tm
     for args, flag in ((["build", "--part", "l_bracket", "--out", "x.ppfm", "--threads", "-1"], "--threads"),
                        (["evaluate", ds_root, "--out", "e", "--scenes", "0"], "--scenes"),
                        (["build", "--part", "l_bracket", "--out", "x.ppfm", "--views", "-2"], "--views"),
-                       (["check-calibration", "--image", "a", "--cloud", "b", "--camera", "c", "--search", "100"], "--search")):
+                       (["check-calibration", "--image", "a", "--cloud", "b", "--camera", "c", "--search", "100"], "--search"),
+                       (["simulate", "--part", "l_bracket", "--out", "s", "--seed", "-1"], "--seed: must be at least 0")):
         with pytest.raises(SystemExit):
             main(args)
         assert flag in capsys.readouterr().err

@@ -66,7 +66,7 @@ def read_camera_file(path: str | os.PathLike[str]) -> CameraFile:
     def matrix(value, name: str, shape: tuple[int, ...]) -> np.ndarray:
         try:
             a = np.array(value, dtype=np.float64)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):  # OverflowError: an integer of hundreds of digits
             a = None
         if a is None or a.size != int(np.prod(shape)) or not np.isfinite(a).all():
             raise InvalidInputError(f"camera file {p}: {name} must be {' x '.join(map(str, shape))} finite numbers, got {value!r:.200}")
@@ -84,7 +84,7 @@ def read_camera_file(path: str | os.PathLike[str]) -> CameraFile:
         def pixels(x) -> int | None:  # 1280, 1280.0 or "1280", as other writers put it
             try:
                 n = float(x)
-            except (TypeError, ValueError):
+            except (TypeError, ValueError, OverflowError):
                 return None
             return int(n) if not isinstance(x, bool) and n.is_integer() and n > 0 else None
 
@@ -153,6 +153,8 @@ def read_cloud(path: str | os.PathLike[str]) -> np.ndarray:
         raise InvalidInputError(f"cloud {path}: empty, not a NumPy .npy array") from None
     except ValueError as e:
         raise InvalidInputError(f"cloud {path}: not a NumPy .npy array ({e})") from None
+    except MemoryError as e:  # a damaged header that declares an array larger than memory
+        raise InvalidInputError(f"cloud {path}: its header declares an array too large to load ({e}); is the file damaged?") from None
     if not isinstance(cloud, np.ndarray):
         raise InvalidInputError(f"cloud {path}: a .npz archive; give the (H, W, 3) array as a .npy file")
     return cloud

@@ -23,6 +23,17 @@ def _count(text: str) -> int:
     return n
 
 
+def _seed(text: str) -> int:
+    """argparse type: a random seed, a whole number of at least 0 (as numpy takes it)."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"must be at least 0, got {n}")
+    return n
+
+
 def _threads(text: str) -> int | None:
     """argparse type: a thread count, 0 for all cores (None, as the library takes it)."""
     return None if text.strip() == "0" else _count(text)
@@ -104,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
     bdemo.add_argument("--parts", type=_count, default=10, help="parts per bin (default 10)")
     bdemo.add_argument("--lights", default="A,B,C", help="light conditions (default A,B,C)")
     bdemo.add_argument("--out", default="ppf-meam-demo", help="output folder (default ./ppf-meam-demo)")
-    bdemo.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    bdemo.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
     _threads_argument(bdemo)
     bdemo.add_argument("--cloud-edges", action="store_true", help="add the cloud's own edges (depth steps, creases) to a dark image's (CloudEdges; off by default, as the paper)")
     demo = sub.add_parser(
@@ -116,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     demo.add_argument("--scenes", type=_count, default=3, help="scenes per model kind (default 3)")
     demo.add_argument("--instances", type=_count, default=3, help="instances per scene (default 3)")
-    demo.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    demo.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
     _threads_argument(demo)
     demo.add_argument("--json", action="store_true", help="print the rows as JSON at the end")
     sim = sub.add_parser(
@@ -133,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     sim.add_argument("--lights", default="A,B,C,D", help="light conditions, comma-separated (default A,B,C,D)")
     sim.add_argument("--material", default="resin", help="resin, painted_metal or bare_metal (default resin)")
     sim.add_argument("--out", required=True, help="output folder")
-    sim.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    sim.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
     sim.add_argument("--bin", default=None, metavar="WxD", help="the bin's inside, width x depth in mm (default 400x300; larger for long parts, up to what the sensor and camera see)")
     _threads_argument(sim)
     build = sub.add_parser(

@@ -16,6 +16,7 @@ from typing import Literal
 
 import numpy as np
 
+from ._validate import whole
 from .mesh import crease_edges
 from .model import MatchConfig, PPFModel
 from .parts import l_bracket
@@ -65,7 +66,7 @@ def run_engine_demo(
     prints it)."""
     mesh = l_bracket()
     d = float(np.linalg.norm(mesh.extents))
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(whole(seed, "seed", 0, 2**63 - 1))
     edge_p, edge_t = crease_edges(mesh, min_angle_deg=30.0, spacing=0.01 * d)
     surf_p, face = mesh.sample(6000, return_index=True, seed=seed)
     surf_n = mesh.face_normals[face]

@@ -39,7 +39,7 @@ import numpy as np
 import trimesh
 
 from .._atomic import write_bytes_atomic
-from .._validate import InvalidInputError, as_threads
+from .._validate import InvalidInputError, as_threads, whole
 from ..parts import BUILTIN_SYMMETRIES
 from ..estimator import RegionOfInterest, Scene
 from ..capture import read_camera_file, read_cloud, read_image
@@ -298,6 +298,7 @@ def simulate_dataset(
     num_threads = as_threads(num_threads, zero_is_all=True)
     if isinstance(scenes, bool) or not isinstance(scenes, int) or scenes < 1:
         raise InvalidInputError(f"`scenes` must be a positive int, got {scenes!r}")
+    seed = whole(seed, "seed", 0, 2**63 - 1)  # numpy's generators take no negative seed
     if bin is not None and not isinstance(bin, Bin):
         raise InvalidInputError(f"`bin` must be a Bin or None, got {type(bin).__name__}")
     bin = bin or Bin()
