@@ -12,26 +12,25 @@ from pathlib import Path
 from ._version import __version__
 
 
-def _count(text: str) -> int:
-    """argparse type: a whole number of at least 1 (the parser's error names the flag)."""
+def _whole_number(text: str, lowest: int) -> int:
+    """A whole number of at least ``lowest``, for argparse (the parser's error names the flag)."""
     try:
         n = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {n}")
+    if n < lowest:
+        raise argparse.ArgumentTypeError(f"must be at least {lowest}, got {n}")
     return n
+
+
+def _count(text: str) -> int:
+    """argparse type: a whole number of at least 1."""
+    return _whole_number(text, 1)
 
 
 def _seed(text: str) -> int:
     """argparse type: a random seed, a whole number of at least 0 (as numpy takes it)."""
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
-    if n < 0:
-        raise argparse.ArgumentTypeError(f"must be at least 0, got {n}")
-    return n
+    return _whole_number(text, 0)
 
 
 def _threads(text: str) -> int | None:
