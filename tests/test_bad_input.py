@@ -84,7 +84,9 @@ def test_all_points_identical_is_refused():
 
 def test_bad_match_config():
     for kwargs in [dict(ref_fraction=0.0), dict(ref_fraction=1.5), dict(max_results=0), dict(verify_distance=-1.0), dict(cluster_rotation_deg=200.0), dict(max_entries_per_key=-1),
-                   dict(cluster_rotation_deg=True), dict(max_direction_angle_deg=float("nan")), dict(sign_tolerance_deg="5")]:
+                   dict(cluster_rotation_deg=True), dict(max_direction_angle_deg=float("nan")), dict(sign_tolerance_deg="5"),
+                   # Beyond what the core takes: refused here, not at the first match.
+                   dict(cluster_translation=50.0), dict(icp_distance=50.0), dict(max_results=10**5)]:
         with pytest.raises(InvalidInputError, match=next(iter(kwargs))):
             pm.MatchConfig(**kwargs)
 
@@ -118,6 +120,21 @@ def test_bad_surface_refinement():
                    dict(rounds=10**4), dict(candidate_factor=10**4), dict(focus_candidates=10**4), dict(explore_places=10**4)]:
         with pytest.raises(InvalidInputError, match=next(iter(kwargs))):
             SurfaceRefinement(**kwargs)
+    # numpy's scalars are numbers like any other (kept as plain floats, as JSON writes them).
+    assert type(SurfaceRefinement(icp_tolerance=np.float32(0.01), same_place=np.float32(0.1)).icp_tolerance) is float
+
+
+def test_numpy_scalars_are_numbers_in_every_setting():
+    from ppf_meam.dled import DLED
+    from ppf_meam.estimator import CloudEdges
+    from ppf_meam.meam import MEAMParams
+
+    assert type(CloudEdges(dark_below=np.float32(0.3)).dark_below) is float
+    assert DLED(threshold=np.float32(0.1)).threshold == pytest.approx(0.1)
+    assert MEAMParams(crease_angle_deg=np.int64(30)).crease_angle_deg == 30
+    for bad in (lambda: DLED(threshold=True), lambda: MEAMParams(crease_angle_deg=True)):
+        with pytest.raises(InvalidInputError):
+            bad()
 
 
 def test_bad_cloud_edges():
@@ -599,6 +616,11 @@ def test_a_mesh_whose_faces_index_no_vertex_is_refused():
         build_meam_model(broken, progress=False)
     with pytest.raises(InvalidInputError, match="`merged` must be True or False"):
         build_meam_model(l_bracket(), merged="no", progress=False)
+    # Settings that leave the tangent fit nothing: named, not blamed on the mesh.
+    from ppf_meam.meam import MEAMParams
+
+    with pytest.raises(InvalidInputError, match=r"`params`: the views show \d+ edge points, but the tangent fit kept none: .* tangent_k 1000"):
+        build_meam_model(l_bracket(), params=MEAMParams(n_views=2, tangent_k=1000), num_threads=1, progress=False)
 
 
 def test_a_surface_mesh_that_cannot_be_sampled_is_refused(model_and_points):

@@ -205,7 +205,8 @@ def test_cli_commands_refuse_bad_input_in_one_line_before_their_work(capture, tm
                        (["evaluate", ds_root, "--out", "e", "--scenes", "0"], "--scenes"),
                        (["build", "--part", "l_bracket", "--out", "x.ppfm", "--views", "-2"], "--views"),
                        (["check-calibration", "--image", "a", "--cloud", "b", "--camera", "c", "--search", "100"], "--search"),
-                       (["simulate", "--part", "l_bracket", "--out", "s", "--seed", "-1"], "--seed: must be at least 0")):
+                       (["simulate", "--part", "l_bracket", "--out", "s", "--seed", "-1"], "--seed: must be at least 0"),
+                       (["estimate", "--part", "l_bracket", "--image", "a", "--cloud", "b", "--camera", "c", "--top", str(10**11)], "--top: must be at least 1 and at most")):
         with pytest.raises(SystemExit):
             main(args)
         assert flag in capsys.readouterr().err

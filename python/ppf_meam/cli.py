@@ -12,20 +12,28 @@ from pathlib import Path
 from ._version import __version__
 
 
-def _whole_number(text: str, lowest: int) -> int:
-    """A whole number of at least ``lowest``, for argparse (the parser's error names the flag)."""
+def _whole_number(text: str, lowest: int, highest: int | None = None) -> int:
+    """A whole number of at least ``lowest`` (and at most ``highest``), for argparse (the
+    parser's error names the flag)."""
     try:
         n = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
-    if n < lowest:
-        raise argparse.ArgumentTypeError(f"must be at least {lowest}, got {n}")
+    if n < lowest or (highest is not None and n > highest):
+        raise argparse.ArgumentTypeError(f"must be at least {lowest}{'' if highest is None else f' and at most {highest}'}, got {n}")
     return n
 
 
 def _count(text: str) -> int:
     """argparse type: a whole number of at least 1."""
     return _whole_number(text, 1)
+
+
+def _top(text: str) -> int:
+    """argparse type: poses per scene, 1 to the most a match returns."""
+    from .model import MAX_RESULTS
+
+    return _whole_number(text, 1, MAX_RESULTS)
 
 
 def _seed(text: str) -> int:
@@ -70,7 +78,7 @@ def _part_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _estimator_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--top", type=_count, default=5, help="poses per scene (default 5, as the paper)")
+    p.add_argument("--top", type=_top, default=5, help="poses per scene (default 5, as the paper)")
     _threads_argument(p)
     p.add_argument("--surface", default="", help="second-stage settings, field=value,... of SurfaceRefinement (e.g. explore_places=0,coarse_icp_points=250: faster, a little less accurate), or off: no second stage (far faster, far less accurate)")
     p.add_argument("--match", default="", help="B2B-TL voting settings, field=value,... of MatchConfig (e.g. ref_fraction=0.1; max_results is --top)")

@@ -33,7 +33,7 @@ from scipy.special import expit
 
 from . import _core
 from ._core import ModelFileError
-from ._validate import InvalidInputError, as_threads, check_gray, flag
+from ._validate import InvalidInputError, as_threads, check_gray, flag, is_number
 
 __all__ = ["DLED", "default_model_path", "thin_edges"]
 
@@ -87,7 +87,7 @@ class DLED:
         or removed afterwards changes nothing) and checks the settings."""
         import onnxruntime as ort
 
-        if not (isinstance(threshold, (int, float)) and 0 < threshold < 1):
+        if not (is_number(threshold) and 0 < threshold < 1):
             raise InvalidInputError(f"`threshold` must lie in (0, 1), got {threshold!r}")
         opts = ort.SessionOptions()
         threads = as_threads(num_threads) or (os.cpu_count() or 1)

@@ -17,10 +17,10 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from . import _core
-from ._validate import InvalidInputError, as_directions, as_intrinsics, as_matrix, as_points, as_rigid, as_threads, check_gray, check_levels, finite_rows, fraction, in_range, length_unit, positive, whole
+from ._validate import InvalidInputError, as_directions, as_intrinsics, as_matrix, as_points, as_rigid, as_threads, check_gray, check_levels, finite_rows, fraction, in_range, is_number, length_unit, positive, whole
 from .meam import seen_share
 from .mesh import checked_mesh, even_surface_samples
-from .model import MatchConfig, MatchResult, PPFModel
+from .model import MAX_RESULTS, MatchConfig, MatchResult, PPFModel
 from .pointcloud import dominant_planes, estimate_normals_organized, organized_edges, sample_edge_points, voxel_downsample
 
 __all__ = ["RegionOfInterest", "Scene", "EdgeDetector", "CannyEdges", "CloudEdges", "boundary_points", "EstimatorConfig", "Estimate", "PoseEstimator", "check_model_fits"]
@@ -646,8 +646,9 @@ class SurfaceRefinement:
     def __post_init__(self) -> None:
         for name in ("icp_tolerance", "same_place", "same_shape"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0 <= v < 1):
+            if not is_number(v) or not (0 <= v < 1):
                 raise InvalidInputError(f"SurfaceRefinement `{name}` must be a fraction in [0, 1), got {v!r}")
+            object.__setattr__(self, name, float(v))  # numpy's float32 too, kept as a plain float
         # Bounds far above any useful setting, so that a typo is refused rather than run for hours.
         counts = {
             "candidate_factor": (1, 100), "rounds": (1, 100), "max_icp_points": (1, 100_000), "surface_candidates": (0, 1000),
@@ -709,8 +710,9 @@ class CloudEdges:
         for name, (lo, hi) in {"jump_fraction": (1e-4, 1.0), "crease_angle_deg": (1.0, 180.0)}.items():
             in_range(getattr(self, name), name, lo, hi, owner="CloudEdges")
         v = self.dark_below
-        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 < v <= 1.0)):
+        if v is not None and (not is_number(v) or not (0.0 < v <= 1.0)):
             raise InvalidInputError(f"CloudEdges `dark_below` must be None (always add them) or a number in (0, 1], got {v!r}")
+        object.__setattr__(self, "dark_below", None if v is None else float(v))
 
 
 @dataclass(frozen=True)
@@ -1600,7 +1602,7 @@ class PoseEstimator:
         surface = cfg.surface if self.surface is not None else None
         k_out = cfg.match.max_results
         # With surface refinement the match hands on more candidates and lets the rescoring choose.
-        mcfg = cfg.match if surface is None else replace(cfg.match, max_results=k_out * surface.candidate_factor, instance_score_fraction=0.0)
+        mcfg = cfg.match if surface is None else replace(cfg.match, max_results=min(k_out * surface.candidate_factor, MAX_RESULTS), instance_score_fraction=0.0)
         res = self.model.match(pts, tan, mcfg, num_threads=self.num_threads)
         for k, v in res.timings_ms.items():
             t[f"match.{k}"] = v

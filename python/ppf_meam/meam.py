@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 import trimesh
 
-from ._validate import LENGTH_UNITS, InvalidInputError, as_directions, as_points, as_threads, flag, fraction, length_unit, positive, whole
+from ._validate import LENGTH_UNITS, InvalidInputError, as_directions, as_points, as_threads, flag, fraction, is_number, length_unit, positive, whole
 from .mesh import checked_mesh, open_border_length
 from .model import PPFModel
 from .pointcloud import organized_edges, sample_edge_points
@@ -70,7 +70,7 @@ class MEAMParams:
         whole(self.n_views, "n_views", 1, 10_000)
         whole(self.image_size, "image_size", 16, 4096)
         whole(self.tangent_k, "tangent_k", 3, 1000)
-        if not (isinstance(self.crease_angle_deg, (int, float)) and not isinstance(self.crease_angle_deg, bool) and 0 < self.crease_angle_deg < 180):
+        if not (is_number(self.crease_angle_deg) and 0 < self.crease_angle_deg < 180):
             raise InvalidInputError(f"`crease_angle_deg` must be an angle in (0, 180) degrees, got {self.crease_angle_deg!r}")
         for name in ("depth_jump_fraction", "sampling_fraction", "tangent_inlier_fraction"):
             fraction(getattr(self, name), name)
@@ -196,15 +196,22 @@ def build_meam_model(
     pts, tans, views = [], [], []
     dirs = view_directions(params.n_views)
     scene = ray_scene(mesh.vertices, mesh.faces, np.zeros(len(mesh.faces)), threads)
+    rendered = 0
     for v in tqdm(range(params.n_views), desc="edge appearance models", unit="view", disable=None if progress is None else not progress):
-        p, t = sample(view_edge_points(mesh, dirs[v], params, diameter=d, scene=scene, num_threads=threads))
+        raw = view_edge_points(mesh, dirs[v], params, diameter=d, scene=scene, num_threads=threads)
+        rendered += len(raw)
+        p, t = sample(raw)
         if len(p) == 0:
             continue
         pts.append(p)
         tans.append(t)
         views.append(np.full(len(p), v, dtype=np.int64))
-    if not pts:
+    if not pts and rendered == 0:
         raise InvalidInputError("`mesh` shows no edges from any viewpoint (is it degenerate?)")
+    if not pts:
+        raise InvalidInputError(f"`params`: the views show {rendered} edge points, but the tangent fit kept none: sampling_fraction {params.sampling_fraction:g} "
+                                f"(voxels of {voxel:.3g} {units}), tangent_k {params.tangent_k} or tangent_inlier_fraction {params.tangent_inlier_fraction:g} "
+                                f"leave too few neighbours on a line (defaults: 0.02, 8, 0.5)")
     if merged:
         p, t = sample(np.concatenate(pts))
         return PPFModel.build(

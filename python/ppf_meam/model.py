@@ -30,6 +30,10 @@ ModelFileError = _core.ModelFileError
 FeatureKind = Literal["surface", "boundary"]
 
 
+#: The most poses one match (or estimate) may return.
+MAX_RESULTS = 10_000
+
+
 @dataclass(frozen=True)
 class MatchConfig:
     """How :meth:`PPFModel.match` searches. Lengths are fractions of the model diameter D.
@@ -117,12 +121,14 @@ class MatchConfig:
         fraction(self.verify_distance, "verify_distance")
         fraction(self.min_score, "min_score", allow_zero=True)
         fraction(self.instance_score_fraction, "instance_score_fraction", allow_zero=True)
-        positive(self.cluster_translation, "cluster_translation")
-        positive(self.icp_distance, "icp_distance")
+        for name in ("cluster_translation", "icp_distance"):
+            in_range(getattr(self, name), name, 1e-6, 10, owner="MatchConfig")  # fractions of D, as the core takes them
         for name, highest in (("max_direction_angle_deg", 180), ("cluster_rotation_deg", 180), ("sign_tolerance_deg", 90)):
             in_range(getattr(self, name), name, 0, highest)  # degrees
-        for name, lowest in (("max_peaks_per_reference", 1), ("verify_points", 1), ("max_clusters", 1), ("max_results", 1), ("icp_max_iterations", 1), ("max_entries_per_key", 0)):
+        for name, lowest in (("max_peaks_per_reference", 1), ("verify_points", 1), ("max_clusters", 1), ("icp_max_iterations", 1), ("max_entries_per_key", 0)):
             whole(getattr(self, name), name, lowest)
+        # A bin holds hundreds of parts at most; the estimator asks the vote for a few times K.
+        whole(self.max_results, "max_results", 1, MAX_RESULTS)
         for name in ("spread_keys", "spread_alpha", "suppress_duplicate_votes", "refine"):
             flag(getattr(self, name), name)
 

@@ -183,7 +183,7 @@ def organized_edges(points: np.ndarray, normals: np.ndarray, depth: np.ndarray, 
         raise InvalidInputError(f"`points` is empty: shape {points.shape}")
     if normals.shape != points.shape or depth.shape != points.shape[:2]:
         raise InvalidInputError(f"`normals` must have the shape of `points` {points.shape} and `depth` its grid {points.shape[:2]}, got {normals.shape} and {depth.shape}")
-    if isinstance(crease_angle_deg, bool) or not isinstance(crease_angle_deg, (int, float)) or not 0 < crease_angle_deg <= 180:
+    if not is_number(crease_angle_deg) or not 0 < crease_angle_deg <= 180:
         raise InvalidInputError(f"`crease_angle_deg` must be in (0, 180], got {crease_angle_deg!r}")
     crease_cos = float(np.cos(np.deg2rad(crease_angle_deg)))
     return _core.organized_edges(arrays["points"], arrays["normals"], arrays["depth"], positive(jump, "jump"), crease_cos, bool(silhouettes), as_threads(num_threads))

@@ -19,7 +19,7 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from .. import _core
-from .._validate import InvalidInputError
+from .._validate import InvalidInputError, is_number
 from ..mesh import even_surface_samples
 
 __all__ = ["Bin", "Pile", "PileError", "bin_sized", "drop_parts", "ray_scene", "BIN_INSTANCE"]
@@ -48,7 +48,7 @@ class Bin:
     def __post_init__(self) -> None:
         for name in ("inner_width", "inner_depth", "wall_height", "wall_thickness", "floor_thickness"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
+            if not (is_number(v) and np.isfinite(v) and v > 0):
                 raise InvalidInputError(f"`{name}` of the bin must be a positive length in mm, got {v!r}")
 
     def mesh(self) -> trimesh.Trimesh:

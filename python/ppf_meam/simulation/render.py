@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from .. import _core
-from .._validate import InvalidInputError
+from .._validate import InvalidInputError, is_number
 from .camera import Camera
 
 __all__ = [
@@ -107,9 +107,9 @@ def geometric_edges(geom: Geometry, *, crease_deg: float = 30.0, depth_jump: flo
     ground truth no lighting makes or hides."""
     if not isinstance(geom, Geometry):
         raise InvalidInputError(f"`geom` must be a Geometry (render_geometry's), got {type(geom).__name__}")
-    if not (isinstance(crease_deg, (int, float)) and 0 < crease_deg < 180):
+    if not (is_number(crease_deg) and 0 < crease_deg < 180):
         raise InvalidInputError(f"`crease_deg` must lie in (0, 180) degrees, got {crease_deg!r}")
-    if not (isinstance(depth_jump, (int, float)) and depth_jump > 0 and np.isfinite(depth_jump)):
+    if not (is_number(depth_jump) and depth_jump > 0 and np.isfinite(depth_jump)):
         raise InvalidInputError(f"`depth_jump` must be a positive distance, got {depth_jump!r}")
     depth = np.where(np.isfinite(geom.depth), geom.depth, np.inf)
     inst, points, normals = geom.instance, geom.points, geom.normals
