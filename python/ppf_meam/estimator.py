@@ -772,6 +772,7 @@ class EstimatorConfig:
             raise InvalidInputError(f"EstimatorConfig `surface` must be a SurfaceRefinement or None, got {type(self.surface).__name__}")
         for name in ("sampling_fraction", "tangent_inlier_fraction", "foreground_tolerance", "plane_distance_fraction", "plane_min_fraction"):
             fraction(getattr(self, name), name)
+        in_range(self.sampling_fraction, "sampling_fraction", 1e-4, 1.0, owner="EstimatorConfig")  # finer voxels than the float's steps
         whole(self.tangent_k, "tangent_k", 3, 1000)
         whole(self.background_planes, "background_planes", 0, 100)
         if self.band_px is not None:

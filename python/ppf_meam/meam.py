@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 import trimesh
 
-from ._validate import LENGTH_UNITS, InvalidInputError, as_directions, as_points, as_threads, flag, fraction, is_number, length_unit, positive, whole
+from ._validate import LENGTH_UNITS, InvalidInputError, as_directions, as_points, as_threads, flag, fraction, in_range, is_number, length_unit, positive, whole
 from .mesh import checked_mesh, open_border_length
 from .model import PPFModel
 from .pointcloud import organized_edges, sample_edge_points
@@ -74,6 +74,7 @@ class MEAMParams:
             raise InvalidInputError(f"`crease_angle_deg` must be an angle in (0, 180) degrees, got {self.crease_angle_deg!r}")
         for name in ("depth_jump_fraction", "sampling_fraction", "tangent_inlier_fraction"):
             fraction(getattr(self, name), name)
+        in_range(self.sampling_fraction, "sampling_fraction", 1e-4, 1.0, owner="MEAMParams")
 
 
 def view_directions(n: int) -> np.ndarray:
