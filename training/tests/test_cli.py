@@ -58,3 +58,50 @@ def test_exposure_takes_two_numbers(tmp_path, capsys, value):
         main(["train", str(tmp_path), "--out", str(tmp_path / "r"), "--exposure", value])
     assert e.value.code == 2
     assert f"argument --exposure: takes LOW,HIGH (two numbers, e.g. 0.008333,1), got {value!r}" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv, flag", [
+    (["train", "d", "--out", "r", "--seed", "-1"], "--seed: must be at least 0"),
+    (["train", "d", "--out", "r", "--val-max-sets", "-1"], "--val-max-sets: must be at least 0"),
+    (["train", "d", "--out", "r", "--threads", "-1"], "--threads: must be at least 0"),
+    (["train", "d", "--out", "r", "--exposure", "0.1,inf"], "--exposure: takes two finite numbers"),
+    (["evaluate", "d", "--tolerances", "-1"], "--tolerances: takes comma-separated positive numbers"),
+    (["evaluate", "d", "--tolerances", ","], "--tolerances: takes comma-separated positive numbers"),
+    (["evaluate", "d", "--tolerances", "nan"], "--tolerances: takes comma-separated positive numbers"),
+    (["evaluate", "d", "--threshold", "2"], "--threshold: must be a number in (0, 1)"),
+    (["bench", "m.onnx", "--height", "0"], "--height: must be at least 1"),
+    (["bench", "m.onnx", "--runs", "0"], "--runs: must be at least 1"),
+])
+def test_numbers_out_of_range_are_refused_by_the_parser(argv, flag, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    assert e.value.code == 2 and flag in capsys.readouterr().err
+
+
+def test_settings_that_cannot_train_or_export_are_one_line_errors(tmp_path, capsys):
+    import os
+
+    import torch
+
+    data = write_captured(tmp_path / "data", 1)
+    run = str(tmp_path / "run")
+    for args, message in ((["--lr", "inf"], "`lr` must be a finite number >= 0"), (["--max-minutes", "-5"], "`max_minutes` must be a finite number >= 0"),
+                          (["--max-minutes", "nan"], "`max_minutes`"), (["--variant", "paper", "--width", "8"], "apply to --variant compact only")):
+        _fails(capsys, ["train", str(data), "--out", run, *args], message)
+    _fails(capsys, ["evaluate", str(data), "--no-baselines"], "nothing to evaluate")
+    # A checkpoint of weights only cannot be resumed (its weights can start a run: --init).
+    net = build_net("compact", width=8)
+    weights = tmp_path / "w.pt"
+    save_checkpoint(weights, {"net": net.config(), "model": net.state_dict()})
+    _fails(capsys, ["train", str(data), "--out", run, "--width", "8", "--resume", str(weights)], "holds weights but not a run's state (no best, epoch")
+    # The export's target: not its own source, not a device or pipe, and the opset asked for.
+    _fails(capsys, ["export", str(weights), str(weights)], "is the model it is exported from")
+    os.mkfifo(tmp_path / "pipe")
+    _fails(capsys, ["export", str(weights), str(tmp_path / "pipe")], "is not a regular file (a device or pipe")
+    assert (tmp_path / "pipe").is_fifo() and weights.stat().st_size > 0
+    _fails(capsys, ["export", str(weights), str(tmp_path / "m.onnx"), "--opset", "999"], "`opset` 999: torch's exporter wrote opset")
+    # Weights that diverged to NaN are refused, not exported (their parity "difference" was 0).
+    with torch.no_grad():
+        next(iter(net.parameters())).fill_(float("nan"))
+    save_checkpoint(tmp_path / "nan.pt", {"net": net.config(), "model": net.state_dict()})
+    _fails(capsys, ["export", str(tmp_path / "nan.pt"), str(tmp_path / "nan.onnx")], "holds non-finite weights (its training diverged)")

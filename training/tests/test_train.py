@@ -49,6 +49,13 @@ def test_a_few_steps_lower_the_loss(tmp_path, tiny_sets, loss, optimizer, lr, ep
     assert [r["epoch"] for r in log] == list(range(1, epochs + 1))
 
 
+def test_a_diverged_run_stops_with_its_last_checkpoint_kept(tmp_path, tiny_sets):
+    cfg = TrainConfig(data=("unused",), out=str(tmp_path), epochs=3, batch=4, loss="mse", optimizer="adam", lr=1e30, crop=32, repeats=4, val_every=0, seed=3, progress=False)
+    with pytest.raises(RuntimeError, match=r"training diverged: the loss is nan in epoch 1 \(a learning rate too high\? --lr 1e\+30\)"):
+        train(cfg, train_sets=tiny_sets, val_sets=[])
+    assert not (tmp_path / "checkpoint.pt").exists()  # no checkpoint of NaN weights
+
+
 def test_validation_logs_f_per_light(tmp_path, tiny_sets):
     cfg = TrainConfig(data=("unused",), out=str(tmp_path), epochs=1, batch=4, loss="bce", optimizer="adam", crop=32, repeats=2, seed=0, progress=False)
     train(cfg, train_sets=tiny_sets[:6], val_sets=tiny_sets[6:])

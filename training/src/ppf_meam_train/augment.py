@@ -41,12 +41,12 @@ class DarkenConfig:
 
     def __post_init__(self) -> None:
         lo, hi = self.exposure
-        if not (0 < lo <= hi):
-            raise ValueError(f"`exposure` must be 0 < low <= high, got {self.exposure}")
+        if not (0 < lo <= hi < float("inf")):
+            raise ValueError(f"`exposure` must be 0 < low <= high, finite, got {self.exposure}")
         if not (0 <= self.gradient < 1):
             raise ValueError(f"`gradient` must be in [0, 1), got {self.gradient}")
         s0, s1 = self.shot_noise
-        if not (0 < s0 <= s1):
+        if not (0 < s0 <= s1 < float("inf")):
             raise ValueError(f"`shot_noise` must be 0 < low <= high, got {self.shot_noise}")
 
 

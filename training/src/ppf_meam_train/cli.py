@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import os
 import shlex
 import sys
@@ -12,11 +13,15 @@ import sys
 __all__ = ["main"]
 
 
-def _floats(text: str) -> tuple[float, ...]:
+def _tolerances(text: str) -> tuple[float, ...]:
+    """argparse type: comma-separated positive distances in px."""
     try:
-        return tuple(float(t) for t in text.split(",") if t)
+        values = tuple(float(t) for t in text.split(",") if t.strip())
     except ValueError:
-        raise argparse.ArgumentTypeError(f"takes comma-separated numbers, got {text!r}") from None
+        values = ()
+    if not values or not all(math.isfinite(v) and v > 0 for v in values):
+        raise argparse.ArgumentTypeError(f"takes comma-separated positive numbers (px), got {text!r}")
+    return values
 
 
 def _range(text: str) -> tuple[float, float]:
@@ -24,7 +29,35 @@ def _range(text: str) -> tuple[float, float]:
         low, high = (float(t) for t in text.split(","))
     except ValueError:  # not two parts, or not numbers
         raise argparse.ArgumentTypeError(f"takes LOW,HIGH (two numbers, e.g. 0.008333,1), got {text!r}") from None
+    if not (math.isfinite(low) and math.isfinite(high)):
+        raise argparse.ArgumentTypeError(f"takes two finite numbers, got {text!r}")
     return low, high
+
+
+def _at_least(lowest: int):
+    """argparse type: a whole number of at least ``lowest`` (the parser's error names the flag)."""
+
+    def whole(text: str) -> int:
+        try:
+            n = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
+        if n < lowest:
+            raise argparse.ArgumentTypeError(f"must be at least {lowest}, got {n}")
+        return n
+
+    return whole
+
+
+def _probability(text: str) -> float:
+    """argparse type: a number in (0, 1)."""
+    try:
+        v = float(text)
+    except ValueError:
+        v = float("nan")
+    if not 0 < v < 1:
+        raise argparse.ArgumentTypeError(f"must be a number in (0, 1), got {text!r}")
+    return v
 
 
 _ARGV: list[str] = []
@@ -62,12 +95,12 @@ def _add_train_options(p: argparse.ArgumentParser) -> None:
     d.add_argument("--lights", default=None, help="comma-separated light names to use (default all)")
     d.add_argument("--ground-truth", default="canny", choices=("canny", "geometric"), help="canny of the well-lit image (default, the paper's) or the simulator's geometric edges (simulated data only)")
     r = p.add_argument_group("run")
-    r.add_argument("--seed", type=int, default=0)
-    r.add_argument("--workers", type=int, default=0, help="data loader worker processes (default 0: in the training process)")
-    r.add_argument("--threads", type=int, default=0, help="torch CPU threads per process (default: torch's choice)")
+    r.add_argument("--seed", type=_at_least(0), default=0)
+    r.add_argument("--workers", type=_at_least(0), default=0, help="data loader worker processes (default 0: in the training process)")
+    r.add_argument("--threads", type=_at_least(0), default=0, help="torch CPU threads per process (default: torch's choice)")
     r.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"), help="auto = CUDA when available (default)")
-    r.add_argument("--val-every", type=int, default=1, help="validate every N epochs (default 1; 0 = never)")
-    r.add_argument("--val-max-sets", type=int, default=0, help="validate on at most this many image sets (default 0 = all)")
+    r.add_argument("--val-every", type=_at_least(0), default=1, help="validate every N epochs (default 1; 0 = never)")
+    r.add_argument("--val-max-sets", type=_at_least(0), default=0, help="validate on at most this many image sets (default 0 = all)")
     r.add_argument("--init", default=None, help="start from these weights: a checkpoint (.pt) or an exported compact model (.onnx, e.g. the shipped default), same network")
     r.add_argument("--max-minutes", type=float, default=0.0, help="stop at an epoch boundary before passing this wall-clock budget (default 0 = none)")
     r.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None, help="progress bar (default: when stderr is a terminal)")
@@ -82,7 +115,7 @@ def _train_config(a: argparse.Namespace, **over):
     if a.no_local_norm:
         kw["local_norm"] = False
     if kw and a.variant != "compact":
-        raise SystemExit("--width, --width8, --pre4, --flat8, --flat4, --head-kernel and --no-local-norm apply to --variant compact only")
+        raise ValueError("--width, --width8, --pre4, --flat8, --flat4, --head-kernel and --no-local-norm apply to --variant compact only")
     fields = dict(
         data=tuple(a.data), out=a.out, val=tuple(a.val or ()), variant=a.variant, net_kwargs=kw, epochs=a.epochs, batch=a.batch,
         loss=a.loss, optimizer=a.optimizer, lr=a.lr, lr_schedule=a.lr_schedule, weight_decay=a.weight_decay, crop=a.crop,
@@ -112,8 +145,8 @@ def _cmd_export(a: argparse.Namespace) -> int:
         net = load_onnx_net(a.checkpoint) if from_onnx else load_checkpoint(a.checkpoint)[0]
         diff = onnx_parity(net, path)
         logging.getLogger("ppf_meam_train").info("torch vs onnxruntime: max abs difference %.2e", diff)
-        if diff >= 1e-4:
-            print(f"parity check failed: max abs difference {diff:.2e} >= 1e-4", file=sys.stderr)
+        if not diff < 1e-4:  # NaN too
+            print(f"parity check failed: max abs difference {diff:.2e}, not below 1e-4", file=sys.stderr)
             return 1
     return 0
 
@@ -140,7 +173,7 @@ def _cmd_evaluate(a: argparse.Namespace) -> int:
     if not a.no_baselines:
         methods.update(BASELINES)
     if not methods:
-        raise SystemExit("nothing to evaluate: give --onnx or --checkpoint, or drop --no-baselines")
+        raise ValueError("nothing to evaluate: give --onnx or --checkpoint, or drop --no-baselines")
     sets = load_image_sets(a.data, lights=tuple(a.lights.split(",")) if a.lights else None, ground_truth=a.ground_truth)
     res = evaluate_methods(sets, methods, tol)
     print(json.dumps(results_to_json(res), indent=1) if a.json else format_table(res, tol))
@@ -196,22 +229,22 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("data", nargs="+", help="data folders (either layout)")
     v.add_argument("--onnx", help="exported model")
     v.add_argument("--checkpoint", help="training checkpoint (runs in torch)")
-    v.add_argument("--tolerances", type=_floats, default=(1.0, 2.0, 3.0), help="comma-separated, px (default 1,2,3)")
-    v.add_argument("--threshold", type=float, default=30 / 255, help="binarisation of the probability (default 30/255)")
+    v.add_argument("--tolerances", type=_tolerances, default=(1.0, 2.0, 3.0), help="comma-separated, px (default 1,2,3)")
+    v.add_argument("--threshold", type=_probability, default=30 / 255, help="binarisation of the probability (default 30/255)")
     v.add_argument("--no-thinning", action="store_true")
     v.add_argument("--no-baselines", action="store_true")
     v.add_argument("--lights", default=None, help="comma-separated light names (default all)")
     v.add_argument("--ground-truth", default="canny", choices=("canny", "geometric"), help="score against canny of the well-lit image (default) or the simulator's geometric edges")
-    v.add_argument("--threads", type=int, default=2, help="onnxruntime threads (default 2)")
+    v.add_argument("--threads", type=_at_least(1), default=2, help="onnxruntime threads (default 2)")
     v.add_argument("--json", action="store_true", help="machine-readable output")
     v.set_defaults(func=_cmd_evaluate)
 
     b = sub.add_parser("bench", help="time an ONNX model per frame in onnxruntime")
     b.add_argument("onnx")
-    b.add_argument("--height", type=int, default=1024)
-    b.add_argument("--width", type=int, default=1280)
-    b.add_argument("--threads", type=int, default=2, help="intra-op threads (default 2)")
-    b.add_argument("--runs", type=int, default=30)
+    b.add_argument("--height", type=_at_least(1), default=1024)
+    b.add_argument("--width", type=_at_least(1), default=1280)
+    b.add_argument("--threads", type=_at_least(1), default=2, help="intra-op threads (default 2)")
+    b.add_argument("--runs", type=_at_least(1), default=30)
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=_cmd_bench)
 
@@ -221,7 +254,7 @@ def build_parser() -> argparse.ArgumentParser:
         "write the model card OUT/dled_compact.md. Existing identical datasets in OUT/data are reused."))
     m.add_argument("--out", required=True, help="work folder (data, run, model, card)")
     m.add_argument("--model-out", default=None, help="also copy the model and card into this folder")
-    m.add_argument("--threads", type=int, default=2, help="torch and onnxruntime threads (default 2)")
+    m.add_argument("--threads", type=_at_least(1), default=2, help="torch and onnxruntime threads (default 2)")
     m.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None)
     m.set_defaults(func=_cmd_make_default)
     return p

@@ -78,6 +78,10 @@ def make_default(out: str | os.PathLike[str], *, model_out: str | os.PathLike[st
     from .train import TrainConfig, load_checkpoint, train
 
     work = Path(out)
+    # The folders checked now, not after the hour of training that would end at them.
+    for folder, flag in ((work, "out"), (None if model_out is None else Path(model_out), "model_out")):
+        if folder is not None and folder.exists() and not folder.is_dir():
+            raise ValueError(f"`{flag}` {folder} is a file: give a folder")
     t0 = time.monotonic()
     train_dirs = make_sim_data(work / "data" / "train", TRAIN_SPEC, num_threads=threads, progress=progress)
     val_dirs = make_sim_data(work / "data" / "val", VAL_SPEC, num_threads=threads, progress=progress)

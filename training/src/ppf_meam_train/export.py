@@ -103,15 +103,16 @@ def export_onnx(net: EdgeNet, out: str | os.PathLike[str], *, opset: int = DEFAU
         "probability": "edges: (N, 1, H, W) float32 edge probability",
         "logit_blocks": f"edge_logits: (N, {b * b}, H / {b}, W / {b}) float32 logits before depth-to-space (mode CRD, block {b}); probability = sigmoid",
     }[layout]
-    out = Path(out)
-    if out.is_dir():  # before the export, which takes a while
-        raise ValueError(f"output {out} is a folder: give the .onnx file to write")
+    out = _output_file(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
     net = net.cpu().eval()
     try:
         _torch_export(net, tmp, opset, layout)
         model = onnx.load(os.fspath(tmp))
+        written = max(o.version for o in model.opset_import if o.domain in ("", "ai.onnx"))
+        if written != opset:  # torch's exporter converts to the opsets it knows
+            raise ValueError(f"`opset` {opset}: torch's exporter wrote opset {written} instead")
         if isinstance(net, CompactNet):
             _name_up_weights(model)
         props = {
@@ -212,11 +213,26 @@ def _name_up_weights(model: Any) -> None:
     init.name = node.input[1] = CompactNet.UP_TRANSPOSED
 
 
+def _output_file(out: str | os.PathLike[str], source: str | os.PathLike[str] | None = None) -> Path:
+    """``out`` as a file an export may replace, checked before the export (which takes a
+    while): not a folder, not a device or pipe (the rename would put a file in its place), not
+    the ``source`` it is exported from."""
+    out = Path(out)
+    if out.is_dir():
+        raise ValueError(f"output {out} is a folder: give the .onnx file to write")
+    if out.exists() and not out.is_file():
+        raise ValueError(f"output {out} is not a regular file (a device or pipe: the export would replace it)")
+    if source is not None and out.exists() and os.path.samefile(out, source):
+        raise ValueError(f"output {out} is the model it is exported from: give another file")
+    return out
+
+
 def export_checkpoint(checkpoint: str | os.PathLike[str], out: str | os.PathLike[str], *, opset: int = DEFAULT_OPSET, extra: dict[str, Any] | None = None, layout: str | None = None) -> Path:
     """Export the network of a training checkpoint, with its training command and history
     (epochs, loss) in the metadata."""
     from .train import load_checkpoint
 
+    _output_file(out, checkpoint)
     net, ckpt = load_checkpoint(checkpoint)
     cfg = ckpt.get("config", {})
     meta = {
@@ -232,6 +248,7 @@ def reexport_onnx(source: str | os.PathLike[str], out: str | os.PathLike[str], *
     """Export the network of an exported model again (e.g. in another output ``layout``), with
     the same weights and the source's record of how it was trained (training command, epochs,
     data, ...) in the metadata."""
+    _output_file(out, source)
     regenerated = {"variant", "stride", "net_config", "input", "output", "output_layout", "output_block", "producer", DIGEST_KEY}
     kept = {k: v for k, v in read_metadata(source).items() if k not in regenerated}
     return export_onnx(load_onnx_net(source), out, opset=opset, metadata=kept, layout=layout)
@@ -342,5 +359,8 @@ def onnx_parity(net: EdgeNet, path: str | os.PathLike[str], *, shapes: tuple[tup
         got = sess.run([LAYOUTS[layout]], {INPUT_NAME: x})[0]
         if got.shape != ref.shape:
             raise AssertionError(f"onnxruntime output shape {got.shape} differs from torch {ref.shape}")
-        worst = max(worst, float(np.abs(got - ref).max()))
+        diff = float(np.abs(got - ref).max())
+        worst = max(worst, diff) if not np.isnan(diff) else float("nan")  # max() would drop a NaN
+        if np.isnan(worst):
+            break
     return worst

@@ -139,6 +139,16 @@ class TrainConfig:
         if self.device not in ("auto", "cpu", "cuda"):
             raise ValueError(f"`device` must be 'auto', 'cpu' or 'cuda', got {self.device!r}")
         get_loss(self.loss)
+        # (math.isfinite: NaN fails every comparison, and would pass as "not below 0".)
+        if self.lr is not None and not (math.isfinite(self.lr) and self.lr >= 0):  # 0: the weights stay (a check of --init)
+            raise ValueError(f"`lr` must be a finite number >= 0 (or None, the optimizer's default), got {self.lr}")
+        if not (math.isfinite(self.weight_decay) and self.weight_decay >= 0):
+            raise ValueError(f"`weight_decay` must be a finite number >= 0, got {self.weight_decay}")
+        if not (math.isfinite(self.max_minutes) and self.max_minutes >= 0):
+            raise ValueError(f"`max_minutes` must be a finite number >= 0 (0 = no budget), got {self.max_minutes}")
+        for name in ("seed", "workers", "threads", "val_every", "val_max_sets"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"`{name}` must be >= 0, got {getattr(self, name)}")
         if self.ground_truth not in GROUND_TRUTHS:
             raise ValueError(f"`ground_truth` must be one of {GROUND_TRUTHS}, got {self.ground_truth!r}")
 
@@ -211,12 +221,17 @@ def load_checkpoint(path: str | os.PathLike[str], map_location: str | torch.devi
     try:
         ckpt = torch.load(os.fspath(path), map_location=map_location, weights_only=False)
     except (OSError, RuntimeError, EOFError, pickle.UnpicklingError) as e:
-        raise ValueError(f"cannot read checkpoint {path}: {e}") from e
-    if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"cannot read checkpoint {path}: {' '.join(str(e).split())}") from e  # torch's messages run over lines
+    if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT or not isinstance(ckpt.get("net"), dict) or "model" not in ckpt:
         raise ValueError(f"{path} is not a {CHECKPOINT_FORMAT} checkpoint")
     cfg = dict(ckpt["net"])
-    net = build_net(cfg.pop("variant"), **cfg)
-    net.load_state_dict(ckpt["model"])
+    try:
+        net = build_net(cfg.pop("variant"), **cfg)
+        net.load_state_dict(ckpt["model"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as e:
+        raise ValueError(f"checkpoint {path} holds no network this version builds: {' '.join(str(e).split())}") from e
+    if not all(torch.isfinite(p).all() for p in net.parameters()):
+        raise ValueError(f"checkpoint {path} holds non-finite weights (its training diverged)")
     return net.eval(), ckpt
 
 
@@ -314,6 +329,9 @@ def _saved_run(config: TrainConfig, out: Path, net: EdgeNet, device: torch.devic
         return None
     path = out / "checkpoint.pt" if config.resume in ("", "auto") else Path(config.resume)
     _, ckpt = load_checkpoint(path, map_location=device)
+    missing = sorted({"epoch", "optimizer", "scheduler", "torch_rng", "history", "best"} - set(ckpt))
+    if missing:
+        raise ValueError(f"--resume: {path} holds weights but not a run's state (no {', '.join(missing)}): start from its weights with --init")
     if ckpt["net"] != net.config():
         raise ValueError(f"--resume: checkpoint {path} holds network {ckpt['net']}, this run builds {net.config()}")
 
@@ -433,6 +451,9 @@ def train(config: TrainConfig, *, train_sets: list[ImageSet] | None = None, val_
             t = torch.tensor([train_loss], dtype=torch.float64, device=device)
             dist.all_reduce(t)
             train_loss = t.item() / world
+        if not math.isfinite(train_loss):  # the weights are lost too: nothing worth a checkpoint
+            raise RuntimeError(f"training diverged: the loss is {train_loss} in epoch {epoch + 1} (a learning rate too high? --lr {optimizer.param_groups[0]['lr']:g});"
+                               " the last checkpoint is kept")
         record: dict[str, Any] = {"epoch": epoch + 1, "train_loss": train_loss, "lr": optimizer.param_groups[0]["lr"], "seconds": 0.0}
         stop = False
         if rank == 0:
