@@ -159,6 +159,11 @@ def test_the_run_folder_and_a_resume_are_checked_before_training(tmp_path, tiny_
     log = (tmp_path / "r" / "log.jsonl").read_text()
     run(tmp_path / "r", resume="auto", epochs=2)  # nothing left to train: it says so, and trains nothing
     assert (tmp_path / "r" / "log.jsonl").read_text() == log and "already has its 2 epochs: nothing to train" in caplog.text
+    # Resumed from an earlier checkpoint: the log holds each epoch once, as the checkpoint's history.
+    run(tmp_path / "r1", epochs=1)
+    (tmp_path / "r1" / "checkpoint.pt").rename(tmp_path / "epoch1.pt")
+    run(tmp_path / "r", resume=str(tmp_path / "epoch1.pt"), epochs=2, lr=1e-3)
+    assert [json.loads(line)["epoch"] for line in (tmp_path / "r" / "log.jsonl").read_text().splitlines()] == [1, 2]
 
 
 def test_config_round_trips_through_json(tmp_path):

@@ -475,8 +475,9 @@ def train(config: TrainConfig, *, train_sets: list[ImageSet] | None = None, val_
             save_checkpoint(out / "checkpoint.pt", state)
             if improved:
                 save_checkpoint(out / "best.pt", state)
-            with open(out / "log.jsonl", "a") as f:
-                f.write(json.dumps(record) + "\n")
+            # The whole history, atomically: a run resumed from an earlier checkpoint (best.pt)
+            # logs its epochs once, and a kill mid-write leaves the last complete log.
+            _atomic_write_text(out / "log.jsonl", "".join(json.dumps(r) + "\n" for r in history))
             val = " ".join(f"{light}:{per['2']['f']:.3f}" for light, per in record.get("val", {}).items())
             logger.info("epoch %d/%d: loss %.5f, %.1f s%s", epoch + 1, config.epochs, train_loss, record["seconds"], f", val F@2px {val}" if val else "")
             elapsed = (time.monotonic() - t_start) / 60.0
