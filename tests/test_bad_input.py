@@ -430,10 +430,14 @@ def test_a_cloud_behind_the_camera_is_refused():
     # The same turn applied to the cloud too: in front again (T given as a flat list of 16).
     cloud = scene.cloud * np.float32([1, -1, -1])
     assert not _patch_scene(cloud=cloud, T_cam_sensor=flip.ravel().tolist()).registered
-    # A few points behind it (a sensor's stray returns) do not decide it.
+    # Some points behind it (a sensor's stray returns, 40 %) do not decide it; most do.
     stray = scene.cloud.copy()
-    stray[::8] *= np.float32([1, 1, -1])
+    flip = np.random.default_rng(0).random(stray.shape[:2]) < 0.4
+    stray[flip] *= np.float32([1, 1, -1])
     _patch_scene(cloud=stray)
+    stray[~flip & (np.random.default_rng(1).random(stray.shape[:2]) < 0.3)] *= np.float32([1, 1, -1])  # 40 + 60 x 30 = 58 %
+    with pytest.raises(InvalidInputError, match=r"`cloud`: 5\d% of its points lie behind the camera"):
+        _patch_scene(cloud=stray)
 
 
 def test_a_mesh_in_the_wrong_unit_is_refused_before_the_build():
@@ -658,13 +662,21 @@ def test_mesh_paths_and_detector_settings_are_checked(tmp_path):
             load_mesh(obj)
     else:
         assert len(load_mesh(obj).faces) == 4
-    for kw, named in (({"low": float("nan")}, "`low`"), ({"high": "100"}, "`high`"), ({"low": -1.0}, "`low`"), ({"high": 5000}, "`high`")):
+    for kw, named in (({"low": float("nan")}, "`low`"), ({"high": "100"}, "`high`"), ({"low": -1.0}, "`low`"), ({"high": 1600}, "`high`")):
         with pytest.raises(InvalidInputError, match=f"CannyEdges {named} must be a number in"):
             CannyEdges(**kw)
-    with pytest.raises(InvalidInputError, match="must not exceed"):
-        CannyEdges(low=120, high=60)
     with pytest.raises(InvalidInputError, match="`thin` must be True or False"):
         DLED(thin="no")
+
+
+def test_sampling_finer_than_a_ten_thousandth_of_d_is_refused_by_name():
+    from ppf_meam.estimator import EstimatorConfig
+    from ppf_meam.meam import MEAMParams
+
+    for make in (EstimatorConfig, MEAMParams):
+        with pytest.raises(InvalidInputError, match=rf"{make.__name__} `sampling_fraction` must be a number in \[0.0001, 1.0\], got 1e-300"):
+            make(sampling_fraction=1e-300)
+        assert make(sampling_fraction=1e-4).sampling_fraction == 1e-4
 
 
 def test_viewpoints_views_and_region_queries_refuse_what_is_not_numbers(model_and_points):

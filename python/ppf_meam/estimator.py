@@ -135,13 +135,14 @@ class Scene:
         if self.registered and c.shape[:2] != img.shape[:2]:
             raise InvalidInputError(f"`cloud` {c.shape[:2]} and `image` {img.shape[:2]} differ in size but no calibration (T_cam_sensor) relates them")
         # The camera sees only what lies in front of it: a cloud mostly behind it has its z axis
-        # flipped, or T_cam_sensor inverted (a sample of the grid: the check costs no time).
-        sample = c[::4, ::4].reshape(-1, 3)
-        sample = sample[finite_rows(sample)]
-        behind = float(np.mean(sample @ T[2, :3] + T[2, 3] <= 0)) if len(sample) else 0.0
+        # flipped, or T_cam_sensor inverted (every point: about a millisecond a frame).
+        z = c.reshape(-1, 3) @ T[2, :3].astype(np.float32) + np.float32(T[2, 3])
+        z = z[~np.isnan(z)]
+        behind = float(np.mean(z <= 0)) if len(z) else 0.0
         if behind > 0.5:
+            moved = not np.allclose(T, np.eye(4))
             raise InvalidInputError(f"`cloud`: {behind:.0%} of its points lie behind the camera (z <= 0 in the "
-                                    f"camera frame{', after T_cam_sensor' if not self.registered else ''}): is the cloud's z axis flipped, or T_cam_sensor inverted?")
+                                    f"camera frame{', after T_cam_sensor' if moved else ''}): is the cloud's z axis flipped, or T_cam_sensor inverted?")
         object.__setattr__(self, "cloud", c)
         object.__setattr__(self, "K", K)
 
@@ -177,11 +178,10 @@ class CannyEdges:
     high: float = 100.0
 
     def __post_init__(self) -> None:
-        # The 3x3 Sobel's L1 magnitude on 8-bit levels reaches 2040: above that, no edge.
+        # The 3x3 Sobel's L1 magnitude on 8-bit levels peaks at 6 x 255 = 1530 (a corner): above
+        # that, no edge. (OpenCV swaps a low above the high, as here.)
         for name in ("low", "high"):
-            object.__setattr__(self, name, in_range(getattr(self, name), name, 0, 2040, owner="CannyEdges"))
-        if self.low > self.high:
-            raise InvalidInputError(f"CannyEdges `low` {self.low:g} must not exceed `high` {self.high:g}")
+            object.__setattr__(self, name, in_range(getattr(self, name), name, 0, 1530, owner="CannyEdges"))
 
     def __call__(self, gray: np.ndarray) -> np.ndarray:
         check_gray(gray)

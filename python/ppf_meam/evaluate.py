@@ -26,11 +26,11 @@ import numpy as np
 import trimesh
 
 from ._atomic import write_bytes_atomic
-from ._validate import InvalidInputError, as_pose
+from ._validate import InvalidInputError, as_pose, whole
 from .estimator import EdgeDetector, Estimate, EstimatorConfig, PoseEstimator, check_model_fits
 from .mesh import describe_symmetries
 from .evaluation import SuccessRates, match_greedy, matched_pose_errors, mssd_matrix, score_poses, symmetry_transforms, vsd
-from .model import PPFModel
+from .model import MAX_RESULTS, PPFModel
 
 __all__ = ["RANK_COLOURS_BGR", "VSD_TAU", "VSD_DELTA", "VSD_THRESHOLD", "SensorDepth", "SceneResult", "Cell", "EvaluationReport", "evaluate_dataset", "draw_overlay", "summary_plot"]
 
@@ -312,8 +312,7 @@ def evaluate_dataset(
 
     if not detectors:
         raise InvalidInputError("`detectors` must name at least one edge detector")
-    if isinstance(top_k, bool) or not isinstance(top_k, int) or top_k < 1:
-        raise InvalidInputError(f"`top_k` must be a positive int, got {top_k!r}")
+    top_k = whole(top_k, "top_k", 1, MAX_RESULTS)
     if len(dataset) == 0:
         raise InvalidInputError(f"`dataset` {dataset.root} has no scenes")
     lights = list(lights) if lights is not None else list(dataset.info.get("lights", []))

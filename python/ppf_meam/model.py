@@ -73,11 +73,12 @@ class MatchConfig:
     verify_points : int
         Model points used per candidate in the first, coarse verification.
     cluster_translation, cluster_rotation_deg
-        Two candidates are one cluster when closer than both (geodesic rotation angle).
+        Two candidates are one cluster when closer than both (geodesic rotation angle;
+        the translation at most 10 D).
     max_clusters : int
         Clusters that go on to instance selection.
     max_results : int
-        Top K poses returned.
+        Top K poses returned (at most ``MAX_RESULTS``, 10000).
     min_score : float
         Poses scoring below are dropped.
     instance_score_fraction : float
@@ -85,7 +86,7 @@ class MatchConfig:
     refine : bool
         ICP on the selected poses (point-to-plane for surface models, point-to-point for boundary).
     icp_max_iterations, icp_distance
-        ICP iteration cap and correspondence distance.
+        ICP iteration cap and correspondence distance (at most 10 D).
     """
 
     ref_fraction: float = 0.2

@@ -327,6 +327,8 @@ def load_onnx_net(path: str | os.PathLike[str]) -> EdgeNet:
         value = weights[name]
         if value.shape != param.shape:
             raise ValueError(f"{path}: weights `{name}` are {tuple(value.shape)}, its network needs {tuple(param.shape)}")
+        if value.is_floating_point() and not torch.isfinite(value).all():
+            raise ValueError(f"{path}: weights `{name}` are not finite (exported from a run that diverged)")
         state[name] = value
     net.load_state_dict(state)
     return net.eval()

@@ -230,7 +230,7 @@ def load_checkpoint(path: str | os.PathLike[str], map_location: str | torch.devi
         net.load_state_dict(ckpt["model"])
     except (KeyError, TypeError, ValueError, RuntimeError) as e:
         raise ValueError(f"checkpoint {path} holds no network this version builds: {' '.join(str(e).split())}") from e
-    if not all(torch.isfinite(p).all() for p in net.parameters()):
+    if not all(torch.isfinite(t).all() for t in net.state_dict().values() if t.is_floating_point()):  # batch norm's statistics too
         raise ValueError(f"checkpoint {path} holds non-finite weights (its training diverged)")
     return net.eval(), ckpt
 
@@ -452,8 +452,9 @@ def train(config: TrainConfig, *, train_sets: list[ImageSet] | None = None, val_
             dist.all_reduce(t)
             train_loss = t.item() / world
         if not math.isfinite(train_loss):  # the weights are lost too: nothing worth a checkpoint
-            raise RuntimeError(f"training diverged: the loss is {train_loss} in epoch {epoch + 1} (a learning rate too high? --lr {optimizer.param_groups[0]['lr']:g});"
-                               " the last checkpoint is kept")
+            lr = config.lr if config.lr is not None else DEFAULT_LR[config.optimizer]
+            raise RuntimeError(f"training diverged: the loss is {train_loss} in epoch {epoch + 1} (a learning rate too high? --lr {lr:g}); the last"
+                               " checkpoint is kept: start a run with a lower --lr from its weights with --init CHECKPOINT and another --out")
         record: dict[str, Any] = {"epoch": epoch + 1, "train_loss": train_loss, "lr": optimizer.param_groups[0]["lr"], "seconds": 0.0}
         stop = False
         if rank == 0:
