@@ -427,9 +427,12 @@ def test_a_cloud_behind_the_camera_is_refused():
     flip = np.diag([1.0, -1.0, -1.0, 1.0])  # a half turn about x: the sensor looks away
     with pytest.raises(InvalidInputError, match="after T_cam_sensor"):
         _patch_scene(T_cam_sensor=flip)
-    # The same turn applied to the cloud too: in front again (T given as a flat list of 16).
+    # The same turn applied to the cloud too: in front again (T given as a flat list of 16, or array).
     cloud = scene.cloud * np.float32([1, -1, -1])
-    assert not _patch_scene(cloud=cloud, T_cam_sensor=flip.ravel().tolist()).registered
+    for flat in (flip.ravel().tolist(), flip.ravel()):
+        np.testing.assert_array_equal(_patch_scene(cloud=cloud, T_cam_sensor=flat).T_cam_sensor, flip)
+    with pytest.raises(InvalidInputError, match="`T_cam_sensor` must be a 4x4 matrix"):
+        _patch_scene(cloud=cloud, T_cam_sensor=flip.reshape(2, 8))
     # Some points behind it (a sensor's stray returns, 40 %) do not decide it; most do.
     stray = scene.cloud.copy()
     flip = np.random.default_rng(0).random(stray.shape[:2]) < 0.4
@@ -654,14 +657,15 @@ def test_mesh_paths_and_detector_settings_are_checked(tmp_path):
         with pytest.raises(InvalidInputError, match="`path` must be a file path"):
             load_mesh(bad)
     # An OBJ with a comment in a Windows code page: trimesh guesses its encoding with
-    # charset_normalizer, a package of its extras; without it, the message says so.
+    # charset_normalizer (a dependency of ours for that).
     obj = tmp_path / "part.obj"
     obj.write_bytes(b"# Bauteil \xfc\nv 0 0 0\nv 9 0 0\nv 0 9 0\nv 0 0 9\nf 1 3 2\nf 1 2 4\nf 1 4 3\nf 2 3 4\n")
-    if importlib.util.find_spec("charset_normalizer") is None:
-        with pytest.raises(InvalidInputError, match="needs the Python package 'charset_normalizer'"):
-            load_mesh(obj)
-    else:
-        assert len(load_mesh(obj).faces) == 4
+    assert len(load_mesh(obj).faces) == 4
+    # A format whose reader needs a package trimesh's extras bring (3MF: lxml) names it.
+    if importlib.util.find_spec("lxml") is None:
+        (tmp_path / "part.3mf").write_bytes(b"PK\x03\x04")
+        with pytest.raises(InvalidInputError, match="needs the Python package 'lxml'"):
+            load_mesh(tmp_path / "part.3mf")
     for kw, named in (({"low": float("nan")}, "`low`"), ({"high": "100"}, "`high`"), ({"low": -1.0}, "`low`"), ({"high": 1600}, "`high`")):
         with pytest.raises(InvalidInputError, match=f"CannyEdges {named} must be a number in"):
             CannyEdges(**kw)

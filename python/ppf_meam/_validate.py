@@ -120,8 +120,9 @@ def as_matrix(a: Any, name: str, shape: tuple[int, ...]) -> np.ndarray:
 
 
 def as_pose(a: Any, name: str) -> np.ndarray:
-    """A 4x4 float64 matrix (finite)."""
-    if getattr(a, "shape", (4, 4)) != (4, 4):
+    """A 4x4 float64 matrix (finite), or its 16 numbers row by row (a flat list or array, as a
+    file holds them)."""
+    if getattr(a, "shape", (4, 4)) not in ((4, 4), (16,)):
         raise InvalidInputError(f"`{name}` must be a 4x4 matrix, got {_describe(a)}")
     return as_matrix(a, name, (4, 4))
 

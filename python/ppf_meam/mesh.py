@@ -150,9 +150,11 @@ def load_mesh(path: PathLike, *, units: str = "mm") -> trimesh.Trimesh:
     _check_binary_stl(p)
     try:
         mesh = trimesh.load(str(p), force="mesh")
-    except ImportError as exc:  # trimesh reads some formats (3MF, OBJ not in UTF-8, ...) with packages of its extras
-        raise InvalidInputError(f"path: reading {str(p)!r} needs the Python package {exc.name!r}, which trimesh uses for it and"
-                                f" ppf-meam does not install (pip install {exc.name}), or export the mesh as STL or PLY") from exc
+    except ImportError as exc:  # trimesh reads some formats (3MF, ...) with packages of its extras
+        # trimesh re-raises the import's error from its own module stubs: the name is in the text.
+        name = exc.name or (str(exc).split("'")[1] if str(exc).count("'") >= 2 else str(exc))
+        raise InvalidInputError(f"path: reading {str(p)!r} needs the Python package {name!r}, which trimesh uses for it and"
+                                f" ppf-meam does not install (pip install {name}), or export the mesh as STL or PLY") from exc
     except Exception as exc:  # trimesh raises many different exception types
         raise InvalidInputError(f"path: cannot load {str(p)!r} as a mesh: {exc}") from exc
     if not isinstance(mesh, trimesh.Trimesh):
