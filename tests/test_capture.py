@@ -119,6 +119,17 @@ def test_bad_capture_files_are_refused_with_the_file_and_entry(capture, tmp_path
     (tmp_path / "noise.png").write_bytes(b"\x89PNG but not really")
     with pytest.raises(InvalidInputError, match="not an image OpenCV can read"):
         read_image(tmp_path / "noise.png")
+    with pytest.raises(InvalidInputError, match=r"absent.png: cannot be read \(No such file"):
+        read_image(tmp_path / "absent.png")
+    # A JPEG cut short decodes with its missing rows grey: refused; a whole one (a camera's
+    # trailer after it too) reads.
+    ok, jpeg = cv2.imencode(".jpg", (np.random.default_rng(0).random((64, 80)) * 255).astype(np.uint8))
+    (tmp_path / "whole.jpg").write_bytes(jpeg.tobytes() + b"\0" * 16)
+    assert read_image(tmp_path / "whole.jpg").shape == (64, 80)
+    (tmp_path / "cut.jpg").write_bytes(jpeg.tobytes()[: len(jpeg) * 3 // 4])
+    assert cv2.imread(str(tmp_path / "cut.jpg")) is not None  # what OpenCV alone would take
+    with pytest.raises(InvalidInputError, match=r"cut.jpg: a JPEG cut short"):
+        read_image(tmp_path / "cut.jpg")
     np.savez(tmp_path / "cloud.npz", cloud=np.zeros((4, 4, 3), np.float32))
     with pytest.raises(InvalidInputError, match="npz archive"):
         read_cloud(tmp_path / "cloud.npz")

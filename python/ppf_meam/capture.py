@@ -123,9 +123,19 @@ def read_camera_file(path: str | os.PathLike[str]) -> CameraFile:
 def read_image(path: str | os.PathLike[str]) -> np.ndarray:
     """An image file as OpenCV reads it, unchanged (gray stays gray), less an alpha channel
     (a PNG saved with one: the picture is the colour)."""
-    img = cv2.imread(str(as_path(path, "image")), cv2.IMREAD_UNCHANGED)
+    try:
+        data = as_path(path, "image").read_bytes()
+    except OSError as e:
+        raise InvalidInputError(f"image {path}: cannot be read ({e.strerror or e})") from None
+    # OpenCV decodes a JPEG cut short (a file read while the camera still writes it) with its
+    # missing rows grey, and libjpeg only prints a warning: its end-of-image marker must follow
+    # its first scan (entropy-coded data never holds one). A PNG cut short fails to decode.
+    scan = data.find(b"\xff\xda") if data.startswith(b"\xff\xd8") else -2
+    if scan != -2 and (scan < 0 or data.find(b"\xff\xd9", scan) < 0):
+        raise InvalidInputError(f"image {path}: a JPEG cut short (no end-of-image marker after its image data); was it read while being written?")
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
     if img is None:
-        raise InvalidInputError(f"image {path}: missing, or not an image OpenCV can read")
+        raise InvalidInputError(f"image {path}: not an image OpenCV can read")
     if img.dtype.kind in "iu" and img.dtype != np.uint8:
         raise InvalidInputError(f"image {path}: {img.dtype} pixels; give an 8-bit image (a 16-bit camera's scaled down by its bit depth, "
                                 f"e.g. (image >> 4).astype(np.uint8) for 12-bit data)")

@@ -170,3 +170,11 @@ def test_truncated_images_are_refused(tmp_path, suffix):
     shot.write_bytes(data[: len(data) * 3 // 4])
     with pytest.raises(ValueError, match=r"dark_0\.... is truncated or damaged: its image data has no end marker"):
         load_image_sets(root)
+    # Judged by its signature, not its name: a whole image under the other format's suffix reads.
+    shot.unlink()
+    other = shot.with_suffix(".png" if suffix == ".jpg" else ".jpg")
+    other.write_bytes(data)
+    assert load_image_sets(root)[0].lights == ["bright", "dark_0"]
+    other.write_bytes(data[: len(data) * 3 // 4])
+    with pytest.raises(ValueError, match="is truncated or damaged"):
+        load_image_sets(root)

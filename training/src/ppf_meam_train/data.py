@@ -115,15 +115,16 @@ class ImageSet:
         return ImageSet(name, bright, shots, ref, edges)
 
 
-def _complete(data: bytes, suffix: str) -> bool:
+def _complete(data: bytes) -> bool:
     """Whether a PNG / JPEG file's image data ends as it should (OpenCV decodes a truncated JPEG
     with its missing rows grey; libjpeg only prints a warning): a PNG holds its IEND chunk, a
     JPEG an end-of-image marker after its first scan (entropy-coded data never holds one; a
-    thumbnail in its header and trailers after it, as cameras append, do not count). Other
+    thumbnail in its header and trailers after it, as cameras append, do not count). The format
+    is read from the file's signature, not its name (a PNG saved as .jpg is a PNG). Other
     formats: True."""
-    if suffix == ".png":
+    if data.startswith(b"\x89PNG\r\n\x1a\n"):
         return b"IEND\xaeB`\x82" in data
-    if suffix in (".jpg", ".jpeg"):
+    if data.startswith(b"\xff\xd8"):
         scan = data.find(b"\xff\xda")
         return scan >= 0 and data.find(b"\xff\xd9", scan) >= 0
     return True
@@ -136,7 +137,7 @@ def read_gray(path: str | os.PathLike[str]) -> np.ndarray:
         data = Path(path).read_bytes()
     except OSError as e:
         raise ValueError(f"cannot read image {path}: {e}") from e
-    if not _complete(data, Path(path).suffix.lower()):
+    if not _complete(data):
         raise ValueError(f"image {path} is truncated or damaged: its image data has no end marker")
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if img is None:
