@@ -130,8 +130,8 @@ def read_image(path: str | os.PathLike[str]) -> np.ndarray:
     # OpenCV decodes a JPEG cut short (a file read while the camera still writes it) with its
     # missing rows grey, and libjpeg only prints a warning: its end-of-image marker must follow
     # its first scan (entropy-coded data never holds one). A PNG cut short fails to decode.
-    scan = data.find(b"\xff\xda") if data.startswith(b"\xff\xd8") else -2
-    if scan != -2 and (scan < 0 or data.find(b"\xff\xd9", scan) < 0):
+    scan = data.find(b"\xff\xda")
+    if data.startswith(b"\xff\xd8") and (scan < 0 or data.find(b"\xff\xd9", scan) < 0):
         raise InvalidInputError(f"image {path}: a JPEG cut short (no end-of-image marker after its image data); was it read while being written?")
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
     if img is None:

@@ -770,7 +770,7 @@ class EstimatorConfig:
             raise InvalidInputError(f"EstimatorConfig `match` must be a MatchConfig, got {type(self.match).__name__}")
         if self.surface is not None and not isinstance(self.surface, SurfaceRefinement):
             raise InvalidInputError(f"EstimatorConfig `surface` must be a SurfaceRefinement or None, got {type(self.surface).__name__}")
-        for name in ("sampling_fraction", "tangent_inlier_fraction", "foreground_tolerance", "plane_distance_fraction", "plane_min_fraction"):
+        for name in ("tangent_inlier_fraction", "foreground_tolerance", "plane_distance_fraction", "plane_min_fraction"):
             fraction(getattr(self, name), name)
         in_range(self.sampling_fraction, "sampling_fraction", 1e-4, 1.0, owner="EstimatorConfig")  # finer voxels than the float's steps
         whole(self.tangent_k, "tangent_k", 3, 1000)

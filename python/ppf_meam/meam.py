@@ -72,9 +72,9 @@ class MEAMParams:
         whole(self.tangent_k, "tangent_k", 3, 1000)
         if not (is_number(self.crease_angle_deg) and 0 < self.crease_angle_deg < 180):
             raise InvalidInputError(f"`crease_angle_deg` must be an angle in (0, 180) degrees, got {self.crease_angle_deg!r}")
-        for name in ("depth_jump_fraction", "sampling_fraction", "tangent_inlier_fraction"):
+        for name in ("depth_jump_fraction", "tangent_inlier_fraction"):
             fraction(getattr(self, name), name)
-        in_range(self.sampling_fraction, "sampling_fraction", 1e-4, 1.0, owner="MEAMParams")
+        in_range(self.sampling_fraction, "sampling_fraction", 1e-4, 1.0, owner="MEAMParams")  # finer voxels than the float's steps
 
 
 def view_directions(n: int) -> np.ndarray:

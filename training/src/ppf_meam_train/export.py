@@ -362,7 +362,7 @@ def onnx_parity(net: EdgeNet, path: str | os.PathLike[str], *, shapes: tuple[tup
         if got.shape != ref.shape:
             raise AssertionError(f"onnxruntime output shape {got.shape} differs from torch {ref.shape}")
         diff = float(np.abs(got - ref).max())
-        worst = max(worst, diff) if not np.isnan(diff) else float("nan")  # max() would drop a NaN
-        if np.isnan(worst):
-            break
+        if np.isnan(diff):  # max() would drop it
+            return diff
+        worst = max(worst, diff)
     return worst
