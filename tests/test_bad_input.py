@@ -474,6 +474,8 @@ def test_an_open_mesh_is_measured_and_warned_of(caplog):
     assert open_border_length(trimesh.Trimesh(closed.triangles.reshape(-1, 3), np.arange(3 * len(closed.faces)).reshape(-1, 3), process=False)) == 0.0
     triangle = trimesh.Trimesh([[0, 0, 0], [3, 0, 0], [0, 4, 0]], [[0, 1, 2]], process=False)
     assert open_border_length(triangle) == pytest.approx(12.0)
+    with pytest.raises(InvalidInputError, match="`mesh` must be a non-empty trimesh.Trimesh"):
+        open_border_length("part.stl")
     # A face of the export missing: its rim is the border, and the build says so (and goes on).
     holed = trimesh.Trimesh(closed.vertices, closed.faces[np.argsort(-closed.area_faces)[2:]], process=False)
     assert open_border_length(holed) > 0.1 * np.linalg.norm(closed.extents)

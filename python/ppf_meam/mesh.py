@@ -206,7 +206,7 @@ def open_border_length(mesh: trimesh.Trimesh) -> float:
     """Total length of the edges that border one face only, once the vertices are merged by
     position: 0 for a closed part (a CAD export's split faces are joined first). An open sheet
     exported with both sides' faces reads as closed: each edge borders two faces."""
-    m = _merged_copy(mesh)
+    m = _merged_copy(checked_mesh(mesh, "mesh"))
     unique, counts = np.unique(np.asarray(m.edges_sorted, dtype=np.int64), axis=0, return_counts=True)
     border = unique[counts == 1]
     return float(np.linalg.norm(m.vertices[border[:, 0]] - m.vertices[border[:, 1]], axis=1).sum())
