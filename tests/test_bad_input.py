@@ -766,3 +766,21 @@ def test_the_simulator_takes_none_for_all_cores_and_refuses_other_counts():
     for bad in (-1, 2.0, "2", 10**5):
         with pytest.raises(InvalidInputError, match="num_threads"):
             simulate_scene(part, 2, rng=np.random.default_rng(1), lights=("A",), num_threads=bad)
+
+
+def test_saves_of_one_path_from_several_threads_leave_a_whole_file(model_and_points, tmp_path):
+    # A factory program may save from two threads (the GIL is released while the core writes):
+    # each save has its own temporary file, so the file left is one whole model, never a mix.
+    from concurrent.futures import ThreadPoolExecutor
+
+    from ppf_meam._atomic import write_bytes_atomic
+
+    model = model_and_points[0]
+    target, text = tmp_path / "m.ppfm", tmp_path / "t.json"
+    blobs = [bytes([i]) * 200_000 for i in range(4)]
+    with ThreadPoolExecutor(4) as pool:
+        list(pool.map(lambda i: model.save(target), range(24)))
+        list(pool.map(lambda i: write_bytes_atomic(text, blobs[i % 4]), range(24)))
+    assert pm.PPFModel.load(target).to_bytes() == model.to_bytes()
+    assert text.read_bytes() in blobs
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["m.ppfm", "t.json"]

@@ -121,3 +121,34 @@ def test_bad_poses_and_sizes_are_refused_by_name():
             score_poses(truth[None], np.stack([truth, truth]), BOX, **kw)
     with pytest.raises(InvalidInputError, match="diameter"):
         matched_pose_errors(truth[None], truth[None], (0,), np.zeros((1, 1)), 0.0)
+
+
+def test_scoring_refuses_what_would_score_wrongly():
+    truth = pose([0, 0, 0], [0, 0, 500])
+    # A scaled pose, a NaN pose, a non-rigid symmetry or none at all gave a number before.
+    for call, named in [
+        (lambda: mssd(np.diag([2.0, 2, 2, 1]), truth, BOX), "estimate"),
+        (lambda: mssd(truth, truth, BOX, [np.diag([1.0, 1, 2, 1])]), r"`symmetries`: transform 0 is not rigid"),
+        (lambda: mssd(truth, truth, np.zeros((0, 3))), "`points` is empty"),
+        (lambda: mssd(truth, truth, BOX[:, :2]), "points"),
+        (lambda: mssd_matrix(truth, truth[None], BOX), r"`estimates` must be an \(N, 4, 4\)"),
+        (lambda: mssd_matrix(np.stack([truth, np.full((4, 4), np.nan)]), truth[None], BOX), "`estimates` holds NaN"),
+        (lambda: score_poses(truth[None], truth[None], BOX, 45.8, threshold=-1), "threshold"),
+        (lambda: score_poses(truth[None], truth[None], BOX, 45.8, threshold=float("nan")), "threshold"),
+        (lambda: score_poses(truth[None], truth[None], BOX, 45.8, min_visibility=float("nan")), "min_visibility"),
+        (lambda: score_poses(np.stack([truth, truth]), truth[None], BOX, 45.8, errors=np.zeros((1, 1))), r"`errors` must be the \(2, 1\) matrix"),
+        (lambda: score_poses(truth[None], truth[None], BOX, 45.8, visibility=[float("nan")]), "visibility"),
+        (lambda: vsd(np.ones((2, 2)), np.ones((2, 2)), np.ones((2, 2)), tau=0, delta=1), "`tau` must be a positive number"),
+        (lambda: vsd(np.ones((2, 2)), np.ones((2, 2)), np.ones((2, 2)), tau="1", delta=1), "tau"),
+        (lambda: symmetry_transforms({"symmetries_continuous": [{"axis": [0, 0, 1]}]}, continuous_steps=1), "continuous_steps"),
+        (lambda: symmetry_transforms({"symmetries_continuous": [{"axis": [0, 0, 1]}]}, continuous_steps=10**6), "continuous_steps"),
+        (lambda: symmetry_transforms(None), "`info` must be a BOP models_info entry"),
+        (lambda: symmetry_transforms({"symmetries_discrete": [[1, 2, 3]]}), "16 numbers"),
+        (lambda: symmetry_transforms({"symmetries_discrete": [[np.nan] * 16]}), "symmetries_discrete"),
+        (lambda: symmetry_transforms({"symmetries_continuous": [{"axis": [0, 0, 1], "offset": [1]}]}), "offset"),
+        (lambda: symmetry_transforms({"symmetries_discrete": "abc"}), "must be lists"),
+    ]:
+        with pytest.raises(InvalidInputError, match=named):
+            call()
+    assert mssd_matrix(np.zeros((0, 4, 4)), truth[None], BOX).shape == (0, 1)
+    assert len(symmetry_transforms({"symmetries_continuous": [{"axis": [0, 0, 1]}]}, continuous_steps=4)) == 4

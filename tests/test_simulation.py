@@ -436,3 +436,56 @@ def test_a_bop_models_folders_symmetries_go_into_the_dataset(tmp_path):
     (folder / "models_info.json").write_text("{not json")
     with pytest.raises(InvalidInputError, match="models_info.json"):
         bop_symmetries(folder / "obj_000003.ply")
+
+
+def test_a_damaged_or_mixed_up_dataset_is_refused_by_file_and_entry(tmp_path):
+    import json
+    import shutil
+
+    import cv2
+
+    root = tmp_path / "d"
+    simulate_dataset(l_bracket(), root, part_name="l_bracket", scenes=2, parts_per_scene=2, lights=("A",), seed=1, num_threads=2)
+    old_image = (root / "scenes" / "000000" / "image_A.png").read_bytes()
+    # Simulated again into the same folder, with fewer scenes: none of the old ones stay.
+    ds = simulate_dataset(l_bracket(), root, part_name="l_bracket", scenes=1, parts_per_scene=2, lights=("A",), seed=2, num_threads=2)
+    assert len(ds) == 1 and sorted(p.name for p in (root / "scenes").iterdir()) == ["000000"]
+    assert (root / "scenes" / "000000" / "image_A.png").read_bytes() != old_image
+    shutil.copytree(root / "scenes" / "000000", root / "scenes" / "000000 copy")  # not a scene folder's name
+    assert len(SimDataset(root)) == 1
+    shutil.copytree(root / "scenes" / "000000", root / "scenes" / "000003")
+    with pytest.raises(InvalidInputError, match=r"lists 1 scenes, .* holds 2 scene folders .*mixed with another dataset"):
+        SimDataset(root)
+    shutil.rmtree(root / "scenes" / "000003")
+
+    info_file = root / "dataset.json"
+    info = json.loads(info_file.read_text())
+    for damaged, match in ((b"{", "not valid JSON"), (b"[]", "holds format 'a JSON list'"),
+                           (json.dumps({k: v for k, v in info.items() if k != "lights"}).encode(), "must name its light conditions")):
+        info_file.write_bytes(damaged)
+        with pytest.raises(InvalidInputError, match=match):
+            SimDataset(root)
+    info_file.write_text(json.dumps(info))
+
+    scene = root / "scenes" / "000000"
+    files = {name: (scene / name).read_bytes() for name in ("gt.json", "cloud.npy", "mask_sensor.png")}
+    gt = json.loads(files["gt.json"])
+    for name, data, match in (
+        ("gt.json", json.dumps(gt[:1]), r"mask_\w+\.png marks instance 1, gt.json has 1"),
+        ("gt.json", json.dumps([{**gt[0], "T_sensor_model": np.diag([3.0, 3, 3, 1]).tolist()}, gt[1]]), "instance 0: `T_sensor_model` must be a 4x4 rigid transform"),
+        ("gt.json", json.dumps([gt[0], {k: v for k, v in gt[1].items() if k != "T_cam_model"}]), "instance 1 has no T_cam_model"),
+        ("gt.json", json.dumps([{**gt[0], "visib_sensor": float("nan")}, gt[1]]), "visib_sensor, a visible fraction in"),
+        ("gt.json", json.dumps({"instances": gt}), "must be a list of instances"),
+        ("cloud.npy", None, r"cloud.npy is 100 x 100, camera.json's sensor 640 x 512"),
+        ("mask_sensor.png", None, r"mask_sensor.png must be a 640 x 512 16-bit one-channel mask"),
+    ):
+        if name == "cloud.npy":
+            np.save(scene / name, np.zeros((100, 100, 3), np.float32))
+        elif name == "mask_sensor.png":
+            cv2.imwrite(str(scene / name), np.zeros((512, 640, 3), np.uint8))
+        else:
+            (scene / name).write_text(data)
+        with pytest.raises(InvalidInputError, match=match):
+            SimDataset(root)[0]
+        (scene / name).write_bytes(files[name])
+    assert len(SimDataset(root)[0].T_sensor_model) == 2

@@ -1,9 +1,12 @@
 """Atomic file writes: a temporary file beside the target, then a rename, so readers see the
-old file or the new one, never half of one."""
+old file or the new one, never half of one. The training package writes through these too."""
 
 from __future__ import annotations
 
 import os
+import threading
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 
 from ._validate import InvalidInputError
@@ -18,14 +21,26 @@ def replaceable(path: Path, name: str) -> Path:
     return path
 
 
-def write_bytes_atomic(path: str | os.PathLike[str], data: bytes, *, name: str = "path") -> Path:
-    """Write ``data`` to ``path`` atomically; returns the path."""
+@contextmanager
+def atomic_target(path: str | os.PathLike[str], *, name: str = "path", leftovers: Sequence[str] = ()) -> Iterator[Path]:
+    """A temporary path beside ``path`` for the block to write; renamed onto ``path`` when the
+    block ends without an error, removed when it raises. The temporary name holds the process
+    and the thread, so two threads saving the same file do not write into one temporary file.
+    ``leftovers``: suffixes of side files a writer may leave beside the temporary file (an ONNX
+    export's ``.data``), removed too."""
     path = replaceable(Path(path), name)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}-{threading.get_ident()}")
     try:
-        tmp.write_bytes(data)
+        yield tmp
         tmp.replace(path)
     finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
+        for left in (tmp, *(tmp.with_name(tmp.name + s) for s in leftovers)):
+            if left.exists():
+                left.unlink()
+
+
+def write_bytes_atomic(path: str | os.PathLike[str], data: bytes, *, name: str = "path") -> Path:
+    """Write ``data`` to ``path`` atomically; returns the path."""
+    with atomic_target(path, name=name) as tmp:
+        tmp.write_bytes(data)
+    return Path(path)

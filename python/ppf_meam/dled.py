@@ -107,7 +107,9 @@ class DLED:
             raise ModelFileError(f"`model_path`: {path} is damaged: its metadata is not text") from None
         # Before the graph's form: damage anywhere is reported as damage. The shipped network
         # has its digest: one that lacks it has lost it (a damaged key).
-        _check_digest(network, meta.get("content_sha256"), path, required=shipped)
+        problem = digest_problem(network, meta, required=shipped)
+        if problem:
+            raise ModelFileError(f"`model_path`: {path} is damaged: {problem}")
         inputs, outputs = self._session.get_inputs(), self._session.get_outputs()
         if len(inputs) != 1 or len(outputs) < 1 or len(inputs[0].shape) != 4 or inputs[0].shape[1] != 1 or inputs[0].type != "tensor(float)":
             got = ", ".join(f"{i.name} {i.shape} {i.type}" for i in inputs)
@@ -180,17 +182,39 @@ class DLED:
         return _core.edges_from_blocks(out, self.output_block, logit, h, w, self.thin, self.num_threads)
 
 
-def _check_digest(network: bytes, digest: str | None, path: Path, *, required: bool) -> None:
-    """Refuses a network whose bytes do not match its ``content_sha256`` (see the module
-    docstring; ``ppf_meam_train.export`` writes it), or that lacks one where ``required``."""
-    if digest is None and not required:
-        return
+#: The metadata entry holding an export's own sha256, and the value it is computed with.
+DIGEST_KEY = "content_sha256"
+DIGEST_UNSET = "0" * 64
+#: The first ppf-meam-train version whose exports all carry the entry: an export of it or a
+#: later one without the entry has lost it (a damaged key name), not predated it.
+DIGEST_SINCE = (0, 2, 0)
+
+
+def _writes_digest(producer: object) -> bool:
+    """Whether the metadata's ``producer`` is a ppf-meam-train that writes the digest (a
+    version that does not read as numbers is taken as damage, i.e. as one that does)."""
+    name, _, version = str(producer or "").partition(" ")
+    if name != "ppf-meam-train":
+        return False
+    try:
+        return tuple(int(x) for x in version.split(".")) >= DIGEST_SINCE
+    except ValueError:
+        return True
+
+
+def digest_problem(network: bytes, metadata: dict, *, required: bool = False) -> str | None:
+    """Why the ONNX file whose bytes are ``network`` fails its ``content_sha256`` (see the
+    module docstring), or None when it passes or is an export from before the entry. The entry
+    is ``required`` of the shipped network and of every export whose producer writes it."""
+    digest = metadata.get(DIGEST_KEY)
     if digest is None:
-        raise ModelFileError(f"`model_path`: {path} is damaged: it has lost its content_sha256 entry")
+        return "it has lost its content_sha256 entry" if required or _writes_digest(metadata.get("producer")) else None
+    if not isinstance(digest, str):  # onnx gives bytes for a value that is not UTF-8
+        return "its content_sha256 is not text"
     mark = digest.encode()
-    if network.count(mark) != 1 or hashlib.sha256(network.replace(mark, b"0" * 64)).hexdigest() != digest:
-        raise ModelFileError(f"`model_path`: {path} is damaged: its bytes do not match the sha256 it was exported with"
-                             " (one edited on purpose is stamped again by ppf_meam_train.export.add_digest)")
+    if network.count(mark) != 1 or hashlib.sha256(network.replace(mark, DIGEST_UNSET.encode())).hexdigest() != digest:
+        return "its bytes do not match the sha256 it was exported with (one edited on purpose is stamped again by ppf_meam_train.export.add_digest)"
+    return None
 
 
 def _dled_from_bytes(network: bytes, path: str, settings: dict) -> DLED:

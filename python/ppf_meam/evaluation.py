@@ -10,9 +10,43 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ._validate import InvalidInputError, as_matrix, as_rigid, positive
+from ._validate import RIGID_TOLERANCE, InvalidInputError, as_matrix, as_points, as_rigid, fraction, is_number, positive, whole
+
+#: At most this many samples per continuous symmetry (0.1 deg apart): the scoring's time grows
+#: with them.
+MAX_CONTINUOUS_STEPS = 3600
 
 __all__ = ["pose_error", "symmetry_transforms", "symmetric_pose_error", "mssd", "mssd_matrix", "vsd", "match_greedy", "SuccessRates", "PoseScore", "score_poses", "matched_pose_errors"]
+
+
+def _rigid_stack(a: Any, name: str, *, at_least: int = 0) -> np.ndarray:
+    """(N, 4, 4) float64 rigid transforms, checked at once (a scene's poses, or hundreds of
+    symmetries): InvalidInputError naming ``name`` and the first that is not one."""
+    try:
+        m = np.array(a, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError):
+        raise InvalidInputError(f"`{name}` must be an (N, 4, 4) array of rigid transforms, got {type(a).__name__}") from None
+    if m.size == 0:  # none: [] as well as a (0, 4, 4) array
+        m = m.reshape(0, 4, 4)
+    if m.ndim != 3 or m.shape[1:] != (4, 4) or len(m) < at_least:
+        raise InvalidInputError(f"`{name}` must be an (N, 4, 4) array of rigid transforms{f', N >= {at_least}' if at_least else ''}, got shape {m.shape}")
+    if not np.isfinite(m).all():
+        raise InvalidInputError(f"`{name}` holds NaN or inf")
+    R = m[:, :3, :3]
+    off = np.abs(np.swapaxes(R, 1, 2) @ R - np.eye(3)).max(axis=(1, 2), initial=0.0)
+    bad = np.flatnonzero((np.abs(m[:, 3] - [0, 0, 0, 1]).max(axis=1, initial=0.0) > 1e-9) | (np.linalg.det(R) <= 0) | (off > RIGID_TOLERANCE))
+    if bad.size:
+        raise InvalidInputError(f"`{name}`: transform {bad[0]} is not rigid (a rotation and a translation, last row 0 0 0 1)")
+    return m
+
+
+def _symmetry_stack(symmetries: Any) -> np.ndarray:
+    return np.eye(4)[None] if symmetries is None else _rigid_stack(symmetries, "symmetries", at_least=1)
+
+
+def _model_points(points: Any) -> np.ndarray:
+    as_points(points, "points")  # the shape, a point at least, finite
+    return np.asarray(points, dtype=np.float64)
 
 
 def pose_error(estimate: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
@@ -31,17 +65,28 @@ def symmetry_transforms(info: Mapping[str, Any], *, continuous_steps: int = 360)
     """Model-frame symmetry transforms (S, 4, 4) of a BOP ``models_info`` entry, identity first.
 
     Discrete symmetries are taken as given; each continuous one (axis through offset) is
-    sampled every 360 / ``continuous_steps`` degrees, combined with the discrete ones.
+    sampled every 360 / ``continuous_steps`` degrees (2 to MAX_CONTINUOUS_STEPS), combined
+    with the discrete ones.
     """
-    discrete = [np.eye(4)] + [np.asarray(m, dtype=np.float64).reshape(4, 4) for m in info.get("symmetries_discrete", [])]
+    if not isinstance(info, Mapping):
+        raise InvalidInputError(f"`info` must be a BOP models_info entry (a mapping), got {type(info).__name__}")
+    steps = whole(continuous_steps, "continuous_steps", 2, MAX_CONTINUOUS_STEPS)
+    given, turns = info.get("symmetries_discrete", []), info.get("symmetries_continuous", [])
+    if not isinstance(given, (list, tuple)) or not isinstance(turns, (list, tuple)):
+        raise InvalidInputError(f"`info`: symmetries_discrete and symmetries_continuous must be lists, got {type(given).__name__} and {type(turns).__name__}")
+    try:
+        flat = np.array(given, dtype=np.float64).reshape(-1, 4, 4)
+    except (TypeError, ValueError, OverflowError):
+        raise InvalidInputError(f"`info`: each of symmetries_discrete must be 16 numbers (a 4 x 4 transform), got {given!r:.200}") from None
+    discrete = [np.eye(4), *_rigid_stack(flat, "symmetries_discrete")]
     cont: list[np.ndarray] = [np.eye(4)]
-    for sym in info.get("symmetries_continuous", []):
+    for sym in turns:
         axis = as_matrix(sym.get("axis") if isinstance(sym, Mapping) else None, "symmetries_continuous axis", (3,))
         if not np.linalg.norm(axis) > 0:
             raise InvalidInputError(f"`symmetries_continuous`: an axis of length 0 ({axis.tolist()})")
-        offset = np.asarray(sym.get("offset", [0.0, 0.0, 0.0]), dtype=np.float64)
-        for k in range(1, continuous_steps):
-            R = Rotation.from_rotvec(axis / np.linalg.norm(axis) * (2 * np.pi * k / continuous_steps)).as_matrix()
+        offset = as_matrix(sym.get("offset", [0.0, 0.0, 0.0]), "symmetries_continuous offset", (3,))
+        for k in range(1, steps):
+            R = Rotation.from_rotvec(axis / np.linalg.norm(axis) * (2 * np.pi * k / steps)).as_matrix()
             T = np.eye(4)
             T[:3, :3] = R
             T[:3, 3] = offset - R @ offset
@@ -57,7 +102,7 @@ def symmetric_pose_error(estimate: np.ndarray, truth: np.ndarray, symmetries: Se
     """
     best = (np.inf, np.inf)
     estimate, truth = as_rigid(estimate, "estimate"), as_rigid(truth, "truth")
-    for S in symmetries:
+    for S in _rigid_stack(symmetries, "symmetries", at_least=1):
         e = _pose_error(estimate, truth @ S)
         if e[0] < best[0]:
             best = e
@@ -66,10 +111,13 @@ def symmetric_pose_error(estimate: np.ndarray, truth: np.ndarray, symmetries: Se
 
 def mssd(estimate: np.ndarray, truth: np.ndarray, points: np.ndarray, symmetries: Sequence[np.ndarray] | np.ndarray | None = None) -> float:
     """BOP's maximum symmetry-aware surface distance: min over symmetries S of the largest
-    distance between ``points`` under ``estimate`` and under ``truth @ S``."""
-    pts = np.asarray(points, dtype=np.float64)
+    distance between ``points`` under ``estimate`` and under ``truth @ S`` (None: no
+    symmetries)."""
+    return _mssd(as_rigid(estimate, "estimate"), as_rigid(truth, "truth"), _model_points(points), _symmetry_stack(symmetries))
+
+
+def _mssd(estimate: np.ndarray, truth: np.ndarray, pts: np.ndarray, syms: np.ndarray) -> float:
     pe = pts @ estimate[:3, :3].T + estimate[:3, 3]
-    syms = [np.eye(4)] if symmetries is None else symmetries
     best = np.inf
     for S in syms:
         T = truth @ S
@@ -90,9 +138,10 @@ def vsd(estimate_depth: np.ndarray, truth_depth: np.ndarray, scene_depth: np.nda
     for end, its holes out of sight) scores as the truth. Unlike BOP it compares z-depths,
     not distances along the pixel rays (the same within a few per cent near the optical
     axis), with one ``tau`` and threshold rather than BOP 2019's averages over several."""
-    for name, v in (("tau", tau), ("delta", delta)):
-        if not (np.isfinite(v) and v >= 0):
-            raise InvalidInputError(f"`{name}` must be a length >= 0, got {v!r}")
+    # tau 0 would judge every pixel a discrepancy (depths agree within it strictly).
+    tau = positive(tau, "tau")
+    if not (is_number(delta) and np.isfinite(delta) and delta >= 0):
+        raise InvalidInputError(f"`delta` must be a length >= 0, got {delta!r}")
     e, t, sc = (np.asarray(a, dtype=np.float64) for a in (estimate_depth, truth_depth, scene_depth))
     if not (e.shape == t.shape == sc.shape):
         raise InvalidInputError(f"depth maps must share one shape, got {e.shape}, {t.shape}, {sc.shape}")
@@ -106,8 +155,10 @@ def vsd(estimate_depth: np.ndarray, truth_depth: np.ndarray, scene_depth: np.nda
 
 
 def mssd_matrix(estimates: np.ndarray, truths: np.ndarray, points: np.ndarray, symmetries: Sequence[np.ndarray] | np.ndarray | None = None) -> np.ndarray:
-    """:func:`mssd` of every estimate (rows) to every truth (columns)."""
-    return np.array([[mssd(P, T, points, symmetries) for T in truths] for P in estimates]).reshape(len(estimates), len(truths))
+    """:func:`mssd` of every estimate (rows) to every truth (columns): (N, 4, 4) poses each."""
+    estimates, truths = _rigid_stack(estimates, "estimates"), _rigid_stack(truths, "truths")
+    pts, syms = _model_points(points), _symmetry_stack(symmetries)
+    return np.array([[_mssd(P, T, pts, syms) for T in truths] for P in estimates]).reshape(len(estimates), len(truths))
 
 
 def match_greedy(n_estimates: int, n_truths: int, error, threshold: float) -> tuple[int, ...]:
@@ -175,13 +226,17 @@ def score_poses(
     when its MSSD to a not yet matched instance is below ``threshold * diameter`` (the nearest
     such instance is taken). ``matched[k]`` is the instance of pose k, or -1. ``errors``: the
     (poses, instances) matrix of :func:`mssd_matrix`, when the caller already has it."""
-    diameter = positive(diameter, "diameter")
-    err = mssd_matrix(estimates, truths, points, symmetries) if errors is None else errors
+    diameter, threshold = positive(diameter, "diameter"), positive(threshold, "threshold")
+    min_visibility = fraction(min_visibility, "min_visibility", allow_zero=True)
+    estimates, truths = _rigid_stack(estimates, "estimates"), _rigid_stack(truths, "truths")
+    err = mssd_matrix(estimates, truths, points, symmetries) if errors is None else np.asarray(errors, dtype=np.float64)
+    if err.shape != (len(estimates), len(truths)):
+        raise InvalidInputError(f"`errors` must be the ({len(estimates)}, {len(truths)}) matrix of mssd_matrix, got shape {err.shape}")
     matched = match_greedy(len(estimates), len(truths), lambda k, i: err[k, i], threshold * diameter)
     used = {i for i in matched if i >= 0}
     vis = np.ones(len(truths)) if visibility is None else np.asarray(visibility, dtype=np.float64).ravel()
-    if len(vis) != len(truths):
-        raise InvalidInputError(f"`visibility` needs one value per instance: {len(truths)}, got {len(vis)}")
+    if len(vis) != len(truths) or not np.isfinite(vis).all():
+        raise InvalidInputError(f"`visibility` needs one finite value per instance: {len(truths)}, got {vis.tolist()!r:.200}")
     visible = {i for i in range(len(truths)) if vis[i] >= min_visibility}
     return PoseScore(
         true_positives=sum(m >= 0 for m in matched), outputs=len(matched),

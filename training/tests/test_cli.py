@@ -38,6 +38,9 @@ def test_bad_model_files_are_refused_by_name_before_the_data_is_read(tmp_path, c
     _fails(capsys, ["bench", str(fake)], f"cannot read ONNX model {fake}")
     _fails(capsys, ["bench", str(_identity_model(tmp_path / "id2.onnx", ["H", "W"]))], "bench feeds one (1, 1, H, W) float32 frame")
     _fails(capsys, ["export", str(fake), str(tmp_path / "y.onnx")], f"cannot read ONNX model {fake}")  # exported again
+    from ppf_meam.dled import default_model_path
+
+    _fails(capsys, ["bench", str(default_model_path()), "--height", "7", "--runs", "1"], "takes multiples of its stride 8")
 
 
 def test_output_paths_are_checked_first(tmp_path, capsys):

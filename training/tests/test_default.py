@@ -72,3 +72,15 @@ def test_a_damaged_checkpoint_is_not_continued(tmp_path, caplog):
     with caplog.at_level("WARNING", logger="ppf_meam_train.default"):
         assert not default._same_run(path, cfg)
     assert "fails its CRC check" in caplog.text
+
+
+def test_make_default_refuses_a_pipe_where_it_would_copy_the_model_before_training(tmp_path, monkeypatch):
+    import os
+
+    monkeypatch.setattr(default, "make_sim_data", lambda *a, **kw: pytest.fail("the data was made before the check"))
+    models = tmp_path / "models"
+    models.mkdir()
+    os.mkfifo(models / "dled_compact.md")
+    with pytest.raises(ValueError, match=r"`model_out`: .*dled_compact.md is not a regular file"):
+        default.make_default(tmp_path / "work", model_out=models, threads=1, progress=False)
+    assert (models / "dled_compact.md").is_fifo()

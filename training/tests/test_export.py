@@ -8,6 +8,8 @@ import pytest
 import torch
 from _synth import write_captured
 
+from ppf_meam import ModelFileError
+from ppf_meam.dled import DLED
 from ppf_meam_train.cli import main
 from ppf_meam_train.export import DIGEST_KEY, LAYOUTS, add_digest, export_onnx, load_onnx_net, onnx_parity, onnx_session, probability_of, read_metadata
 from ppf_meam_train.nets import build_net
@@ -116,20 +118,35 @@ def test_a_model_damaged_after_its_export_is_refused_by_its_digest(tmp_path):
     bad.write_bytes(good[:at] + b"\xff" + good[at + 1:])
     with pytest.raises(ValueError, match=r"bad\.onnx is damaged"):
         load_onnx_net(bad)
-    # A model exported before the entry existed opens unchecked; add_digest stamps it in place,
-    # weights unchanged, and a re-export writes its own.
+    # Without the entry (a damaged key name): refused here and in the runtime, since this
+    # version's exports all carry it.
     model = onnx.load(str(path))
     kept = [(p.key, p.value) for p in model.metadata_props if p.key != DIGEST_KEY]
     del model.metadata_props[:]
     for k, v in kept:
         model.metadata_props.add(key=k, value=v)
+    lost = tmp_path / "lost.onnx"
+    onnx.save(model, str(lost))
+    with pytest.raises(ValueError, match=r"lost\.onnx is damaged: it has lost its content_sha256 entry"):
+        read_metadata(lost)
+    with pytest.raises(ModelFileError, match=r"lost\.onnx is damaged: it has lost its content_sha256 entry"):
+        DLED(lost)
+    # A model exported by 0.1.0 before the entry existed opens unchecked; add_digest stamps it
+    # in place, weights unchanged.
+    for p in model.metadata_props:
+        if p.key == "producer":
+            p.value = "ppf-meam-train 0.1.0"
     old = tmp_path / "old.onnx"
     onnx.save(model, str(old))
     assert DIGEST_KEY not in read_metadata(old)
     before = load_onnx_net(old).state_dict()
     add_digest(old)
-    assert read_metadata(old)[DIGEST_KEY] == read_metadata(path)[DIGEST_KEY]  # the same bytes as the fresh export
+    assert len(read_metadata(old)[DIGEST_KEY]) == 64 and DLED(old).stride == 8
     assert all(torch.equal(a, b) for a, b in zip(before.values(), load_onnx_net(old).state_dict().values()))
+    stamped = old.read_bytes()
+    old.write_bytes(stamped.replace(b"ppf-meam-train 0.1.0", b"ppf-meam-train 0.1.1"))
+    with pytest.raises(ValueError, match="do not match the sha256"):
+        read_metadata(old)
     assert not list(tmp_path.glob(".*"))
 
 

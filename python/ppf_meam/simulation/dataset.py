@@ -39,7 +39,7 @@ import numpy as np
 import trimesh
 
 from .._atomic import write_bytes_atomic
-from .._validate import InvalidInputError, as_threads, whole
+from .._validate import InvalidInputError, as_intrinsics, as_matrix, as_path, as_rigid, as_threads, is_number, whole
 from ..parts import BUILTIN_SYMMETRIES
 from ..estimator import RegionOfInterest, Scene
 from ..capture import read_camera_file, read_cloud, read_image
@@ -184,41 +184,93 @@ class SceneRecord:
         return Scene(self.images[light], self.cloud, self.camera_K, self.camera_dist, self.T_cam_sensor, units="mm", roi=self.roi)
 
 
+def _gt_entries(f: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """gt.json's poses (model -> sensor, model -> camera) and visible fractions, each checked:
+    InvalidInputError naming the file, the instance and the entry."""
+    file = f / "gt.json"
+    try:
+        gt = json.loads(file.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as e:
+        raise InvalidInputError(f"`folder`: damaged scene metadata in {file}: {e}") from None
+    if not isinstance(gt, list) or not all(isinstance(g, dict) for g in gt):
+        raise InvalidInputError(f"`folder`: {file} must be a list of instances (objects), got {gt!r:.200}")
+
+    def poses(key: str) -> np.ndarray:
+        out = np.zeros((len(gt), 4, 4))
+        for i, g in enumerate(gt):
+            if key not in g:
+                raise InvalidInputError(f"`folder`: {file}: instance {i} has no {key} (a 4 x 4 pose)")
+            try:
+                out[i] = as_rigid(g[key], key)
+            except InvalidInputError as e:
+                raise InvalidInputError(f"`folder`: {file}: instance {i}: {e}") from None
+        return out
+
+    def visible(key: str) -> np.ndarray:
+        v = [g.get(key) for g in gt]
+        if not all(is_number(x) and 0 <= x <= 1 for x in v):
+            raise InvalidInputError(f"`folder`: {file}: every instance needs {key}, a visible fraction in [0, 1], got {v!r:.200}")
+        return np.array(v, dtype=np.float64)
+
+    return poses("T_sensor_model"), poses("T_cam_model"), visible("visib_sensor"), visible("visib_camera")
+
+
+def _image_size(cam: dict, name: str, file: Path) -> tuple[int, int]:
+    """(height, width) of camera.json's ``name`` entry (the camera or the sensor)."""
+    c = cam.get(name)
+    w, h = (c.get("width"), c.get("height")) if isinstance(c, dict) else (None, None)
+    if not (isinstance(w, int) and isinstance(h, int) and not isinstance(w, bool) and not isinstance(h, bool) and w > 0 and h > 0):
+        raise InvalidInputError(f'`folder`: {file} needs "{name}" with a positive whole "width" and "height", got {c!r:.200}')
+    return h, w
+
+
 def load_scene(folder: str | os.PathLike[str]) -> SceneRecord:
-    """Read a scene folder written by :func:`write_scene`."""
-    f = Path(folder)
+    """Read a scene folder written by :func:`write_scene`; its files are checked against each
+    other (sizes, instance counts), so a damaged or mixed-up scene is refused, not scored."""
+    f = as_path(folder, "folder")
     if not (f / "gt.json").is_file() or not (f / "camera.json").is_file():
         raise FileNotFoundError(f"`folder`: {f} is not a simulated scene (no gt.json / camera.json)")
     cam = read_camera_file(f / "camera.json")
+    camera_size, sensor_size = _image_size(cam.raw, "camera", f / "camera.json"), _image_size(cam.raw, "sensor", f / "camera.json")
     try:
-        gt = json.loads((f / "gt.json").read_text())
-    except json.JSONDecodeError as e:
-        raise InvalidInputError(f"`folder`: damaged scene metadata in {f}: {e}") from e
+        sensor_K = as_intrinsics(as_matrix(cam.raw["sensor"].get("K"), '"sensor.K"', (3, 3)), '"sensor.K"')
+    except InvalidInputError as e:
+        raise InvalidInputError(f"`folder`: {f / 'camera.json'}: {e}") from None
+    T_sensor_model, T_cam_model, visib_sensor, visib_camera = _gt_entries(f)
     images = {p.stem.split("_", 1)[1]: read_image(p) for p in sorted(f.glob("image_*.png"))}
     masks = {}
-    for name in ("mask_camera", "mask_sensor"):
+    for name, size in (("mask_camera", camera_size), ("mask_sensor", sensor_size)):
         m = cv2.imread(str(f / f"{name}.png"), cv2.IMREAD_UNCHANGED)
         if m is None:
             raise InvalidInputError(f"`folder`: missing or damaged {name}.png in {f}")
+        if m.shape != size or m.dtype != np.uint16:
+            raise InvalidInputError(f"`folder`: {f / name}.png must be a {size[1]} x {size[0]} 16-bit one-channel mask (camera.json's size), got shape {m.shape} {m.dtype}")
         masks[name] = m.astype(np.int32) - 1
+        if masks[name].max() >= len(T_sensor_model):
+            raise InvalidInputError(f"`folder`: {f / name}.png marks instance {masks[name].max()}, gt.json has {len(T_sensor_model)}")
+    for light, img in images.items():
+        if img.shape[:2] != camera_size:
+            raise InvalidInputError(f"`folder`: {f}/image_{light}.png is {img.shape[1]} x {img.shape[0]}, camera.json's camera {camera_size[1]} x {camera_size[0]}")
+    cloud = read_cloud(f / "cloud.npy")
+    if cloud.shape[:2] != sensor_size:
+        raise InvalidInputError(f"`folder`: {f}/cloud.npy is {cloud.shape[1]} x {cloud.shape[0]}, camera.json's sensor {sensor_size[1]} x {sensor_size[0]}")
     edges = None
     if (f / "edges_camera.png").is_file():
         edge_image = cv2.imread(str(f / "edges_camera.png"), cv2.IMREAD_UNCHANGED)
-        if edge_image is None or edge_image.ndim != 2:
-            raise InvalidInputError(f"`folder`: damaged edges_camera.png in {f}")
+        if edge_image is None or edge_image.shape != camera_size:
+            raise InvalidInputError(f"`folder`: damaged edges_camera.png in {f} (a one-channel image of camera.json's size expected)")
         edges = edge_image > 0
-    stack = lambda key: np.array([g[key] for g in gt], dtype=np.float64).reshape(-1, 4, 4)  # noqa: E731
     return SceneRecord(
         images=images,
-        cloud=read_cloud(f / "cloud.npy"),
+        cloud=cloud,
         camera_K=cam.K,
         camera_dist=cam.dist,
-        sensor_K=np.array(cam.raw["sensor"]["K"]),
+        sensor_K=sensor_K,
         T_cam_sensor=cam.T_cam_sensor,
-        T_sensor_model=stack("T_sensor_model"),
-        T_cam_model=stack("T_cam_model"),
-        visib_sensor=np.array([g["visib_sensor"] for g in gt]),
-        visib_camera=np.array([g["visib_camera"] for g in gt]),
+        T_sensor_model=T_sensor_model,
+        T_cam_model=T_cam_model,
+        visib_sensor=visib_sensor,
+        visib_camera=visib_camera,
         mask_camera=masks["mask_camera"],
         mask_sensor=masks["mask_sensor"],
         path=f,
@@ -248,10 +300,23 @@ class SimDataset:
         info = self.root / "dataset.json"
         if not info.is_file():
             raise FileNotFoundError(f"`root`: no dataset.json in {self.root} (not a simulated dataset, or still being written)")
-        self.info = json.loads(info.read_text())
-        if self.info.get("format") != DATASET_FORMAT:
-            raise InvalidInputError(f"`root`: {self.root} holds format {self.info.get('format')!r}, expected {DATASET_FORMAT!r}")
-        self._scenes = sorted(p for p in (self.root / "scenes").iterdir() if p.is_dir() and not p.name.startswith("."))
+        try:
+            self.info = json.loads(info.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as e:
+            raise InvalidInputError(f"`root`: {info} is damaged (not valid JSON: {e})") from None
+        if not isinstance(self.info, dict) or self.info.get("format") != DATASET_FORMAT:
+            got = self.info.get("format") if isinstance(self.info, dict) else f"a JSON {type(self.info).__name__}"
+            raise InvalidInputError(f"`root`: {self.root} holds format {got!r}, expected {DATASET_FORMAT!r}")
+        lights, count = self.info.get("lights"), self.info.get("scenes")
+        if not isinstance(lights, dict) or not lights or set(lights) - set(LIGHT_CONDITIONS):
+            raise InvalidInputError(f"`root`: {info} must name its light conditions (\"lights\", a non-empty mapping of {sorted(LIGHT_CONDITIONS)}), got {lights!r:.200}")
+        folders = self.root / "scenes"
+        # Scene folders are named by their index (write_scene); others (a temporary one, a stray
+        # copy) are not scenes.
+        self._scenes = sorted(p for p in folders.iterdir() if p.is_dir() and len(p.name) == 6 and p.name.isdigit()) if folders.is_dir() else []
+        if [p.name for p in self._scenes] != [f"{i:06d}" for i in range(count if isinstance(count, int) else -1)]:
+            raise InvalidInputError(f"`root`: {info} lists {count!r} scenes, {folders} holds {len(self._scenes)} scene folders"
+                                    f" ({', '.join(p.name for p in self._scenes[:5])}{', ...' if len(self._scenes) > 5 else ''}): damaged, or mixed with another dataset")
 
     @property
     def bin(self) -> Bin:
@@ -307,9 +372,15 @@ def simulate_dataset(
     rig = default_rig()
     check_bin_in_view(bin, rig)
     root.mkdir(parents=True, exist_ok=True)
+    # A dataset there is replaced: unreadable while the scenes are written (its dataset.json
+    # goes first, the new one comes last), and none of its scenes left beyond the new count.
+    (root / "dataset.json").unlink(missing_ok=True)
     for i in tqdm(range(scenes), desc="simulating", unit="scene", disable=None if progress is None else not progress):
         sc = simulate_scene(part, parts_per_scene, rng=np.random.default_rng([seed, i]), lights=lights, material=material, rig=rig, bin=bin, num_threads=num_threads)
         write_scene(root, i, sc)
+    for old in (root / "scenes").iterdir():
+        if old.is_dir() and len(old.name) == 6 and old.name.isdigit() and int(old.name) >= scenes:
+            shutil.rmtree(old)
     write_dataset_info(
         root, part=part, part_name=part_name, n_scenes=scenes, seed=seed, lights=lights, n_parts=parts_per_scene, material=material, symmetries=symmetries, bin=bin
     )

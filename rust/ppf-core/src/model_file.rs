@@ -315,10 +315,13 @@ pub fn save(model: &PpfModel, path: &Path, library_version: &str) -> Result<()> 
         path: path.display().to_string(),
         message: "is not a file path".into(),
     })?;
+    // The process and a per-save number: two threads saving one path write two temporary files.
+    static SAVES: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
     let tmp = dir.join(format!(
-        ".{}.tmp-{}",
+        ".{}.tmp-{}-{}",
         name.to_string_lossy(),
-        std::process::id()
+        std::process::id(),
+        SAVES.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
     ));
     let result = (|| {
         let mut f = std::fs::File::create(&tmp)?;

@@ -4,4 +4,4 @@ A separate project from the runtime package ``ppf_meam``, which never imports to
 only loads the exported ONNX model with onnxruntime.
 """
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"

@@ -32,13 +32,18 @@ class BenchResult:
 
 def bench_onnx(path: str | os.PathLike[str], *, height: int = 1024, width: int = 1280, threads: int = 2, runs: int = 30, warmup: int = 5) -> BenchResult:
     """Run the model ``warmup + runs`` times on a random ``(1, 1, height, width)`` frame; any
-    model with one 4-D float input (``ValueError`` for another, or a file that is none)."""
+    model with one 4-D float input (``ValueError`` for another, or a file that is none, or a
+    frame that is not a multiple of the stride an export of this package names)."""
     from .export import onnx_session
 
     sess = onnx_session(path, threads=threads, sequential=True, exported=False)
     inputs = sess.get_inputs()
     if len(inputs) != 1 or inputs[0].type != "tensor(float)" or len(inputs[0].shape) != 4:
         raise ValueError(f"{path}: bench feeds one (1, 1, H, W) float32 frame, the model takes {[(i.name, i.type, i.shape) for i in inputs]}")
+    stride = sess.get_modelmeta().custom_metadata_map.get("stride", "1")
+    if stride.isdigit() and int(stride) > 1 and (height % int(stride) or width % int(stride)):
+        # The runtime pads a frame to the stride: a frame that is not a multiple times another net.
+        raise ValueError(f"`height` x `width` {height} x {width}: {path} takes multiples of its stride {stride} (the runtime pads to them); give such a frame")
     x = np.random.default_rng(0).random((1, 1, height, width), dtype=np.float32)
     name = inputs[0].name
     for _ in range(warmup):

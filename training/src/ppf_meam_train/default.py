@@ -26,10 +26,11 @@ import json
 import logging
 import os
 import platform
-import shutil
 import time
 from pathlib import Path
 from typing import Any
+
+from ppf_meam._atomic import replaceable, write_bytes_atomic
 
 from .augment import DarkenConfig
 from .simdata import DEFAULT_PARTS, SimSpec, make_sim_data
@@ -82,6 +83,9 @@ def make_default(out: str | os.PathLike[str], *, model_out: str | os.PathLike[st
     for folder, flag in ((work, "out"), (None if model_out is None else Path(model_out), "model_out")):
         if folder is not None and folder.exists() and not folder.is_dir():
             raise ValueError(f"`{flag}` {folder} is a file: give a folder")
+    if model_out is not None:  # and the files the copy will replace there (a device or pipe would be)
+        for name in (f"{MODEL_NAME}.onnx", f"{MODEL_NAME}.md"):
+            replaceable(Path(model_out) / name, "model_out")
     t0 = time.monotonic()
     train_dirs = make_sim_data(work / "data" / "train", TRAIN_SPEC, num_threads=threads, progress=progress)
     val_dirs = make_sim_data(work / "data" / "val", VAL_SPEC, num_threads=threads, progress=progress)
@@ -137,19 +141,15 @@ def make_default(out: str | os.PathLike[str], *, model_out: str | os.PathLike[st
         "validation_last_epoch": history[-1].get("val", {}),
         "command": command,
     }
-    tmp = work / ".metrics.json.tmp"
-    tmp.write_text(json.dumps(metrics, indent=1))
-    os.replace(tmp, work / "metrics.json")
+    write_bytes_atomic(work / "metrics.json", json.dumps(metrics, indent=1).encode())
     card = _model_card(metrics, format_table(res, tol), format_table(res_nothin, tol), history)
-    (work / f"{MODEL_NAME}.md").write_text(card)
+    write_bytes_atomic(work / f"{MODEL_NAME}.md", card.encode())
     logger.info("\n%s", format_table(res, tol))
     if model_out is not None:
         dest = Path(model_out)
         dest.mkdir(parents=True, exist_ok=True)
         for src in (model, work / f"{MODEL_NAME}.md"):
-            tmp = dest / f".{src.name}.tmp"
-            shutil.copyfile(src, tmp)
-            os.replace(tmp, dest / src.name)
+            write_bytes_atomic(dest / src.name, src.read_bytes(), name="model_out")
         logger.info("copied %s and its card to %s", model.name, dest)
     return metrics
 

@@ -36,6 +36,9 @@ from typing import Any
 import numpy as np
 import torch
 
+from ppf_meam._atomic import atomic_target, replaceable
+from ppf_meam.dled import DIGEST_KEY, DIGEST_UNSET, digest_problem
+
 from . import __version__
 from .metrics import E_THRE
 from .nets import CompactNet, EdgeNet
@@ -51,9 +54,6 @@ DEFAULT_OPSET = 18
 INPUT_NAME = "image"
 #: Output layout -> the output's name.
 LAYOUTS = {"probability": "edges", "logit_blocks": "edge_logits"}
-#: The metadata entry holding the file's own sha256 (see the module docstring).
-DIGEST_KEY = "content_sha256"
-_DIGEST_UNSET = "0" * 64
 
 
 def _torch_export(net: EdgeNet, path: Path, opset: int, layout: str) -> None:
@@ -105,9 +105,8 @@ def export_onnx(net: EdgeNet, out: str | os.PathLike[str], *, opset: int = DEFAU
     }[layout]
     out = _output_file(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
     net = net.cpu().eval()
-    try:
+    with atomic_target(out, name="out", leftovers=(".data",)) as tmp:  # torch may write external data beside it
         _torch_export(net, tmp, opset, layout)
         model = onnx.load(os.fspath(tmp))
         written = max(o.version for o in model.opset_import if o.domain in ("", "ai.onnx"))
@@ -135,13 +134,6 @@ def export_onnx(net: EdgeNet, out: str | os.PathLike[str], *, opset: int = DEFAU
         model.producer_version = __version__
         onnx.checker.check_model(model)
         tmp.write_bytes(_with_digest(model))
-        os.replace(tmp, out)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-        data = tmp.with_name(tmp.name + ".data")
-        if data.exists():
-            data.unlink()
     logger.info("exported %s (%s, stride %d, opset %d): %.0f KB", out, net.variant, net.stride, opset, out.stat().st_size / 1024)
     return out
 
@@ -151,12 +143,12 @@ def _with_digest(model: Any) -> bytes:
     has one)."""
     kept = [(p.key, p.value) for p in model.metadata_props if p.key != DIGEST_KEY]
     del model.metadata_props[:]
-    for k, v in [*kept, (DIGEST_KEY, _DIGEST_UNSET)]:
+    for k, v in [*kept, (DIGEST_KEY, DIGEST_UNSET)]:
         model.metadata_props.add(key=k, value=v)
     data = model.SerializeToString()
-    if data.count(_DIGEST_UNSET.encode()) != 1:  # 64 bytes of "0" in the weights: never seen, but then the digest would be ambiguous
+    if data.count(DIGEST_UNSET.encode()) != 1:  # 64 bytes of "0" in the weights: never seen, but then the digest would be ambiguous
         raise RuntimeError("cannot place the content digest: the model's bytes hold its placeholder elsewhere")
-    return data.replace(_DIGEST_UNSET.encode(), hashlib.sha256(data).hexdigest().encode())
+    return data.replace(DIGEST_UNSET.encode(), hashlib.sha256(data).hexdigest().encode())
 
 
 def add_digest(path: str | os.PathLike[str]) -> Path:
@@ -165,21 +157,9 @@ def add_digest(path: str | os.PathLike[str]) -> Path:
     one whose metadata was edited on purpose (which no longer matches its old entry)."""
     path = Path(path)
     model = _read_bytes(path)[1]
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
+    with atomic_target(path) as tmp:
         tmp.write_bytes(_with_digest(model))
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
     return path
-
-
-def _matches_digest(data: bytes, digest: str) -> bool:
-    """Whether ``data`` holds ``digest`` once and is, with it written as the placeholder, the
-    bytes whose sha256 it is."""
-    mark = digest.encode()
-    return data.count(mark) == 1 and hashlib.sha256(data.replace(mark, _DIGEST_UNSET.encode())).hexdigest() == digest
 
 
 def _read_bytes(path: str | os.PathLike[str]) -> tuple[bytes, Any]:
@@ -196,13 +176,12 @@ def _read_bytes(path: str | os.PathLike[str]) -> tuple[bytes, Any]:
 
 
 def _checked_bytes(path: str | os.PathLike[str]) -> tuple[bytes, Any]:
-    """``_read_bytes``, its ``content_sha256`` (where it has one: exports before it have none)
-    checked: ``ValueError`` naming the file when its bytes do not match it."""
+    """``_read_bytes``, its ``content_sha256`` checked as the runtime checks it
+    (``ppf_meam.dled.digest_problem``): ``ValueError`` naming the file when it fails."""
     data, model = _read_bytes(path)
-    digest = {p.key: p.value for p in model.metadata_props}.get(DIGEST_KEY)
-    if digest is not None and not (isinstance(digest, str) and _matches_digest(data, digest)):  # onnx gives bytes for a value that is not UTF-8
-        raise ValueError(f"ONNX model {path} is damaged: its bytes do not match the sha256 it was exported with"
-                         " (one edited on purpose is stamped again by add_digest)")
+    problem = digest_problem(data, {p.key: p.value for p in model.metadata_props})
+    if problem:
+        raise ValueError(f"ONNX model {path} is damaged: {problem}")
     return data, model
 
 
@@ -220,8 +199,7 @@ def _output_file(out: str | os.PathLike[str], source: str | os.PathLike[str] | N
     out = Path(out)
     if out.is_dir():
         raise ValueError(f"output {out} is a folder: give the .onnx file to write")
-    if out.exists() and not out.is_file():
-        raise ValueError(f"output {out} is not a regular file (a device or pipe: the export would replace it)")
+    replaceable(out, "out")
     if source is not None and out.exists() and os.path.samefile(out, source):
         raise ValueError(f"output {out} is the model it is exported from: give another file")
     return out

@@ -40,6 +40,8 @@ from torch import nn
 from torch.utils.data import DataLoader
 from torch.utils.data.distributed import DistributedSampler
 
+from ppf_meam._atomic import atomic_target, write_bytes_atomic
+
 from .augment import DarkenConfig
 from .data import GROUND_TRUTHS, CropDataset, ImageSet, load_image_sets, to_input
 from .losses import get_loss
@@ -181,25 +183,10 @@ class _Logits(nn.Module):
         return self.net.logits(x)
 
 
-def _atomic_torch_save(obj: Any, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        torch.save(obj, tmp)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def save_checkpoint(path: str | os.PathLike[str], state: dict[str, Any]) -> None:
     """Write a checkpoint dict atomically (temporary file + rename)."""
-    _atomic_torch_save({"format": CHECKPOINT_FORMAT, **state}, Path(path))
+    with atomic_target(path) as tmp:
+        torch.save({"format": CHECKPOINT_FORMAT, **state}, tmp)
 
 
 def check_crcs(path: str | os.PathLike[str]) -> None:
@@ -418,7 +405,7 @@ def train(config: TrainConfig, *, train_sets: list[ImageSet] | None = None, val_
     if world > 1:
         model = nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
     if rank == 0:
-        _atomic_write_text(out / "config.json", json.dumps({"config": config.to_json(), "net": net.config(), "world_size": world}, indent=1))
+        write_bytes_atomic(out / "config.json", json.dumps({"config": config.to_json(), "net": net.config(), "world_size": world}, indent=1).encode())
         logger.info(
             "training %s (%s) on %d crops/epoch x %d epochs, batch %d x %d process(es), %s on %s",
             config.variant, net.config(), len(ds), config.epochs, config.batch, world, config.loss, device,
@@ -478,7 +465,7 @@ def train(config: TrainConfig, *, train_sets: list[ImageSet] | None = None, val_
                 save_checkpoint(out / "best.pt", state)
             # The whole history, atomically: a run resumed from an earlier checkpoint (best.pt)
             # logs its epochs once, and a kill mid-write leaves the last complete log.
-            _atomic_write_text(out / "log.jsonl", "".join(json.dumps(r) + "\n" for r in history))
+            write_bytes_atomic(out / "log.jsonl", "".join(json.dumps(r) + "\n" for r in history).encode())
             val = " ".join(f"{light}:{per['2']['f']:.3f}" for light, per in record.get("val", {}).items())
             logger.info("epoch %d/%d: loss %.5f, %.1f s%s", epoch + 1, config.epochs, train_loss, record["seconds"], f", val F@2px {val}" if val else "")
             elapsed = (time.monotonic() - t_start) / 60.0
