@@ -615,6 +615,37 @@ def test_point_set_helpers_check_their_counts_and_factors():
         estimate_normals(pts, k=2**64)
 
 
+def test_point_set_helpers_refuse_what_would_hang_or_answer_wrongly():
+    from ppf_meam.pointcloud import MAX_TANGENT_K, dominant_planes, icp, organized_edges
+
+    pts = np.random.default_rng(0).uniform(0, 100, (2000, 3)).astype(np.float32)
+    # A voxel so small that the indices saturate: every point was one voxel.
+    with pytest.raises(InvalidInputError, match=r"`voxel_size` 1e-30 is too small for points reaching 99.99"):
+        pm.voxel_downsample(pts, 1e-30)
+    with pytest.raises(InvalidInputError, match="voxel_size"):
+        pm.voxel_downsample(np.array([[1e20, 0, 0], [-1e20, 0, 0]], np.float32), 1.0)
+    assert len(pm.voxel_downsample(pts, 1e-12)) == 2000
+    # k^3 work a point: k = 1000 ran for a quarter of an hour.
+    with pytest.raises(InvalidInputError, match=f"`k` must be an int from 3 to {MAX_TANGENT_K}"):
+        pm.estimate_tangents(pts, inlier_distance=1.0, k=MAX_TANGENT_K + 1)
+    with pytest.raises(InvalidInputError, match="iterations"):
+        dominant_planes(pts, distance=0.01, iterations=10**6)
+    # In blocks of planes, the same planes as at once (the floor of a box of points).
+    floor = np.concatenate([np.c_[pts[:, :2], np.zeros(2000, np.float32)], pts[:500]])
+    assert dominant_planes(floor, distance=0.5, iterations=700, max_planes=1).sum() == 2000 + int((pts[:500, 2] < 0.5).sum())
+    dirs = np.tile(np.float32([0, 0, 1]), (2000, 1))
+    with pytest.raises(InvalidInputError, match=r"`target` has points 9.99917e\+29 from the origin, beyond the 1e\+09"):
+        icp(pts, dirs, pts * np.float32(1e28), dirs, max_correspondence_distance=1.0)
+    grid = np.zeros((4, 5, 3), np.float32)
+    normals = np.tile(np.float32([0, 0, 1]), (4, 5, 1))
+    depth = np.ones((4, 5), np.float32)
+    with pytest.raises(InvalidInputError, match="`normals` must be unit vectors"):
+        organized_edges(grid, grid, depth, jump=1.0, crease_angle_deg=30.0)  # zeros: every pixel was a crease
+    with pytest.raises(InvalidInputError, match="silhouettes"):
+        organized_edges(grid, normals, depth, jump=1.0, crease_angle_deg=30.0, silhouettes="no")
+    assert not organized_edges(grid, normals, depth, jump=1.0, crease_angle_deg=30.0).any()
+
+
 def test_a_mesh_whose_faces_index_no_vertex_is_refused():
     import trimesh
 
@@ -628,8 +659,8 @@ def test_a_mesh_whose_faces_index_no_vertex_is_refused():
     # Settings that leave the tangent fit nothing: named, not blamed on the mesh.
     from ppf_meam.meam import MEAMParams
 
-    with pytest.raises(InvalidInputError, match=r"`params`: the views show \d+ edge points, but the tangent fit kept none: .* tangent_k 1000"):
-        build_meam_model(l_bracket(), params=MEAMParams(n_views=2, tangent_k=1000), num_threads=1, progress=False)
+    with pytest.raises(InvalidInputError, match=r"`params`: the views show \d+ edge points, but the tangent fit kept none: .* tangent_inlier_fraction 0.001"):
+        build_meam_model(l_bracket(), params=MEAMParams(n_views=2, tangent_k=64, tangent_inlier_fraction=0.001), num_threads=1, progress=False)
 
 
 def test_a_surface_mesh_that_cannot_be_sampled_is_refused(model_and_points):
@@ -784,3 +815,109 @@ def test_saves_of_one_path_from_several_threads_leave_a_whole_file(model_and_poi
     assert pm.PPFModel.load(target).to_bytes() == model.to_bytes()
     assert text.read_bytes() in blobs
     assert sorted(x.name for x in tmp_path.iterdir()) == ["m.ppfm", "t.json"]
+
+
+def _range_scan(vertices: str, cells: str, *, n_vertices: int = 2, n_cells: int = 4) -> bytes:
+    return (f"ply\nformat ascii 1.0\nobj_info num_cols 2\nobj_info num_rows 2\nelement vertex {n_vertices}\n"
+            f"property float x\nproperty float y\nproperty float z\nelement range_grid {n_cells}\n"
+            f"property list uchar int vertex_indices\nend_header\n{vertices}\n{cells}\n").encode()
+
+
+def test_damaged_range_scans_meshes_and_registrations_are_refused(tmp_path):
+    from ppf_meam import datasets
+
+    scan = tmp_path / "scan.ply"
+    scan.write_bytes(_range_scan("0 0 1\n1 0 1", "1 0\n0\n1 1\n0"))
+    grid = datasets.load_range_scan(scan)
+    assert np.isnan(grid[0, 1]).all() and grid[1, 0].tolist() == [1, 0, 1]
+    for body, match in [
+        (_range_scan("0 0 1\n1 0 1", "1 0\n-2 1\n1 1\n0"), "a list length of -2"),       # read backwards before
+        (_range_scan("0 0 1\n1 0 1", "1 0\n1 -3\n1 1\n0"), "a vertex index of -3"),      # an empty cell before
+        (_range_scan("0 0 1\nnan 0 1", "1 0\n0\n1 1\n0"), "vertex 1 is not finite"),
+        (_range_scan("0 0 1\n1 0 1\n2 0 1", "1 0\n0\n1 1\n0"), "values after the last element"),  # a vertex count too low
+        (_range_scan("0 0 1\n1 0 1", "1 0\n0\n1 1\n0", n_cells=10**15).replace(b"num_cols 2", b"num_cols 1000000000000000").replace(b"num_rows 2", b"num_rows 1"),
+         "file ends inside element 'range_grid'"),                                         # 7 PiB allocated before
+    ]:
+        scan.write_bytes(body)
+        with pytest.raises(ValueError, match=match):
+            datasets.load_range_scan(scan)
+    mesh = tmp_path / "m.ply"
+    mesh.write_text("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
+                    "element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 -5\n")
+    with pytest.raises(InvalidInputError, match="has faces that index no vertex"):
+        datasets.load_mesh_vertices(mesh)
+    conf = tmp_path / "bun.conf"
+    conf.write_text("bmesh a.ply nan 0 0 0 0 0 1\n")
+    with pytest.raises(ValueError, match="translation must be finite"):
+        datasets.load_bunny_registration(conf)
+    conf.write_text("bmesh a.ply 0.1 0 0 0 0 0 1\n")
+    assert datasets.load_bunny_registration(conf, units="MM")["a.ply"][0, 3] == pytest.approx(100.0)  # any case, as elsewhere
+    with pytest.raises(InvalidInputError, match="`path` must be a file path"):
+        datasets.load_range_scan(None)
+
+
+def test_synthetic_scenes_refuse_settings_that_made_nonsense():
+    from ppf_meam.synthetic import make_oriented_scene
+
+    pts = np.random.default_rng(0).random((200, 3)).astype(np.float32)
+    dirs = np.tile(np.float32([0, 0, 1]), (200, 1))
+    rng = np.random.default_rng(1)
+    for kw, named in [({"occlusion": -0.5}, "occlusion"), ({"occlusion": float("nan")}, "occlusion"), ({"occlusion": 1.5}, "occlusion"),
+                      ({"spacing": 0}, "spacing"), ({"spacing": 1e-9}, "spacing"), ({"noise": float("nan")}, "noise"), ({"kind": "edges"}, "kind"),
+                      ({"occluders": -3}, "occluders"), ({"occluders": 201}, "occluders"), ({"n_instances": 0}, "n_instances"),
+                      ({"diameter": 0}, "diameter"), ({"rng": 0}, "rng")]:
+        with pytest.raises(InvalidInputError, match=named):
+            make_oriented_scene(pts, dirs, **{"diameter": 1.0, "rng": rng, **kw})
+    assert make_oriented_scene(pts, dirs, diameter=1.0, rng=rng, n_instances=2).poses.shape == (2, 4, 4)
+
+
+def test_a_model_file_whose_units_do_not_read_is_refused_at_load(model_and_points):
+    import zlib
+
+    data = bytearray(model_and_points[0].to_bytes())
+    assert model_and_points[0].units == "mm"
+    at = 24 + data[24:].index(b"mm")  # after the header: the library version, then the units
+    data[at:at + 2] = b"Mm"
+    data[20:24] = struct.pack("<I", zlib.crc32(bytes(data[24:])))  # whole by its checksum: as another program might write it
+    with pytest.raises(ModelFileError, match=r"units 'Mm' are not a length unit"):
+        pm.PPFModel.from_bytes(bytes(data))
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="counts threads through /proc (Linux)")
+def test_pools_of_many_thread_counts_are_not_all_kept():
+    # A program that tries thread counts (a benchmark sweep) kept a pool for each: 1 to 80
+    # left 3,242 threads, and the machine runs out of thread ids.
+    import time
+
+    pts = np.random.default_rng(0).random((500, 3)).astype(np.float32)
+    before = len(list(Path("/proc/self/task").iterdir()))
+    for n in range(1, 17):
+        pm.voxel_downsample(pts, 0.1, num_threads=n)
+    deadline = time.monotonic() + 5
+    while len(list(Path("/proc/self/task").iterdir())) > before + 13 + 14 + 15 + 16 and time.monotonic() < deadline:
+        time.sleep(0.05)  # a dropped pool's threads end on their own
+    assert len(list(Path("/proc/self/task").iterdir())) <= before + 13 + 14 + 15 + 16
+    with pytest.raises(InvalidInputError, match="num_threads"):
+        pm._core.voxel_downsample(pts, 0.1, 2**31)
+
+
+def test_overlapping_estimates_give_opencv_its_thread_count_back():
+    # Estimates from several threads at once: each saved and restored OpenCV's (process-wide)
+    # count, so one restored the count another had set, and the program's OpenCV work stayed
+    # on one thread after.
+    import cv2
+
+    from ppf_meam.estimator import _opencv_threads
+
+    caller = cv2.getNumThreads()
+    cv2.setNumThreads(3)
+    try:
+        first, second = _opencv_threads(1), _opencv_threads(1)
+        first.__enter__()
+        second.__enter__()
+        assert cv2.getNumThreads() == 1
+        first.__exit__(None, None, None)
+        second.__exit__(None, None, None)
+        assert cv2.getNumThreads() == 3
+    finally:
+        cv2.setNumThreads(caller)

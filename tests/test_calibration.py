@@ -5,6 +5,7 @@ that they land where the true calibration lands them."""
 import json
 from dataclasses import replace
 
+import cv2
 import numpy as np
 import pytest
 
@@ -194,6 +195,13 @@ def test_what_cannot_be_checked_is_refused(capture):
         check_calibration(scene, search_px=0)
     with pytest.raises(InvalidInputError, match="`edges`"):
         check_calibration(scene, lambda gray: np.ones((3, 3), bool))
+    # An edge map that marks everything, or is no edge map, read as "fits" for any calibration.
+    with pytest.raises(InvalidInputError, match=r"`edges` marks 100% of the image"):
+        check_calibration(_moved(scene, (30.0, 0.0, 0.0)), lambda gray: np.ones(gray.shape, bool))
+    for not_edges in (np.full, np.nan), (np.full, 0.5), (np.full, 7):
+        with pytest.raises(InvalidInputError, match="is not an edge map"):
+            fit_calibration(scene, lambda gray, f=not_edges: f[0](gray.shape, f[1]))
+    assert check_calibration(scene, lambda gray: cv2.Canny(gray, 50, 100)).consistent  # 0 / 255, as OpenCV gives
     with pytest.raises(InvalidInputError, match="land in the image"):
         check_calibration(_moved(scene, (5000.0, 0.0, 0.0)))
     # A flat cloud: no steps to check with, said as such (for the fit too).

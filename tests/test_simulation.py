@@ -273,6 +273,12 @@ def test_bad_simulator_input():
         Bin(inner_width=True)
     with pytest.raises(FileNotFoundError, match="root"):
         SimDataset("/nonexistent/dataset")
+    # Raw AttributeErrors / TypeErrors deep inside before.
+    rng = np.random.default_rng(0)
+    for kw, named in [({"rng": 0}, "`rng` must be a numpy Generator"), ({"rig": "x"}, "`rig` must be a Rig"), ({"bin": (400, 300)}, "`bin` must be a Bin"),
+                      ({"material": ["resin"]}, "`material`"), ({"lights": None}, "`lights`"), ({"lights": "AB"}, "`lights`")]:
+        with pytest.raises(InvalidInputError, match=named):
+            simulate_scene(l_bracket(), 2, **{"rng": rng, **kw})
 
 
 def test_default_rig_extrinsic_is_a_few_cm():

@@ -165,6 +165,9 @@ class _Steps:
 
 #: The largest search the check and the fit take (pixels each way).
 MAX_SEARCH_PX = 64
+#: An edge map marking more of the image than this is no evidence (Canny and DLED mark 1-3 % of a
+#: bin's image): every step would land near an edge.
+MAX_EDGE_SHARE = 0.3
 
 
 def _validated(scene: Scene, search_px: int, jump_fraction: float) -> None:
@@ -180,6 +183,9 @@ def _image_edges(scene: Scene, edges: EdgeDetector | None) -> _ImageEdges:
     image_edges = edge_map(edges or CannyEdges(), scene.gray())
     if not image_edges.any():
         raise InvalidInputError("`edges` found no edge in the image: nothing to check the cloud against (for a dark image, DLED edges)")
+    share = float(np.count_nonzero(image_edges)) / image_edges.size
+    if share > MAX_EDGE_SHARE:  # every step lands near an edge: any calibration would seem to fit
+        raise InvalidInputError(f"`edges` marks {share:.0%} of the image as edges: no evidence to check the cloud against (a real edge map marks a few per cent)")
     return _ImageEdges(image_edges, cv2.distanceTransform((~image_edges).astype(np.uint8), cv2.DIST_L2, 5))
 
 

@@ -53,6 +53,8 @@ from typing import Literal, Union
 
 import numpy as np
 
+from ._validate import as_path
+
 __all__ = [
     "BUNNY_SCANS",
     "BUNNY_SENSOR_ORIGIN",
@@ -118,15 +120,15 @@ _PLY_SCALAR_TYPES: frozenset[str] = frozenset(
 
 def _unit_scale(units: str) -> float:
     try:
-        return _UNIT_SCALE[units]
-    except KeyError:
+        return _UNIT_SCALE[units.strip().lower() if isinstance(units, str) else units]  # any case, as the rest of the package reads units
+    except (KeyError, TypeError):
         raise ValueError(
             f"units must be one of {sorted(_UNIT_SCALE)}, got {units!r}"
         ) from None
 
 
 def _existing_file(path: PathLike, argname: str) -> Path:
-    p = Path(os.fspath(path))
+    p = as_path(path, argname)
     if not p.exists():
         raise FileNotFoundError(f"{argname}: file not found: {str(p)!r}")
     if not p.is_file():
@@ -307,6 +309,20 @@ def read_ply_header(path: PathLike) -> PlyHeader:
     return _parse_ply_header(chunk, f"path: {str(p)!r}")
 
 
+def _list_length(token: bytes) -> int:
+    n = int(token)
+    if n < 0:
+        raise ValueError(f"a list length of {n}")
+    return n
+
+
+def _vertex_index(token: bytes) -> int:
+    i = int(token)
+    if not 0 <= i < 2**62:
+        raise ValueError(f"a vertex index of {i}")
+    return i
+
+
 def _walk_element(
     tokens: list[bytes], pos: int, el: PlyElement, pick: int | None = None
 ) -> tuple[int, np.ndarray | None, int]:
@@ -340,15 +356,17 @@ def _walk_element(
     ValueError
         If a list length or picked entry is not an integer.
     """
+    if el.count > len(tokens) - pos:  # each item takes a token at least: said before allocating for a huge count
+        raise IndexError("tokens end inside the element")
     first = np.full(el.count, -1, dtype=np.int64)
     n_multi = 0
     if pick is not None and len(el.properties) == 1:
         # fast path: a single list property, e.g. range_grid's vertex_indices
         out: list[int] = [-1] * el.count
         for k in range(el.count):
-            n = int(tokens[pos])
+            n = _list_length(tokens[pos])
             if n:
-                out[k] = int(tokens[pos + 1])
+                out[k] = _vertex_index(tokens[pos + 1])
                 if n > 1:
                     n_multi += 1
             pos += 1 + n
@@ -360,9 +378,9 @@ def _walk_element(
     for k in range(el.count):
         for j, (_, is_list) in enumerate(el.properties):
             if is_list:
-                n = int(tokens[pos])
+                n = _list_length(tokens[pos])
                 if n and j == pick_j:
-                    first[k] = int(tokens[pos + 1])
+                    first[k] = _vertex_index(tokens[pos + 1])
                     if n > 1:
                         n_multi += 1
                 pos += 1 + n
@@ -461,6 +479,8 @@ def load_range_scan(path: PathLike, *, units: Units = "m") -> np.ndarray:
                 raise ValueError(f"path: {source!r}: non-numeric vertex data ({exc})") from None
             vals = vals.reshape(el.count, nprop)
             vertices = vals[:, [ix, iy, iz]]
+            if not np.isfinite(vertices * scale).all():
+                raise ValueError(f"path: {source!r}: vertex {int(np.flatnonzero(~np.isfinite(vertices * scale).all(axis=1))[0])} is not finite (an empty cell has no vertex)")
             pos += n_tok
         elif el is grid_el or el.has_list:
             try:
@@ -481,8 +501,8 @@ def load_range_scan(path: PathLike, *, units: Units = "m") -> np.ndarray:
         if pos > len(tokens):
             raise ValueError(f"path: {source!r}: file ends inside element {el.name!r}")
     assert vertices is not None and cell_vertex is not None
-    if pos < len(tokens):
-        logger.warning("%s: %d trailing tokens after the last element ignored", source, len(tokens) - pos)
+    if pos < len(tokens):  # the header's counts do not describe the body: its cells would be read wrongly
+        raise ValueError(f"path: {source!r}: {len(tokens) - pos} values after the last element (the header's counts do not match the data)")
     valid = cell_vertex >= 0
     if valid.any() and int(cell_vertex[valid].max()) >= len(vertices):
         raise ValueError(
@@ -567,6 +587,8 @@ def load_bunny_registration(conf_path: PathLike, *, units: Units = "m") -> dict[
                 raise ValueError(
                     f"conf_path: {str(p)!r} line {lineno}: bad numbers in {line.strip()!r} ({exc})"
                 ) from None
+            if not np.isfinite(vals[:3] * scale).all():
+                raise ValueError(f"conf_path: {str(p)!r} line {lineno}: the translation must be finite numbers, got {line.strip()!r}")
             t_model_scan = np.eye(4, dtype=np.float64)
             t_model_scan[:3, :3] = rot.T
             t_model_scan[:3, 3] = vals[:3] * scale
@@ -676,6 +698,9 @@ def load_mesh_vertices(
             f"path: {str(p)!r} has {len(mesh.vertices)} vertices and {len(mesh.faces)} faces; "
             "need a non-empty triangle mesh"
         )
+    from .mesh import checked_mesh
+
+    checked_mesh(mesh, f"path {str(p)!r}")  # a face index out of range wrapped round in numpy
     points = (np.asarray(mesh.vertices, dtype=np.float64) * scale).astype(np.float32)
     normals = np.asarray(mesh.vertex_normals, dtype=np.float64)
     referenced = np.zeros(len(points), dtype=bool)

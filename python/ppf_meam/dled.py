@@ -165,7 +165,11 @@ class DLED:
         return out[0], h, w
 
     def probability(self, gray: np.ndarray) -> np.ndarray:
-        """The network's edge probability (H, W) float32 in [0, 1] for a gray image."""
+        """The network's edge probability (H, W) float32 in [0, 1] for a gray image. Its last
+        bits may differ with ``num_threads`` (onnxruntime splits the convolutions by thread
+        count: up to 6e-6 in the logits at 3, 6 or 7 threads against 1): the edges compare it
+        with the threshold, and a pixel would change only that close to it (none did on the
+        simulated bins and 1,706 noisy copies of them)."""
         (out, h, w), b = self._run(gray), self.output_block
         if b > 1:  # unshuffle the cells (depth-to-space, mode CRD), then the sigmoid
             rows, cols = out.shape[1:]

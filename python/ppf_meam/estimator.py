@@ -5,8 +5,11 @@ from __future__ import annotations
 
 import functools
 import logging
+import threading
 import time
 import typing
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field, fields, replace
 from typing import Any, Protocol
 
@@ -21,7 +24,7 @@ from ._validate import InvalidInputError, as_directions, as_intrinsics, as_matri
 from .meam import seen_share
 from .mesh import checked_mesh, even_surface_samples
 from .model import MAX_RESULTS, MatchConfig, MatchResult, PPFModel
-from .pointcloud import dominant_planes, estimate_normals_organized, organized_edges, sample_edge_points, voxel_downsample
+from .pointcloud import MAX_TANGENT_K, dominant_planes, estimate_normals_organized, organized_edges, sample_edge_points, voxel_downsample
 
 __all__ = ["RegionOfInterest", "Scene", "EdgeDetector", "CannyEdges", "CloudEdges", "boundary_points", "EstimatorConfig", "Estimate", "PoseEstimator", "check_model_fits"]
 
@@ -196,11 +199,18 @@ def _as_detector(detector: Any) -> EdgeDetector:
 
 
 def edge_map(detector: EdgeDetector, gray: np.ndarray) -> np.ndarray:
-    """``detector``'s boolean edge map of ``gray``, checked to be the image's size."""
-    edges = np.asarray(_as_detector(detector)(gray), dtype=bool)
-    if edges.shape != gray.shape:
-        raise InvalidInputError(f"`edges`: the edge detector {detector!r:.60} gave a map of shape {edges.shape} for an image of {gray.shape}")
-    return edges
+    """``detector``'s boolean edge map of ``gray``, checked to be the image's size and a map of
+    edges: bool, or numbers that are all 0 and 1 or 0 and 255 (as ``cv2.Canny`` gives). Other
+    values (a probability map, NaN) would all read as edges."""
+    raw = np.asarray(_as_detector(detector)(gray))
+    if raw.shape != gray.shape:
+        raise InvalidInputError(f"`edges`: the edge detector {detector!r:.60} gave a map of shape {raw.shape} for an image of {gray.shape}")
+    if raw.dtype != bool:
+        on = raw.max(initial=0) if np.issubdtype(raw.dtype, np.number) and not np.iscomplexobj(raw) else None
+        if on is None or not (on in (1, 255) or on == 0) or not ((raw == 0) | (raw == on)).all():
+            raise InvalidInputError(f"`edges`: the edge detector {detector!r:.60} gave a map of {raw.dtype} that is not an edge map"
+                                    " (bool, or only 0 and 1, or 0 and 255; threshold a probability map first)")
+    return raw.astype(bool, copy=False)
 
 
 def boundary_points(scene: Scene, edges: np.ndarray, *, band_px: int | None = None, depth_tolerance: float | None = None) -> np.ndarray:
@@ -773,7 +783,7 @@ class EstimatorConfig:
         for name in ("tangent_inlier_fraction", "foreground_tolerance", "plane_distance_fraction", "plane_min_fraction"):
             fraction(getattr(self, name), name)
         in_range(self.sampling_fraction, "sampling_fraction", 1e-4, 1.0, owner="EstimatorConfig")  # finer voxels than the float's steps
-        whole(self.tangent_k, "tangent_k", 3, 1000)
+        whole(self.tangent_k, "tangent_k", 3, MAX_TANGENT_K)
         whole(self.background_planes, "background_planes", 0, 100)
         if self.band_px is not None:
             whole(self.band_px, "band_px", 0, 64)
@@ -1005,6 +1015,33 @@ class _SecondStage:
     edges: np.ndarray = field(repr=False)
     # Distance (px) of every image pixel to the nearest edge pixel.
     edge_distance: np.ndarray = field(repr=False)
+
+
+_opencv_lock = threading.Lock()
+_opencv_users = 0
+_opencv_before = 0
+
+
+@contextmanager
+def _opencv_threads(count: int) -> Iterator[None]:
+    """OpenCV's own pool (Canny, dilations, the distance transform) keeps to an estimate's
+    thread count (0: as it is) while the estimate runs. The setting is the process's: the
+    caller's comes back when the last of the estimates running at once ends (each saving and
+    restoring it in turn left a concurrent one's count behind). Its results do not depend on
+    the count."""
+    global _opencv_users, _opencv_before
+    with _opencv_lock:
+        if _opencv_users == 0:
+            _opencv_before = cv2.getNumThreads()
+        _opencv_users += 1
+        cv2.setNumThreads(count or _opencv_before)
+    try:
+        yield
+    finally:
+        with _opencv_lock:
+            _opencv_users -= 1
+            if _opencv_users == 0:
+                cv2.setNumThreads(_opencv_before)
 
 
 class PoseEstimator:
@@ -1531,15 +1568,8 @@ class PoseEstimator:
         result where nothing is found: the region of interest holds no point, the edges give
         too few boundary points, or (with the part's surface) the cloud's points lie too far
         apart for any normal."""
-        # OpenCV's own pool (Canny, dilations, the distance transform) keeps to this
-        # estimator's thread count too, for the call; its setting is the process's, so the
-        # caller's comes back after. (Its results do not depend on the count.)
-        before = cv2.getNumThreads()
-        cv2.setNumThreads(as_threads(self.num_threads) or before)
-        try:
+        with _opencv_threads(as_threads(self.num_threads)):
             return self._estimate(scene)
-        finally:
-            cv2.setNumThreads(before)
 
     def _estimate(self, scene: Scene) -> Estimate:
         if not isinstance(scene, Scene):

@@ -22,7 +22,7 @@ import trimesh
 from ._validate import LENGTH_UNITS, InvalidInputError, as_directions, as_points, as_threads, flag, fraction, in_range, is_number, length_unit, positive, whole
 from .mesh import checked_mesh, open_border_length
 from .model import PPFModel
-from .pointcloud import organized_edges, sample_edge_points
+from .pointcloud import MAX_TANGENT_K, organized_edges, sample_edge_points
 from .simulation.camera import Camera, look_at
 from .simulation.pile import ray_scene
 from .simulation.render import render_geometry
@@ -69,7 +69,7 @@ class MEAMParams:
     def __post_init__(self) -> None:
         whole(self.n_views, "n_views", 1, 10_000)
         whole(self.image_size, "image_size", 16, 4096)
-        whole(self.tangent_k, "tangent_k", 3, 1000)
+        whole(self.tangent_k, "tangent_k", 3, MAX_TANGENT_K)
         if not (is_number(self.crease_angle_deg) and 0 < self.crease_angle_deg < 180):
             raise InvalidInputError(f"`crease_angle_deg` must be an angle in (0, 180) degrees, got {self.crease_angle_deg!r}")
         for name in ("depth_jump_fraction", "tangent_inlier_fraction"):

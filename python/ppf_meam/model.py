@@ -18,7 +18,7 @@ import numpy as np
 
 from . import _core
 from ._atomic import replaceable
-from ._validate import InvalidInputError, as_directions, as_path, as_points, as_pose, as_threads, flag, fraction, in_range, length_unit, positive, whole
+from ._validate import LENGTH_UNITS, InvalidInputError, as_directions, as_path, as_points, as_pose, as_threads, flag, fraction, in_range, length_unit, positive, whole
 from ._version import __version__
 
 __all__ = ["PPFModel", "MatchConfig", "Detection", "MatchResult", "ModelFileError"]
@@ -242,6 +242,8 @@ class PPFModel:
     def __init__(self, native: _core.PpfModel) -> None:
         if not isinstance(native, _core.PpfModel):
             raise InvalidInputError("PPFModel is made with PPFModel.build(...) or PPFModel.load(path)")
+        if native.units not in LENGTH_UNITS:  # a file's checksum holds, its units do not read: written by another program
+            raise ModelFileError(f"the model file's units {native.units!r} are not a length unit (one of {sorted(LENGTH_UNITS)})")
         self._m = native
 
     @classmethod

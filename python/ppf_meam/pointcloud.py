@@ -22,6 +22,7 @@ from ._validate import (
     as_pose,
     as_threads,
     finite_rows,
+    flag,
     fraction,
     in_range,
     is_number,
@@ -43,6 +44,25 @@ __all__ = [
 ]
 
 
+#: The most neighbours a tangent fit takes: every pair of them proposes a line that every
+#: neighbour is tested against (k^3 work a point: 64 takes seconds on 10,000 points, 1000 hours).
+MAX_TANGENT_K = 64
+#: The farthest from the origin a point may lie for ICP (the points' unit): the core's float32
+#: distances keep no sub-unit detail beyond, and their squares overflow near 1e19.
+MAX_ICP_COORDINATE = 1e9
+
+
+def _voxel_size(points: np.ndarray, voxel_size: float) -> float:
+    """``voxel_size``, positive and large enough that the points' voxel indices (64-bit) do not
+    overflow (they would saturate, and distant points share a voxel)."""
+    size = positive(voxel_size, "voxel_size")
+    ok = finite_rows(points)
+    reach = float(np.abs(points[ok]).max(initial=0.0))
+    if reach / size >= 2.0**62:
+        raise InvalidInputError(f"`voxel_size` {voxel_size!r} is too small for points reaching {reach:g} from the origin: their voxel indices would overflow")
+    return size
+
+
 def voxel_downsample(points: np.ndarray, voxel_size: float, *, num_threads: int | None = None) -> np.ndarray:
     """Indices of one representative point per voxel of edge ``voxel_size``.
 
@@ -50,7 +70,7 @@ def voxel_downsample(points: np.ndarray, voxel_size: float, *, num_threads: int 
     tangents stay valid. Non-finite points are skipped. Returns int64 indices in voxel order.
     """
     pts = as_points(points, "points", allow_nan=True)
-    return _core.voxel_downsample(pts, positive(voxel_size, "voxel_size"), as_threads(num_threads))
+    return _core.voxel_downsample(pts, _voxel_size(pts, voxel_size), as_threads(num_threads))
 
 
 def estimate_normals_organized(
@@ -109,6 +129,7 @@ def estimate_tangents(
     Every pair of neighbours proposes a line through the point's neighbourhood; the line with
     the most neighbours within ``inlier_distance`` wins and is refined by PCA. Points with fewer
     than ``min_inlier_fraction * k`` supporting neighbours are dropped (corners, blobs).
+    ``k`` is at most ``MAX_TANGENT_K``.
 
     Returns
     -------
@@ -118,7 +139,7 @@ def estimate_tangents(
         Unit directions; a tangent line has no sign, and nothing downstream depends on it.
     """
     pts = as_points(points, "points")
-    whole(k, "k", 3, 10_000)
+    whole(k, "k", 3, MAX_TANGENT_K)
     return _core.tangents(
         pts, int(k), positive(inlier_distance, "inlier_distance"), fraction(min_inlier_fraction, "min_inlier_fraction", allow_zero=True), as_threads(num_threads)
     )
@@ -133,7 +154,7 @@ def sample_edge_points(
     Returns ``(points, tangents)`` of the kept points; both empty when fewer than ``k`` points
     survive the voxel grid."""
     pts = as_points(points, "points", allow_empty=True)
-    whole(k, "k", 3, 10_000)
+    whole(k, "k", 3, MAX_TANGENT_K)
     inlier_fraction = positive(inlier_fraction, "inlier_fraction")
     if len(pts):
         pts = pts[voxel_downsample(pts, voxel_size, num_threads=num_threads)]
@@ -172,6 +193,7 @@ def organized_edges(points: np.ndarray, normals: np.ndarray, depth: np.ndarray, 
       the part's outline; a sensor's are shadows and cut-outs, whose far side is no edge.
 
     Computed in the Rust core, in float32 (as the MEAM renders and the sensor give them).
+    ``normals`` are unit vectors, or NaN where there is none (such a pixel marks no edge).
     Returns an (H, W) bool mask, never True where ``depth`` is NaN."""
     arrays = {}
     for name, a, ndim in (("points", points, 3), ("normals", normals, 3), ("depth", depth, 2)):
@@ -186,7 +208,13 @@ def organized_edges(points: np.ndarray, normals: np.ndarray, depth: np.ndarray, 
     if not is_number(crease_angle_deg) or not 0 < crease_angle_deg <= 180:
         raise InvalidInputError(f"`crease_angle_deg` must be in (0, 180], got {crease_angle_deg!r}")
     crease_cos = float(np.cos(np.deg2rad(crease_angle_deg)))
-    return _core.organized_edges(arrays["points"], arrays["normals"], arrays["depth"], positive(jump, "jump"), crease_cos, bool(silhouettes), as_threads(num_threads))
+    jump = positive(jump, "jump")
+    with np.errstate(invalid="ignore"):
+        length = np.linalg.norm(arrays["normals"], axis=2)
+    off_unit = np.isfinite(length) & (np.abs(length - 1) > 1e-3)
+    if off_unit.any():  # a zero normal turned every pixel into a crease
+        raise InvalidInputError(f"`normals` must be unit vectors (or NaN for none): {int(off_unit.sum())} are not (e.g. of length {float(length[off_unit][0]):.3g})")
+    return _core.organized_edges(arrays["points"], arrays["normals"], arrays["depth"], jump, crease_cos, flag(silhouettes, "silhouettes"), as_threads(num_threads))
 
 
 @dataclass(frozen=True)
@@ -221,13 +249,14 @@ def dominant_planes(
 
     RANSAC: planes are taken largest first while one holds at least ``min_fraction`` of all
     points within ``distance``; at most ``max_planes``. Each plane is refit by least squares
-    on its inliers. Deterministic for a ``seed`` (it draws from its own generator).
+    on its inliers. Deterministic for a ``seed`` (it draws from its own generator); at most
+    100,000 ``iterations``.
     """
     pts = as_points(points, "points", allow_empty=True).astype(np.float64)
     dist = positive(distance, "distance")
     frac = fraction(min_fraction, "min_fraction")
     whole(max_planes, "max_planes", 0, 100)
-    whole(iterations, "iterations", 1, 10**7)
+    whole(iterations, "iterations", 1, 100_000)
     whole(sample, "sample", 3, 10**9)
     whole(seed, "seed", 0, 2**63 - 1)
     on_plane = np.zeros(len(pts), dtype=bool)
@@ -244,7 +273,9 @@ def dominant_planes(
         if not good.any():
             break
         n, p0 = n[good] / norm[good, None], tri[good, 0]
-        support = (np.abs(sub @ n.T - np.sum(p0 * n, axis=1)) < dist).sum(axis=0)
+        # In blocks of planes: the (sample, planes) distances at once took gigabytes.
+        offsets = np.sum(p0 * n, axis=1)
+        support = np.concatenate([(np.abs(sub @ n[i:i + 256].T - offsets[i:i + 256]) < dist).sum(axis=0) for i in range(0, len(n), 256)])
         best = int(np.argmax(support))
         normal, origin = n[best], p0[best]
         inl = np.abs((pts[rest] - origin) @ normal) < dist
@@ -289,6 +320,9 @@ def icp(
     src = as_points(source, "source")
     src_d = as_directions(source_directions, "source_directions", src.shape[0])
     tgt = as_points(target, "target")
+    for name, a in (("source", src), ("target", tgt)):
+        if np.abs(a).max() > MAX_ICP_COORDINATE:
+            raise InvalidInputError(f"`{name}` has points {float(np.abs(a).max()):g} from the origin, beyond the {MAX_ICP_COORDINATE:g} ICP works to (float32): move the points near the origin first")
     tgt_d = as_directions(target_directions, "target_directions", tgt.shape[0])
     init_m = np.eye(4) if init is None else as_pose(init, "init")
     whole(max_iterations, "max_iterations", 1, 100_000)

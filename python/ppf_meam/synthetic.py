@@ -9,6 +9,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from ._validate import InvalidInputError, as_directions, as_points, fraction, in_range, is_number, positive, whole
+
 __all__ = ["SyntheticScene", "random_pose", "make_oriented_scene"]
 
 
@@ -53,10 +55,25 @@ def make_oriented_scene(
     as random straight segments (boundary kind: points along them with their direction;
     surface kind: small random planar patches) sampled at ``spacing`` (default D / 50).
     """
-    pts = np.asarray(points, dtype=np.float64)
-    dirs = np.asarray(directions, dtype=np.float64)
+    pts = as_points(points, "points").astype(np.float64)
+    dirs = as_directions(directions, "directions", len(pts)).astype(np.float64)
+    if not isinstance(rng, np.random.Generator):
+        raise InvalidInputError(f"`rng` must be a numpy Generator (np.random.default_rng(seed)), got {type(rng).__name__}")
+    diameter = positive(diameter, "diameter")
+    whole(n_instances, "n_instances", 1, 1000)
+    whole(occluders, "occluders", 0, len(pts))
+    whole(clutter_segments, "clutter_segments", 0, 100_000)
+    occlusion = fraction(occlusion, "occlusion", allow_zero=True)
+    if occlusion >= 1:
+        raise InvalidInputError(f"`occlusion` must be below 1 (the share of each copy's points hidden), got {occlusion!r}")
+    for name, value in (("noise", noise), ("direction_noise_deg", direction_noise_deg)):
+        if not (is_number(value) and np.isfinite(value) and value >= 0):
+            raise InvalidInputError(f"`{name}` must be a number >= 0, got {value!r}")
+    if kind not in ("boundary", "surface"):
+        raise InvalidInputError(f"`kind` must be \"boundary\" or \"surface\", got {kind!r}")
+    # At least D / 1000: a finer clutter sampling takes gigabytes.
+    spacing = diameter / 50 if spacing is None else in_range(spacing, "spacing", diameter / 1000, diameter)
     centre = (pts.min(axis=0) + pts.max(axis=0)) / 2
-    spacing = spacing or diameter / 50
     out_p, out_d, poses = [], [], []
     for k in range(n_instances):
         T = random_pose(rng, np.array([1.3 * diameter * k, 0.0, 2.0 * diameter]))

@@ -361,8 +361,9 @@ def simulate_dataset(
     from .scene import check_bin_in_view, default_rig, simulate_scene
 
     num_threads = as_threads(num_threads, zero_is_all=True)
-    if isinstance(scenes, bool) or not isinstance(scenes, int) or scenes < 1:
-        raise InvalidInputError(f"`scenes` must be a positive int, got {scenes!r}")
+    scenes = whole(scenes, "scenes", 1, 10**6)
+    if not isinstance(part_name, str) or not part_name.strip():
+        raise InvalidInputError(f"`part_name` must be the part's name (a non-empty string), got {part_name!r}")
     seed = whole(seed, "seed", 0, 2**63 - 1)  # numpy's generators take no negative seed
     if bin is not None and not isinstance(bin, Bin):
         raise InvalidInputError(f"`bin` must be a Bin or None, got {type(bin).__name__}")

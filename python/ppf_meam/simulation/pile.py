@@ -160,6 +160,10 @@ def drop_parts(
         # Once per mesh: a dataset piles the same mesh scene after scene.
         _warned_open.add(part)
         logger.warning("the part mesh is not watertight: contacts and visible fractions may be off where it has holes")
+    if not isinstance(rng, np.random.Generator):
+        raise InvalidInputError(f"`rng` must be a numpy Generator (np.random.default_rng(seed)), got {type(rng).__name__}")
+    if bin is not None and not isinstance(bin, Bin):
+        raise InvalidInputError(f"`bin` must be a Bin or None, got {type(bin).__name__}")
     bin = bin or Bin()
     bin_mesh = bin.mesh()
     part_samples = _samples(part, samples, seed=int(rng.integers(2**31)))

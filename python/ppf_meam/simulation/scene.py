@@ -142,11 +142,12 @@ def simulate_scene(
     per light condition (names from ``LIGHT_CONDITIONS``). ``num_threads``: None for all
     cores, as in the rest of the API (0, the simulator's older spelling, too)."""
     num_threads = as_threads(num_threads, zero_is_all=True)
-    unknown = [x for x in lights if x not in LIGHT_CONDITIONS]
-    if unknown or not lights:
-        raise InvalidInputError(f"`lights` must name conditions among {sorted(LIGHT_CONDITIONS)}, got {list(lights)!r}")
-    if material not in MATERIALS:
-        raise InvalidInputError(f"`material` must be one of {sorted(MATERIALS)}, got {material!r}")
+    if isinstance(lights, str) or not isinstance(lights, (tuple, list)) or not lights or any(not isinstance(x, str) or x not in LIGHT_CONDITIONS for x in lights):
+        raise InvalidInputError(f"`lights` must be a tuple naming conditions among {sorted(LIGHT_CONDITIONS)}, got {lights!r:.100}")
+    if not isinstance(material, str) or material not in MATERIALS:
+        raise InvalidInputError(f"`material` must be one of {sorted(MATERIALS)}, got {material!r:.100}")
+    if rig is not None and not isinstance(rig, Rig):
+        raise InvalidInputError(f"`rig` must be a Rig (default_rig()) or None, got {type(rig).__name__}")
     rig = rig or default_rig()
     pile = drop_parts(part, n_parts, rng=rng, bin=bin, num_threads=num_threads)
     verts, tris, inst = pile.world_triangles()

@@ -16,7 +16,6 @@ use pyo3::exceptions::{PyOSError, PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict};
 use std::borrow::Cow;
-use std::collections::HashMap;
 use std::sync::{Arc, Mutex, OnceLock};
 
 create_exception!(
@@ -78,9 +77,26 @@ fn bad(argument: &str, message: impl std::fmt::Display) -> PyErr {
     InvalidInputError::new_err(format!("invalid argument `{argument}`: {message}"))
 }
 
-/// A rayon pool per thread count, built once: results never depend on the count, only speed.
+/// The most threads a call may ask for (as the Python side's `MAX_THREADS`).
+const MAX_THREADS: usize = 256;
+/// Pools kept for reuse, the most recently used first: a program that tries many thread
+/// counts keeps only these (each pool's threads live as long as it does).
+const KEPT_POOLS: usize = 4;
+
+/// The kept pools with their thread counts, the most recently used first.
+type PoolList = Vec<(usize, Arc<rayon::ThreadPool>)>;
+
+/// A rayon pool per thread count, kept for the next call: results never depend on the count,
+/// only speed. Only the `KEPT_POOLS` last used are kept; a pool dropped from them ends its
+/// threads once the calls still running on it are done.
 fn with_pool<R: Send>(num_threads: usize, f: impl FnOnce() -> R + Send) -> PyResult<R> {
-    static POOLS: OnceLock<Mutex<HashMap<usize, Arc<rayon::ThreadPool>>>> = OnceLock::new();
+    static POOLS: OnceLock<Mutex<PoolList>> = OnceLock::new();
+    if num_threads > MAX_THREADS {
+        return Err(bad(
+            "num_threads",
+            format!("at most {MAX_THREADS}, got {num_threads}"),
+        ));
+    }
     let n = if num_threads == 0 {
         std::thread::available_parallelism()
             .map(|n| n.get())
@@ -93,19 +109,18 @@ fn with_pool<R: Send>(num_threads: usize, f: impl FnOnce() -> R + Send) -> PyRes
             .get_or_init(Default::default)
             .lock()
             .map_err(|_| PyValueError::new_err("thread pool registry poisoned"))?;
-        match pools.get(&n) {
-            Some(p) => p.clone(),
-            None => {
-                let p = Arc::new(
-                    rayon::ThreadPoolBuilder::new()
-                        .num_threads(n)
-                        .build()
-                        .map_err(|e| bad("num_threads", e))?,
-                );
-                pools.insert(n, p.clone());
-                p
-            }
-        }
+        let pool = match pools.iter().position(|(count, _)| *count == n) {
+            Some(i) => pools.remove(i).1,
+            None => Arc::new(
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(n)
+                    .build()
+                    .map_err(|e| bad("num_threads", e))?,
+            ),
+        };
+        pools.insert(0, (n, pool.clone()));
+        pools.truncate(KEPT_POOLS);
+        pool
     };
     guarded(|| pool.install(f))
 }
@@ -646,6 +661,9 @@ impl PyPpfModel {
         coarse_icp_patience: usize,
         image: Option<ImageArgs<'py>>,
     ) -> PyResult<RefineOut<'py>> {
+        if !(1..=100).contains(&rounds) {
+            return Err(bad("rounds", format!("must be 1 to 100, got {rounds}")));
+        }
         let poses = poses_of(&starts, "starts")?;
         let params = ppf_core::RefineParams {
             rounds,
@@ -870,6 +888,10 @@ fn normals_organized<'py>(
             "cloud",
             format!("expected shape (H, W, 3), got {:?}", v.shape()),
         ));
+    }
+    if !(1..=32).contains(&window) {
+        // (2 w + 1)^2 neighbours a point: beyond 32 no longer local (and 2^63 wrapped round).
+        return Err(bad("window", format!("must be 1 to 32, got {window}")));
     }
     let grid: Vec<Vec3> = v.rows().into_iter().map(|r| [r[0], r[1], r[2]]).collect();
     let n = py
