@@ -625,6 +625,7 @@ def test_point_set_helpers_refuse_what_would_hang_or_answer_wrongly():
     with pytest.raises(InvalidInputError, match="voxel_size"):
         pm.voxel_downsample(np.array([[1e20, 0, 0], [-1e20, 0, 0]], np.float32), 1.0)
     assert len(pm.voxel_downsample(pts, 1e-12)) == 2000
+    assert pm.voxel_downsample(np.array([[np.inf, 0, 0], [1, 1, 1], [np.nan, 0, 0]], np.float32), 0.5).tolist() == [1]  # skipped, as before
     # k^3 work a point: k = 1000 ran for a quarter of an hour.
     with pytest.raises(InvalidInputError, match=f"`k` must be an int from 3 to {MAX_TANGENT_K}"):
         pm.estimate_tangents(pts, inlier_distance=1.0, k=MAX_TANGENT_K + 1)
@@ -874,13 +875,19 @@ def test_synthetic_scenes_refuse_settings_that_made_nonsense():
 def test_a_model_file_whose_units_do_not_read_is_refused_at_load(model_and_points):
     import zlib
 
-    data = bytearray(model_and_points[0].to_bytes())
+    good = model_and_points[0].to_bytes()
     assert model_and_points[0].units == "mm"
-    at = 24 + data[24:].index(b"mm")  # after the header: the library version, then the units
-    data[at:at + 2] = b"Mm"
-    data[20:24] = struct.pack("<I", zlib.crc32(bytes(data[24:])))  # whole by its checksum: as another program might write it
-    with pytest.raises(ModelFileError, match=r"units 'Mm' are not a length unit"):
-        pm.PPFModel.from_bytes(bytes(data))
+    at = 24 + good[24:].index(b"mm")  # after the header: the library version, then the units
+
+    def with_units(units: bytes) -> bytes:
+        data = bytearray(good)
+        data[at:at + 2] = units
+        data[20:24] = struct.pack("<I", zlib.crc32(bytes(data[24:])))  # whole by its checksum: as another program might write it
+        return bytes(data)
+
+    with pytest.raises(ModelFileError, match=r"units 'qq' are not a length unit"):
+        pm.PPFModel.from_bytes(with_units(b"qq"))
+    assert pm.PPFModel.from_bytes(with_units(b"MM")).units == "mm"  # as earlier versions wrote units given so
 
 
 @pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="counts threads through /proc (Linux)")

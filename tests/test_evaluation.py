@@ -144,6 +144,7 @@ def test_scoring_refuses_what_would_score_wrongly():
         (lambda: symmetry_transforms({"symmetries_continuous": [{"axis": [0, 0, 1]}]}, continuous_steps=10**6), "continuous_steps"),
         (lambda: symmetry_transforms(None), "`info` must be a BOP models_info entry"),
         (lambda: symmetry_transforms({"symmetries_discrete": [[1, 2, 3]]}), "16 numbers"),
+        (lambda: symmetry_transforms({"symmetries_discrete": [[1.0] * 8, [1.0] * 8]}), "16 numbers"),  # reshaped into one transform before
         (lambda: symmetry_transforms({"symmetries_discrete": [[np.nan] * 16]}), "symmetries_discrete"),
         (lambda: symmetry_transforms({"symmetries_continuous": [{"axis": [0, 0, 1], "offset": [1]}]}), "offset"),
         (lambda: symmetry_transforms({"symmetries_discrete": "abc"}), "must be lists"),

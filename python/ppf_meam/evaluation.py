@@ -75,7 +75,10 @@ def symmetry_transforms(info: Mapping[str, Any], *, continuous_steps: int = 360)
     if not isinstance(given, (list, tuple)) or not isinstance(turns, (list, tuple)):
         raise InvalidInputError(f"`info`: symmetries_discrete and symmetries_continuous must be lists, got {type(given).__name__} and {type(turns).__name__}")
     try:
-        flat = np.array(given, dtype=np.float64).reshape(-1, 4, 4)
+        flat = np.array(given, dtype=np.float64) if len(given) else np.zeros((0, 16))
+        if flat.shape[1:] not in ((16,), (4, 4)):  # 8 or 32 numbers would reshape into other transforms
+            raise ValueError
+        flat = flat.reshape(len(given), 4, 4)
     except (TypeError, ValueError, OverflowError):
         raise InvalidInputError(f"`info`: each of symmetries_discrete must be 16 numbers (a 4 x 4 transform), got {given!r:.200}") from None
     discrete = [np.eye(4), *_rigid_stack(flat, "symmetries_discrete")]

@@ -242,8 +242,10 @@ class PPFModel:
     def __init__(self, native: _core.PpfModel) -> None:
         if not isinstance(native, _core.PpfModel):
             raise InvalidInputError("PPFModel is made with PPFModel.build(...) or PPFModel.load(path)")
-        if native.units not in LENGTH_UNITS:  # a file's checksum holds, its units do not read: written by another program
-            raise ModelFileError(f"the model file's units {native.units!r} are not a length unit (one of {sorted(LENGTH_UNITS)})")
+        try:  # files of earlier versions hold the units as given ("MM"): read in any case, as elsewhere
+            length_unit(native.units)
+        except InvalidInputError:  # its checksum holds, its units do not read: written by another program
+            raise ModelFileError(f"the model file's units {native.units!r} are not a length unit (one of {sorted(LENGTH_UNITS)}, any case)") from None
         self._m = native
 
     @classmethod
@@ -410,7 +412,7 @@ class PPFModel:
 
     kind = property(lambda self: self._m.kind, doc='"surface" or "boundary".')
     diameter = property(lambda self: self._m.diameter, doc="Diameter D in the model's unit.")
-    units = property(lambda self: self._m.units, doc="Length unit of the model.")
+    units = property(lambda self: length_unit(self._m.units), doc="Length unit of the model (its name in lower case).")
     tau_d = property(lambda self: self._m.tau_d)
     d_angle_deg = property(lambda self: self._m.d_angle_deg)
     sampling_fraction = property(lambda self: self._m.sampling_fraction)

@@ -56,8 +56,9 @@ def _voxel_size(points: np.ndarray, voxel_size: float) -> float:
     """``voxel_size``, positive and large enough that the points' voxel indices (64-bit) do not
     overflow (they would saturate, and distant points share a voxel)."""
     size = positive(voxel_size, "voxel_size")
-    ok = finite_rows(points)
-    reach = float(np.abs(points[ok]).max(initial=0.0))
+    reach = float(np.fmax.reduce(np.abs(points), axis=None, initial=0.0))  # NaN skipped without a mask (per estimate: 0.4 ms on 300k points)
+    if not np.isfinite(reach):  # an inf point: skipped too, as the core skips it
+        reach = float(np.abs(points[finite_rows(points)]).max(initial=0.0))
     if reach / size >= 2.0**62:
         raise InvalidInputError(f"`voxel_size` {voxel_size!r} is too small for points reaching {reach:g} from the origin: their voxel indices would overflow")
     return size
@@ -214,7 +215,14 @@ def organized_edges(points: np.ndarray, normals: np.ndarray, depth: np.ndarray, 
     off_unit = np.isfinite(length) & (np.abs(length - 1) > 1e-3)
     if off_unit.any():  # a zero normal turned every pixel into a crease
         raise InvalidInputError(f"`normals` must be unit vectors (or NaN for none): {int(off_unit.sum())} are not (e.g. of length {float(length[off_unit][0]):.3g})")
-    return _core.organized_edges(arrays["points"], arrays["normals"], arrays["depth"], jump, crease_cos, flag(silhouettes, "silhouettes"), as_threads(num_threads))
+    return grid_edges(arrays["points"], arrays["normals"], arrays["depth"], jump, crease_cos, flag(silhouettes, "silhouettes"), as_threads(num_threads))
+
+
+def grid_edges(points: np.ndarray, normals: np.ndarray, depth: np.ndarray, jump: float, crease_cos: float, silhouettes: bool, num_threads: int) -> np.ndarray:
+    """:func:`organized_edges` without its checks, for the package's own grids: float32
+    points and normals (unit or NaN, as the renderer and :func:`estimate_normals_organized`
+    give them) and depth, per estimate (the normals' check took 6 ms a 640 x 512 cloud)."""
+    return _core.organized_edges(points, normals, depth, jump, crease_cos, silhouettes, num_threads)
 
 
 @dataclass(frozen=True)

@@ -55,8 +55,9 @@ def make_oriented_scene(
     as random straight segments (boundary kind: points along them with their direction;
     surface kind: small random planar patches) sampled at ``spacing`` (default D / 50).
     """
-    pts = as_points(points, "points").astype(np.float64)
-    dirs = as_directions(directions, "directions", len(pts)).astype(np.float64)
+    as_directions(directions, "directions", len(as_points(points, "points")))  # checked; used as given (float64 stays float64)
+    pts = np.asarray(points, dtype=np.float64)
+    dirs = np.asarray(directions, dtype=np.float64)
     if not isinstance(rng, np.random.Generator):
         raise InvalidInputError(f"`rng` must be a numpy Generator (np.random.default_rng(seed)), got {type(rng).__name__}")
     diameter = positive(diameter, "diameter")

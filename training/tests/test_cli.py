@@ -1,5 +1,7 @@
 """Bad input on the command line: one line on stderr naming what is wrong, exit status 2."""
 
+from pathlib import Path
+
 import onnx
 import pytest
 from _synth import write_captured
@@ -38,9 +40,8 @@ def test_bad_model_files_are_refused_by_name_before_the_data_is_read(tmp_path, c
     _fails(capsys, ["bench", str(fake)], f"cannot read ONNX model {fake}")
     _fails(capsys, ["bench", str(_identity_model(tmp_path / "id2.onnx", ["H", "W"]))], "bench feeds one (1, 1, H, W) float32 frame")
     _fails(capsys, ["export", str(fake), str(tmp_path / "y.onnx")], f"cannot read ONNX model {fake}")  # exported again
-    from ppf_meam.dled import default_model_path
-
-    _fails(capsys, ["bench", str(default_model_path()), "--height", "7", "--runs", "1"], "takes multiples of its stride 8")
+    shipped = Path(__file__).resolve().parents[2] / "python" / "ppf_meam" / "models" / "dled_compact.onnx"
+    _fails(capsys, ["bench", str(shipped), "--height", "7", "--runs", "1"], "takes multiples of its stride 8")
 
 
 def test_output_paths_are_checked_first(tmp_path, capsys):

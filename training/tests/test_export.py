@@ -8,8 +8,6 @@ import pytest
 import torch
 from _synth import write_captured
 
-from ppf_meam import ModelFileError
-from ppf_meam.dled import DLED
 from ppf_meam_train.cli import main
 from ppf_meam_train.export import DIGEST_KEY, LAYOUTS, add_digest, export_onnx, load_onnx_net, onnx_parity, onnx_session, probability_of, read_metadata
 from ppf_meam_train.nets import build_net
@@ -129,8 +127,6 @@ def test_a_model_damaged_after_its_export_is_refused_by_its_digest(tmp_path):
     onnx.save(model, str(lost))
     with pytest.raises(ValueError, match=r"lost\.onnx is damaged: it has lost its content_sha256 entry"):
         read_metadata(lost)
-    with pytest.raises(ModelFileError, match=r"lost\.onnx is damaged: it has lost its content_sha256 entry"):
-        DLED(lost)
     # A model exported by 0.1.0 before the entry existed opens unchecked; add_digest stamps it
     # in place, weights unchanged.
     for p in model.metadata_props:
@@ -141,13 +137,36 @@ def test_a_model_damaged_after_its_export_is_refused_by_its_digest(tmp_path):
     assert DIGEST_KEY not in read_metadata(old)
     before = load_onnx_net(old).state_dict()
     add_digest(old)
-    assert len(read_metadata(old)[DIGEST_KEY]) == 64 and DLED(old).stride == 8
+    assert len(read_metadata(old)[DIGEST_KEY]) == 64
     assert all(torch.equal(a, b) for a, b in zip(before.values(), load_onnx_net(old).state_dict().values()))
     stamped = old.read_bytes()
     old.write_bytes(stamped.replace(b"ppf-meam-train 0.1.0", b"ppf-meam-train 0.1.1"))
     with pytest.raises(ValueError, match="do not match the sha256"):
         read_metadata(old)
     assert not list(tmp_path.glob(".*"))
+
+
+def test_the_runtime_reads_digests_by_the_same_rule(tmp_path):
+    # The runtime keeps its own copy of the rule (this package does not need it installed).
+    dled = pytest.importorskip("ppf_meam.dled", reason="the runtime package (pip install .) checks exports too")
+    from ppf_meam import ModelFileError
+
+    from ppf_meam_train import export
+
+    assert (export.DIGEST_KEY, export.DIGEST_UNSET, export.DIGEST_SINCE) == (dled.DIGEST_KEY, dled.DIGEST_UNSET, dled.DIGEST_SINCE)
+    path = export_onnx(_perturbed_compact(), tmp_path / "m.onnx")
+    assert dled.DLED(path).stride == 8
+    good = path.read_bytes()
+    for name, data in (("flipped", bytearray(good)), ("lost", good.replace(DIGEST_KEY.encode(), b"content_sha257"))):
+        if name == "flipped":
+            data[len(data) // 2] ^= 0x04
+        bad = tmp_path / f"{name}.onnx"
+        bad.write_bytes(bytes(data))
+        with pytest.raises(ValueError) as ours:
+            read_metadata(bad)
+        with pytest.raises(ModelFileError) as theirs:
+            dled.DLED(bad)
+        assert str(ours.value).split("is damaged: ")[1] in str(theirs.value), (ours.value, theirs.value)
 
 
 def test_cli_train_export_evaluate(tmp_path, capsys):

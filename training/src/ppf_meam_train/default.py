@@ -30,8 +30,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ppf_meam._atomic import replaceable, write_bytes_atomic
-
+from ._files import replaceable, write_bytes_atomic
 from .augment import DarkenConfig
 from .simdata import DEFAULT_PARTS, SimSpec, make_sim_data
 

@@ -36,10 +36,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from ppf_meam._atomic import atomic_target, replaceable
-from ppf_meam.dled import DIGEST_KEY, DIGEST_UNSET, digest_problem
-
 from . import __version__
+from ._files import atomic_target, replaceable
 from .metrics import E_THRE
 from .nets import CompactNet, EdgeNet
 
@@ -54,6 +52,14 @@ DEFAULT_OPSET = 18
 INPUT_NAME = "image"
 #: Output layout -> the output's name.
 LAYOUTS = {"probability": "edges", "logit_blocks": "edge_logits"}
+#: The metadata entry holding the file's own sha256 (see the module docstring), and the value
+#: it is computed with.
+DIGEST_KEY = "content_sha256"
+DIGEST_UNSET = "0" * 64
+#: The first version whose exports all carry the entry: one of it or later without the entry
+#: has lost it (a damaged key name). The runtime's ``ppf_meam.dled`` reads exports by the same
+#: rule (this package does not need the runtime installed, so it keeps its own copy).
+DIGEST_SINCE = (0, 2, 0)
 
 
 def _torch_export(net: EdgeNet, path: Path, opset: int, layout: str) -> None:
@@ -162,6 +168,32 @@ def add_digest(path: str | os.PathLike[str]) -> Path:
     return path
 
 
+def _writes_digest(producer: object) -> bool:
+    """Whether a ``producer`` entry names a version of this package that writes the digest (a
+    version that does not read as numbers counts as damage, i.e. as one that does)."""
+    name, _, version = str(producer or "").partition(" ")
+    if name != "ppf-meam-train":
+        return False
+    try:
+        return tuple(int(x) for x in version.split(".")) >= DIGEST_SINCE
+    except ValueError:
+        return True
+
+
+def digest_problem(data: bytes, metadata: dict) -> str | None:
+    """Why an exported file's bytes ``data`` fail their ``content_sha256`` (``metadata`` its
+    entries), or None when they pass or the file is an export from before the entry."""
+    digest = metadata.get(DIGEST_KEY)
+    if digest is None:
+        return "it has lost its content_sha256 entry" if _writes_digest(metadata.get("producer")) else None
+    if not isinstance(digest, str):  # onnx gives bytes for a value that is not UTF-8
+        return "its content_sha256 is not text"
+    mark = digest.encode()
+    if data.count(mark) != 1 or hashlib.sha256(data.replace(mark, DIGEST_UNSET.encode())).hexdigest() != digest:
+        return "its bytes do not match the sha256 it was exported with (one edited on purpose is stamped again by ppf_meam_train.export.add_digest)"
+    return None
+
+
 def _read_bytes(path: str | os.PathLike[str]) -> tuple[bytes, Any]:
     """The bytes of the ONNX file in ``path`` and its ModelProto; ``ValueError`` naming the file
     when it is missing or does not parse."""
@@ -176,8 +208,8 @@ def _read_bytes(path: str | os.PathLike[str]) -> tuple[bytes, Any]:
 
 
 def _checked_bytes(path: str | os.PathLike[str]) -> tuple[bytes, Any]:
-    """``_read_bytes``, its ``content_sha256`` checked as the runtime checks it
-    (``ppf_meam.dled.digest_problem``): ``ValueError`` naming the file when it fails."""
+    """``_read_bytes``, its ``content_sha256`` checked (:func:`digest_problem`):
+    ``ValueError`` naming the file when it fails."""
     data, model = _read_bytes(path)
     problem = digest_problem(data, {p.key: p.value for p in model.metadata_props})
     if problem:

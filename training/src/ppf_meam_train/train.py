@@ -40,8 +40,7 @@ from torch import nn
 from torch.utils.data import DataLoader
 from torch.utils.data.distributed import DistributedSampler
 
-from ppf_meam._atomic import atomic_target, write_bytes_atomic
-
+from ._files import atomic_target, write_bytes_atomic
 from .augment import DarkenConfig
 from .data import GROUND_TRUTHS, CropDataset, ImageSet, load_image_sets, to_input
 from .losses import get_loss
