@@ -928,3 +928,71 @@ def test_overlapping_estimates_give_opencv_its_thread_count_back():
         assert cv2.getNumThreads() == 3
     finally:
         cv2.setNumThreads(caller)
+
+
+def test_settings_that_ran_for_days_or_failed_late_are_refused_at_once():
+    from ppf_meam.estimator import EstimatorConfig, SurfaceRefinement
+
+    with pytest.raises(InvalidInputError, match="`icp_max_iterations` must be an int from 1 to 1000"):
+        pm.MatchConfig(icp_max_iterations=2_000_000_000)  # 10^5 took 26 s an estimate
+    # Found by the core only at the first estimate, naming a field the caller never set.
+    with pytest.raises(InvalidInputError, match="`surface_d_angle_deg` must be at least 2.802 while `surface_match` suppresses"):
+        SurfaceRefinement(surface_d_angle_deg=2.0)
+    SurfaceRefinement(surface_d_angle_deg=2.81)
+    config = EstimatorConfig()
+    for text, match in (("rounds=3,rounds=5", "rounds is set twice"), ("rounds=1_0", "rounds wants int, got '1_0'"),
+                        ("rounds=\u0663", "rounds wants int"), ("rounds=" + "9" * 5000, r"rounds wants int, got '9{79}$")):
+        with pytest.raises(InvalidInputError, match=match):
+            config.with_settings(surface=text)
+    assert config.with_settings(surface="rounds=3,coarse_distance=2e-2").surface.coarse_distance == 0.02
+
+
+def test_reports_and_overlays_refuse_what_they_cannot_draw_or_write(tmp_path):
+    from ppf_meam.evaluate import EvaluationReport, SceneResult, draw_overlay, summary_plot, write_report
+    from ppf_meam.parts import l_bracket
+
+    mesh, image = l_bracket(), np.zeros((120, 160), np.uint8)
+    K = np.array([[200.0, 0, 80], [0, 200, 60], [0, 0, 1]])
+    pose = np.eye(4)
+    pose[2, 3] = 500.0
+    assert draw_overlay(image, mesh, pose[None], K, np.zeros(5)).any()
+    for kw, named in [({"poses_camera": np.eye(3)[None]}, "poses_camera"), ({"K": np.eye(2)}, "`K`"), ({"thickness": 10**6}, "thickness"),
+                      ({"thickness": 2.5}, "thickness"), ({"dist": [1.0, 2.0]}, "dist"), ({"image": np.zeros((5, 5), np.float32)}, "image")]:
+        with pytest.raises(InvalidInputError, match=named):
+            draw_overlay(**{"image": image, "mesh": mesh, "poses_camera": pose[None], "K": K, "dist": np.zeros(5), **kw})
+    # A vertex just in front of the camera: its projection wrapped in int32 and drew across the image.
+    near = pose.copy()
+    near[2, 3] = -float(mesh.vertices[:, 2].min()) + 1e-7
+    assert not draw_overlay(image, mesh, near[None], K, np.zeros(5)).any()
+    report = EvaluationReport("l_bracket", 100.0, 5, (SceneResult(0, "A", "canny", 1, 1, 1, 1, float("nan"), {}, (0,), (0.9,)),))
+    for kw, named in [({"width": 0}, "width"), ({"bar_height": -400}, "bar_height"), ({"width": 2500.5}, "width")]:
+        with pytest.raises(InvalidInputError, match=named):
+            summary_plot([report], **kw)
+    (tmp_path / "a_file").write_text("x")
+    for reports, out, named in [([report], tmp_path / "a_file", "`out`: .*must be a folder"), ([], tmp_path / "r", "`reports`"),
+                                (report, tmp_path / "r", "`reports`"), (["x"], tmp_path / "r", "`reports`"), ([report], None, "`out`")]:
+        with pytest.raises(InvalidInputError, match=named):
+            write_report(reports, out)
+    paths = write_report([report], tmp_path / "r")
+    import json
+
+    assert json.loads(paths["json"].read_text())[0]["scenes"][0]["time_ms"] is None  # strict JSON: NaN as null
+
+
+def test_demos_refuse_counts_that_ran_nothing():
+    from ppf_meam.demo import run_bin_demo, run_engine_demo
+
+    for kw, named in [({"scenes": 0}, "scenes"), ({"scenes": -1}, "scenes"), ({"scenes": 1.5}, "scenes"), ({"instances": 0}, "`instances`"), ({"report": None}, "report")]:
+        with pytest.raises(InvalidInputError, match=named):
+            run_engine_demo(**kw)
+    with pytest.raises(InvalidInputError, match="`out` must be a file path"):
+        run_bin_demo(None)
+
+
+@pytest.mark.skipif(not Path("/proc/self").is_dir(), reason="needs /proc, a folder no one may write in")
+def test_an_output_folder_the_run_cannot_write_in_is_refused_before_the_run(capsys):
+    from ppf_meam.cli import main
+
+    assert main(["build", "--part", "l_bracket", "--out", "/proc/part.ppfm"]) == 2
+    err = capsys.readouterr().err
+    assert "`--out`: cannot write in /proc" in err and "Traceback" not in err, err

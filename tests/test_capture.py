@@ -180,6 +180,23 @@ def test_cli_estimate_reports_bad_input_in_one_line(capture, tmp_path, capsys):
         assert main(base + extra) == 2
         err = capsys.readouterr().err
         assert err.startswith("ppf-meam estimate: ") and message in err and "Traceback" not in err
+    # Outputs onto the inputs (the camera file was replaced by the poses) or onto each other;
+    # a pipe as an input (the read blocked for ever).
+    import os
+
+    camera_bytes = files["camera"].read_bytes()
+    os.mkfifo(tmp_path / "pipe")
+    for extra, message in ((["--out", str(files["camera"])], "`--out`: " + str(files["camera"]) + " is the `--camera` file"),
+                           (["--overlay", str(files["model"])], "is the `--model` file"),
+                           (["--out", str(tmp_path / "same"), "--overlay", str(tmp_path / "same")], "`--overlay`: " + str(tmp_path / "same") + " is the `--out` file"),
+                           (["--image", str(tmp_path / "pipe")], "is not a regular file (a pipe or device)")):
+        assert main(base + ["--model", str(files["model"]), *extra]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("ppf-meam estimate: ") and message in err and "Traceback" not in err, err
+    assert files["camera"].read_bytes() == camera_bytes and not (tmp_path / "same").exists()
+    for read in (read_image, read_cloud, read_camera_file):
+        with pytest.raises(InvalidInputError, match="not a regular file"):
+            read(tmp_path / "pipe")
     with pytest.raises(SystemExit):
         main(base + ["--top", "0"])
     assert "--top" in capsys.readouterr().err

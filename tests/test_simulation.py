@@ -276,7 +276,8 @@ def test_bad_simulator_input():
     # Raw AttributeErrors / TypeErrors deep inside before.
     rng = np.random.default_rng(0)
     for kw, named in [({"rng": 0}, "`rng` must be a numpy Generator"), ({"rig": "x"}, "`rig` must be a Rig"), ({"bin": (400, 300)}, "`bin` must be a Bin"),
-                      ({"material": ["resin"]}, "`material`"), ({"lights": None}, "`lights`"), ({"lights": "AB"}, "`lights`")]:
+                      ({"material": ["resin"]}, "`material`"), ({"lights": None}, "`lights`"), ({"lights": "AB"}, "`lights`"),
+                      ({"lights": ("A", "A")}, "names a condition more than once")]:
         with pytest.raises(InvalidInputError, match=named):
             simulate_scene(l_bracket(), 2, **{"rng": rng, **kw})
 

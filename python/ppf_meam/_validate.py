@@ -10,7 +10,7 @@ import numpy as np
 
 from ._core import InvalidInputError
 
-__all__ = ["InvalidInputError", "LENGTH_UNITS", "length_unit", "as_intrinsics", "as_points", "as_matrix", "as_pose", "as_rigid", "as_cloud", "positive", "fraction", "as_threads", "whole", "flag", "as_path", "finite_rows", "in_range", "is_number", "check_levels", "check_gray"]
+__all__ = ["InvalidInputError", "LENGTH_UNITS", "length_unit", "as_intrinsics", "as_points", "as_matrix", "as_pose", "as_rigid", "as_cloud", "positive", "fraction", "as_threads", "whole", "flag", "as_path", "as_input_file", "finite_rows", "in_range", "is_number", "check_levels", "check_gray"]
 
 
 #: The length units a model, mesh, scene or camera file may be in, and their size in mm.
@@ -173,6 +173,15 @@ def as_path(path: Any, name: str) -> Path:
     if not isinstance(path, (str, os.PathLike)):
         raise InvalidInputError(f"`{name}` must be a file path (str or os.PathLike), got {type(path).__name__}")
     return Path(path)
+
+
+def as_input_file(path: Any, name: str) -> Path:
+    """``as_path``, refusing a pipe, device or socket there (reading one blocks for ever, or
+    reads /dev/zero until memory runs out); a missing file is left to the reader's own error."""
+    p = as_path(path, name)
+    if p.exists() and not p.is_file() and not p.is_dir():
+        raise InvalidInputError(f"`{name}`: {p} is not a regular file (a pipe or device): give a file's path")
+    return p
 
 
 def positive(v: Any, name: str) -> float:

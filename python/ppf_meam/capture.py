@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from ._validate import InvalidInputError, as_intrinsics, as_path, as_rigid, length_unit
+from ._validate import InvalidInputError, as_input_file, as_intrinsics, as_rigid, length_unit
 from .estimator import RegionOfInterest, Scene
 
 __all__ = ["CameraFile", "read_camera_file", "read_image", "read_cloud", "load_capture"]
@@ -49,7 +49,7 @@ class CameraFile:
 def read_camera_file(path: str | os.PathLike[str]) -> CameraFile:
     """Read a camera file (see the module's docstring); a missing, damaged or incomplete
     one raises :class:`~ppf_meam.InvalidInputError` naming the file and the entry."""
-    p = as_path(path, "camera")
+    p = as_input_file(path, "camera")
     try:
         raw = json.loads(p.read_text())
     except OSError as e:
@@ -124,7 +124,7 @@ def read_image(path: str | os.PathLike[str]) -> np.ndarray:
     """An image file as OpenCV reads it, unchanged (gray stays gray), less an alpha channel
     (a PNG saved with one: the picture is the colour)."""
     try:
-        data = as_path(path, "image").read_bytes()
+        data = as_input_file(path, "image").read_bytes()
     except OSError as e:
         raise InvalidInputError(f"image {path}: cannot be read ({e.strerror or e})") from None
     # OpenCV decodes a JPEG cut short (a file read while the camera still writes it) with its
@@ -146,7 +146,7 @@ def read_image(path: str | os.PathLike[str]) -> np.ndarray:
 
 def read_cloud(path: str | os.PathLike[str]) -> np.ndarray:
     """An organized cloud from a ``.npy`` file (no pickled objects)."""
-    p = as_path(path, "cloud")
+    p = as_input_file(path, "cloud")
     try:
         with open(p, "rb") as f:
             head = f.read(6)

@@ -6,6 +6,7 @@ import argparse
 import json
 import logging
 import sys
+import tempfile
 from dataclasses import asdict
 from pathlib import Path
 
@@ -60,6 +61,25 @@ def _output_file(path: str, flag: str) -> None:
     if out.is_dir() or not out.parent.is_dir():
         raise InvalidInputError(f"`{flag}`: {path} must be a file in an existing folder")
     replaceable(out, flag)
+    try:  # a folder the run may not write in: found now, not after its seconds
+        with tempfile.TemporaryFile(dir=out.parent):
+            pass
+    except OSError as e:
+        raise InvalidInputError(f"`{flag}`: cannot write in {out.parent} ({e.strerror or e})") from None
+
+
+def _distinct_files(outputs: dict[str, str | None], inputs: dict[str, str | None]) -> None:
+    """Refuse outputs that would replace one of the command's inputs, or each other."""
+    from ._validate import InvalidInputError
+
+    seen = {Path(p).resolve(): flag for flag, p in inputs.items() if p and Path(p).is_file()}
+    for flag, p in outputs.items():
+        if not p:
+            continue
+        other = seen.get(Path(p).resolve())
+        if other:
+            raise InvalidInputError(f"`{flag}`: {p} is the `{other}` file: the results would replace it; give another path")
+        seen[Path(p).resolve()] = flag
 
 
 def _output_folder(path: str, flag: str) -> None:
@@ -385,6 +405,8 @@ def _estimate(args: argparse.Namespace, parser: argparse.ArgumentParser, part) -
     for path, flag in ((args.out, "--out"), (args.overlay, "--overlay")):
         if path:
             _output_file(path, flag)  # before the estimate's seconds
+    _distinct_files({"--out": args.out, "--overlay": args.overlay},
+                    {"--image": args.image, "--cloud": args.cloud, "--camera": args.camera, "--model": args.model, "--part": args.part})
     scene = load_capture(args.image, args.cloud, args.camera)
     if scene.roi is None and config.background_planes == 0:
         print(f"ppf-meam estimate: {args.camera} has no roi: the whole cloud is searched, the floor and the bin's walls too (slower, "

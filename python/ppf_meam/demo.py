@@ -16,7 +16,7 @@ from typing import Literal
 
 import numpy as np
 
-from ._validate import whole
+from ._validate import InvalidInputError, as_path, whole
 from .mesh import crease_edges
 from .model import MatchConfig, PPFModel
 from .parts import l_bracket
@@ -64,6 +64,9 @@ def run_engine_demo(
 
     Each line of the human-readable account goes to ``report`` (the log by default; the CLI
     prints it)."""
+    scenes, instances = whole(scenes, "scenes", 1, 1000), whole(instances, "instances", 1, 100)
+    if not callable(report):
+        raise InvalidInputError(f"`report` must be a function taking a line of text, got {type(report).__name__}")
     mesh = l_bracket()
     d = float(np.linalg.norm(mesh.extents))
     rng = np.random.default_rng(whole(seed, "seed", 0, 2**63 - 1))
@@ -122,7 +125,9 @@ def run_bin_demo(
     from .parts import builtin_part
     from .simulation.dataset import simulate_dataset
 
-    root = Path(out)
+    if not callable(report):
+        raise InvalidInputError(f"`report` must be a function taking a line of text, got {type(report).__name__}")
+    root = as_path(out, "out")
     mesh = builtin_part(part)
     t0 = time.perf_counter()
     ds = simulate_dataset(mesh, root / "dataset", part_name=part, scenes=scenes, parts_per_scene=parts_per_scene, lights=lights, seed=seed, num_threads=num_threads or 0)

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import functools
 import logging
+import math
+import re
 import threading
 import time
 import typing
@@ -23,7 +25,7 @@ from . import _core
 from ._validate import InvalidInputError, as_directions, as_intrinsics, as_matrix, as_points, as_rigid, as_threads, check_gray, check_levels, finite_rows, fraction, in_range, is_number, length_unit, positive, whole
 from .meam import seen_share
 from .mesh import checked_mesh, even_surface_samples
-from .model import MAX_RESULTS, MatchConfig, MatchResult, PPFModel
+from .model import MAX_RESULTS, MAX_SUPPRESSED_ALPHA_BINS, MatchConfig, MatchResult, PPFModel
 from .pointcloud import MAX_TANGENT_K, dominant_planes, estimate_normals_organized, grid_edges, sample_edge_points, voxel_downsample
 
 __all__ = ["RegionOfInterest", "Scene", "EdgeDetector", "CannyEdges", "CloudEdges", "boundary_points", "EstimatorConfig", "Estimate", "PoseEstimator", "check_model_fits"]
@@ -685,6 +687,10 @@ class SurfaceRefinement:
         }
         for name, (lo, hi) in ranges.items():
             in_range(getattr(self, name), name, lo, hi, owner="SurfaceRefinement")
+        if self.surface_match.suppress_duplicate_votes and math.floor(360.0 / self.surface_d_angle_deg + 0.5) > MAX_SUPPRESSED_ALPHA_BINS:
+            # The core's duplicate-vote suppression keeps a bit per alpha bin: found only at the first estimate before.
+            raise InvalidInputError(f"SurfaceRefinement `surface_d_angle_deg` must be at least {360 / (MAX_SUPPRESSED_ALPHA_BINS + 0.5):.3f} while `surface_match` suppresses"
+                                    f" duplicate votes (at most {MAX_SUPPRESSED_ALPHA_BINS} alpha bins), got {self.surface_d_angle_deg!r}")
         if 0 < self.clear_telling_edges <= self.telling_edges_floor:
             raise InvalidInputError(
                 f"SurfaceRefinement `clear_telling_edges` must be 0 (off) or above `telling_edges_floor` ({self.telling_edges_floor!r}), got {self.clear_telling_edges!r}"
@@ -818,6 +824,11 @@ class EstimatorConfig:
         return config
 
 
+#: A number as settings are written: digits, a point, an exponent, a sign (and inf / nan, which
+#: the fields' own checks refuse by name).
+_NUMBER = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?|[+-]?(inf|nan)", re.IGNORECASE)
+
+
 def _with_fields(defaults, settings: str, what: str):
     """``defaults`` (a frozen dataclass) with fields set from ``"a=1,b=0.5"`` (each value read
     as its field's declared type; empty items are skipped); ``what`` names the settings in
@@ -830,7 +841,9 @@ def _with_fields(defaults, settings: str, what: str):
     for item in filter(str.strip, settings.split(",")):
         key, _, value = (x.strip() for x in item.partition("="))
         if key not in names:
-            raise InvalidInputError(f"`{what}` settings: {type(defaults).__name__} has no field {key!r}")
+            raise InvalidInputError(f"`{what}` settings: {type(defaults).__name__} has no field {key!r:.80}")
+        if key in kw:  # the last would win in silence
+            raise InvalidInputError(f"`{what}` settings: {key} is set twice")
         kinds = typing.get_args(hints[key]) or (hints[key],)  # int | None -> (int, NoneType)
         kind = next((k for k in kinds if k is not type(None)), None)
         if kind not in (bool, int, float, str):
@@ -841,10 +854,12 @@ def _with_fields(defaults, settings: str, what: str):
                 kw[key] = None
             elif kind is bool:
                 kw[key] = {"1": True, "true": True, "yes": True, "0": False, "false": False, "no": False}[value.lower()]
+            elif kind in (int, float) and not (value.isascii() and _NUMBER.fullmatch(value)):
+                raise ValueError  # int() reads "1_0" and other scripts' digits; a setting is written in ASCII digits
             else:
                 kw[key] = kind(value)
         except (ValueError, KeyError):
-            raise InvalidInputError(f"`{what}` settings: {key} wants {wanted}, got {value!r}") from None
+            raise InvalidInputError(f"`{what}` settings: {key} wants {wanted}, got {value!r:.80}") from None
     try:
         return replace(defaults, **kw)
     except InvalidInputError as e:

@@ -20,16 +20,17 @@ import os
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
 import trimesh
 
 from ._atomic import write_bytes_atomic
-from ._validate import InvalidInputError, as_pose, whole
+from ._validate import InvalidInputError, as_intrinsics, as_path, as_pose, whole
 from .estimator import EdgeDetector, Estimate, EstimatorConfig, PoseEstimator, check_model_fits
 from .mesh import describe_symmetries
-from .evaluation import SuccessRates, match_greedy, matched_pose_errors, mssd_matrix, score_poses, symmetry_transforms, vsd
+from .evaluation import SuccessRates, _rigid_stack, match_greedy, matched_pose_errors, mssd_matrix, score_poses, symmetry_transforms, vsd
 from .model import MAX_RESULTS, PPFModel
 
 __all__ = ["RANK_COLOURS_BGR", "VSD_TAU", "VSD_DELTA", "VSD_THRESHOLD", "SensorDepth", "SceneResult", "Cell", "EvaluationReport", "evaluate_dataset", "draw_overlay", "summary_plot"]
@@ -162,17 +163,30 @@ class EvaluationReport:
 
 
 def draw_overlay(image: np.ndarray, mesh: trimesh.Trimesh, poses_camera: np.ndarray, K: np.ndarray, dist: np.ndarray, *, thickness: int = 2) -> np.ndarray:
-    """The image (BGR) with each pose's projected model outline drawn in its rank colour."""
+    """The image (BGR) with each pose's projected model outline drawn in its rank colour (a
+    pose with part of the model behind the camera, or projecting far outside the image, is not
+    drawn)."""
+    image = np.asarray(image)
+    if image.dtype != np.uint8 or not (image.ndim == 2 or (image.ndim == 3 and image.shape[2] == 3)) or 0 in image.shape:
+        raise InvalidInputError(f"`image` must be a gray or BGR uint8 image, got shape {image.shape} {image.dtype}")
+    poses = _rigid_stack(poses_camera, "poses_camera")
+    K = as_intrinsics(K, "K")
+    dist = np.asarray(dist, dtype=np.float64).ravel()
+    if dist.size not in (0, 4, 5, 8, 12, 14) or not np.isfinite(dist).all():
+        raise InvalidInputError(f"`dist` must be 0, 4, 5, 8, 12 or 14 finite distortion coefficients (OpenCV's), got {dist.size}")
+    thickness = whole(thickness, "thickness", 1, 50)
     out = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR) if image.ndim == 2 else image.copy()
     h, w = out.shape[:2]
     # Worst rank first, so the best pose is drawn on top.
-    for rank in range(min(len(poses_camera), len(RANK_COLOURS_BGR)) - 1, -1, -1):
-        T = poses_camera[rank]
+    for rank in range(min(len(poses), len(RANK_COLOURS_BGR)) - 1, -1, -1):
+        T = poses[rank]
         pc = mesh.vertices @ T[:3, :3].T + T[:3, 3]
         if (pc[:, 2] <= 0).any():
             continue
         uv, _ = cv2.projectPoints(pc.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K, dist)
         uv = uv.reshape(-1, 2)
+        if not (np.isfinite(uv).all() and np.abs(uv).max() < 2**26):  # a vertex just in front of the camera: int32 with 2 fractional bits wraps
+            continue
         mask = np.zeros((h, w), np.uint8)
         tri = np.round(uv[mesh.faces] * 4).astype(np.int32)  # 2 fractional bits
         # One call per triangle: fillPoly over many overlapping ones would cut holes (even-odd).
@@ -185,6 +199,7 @@ def draw_overlay(image: np.ndarray, mesh: trimesh.Trimesh, poses_camera: np.ndar
 
 def summary_plot(reports: Sequence[EvaluationReport], *, width: int = 900, bar_height: int = 320) -> np.ndarray:
     """A bar chart (BGR image) of success rate per part x light, one bar colour per detector."""
+    width, bar_height = whole(width, "width", 300, 10_000), whole(bar_height, "bar_height", 100, 10_000)
     cells = [(r.part, c) for r in reports for c in r.cells()]
     dets = list(dict.fromkeys(c.detector for _, c in cells))
     groups = list(dict.fromkeys((p, c.light) for p, c in cells))
@@ -316,6 +331,8 @@ def evaluate_dataset(
     if len(dataset) == 0:
         raise InvalidInputError(f"`dataset` {dataset.root} has no scenes")
     lights = list(lights) if lights is not None else list(dataset.info.get("lights", []))
+    if len(set(lights)) != len(lights):  # each scene was counted once per mention
+        raise InvalidInputError(f"`lights` names a light more than once: {lights}")
     mesh = dataset.part_mesh()
     check_model_fits(model, mesh.extents, "the dataset's part")
     points = np.asarray(mesh.sample(2000, seed=0)) if len(mesh.faces) else mesh.vertices
@@ -362,12 +379,29 @@ def evaluate_dataset(
     return EvaluationReport(part or str(dataset.info.get("part", "part")), model.diameter, top_k, tuple(results), judged_with)
 
 
+def _finite_or_null(x: Any) -> Any:
+    """``x`` (JSON-like) with every number that is not finite as None (JSON has no NaN)."""
+    if isinstance(x, float):
+        return x if np.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: _finite_or_null(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_finite_or_null(v) for v in x]
+    return x
+
+
 def write_report(reports: Sequence[EvaluationReport], out: str | os.PathLike[str]) -> dict[str, Path]:
-    """``results.json``, ``results.md`` and ``summary.png`` in ``out`` (each written atomically)."""
-    root = Path(out)
-    root.mkdir(parents=True, exist_ok=True)
+    """``results.json``, ``results.md`` and ``summary.png`` in ``out`` (each written atomically).
+    ``results.json`` is strict JSON: a number that is not finite is written as null."""
+    if isinstance(reports, EvaluationReport) or not isinstance(reports, Sequence) or not reports or not all(isinstance(r, EvaluationReport) for r in reports):
+        raise InvalidInputError(f"`reports` must be a non-empty list of EvaluationReport (from evaluate_dataset), got {reports!r:.100}")
+    root = as_path(out, "out")
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError):
+        raise InvalidInputError(f"`out`: {root} must be a folder (a file is in the way)") from None
     paths = {"json": root / "results.json", "markdown": root / "results.md", "plot": root / "summary.png"}
-    write_bytes_atomic(paths["json"], json.dumps([r.to_json() for r in reports], indent=1).encode())
+    write_bytes_atomic(paths["json"], json.dumps(_finite_or_null([r.to_json() for r in reports]), indent=1, allow_nan=False).encode())
     write_bytes_atomic(paths["markdown"], "\n".join(r.to_markdown() for r in reports).encode())
     write_bytes_atomic(paths["plot"], cv2.imencode(".png", summary_plot(reports))[1].tobytes())
     return paths

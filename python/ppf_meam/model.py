@@ -18,7 +18,7 @@ import numpy as np
 
 from . import _core
 from ._atomic import replaceable
-from ._validate import LENGTH_UNITS, InvalidInputError, as_directions, as_path, as_points, as_pose, as_threads, flag, fraction, in_range, length_unit, positive, whole
+from ._validate import LENGTH_UNITS, InvalidInputError, as_directions, as_input_file, as_path, as_points, as_pose, as_threads, flag, fraction, in_range, length_unit, positive, whole
 from ._version import __version__
 
 __all__ = ["PPFModel", "MatchConfig", "Detection", "MatchResult", "ModelFileError"]
@@ -32,6 +32,9 @@ FeatureKind = Literal["surface", "boundary"]
 
 #: The most poses one match (or estimate) may return.
 MAX_RESULTS = 10_000
+#: The most alpha bins (360 / d_angle, rounded) a vote suppressing duplicate votes takes (the
+#: core keeps a bit per bin).
+MAX_SUPPRESSED_ALPHA_BINS = 128
 
 
 @dataclass(frozen=True)
@@ -126,8 +129,10 @@ class MatchConfig:
             in_range(getattr(self, name), name, 1e-6, 10, owner="MatchConfig")  # fractions of D, as the core takes them
         for name, highest in (("max_direction_angle_deg", 180), ("cluster_rotation_deg", 180), ("sign_tolerance_deg", 90)):
             in_range(getattr(self, name), name, 0, highest)  # degrees
-        for name, lowest in (("max_peaks_per_reference", 1), ("verify_points", 1), ("max_clusters", 1), ("icp_max_iterations", 1), ("max_entries_per_key", 0)):
+        for name, lowest in (("max_peaks_per_reference", 1), ("verify_points", 1), ("max_clusters", 1), ("max_entries_per_key", 0)):
             whole(getattr(self, name), name, lowest)
+        # The ICP runs its steps until they settle (a few tens): 10^5 took 26 s an estimate, 10^9 days.
+        whole(self.icp_max_iterations, "icp_max_iterations", 1, 1000)
         # A bin holds hundreds of parts at most; the estimator asks the vote for a few times K.
         whole(self.max_results, "max_results", 1, MAX_RESULTS)
         for name in ("spread_keys", "spread_alpha", "suppress_duplicate_votes", "refine"):
@@ -337,7 +342,7 @@ class PPFModel:
     def load(cls, path: str | os.PathLike[str]) -> PPFModel:
         """Read a model file. Raises ModelFileError for a foreign, damaged or newer file and
         FileNotFoundError when there is none."""
-        p = as_path(path, "path")
+        p = as_input_file(path, "path")
         if not p.is_file():
             raise FileNotFoundError(f"`path`: no model file at {p}")
         return cls(_core.PpfModel.load(p))

@@ -358,10 +358,11 @@ def simulate_dataset(
     ``num_threads``: None for all cores (0 too, as :func:`simulate_scene`)."""
     from tqdm import tqdm
 
-    from .scene import check_bin_in_view, default_rig, simulate_scene
+    from .scene import check_bin_in_view, default_rig, light_names, simulate_scene
 
     num_threads = as_threads(num_threads, zero_is_all=True)
     scenes = whole(scenes, "scenes", 1, 10**6)
+    lights = light_names(lights)  # before the folder is made
     if not isinstance(part_name, str) or not part_name.strip():
         raise InvalidInputError(f"`part_name` must be the part's name (a non-empty string), got {part_name!r}")
     seed = whole(seed, "seed", 0, 2**63 - 1)  # numpy's generators take no negative seed

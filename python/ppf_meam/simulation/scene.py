@@ -15,7 +15,7 @@ from .camera import Camera, look_at
 from .pile import BIN_INSTANCE, Bin, Pile, drop_parts, ray_scene
 from .render import LIGHT_CONDITIONS, MATERIALS, Material, SensorParams, geometric_edges, light_terms, render_geometry, render_image, render_sensor_cloud
 
-__all__ = ["Rig", "SimulatedScene", "check_bin_in_view", "default_rig", "simulate_scene", "visible_fractions"]
+__all__ = ["Rig", "SimulatedScene", "check_bin_in_view", "default_rig", "light_names", "simulate_scene", "visible_fractions"]
 
 
 @dataclass(frozen=True)
@@ -127,6 +127,15 @@ def visible_fractions(scene, pile: Pile, camera: Camera, *, samples: int = 600, 
     return out
 
 
+def light_names(lights: object) -> tuple[str, ...]:
+    """``lights`` as a tuple of light condition names, each once, or InvalidInputError."""
+    if isinstance(lights, str) or not isinstance(lights, (tuple, list)) or not lights or any(not isinstance(x, str) or x not in LIGHT_CONDITIONS for x in lights):
+        raise InvalidInputError(f"`lights` must be a tuple naming conditions among {sorted(LIGHT_CONDITIONS)}, got {lights!r:.100}")
+    if len(set(lights)) != len(lights):
+        raise InvalidInputError(f"`lights` names a condition more than once: {list(lights)}")
+    return tuple(lights)
+
+
 def simulate_scene(
     part: trimesh.Trimesh,
     n_parts: int,
@@ -142,8 +151,7 @@ def simulate_scene(
     per light condition (names from ``LIGHT_CONDITIONS``). ``num_threads``: None for all
     cores, as in the rest of the API (0, the simulator's older spelling, too)."""
     num_threads = as_threads(num_threads, zero_is_all=True)
-    if isinstance(lights, str) or not isinstance(lights, (tuple, list)) or not lights or any(not isinstance(x, str) or x not in LIGHT_CONDITIONS for x in lights):
-        raise InvalidInputError(f"`lights` must be a tuple naming conditions among {sorted(LIGHT_CONDITIONS)}, got {lights!r:.100}")
+    light_names(lights)
     if not isinstance(material, str) or material not in MATERIALS:
         raise InvalidInputError(f"`material` must be one of {sorted(MATERIALS)}, got {material!r:.100}")
     if rig is not None and not isinstance(rig, Rig):
