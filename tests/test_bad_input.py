@@ -380,6 +380,13 @@ def test_a_cloud_too_sparse_for_normals_finds_nothing_rather_than_failing(small_
     assert est.estimate(_patch_scene()).empty_reason is None
 
 
+def test_an_image_without_edges_says_whether_it_is_dark_or_saturated(small_estimator):
+    _, _, est = small_estimator
+    for level, says in ((0, "median gray 0 there: too dark"), (255, "median gray 255 there: over-exposed")):  # white was told "too dark"
+        result = est.estimate(_patch_scene(image=np.full((_H, _W), level, np.uint8)))
+        assert len(result) == 0 and says in result.empty_reason, result.empty_reason
+
+
 def test_a_region_of_interest_that_holds_no_point_says_so(small_estimator):
     from ppf_meam.estimator import RegionOfInterest
 

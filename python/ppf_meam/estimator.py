@@ -1639,13 +1639,18 @@ class PoseEstimator:
         pts = _points_on_edges(view, scene, edges, cfg.foreground_tolerance * d)
         t["boundary"] += (time.perf_counter() - t0) * 1e3
         if len(pts) < cfg.tangent_k:
+            # Which it is, by the light where the cloud's points land (an all-white image was told "too dark").
+            level = _median_gray(gray, view.flat)
+            why = ("too dark for the edge detector" if level < 0.3 else "over-exposed: saturated where the parts lie" if level > 0.95
+                   else "the calibration off, or edges the detector does not find")
             return nothing(pts, f"{len(pts)} boundary points (cloud points under the image's edges; {cfg.tangent_k} needed): "
-                                f"the image shows few edges where the cloud has points (too dark for the edge detector, or the calibration off)")
+                                f"the image shows few edges where the cloud has points (median gray {level * 255:.0f} there: {why})")
         t0 = time.perf_counter()
         pts, tan = sample_edge_points(pts, cfg.sampling_fraction * d, k=cfg.tangent_k, inlier_fraction=cfg.tangent_inlier_fraction, num_threads=self.num_threads)
         t["tangents"] = (time.perf_counter() - t0) * 1e3
         if len(pts) < 2:
-            return nothing(pts, f"{len(pts)} boundary point(s) left after sampling them {cfg.sampling_fraction:g} D apart: too few to pair")
+            return nothing(pts, f"{len(pts)} boundary point(s) left after sampling them {cfg.sampling_fraction:g} D apart and fitting their tangents "
+                                f"(tangent_k {cfg.tangent_k}, lines within {cfg.tangent_inlier_fraction:g} of the sampling): too few to pair")
         surface = cfg.surface if self.surface is not None else None
         k_out = cfg.match.max_results
         # With surface refinement the match hands on more candidates and lets the rescoring choose.
