@@ -385,6 +385,11 @@ def test_an_image_without_edges_says_whether_it_is_dark_or_saturated(small_estim
     for level, says in ((0, "median gray 0 there: too dark"), (255, "median gray 255 there: over-exposed")):  # white was told "too dark"
         result = est.estimate(_patch_scene(image=np.full((_H, _W), level, np.uint8)))
         assert len(result) == 0 and says in result.empty_reason, result.empty_reason
+    # No point lands in the image at all: the calibration, not the light (it read "median gray 0: too dark").
+    aside = np.eye(4)
+    aside[0, 3] = 5000.0
+    result = est.estimate(_patch_scene(T_cam_sensor=aside, dist=np.zeros(5)))
+    assert len(result) == 0 and "no cloud point lands in the image" in result.empty_reason, result.empty_reason
 
 
 def test_a_region_of_interest_that_holds_no_point_says_so(small_estimator):
@@ -963,8 +968,10 @@ def test_reports_and_overlays_refuse_what_they_cannot_draw_or_write(tmp_path):
     pose = np.eye(4)
     pose[2, 3] = 500.0
     assert draw_overlay(image, mesh, pose[None], K, np.zeros(5)).any()
+    # A float image in [0, 1], as a Scene takes it (a float TIFF), draws as its 8-bit levels.
+    assert np.array_equal(draw_overlay(image / 255.0, mesh, pose[None], K, np.zeros(5)), draw_overlay(image, mesh, pose[None], K, np.zeros(5)))
     for kw, named in [({"poses_camera": np.eye(3)[None]}, "poses_camera"), ({"K": np.eye(2)}, "`K`"), ({"thickness": 10**6}, "thickness"),
-                      ({"thickness": 2.5}, "thickness"), ({"dist": [1.0, 2.0]}, "dist"), ({"image": np.zeros((5, 5), np.float32)}, "image")]:
+                      ({"thickness": 2.5}, "thickness"), ({"dist": [1.0, 2.0]}, "dist"), ({"image": np.zeros((5, 5), np.int16)}, "image")]:
         with pytest.raises(InvalidInputError, match=named):
             draw_overlay(**{"image": image, "mesh": mesh, "poses_camera": pose[None], "K": K, "dist": np.zeros(5), **kw})
     # A vertex just in front of the camera: its projection wrapped in int32 and drew across the image.
@@ -1000,6 +1007,29 @@ def test_demos_refuse_counts_that_ran_nothing():
 def test_an_output_folder_the_run_cannot_write_in_is_refused_before_the_run(capsys):
     from ppf_meam.cli import main
 
-    assert main(["build", "--part", "l_bracket", "--out", "/proc/part.ppfm"]) == 2
-    err = capsys.readouterr().err
-    assert "`--out`: cannot write in /proc" in err and "Traceback" not in err, err
+    for args in (["build", "--part", "l_bracket", "--out", "/proc/part.ppfm"], ["simulate", "--part", "l_bracket", "--out", "/proc/self"]):
+        assert main(args) == 2
+        err = capsys.readouterr().err
+        assert "`--out`: cannot write in /proc" in err and "Traceback" not in err, err
+
+
+def test_build_refuses_to_write_its_model_over_its_mesh(tmp_path, capsys):
+    from ppf_meam.cli import main
+    from ppf_meam.parts import l_bracket
+
+    mesh = tmp_path / "part.stl"
+    l_bracket().export(mesh)
+    before = mesh.read_bytes()
+    (tmp_path / "link.stl").symlink_to(mesh)
+    for out in (mesh, tmp_path / "link.stl"):
+        assert main(["build", "--part", str(mesh), "--units", "mm", "--out", str(out)]) == 2
+        assert "is the `--part` file" in capsys.readouterr().err
+    assert mesh.read_bytes() == before
+
+
+def test_an_input_path_the_system_cannot_take_is_refused_by_name():
+    from ppf_meam.capture import read_camera_file, read_cloud, read_image
+
+    for read in (read_camera_file, read_cloud, read_image):
+        with pytest.raises(InvalidInputError):  # a name too long for the system: was a raw OSError for two of them
+            read("x" * 300 + ".json")

@@ -189,7 +189,7 @@ def test_cli_estimate_reports_bad_input_in_one_line(capture, tmp_path, capsys):
     for extra, message in ((["--out", str(files["camera"])], "`--out`: " + str(files["camera"]) + " is the `--camera` file"),
                            (["--overlay", str(files["model"])], "is the `--model` file"),
                            (["--out", str(tmp_path / "same"), "--overlay", str(tmp_path / "same")], "`--overlay`: " + str(tmp_path / "same") + " is the `--out` file"),
-                           (["--image", str(tmp_path / "pipe")], "is not a regular file (a pipe or device)")):
+                           (["--image", str(tmp_path / "pipe")], "is not a regular file (a pipe or device, whose read may block)")):
         assert main(base + ["--model", str(files["model"]), *extra]) == 2
         err = capsys.readouterr().err
         assert err.startswith("ppf-meam estimate: ") and message in err and "Traceback" not in err, err

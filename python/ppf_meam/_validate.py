@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import stat
 from pathlib import Path
 from typing import Any
 
@@ -179,8 +180,12 @@ def as_input_file(path: Any, name: str) -> Path:
     """``as_path``, refusing a pipe, device or socket there (reading one blocks for ever, or
     reads /dev/zero until memory runs out); a missing file is left to the reader's own error."""
     p = as_path(path, name)
-    if p.exists() and not p.is_file() and not p.is_dir():
-        raise InvalidInputError(f"`{name}`: {p} is not a regular file (a pipe or device): give a file's path")
+    try:
+        mode = os.stat(p).st_mode
+    except OSError:  # missing, unreadable, a name too long: the reader's own error says which
+        return p
+    if not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
+        raise InvalidInputError(f"`{name}`: {p} is not a regular file (a pipe or device, whose read may block): write it to a file and give that")
     return p
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 import tempfile
 from dataclasses import asdict
@@ -61,25 +62,36 @@ def _output_file(path: str, flag: str) -> None:
     if out.is_dir() or not out.parent.is_dir():
         raise InvalidInputError(f"`{flag}`: {path} must be a file in an existing folder")
     replaceable(out, flag)
-    try:  # a folder the run may not write in: found now, not after its seconds
-        with tempfile.TemporaryFile(dir=out.parent):
+    _writable_folder(out.parent, flag)
+
+
+def _writable_folder(folder: Path, flag: str) -> None:
+    """Refuse a folder the run may not write in: found now, not after its seconds (a file is
+    made there and removed, closed first as the atomic writes close theirs)."""
+    from ._validate import InvalidInputError
+
+    try:
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".ppf-meam-probe-"):
             pass
     except OSError as e:
-        raise InvalidInputError(f"`{flag}`: cannot write in {out.parent} ({e.strerror or e})") from None
+        raise InvalidInputError(f"`{flag}`: cannot write in {folder} ({e.strerror or e})") from None
 
 
 def _distinct_files(outputs: dict[str, str | None], inputs: dict[str, str | None]) -> None:
     """Refuse outputs that would replace one of the command's inputs, or each other."""
     from ._validate import InvalidInputError
 
-    seen = {Path(p).resolve(): flag for flag, p in inputs.items() if p and Path(p).is_file()}
+    seen = [(Path(p), flag) for flag, p in inputs.items() if p and Path(p).is_file()]
     for flag, p in outputs.items():
         if not p:
             continue
-        other = seen.get(Path(p).resolve())
+        out = Path(p)
+        # The same file by any name (a link, another path to it); an output not there yet is none.
+        other = next((f for q, f in seen if out.exists() and q.exists() and os.path.samefile(out, q)), None)
+        other = other or next((f for q, f in seen if q.resolve() == out.resolve()), None)
         if other:
             raise InvalidInputError(f"`{flag}`: {p} is the `{other}` file: the results would replace it; give another path")
-        seen[Path(p).resolve()] = flag
+        seen.append((out, flag))
 
 
 def _output_folder(path: str, flag: str) -> None:
@@ -90,6 +102,7 @@ def _output_folder(path: str, flag: str) -> None:
         Path(path).mkdir(parents=True, exist_ok=True)
     except OSError as e:  # a file in the way, a read-only parent
         raise InvalidInputError(f"`{flag}`: cannot make the folder {path}: {e.strerror or e}") from e
+    _writable_folder(Path(path), flag)
 
 
 def _part_arguments(p: argparse.ArgumentParser) -> None:
@@ -282,6 +295,7 @@ def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         return 0
     if args.command == "build":
         _output_file(args.out, "--out")  # before the build's seconds
+        _distinct_files({"--out": args.out}, {"--part": args.part})
     if args.command == "simulate":
         _output_folder(args.out, "--out")  # before the symmetry search and the renders
     if args.command in ("simulate", "build", "estimate"):

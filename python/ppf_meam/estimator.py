@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import functools
 import logging
-import math
 import re
 import threading
 import time
@@ -159,6 +158,13 @@ class Scene:
     def gray(self) -> np.ndarray:
         img = _eight_bit(self.image)
         return cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img
+
+
+def _alpha_bins(d_angle_deg: float) -> int:
+    """The alpha bins a model of ``d_angle_deg`` has, as the core counts them (in float32:
+    round(2 pi / d_angle), d_angle in radians)."""
+    f = np.float32
+    return int(np.floor(f(2 * np.pi) / (f(d_angle_deg) * (f(np.pi) / f(180.0))) + f(0.5)))
 
 
 def _eight_bit(img: np.ndarray) -> np.ndarray:
@@ -687,7 +693,7 @@ class SurfaceRefinement:
         }
         for name, (lo, hi) in ranges.items():
             in_range(getattr(self, name), name, lo, hi, owner="SurfaceRefinement")
-        if self.surface_match.suppress_duplicate_votes and math.floor(360.0 / self.surface_d_angle_deg + 0.5) > MAX_SUPPRESSED_ALPHA_BINS:
+        if self.surface_match.suppress_duplicate_votes and _alpha_bins(self.surface_d_angle_deg) > MAX_SUPPRESSED_ALPHA_BINS:
             # The core's duplicate-vote suppression keeps a bit per alpha bin: found only at the first estimate before.
             raise InvalidInputError(f"SurfaceRefinement `surface_d_angle_deg` must be at least {360 / (MAX_SUPPRESSED_ALPHA_BINS + 0.5):.3f} while `surface_match` suppresses"
                                     f" duplicate votes (at most {MAX_SUPPRESSED_ALPHA_BINS} alpha bins), got {self.surface_d_angle_deg!r}")
@@ -1640,6 +1646,8 @@ class PoseEstimator:
         t["boundary"] += (time.perf_counter() - t0) * 1e3
         if len(pts) < cfg.tangent_k:
             # Which it is, by the light where the cloud's points land (an all-white image was told "too dark").
+            if len(view.flat) == 0:
+                return nothing(pts, "no cloud point lands in the image: the calibration (T_cam_sensor) or K is off")
             level = _median_gray(gray, view.flat)
             why = ("too dark for the edge detector" if level < 0.3 else "over-exposed: saturated where the parts lie" if level > 0.95
                    else "the calibration off, or edges the detector does not find")

@@ -28,7 +28,7 @@ import trimesh
 
 from ._atomic import write_bytes_atomic
 from ._validate import InvalidInputError, as_intrinsics, as_path, as_pose, whole
-from .estimator import EdgeDetector, Estimate, EstimatorConfig, PoseEstimator, check_model_fits
+from .estimator import EdgeDetector, Estimate, EstimatorConfig, PoseEstimator, _eight_bit, check_model_fits
 from .mesh import describe_symmetries
 from .evaluation import SuccessRates, _rigid_stack, match_greedy, matched_pose_errors, mssd_matrix, score_poses, symmetry_transforms, vsd
 from .model import MAX_RESULTS, PPFModel
@@ -167,8 +167,9 @@ def draw_overlay(image: np.ndarray, mesh: trimesh.Trimesh, poses_camera: np.ndar
     pose with part of the model behind the camera, or projecting far outside the image, is not
     drawn)."""
     image = np.asarray(image)
-    if image.dtype != np.uint8 or not (image.ndim == 2 or (image.ndim == 3 and image.shape[2] == 3)) or 0 in image.shape:
-        raise InvalidInputError(f"`image` must be a gray or BGR uint8 image, got shape {image.shape} {image.dtype}")
+    if not (image.dtype == np.uint8 or np.issubdtype(image.dtype, np.floating)) or not (image.ndim == 2 or (image.ndim == 3 and image.shape[2] == 3)) or 0 in image.shape:
+        raise InvalidInputError(f"`image` must be a gray or BGR image (uint8, or float in [0, 1] as a Scene takes it), got shape {image.shape} {image.dtype}")
+    image = _eight_bit(image)
     poses = _rigid_stack(poses_camera, "poses_camera")
     K = as_intrinsics(K, "K")
     dist = np.asarray(dist, dtype=np.float64).ravel()
@@ -330,7 +331,7 @@ def evaluate_dataset(
     top_k = whole(top_k, "top_k", 1, MAX_RESULTS)
     if len(dataset) == 0:
         raise InvalidInputError(f"`dataset` {dataset.root} has no scenes")
-    lights = list(lights) if lights is not None else list(dataset.info.get("lights", []))
+    lights = list(lights) if lights is not None else list(dataset.info.get("lights", []))  # a mapping's keys: each once
     if len(set(lights)) != len(lights):  # each scene was counted once per mention
         raise InvalidInputError(f"`lights` names a light more than once: {lights}")
     mesh = dataset.part_mesh()
