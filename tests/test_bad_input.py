@@ -378,6 +378,13 @@ def test_a_cloud_too_sparse_for_normals_finds_nothing_rather_than_failing(small_
     assert "too far apart for surface normals" in result.empty_reason and result.to_json()["empty_reason"] == result.empty_reason
     # One that voted has no reason to give.
     assert est.estimate(_patch_scene()).empty_reason is None
+    # Nothing verified: said too (an empty result had no reason).
+    from ppf_meam.estimator import EstimatorConfig, PoseEstimator
+
+    model, mesh, _ = small_estimator
+    strict = EstimatorConfig(surface=None, match=pm.MatchConfig(instance_score_fraction=1.0, verify_distance=1e-6))
+    result = PoseEstimator(model, surface=mesh, num_threads=1, config=strict).estimate(_patch_scene())
+    assert len(result) == 0 and "no pose of the B2B-TL vote passed its verification" in result.empty_reason
 
 
 def test_an_image_without_edges_says_whether_it_is_dark_or_saturated(small_estimator):

@@ -1666,6 +1666,7 @@ class PoseEstimator:
         res = self.model.match(pts, tan, mcfg, num_threads=self.num_threads)
         for k, v in res.timings_ms.items():
             t[f"match.{k}"] = v
+        voted_none = len(res) == 0
         if surface is not None and len(res):
             t0 = time.perf_counter()
             scene_surface = self._scene_surface(scene, surface, normals)
@@ -1710,4 +1711,8 @@ class PoseEstimator:
         else:
             candidates = res.detections
         poses = res.poses
-        return Estimate(poses, np.einsum("ij,njk->nik", scene.T_cam_sensor, poses), res, t, edges, pts, candidates, added, brightness)
+        reason = None
+        if len(poses) == 0:  # said, as every other way to nothing is
+            reason = (f"no pose of the B2B-TL vote passed its verification ({len(pts)} boundary points voted)" if voted_none
+                      else "no pose was left after the second stage's refinement and checks")
+        return Estimate(poses, np.einsum("ij,njk->nik", scene.T_cam_sensor, poses), res, t, edges, pts, candidates, added, brightness, empty_reason=reason)
