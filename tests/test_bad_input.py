@@ -1040,3 +1040,33 @@ def test_an_input_path_the_system_cannot_take_is_refused_by_name():
     for read in (read_camera_file, read_cloud, read_image):
         with pytest.raises(InvalidInputError):  # a name too long for the system: was a raw OSError for two of them
             read("x" * 300 + ".json")
+
+
+def test_model_and_mesh_helpers_refuse_what_crashed_hung_or_was_ignored():
+    import trimesh
+
+    from ppf_meam.meam import build_meam_model, view_directions
+    from ppf_meam.mesh import even_surface_samples, find_symmetries
+
+    # 20,000 points as they are: 4 * 10^8 pairs, the process died (out of memory) building them.
+    pts = np.random.default_rng(0).random((20000, 3)).astype(np.float32) * 100
+    with pytest.raises(InvalidInputError, match=r"`points`: .*make 399980000 point pairs, more than the 250000000"):
+        pm.PPFModel.build(pts, np.tile(np.float32([0, 0, 1]), (20000, 1)), kind="surface", units="mm", sampling_fraction=0)
+    with pytest.raises(InvalidInputError, match="no finite extent"):
+        find_symmetries(trimesh.Trimesh([[1.0, 1, 1]] * 3, [[0, 1, 2]], process=False))  # minutes before
+    box = trimesh.creation.box((10, 20, 30))
+    for call, named in [
+        (lambda: view_directions(2.5), "`n`"), (lambda: view_directions(-1), "`n`"),
+        (lambda: crease_edges(box, spacing="0.1"), "`spacing`"), (lambda: crease_edges(box, spacing=True), "`spacing`"),
+        (lambda: crease_edges(box, spacing=1e-12), "below 1e-5 of the part's size"),
+        (lambda: crease_edges(box, spacing=1.0, include_boundary="no"), "include_boundary"),
+        (lambda: crease_edges(box, spacing=1.0, merge_digits=1000), "merge_digits"),
+        (lambda: crease_edges(trimesh.Trimesh([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 7]], process=False), spacing=1.0), "index no vertex"),
+        (lambda: even_surface_samples(box, -5, seed=0), "`count`"), (lambda: even_surface_samples(box, 10, seed=-1), "`seed`"),
+        (lambda: build_meam_model(box, params={}, progress=False), "`params` must be a MEAMParams"),
+        (lambda: build_meam_model(box, progress="no"), "`progress`"),
+        (lambda: pm.PPFModel.build(pts[:50], np.tile(np.float32([0, 0, 1]), (50, 1)), kind="surface", units="mm").match(pts[:50], np.tile(np.float32([0, 0, 1]), (50, 1)), config={}),
+         "`config` must be a MatchConfig"),
+    ]:
+        with pytest.raises(InvalidInputError, match=named):
+            call()

@@ -87,7 +87,7 @@ def test_bad_arguments_are_refused_by_name():
         find_symmetries("part.stl")  # type: ignore[arg-type]
     broken = mesh.copy()
     broken.vertices[0] = np.nan
-    with pytest.raises(InvalidInputError, match="NaN"):
+    with pytest.raises(InvalidInputError, match="non-finite vertices"):
         find_symmetries(broken)
 
 

@@ -1084,8 +1084,8 @@ class PoseEstimator:
             raise InvalidInputError(f"`config` must be an EstimatorConfig, got {type(config).__name__}")
         as_threads(num_threads)
         self.model = model
-        self.edges = edges or CannyEdges()
-        self.config = config or EstimatorConfig()
+        self.edges = CannyEdges() if edges is None else edges
+        self.config = EstimatorConfig() if config is None else config
         self.num_threads = num_threads
         # A pickle (multiprocessing, a process pool) remakes the estimator from these: the
         # same surface argument gives the same samples, bit for bit.

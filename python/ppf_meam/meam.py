@@ -79,6 +79,7 @@ class MEAMParams:
 
 def view_directions(n: int) -> np.ndarray:
     """(n, 3) unit vectors from the part towards the cameras, evenly over the sphere."""
+    n = whole(n, "n", 1, 100_000)  # 2.5 gave 3 rows, not spread evenly
     i = np.arange(n) + 0.5
     z = 1 - 2 * i / n
     r = np.sqrt(1 - z * z)
@@ -123,9 +124,11 @@ def seen_share(
     normals = as_directions(normals, "normals", len(points)).astype(np.float64)
     directions = as_points(directions, "directions")
     directions = as_directions(directions, "directions", len(directions)).astype(np.float64)
-    if isinstance(diameter, bool) or not isinstance(diameter, (int, float, np.floating)) or not np.isfinite(diameter) or diameter <= 0:
+    if not (is_number(diameter) and np.isfinite(diameter) and diameter > 0):  # numpy's int64 too
         raise InvalidInputError(f"`diameter` must be a positive length, got {diameter!r}")
-    params = params or MEAMParams()
+    params = MEAMParams() if params is None else params  # {} or 0 ran with the defaults
+    if not isinstance(params, MEAMParams):
+        raise InvalidInputError(f"`params` must be a MEAMParams, got {type(params).__name__}")
     scene = ray_scene(mesh.vertices, mesh.faces, np.zeros(len(mesh.faces)), num_threads)
     faced = np.zeros(len(points))
     shown = np.zeros(len(points))
@@ -163,9 +166,11 @@ def build_meam_model(
     points pooled, resampled and paired as one appearance model."""
     from tqdm import tqdm
 
-    params = params or MEAMParams()
+    params = MEAMParams() if params is None else params  # {} or 0 ran with the defaults
     if not isinstance(params, MEAMParams):
         raise InvalidInputError(f"`params` must be a MEAMParams, got {type(params).__name__}")
+    if progress is not None:
+        flag(progress, "progress")  # "no" turned the bar on
     checked_mesh(mesh, "mesh")
     merged = flag(merged, "merged")
     diagonal = float(np.linalg.norm(mesh.extents))

@@ -23,7 +23,7 @@ from typing import Any, Union
 import numpy as np
 import trimesh
 
-from ._validate import LENGTH_UNITS, InvalidInputError, as_path, in_range, length_unit, whole
+from ._validate import LENGTH_UNITS, InvalidInputError, as_path, flag, in_range, is_number, length_unit, whole
 
 __all__ = ["MESH_UNITS", "bop_symmetries", "crease_edge_segments", "crease_edges", "even_surface_samples", "describe_symmetries", "find_symmetries", "checked_mesh", "load_mesh", "open_border_length", "part_symmetries"]
 
@@ -39,6 +39,9 @@ def even_surface_samples(mesh: trimesh.Trimesh, count: int, *, seed: int) -> tup
     """``trimesh.sample.sample_surface_even`` (points, face index), without its warning when a
     mesh of thin faces yields fewer than ``count``: every caller here takes what it gets, and
     a CAD part would otherwise print it once per simulated scene."""
+    checked_mesh(mesh, "mesh")
+    whole(count, "count", 1, 10**7)
+    whole(seed, "seed", 0, 2**31 - 1)
     quiet = logging.getLogger("trimesh")
     level = quiet.level
     quiet.setLevel(logging.ERROR)
@@ -185,8 +188,8 @@ def checked_mesh(mesh: Any, name: str) -> trimesh.Trimesh:
         raise InvalidInputError(f"`{name}` must be a non-empty trimesh.Trimesh, got {type(mesh).__name__}{' without faces' if isinstance(mesh, trimesh.Trimesh) else ''}")
     if mesh.faces.min() < 0 or mesh.faces.max() >= len(mesh.vertices) or not np.isfinite(mesh.vertices).all():
         raise InvalidInputError(f"`{name}` has faces that index no vertex (of {len(mesh.vertices)}) or non-finite vertices")
-    if not np.linalg.norm(mesh.extents) > 0:
-        raise InvalidInputError(f"`{name}` has no extent (its vertices span {mesh.extents.tolist()})")
+    if not (0 < np.linalg.norm(mesh.extents) < np.inf):
+        raise InvalidInputError(f"`{name}` has no finite extent (its vertices span {mesh.extents.tolist()})")
     return mesh
 
 
@@ -271,12 +274,12 @@ def crease_edge_segments(
         If ``mesh`` is not a non-empty ``trimesh.Trimesh`` or
         ``min_angle_deg`` is out of range.
     """
-    if not isinstance(mesh, trimesh.Trimesh):
-        raise InvalidInputError(f"mesh must be a trimesh.Trimesh, got {type(mesh).__name__}")
-    if len(mesh.faces) == 0:
-        raise InvalidInputError("mesh has no faces")
-    if not (math.isfinite(min_angle_deg) and 0.0 <= min_angle_deg < 180.0):
-        raise InvalidInputError(f"min_angle_deg must be in [0, 180), got {min_angle_deg!r}")
+    checked_mesh(mesh, "mesh")  # a face index out of range was an IndexError, a negative one wrapped round
+    if not (is_number(min_angle_deg) and math.isfinite(min_angle_deg) and 0.0 <= min_angle_deg < 180.0):
+        raise InvalidInputError(f"`min_angle_deg` must be in [0, 180), got {min_angle_deg!r}")
+    flag(include_boundary, "include_boundary")
+    if merge_digits is not None:
+        whole(merge_digits, "merge_digits", 0, 15)
     try:
         m = _clean_copy(mesh, merge_digits)
     except ValueError as exc:
@@ -447,14 +450,14 @@ def crease_edges(
         a positive finite number, or ``min_angle_deg`` / ``max_turn_deg`` is
         out of range.
     """
-    try:
-        spacing_f = float(spacing)
-    except (TypeError, ValueError):
-        raise InvalidInputError(f"spacing must be a positive number, got {spacing!r}") from None
-    if not (math.isfinite(spacing_f) and spacing_f > 0.0):
-        raise InvalidInputError(f"spacing must be a positive finite number, got {spacing!r}")
-    if not (math.isfinite(max_turn_deg) and 0.0 <= max_turn_deg <= 180.0):
-        raise InvalidInputError(f"max_turn_deg must be in [0, 180], got {max_turn_deg!r}")
+    if not (is_number(spacing) and math.isfinite(spacing) and spacing > 0.0):  # "0.1" and True were taken
+        raise InvalidInputError(f"`spacing` must be a positive finite number, got {spacing!r}")
+    spacing_f = float(spacing)
+    if not (is_number(max_turn_deg) and math.isfinite(max_turn_deg) and 0.0 <= max_turn_deg <= 180.0):
+        raise InvalidInputError(f"`max_turn_deg` must be in [0, 180], got {max_turn_deg!r}")
+    extent = float(np.linalg.norm(checked_mesh(mesh, "mesh").extents))
+    if spacing_f < extent * 1e-5:  # 24 million points at 1e-5 of a box, 218 TiB asked for at 1e-12
+        raise InvalidInputError(f"`spacing` {spacing!r} is below 1e-5 of the part's size ({extent:g}): too many samples")
     vertices, edges = crease_edge_segments(
         mesh, min_angle_deg=min_angle_deg, include_boundary=include_boundary,
         merge_digits=merge_digits,
@@ -526,10 +529,10 @@ def find_symmetries(
     "symmetries_continuous": [{"axis": [3], "offset": [3]}]}``, each key only when it has any:
     an empty dict for a part with no symmetry.
     """
-    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
-        raise InvalidInputError(f"`mesh` must be a trimesh.Trimesh with faces, got {type(mesh).__name__}")
-    if not np.isfinite(mesh.vertices).all():
-        raise InvalidInputError("`mesh` has NaN or infinite vertices")
+    checked_mesh(mesh, "mesh")  # faces, vertices and an extent: all points in one place took minutes
+    if not (mesh.area > 0):
+        raise InvalidInputError("`mesh` has no area (its faces are all degenerate): no surface to turn")
+    whole(seed, "seed", 0, 2**31 - 1)
     for name, value, lo, hi in (("tolerance", tolerance, 1e-4, 0.2), ("share", share, 0.5, 1.0)):
         in_range(value, name, lo, hi)
     whole(max_order, "max_order", 2, 360)

@@ -398,7 +398,7 @@ class PPFModel:
         MatchResult
             Up to ``config.max_results`` detections, best first; empty when nothing is found.
         """
-        cfg = config or MatchConfig()
+        cfg = MatchConfig() if config is None else config  # {} ran with the defaults
         if not isinstance(cfg, MatchConfig):
             raise InvalidInputError(f"`config` must be a MatchConfig, got {type(cfg).__name__}")
         pts = as_points(points, "points")

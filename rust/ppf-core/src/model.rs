@@ -11,6 +11,9 @@ use rayon::prelude::*;
 use std::collections::HashMap;
 use std::f32::consts::TAU;
 
+/// The most hash table entries (point pairs) a model may hold: about 7 GB.
+pub const MAX_TABLE_ENTRIES: u64 = 250_000_000;
+
 /// Parameters a model is built with; they are stored in the model file.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ModelParams {
@@ -419,6 +422,22 @@ impl PpfModel {
                 (members, dirs)
             }
         };
+        // Every ordered pair of a view's points is an entry (about 30 bytes): refused before the
+        // allocation that would end the process (20,000 points given as they are took > 8 GB).
+        let pairs: u64 = members
+            .iter()
+            .map(|m| (m.len() as u64) * (m.len() as u64).saturating_sub(1))
+            .sum();
+        if pairs > MAX_TABLE_ENTRIES {
+            return Err(invalid(
+                "points",
+                format!(
+                    "{} model points (after sampling_fraction {}) make {pairs} point pairs, more than the {MAX_TABLE_ENTRIES} a model holds: sample them (e.g. sampling_fraction 0.04) or give fewer points",
+                    sel_points.len(),
+                    params.sampling_fraction
+                ),
+            ));
+        }
         let (quantizer, alpha_bins, frames, centre) =
             derived_parts(&params, diameter, &sel_points, &sel_dirs);
         let table = build_table(
