@@ -9,14 +9,14 @@ from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 
-from ._validate import InvalidInputError
+from ._validate import InvalidInputError, special_file
 
 
 def replaceable(path: Path, name: str) -> Path:
     """``path``, or InvalidInputError naming ``name`` where a device (/dev/null), a pipe or a
     link to one is there: the rename would put a regular file in its place. (A folder there
     makes the rename fail: IsADirectoryError.)"""
-    if path.exists() and not path.is_file() and not path.is_dir():
+    if special_file(path):
         raise InvalidInputError(f"`{name}`: {path} is not a regular file (a device or pipe: the write would replace it); give a file's path")
     return path
 

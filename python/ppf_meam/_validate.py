@@ -11,7 +11,7 @@ import numpy as np
 
 from ._core import InvalidInputError
 
-__all__ = ["InvalidInputError", "LENGTH_UNITS", "length_unit", "as_intrinsics", "as_points", "as_matrix", "as_pose", "as_rigid", "as_cloud", "positive", "fraction", "as_threads", "whole", "flag", "as_path", "as_input_file", "finite_rows", "in_range", "is_number", "check_levels", "check_gray"]
+__all__ = ["InvalidInputError", "LENGTH_UNITS", "length_unit", "as_intrinsics", "as_points", "as_matrix", "as_pose", "as_rigid", "as_cloud", "positive", "fraction", "as_threads", "whole", "flag", "as_path", "as_input_file", "special_file", "as_generator", "finite_rows", "in_range", "is_number", "check_levels", "check_gray"]
 
 
 #: The length units a model, mesh, scene or camera file may be in, and their size in mm.
@@ -176,17 +176,31 @@ def as_path(path: Any, name: str) -> Path:
     return Path(path)
 
 
+def special_file(path: Path) -> bool:
+    """Whether a pipe, device or socket (or a link to one) is at ``path``: neither a regular
+    file nor a folder. False where nothing can be found there (missing, unreadable, a name too
+    long): the reader's or writer's own error says which."""
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return False
+    return not (stat.S_ISREG(mode) or stat.S_ISDIR(mode))
+
+
 def as_input_file(path: Any, name: str) -> Path:
     """``as_path``, refusing a pipe, device or socket there (reading one blocks for ever, or
     reads /dev/zero until memory runs out); a missing file is left to the reader's own error."""
     p = as_path(path, name)
-    try:
-        mode = os.stat(p).st_mode
-    except OSError:  # missing, unreadable, a name too long: the reader's own error says which
-        return p
-    if not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
+    if special_file(p):
         raise InvalidInputError(f"`{name}`: {p} is not a regular file (a pipe or device, whose read may block): write it to a file and give that")
     return p
+
+
+def as_generator(rng: Any, name: str = "rng") -> np.random.Generator:
+    """``rng`` when it is a numpy Generator, or InvalidInputError naming ``name``."""
+    if not isinstance(rng, np.random.Generator):
+        raise InvalidInputError(f"`{name}` must be a numpy Generator (np.random.default_rng(seed)), got {type(rng).__name__}")
+    return rng
 
 
 def positive(v: Any, name: str) -> float:

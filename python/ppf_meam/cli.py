@@ -81,17 +81,22 @@ def _distinct_files(outputs: dict[str, str | None], inputs: dict[str, str | None
     """Refuse outputs that would replace one of the command's inputs, or each other."""
     from ._validate import InvalidInputError
 
-    seen = [(Path(p), flag) for flag, p in inputs.items() if p and Path(p).is_file()]
+    def identity(p: Path) -> object:
+        # The same file by any name (a link, a hard link, another path): its device and inode;
+        # an output not there yet, its resolved path.
+        try:
+            st = os.stat(p)
+            return (st.st_dev, st.st_ino)
+        except OSError:
+            return p.resolve()
+
+    seen = {identity(Path(p)): flag for flag, p in inputs.items() if p and Path(p).is_file()}
     for flag, p in outputs.items():
         if not p:
             continue
-        out = Path(p)
-        # The same file by any name (a link, another path to it); an output not there yet is none.
-        other = next((f for q, f in seen if out.exists() and q.exists() and os.path.samefile(out, q)), None)
-        other = other or next((f for q, f in seen if q.resolve() == out.resolve()), None)
-        if other:
+        other = seen.setdefault(identity(Path(p)), flag)
+        if other != flag:
             raise InvalidInputError(f"`{flag}`: {p} is the `{other}` file: the results would replace it; give another path")
-        seen.append((out, flag))
 
 
 def _output_folder(path: str, flag: str) -> None:

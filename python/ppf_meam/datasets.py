@@ -479,8 +479,9 @@ def load_range_scan(path: PathLike, *, units: Units = "m") -> np.ndarray:
                 raise ValueError(f"path: {source!r}: non-numeric vertex data ({exc})") from None
             vals = vals.reshape(el.count, nprop)
             vertices = vals[:, [ix, iy, iz]]
-            if not np.isfinite(vertices * scale).all():
-                raise ValueError(f"path: {source!r}: vertex {int(np.flatnonzero(~np.isfinite(vertices * scale).all(axis=1))[0])} is not finite (an empty cell has no vertex)")
+            finite = np.isfinite(vertices * scale).all(axis=1)
+            if not finite.all():
+                raise ValueError(f"path: {source!r}: vertex {int(np.flatnonzero(~finite)[0])} is not finite (an empty cell has no vertex)")
             pos += n_tok
         elif el is grid_el or el.has_list:
             try:

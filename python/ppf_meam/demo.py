@@ -57,6 +57,11 @@ def _match_to_truth(poses: np.ndarray, truths: np.ndarray, tol_deg: float, tol_t
     return errors
 
 
+def _check_report(report: object) -> None:
+    if not callable(report):
+        raise InvalidInputError(f"`report` must be a function taking a line of text, got {type(report).__name__}")
+
+
 def run_engine_demo(
     *, scenes: int = 3, instances: int = 3, seed: int = 0, num_threads: int | None = None, report: Callable[[str], None] = logger.info
 ) -> list[DemoRow]:
@@ -65,8 +70,7 @@ def run_engine_demo(
     Each line of the human-readable account goes to ``report`` (the log by default; the CLI
     prints it)."""
     scenes, instances = whole(scenes, "scenes", 1, 1000), whole(instances, "instances", 1, 100)
-    if not callable(report):
-        raise InvalidInputError(f"`report` must be a function taking a line of text, got {type(report).__name__}")
+    _check_report(report)
     mesh = l_bracket()
     d = float(np.linalg.norm(mesh.extents))
     rng = np.random.default_rng(whole(seed, "seed", 0, 2**63 - 1))
@@ -125,8 +129,7 @@ def run_bin_demo(
     from .parts import builtin_part
     from .simulation.dataset import simulate_dataset
 
-    if not callable(report):
-        raise InvalidInputError(f"`report` must be a function taking a line of text, got {type(report).__name__}")
+    _check_report(report)
     root = as_path(out, "out")
     mesh = builtin_part(part)
     t0 = time.perf_counter()

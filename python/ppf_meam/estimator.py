@@ -25,7 +25,7 @@ from ._validate import InvalidInputError, as_directions, as_intrinsics, as_matri
 from .meam import seen_share
 from .mesh import checked_mesh, even_surface_samples
 from .model import MAX_RESULTS, MAX_SUPPRESSED_ALPHA_BINS, MatchConfig, MatchResult, PPFModel
-from .pointcloud import MAX_TANGENT_K, dominant_planes, estimate_normals_organized, grid_edges, sample_edge_points, voxel_downsample
+from .pointcloud import MAX_TANGENT_K, dominant_planes, estimate_normals_organized, _grid_edges, sample_edge_points, voxel_downsample
 
 __all__ = ["RegionOfInterest", "Scene", "EdgeDetector", "CannyEdges", "CloudEdges", "boundary_points", "EstimatorConfig", "Estimate", "PoseEstimator", "check_model_fits"]
 
@@ -284,7 +284,7 @@ def _cloud_edge_map(scene: Scene, view: _CameraView, normals: np.ndarray, ce: Cl
     # The sensor's depth along its axis, as the MEAM renders take theirs; none without a normal.
     depth = np.where(finite_rows(normals), cloud[..., 2], np.float32(np.nan))
     crease_cos = float(np.cos(np.deg2rad(ce.crease_angle_deg)))
-    mask = grid_edges(cloud, normals.astype(np.float32, copy=False), depth, ce.jump_fraction * diameter, crease_cos, False, as_threads(num_threads))
+    mask = _grid_edges(cloud, normals.astype(np.float32, copy=False), depth, ce.jump_fraction * diameter, crease_cos, False, as_threads(num_threads))
     h, w = scene.image.shape[:2]
     out = np.zeros(h * w, np.uint8)
     out[view.flat[mask.reshape(-1)[view.cells]]] = 1

@@ -215,10 +215,10 @@ def organized_edges(points: np.ndarray, normals: np.ndarray, depth: np.ndarray, 
     off_unit = np.isfinite(length) & (np.abs(length - 1) > 1e-3)
     if off_unit.any():  # a zero normal turned every pixel into a crease
         raise InvalidInputError(f"`normals` must be unit vectors (or NaN for none): {int(off_unit.sum())} are not (e.g. of length {float(length[off_unit][0]):.3g})")
-    return grid_edges(arrays["points"], arrays["normals"], arrays["depth"], jump, crease_cos, flag(silhouettes, "silhouettes"), as_threads(num_threads))
+    return _grid_edges(arrays["points"], arrays["normals"], arrays["depth"], jump, crease_cos, flag(silhouettes, "silhouettes"), as_threads(num_threads))
 
 
-def grid_edges(points: np.ndarray, normals: np.ndarray, depth: np.ndarray, jump: float, crease_cos: float, silhouettes: bool, num_threads: int) -> np.ndarray:
+def _grid_edges(points: np.ndarray, normals: np.ndarray, depth: np.ndarray, jump: float, crease_cos: float, silhouettes: bool, num_threads: int) -> np.ndarray:
     """:func:`organized_edges` without its checks, for the package's own grids: float32
     points and normals (unit or NaN, as the renderer and :func:`estimate_normals_organized`
     give them) and depth, per estimate (the normals' check took 6 ms a 640 x 512 cloud)."""
@@ -329,8 +329,9 @@ def icp(
     src_d = as_directions(source_directions, "source_directions", src.shape[0])
     tgt = as_points(target, "target")
     for name, a in (("source", src), ("target", tgt)):
-        if np.abs(a).max() > MAX_ICP_COORDINATE:
-            raise InvalidInputError(f"`{name}` has points {float(np.abs(a).max()):g} from the origin, beyond the {MAX_ICP_COORDINATE:g} ICP works to (float32): move the points near the origin first")
+        reach = float(np.abs(a).max())
+        if reach > MAX_ICP_COORDINATE:
+            raise InvalidInputError(f"`{name}` has points {reach:g} from the origin, beyond the {MAX_ICP_COORDINATE:g} ICP works to (float32): move the points near the origin first")
     tgt_d = as_directions(target_directions, "target_directions", tgt.shape[0])
     init_m = np.eye(4) if init is None else as_pose(init, "init")
     whole(max_iterations, "max_iterations", 1, 100_000)

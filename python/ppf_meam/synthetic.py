@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ._validate import InvalidInputError, as_directions, as_points, fraction, in_range, is_number, positive, whole
+from ._validate import InvalidInputError, as_directions, as_generator, as_points, fraction, in_range, is_number, positive, whole
 
 __all__ = ["SyntheticScene", "random_pose", "make_oriented_scene"]
 
@@ -58,8 +58,7 @@ def make_oriented_scene(
     as_directions(directions, "directions", len(as_points(points, "points")))  # checked; used as given (float64 stays float64)
     pts = np.asarray(points, dtype=np.float64)
     dirs = np.asarray(directions, dtype=np.float64)
-    if not isinstance(rng, np.random.Generator):
-        raise InvalidInputError(f"`rng` must be a numpy Generator (np.random.default_rng(seed)), got {type(rng).__name__}")
+    as_generator(rng)
     diameter = positive(diameter, "diameter")
     whole(n_instances, "n_instances", 1, 1000)
     whole(occluders, "occluders", 0, len(pts))

@@ -279,6 +279,13 @@ def load_scene(folder: str | os.PathLike[str]) -> SceneRecord:
     )
 
 
+def _scene_folders(root: Path) -> list[Path]:
+    """``root``'s scene folders in index order: those named by their index (write_scene's);
+    others (a temporary one, a stray copy) are not scenes."""
+    folders = root / "scenes"
+    return sorted(p for p in folders.iterdir() if p.is_dir() and len(p.name) == 6 and p.name.isdigit()) if folders.is_dir() else []
+
+
 def bin_of(info: Mapping[str, Any]) -> Bin:
     """The bin a dataset's parts were dropped into, from its ``dataset.json`` contents (the
     default bin for datasets from before the bin was recorded, which were all made in it)."""
@@ -310,12 +317,9 @@ class SimDataset:
         lights, count = self.info.get("lights"), self.info.get("scenes")
         if not isinstance(lights, dict) or not lights or set(lights) - set(LIGHT_CONDITIONS):
             raise InvalidInputError(f"`root`: {info} must name its light conditions (\"lights\", a non-empty mapping of {sorted(LIGHT_CONDITIONS)}), got {lights!r:.200}")
-        folders = self.root / "scenes"
-        # Scene folders are named by their index (write_scene); others (a temporary one, a stray
-        # copy) are not scenes.
-        self._scenes = sorted(p for p in folders.iterdir() if p.is_dir() and len(p.name) == 6 and p.name.isdigit()) if folders.is_dir() else []
+        self._scenes = _scene_folders(self.root)
         if [p.name for p in self._scenes] != [f"{i:06d}" for i in range(count if isinstance(count, int) else -1)]:
-            raise InvalidInputError(f"`root`: {info} lists {count!r} scenes, {folders} holds {len(self._scenes)} scene folders"
+            raise InvalidInputError(f"`root`: {info} lists {count!r} scenes, {self.root / 'scenes'} holds {len(self._scenes)} scene folders"
                                     f" ({', '.join(p.name for p in self._scenes[:5])}{', ...' if len(self._scenes) > 5 else ''}): damaged, or mixed with another dataset")
 
     @property
@@ -380,9 +384,8 @@ def simulate_dataset(
     for i in tqdm(range(scenes), desc="simulating", unit="scene", disable=None if progress is None else not progress):
         sc = simulate_scene(part, parts_per_scene, rng=np.random.default_rng([seed, i]), lights=lights, material=material, rig=rig, bin=bin, num_threads=num_threads)
         write_scene(root, i, sc)
-    for old in (root / "scenes").iterdir():
-        if old.is_dir() and len(old.name) == 6 and old.name.isdigit() and int(old.name) >= scenes:
-            shutil.rmtree(old)
+    for old in _scene_folders(root)[scenes:]:
+        shutil.rmtree(old)
     write_dataset_info(
         root, part=part, part_name=part_name, n_scenes=scenes, seed=seed, lights=lights, n_parts=parts_per_scene, material=material, symmetries=symmetries, bin=bin
     )

@@ -19,7 +19,7 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from .. import _core
-from .._validate import InvalidInputError, is_number
+from .._validate import InvalidInputError, as_generator, is_number
 from ..mesh import even_surface_samples
 
 __all__ = ["Bin", "Pile", "PileError", "bin_sized", "drop_parts", "ray_scene", "BIN_INSTANCE"]
@@ -160,8 +160,7 @@ def drop_parts(
         # Once per mesh: a dataset piles the same mesh scene after scene.
         _warned_open.add(part)
         logger.warning("the part mesh is not watertight: contacts and visible fractions may be off where it has holes")
-    if not isinstance(rng, np.random.Generator):
-        raise InvalidInputError(f"`rng` must be a numpy Generator (np.random.default_rng(seed)), got {type(rng).__name__}")
+    as_generator(rng)
     if bin is not None and not isinstance(bin, Bin):
         raise InvalidInputError(f"`bin` must be a Bin or None, got {type(bin).__name__}")
     bin = bin or Bin()
