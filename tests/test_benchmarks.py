@@ -135,7 +135,7 @@ def test_whole_dled_estimate_timing_counts_the_network(cache):
     assert 0 < edges < total
 
 
-@pytest.mark.parametrize(("script", "args"), [("bench_simulator.py", ("--parts", "4", "--repeats", "1"))])
+@pytest.mark.parametrize(("script", "args"), [("bench_simulator.py", ("--parts", "4", "--repeats", "1")), ("bench_surface_model_build.py", ("--points", "2000", "--parts", "2"))])
 def test_small_benchmarks_run(script, args):
     assert run_bench(script, *args).strip()
 

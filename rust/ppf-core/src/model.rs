@@ -216,18 +216,87 @@ pub struct ViewSpec<'a> {
     pub directions: &'a [Vec3],
 }
 
-/// Diameter of a point set: the largest distance between two of its points.
+/// Diameter of a point set: the largest distance between two of its points, exactly the
+/// value comparing every pair gives. A few farthest-point sweeps give a lower bound; a point
+/// whose farthest possible partner (the far corner of the points' bounding box, or the far
+/// side of their bounding sphere) lies no farther than that bound is in no longer pair, so
+/// only the pairs among the rest are compared. A part's CAD vertices leave a few hundred of
+/// hundreds of thousands (every pair of 300,000 took about 30 s); points on a sphere leave all.
 pub fn diameter_of(points: &[Vec3]) -> f32 {
-    points
+    if points.len() < 2 {
+        return 0.0;
+    }
+    // The farthest point from `from`: on a tie the lower index, whatever the thread count.
+    let farthest = |from: Vec3| {
+        points
+            .par_iter()
+            .enumerate()
+            .map(|(i, &q)| (dist2(from, q), i))
+            .reduce(
+                || (0.0, usize::MAX),
+                |a, b| {
+                    if b.0 > a.0 || (b.0 == a.0 && b.1 < a.1) {
+                        b
+                    } else {
+                        a
+                    }
+                },
+            )
+    };
+    let (mut best, mut from) = (0.0f32, 0);
+    for _ in 0..4 {
+        let (d2, far) = farthest(points[from]);
+        if d2 <= best {
+            break;
+        }
+        (best, from) = (d2, far);
+    }
+    let lower = (best as f64).sqrt();
+    let (lo, hi) = points.iter().fold(
+        ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]),
+        |(mut lo, mut hi), p| {
+            for a in 0..3 {
+                lo[a] = lo[a].min(p[a] as f64);
+                hi[a] = hi[a].max(p[a] as f64);
+            }
+            (lo, hi)
+        },
+    );
+    let centre: [f64; 3] = std::array::from_fn(|a| 0.5 * (lo[a] + hi[a]));
+    let from_centre = |p: &Vec3| -> f64 {
+        (0..3)
+            .map(|a| (p[a] as f64 - centre[a]).powi(2))
+            .sum::<f64>()
+            .sqrt()
+    };
+    let radius = points.iter().map(from_centre).fold(0.0, f64::max);
+    // The bounds are computed in f64, the pairs' distances in f32: the margin keeps every
+    // pair whose rounded distance could still beat the bound's.
+    let margin = 1.0 + 1e-5;
+    let candidates: Vec<Vec3> = points
+        .iter()
+        .filter(|p| {
+            let corner = (0..3)
+                .map(|a| {
+                    let v = p[a] as f64;
+                    (v - lo[a]).max(hi[a] - v).powi(2)
+                })
+                .sum::<f64>()
+                .sqrt();
+            corner.min(from_centre(p) + radius) * margin > lower
+        })
+        .copied()
+        .collect();
+    candidates
         .par_iter()
         .enumerate()
         .map(|(i, &p)| {
-            points[i + 1..]
+            candidates[i + 1..]
                 .iter()
                 .map(|&q| dist2(p, q))
                 .fold(0.0f32, f32::max)
         })
-        .reduce(|| 0.0, f32::max)
+        .reduce(|| best, f32::max)
         .sqrt()
 }
 
@@ -649,4 +718,94 @@ fn build_table(
         points.len(),
     )
     .expect("table built consistently")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every pair compared: what `diameter_of` must equal, bit for bit.
+    fn diameter_of_every_pair(points: &[Vec3]) -> f32 {
+        let mut best = 0.0f32;
+        for (i, &p) in points.iter().enumerate() {
+            for &q in &points[i + 1..] {
+                best = best.max(dist2(p, q));
+            }
+        }
+        best.sqrt()
+    }
+
+    /// A small deterministic generator (the crate has no random-number dependency).
+    fn unit_numbers(seed: u64) -> impl FnMut() -> f32 {
+        let mut s = seed;
+        move || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 40) as f32 / (1u64 << 24) as f32
+        }
+    }
+
+    #[test]
+    fn the_diameter_is_that_of_every_pair_compared() {
+        let mut next = unit_numbers(7);
+        let mut sets: Vec<Vec<Vec3>> = Vec::new();
+        // A box's surface and inside, a sphere's surface (nothing pruned), a flat plate, a
+        // line, coincident points, two points, one far outlier, ties (a cube's corners).
+        sets.push(
+            (0..3000)
+                .map(|_| [80.0 * next(), 30.0 * next(), 12.0 * next()])
+                .collect(),
+        );
+        sets.push(
+            (0..2000)
+                .map(|_| {
+                    let (z, a) = (2.0 * next() - 1.0, std::f32::consts::TAU * next());
+                    let r = (1.0 - z * z).sqrt();
+                    [50.0 * r * a.cos(), 50.0 * r * a.sin(), 50.0 * z]
+                })
+                .collect(),
+        );
+        sets.push(
+            (0..2000)
+                .map(|_| [100.0 * next(), 40.0 * next(), 0.0])
+                .collect(),
+        );
+        sets.push((0..500).map(|i| [i as f32 * 0.1, 0.0, 0.0]).collect());
+        sets.push(vec![[1.0, 2.0, 3.0]; 50]);
+        sets.push(vec![[0.0, 0.0, 0.0], [3.0, 4.0, 0.0]]);
+        let mut outlier: Vec<Vec3> = (0..1000).map(|_| [next(), next(), next()]).collect();
+        outlier.push([-500.0, 20.0, 7.0]);
+        sets.push(outlier);
+        sets.push(
+            (0..8)
+                .map(|c| [(c & 1) as f32, ((c >> 1) & 1) as f32, ((c >> 2) & 1) as f32])
+                .collect(),
+        );
+        for (k, pts) in sets.iter().enumerate() {
+            assert_eq!(
+                diameter_of(pts).to_bits(),
+                diameter_of_every_pair(pts).to_bits(),
+                "set {k}"
+            );
+        }
+        assert_eq!(diameter_of(&[[1.0, 2.0, 3.0]]), 0.0);
+        assert_eq!(diameter_of(&[]), 0.0);
+    }
+
+    #[test]
+    fn the_diameter_is_the_same_whatever_the_thread_count() {
+        let mut next = unit_numbers(11);
+        let pts: Vec<Vec3> = (0..20_000)
+            .map(|_| [60.0 * next(), 60.0 * next(), 60.0 * next()])
+            .collect();
+        let with = |n| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(n)
+                .build()
+                .unwrap()
+                .install(|| diameter_of(&pts))
+        };
+        assert_eq!(with(1).to_bits(), with(3).to_bits());
+    }
 }
