@@ -59,10 +59,42 @@ def test_several_instances_are_found_and_threads_do_not_change_them(bracket_edge
     r1 = model.match(scene.points, scene.directions, num_threads=1)
     r2 = model.match(scene.points, scene.directions, num_threads=2)
     np.testing.assert_array_equal(r1.poses, r2.poses)
+    assert r1 == r2  # the same detections (their poses compared by value), whatever the timings
     for T in scene.poses:
         errs = [pose_error(det.pose, T) for det in r1]
         assert any(e[0] < 3.0 and e[1] < 0.02 * d for e in errs), errs
     assert set(r1.timings_ms) >= {"voting", "verification", "clustering", "refinement", "total"}
+
+
+def test_records_holding_arrays_compare_by_value_and_are_unhashable():
+    # `==` raised numpy's "truth value of an array is ambiguous" on every such record.
+    d = pm.Detection(np.eye(4), 0.5, 10, 12, 0, 0.9, 0.1, 3)
+    assert d == pm.Detection(np.eye(4), 0.5, 10, 12, 0, 0.9, 0.1, 3)  # NaN turn margins alike
+    moved = np.eye(4)
+    moved[0, 3] = 1.0
+    assert d != pm.Detection(moved, 0.5, 10, 12, 0, 0.9, 0.1, 3) and d != pm.Detection(np.eye(4), 0.6, 10, 12, 0, 0.9, 0.1, 3)
+    assert pm.MatchResult((d,), 5, 1, 100, {"total": 1.0}) == pm.MatchResult((d,), 5, 1, 100, {"total": 2.0})
+    assert pm.MatchResult((d,), 5, 1, 100, {}) != pm.MatchResult((), 5, 1, 100, {})
+    assert pm.ICPResult(np.eye(4), 1.0, 0.1, 4, True) == pm.ICPResult(np.eye(4), 1.0, 0.1, 4, True) != pm.ICPResult(moved, 1.0, 0.1, 4, True)
+    with pytest.raises(TypeError, match="unhashable type: 'Detection'"):
+        hash(d)
+    # Every public record with an array field compares so (a new one that forgets it fails here).
+    import dataclasses
+    import importlib
+    import pkgutil
+    import typing
+
+    checked = []
+    for info in pkgutil.walk_packages(pm.__path__, "ppf_meam."):
+        module = importlib.import_module(info.name)
+        for name in getattr(module, "__all__", ()):
+            cls = getattr(module, name)
+            if isinstance(cls, type) and dataclasses.is_dataclass(cls) and cls.__module__ == info.name:
+                hints = typing.get_type_hints(cls)
+                if any("ndarray" in str(hints[f.name]) for f in dataclasses.fields(cls)):
+                    checked.append(name)
+                    assert "equal_by_value" in cls.__eq__.__qualname__ and cls.__hash__ is None, name
+    assert {"RegionOfInterest", "Scene", "Estimate", "Detection", "ICPResult", "Camera", "SimulatedScene", "CalibrationFit"} <= set(checked), checked
 
 
 def test_model_build_is_independent_of_threads(bracket_edges):

@@ -982,3 +982,38 @@ def test_a_cloud_with_zeros_for_no_data_gives_the_poses_of_one_with_nan():
     a, b = pe.estimate(with_nan), pe.estimate(with_zeros)
     assert len(a) == 5 and np.array_equal(a.poses_sensor, b.poses_sensor)
     assert [d.score for d in a.match.detections] == [d.score for d in b.match.detections]
+
+
+def _small_scene(**kw) -> Scene:
+    """A 48 x 64 registered scene of a flat patch 500 mm away (no data at its top rows)."""
+    v, u = np.mgrid[0:48, 0:64].astype(np.float32)
+    z = np.full((48, 64), 500.0, np.float32)
+    cloud = np.stack([(u - 32) / 400 * z, (v - 24) / 400 * z, z], -1)
+    cloud[:4] = np.nan
+    K = np.array([[400.0, 0, 32], [0, 400.0, 24], [0, 0, 1]])
+    return Scene(**{"image": np.full((48, 64), 90, np.uint8), "cloud": cloud, "K": K, **kw})
+
+
+def test_scenes_regions_and_estimates_compare_by_value():
+    # Each `==` raised numpy's "truth value of an array is ambiguous".
+    roi = RegionOfInterest(np.eye(4), [100.0, 100.0, 600.0])
+    assert roi == RegionOfInterest(np.eye(4), [100, 100, 600]) and roi != RegionOfInterest(np.eye(4), [100.0, 100.0, 601.0])
+    assert roi != "box" and roi != RegionOfInterest(np.diag([-1.0, -1.0, 1.0, 1.0]), [100.0, 100.0, 600.0])
+    with pytest.raises(TypeError, match="unhashable"):
+        {roi}
+    scene = _small_scene(roi=roi)
+    assert scene == _small_scene(roi=RegionOfInterest(np.eye(4), [100.0, 100.0, 600.0]))  # its NaN points alike
+    assert scene != _small_scene() and scene != _small_scene(roi=roi, image=np.full((48, 64), 91, np.uint8))
+    moved = scene.cloud.copy()
+    moved[10, 10, 2] += 1.0
+    assert scene != _small_scene(roi=roi, cloud=moved)
+    from ppf_meam.estimator import Estimate
+    from ppf_meam.model import Detection, MatchResult
+
+    def estimate(timings, score=0.8):
+        poses = np.eye(4)[None]
+        match = MatchResult((Detection(poses[0], score, 10, 10, 0, 0.0, 0.0, 0),), 3, 1, 50, dict(timings))
+        return Estimate(poses, poses, match, dict(timings), np.zeros((48, 64), bool), np.zeros((0, 3), np.float32))
+
+    # Two runs of one scene differ only in how long they took: equal.
+    assert estimate({"total": 10.0}) == estimate({"total": 12.5}) and estimate({}) != estimate({}, score=0.7)

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from ._records import equal_by_value
 from ._validate import InvalidInputError, finite_rows, in_range, whole
 from .estimator import CannyEdges, EdgeDetector, Scene, _pixels, edge_map
 
@@ -426,6 +427,7 @@ def check_calibration(
     return _check(_landing(scene, _step_points(scene, jump_fraction), scene.T_cam_sensor), image, search_px, _principal_point(scene))
 
 
+@equal_by_value
 @dataclass(frozen=True)
 class CalibrationFit:
     """What :func:`fit_calibration` found.

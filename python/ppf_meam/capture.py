@@ -25,12 +25,14 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from ._records import equal_by_value
 from ._validate import InvalidInputError, as_input_file, as_intrinsics, as_rigid, length_unit
 from .estimator import RegionOfInterest, Scene
 
 __all__ = ["CameraFile", "read_camera_file", "read_image", "read_cloud", "load_capture"]
 
 
+@equal_by_value
 @dataclass(frozen=True)
 class CameraFile:
     """A camera file's contents: ``K``, ``dist``, ``T_cam_sensor``, ``units``, ``roi`` (or

@@ -21,6 +21,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from . import _core
+from ._records import equal_by_value
 from ._validate import InvalidInputError, as_directions, as_intrinsics, as_matrix, as_points, as_rigid, as_threads, check_gray, check_levels, finite_rows, fraction, in_range, is_number, length_unit, positive, whole
 from .meam import seen_share
 from .mesh import checked_mesh, even_surface_samples
@@ -32,6 +33,7 @@ __all__ = ["RegionOfInterest", "Scene", "EdgeDetector", "CannyEdges", "CloudEdge
 logger = logging.getLogger(__name__)
 
 
+@equal_by_value
 @dataclass(frozen=True)
 class RegionOfInterest:
     """A box in the sensor frame, e.g. the inside of the bin: only points in it are searched.
@@ -76,6 +78,7 @@ class RegionOfInterest:
         return inside
 
 
+@equal_by_value
 @dataclass(frozen=True)
 class Scene:
     """One capture: a 2D image, an organized 3D cloud and the calibration between them.
@@ -872,6 +875,7 @@ def _with_fields(defaults, settings: str, what: str):
         raise InvalidInputError(f"`{what}` settings: {e}") from None
 
 
+@equal_by_value
 @dataclass(frozen=True)
 class Estimate:
     """Ranked poses of one scene and how they came about.
@@ -886,12 +890,15 @@ class Estimate:
     ``CloudEdges.dark_below`` is weighed against (None when not measured). ``empty_reason``:
     why the estimate stopped before voting, with no pose (no cloud point in the region of
     interest, too few boundary points, no surface for normals); None when it voted (an empty
-    result then means no pose scored enough)."""
+    result then means no pose scored enough).
+
+    Two estimates are equal (``==``) when they hold the same poses, match, edges, points and
+    findings, whatever their ``timings_ms``: the same scene estimated twice gives equal ones."""
 
     poses_sensor: np.ndarray = field(repr=False)
     poses_camera: np.ndarray = field(repr=False)
     match: MatchResult
-    timings_ms: dict[str, float]
+    timings_ms: dict[str, float] = field(compare=False)  # how long it took, not what it found
     edges: np.ndarray = field(repr=False)
     boundary: np.ndarray = field(repr=False)
     candidates: tuple = field(default=(), repr=False)

@@ -18,6 +18,7 @@ import numpy as np
 
 from . import _core
 from ._atomic import replaceable
+from ._records import equal_by_value
 from ._validate import LENGTH_UNITS, InvalidInputError, as_directions, as_input_file, as_path, as_points, as_pose, as_threads, flag, fraction, in_range, length_unit, positive, whole
 from ._version import __version__
 
@@ -156,6 +157,7 @@ class MatchConfig:
         return cls(**{"ref_fraction": 0.2, "referred_fraction": 0.2, "verify_distance": 0.03, **changes})
 
 
+@equal_by_value
 @dataclass(frozen=True)
 class Detection:
     """One found instance.
@@ -210,13 +212,14 @@ class Detection:
 
 @dataclass(frozen=True)
 class MatchResult:
-    """Detections best first (possibly none), plus what the search saw and how long it took."""
+    """Detections best first (possibly none), plus what the search saw and how long it took
+    (``timings_ms``, which ``==`` leaves out: the same match run twice gives equal results)."""
 
     detections: tuple[Detection, ...]
     candidates: int
     clusters: int
     scene_points_voting: int
-    timings_ms: dict[str, float]
+    timings_ms: dict[str, float] = field(compare=False)
 
     def __len__(self) -> int:
         return len(self.detections)

@@ -13,6 +13,7 @@ from typing import Literal
 import numpy as np
 
 from . import _core
+from ._records import equal_by_value
 from ._validate import (
     InvalidInputError,
     as_cloud,
@@ -225,6 +226,7 @@ def _grid_edges(points: np.ndarray, normals: np.ndarray, depth: np.ndarray, jump
     return _core.organized_edges(points, normals, depth, jump, crease_cos, silhouettes, num_threads)
 
 
+@equal_by_value
 @dataclass(frozen=True)
 class ICPResult:
     """Outcome of :func:`icp`.

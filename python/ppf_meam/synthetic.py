@@ -9,11 +9,13 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from ._records import equal_by_value
 from ._validate import InvalidInputError, as_directions, as_generator, as_points, fraction, in_range, is_number, positive, whole
 
 __all__ = ["SyntheticScene", "random_pose", "make_oriented_scene"]
 
 
+@equal_by_value
 @dataclass(frozen=True)
 class SyntheticScene:
     """Scene points with directions, and the ground-truth model -> scene pose per instance."""

@@ -12,6 +12,7 @@ from functools import cached_property
 import cv2
 import numpy as np
 
+from .._records import equal_by_value
 from .._validate import InvalidInputError
 
 __all__ = ["Camera", "look_at"]
@@ -33,6 +34,7 @@ def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0.0,
     return T
 
 
+@equal_by_value
 @dataclass(frozen=True)
 class Camera:
     """Intrinsics ``K`` (3x3), distortion (k1, k2, p1, p2, k3), image size, and pose.

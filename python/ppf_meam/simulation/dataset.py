@@ -39,6 +39,7 @@ import numpy as np
 import trimesh
 
 from .._atomic import write_bytes_atomic
+from .._records import equal_by_value
 from .._validate import InvalidInputError, as_intrinsics, as_matrix, as_path, as_rigid, as_threads, is_number, whole
 from ..parts import BUILTIN_SYMMETRIES
 from ..estimator import RegionOfInterest, Scene
@@ -156,6 +157,7 @@ def write_dataset_info(
     write_bytes_atomic(root / "dataset.json", json.dumps(info, indent=1).encode())
 
 
+@equal_by_value
 @dataclass(frozen=True)
 class SceneRecord:
     """One scene read back. Images by light condition; poses model -> sensor / camera."""

@@ -19,6 +19,7 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from .. import _core
+from .._records import equal_by_value
 from .._validate import InvalidInputError, as_generator, is_number
 from ..mesh import even_surface_samples
 
@@ -85,6 +86,7 @@ def bin_sized(text: str) -> Bin:
         raise ValueError(f"{e} (from {text!r})") from None
 
 
+@equal_by_value
 @dataclass(frozen=True)
 class Pile:
     """A bin with parts in it: ``poses[i]`` is T_world_model of instance i."""

@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 
 from .. import _core
+from .._records import equal_by_value
 from .._validate import InvalidInputError, is_number
 from .camera import Camera
 
@@ -83,6 +84,7 @@ class ImagingParams:
     read_noise_electrons: float = 8.0
 
 
+@equal_by_value
 @dataclass(frozen=True)
 class Geometry:
     """Per-pixel first hits of a camera's rays.
@@ -146,6 +148,7 @@ def render_geometry(scene, camera: Camera, *, num_threads: int = 0) -> Geometry:
     )
 
 
+@equal_by_value
 @dataclass(frozen=True)
 class LightTerms:
     """Radiance each light adds per knob unit at every pixel (shadows included), and the

@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import trimesh
 
+from .._records import equal_by_value
 from .._validate import InvalidInputError, as_threads
 from ..mesh import even_surface_samples
 from .camera import Camera, look_at
@@ -43,6 +44,7 @@ def default_rig(*, height: float = 1000.0, camera_offset: float = 60.0) -> Rig:
     return Rig(sensor, camera)
 
 
+@equal_by_value
 @dataclass(frozen=True)
 class SimulatedScene:
     """Everything one scene produces. Poses map model -> sensor and model -> camera."""
