@@ -1017,3 +1017,20 @@ def test_scenes_regions_and_estimates_compare_by_value():
 
     # Two runs of one scene differ only in how long they took: equal.
     assert estimate({"total": 10.0}) == estimate({"total": 12.5}) and estimate({}) != estimate({}, score=0.7)
+
+
+def test_a_region_of_interest_too_large_for_its_arithmetic_is_refused():
+    # Half extents of 1e300 became infinite in float32: every point inside, as no region at all.
+    for half in ([1e300, 1.0, 1.0], [100.0, 100.0, 1e12], [1.0, 0.0, 1.0]):
+        with pytest.raises(InvalidInputError, match="`half_extents` must be 3 positive lengths of at most 1e\\+09"):
+            RegionOfInterest(np.eye(4), half)
+    with pytest.raises(InvalidInputError, match="`half_extents` holds NaN or inf"):
+        RegionOfInterest(np.eye(4), [1.0, np.inf, 1.0])
+    far = np.eye(4)
+    far[2, 3] = 1e300
+    with pytest.raises(InvalidInputError, match="`T_sensor_roi` places the box's centre"):
+        RegionOfInterest(far, [1.0, 1.0, 1.0])
+    # A box a kilometre deep in micrometres (as large as any unit's bin) still sorts points.
+    wide = RegionOfInterest(np.eye(4), [1e9, 1e9, 1e9])
+    assert wide.contains(np.array([[0.0, 0.0, 9e8], [0.0, 0.0, 2e9]])).tolist() == [True, False]
+    assert RegionOfInterest(np.eye(4), [195.0, 145.0, 1e6]).contains(np.array([[0.0, 0.0, 5e5], [200.0, 0.0, 0.0]])).tolist() == [True, False]

@@ -28,9 +28,14 @@ from .mesh import checked_mesh, even_surface_samples
 from .model import MAX_RESULTS, MAX_SUPPRESSED_ALPHA_BINS, MatchConfig, MatchResult, PPFModel
 from .pointcloud import MAX_TANGENT_K, dominant_planes, estimate_normals_organized, _grid_edges, sample_edge_points, voxel_downsample
 
-__all__ = ["RegionOfInterest", "Scene", "EdgeDetector", "CannyEdges", "CloudEdges", "boundary_points", "EstimatorConfig", "Estimate", "PoseEstimator", "check_model_fits"]
+__all__ = ["MAX_REGION_EXTENT", "RegionOfInterest", "Scene", "EdgeDetector", "CannyEdges", "CloudEdges", "boundary_points", "EstimatorConfig", "Estimate", "PoseEstimator", "check_model_fits"]
 
 logger = logging.getLogger(__name__)
+
+#: The largest half extent, and distance of its centre from the sensor, a region of interest
+#: may have, in any of the scene's units: a kilometre in micrometres (the smallest). A box of
+#: 1e300 held every point (float32's arithmetic makes it infinite) and searched as no region.
+MAX_REGION_EXTENT = 1e9
 
 
 @equal_by_value
@@ -39,7 +44,8 @@ class RegionOfInterest:
     """A box in the sensor frame, e.g. the inside of the bin: only points in it are searched.
 
     ``T_sensor_roi`` (4x4) places the box's centre and axes in the sensor frame;
-    ``half_extents`` (3,) are its half sizes along those axes, in the scene's units. Set it a
+    ``half_extents`` (3,) are its half sizes along those axes, in the scene's units, each in
+    (0, ``MAX_REGION_EXTENT`` = 1e9] (the centre within 1e9 of the sensor too). Set it a
     few millimetres inside the bin's walls and above its floor so that they drop out."""
 
     T_sensor_roi: np.ndarray = field(repr=False)
@@ -48,8 +54,10 @@ class RegionOfInterest:
     def __post_init__(self) -> None:
         T = as_rigid(self.T_sensor_roi, "T_sensor_roi")
         h = as_matrix(self.half_extents, "half_extents", (3,))
-        if not (h > 0).all():
-            raise InvalidInputError(f"`half_extents` must be 3 positive lengths, got {self.half_extents!r}")
+        if not ((h > 0) & (h <= MAX_REGION_EXTENT)).all():
+            raise InvalidInputError(f"`half_extents` must be 3 positive lengths of at most {MAX_REGION_EXTENT:.0e} (scene units), got {self.half_extents!r}")
+        if np.abs(T[:3, 3]).max() > MAX_REGION_EXTENT:
+            raise InvalidInputError(f"`T_sensor_roi` places the box's centre at {T[:3, 3].tolist()}: more than {MAX_REGION_EXTENT:.0e} (scene units) from the sensor")
         object.__setattr__(self, "T_sensor_roi", T)
         object.__setattr__(self, "half_extents", h)
 
