@@ -1034,3 +1034,17 @@ def test_a_region_of_interest_too_large_for_its_arithmetic_is_refused():
     wide = RegionOfInterest(np.eye(4), [1e9, 1e9, 1e9])
     assert wide.contains(np.array([[0.0, 0.0, 9e8], [0.0, 0.0, 2e9]])).tolist() == [True, False]
     assert RegionOfInterest(np.eye(4), [195.0, 145.0, 1e6]).contains(np.array([[0.0, 0.0, 5e5], [200.0, 0.0, 0.0]])).tolist() == [True, False]
+
+
+def test_an_estimate_with_numbers_that_are_not_finite_gives_strict_json():
+    import json
+
+    from ppf_meam.estimator import Estimate
+    from ppf_meam.model import Detection, MatchResult
+
+    poses = np.eye(4)[None]
+    match = MatchResult((Detection(poses[0], float("nan"), 10, 10, 0, 0.0, 0.0, 0, turn_margin=float("inf")),), 3, 1, 50, {})
+    hand_built = Estimate(poses, poses, match, {"total": float("nan"), "edges": 2.0}, np.zeros((4, 4), bool), np.zeros((0, 3), np.float32), brightness=float("nan"))
+    out = json.loads(json.dumps(hand_built.to_json(), allow_nan=False))  # NaN in the dict: "Out of range float values are not JSON compliant"
+    assert out["poses"][0]["score"] is None and out["poses"][0]["turn_margin"] is None and out["poses"][0]["turn_confidence"] is None
+    assert out["timings_ms"] == {"total": None, "edges": 2.0} and out["brightness"] is None and out["poses"][0]["T_sensor_model"] == np.eye(4).tolist()

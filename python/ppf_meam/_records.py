@@ -8,7 +8,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-__all__ = ["equal_by_value"]
+__all__ = ["equal_by_value", "finite_or_null"]
 
 _Record = TypeVar("_Record", bound=type)
 
@@ -50,3 +50,14 @@ def equal_by_value(cls: _Record) -> _Record:
     setattr(cls, "__eq__", __eq__)
     setattr(cls, "__hash__", None)
     return cls
+
+
+def finite_or_null(x: Any) -> Any:
+    """``x`` (JSON-like) with every number that is not finite as None: strict JSON has no NaN."""
+    if isinstance(x, float):
+        return x if np.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: finite_or_null(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [finite_or_null(v) for v in x]
+    return x

@@ -21,7 +21,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from . import _core
-from ._records import equal_by_value
+from ._records import equal_by_value, finite_or_null
 from ._validate import InvalidInputError, as_directions, as_intrinsics, as_matrix, as_points, as_rigid, as_threads, check_gray, check_levels, finite_rows, fraction, in_range, is_number, length_unit, positive, whole
 from .meam import seen_share
 from .mesh import checked_mesh, even_surface_samples
@@ -926,23 +926,20 @@ class Estimate:
         """The poses, best first, and the figures a cell's log wants, as plain JSON types:
         per pose its rank, score, turn confidence and margin (NaN: null), view, votes and the
         4x4 poses model -> sensor and model -> camera; the timings, brightness, whether the
-        cloud's edges were added, and why there is no pose where it stopped early."""
-
-        def number(x: float) -> float | None:
-            return float(x) if np.isfinite(x) else None
-
+        cloud's edges were added, and why there is no pose where it stopped early. Strict JSON:
+        a number that is not finite (a turn margin without the second stage) is None (null)."""
         poses = [
             {
-                "rank": i + 1, "score": float(d.score), "turn_confidence": number(d.turn_confidence), "turn_margin": number(d.turn_margin),
+                "rank": i + 1, "score": float(d.score), "turn_confidence": float(d.turn_confidence), "turn_margin": float(d.turn_margin),
                 "view": int(d.view), "votes": int(d.votes), "T_sensor_model": T_s.tolist(), "T_cam_model": T_c.tolist(),
             }
             for i, (d, T_s, T_c) in enumerate(zip(self.match.detections, self.poses_sensor, self.poses_camera))
         ]
-        return {
+        return finite_or_null({
             "poses": poses, "timings_ms": {k: round(float(v), 3) for k, v in self.timings_ms.items()},
             "brightness": None if self.brightness is None else float(self.brightness), "cloud_edges_added": bool(self.cloud_edges_added),
             "empty_reason": self.empty_reason,
-        }
+        })
 
 
 def _check_cloud_size(scene: Scene, diameter: float) -> None:

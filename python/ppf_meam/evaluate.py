@@ -20,13 +20,13 @@ import os
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any
 
 import cv2
 import numpy as np
 import trimesh
 
 from ._atomic import write_bytes_atomic
+from ._records import finite_or_null
 from ._validate import InvalidInputError, as_intrinsics, as_path, as_pose, whole
 from .estimator import EdgeDetector, Estimate, EstimatorConfig, PoseEstimator, _eight_bit, check_model_fits
 from .mesh import describe_symmetries
@@ -380,17 +380,6 @@ def evaluate_dataset(
     return EvaluationReport(part or str(dataset.info.get("part", "part")), model.diameter, top_k, tuple(results), judged_with)
 
 
-def _finite_or_null(x: Any) -> Any:
-    """``x`` (JSON-like) with every number that is not finite as None (JSON has no NaN)."""
-    if isinstance(x, float):
-        return x if np.isfinite(x) else None
-    if isinstance(x, dict):
-        return {k: _finite_or_null(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_finite_or_null(v) for v in x]
-    return x
-
-
 def write_report(reports: Sequence[EvaluationReport], out: str | os.PathLike[str]) -> dict[str, Path]:
     """``results.json``, ``results.md`` and ``summary.png`` in ``out`` (each written atomically).
     ``results.json`` is strict JSON: a number that is not finite is written as null."""
@@ -402,7 +391,7 @@ def write_report(reports: Sequence[EvaluationReport], out: str | os.PathLike[str
     except (FileExistsError, NotADirectoryError):
         raise InvalidInputError(f"`out`: {root} must be a folder (a file is in the way)") from None
     paths = {"json": root / "results.json", "markdown": root / "results.md", "plot": root / "summary.png"}
-    write_bytes_atomic(paths["json"], json.dumps(_finite_or_null([r.to_json() for r in reports]), indent=1, allow_nan=False).encode())
+    write_bytes_atomic(paths["json"], json.dumps(finite_or_null([r.to_json() for r in reports]), indent=1, allow_nan=False).encode())
     write_bytes_atomic(paths["markdown"], "\n".join(r.to_markdown() for r in reports).encode())
     write_bytes_atomic(paths["plot"], cv2.imencode(".png", summary_plot(reports))[1].tobytes())
     return paths
