@@ -9,6 +9,7 @@ import pytest
 import trimesh
 from scipy.spatial import cKDTree
 
+from ppf_meam import InvalidInputError
 from ppf_meam.parts import (
     BUILTIN_SYMMETRIES,
     BUILTIN_PARTS,
@@ -286,6 +287,58 @@ def test_drilled_block_creases_are_box_edges_and_hole_rims():
 def test_drilled_block_bad_input(kw, name):
     with pytest.raises(ValueError, match=name):
         drilled_block(**kw)
+
+
+@pytest.mark.parametrize(
+    "factory, kw, says",
+    [
+        # Each gave an open mesh, an AssertionError, trimesh's "Height must be nonzero!" or a
+        # part whose feature vanished, or a plain ValueError.
+        (l_bracket, {"width": 1e-9}, r"`width` must be a length in \[0.01, 100000\] mm, got 1e-09"),
+        (l_bracket, {"thickness": 1e-9}, r"`thickness` must be a length in \[0.01, 100000\] mm"),
+        (l_bracket, {"long_arm": 1e300}, r"`long_arm` must be a length in \[0.01, 100000\] mm"),
+        (l_bracket, {"width": float("nan")}, r"`width` must be a length"),
+        (l_bracket, {"long_arm": 20.000001}, r"`long_arm` - `width` \(1e-06 mm\) must be at least 0.05 mm, 1/1000 of `short_arm`"),
+        (l_bracket, {"long_arm": 50_000.0}, r"`thickness` \(12 mm\) must be at least 50 mm, 1/1000 of `long_arm`"),
+        (ridged_plate, {"ridge_height": 0.001}, r"`ridge_height` must be a length in \[0.01, 100000\] mm"),
+        (ridged_plate, {"length": 90_000.0, "width": 60_000.0}, r"`ridge_width` \(3 mm\) must be at least 90 mm, 1/1000 of `length`.*vanishes"),
+        (pipe_tee, {"main_length": 1e15}, r"`main_length` must be a length in \[0.01, 100000\] mm"),
+        (pipe_tee, {"main_length": 70_000.0}, r"`wall_thickness` \(3 mm\) must be at least 70 mm"),
+        (pipe_tee, {"wall_thickness": 1e-9}, r"`wall_thickness` must be a length in \[0.01, 100000\] mm"),
+        (pipe_tee, {"wall_thickness": 7.99}, r"the branch's bore \(`branch_diameter` - 2 `wall_thickness`\) \(0.02 mm\) must be at least 0.07 mm"),
+        (pipe_tee, {"branch_length": 12.001}, r"the branch above the main pipe .* must be at least 0.07 mm"),
+        (drilled_block, {"length": 1e15}, r"`length` must be a length in \[0.01, 100000\] mm"),
+        (drilled_block, {"height": 1e-9}, r"`height` must be a length"),
+        (drilled_block, {"holes": [(0.0, 0.0, 100.0)]}, r"`holes\[0\]` .* leaves -35 mm to the block's side"),  # a hole wider than the block
+        (drilled_block, {"holes": [(0.0, 0.0, 0.01)], "length": 20_000.0}, r"`holes\[0\]`'s diameter \(0.01 mm\) must be at least 20 mm"),
+        (drilled_block, {"holes": [(0.0, 0.0, 1e-300)]}, r"`holes\[0\]`'s diameter"),
+    ],
+)
+def test_extreme_sizes_are_refused_up_front_naming_the_size_and_its_range(factory, kw, says):
+    with pytest.raises(InvalidInputError, match=says):
+        factory(**kw)
+
+
+def test_realistic_extremes_still_make_watertight_parts():
+    for mesh in (l_bracket(long_arm=2000.0, short_arm=1500.0, width=300.0, thickness=2.0), ridged_plate(length=0.5, width=0.4, thickness=0.05, ridge_width=0.03, ridge_height=0.01),
+                 pipe_tee(main_diameter=1000.0, main_length=20_000.0, branch_diameter=600.0, branch_length=800.0, wall_thickness=20.0),
+                 drilled_block(length=5000.0, width=3000.0, height=100.0, holes=[(0.0, 0.0, 10.0)]), drilled_block(length=1e5, width=1e5, height=100.0, holes=())):
+        assert mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0
+
+
+def test_a_mesh_that_comes_out_open_is_refused_with_its_sizes(monkeypatch):
+    import ppf_meam.parts as parts
+
+    def open_box(*args, **kwargs):
+        box = trimesh.creation.box()
+        return trimesh.Trimesh(box.vertices, box.faces[:-1], process=False)
+
+    monkeypatch.setattr(parts, "_box_lattice_solid", open_box)
+    with pytest.raises(InvalidInputError, match=r"ridged_plate: the sizes length=70.0 make no watertight mesh"):
+        ridged_plate(length=70.0)
+    monkeypatch.setattr(parts, "_rect_partition_with_holes", lambda *a, **k: (_ for _ in ()).throw(AssertionError("a flipped triangle")))
+    with pytest.raises(InvalidInputError, match=r"drilled_block: the sizes its defaults make no watertight mesh \(a flipped triangle\)"):
+        drilled_block()
 
 
 @pytest.mark.parametrize("name", sorted(BUILTIN_SYMMETRIES))

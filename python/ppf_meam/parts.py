@@ -10,15 +10,22 @@ faceted finely enough (cylinders of :func:`pipe_tee` with ``segments >= 32``, i.
 ``segments >= 16``) that only the part's real crease edges (the edges that
 :func:`ppf_meam.mesh.crease_edges` samples) exceed a 30 deg dihedral angle.
 
+Every length is in [``MIN_LENGTH``, ``MAX_LENGTH``] = [0.01, 1e5] mm and every feature (an
+arm's width, a ridge, a wall, a hole) at least 1/``MAX_SIZE_RATIO`` = 1/1000 of the part's
+largest size; sizes outside them, or that make no watertight mesh, raise InvalidInputError
+naming them.
+
 :data:`BUILTIN_PARTS` maps a name to a constructor with default sizes;
 :func:`builtin_part` builds one by name.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 import numbers
 from collections.abc import Callable, Sequence
+from typing import ParamSpec
 
 import numpy as np
 import trimesh
@@ -26,6 +33,9 @@ import trimesh
 from ._validate import InvalidInputError
 
 __all__ = [
+    "MAX_LENGTH",
+    "MAX_SIZE_RATIO",
+    "MIN_LENGTH",
     "BUILTIN_SYMMETRIES",
     "BUILTIN_PARTS",
     "builtin_part",
@@ -38,22 +48,65 @@ __all__ = [
 #: Thinnest wall (mm) :func:`drilled_block` accepts between a hole and a face or another hole.
 _MIN_WALL = 0.5
 
+#: The sizes a part's lengths may take, in mm: from 10 um (thinner, trimesh's tolerances merge a
+#: wall's two sides: a pipe tee's wall of 1e-9 mm gave an open mesh) to 100 m.
+MIN_LENGTH, MAX_LENGTH = 0.01, 1e5
+#: The most a part's largest size may be of its smallest feature (an arm's width, a ridge, a
+#: wall, a hole): a feature under a thousandth of the part is below a bin sensor's resolution,
+#: and far beyond it the mesh's arithmetic loses it (a block 1e15 mm long with holes of 4 mm
+#: came out open, with a negative volume).
+MAX_SIZE_RATIO = 1000.0
+
 
 # --------------------------------------------------------------------------- validation
 
 
 def _length(func: str, name: str, value: object) -> float:
-    """``value`` as a positive finite float, or ValueError naming ``name``."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(float(value)) or float(value) <= 0.0:
-        raise ValueError(f"{func}: `{name}` must be a positive finite length in mm, got {value!r}")
+    """``value`` as a float length in [MIN_LENGTH, MAX_LENGTH] mm, or InvalidInputError naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not MIN_LENGTH <= float(value) <= MAX_LENGTH:
+        raise InvalidInputError(f"{func}: `{name}` must be a length in [{MIN_LENGTH:g}, {MAX_LENGTH:g}] mm, got {value!r}")
     return float(value)
+
+
+def _in_proportion(func: str, sizes: dict[str, float]) -> None:
+    """Refuse a part whose smallest feature (of ``sizes``, name -> mm) is under
+    1 / MAX_SIZE_RATIO of its largest size, or under MIN_LENGTH, naming both."""
+    largest, smallest = max(sizes, key=sizes.__getitem__), min(sizes, key=sizes.__getitem__)
+    low = max(MIN_LENGTH, sizes[largest] / MAX_SIZE_RATIO)
+    if sizes[smallest] < low:
+        raise InvalidInputError(f"{func}: {smallest} ({sizes[smallest]:g} mm) must be at least {low:g} mm, 1/{MAX_SIZE_RATIO:g} of {largest} "
+                                f"({sizes[largest]:g} mm) and {MIN_LENGTH:g} mm at the least: a feature that small vanishes from the part")
 
 
 def _segments(func: str, value: object, minimum: int) -> int:
     """Circle resolution: a multiple of 4 in ``[minimum, 256]``."""
     if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not (minimum <= int(value) <= 256) or int(value) % 4:
-        raise ValueError(f"{func}: `segments` must be an integer multiple of 4 in [{minimum}, 256], got {value!r}")
+        raise InvalidInputError(f"{func}: `segments` must be an integer multiple of 4 in [{minimum}, 256], got {value!r}")
     return int(value)
+
+
+_Sizes = ParamSpec("_Sizes")
+
+
+def _watertight(factory: Callable[_Sizes, trimesh.Trimesh]) -> Callable[_Sizes, trimesh.Trimesh]:
+    """``factory``, its mesh checked to be a closed, outward, consistently wound solid: sizes
+    that pass the checks and still make none are refused with their values, not returned
+    as a mesh every later step would misread (or failed in an internal assertion)."""
+
+    @functools.wraps(factory)
+    def checked(*args: _Sizes.args, **kwargs: _Sizes.kwargs) -> trimesh.Trimesh:
+        try:
+            mesh = factory(*args, **kwargs)
+        except AssertionError as e:  # the face triangulation's own checks
+            why = str(e)
+        else:
+            if mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0 and np.isfinite(mesh.vertices).all():
+                return mesh
+            why = "its surface is not closed and outward"
+        given = ", ".join(f"{k}={v!r}" for k, v in kwargs.items()) or "its defaults"
+        raise InvalidInputError(f"{factory.__name__}: the sizes {given} make no watertight mesh ({why}); make its smallest features larger")
+
+    return checked
 
 
 def _centred(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
@@ -278,6 +331,7 @@ def _orient(faces: np.ndarray, vertices: np.ndarray, direction: np.ndarray) -> n
 # --------------------------------------------------------------------------- parts
 
 
+@_watertight
 def l_bracket(*, long_arm: float = 80.0, short_arm: float = 50.0, width: float = 20.0, thickness: float = 12.0) -> trimesh.Trimesh:
     """An L-shaped bracket prism (millimetres), unequal arms so it has no rotational symmetry.
 
@@ -301,15 +355,18 @@ def l_bracket(*, long_arm: float = 80.0, short_arm: float = 50.0, width: float =
 
     Raises
     ------
-    ValueError
-        If a size is not positive or an arm is not longer than ``width``.
+    InvalidInputError
+        (a ValueError) If a size is not a length in [0.01, 1e5] mm, a feature (the arms' width,
+        the thickness, an arm beyond the other's width) is under 1/1000 of the largest size
+        (``MAX_SIZE_RATIO``), or an arm is not longer than ``width``.
     """
     f = "l_bracket"
     a, b = _length(f, "long_arm", long_arm), _length(f, "short_arm", short_arm)
     w, t = _length(f, "width", width), _length(f, "thickness", thickness)
     for name, arm in (("long_arm", a), ("short_arm", b)):
         if arm <= w:
-            raise ValueError(f"{f}: `{name}` must be longer than `width` = {w:g} mm, got {arm:g}")
+            raise InvalidInputError(f"{f}: `{name}` must be longer than `width` = {w:g} mm, got {arm:g}")
+    _in_proportion(f, {"`long_arm`": a, "`short_arm`": b, "`width`": w, "`thickness`": t, "`long_arm` - `width`": a - w, "`short_arm` - `width`": b - w})
     outline = np.array([[0, 0], [a, 0], [a, w], [w, w], [w, b], [0, b]], dtype=np.float64)
     # Two rectangles of the L, two triangles each (counter-clockwise).
     faces = np.array([[0, 1, 2], [0, 2, 3], [0, 3, 4], [0, 4, 5]])
@@ -326,6 +383,7 @@ def _ridge_rectangles(length: float, width: float, ridge_width: float) -> list[t
     ]
 
 
+@_watertight
 def ridged_plate(
     *,
     length: float = 60.0,
@@ -372,17 +430,19 @@ def ridged_plate(
 
     Raises
     ------
-    ValueError
-        If a size is not a positive finite number, or ``ridge_width`` is too wide for the plate.
+    InvalidInputError
+        (a ValueError) If a size is not a length in [0.01, 1e5] mm or under 1/1000 of the
+        largest (``MAX_SIZE_RATIO``), or ``ridge_width`` is too wide for the plate.
     """
     f = "ridged_plate"
     L, W, t = _length(f, "length", length), _length(f, "width", width), _length(f, "thickness", thickness)
     w, h = _length(f, "ridge_width", ridge_width), _length(f, "ridge_height", ridge_height)
     if w > 0.25 * min(L, W):
-        raise ValueError(
+        raise InvalidInputError(
             f"{f}: `ridge_width` must be at most 0.25 * min(length, width) = {0.25 * min(L, W):g} mm "
             f"so that the ridges stay apart, got {ridge_width!r}"
         )
+    _in_proportion(f, {"`length`": L, "`width`": W, "`thickness`": t, "`ridge_width`": w, "`ridge_height`": h})
     ridges = _ridge_rectangles(L, W, w)
     xs = np.unique(np.array([-L / 2, L / 2] + [x for r in ridges for x in r[:2]]))
     ys = np.unique(np.array([-W / 2, W / 2] + [y for r in ridges for y in r[2:]]))
@@ -461,6 +521,7 @@ def _tee_surface(R: float, r: float, length: float, top: float, n: int) -> tuple
     return verts, np.concatenate([faces, wall_a]), rings
 
 
+@_watertight
 def pipe_tee(
     *,
     main_diameter: float = 24.0,
@@ -507,23 +568,32 @@ def pipe_tee(
 
     Raises
     ------
-    ValueError
-        If a size is not a positive finite number, or the sizes are inconsistent as above.
+    InvalidInputError
+        (a ValueError) If a size is not a length in [0.01, 1e5] mm, a feature (the wall, the
+        branch's bore, the branch above the main pipe) is under 1/1000 of the largest size
+        (``MAX_SIZE_RATIO``), or the sizes are inconsistent as above.
     """
     f = "pipe_tee"
     D, Lm = _length(f, "main_diameter", main_diameter), _length(f, "main_length", main_length)
     d, H = _length(f, "branch_diameter", branch_diameter), _length(f, "branch_length", branch_length)
     n = _segments(f, segments, 32)
     if d > 0.9 * D:
-        raise ValueError(f"{f}: `branch_diameter` must be at most 0.9 * main_diameter = {0.9 * D:g} mm, got {branch_diameter!r}")
+        raise InvalidInputError(f"{f}: `branch_diameter` must be at most 0.9 * main_diameter = {0.9 * D:g} mm, got {branch_diameter!r}")
     if Lm < 1.25 * d:
-        raise ValueError(f"{f}: `main_length` must be at least 1.25 * branch_diameter = {1.25 * d:g} mm, got {main_length!r}")
+        raise InvalidInputError(f"{f}: `main_length` must be at least 1.25 * branch_diameter = {1.25 * d:g} mm, got {main_length!r}")
     if H <= D / 2:
-        raise ValueError(f"{f}: `branch_length` must exceed main_diameter / 2 = {D / 2:g} mm, got {branch_length!r}")
+        raise InvalidInputError(f"{f}: `branch_length` must exceed main_diameter / 2 = {D / 2:g} mm, got {branch_length!r}")
+    wt = None if wall_thickness is None else _length(f, "wall_thickness", wall_thickness)
+    if wt is not None and wt >= d / 2:
+        raise InvalidInputError(f"{f}: `wall_thickness` must be less than branch_diameter / 2 = {d / 2:g} mm, got {wall_thickness!r}")
+    sizes = {"`main_diameter`": D, "`main_length`": Lm, "`branch_diameter`": d, "`branch_length`": H, "the branch above the main pipe (`branch_length` - `main_diameter` / 2)": H - D / 2}
+    if wt is not None:
+        sizes |= {"`wall_thickness`": wt, "the branch's bore (`branch_diameter` - 2 `wall_thickness`)": d - 2 * wt}
+    _in_proportion(f, sizes)
     R, r = D / 2, d / 2
     verts, faces, rings = _tee_surface(R, r, Lm, H, n)
     pieces_v, pieces_f = [verts], [faces]
-    if wall_thickness is None:
+    if wt is None:
         for key, centre, normal in (
             ("x-", [-Lm / 2, 0, 0], [-1.0, 0, 0]),
             ("x+", [Lm / 2, 0, 0], [1.0, 0, 0]),
@@ -537,9 +607,6 @@ def pipe_tee(
             fan = np.column_stack([np.full(len(ring) - 1, c), ring[:-1], ring[1:]])
             pieces_f.append(_orient(fan, np.concatenate(pieces_v), np.array(normal)))
     else:
-        wt = _length(f, "wall_thickness", wall_thickness)
-        if wt >= r:
-            raise ValueError(f"{f}: `wall_thickness` must be less than branch_diameter / 2 = {r:g} mm, got {wall_thickness!r}")
         iv, if_, irings = _tee_surface(R - wt, r - wt, Lm, H, n)
         off = len(verts)
         pieces_v.append(iv)
@@ -562,6 +629,7 @@ def pipe_tee(
 _DEFAULT_HOLES: tuple[tuple[float, float, float], ...] = ((-13.0, 2.0, 10.0), (6.0, -6.0, 6.0), (17.0, 6.0, 4.0))
 
 
+@_watertight
 def drilled_block(
     *,
     length: float = 50.0,
@@ -599,9 +667,10 @@ def drilled_block(
 
     Raises
     ------
-    ValueError
-        If a size is not a positive finite number, a hole is malformed, outside the block,
-        too close to a side, or too close to another hole, or ``segments`` is invalid.
+    InvalidInputError
+        (a ValueError) If a size or hole diameter is not a length in [0.01, 1e5] mm or is
+        under 1/1000 of the largest (``MAX_SIZE_RATIO``), a hole is malformed, outside the
+        block, too close to a side, or too close to another hole, or ``segments`` is invalid.
     """
     f = "drilled_block"
     L, W, H = _length(f, "length", length), _length(f, "width", width), _length(f, "height", height)
@@ -609,20 +678,21 @@ def drilled_block(
     try:
         hole_list = [tuple(h) for h in holes]
     except TypeError:
-        raise ValueError(f"{f}: `holes` must be a sequence of (x, y, diameter) triples, got {holes!r}") from None
+        raise InvalidInputError(f"{f}: `holes` must be a sequence of (x, y, diameter) triples, got {holes!r}") from None
     parsed = []
     for idx, hole in enumerate(hole_list):
         if len(hole) != 3 or not all(isinstance(c, numbers.Real) and not isinstance(c, bool) and math.isfinite(float(c)) for c in hole):
-            raise ValueError(f"{f}: `holes[{idx}]` must be an (x, y, diameter) triple of finite numbers, got {hole!r}")
+            raise InvalidInputError(f"{f}: `holes[{idx}]` must be an (x, y, diameter) triple of finite numbers, got {hole!r}")
         x, y, dia = (float(c) for c in hole)
         if dia <= 0:
-            raise ValueError(f"{f}: `holes[{idx}]` diameter must be positive, got {dia!r}")
+            raise InvalidInputError(f"{f}: `holes[{idx}]` diameter must be positive, got {dia!r}")
         parsed.append((x, y, dia / 2))
+    _in_proportion(f, {"`length`": L, "`width`": W, "`height`": H} | {f"`holes[{idx}]`'s diameter": 2 * r for idx, (_x, _y, r) in enumerate(parsed)})
     edge = []
     for idx, (x, y, r) in enumerate(parsed):
         e = min(L / 2 - abs(x), W / 2 - abs(y)) - r
         if e < _MIN_WALL:
-            raise ValueError(
+            raise InvalidInputError(
                 f"{f}: `holes[{idx}]` (x={x:g}, y={y:g}, diameter={2 * r:g}) leaves {e:g} mm to the block's side; "
                 f"needs at least {_MIN_WALL:g} mm inside the {L:g} x {W:g} mm face"
             )
@@ -632,7 +702,7 @@ def drilled_block(
         for b_, (xb, yb, rb) in enumerate(parsed[:a_]):
             s = max(abs(xa - xb), abs(ya - yb)) - ra - rb
             if s < _MIN_WALL:
-                raise ValueError(
+                raise InvalidInputError(
                     f"{f}: `holes[{b_}]` and `holes[{a_}]` are too close: they must be at least "
                     f"r1 + r2 + {_MIN_WALL:g} = {ra + rb + _MIN_WALL:g} mm apart along x or along y"
                 )
