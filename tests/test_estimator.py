@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from dataclasses import replace
 
 import cv2
@@ -1048,3 +1049,25 @@ def test_an_estimate_with_numbers_that_are_not_finite_gives_strict_json():
     out = json.loads(json.dumps(hand_built.to_json(), allow_nan=False))  # NaN in the dict: "Out of range float values are not JSON compliant"
     assert out["poses"][0]["score"] is None and out["poses"][0]["turn_margin"] is None and out["poses"][0]["turn_confidence"] is None
     assert out["timings_ms"] == {"total": None, "edges": 2.0} and out["brightness"] is None and out["poses"][0]["T_sensor_model"] == np.eye(4).tolist()
+
+
+def test_an_empty_estimate_names_the_setting_too_small_for_the_points(bracket_model):
+    from ppf_meam.model import MatchConfig
+
+    part, model = bracket_model
+    scene, _ = scene_alone(part, view_directions(26)[3])
+    # Each was allowed and gave a generic reason (or blamed the cloud's units).
+    for config, says in [
+        (EstimatorConfig(match=MatchConfig.for_estimator(verify_distance=1e-3)),
+         r"passed its verification \(\d+ boundary points voted; MatchConfig verify_distance = 0.001 D = 0.0951 mm is under the boundary points' spacing, [\d.]+ mm: raise it\)"),
+        (EstimatorConfig(surface=SurfaceRefinement(coarse_distance=1e-3)),
+         r"too far apart for surface normals: [\d.]+ mm, and a normal takes its neighbours within SurfaceRefinement coarse_distance = 0.001 D = 0.0951 mm \(raise it"),
+        (EstimatorConfig(surface=SurfaceRefinement(fine_distance=1e-4, surface_weight=1.0), match=MatchConfig.for_estimator(min_score=0.3)),
+         r"left after the second stage's refinement and checks \(\d+ weighed, the best scoring [\d.]+ against min_score 0.3; SurfaceRefinement fine_distance = 0.0001 D"),
+    ]:
+        result = PoseEstimator(model, surface=part, config=config, num_threads=2).estimate(scene)
+        assert len(result) == 0 and result.empty_reason is not None
+        assert re.search(says, result.empty_reason), result.empty_reason
+    # A setting that is not the cause is not named.
+    result = PoseEstimator(model, surface=part, config=EstimatorConfig(surface=SurfaceRefinement(min_turn_confidence=1.0), match=MatchConfig.for_estimator(min_score=0.99)), num_threads=2).estimate(scene)
+    assert len(result) == 0 and "fine_distance" not in result.empty_reason, result.empty_reason

@@ -312,6 +312,30 @@ def _median_gray(gray: np.ndarray, flat: np.ndarray) -> float:
     return float(np.searchsorted(counts, (len(flat) + 1) // 2)) / 255.0
 
 
+def _cloud_spacing(cloud: np.ndarray) -> float:
+    """How far apart an organized cloud's points lie: the median distance between neighbours
+    along its rows, both valid (NaN when no two are)."""
+    step = np.linalg.norm(cloud[:, 1:] - cloud[:, :-1], axis=-1)
+    step = step[np.isfinite(step)]
+    return float(np.median(step)) if len(step) else float("nan")
+
+
+def _points_spacing(points: np.ndarray) -> float:
+    """The median distance from each of ``points`` to its nearest other one (NaN under two)."""
+    if len(points) < 2:
+        return float("nan")
+    return float(np.median(cKDTree(points).query(points, k=2)[0][:, 1]))
+
+
+def _under_spacing(setting: str, value: float, diameter: float, spacing: float, points: str, units: str) -> str:
+    """Where the length ``value`` * D of ``setting`` (its class and field) is shorter than the
+    ``spacing`` the ``points`` lie apart, a clause of an empty result's reason that names it
+    (a setting that small finds no neighbour); else ''."""
+    if not value * diameter < spacing:
+        return ""
+    return f"; {setting} = {value:g} D = {value * diameter:.3g} {units} is under the {points}' spacing, {spacing:.3g} {units}: raise it"
+
+
 def _pixels(pc: np.ndarray, K: np.ndarray, dist: np.ndarray, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     """The pixel (flat index into an image of ``shape``) each of the points ``pc`` (pinhole
     frame, in front of it) lands on, rounded, and whether it lands inside the image."""
@@ -896,9 +920,11 @@ class Estimate:
     :class:`CloudEdges` added them (``cloud_edges_added``). ``brightness``: the median gray
     level where the cloud's points land, as a fraction of full scale, which
     ``CloudEdges.dark_below`` is weighed against (None when not measured). ``empty_reason``:
-    why the estimate stopped before voting, with no pose (no cloud point in the region of
-    interest, too few boundary points, no surface for normals); None when it voted (an empty
-    result then means no pose scored enough).
+    why there is no pose (no cloud point in the region of interest, too few boundary points,
+    no surface for normals, nothing verified in the vote, nothing left after the second
+    stage), naming the setting where one is shorter than the spacing of the points it works
+    on (``sampling_fraction``, ``coarse_distance``, ``verify_distance``, ``fine_distance``, in
+    D and the scene's units); None when there are poses.
 
     Two estimates are equal (``==``) when they hold the same poses, match, edges, points and
     findings, whatever their ``timings_ms``: the same scene estimated twice gives equal ones."""
@@ -1666,11 +1692,13 @@ class PoseEstimator:
             return nothing(pts, f"{len(pts)} boundary points (cloud points under the image's edges; {cfg.tangent_k} needed): "
                                 f"the image shows few edges where the cloud has points (median gray {level * 255:.0f} there: {why})")
         t0 = time.perf_counter()
+        found = pts
         pts, tan = sample_edge_points(pts, cfg.sampling_fraction * d, k=cfg.tangent_k, inlier_fraction=cfg.tangent_inlier_fraction, num_threads=self.num_threads)
         t["tangents"] = (time.perf_counter() - t0) * 1e3
         if len(pts) < 2:
             return nothing(pts, f"{len(pts)} boundary point(s) left after sampling them {cfg.sampling_fraction:g} D apart and fitting their tangents "
-                                f"(tangent_k {cfg.tangent_k}, lines within {cfg.tangent_inlier_fraction:g} of the sampling): too few to pair")
+                                f"(tangent_k {cfg.tangent_k}, lines within {cfg.tangent_inlier_fraction:g} of the sampling): too few to pair"
+                                + _under_spacing("EstimatorConfig sampling_fraction", cfg.sampling_fraction, d, _points_spacing(found), "boundary points", scene.units))
         surface = cfg.surface if self.surface is not None else None
         k_out = cfg.match.max_results
         # With surface refinement the match hands on more candidates and lets the rescoring choose.
@@ -1686,7 +1714,9 @@ class PoseEstimator:
             if len(scene_surface[0]) < 3:
                 # No surface to judge a pose on (the cloud's points too far apart for normals):
                 # no pose the second stage could stand behind.
-                return nothing(pts, "the cloud's points lie too far apart for surface normals (is the cloud in the model's units?)")
+                cd = surface.coarse_distance
+                return nothing(pts, f"the cloud's points lie too far apart for surface normals: {_cloud_spacing(scene.cloud):.3g} {scene.units}, and a normal takes "
+                                    f"its neighbours within SurfaceRefinement coarse_distance = {cd:g} D = {cd * d:.3g} {scene.units} (raise it, or is the cloud in the model's units?)")
             t0 = time.perf_counter()
             res = replace(res, detections=res.detections + self._surface_hypotheses(*scene_surface, surface))
             t["surface.voting"] = (time.perf_counter() - t0) * 1e3
@@ -1724,7 +1754,13 @@ class PoseEstimator:
             candidates = res.detections
         poses = res.poses
         reason = None
-        if len(poses) == 0:  # said, as every other way to nothing is
-            reason = (f"no pose of the B2B-TL vote passed its verification ({len(pts)} boundary points voted)" if voted_none
-                      else "no pose was left after the second stage's refinement and checks")
+        if len(poses) == 0 and voted_none:  # said, as every other way to nothing is, with the setting that may have made it
+            reason = (f"no pose of the B2B-TL vote passed its verification ({len(pts)} boundary points voted"
+                      + _under_spacing("MatchConfig verify_distance", cfg.match.verify_distance, d, _points_spacing(pts), "boundary points", scene.units) + ")")
+        elif len(poses) == 0 and surface is not None:
+            best = max((c.score for c in candidates), default=float("nan"))
+            sure = sum(c.turn_confidence >= surface.min_turn_confidence for c in candidates)
+            reason = (f"no pose was left after the second stage's refinement and checks ({len(candidates)} weighed, the best scoring {best:.3f} against "
+                      f"min_score {cfg.match.min_score:g}" + (f"; {sure} sure of their side by min_turn_confidence {surface.min_turn_confidence:g}" if surface.min_turn_confidence > 0 else "")
+                      + _under_spacing("SurfaceRefinement fine_distance", surface.fine_distance, d, _cloud_spacing(scene.cloud), "cloud's points", scene.units) + ")")
         return Estimate(poses, np.einsum("ij,njk->nik", scene.T_cam_sensor, poses), res, t, edges, pts, candidates, added, brightness, empty_reason=reason)
