@@ -20,6 +20,21 @@ pub struct PointTree {
     grids: [OnceLock<(u32, Option<CellGrid>)>; CELL_GRIDS],
 }
 
+/// A query's column of cells and the eight around it, as (x, y) offsets: its own first, then
+/// those beside it, then the diagonal ones (the nearer ones find a close point early and let
+/// the farther ones be skipped).
+const COLUMNS: [(isize, isize); 9] = [
+    (0, 0),
+    (-1, 0),
+    (1, 0),
+    (0, -1),
+    (0, 1),
+    (-1, -1),
+    (-1, 1),
+    (1, -1),
+    (1, 1),
+];
+
 /// The points binned in cells a little wider than one query radius: the nearest point within
 /// that radius lies in the query's cell or one of its 26 neighbours, so a query reads at most
 /// 27 cells, and one whose cell no point is near (a bit says) none. Most of the ICP's and the
@@ -165,24 +180,66 @@ impl CellGrid {
         if self.near[at / 64] >> (at % 64) & 1 == 0 {
             return None;
         }
+        // Per axis, a lower bound on the squared distance from `q` to any point of the
+        // neighbouring cell below and above: a neighbour whose bound exceeds the best distance
+        // found so far holds no nearer point (nor one as near: ties go by index), and is not
+        // read. Most queries find their point in their own cell, well inside the radius.
+        // The gaps are shrunk by 1e-4 cell against rounding (the cell of a point is found in
+        // f64, its distance in f32), so a cell is skipped only when none of its points can
+        // come out at or below the best distance.
+        let cell = 1.0 / self.inv_cell;
+        let mut below = [0f64; 3];
+        let mut above = [0f64; 3];
+        for a in 0..3 {
+            let f = (q[a] as f64 - self.origin[a]) * self.inv_cell - c[a] as f64;
+            let lo = (f - 1e-4).max(0.0) * cell;
+            let hi = (1.0 - f - 1e-4).max(0.0) * cell;
+            (below[a], above[a]) = (lo * lo, hi * hi);
+        }
+        // The bound for an offset of -1, 0 or +1 cells along axis `a`.
+        let gap = |a: usize, o: isize| match o {
+            -1 => below[a],
+            1 => above[a],
+            _ => 0.0,
+        };
         let mut best: Option<(u32, f32)> = None;
-        let (z0, z1) = (c[2].saturating_sub(1), (c[2] + 1).min(self.dims[2] - 1));
-        for x in c[0].saturating_sub(1)..=(c[0] + 1).min(self.dims[0] - 1) {
-            for y in c[1].saturating_sub(1)..=(c[1] + 1).min(self.dims[1] - 1) {
-                // A column's (up to) three cells are consecutive, and so are their members.
-                let lo = self.index([x, y, z0]);
-                let held = self.occupied_from(lo, z1 - z0 + 1);
-                if held == 0 {
-                    continue;
-                }
-                let first = self.rank_of(lo);
-                let end = first + ((held & 1) + ((held >> 1) & 1) + ((held >> 2) & 1)) as usize;
-                let (s, e) = (self.starts[first] as usize, self.starts[end] as usize);
-                for &(p, i) in &self.members[s..e] {
-                    let d = dist2(q, p);
-                    if d <= r2 && best.is_none_or(|(bi, bd)| d < bd || (d == bd && i < bi)) {
-                        best = Some((i, d));
-                    }
+        // Whether no point within `bound` can beat the best so far (or, while none is found,
+        // lie within the radius), with a relative margin for the f32 distances' rounding.
+        let beaten = |bound: f64, best: Option<(u32, f32)>| {
+            bound * (1.0 - 1e-5) > best.map_or(r2, |b| b.1) as f64
+        };
+        for (dx, dy) in COLUMNS {
+            // Off the grid: below 0 wraps to far above.
+            let (x, y) = (c[0].wrapping_add_signed(dx), c[1].wrapping_add_signed(dy));
+            if x >= self.dims[0] || y >= self.dims[1] {
+                continue;
+            }
+            let column = gap(0, dx) + gap(1, dy);
+            if beaten(column, best) {
+                continue;
+            }
+            // A column's (up to) three cells are consecutive, and so are their members: the
+            // cells read are one run, its ends dropped when beaten.
+            let mut z0 = c[2].saturating_sub(1);
+            if z0 < c[2] && beaten(column + below[2], best) {
+                z0 = c[2];
+            }
+            let mut z1 = (c[2] + 1).min(self.dims[2] - 1);
+            if z1 > c[2] && beaten(column + above[2], best) {
+                z1 = c[2];
+            }
+            let lo = self.index([x, y, z0]);
+            let held = self.occupied_from(lo, z1 - z0 + 1);
+            if held == 0 {
+                continue;
+            }
+            let first = self.rank_of(lo);
+            let end = first + held.count_ones() as usize;
+            let (s, e) = (self.starts[first] as usize, self.starts[end] as usize);
+            for &(p, i) in &self.members[s..e] {
+                let d = dist2(q, p);
+                if d <= r2 && best.is_none_or(|(bi, bd)| d < bd || (d == bd && i < bi)) {
+                    best = Some((i, d));
                 }
             }
         }
