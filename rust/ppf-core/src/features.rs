@@ -186,12 +186,12 @@ pub fn alpha_bin(a: f32, bins: usize) -> usize {
 pub fn alpha_bin_position(a: f32, bins: usize) -> (usize, f32) {
     debug_assert!(a.abs() < 3.0 * PI, "{a}");
     let pos = (a + PI) / TAU * bins as f32 + bins as f32;
-    let whole = pos as usize;
-    // whole < 3 bins: two subtractions instead of a division.
-    let mut b = whole;
-    while b >= bins {
-        b -= bins;
-    }
+    // In [0, 3 bins): truncated as an i32, which takes fewer instructions than a usize.
+    let whole = pos as i32;
+    // whole < 3 bins: two subtractions, without branches, instead of a division.
+    let mut b = whole as usize;
+    b -= bins * (b >= bins) as usize;
+    b -= bins * (b >= bins) as usize;
     (b, pos - whole as f32)
 }
 

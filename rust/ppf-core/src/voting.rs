@@ -102,6 +102,16 @@ struct VoteState {
     seen: HashMap<u32, u128, crate::model::FastKeyHash>,
 }
 
+/// What every reference point's vote reads.
+struct Voting<'a> {
+    model: &'a PpfModel,
+    scene: &'a [Vec3],
+    scene_dirs: &'a [Vec3],
+    tree: &'a PointTree,
+    params: &'a VotingParams,
+    sign_limit: i16,
+}
+
 /// Votes over the scene and returns the candidates of every reference point, in reference order.
 /// `scene` holds points with unit directions of the same kind as the model.
 pub fn vote(
@@ -115,8 +125,14 @@ pub fn vote(
     let n_alpha = model.alpha_bins;
     let cells = model.points.len() * n_signs * n_alpha;
     let refs: Vec<usize> = fraction_indices(scene.len(), params.ref_fraction).collect();
-    let radius = model.diameter;
-    let sign_limit = params.sign_limit();
+    let v = Voting {
+        model,
+        scene,
+        scene_dirs,
+        tree,
+        params,
+        sign_limit: params.sign_limit(),
+    };
     refs.par_iter()
         .map_init(
             || VoteState {
@@ -127,94 +143,8 @@ pub fn vote(
                 seen: HashMap::default(),
             },
             |st, &r| {
-                let (p_r, u_r) = (scene[r], scene_dirs[r]);
-                let frame_s = frame_to_x_axis(p_r, u_r);
-                let frame_s32 = RigidF32::from_pose(&frame_s);
-                let neigh = tree.within(p_r, radius);
-                st.seen.clear();
-                let m = neigh.len();
-                for k in fraction_indices(m, params.referred_fraction) {
-                    let j = neigh[k];
-                    if j == r {
-                        continue;
-                    }
-                    let Some(f) =
-                        pair_feature(model.params.kind, p_r, u_r, scene[j], scene_dirs[j])
-                    else {
-                        continue;
-                    };
-                    if params.spread_keys {
-                        model.quantizer.spread_keys(&f, &mut st.keys);
-                    } else {
-                        st.keys.clear();
-                        st.keys.extend(model.quantizer.key(&f));
-                    }
-                    let a_s = alpha(&frame_s32, scene[j]);
-                    let a_s_bin = alpha_bin(a_s, n_alpha);
-                    let c_s = pair_orientation(u_r, p_r, scene[j]);
-                    let scene_unsure = (c_s as i16).abs() < sign_limit;
-                    for ki in 0..st.keys.len() {
-                        let key = st.keys[ki];
-                        if params.suppress_duplicate_votes {
-                            let mask = st.seen.entry(key).or_insert(0);
-                            let bit = 1u128 << a_s_bin;
-                            if *mask & bit != 0 {
-                                continue;
-                            }
-                            *mask |= bit;
-                        }
-                        let (refs_m, alphas_m, cos_m) = model.table.lookup(key);
-                        let stride = match params.max_entries_per_key {
-                            0 => 1,
-                            cap => refs_m.len().div_ceil(cap).max(1),
-                        };
-                        // An entry votes for at most 2 signs x 2 bins.
-                        let room = st.n_touched + 4 * refs_m.len().div_ceil(stride);
-                        if st.touched.len() < room {
-                            st.touched.resize(room, 0);
-                        }
-                        for ((&mr, &am), &cm) in
-                            refs_m.iter().zip(alphas_m).zip(cos_m).step_by(stride)
-                        {
-                            // Sign 0: the model's stored direction goes with the scene's.
-                            let signs = if n_signs == 1 {
-                                0..1
-                            } else if scene_unsure || (cm as i16).abs() < sign_limit {
-                                0..2
-                            } else {
-                                let s = ((cm < 0) != (c_s < 0)) as usize;
-                                s..s + 1
-                            };
-                            for sign in signs {
-                                // am and a_s lie in [-pi, pi): the difference needs no wrap,
-                                // the bin index wraps.
-                                let a = if sign == 0 { am - a_s } else { -am - a_s };
-                                let (b, frac) = alpha_bin_position(a, n_alpha);
-                                let base = (mr as usize * n_signs + sign) * n_alpha;
-                                add_vote(st, base + b, true);
-                                // Also the neighbouring bin when the angle is in the outer
-                                // half of its bin, on the side it is nearer to (a vote of
-                                // 0 otherwise: the condition is a coin flip to a branch).
-                                let nb = if frac < 0.5 {
-                                    if b == 0 {
-                                        n_alpha - 1
-                                    } else {
-                                        b - 1
-                                    }
-                                } else if b + 1 == n_alpha {
-                                    0
-                                } else {
-                                    b + 1
-                                };
-                                add_vote(
-                                    st,
-                                    base + nb,
-                                    params.spread_alpha && (frac - 0.5).abs() > 0.25,
-                                );
-                            }
-                        }
-                    }
-                }
+                let frame_s = frame_to_x_axis(scene[r], scene_dirs[r]);
+                v.cast(st, r, &frame_s);
                 let peaks = take_peaks(st, params);
                 peaks
                     .into_iter()
@@ -244,13 +174,127 @@ pub fn vote(
         .collect()
 }
 
-/// One vote for `cell` when `counts` (none otherwise), without a branch on either.
-#[inline]
-fn add_vote(st: &mut VoteState, cell: usize, counts: bool) {
-    let old = st.acc[cell];
-    st.touched[st.n_touched] = cell as u32;
-    st.n_touched += (counts & (old == 0)) as usize;
-    st.acc[cell] = old.saturating_add(counts as u16);
+impl Voting<'_> {
+    /// Every vote of reference point `r` (local frame `frame_s`) into `st`.
+    fn cast(&self, st: &mut VoteState, r: usize, frame_s: &Pose) {
+        let (model, scene, scene_dirs, params) =
+            (self.model, self.scene, self.scene_dirs, self.params);
+        let n_signs = model.params.kind.signs();
+        let n_alpha = model.alpha_bins;
+        let sign_limit = self.sign_limit;
+        let (p_r, u_r) = (scene[r], scene_dirs[r]);
+        let frame_s32 = RigidF32::from_pose(frame_s);
+        let neigh = self.tree.within(p_r, model.diameter);
+        let VoteState {
+            acc,
+            touched,
+            n_touched,
+            keys,
+            seen,
+        } = st;
+        seen.clear();
+        let m = neigh.len();
+        for k in fraction_indices(m, params.referred_fraction) {
+            let j = neigh[k];
+            if j == r {
+                continue;
+            }
+            let Some(f) = pair_feature(model.params.kind, p_r, u_r, scene[j], scene_dirs[j]) else {
+                continue;
+            };
+            if params.spread_keys {
+                model.quantizer.spread_keys(&f, keys);
+            } else {
+                keys.clear();
+                keys.extend(model.quantizer.key(&f));
+            }
+            let a_s = alpha(&frame_s32, scene[j]);
+            let a_s_bin = alpha_bin(a_s, n_alpha);
+            let c_s = pair_orientation(u_r, p_r, scene[j]);
+            let scene_unsure = (c_s as i16).abs() < sign_limit;
+            for &key in keys.iter() {
+                if params.suppress_duplicate_votes {
+                    let mask = seen.entry(key).or_insert(0);
+                    let bit = 1u128 << a_s_bin;
+                    if *mask & bit != 0 {
+                        continue;
+                    }
+                    *mask |= bit;
+                }
+                let (refs_m, alphas_m, cos_m) = model.table.lookup(key);
+                let stride = match params.max_entries_per_key {
+                    0 => 1,
+                    cap => refs_m.len().div_ceil(cap).max(1),
+                };
+                // An entry votes for at most 2 signs x 2 bins.
+                let room = *n_touched + 4 * refs_m.len().div_ceil(stride);
+                if touched.len() < room {
+                    touched.resize(room, 0);
+                }
+                let mut tally = Tally {
+                    acc,
+                    touched,
+                    n_touched: *n_touched,
+                    n_alpha,
+                    spread_alpha: params.spread_alpha,
+                };
+                for ((&mr, &am), &cm) in refs_m.iter().zip(alphas_m).zip(cos_m).step_by(stride) {
+                    let row = mr as usize * n_signs;
+                    // am and a_s lie in [-pi, pi): the difference needs no wrap, the bin
+                    // index wraps. Sign 0: the model's stored direction goes with the scene's.
+                    if n_signs == 1 {
+                        tally.vote(row * n_alpha, am - a_s);
+                    } else if scene_unsure || (cm as i16).abs() < sign_limit {
+                        tally.vote(row * n_alpha, am - a_s);
+                        tally.vote((row + 1) * n_alpha, -am - a_s);
+                    } else {
+                        // The one sign on which the pairs agree.
+                        let flip = (cm < 0) != (c_s < 0);
+                        let a = if flip { -am } else { am } - a_s;
+                        tally.vote((row + flip as usize) * n_alpha, a);
+                    }
+                }
+                *n_touched = tally.n_touched;
+            }
+        }
+    }
+}
+
+/// The accumulator's parts one bucket's votes write, held apart from it so that the count
+/// of cells listed stays in a register (stores into the counts could otherwise be stores into
+/// it, as far as the compiler knows).
+struct Tally<'a> {
+    acc: &'a mut [u16],
+    touched: &'a mut [u32],
+    n_touched: usize,
+    n_alpha: usize,
+    spread_alpha: bool,
+}
+
+impl Tally<'_> {
+    /// The votes of alpha difference `a` into the row of alpha bins from cell `base`: its bin,
+    /// and the neighbouring bin when the angle is in the outer half of its bin, on the side it
+    /// is nearer to. Without branches on the angle (a coin flip each).
+    #[inline]
+    fn vote(&mut self, base: usize, a: f32) {
+        let n = self.n_alpha;
+        let (b, frac) = alpha_bin_position(a, n);
+        self.add(base + b, true);
+        // b - 1 or b + 1, wrapped: in [n - 1, 2 n] before the wrap.
+        let mut nb = b + n - 1 + 2 * (frac >= 0.5) as usize;
+        nb -= n * (nb >= n) as usize;
+        nb -= n * (nb >= n) as usize;
+        self.add(base + nb, self.spread_alpha && (frac - 0.5).abs() > 0.25);
+    }
+
+    /// One vote for `cell` when `counts` (none otherwise), without a branch on either.
+    #[inline]
+    fn add(&mut self, cell: usize, counts: bool) {
+        let old = self.acc[cell];
+        self.touched[self.n_touched] = cell as u32;
+        self.n_touched += (counts & (old == 0)) as usize;
+        self.acc[cell] = old.saturating_add(counts as u16);
+    }
 }
 
 /// Best cells of the accumulator, then resets exactly the touched cells.
@@ -283,6 +327,67 @@ fn take_peaks(st: &mut VoteState, params: &VotingParams) -> Vec<(u32, u32)> {
 mod tests {
     use super::*;
 
+    fn state(cells: usize, room: usize) -> VoteState {
+        VoteState {
+            acc: vec![0; cells],
+            touched: vec![0; room],
+            n_touched: 0,
+            keys: Vec::new(),
+            seen: HashMap::default(),
+        }
+    }
+
+    /// One vote through a [`Tally`] of `st`, as a bucket's votes are cast.
+    fn add_vote(st: &mut VoteState, cell: usize, counts: bool) {
+        let mut t = Tally {
+            acc: &mut st.acc,
+            touched: &mut st.touched,
+            n_touched: st.n_touched,
+            n_alpha: 1,
+            spread_alpha: false,
+        };
+        t.add(cell, counts);
+        st.n_touched = t.n_touched;
+    }
+
+    /// The branch-free neighbouring bin is the one on the nearer side, wrapped, and counts
+    /// only in the outer half of the bin.
+    #[test]
+    fn an_angle_votes_for_its_bin_and_the_nearer_neighbour() {
+        let n = 50;
+        for i in 0..4000 {
+            let a = (-0.999 + 1.998 * i as f32 / 4000.0) * std::f32::consts::TAU;
+            let (b, frac) = alpha_bin_position(a, n);
+            let nb = if frac < 0.5 {
+                if b == 0 {
+                    n - 1
+                } else {
+                    b - 1
+                }
+            } else if b + 1 == n {
+                0
+            } else {
+                b + 1
+            };
+            let mut st = state(2 * n, 2);
+            let mut t = Tally {
+                acc: &mut st.acc,
+                touched: &mut st.touched,
+                n_touched: 0,
+                n_alpha: n,
+                spread_alpha: true,
+            };
+            t.vote(n, a);
+            let spread = (frac - 0.5).abs() > 0.25;
+            assert_eq!(t.n_touched, 1 + spread as usize, "{a}");
+            assert_eq!(
+                &t.touched[..t.n_touched],
+                &[(n + b) as u32, (n + nb) as u32][..t.n_touched],
+                "{a}"
+            );
+        }
+    }
+
     #[test]
     fn alpha_bins_of_unwrapped_differences_match_the_wrapped_ones() {
         use crate::geometry::wrap_angle;
@@ -299,13 +404,7 @@ mod tests {
     /// with both votes; the peaks leave the accumulator clean for the next reference point.
     #[test]
     fn votes_count_where_they_should_and_peaks_reset_the_accumulator() {
-        let mut st = VoteState {
-            acc: vec![0; 16],
-            touched: vec![0; 8],
-            n_touched: 0,
-            keys: Vec::new(),
-            seen: HashMap::default(),
-        };
+        let mut st = state(16, 8);
         add_vote(&mut st, 3, true);
         add_vote(&mut st, 5, false);
         add_vote(&mut st, 3, true);
