@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -108,6 +109,21 @@ def test_same_poses_whatever_the_thread_count_and_a_setting_that_changes_them(ca
         capture_output=True, text=True, timeout=120, cwd=REPO,
     )
     assert refused.returncode != 0 and "light" in refused.stderr and "Traceback" not in refused.stderr
+
+
+def test_two_builds_are_timed_against_each_other(cache):
+    # The package under test (where it is imported from: installed, or the checkout's python/
+    # with its built core) against itself: a ratio near 1 is not checked (the machine's speed
+    # drifts), only that both sides ran every scene and the table holds a ratio.
+    import ppf_meam
+
+    here = str(Path(ppf_meam.__file__).resolve().parent.parent)
+    out = run_bench("bench_two_builds.py", here, here, "--parts", "l_bracket", "--scenes", "1", "--rounds", "1", "--bins", "1", "--cache", str(cache))
+    row = next(line for line in out.splitlines() if line.startswith("| l_bracket |")).split("|")
+    assert float(row[2]) > 0 and float(row[3]) > 0 and float(row[4]) > 0
+    assert "over 1 scenes" in out
+    bad = subprocess.run([sys.executable, str(BENCH / "bench_two_builds.py"), str(cache), here], capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert bad.returncode != 0 and "holds no ppf_meam package" in bad.stderr
 
 
 def test_calibration_check_benchmark_runs_on_one_bin(cache):
