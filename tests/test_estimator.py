@@ -1059,7 +1059,7 @@ def test_an_empty_estimate_names_the_setting_too_small_for_the_points(bracket_mo
     # Each was allowed and gave a generic reason (or blamed the cloud's units).
     for config, says in [
         (EstimatorConfig(match=MatchConfig.for_estimator(verify_distance=1e-3)),
-         r"passed its verification \(\d+ boundary points voted; MatchConfig verify_distance = 0.001 D = 0.0951 mm is under the boundary points' spacing, [\d.]+ mm: raise it\)"),
+         r"passed its verification \(\d+ boundary points voted; MatchConfig verify_distance = 0.001 D = 0.0951 mm is under half the boundary points' spacing, [\d.]+ mm: raise it\)"),
         (EstimatorConfig(surface=SurfaceRefinement(coarse_distance=1e-3)),
          r"too far apart for surface normals: [\d.]+ mm, and a normal takes its neighbours within SurfaceRefinement coarse_distance = 0.001 D = 0.0951 mm \(raise it"),
         (EstimatorConfig(surface=SurfaceRefinement(fine_distance=1e-4, surface_weight=1.0), match=MatchConfig.for_estimator(min_score=0.3)),
@@ -1071,3 +1071,14 @@ def test_an_empty_estimate_names_the_setting_too_small_for_the_points(bracket_mo
     # A setting that is not the cause is not named.
     result = PoseEstimator(model, surface=part, config=EstimatorConfig(surface=SurfaceRefinement(min_turn_confidence=1.0), match=MatchConfig.for_estimator(min_score=0.99)), num_threads=2).estimate(scene)
     assert len(result) == 0 and "fine_distance" not in result.empty_reason, result.empty_reason
+    # Nor a default, for the smallest built-in part (the drilled block, D 61.6 mm, whose 0.015 D
+    # is under the simulated sensor's spacing but above half of it): it was told to raise it.
+    from ppf_meam.estimator import _cloud_spacing, _under_spacing
+    from ppf_meam.parts import builtin_part
+    from ppf_meam.simulation.scene import simulate_scene
+
+    block = builtin_part("drilled_block")
+    small = float(np.linalg.norm(block.extents))
+    spacing = _cloud_spacing(simulate_scene(block, 2, rng=np.random.default_rng(1), lights=("A",)).cloud)
+    assert SurfaceRefinement().fine_distance * small < spacing
+    assert _under_spacing("SurfaceRefinement fine_distance", SurfaceRefinement().fine_distance, small, spacing, "cloud's points", "mm") == ""

@@ -312,6 +312,9 @@ def test_drilled_block_bad_input(kw, name):
         (drilled_block, {"holes": [(0.0, 0.0, 100.0)]}, r"`holes\[0\]` .* leaves -35 mm to the block's side"),  # a hole wider than the block
         (drilled_block, {"holes": [(0.0, 0.0, 0.01)], "length": 20_000.0}, r"`holes\[0\]`'s diameter \(0.01 mm\) must be at least 20 mm"),
         (drilled_block, {"holes": [(0.0, 0.0, 1e-300)]}, r"`holes\[0\]`'s diameter"),
+        # An int beyond any float raised OverflowError.
+        (l_bracket, {"width": 10**400}, r"`width` must be a length in \[0.01, 100000\] mm"),
+        (drilled_block, {"holes": [(0, 0, 10**400)]}, r"`holes\[0\]` must be an \(x, y, diameter\) triple of finite numbers"),
     ],
 )
 def test_extreme_sizes_are_refused_up_front_naming_the_size_and_its_range(factory, kw, says):
@@ -322,7 +325,9 @@ def test_extreme_sizes_are_refused_up_front_naming_the_size_and_its_range(factor
 def test_realistic_extremes_still_make_watertight_parts():
     for mesh in (l_bracket(long_arm=2000.0, short_arm=1500.0, width=300.0, thickness=2.0), ridged_plate(length=0.5, width=0.4, thickness=0.05, ridge_width=0.03, ridge_height=0.01),
                  pipe_tee(main_diameter=1000.0, main_length=20_000.0, branch_diameter=600.0, branch_length=800.0, wall_thickness=20.0),
-                 drilled_block(length=5000.0, width=3000.0, height=100.0, holes=[(0.0, 0.0, 10.0)]), drilled_block(length=1e5, width=1e5, height=100.0, holes=())):
+                 drilled_block(length=5000.0, width=3000.0, height=100.0, holes=[(0.0, 0.0, 10.0)]), drilled_block(length=1e5, width=1e5, height=100.0, holes=()),
+                 # A feature at exactly the least size, as a difference that rounds below it (10 - 9.99 was refused).
+                 l_bracket(long_arm=10.0, short_arm=10.0, width=9.99, thickness=0.01)):
         assert mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0
 
 

@@ -56,7 +56,7 @@ class RegionOfInterest:
         h = as_matrix(self.half_extents, "half_extents", (3,))
         if not ((h > 0) & (h <= MAX_REGION_EXTENT)).all():
             raise InvalidInputError(f"`half_extents` must be 3 positive lengths of at most {MAX_REGION_EXTENT:.0e} (scene units), got {self.half_extents!r}")
-        if np.abs(T[:3, 3]).max() > MAX_REGION_EXTENT:
+        if np.linalg.norm(T[:3, 3]) > MAX_REGION_EXTENT:
             raise InvalidInputError(f"`T_sensor_roi` places the box's centre at {T[:3, 3].tolist()}: more than {MAX_REGION_EXTENT:.0e} (scene units) from the sensor")
         object.__setattr__(self, "T_sensor_roi", T)
         object.__setattr__(self, "half_extents", h)
@@ -328,12 +328,14 @@ def _points_spacing(points: np.ndarray) -> float:
 
 
 def _under_spacing(setting: str, value: float, diameter: float, spacing: float, points: str, units: str) -> str:
-    """Where the length ``value`` * D of ``setting`` (its class and field) is shorter than the
-    ``spacing`` the ``points`` lie apart, a clause of an empty result's reason that names it
-    (a setting that small finds no neighbour); else ''."""
-    if not value * diameter < spacing:
+    """Where the length ``value`` * D of ``setting`` (its class and field) is shorter than half
+    the ``spacing`` the ``points`` lie apart, a clause of an empty result's reason that names it
+    (a setting that small misses most neighbours: the nearest sample of a line or a grid of
+    that spacing lies up to half of it, or 0.71 of it, away; the defaults are above half the
+    simulated sensor's spacing, not all above the whole of it); else ''."""
+    if not value * diameter < 0.5 * spacing:
         return ""
-    return f"; {setting} = {value:g} D = {value * diameter:.3g} {units} is under the {points}' spacing, {spacing:.3g} {units}: raise it"
+    return f"; {setting} = {value:g} D = {value * diameter:.3g} {units} is under half the {points}' spacing, {spacing:.3g} {units}: raise it"
 
 
 def _pixels(pc: np.ndarray, K: np.ndarray, dist: np.ndarray, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:

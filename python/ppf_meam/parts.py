@@ -63,9 +63,21 @@ MAX_SIZE_RATIO = 1000.0
 
 def _length(func: str, name: str, value: object) -> float:
     """``value`` as a float length in [MIN_LENGTH, MAX_LENGTH] mm, or InvalidInputError naming ``name``."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not MIN_LENGTH <= float(value) <= MAX_LENGTH:
+    try:
+        length = float(value) if isinstance(value, numbers.Real) and not isinstance(value, bool) else math.nan
+    except OverflowError:  # an int beyond any float
+        length = math.inf
+    if not MIN_LENGTH <= length <= MAX_LENGTH:
         raise InvalidInputError(f"{func}: `{name}` must be a length in [{MIN_LENGTH:g}, {MAX_LENGTH:g}] mm, got {value!r}")
-    return float(value)
+    return length
+
+
+def _finite(value: numbers.Real) -> bool:
+    """Whether a real number is a finite float (an int beyond any float is not)."""
+    try:
+        return math.isfinite(float(value))
+    except OverflowError:
+        return False
 
 
 def _in_proportion(func: str, sizes: dict[str, float]) -> None:
@@ -73,9 +85,10 @@ def _in_proportion(func: str, sizes: dict[str, float]) -> None:
     1 / MAX_SIZE_RATIO of its largest size, or under MIN_LENGTH, naming both."""
     largest, smallest = max(sizes, key=sizes.__getitem__), min(sizes, key=sizes.__getitem__)
     low = max(MIN_LENGTH, sizes[largest] / MAX_SIZE_RATIO)
-    if sizes[smallest] < low:
-        raise InvalidInputError(f"{func}: {smallest} ({sizes[smallest]:g} mm) must be at least {low:g} mm, 1/{MAX_SIZE_RATIO:g} of {largest} "
-                                f"({sizes[largest]:g} mm) and {MIN_LENGTH:g} mm at the least: a feature that small vanishes from the part")
+    # A relative tolerance: a difference of sizes given at the minimum (10 - 9.99) rounds below it.
+    if sizes[smallest] < low * (1 - 1e-9):
+        raise InvalidInputError(f"{func}: {smallest} ({sizes[smallest]:.6g} mm) must be at least {low:.6g} mm, 1/{MAX_SIZE_RATIO:g} of {largest} "
+                                f"({sizes[largest]:.6g} mm) and {MIN_LENGTH:g} mm at the least: a feature that small vanishes from the part")
 
 
 def _segments(func: str, value: object, minimum: int) -> int:
@@ -681,7 +694,7 @@ def drilled_block(
         raise InvalidInputError(f"{f}: `holes` must be a sequence of (x, y, diameter) triples, got {holes!r}") from None
     parsed = []
     for idx, hole in enumerate(hole_list):
-        if len(hole) != 3 or not all(isinstance(c, numbers.Real) and not isinstance(c, bool) and math.isfinite(float(c)) for c in hole):
+        if len(hole) != 3 or not all(isinstance(c, numbers.Real) and not isinstance(c, bool) and _finite(c) for c in hole):
             raise InvalidInputError(f"{f}: `holes[{idx}]` must be an (x, y, diameter) triple of finite numbers, got {hole!r}")
         x, y, dia = (float(c) for c in hole)
         if dia <= 0:

@@ -204,9 +204,11 @@ impl CellGrid {
         };
         let mut best: Option<(u32, f32)> = None;
         // Whether no point within `bound` can beat the best so far (or, while none is found,
-        // lie within the radius), with a relative margin for the f32 distances' rounding.
+        // lie within the radius), with a relative margin for the f32 distances' rounding. A
+        // bound under 1e-30 is never trusted: squares that small lose f32's precision (two
+        // points 1e-23 apart both come out at 0, and the lower index must still win).
         let beaten = |bound: f64, best: Option<(u32, f32)>| {
-            bound * (1.0 - 1e-5) > best.map_or(r2, |b| b.1) as f64
+            bound >= 1e-30 && bound * (1.0 - 1e-5) > best.map_or(r2, |b| b.1) as f64
         };
         for (dx, dy) in COLUMNS {
             // Off the grid: below 0 wraps to far above.
@@ -337,6 +339,24 @@ impl PointTree {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Two points 1e-23 from a query, in neighbouring cells, whose squared distances both
+    /// round to 0 in f32: the lower index wins, as comparing every point does (a bound of
+    /// 8e-47 once skipped its cell against a best of 0).
+    #[test]
+    fn a_tie_in_distances_too_small_for_f32_goes_to_the_lower_index() {
+        let r = 1e-20f32;
+        let b = 0.5 * r as f64 * 1.001;
+        let pts: Vec<Vec3> = vec![
+            [(b - 5e-24) as f32, 0.0, 0.0],
+            [(b + 2e-23) as f32, 0.0, 0.0],
+            [0.0, 0.0, 0.0],
+        ];
+        let q: Vec3 = [(b + 1e-23) as f32, 0.0, 0.0];
+        assert_eq!((dist2(pts[0], q), dist2(pts[1], q)), (0.0, 0.0));
+        let tree = PointTree::new(&pts, "p").unwrap();
+        assert_eq!(tree.nearest_within(q, r).map(|x| x.0), Some(0));
+    }
 
     #[test]
     fn queries_match_brute_force() {
