@@ -56,7 +56,7 @@ class RegionOfInterest:
         h = as_matrix(self.half_extents, "half_extents", (3,))
         if not ((h > 0) & (h <= MAX_REGION_EXTENT)).all():
             raise InvalidInputError(f"`half_extents` must be 3 positive lengths of at most {MAX_REGION_EXTENT:.0e} (scene units), got {self.half_extents!r}")
-        if np.linalg.norm(T[:3, 3]) > MAX_REGION_EXTENT:
+        if np.abs(T[:3, 3]).max() > MAX_REGION_EXTENT or np.linalg.norm(T[:3, 3]) > MAX_REGION_EXTENT:  # the first spares the norm an overflow
             raise InvalidInputError(f"`T_sensor_roi` places the box's centre at {T[:3, 3].tolist()}: more than {MAX_REGION_EXTENT:.0e} (scene units) from the sensor")
         object.__setattr__(self, "T_sensor_roi", T)
         object.__setattr__(self, "half_extents", h)
@@ -924,7 +924,7 @@ class Estimate:
     ``CloudEdges.dark_below`` is weighed against (None when not measured). ``empty_reason``:
     why there is no pose (no cloud point in the region of interest, too few boundary points,
     no surface for normals, nothing verified in the vote, nothing left after the second
-    stage), naming the setting where one is shorter than the spacing of the points it works
+    stage), naming the setting where one is shorter than half the spacing of the points it works
     on (``sampling_fraction``, ``coarse_distance``, ``verify_distance``, ``fine_distance``, in
     D and the scene's units); None when there are poses.
 
