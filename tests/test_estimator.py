@@ -1027,10 +1027,11 @@ def test_a_region_of_interest_too_large_for_its_arithmetic_is_refused():
             RegionOfInterest(np.eye(4), half)
     with pytest.raises(InvalidInputError, match="`half_extents` holds NaN or inf"):
         RegionOfInterest(np.eye(4), [1.0, np.inf, 1.0])
-    far = np.eye(4)
-    far[2, 3] = 1e300
-    with pytest.raises(InvalidInputError, match="`T_sensor_roi` places the box's centre"):
-        RegionOfInterest(far, [1.0, 1.0, 1.0])
+    for centre in ([0.0, 0.0, 1e300], [7e8, 7e8, 7e8]):  # the second 1.2e9 away, each coordinate under 1e9
+        far = np.eye(4)
+        far[:3, 3] = centre
+        with pytest.raises(InvalidInputError, match="`T_sensor_roi` places the box's centre"):
+            RegionOfInterest(far, [1.0, 1.0, 1.0])
     # A box a kilometre deep in micrometres (as large as any unit's bin) still sorts points.
     wide = RegionOfInterest(np.eye(4), [1e9, 1e9, 1e9])
     assert wide.contains(np.array([[0.0, 0.0, 9e8], [0.0, 0.0, 2e9]])).tolist() == [True, False]
