@@ -1070,3 +1070,12 @@ def test_model_and_mesh_helpers_refuse_what_crashed_hung_or_was_ignored():
     ]:
         with pytest.raises(InvalidInputError, match=named):
             call()
+
+
+def test_an_int_beyond_any_float_is_refused_as_out_of_range():
+    # float() of it raised a bare OverflowError from the shared range check.
+    from ppf_meam.estimator import SurfaceRefinement
+
+    for big in (10**400, -(10**400)):
+        with pytest.raises(InvalidInputError, match="SurfaceRefinement `max_shift` must be a number in"):
+            SurfaceRefinement(max_shift=big)

@@ -11,7 +11,7 @@ import numpy as np
 
 from ._core import InvalidInputError
 
-__all__ = ["InvalidInputError", "LENGTH_UNITS", "length_unit", "as_intrinsics", "as_points", "as_matrix", "as_pose", "as_rigid", "as_cloud", "positive", "fraction", "as_threads", "whole", "flag", "as_path", "as_input_file", "special_file", "as_generator", "finite_rows", "in_range", "is_number", "check_levels", "check_gray"]
+__all__ = ["InvalidInputError", "LENGTH_UNITS", "length_unit", "as_intrinsics", "as_points", "as_matrix", "as_pose", "as_rigid", "as_cloud", "positive", "fraction", "as_threads", "whole", "flag", "as_path", "as_input_file", "special_file", "as_generator", "finite_rows", "in_range", "is_number", "real_value", "check_levels", "check_gray"]
 
 
 #: The length units a model, mesh, scene or camera file may be in, and their size in mm.
@@ -212,10 +212,19 @@ def positive(v: Any, name: str) -> float:
     return f
 
 
+def real_value(v: Any) -> float:
+    """``float(v)`` of a real number, an int beyond any float as an infinity of its sign
+    (``float`` raises OverflowError there), so that a range check refuses it like any other."""
+    try:
+        return float(v)
+    except OverflowError:
+        return float("inf") if v > 0 else float("-inf")
+
+
 def in_range(v: Any, name: str, lowest: float, highest: float, *, owner: str = "") -> float:
     """A real number in [lowest, highest] (not a bool, not NaN), or InvalidInputError naming
     `name` (after `owner`, the class it is a field of, when given)."""
-    if not is_number(v) or not lowest <= float(v) <= highest:
+    if not is_number(v) or not lowest <= real_value(v) <= highest:
         where = f"{owner} `{name}`" if owner else f"`{name}`"
         raise InvalidInputError(f"{where} must be a number in [{lowest}, {highest}], got {v!r}")
     return float(v)

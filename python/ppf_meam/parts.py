@@ -30,7 +30,7 @@ from typing import ParamSpec
 import numpy as np
 import trimesh
 
-from ._validate import InvalidInputError
+from ._validate import InvalidInputError, real_value
 
 __all__ = [
     "MAX_LENGTH",
@@ -63,21 +63,10 @@ MAX_SIZE_RATIO = 1000.0
 
 def _length(func: str, name: str, value: object) -> float:
     """``value`` as a float length in [MIN_LENGTH, MAX_LENGTH] mm, or InvalidInputError naming ``name``."""
-    try:
-        length = float(value) if isinstance(value, numbers.Real) and not isinstance(value, bool) else math.nan
-    except OverflowError:  # an int beyond any float
-        length = math.inf
+    length = real_value(value) if isinstance(value, numbers.Real) and not isinstance(value, bool) else math.nan
     if not MIN_LENGTH <= length <= MAX_LENGTH:
         raise InvalidInputError(f"{func}: `{name}` must be a length in [{MIN_LENGTH:g}, {MAX_LENGTH:g}] mm, got {value!r}")
     return length
-
-
-def _finite(value: numbers.Real) -> bool:
-    """Whether a real number is a finite float (an int beyond any float is not)."""
-    try:
-        return math.isfinite(float(value))
-    except OverflowError:
-        return False
 
 
 def _in_proportion(func: str, sizes: dict[str, float]) -> None:
@@ -694,7 +683,7 @@ def drilled_block(
         raise InvalidInputError(f"{f}: `holes` must be a sequence of (x, y, diameter) triples, got {holes!r}") from None
     parsed = []
     for idx, hole in enumerate(hole_list):
-        if len(hole) != 3 or not all(isinstance(c, numbers.Real) and not isinstance(c, bool) and _finite(c) for c in hole):
+        if len(hole) != 3 or not all(isinstance(c, numbers.Real) and not isinstance(c, bool) and math.isfinite(real_value(c)) for c in hole):
             raise InvalidInputError(f"{f}: `holes[{idx}]` must be an (x, y, diameter) triple of finite numbers, got {hole!r}")
         x, y, dia = (float(c) for c in hole)
         if dia <= 0:

@@ -188,11 +188,17 @@ pub fn alpha_bin_position(a: f32, bins: usize) -> (usize, f32) {
     let pos = (a + PI) / TAU * bins as f32 + bins as f32;
     // In [0, 3 bins): truncated as an i32, which takes fewer instructions than a usize.
     let whole = pos as i32;
-    // whole < 3 bins: two subtractions, without branches, instead of a division.
-    let mut b = whole as usize;
+    (wrap_bin(whole as usize, bins), pos - whole as f32)
+}
+
+/// `i` (below 3 `bins`) wrapped into `0..bins`: two subtractions, without branches, instead
+/// of a division.
+#[inline]
+pub(crate) fn wrap_bin(i: usize, bins: usize) -> usize {
+    let mut b = i;
     b -= bins * (b >= bins) as usize;
     b -= bins * (b >= bins) as usize;
-    (b, pos - whole as f32)
+    b
 }
 
 /// Centre of alpha bin `b`.

@@ -1,7 +1,9 @@
 //! Voting: scene reference points pair with their neighbours within D, each pair's key looks up
 //! model pairs, and every match votes for (model reference point, frame sign, alpha bin).
 
-use crate::features::{alpha, alpha_bin, alpha_bin_centre, alpha_bin_position, pair_feature};
+use crate::features::{
+    alpha, alpha_bin, alpha_bin_centre, alpha_bin_position, pair_feature, wrap_bin,
+};
 use crate::geometry::{frame_to_x_axis, Pose, RigidF32, Vec3};
 use crate::model::{pair_orientation, PpfModel};
 use crate::spatial::PointTree;
@@ -281,9 +283,7 @@ impl Tally<'_> {
         let (b, frac) = alpha_bin_position(a, n);
         self.add(base + b, true);
         // b - 1 or b + 1, wrapped: in [n - 1, 2 n] before the wrap.
-        let mut nb = b + n - 1 + 2 * (frac >= 0.5) as usize;
-        nb -= n * (nb >= n) as usize;
-        nb -= n * (nb >= n) as usize;
+        let nb = wrap_bin(b + n - 1 + 2 * (frac >= 0.5) as usize, n);
         self.add(base + nb, self.spread_alpha && (frac - 0.5).abs() > 0.25);
     }
 
