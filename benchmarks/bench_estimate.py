@@ -41,7 +41,7 @@ from ppf_meam.meam import build_meam_model
 
 #: Stages shown, which make up `estimate` once the edges are known (match.total covers the
 #: match.*); the total is time_without_edges_ms, whatever stages a setting adds.
-STAGES = ("background", "cloud_edges", "boundary", "tangents", "match.total", "surface.normals", "surface.voting", "surface.refine", "surface.focus_voting", "surface.focus_refine", "surface.explore", "surface.polish")
+STAGES = ("background", "cloud_edges", "boundary", "tangents", "match.total", "surface.normals", "surface.voting", "surface.refine", "surface.focus_voting", "surface.focus_refine", "surface.explore", "surface.spin", "surface.polish")
 
 
 class FixedEdges:

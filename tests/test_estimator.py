@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from ppf_meam import InvalidInputError
-from ppf_meam.estimator import CannyEdges, EstimatorConfig, PoseEstimator, RegionOfInterest, Scene, SurfaceRefinement, _camera_view, _sensor_sight_lines, _SightLines, boundary_points
+from ppf_meam.estimator import CannyEdges, EstimatorConfig, PoseEstimator, RegionOfInterest, Scene, SurfaceRefinement, _camera_view, _principal_turns, _sensor_sight_lines, _SightLines, boundary_points
 from ppf_meam.evaluation import pose_error
 from ppf_meam.meam import MEAMParams, build_meam_model, view_directions
 from ppf_meam.parts import builtin_part
@@ -770,10 +770,10 @@ def test_voting_around_a_place_finds_the_part_there():
     assert pe._focused_hypotheses(spts, snrm, (replace(candidates[0], pose=away),), sr) == ()
 
 
-def _estimate_with_first_pass_moved(pe: PoseEstimator, scene: Scene, shift: float) -> tuple:
-    """``pe.estimate(scene)`` with every pose of the second stage's first pass moved ``shift``
-    along x and scored low (a first pass that lost the part), and the options each call of
-    the second stage was given."""
+def _estimate_with_first_pass_moved(pe: PoseEstimator, scene: Scene, move) -> tuple:
+    """``pe.estimate(scene)`` with every pose of the second stage's first pass moved by
+    ``move`` (pose -> pose) and scored low (a first pass that lost the part), and the options
+    each call of the second stage was given."""
     second_stage, calls = pe._refine_on_surface, []
 
     def first_pass_lost(detections, stage, sr, **options):
@@ -781,15 +781,21 @@ def _estimate_with_first_pass_moved(pe: PoseEstimator, scene: Scene, shift: floa
         ranked = second_stage(detections, stage, sr, **options)
         if len(calls) > 1:
             return ranked
-        moved = []
-        for r in ranked:
-            pose = r.pose.copy()
-            pose[:3, 3] += [shift, 0.0, 0.0]
-            moved.append(replace(r, pose=pose, score=0.06))
-        return moved
+        return [replace(r, pose=move(r.pose), score=0.06) for r in ranked]
 
     pe._refine_on_surface = first_pass_lost
     return pe.estimate(scene), calls
+
+
+def _shifted(shift: float):
+    """A move of ``shift`` along the sensor's x."""
+
+    def move(pose: np.ndarray) -> np.ndarray:
+        moved = pose.copy()
+        moved[:3, 3] += [shift, 0.0, 0.0]
+        return moved
+
+    return move
 
 
 def _found_at_the_top_though_the_first_pass_lost_it(bracket_model, shift_d: float, **settings) -> list:
@@ -800,7 +806,7 @@ def _found_at_the_top_though_the_first_pass_lost_it(bracket_model, shift_d: floa
     img, cloud, K, truth = render_alone(part, view_directions(MEAMParams().n_views)[7])
     pe = PoseEstimator(model, surface=part, num_threads=2, config=EstimatorConfig(surface=SurfaceRefinement(**settings)))
     d = model.diameter
-    e, calls = _estimate_with_first_pass_moved(pe, Scene(img, cloud, K), shift_d * d)
+    e, calls = _estimate_with_first_pass_moved(pe, Scene(img, cloud, K), _shifted(shift_d * d))
     rot, trans = pose_error(e.poses_sensor[0], truth)
     assert rot < 3.0 and trans < 0.03 * d, (rot, trans)
     assert e.match.detections[0].score > 0.3
@@ -810,8 +816,8 @@ def _found_at_the_top_though_the_first_pass_lost_it(bracket_model, shift_d: floa
 def test_poses_found_by_focused_voting_join_the_ranking(bracket_model):
     # The first pass finds the part's place but not its pose (every pose slid 0.2 D, scored
     # low): the vote around that place finds the pose, and it tops the ranking. Without the
-    # exploration, which would find the part too.
-    calls = _found_at_the_top_though_the_first_pass_lost_it(bracket_model, 0.2, explore_places=0)
+    # exploration, which would find the part too, and the spins (a call of their own).
+    calls = _found_at_the_top_though_the_first_pass_lost_it(bracket_model, 0.2, explore_places=0, spin_factor=0)
     # The focused poses are refined without half turns and nudges.
     assert calls == [{}, {"with_turns": False}]
 
@@ -932,9 +938,34 @@ def test_unexplained_surface_is_explored_where_no_place_lies():
 def test_a_part_no_vote_placed_is_found_by_the_exploration(bracket_model):
     # The first pass places every pose 2 D away from the part (scored low), and focused
     # voting is off: the part's surface is left unexplained, the vote there finds its pose,
-    # and it tops the ranking.
-    calls = _found_at_the_top_though_the_first_pass_lost_it(bracket_model, 2.0, focus_factor=0)
+    # and it tops the ranking. (The spins, a call of their own, off.)
+    calls = _found_at_the_top_though_the_first_pass_lost_it(bracket_model, 2.0, focus_factor=0, spin_factor=0)
     assert calls == [{}, {}]  # the explored poses are refined with their half turns
+
+
+def test_a_pose_the_second_stage_left_turned_off_is_found_by_its_spins(bracket_model):
+    # The first pass ends every pose turned 10 degrees about an axis of the part's box (as ICP
+    # leaves a flat part a few degrees off in its plane), scored low; focused voting and the
+    # exploration are off. The spins of the best places, the turn that explains the image
+    # best refined, find the pose; without them the turned poses stay.
+    part, model = bracket_model
+    img, cloud, K, truth = render_alone(part, view_directions(MEAMParams().n_views)[7])
+    d = model.diameter
+    found = {}
+    for spin_factor in (0, 2):
+        sr = SurfaceRefinement(focus_factor=0, explore_places=0, spin_factor=spin_factor)
+        pe = PoseEstimator(model, surface=part, num_threads=2, config=EstimatorConfig(surface=sr))
+        turn = _principal_turns(pe.surface[0], np.radians(10.0))[1]
+        e, calls = _estimate_with_first_pass_moved(pe, Scene(img, cloud, K), lambda T: T @ turn)
+        errors = [pose_error(P, truth) for P in e.poses_sensor]
+        found[spin_factor] = any(rot < 3.0 and trans < 0.03 * d for rot, trans in errors)
+        assert ("surface.spin" in e.timings_ms) == (spin_factor > 0)
+        assert calls == ([{}, {"with_turns": False}] if spin_factor else [{}])
+    assert found == {0: False, 2: True}
+    assert len(PoseEstimator(model, surface=part, config=EstimatorConfig(surface=SurfaceRefinement(spin_steps=3)))._spins) == 18
+    for bad in ({"spin_factor": -1}, {"spin_steps": 0}, {"spin_deg": 90.0}, {"spin_tries": 0}):
+        with pytest.raises(InvalidInputError, match=next(iter(bad))):
+            SurfaceRefinement(**bad)
 
 
 def test_time_without_edges_counts_every_stage_once():

@@ -473,6 +473,20 @@ class SurfaceRefinement:
     20 simulated bins per part under light A this took the ridged plate from 46 to 48 % and the
     pipe tee from 55 to 59 %, the best pose per scene from 45 to 55 % and 75 to 80 %).
 
+    After the exploration, the best ``spin_factor`` K places (one pose per place; 0 = off) are
+    turned by ``spin_deg``, twice it, ... up to ``spin_steps`` times it, either way about the
+    same axes; per place the ``spin_tries`` turns that explain the image best, unrefined, go
+    through the second stage, less the half turns and nudges, and join the ranking: the
+    refinement can leave a pose 8-15 degrees off (a flat part in its plane), beyond the
+    nudges' reach, and from a start a few degrees off it reaches the truth, which scores
+    higher. (60 simulated bins per part
+    under light A, Canny, ridged plate / L bracket / pipe tee / drilled block: 80.0 / 98.7 /
+    93.0 / 96.7 -> 80.7 / 99.3 / 93.3 / 97.3 %; on 60 fresh bins, ``--seed 7000``, 76.0 /
+    99.3 / 95.0 / 94.7 -> 76.3 / 99.3 / 95.0 / 95.3 %; on the README's 20 bins the ridged
+    plate 75 -> 79 %, with DLED under B the pipe tee 94 -> 96 %; 1.04-1.14 times the time of
+    an estimate without them. 5 steps of 3 degrees, 4 K places, two turns a place, or the
+    places aligned in the image instead of turned did no better.)
+
     Surface ICP uses at most ``max_icp_points`` of the facing samples (an even share), and
     the point-to-point ICP from far off at most ``coarse_icp_points`` of those (None: all of
     them): a speed knob that costs the flat part some accuracy. (At 250, on 2 cores, `estimate` took 0.70-0.86
@@ -665,6 +679,10 @@ class SurfaceRefinement:
     flip_margin: float = 0.05
     flip_align: float = 0.12
     nudge_deg: float = 6.0
+    spin_factor: int = 2
+    spin_deg: float = 4.0
+    spin_steps: int = 3
+    spin_tries: int = 1
     rounds: int = 1
     image_weight: float = 0.0
     image_reach: float = 0.05
@@ -709,7 +727,7 @@ class SurfaceRefinement:
         counts = {
             "candidate_factor": (1, 100), "rounds": (1, 100), "max_icp_points": (1, 100_000), "surface_candidates": (0, 1000),
             "focus_factor": (0, 100), "focus_candidates": (1, 100), "explore_places": (0, 100), "explore_surface_candidates": (0, 100),
-            "coarse_icp_patience": (0, 1000),
+            "coarse_icp_patience": (0, 1000), "spin_factor": (0, 100), "spin_steps": (1, 20), "spin_tries": (1, 100),
         }
         for name, (lowest, highest) in counts.items():
             whole(getattr(self, name), name, lowest, highest)
@@ -721,7 +739,7 @@ class SurfaceRefinement:
         ranges = {
             "sampling_fraction": (1e-4, 1.0), "coarse_distance": (1e-4, 1.0), "fine_distance": (1e-4, 1.0),
             "surface_weight": (0.0, 1.0), "max_shift": (0.0, 10.0), "max_turn_deg": (0.0, 180.0),
-            "edge_tolerance_px": (0.0, 50.0), "flip_margin": (0.0, 1.0), "flip_align": (0.0, 1.0), "nudge_deg": (0.0, 45.0), "clear_margin": (0.0, 1.0), "clear_evidence": (0.0, 1.0), "clear_telling_edges": (0.0, 1.0), "telling_edges_floor": (0.0, 1.0), "blind_toss_confidence": (0.0, 0.5), "telling_turn_gap": (0.0, 1.0),
+            "edge_tolerance_px": (0.0, 50.0), "flip_margin": (0.0, 1.0), "flip_align": (0.0, 1.0), "nudge_deg": (0.0, 45.0), "spin_deg": (0.0, 45.0), "clear_margin": (0.0, 1.0), "clear_evidence": (0.0, 1.0), "clear_telling_edges": (0.0, 1.0), "telling_edges_floor": (0.0, 1.0), "blind_toss_confidence": (0.0, 0.5), "telling_turn_gap": (0.0, 1.0),
             "free_space_tolerance": (1e-3, 1.0), "free_space_weight": (0.0, 10.0),
             "surface_sampling_fraction": (0.01, 0.5), "surface_d_angle_deg": (0.5, 45.0), "surface_seen_share": (0.0, 1.0),
             "focus_radius": (0.05, 2.0), "explore_radius": (0.05, 2.0), "focus_ref_fraction": (1e-3, 1.0),
@@ -1168,6 +1186,8 @@ class PoseEstimator:
         sr = self.config.surface
         nudge = np.radians(sr.nudge_deg) if sr is not None else 0.0
         self._nudges = _principal_turns(shape, nudge) + _principal_turns(shape, -nudge) if nudge > 0 else []
+        spin = np.radians(sr.spin_deg) if sr is not None else 0.0
+        self._spins = [F for k in range(1, sr.spin_steps + 1) for s in (1, -1) for F in _principal_turns(shape, s * k * spin)] if sr is not None and spin > 0 else []
         self._surface_model = None
         # The S2S model serves the hypotheses on the whole scene and the focused votes.
         if self.surface is not None and sr is not None and (sr.surface_candidates > 0 or sr.focus_factor > 0):
@@ -1594,6 +1614,19 @@ class PoseEstimator:
         refined.sort(key=lambda x: -x.score)
         return refined
 
+    def _spun(self, places: tuple, stage: _SecondStage, sr: SurfaceRefinement) -> tuple:
+        """Per place, its ``spin_tries`` turns (of the spins) that explain the image best, unrefined."""
+        if not places:
+            return ()
+        n = len(self._spins)
+        out = np.array([det.pose @ F for det in places for F in self._spins])
+        s = self._image_edge_scores(out, stage.scene, stage.edges, stage.edge_distance, sr.edge_tolerance_px).reshape(len(places), n)
+        picked = []
+        for i, det in enumerate(places):
+            for j in np.argsort(-s[i], kind="stable")[: sr.spin_tries]:
+                picked.append(replace(det, pose=out[i * n + j]))
+        return tuple(picked)
+
     def _one_per_place(self, ranked: list, sr: SurfaceRefinement, k_out: int, *, least_confidence: float = 0.0) -> tuple:
         """The best ``k_out`` of ``ranked`` (best first) scoring at least ``min_score`` and
         sure of their side by ``least_confidence``, no two of them in one place (see
@@ -1744,6 +1777,11 @@ class PoseEstimator:
                 explored = self._explored_hypotheses(seeds, pts, tan, scene_surface)
                 ranked = sorted(ranked + self._refine_on_surface(explored, stage, surface), key=lambda x: -x.score)
                 t["surface.explore"] = (time.perf_counter() - t0) * 1e3
+            if surface.spin_factor > 0 and self._spins:
+                t0 = time.perf_counter()
+                spun = self._spun(self._one_per_place(ranked, surface, surface.spin_factor * k_out), stage, surface)
+                ranked = sorted(ranked + self._refine_on_surface(spun, stage, surface, with_turns=False), key=lambda x: -x.score)
+                t["surface.spin"] = (time.perf_counter() - t0) * 1e3
             candidates = tuple(ranked)
             # Only the outputs ask for a sure side: the places searched again above are all
             # those the ranking holds, whatever their side.
