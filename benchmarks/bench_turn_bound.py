@@ -33,16 +33,18 @@ POSES_PER_SCENE = 5
 ONE_SIDED = {"ridged_plate": True, "drilled_block": False}
 
 
+def decidable(T_cam_model: np.ndarray, visible: float, min_visible: float, min_facing: float, *, one_sided: bool) -> bool:
+    """Whether one part's deciding face (model +z, or either z face unless ``one_sided``)
+    turns towards the camera by at least ``min_facing`` in cosine, the part at least
+    ``min_visible`` visible."""
+    towards_camera = -T_cam_model[:3, 3] / np.linalg.norm(T_cam_model[:3, 3])
+    facing = float(T_cam_model[:3, 2] @ towards_camera)
+    return bool(visible >= min_visible and (facing if one_sided else abs(facing)) >= min_facing)
+
+
 def decidable_parts(T_cam_model: np.ndarray, visible: np.ndarray, min_visible: float, min_facing: float, *, one_sided: bool) -> int:
-    """Parts of one scene whose deciding face (model +z, or either z face unless
-    ``one_sided``) turns towards the camera by at least ``min_facing`` in cosine, and that are
-    at least ``min_visible`` visible."""
-    n = 0
-    for T, v in zip(T_cam_model, visible):
-        towards_camera = -T[:3, 3] / np.linalg.norm(T[:3, 3])
-        facing = float(T[:3, 2] @ towards_camera)
-        n += bool(v >= min_visible and (facing if one_sided else abs(facing)) >= min_facing)
-    return n
+    """Parts of one scene that are :func:`decidable`."""
+    return sum(decidable(T, v, min_visible, min_facing, one_sided=one_sided) for T, v in zip(T_cam_model, visible))
 
 
 def best_rate(decidable: list[int], k: int = POSES_PER_SCENE) -> float:

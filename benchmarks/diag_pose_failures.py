@@ -10,7 +10,10 @@ score, unrefined), and how different the wrong and the true pose look to the sen
 discrepancy (:func:`ppf_meam.evaluation.vsd`, with the scene's occlusions, tau = 0.1 D), as
 ``ppf-meam evaluate`` takes it. A wrong pose below 0.3 is one the sensor's view cannot tell from
 the truth: a box seen from the side, with its holes out of sight, is the same box turned end
-for end.
+for end. For the ridged plate and the drilled block it also counts the parts whose side the
+view decides (bench_turn_bound.py's rule: at least half visible, the deciding face at a cosine
+of at least 0.3 to the camera) by whether a right pose of them was output, was among the
+candidates only (a ranking problem) or was not found (a search problem).
 
     python benchmarks/diag_pose_failures.py DATASET [--scenes 6] [--light A] [--edges canny|dled] [--surface field=value,...] [--threads 2]
 
@@ -27,6 +30,7 @@ from typing import Any
 import cv2
 import numpy as np
 from bench_paper_table import estimator_config
+from bench_turn_bound import ONE_SIDED, decidable
 
 from ppf_meam.dled import DLED
 from ppf_meam.estimator import CannyEdges, PoseEstimator
@@ -104,6 +108,8 @@ def main() -> None:
 
     centre = mesh.centroid
     totals = {"candidates": 0, "right candidates": 0, "top": 0, "right top": 0, "wrong but alike": 0}
+    one_sided = ONE_SIDED.get(ds.info.get("part"))
+    decided = {"output": 0, "candidate only": 0, "not found": 0}
     for i in range(min(args.scenes, len(ds))):
         rec = ds[i]
         truths = rec.T_sensor_model
@@ -154,7 +160,16 @@ def main() -> None:
                 f"image edge score {edge_pose:.2f} against the truth's {edge_truth:.2f}; "
                 f"VSD {discrepancy:.2f}"
             )
+        if one_sided is not None:
+            # The parts whose side the view decides (bench_turn_bound's rule): found and output,
+            # found among the candidates only (a ranking problem), or not found (a search one).
+            for T_cam, v, T in zip(rec.T_cam_model, rec.visib_camera, truths):
+                if decidable(T_cam, v, 0.5, 0.3, one_sided=one_sided):
+                    found = [mssd(P, T, points, symmetries) < 0.1 * diameter for P in [*e.poses_sensor, *(c.pose for c in e.candidates)]]
+                    decided["output" if any(found[: len(e)]) else "candidate only" if any(found) else "not found"] += 1
     print(totals)
+    if one_sided is not None:
+        print(f"parts whose side the view decides (>= 50 % visible, deciding face at cosine >= 0.3), right pose: {decided}")
 
 
 if __name__ == "__main__":
