@@ -968,6 +968,29 @@ def test_a_pose_the_second_stage_left_turned_off_is_found_by_its_spins(bracket_m
             SurfaceRefinement(**bad)
 
 
+def test_the_spins_are_made_only_when_on_and_from_one_box(bracket_model, monkeypatch):
+    # spin_factor=0 makes no spins (the estimator as fast to make as before them), and the
+    # spins' turns are those of _principal_turns per angle, bit for bit, the part's box found
+    # once for all of them (about 20 ms a box: 40 of them at spin_steps=20).
+    import trimesh
+
+    part, model = bracket_model
+    make = lambda **kw: PoseEstimator(model, surface=part, config=EstimatorConfig(surface=SurfaceRefinement(**kw)))
+    assert make(spin_factor=0)._spins == [] and make(spin_deg=0.0)._spins == []
+    pe = make(spin_steps=3)
+    spin = np.radians(4.0)
+    expected = [F for k in range(1, 4) for s in (1, -1) for F in _principal_turns(pe.surface[0], s * k * spin)]
+    assert len(pe._spins) == 18 and all(np.array_equal(a, b) for a, b in zip(pe._spins, expected))
+    boxes = []
+    found = trimesh.bounds.oriented_bounds
+    monkeypatch.setattr(trimesh.bounds, "oriented_bounds", lambda *a, **kw: boxes.append(1) or found(*a, **kw))
+    make(spin_factor=0)
+    without = len(boxes)
+    boxes.clear()
+    make(spin_steps=20)
+    assert len(boxes) == without + 1
+
+
 def test_time_without_edges_counts_every_stage_once():
     from ppf_meam.estimator import time_without_edges_ms
 

@@ -1052,15 +1052,22 @@ def _principal_turns(points: np.ndarray, angle_rad: float) -> list[np.ndarray]:
     ones reach a pose ICP did not settle into. The box, not the points' centroid and
     principal axes: a plate's off-centre ridges pull the centroid aside, and a half turn about
     it would land the plate beside itself, scoring low where its true twin fits as well."""
+    return _box_turns(points, [angle_rad])
+
+
+def _box_turns(points: np.ndarray, angles_rad: list[float]) -> list[np.ndarray]:
+    """:func:`_principal_turns` for each of ``angles_rad`` in turn, the box found once (it
+    takes about 20 ms on a part's surface samples)."""
     to_box, _ = trimesh.bounds.oriented_bounds(np.asarray(points, dtype=np.float64))
     c = -to_box[:3, :3].T @ to_box[:3, 3]
     out = []
-    for a in to_box[:3, :3]:
-        R = Rotation.from_rotvec(a * angle_rad).as_matrix()
-        F = np.eye(4)
-        F[:3, :3] = R
-        F[:3, 3] = c - R @ c
-        out.append(F)
+    for angle_rad in angles_rad:
+        for a in to_box[:3, :3]:
+            R = Rotation.from_rotvec(a * angle_rad).as_matrix()
+            F = np.eye(4)
+            F[:3, :3] = R
+            F[:3, 3] = c - R @ c
+            out.append(F)
     return out
 
 
@@ -1186,8 +1193,9 @@ class PoseEstimator:
         sr = self.config.surface
         nudge = np.radians(sr.nudge_deg) if sr is not None else 0.0
         self._nudges = _principal_turns(shape, nudge) + _principal_turns(shape, -nudge) if nudge > 0 else []
-        spin = np.radians(sr.spin_deg) if sr is not None else 0.0
-        self._spins = [F for k in range(1, sr.spin_steps + 1) for s in (1, -1) for F in _principal_turns(shape, s * k * spin)] if sr is not None and spin > 0 else []
+        # The spins, only where they are on (``spin_factor`` and ``spin_deg`` above 0).
+        spin = np.radians(sr.spin_deg) if sr is not None and sr.spin_factor > 0 else 0.0
+        self._spins = _box_turns(shape, [s * k * spin for k in range(1, sr.spin_steps + 1) for s in (1, -1)]) if sr is not None and spin > 0 else []
         self._surface_model = None
         # The S2S model serves the hypotheses on the whole scene and the focused votes.
         if self.surface is not None and sr is not None and (sr.surface_candidates > 0 or sr.focus_factor > 0):
