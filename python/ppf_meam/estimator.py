@@ -473,20 +473,6 @@ class SurfaceRefinement:
     20 simulated bins per part under light A this took the ridged plate from 46 to 48 % and the
     pipe tee from 55 to 59 %, the best pose per scene from 45 to 55 % and 75 to 80 %).
 
-    After the exploration, the best ``spin_factor`` K places (one pose per place; 0 = off) are
-    turned by ``spin_deg``, twice it, ... up to ``spin_steps`` times it, either way about the
-    same axes; per place the ``spin_tries`` turns that explain the image best, unrefined, go
-    through the second stage, less the half turns and nudges, and join the ranking: the
-    refinement can leave a pose 8-15 degrees off (a flat part in its plane), beyond the
-    nudges' reach, and from a start a few degrees off it reaches the truth, which scores
-    higher. (60 simulated bins per part
-    under light A, Canny, ridged plate / L bracket / pipe tee / drilled block: 80.0 / 98.7 /
-    93.0 / 96.7 -> 80.7 / 99.3 / 93.3 / 97.3 %; on 60 fresh bins, ``--seed 7000``, 76.0 /
-    99.3 / 95.0 / 94.7 -> 76.3 / 99.3 / 95.0 / 95.3 %; on the README's 20 bins the ridged
-    plate 75 -> 79 %, with DLED under B the pipe tee 94 -> 96 %; 1.04-1.14 times the time of
-    an estimate without them. 5 steps of 3 degrees, 4 K places, two turns a place, or the
-    places aligned in the image instead of turned did no better.)
-
     Surface ICP uses at most ``max_icp_points`` of the facing samples (an even share), and
     the point-to-point ICP from far off at most ``coarse_icp_points`` of those (None: all of
     them): a speed knob that costs the flat part some accuracy. (At 250, on 2 cores, `estimate` took 0.70-0.86
@@ -637,6 +623,21 @@ class SurfaceRefinement:
     92.3 / 94.3 %; the evidence cap alone: drilled block 95.0 %, ridged plate 71.3 %: the
     coin tosses it discounts make room for wrong poses unless exploration finds right ones.
     At 0.01, 0.02 and 0.04 it did no better on the README's bins.)
+
+    Spins: after the exploration, the best ``spin_factor`` K places (one pose per place; 0 =
+    off, as is ``spin_deg`` 0) are turned by ``spin_deg``, twice it, ... up to ``spin_steps``
+    times it, either way about the axes of the part's tightest box (the half turns' and
+    nudges'); per place the ``spin_tries`` turns that explain the image best, unrefined, go
+    through the second stage, less the half turns and nudges, and join the ranking: the
+    refinement can leave a pose 8-15 degrees off (a flat part in its plane), beyond the
+    nudges' reach, and from a start a few degrees off it reaches the truth, which scores
+    higher. (60 simulated bins per part
+    under light A, Canny, ridged plate / L bracket / pipe tee / drilled block: 80.0 / 98.7 /
+    93.0 / 96.7 -> 80.7 / 99.3 / 93.3 / 97.3 %; on 60 fresh bins, ``--seed 7000``, 76.0 /
+    99.3 / 95.0 / 94.7 -> 76.3 / 99.3 / 95.0 / 95.3 %; on the README's 20 bins the ridged
+    plate 75 -> 79 %, with DLED under B the pipe tee 94 -> 96 %; 1.04-1.14 times the time of
+    an estimate without them. 5 steps of 3 degrees, 4 K places, two turns a place, or the
+    places aligned in the image instead of turned did no better.)
 
     Of poses whose part centres lie within ``same_place`` (fraction of D), or whose surfaces
     lie within a mean distance of ``same_shape`` (fraction of D, the distance ADD-S measures)
