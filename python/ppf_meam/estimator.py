@@ -1193,7 +1193,7 @@ class PoseEstimator:
             self._telling_edges.append([ids[far[ids]] for ids in views])
         sr = self.config.surface
         nudge = np.radians(sr.nudge_deg) if sr is not None else 0.0
-        self._nudges = _principal_turns(shape, nudge) + _principal_turns(shape, -nudge) if nudge > 0 else []
+        self._nudges = _box_turns(shape, [nudge, -nudge]) if nudge > 0 else []
         # The spins, only where they are on (``spin_factor`` and ``spin_deg`` above 0).
         spin = np.radians(sr.spin_deg) if sr is not None and sr.spin_factor > 0 else 0.0
         self._spins = _box_turns(shape, [s * k * spin for k in range(1, sr.spin_steps + 1) for s in (1, -1)]) if sr is not None and spin > 0 else []
