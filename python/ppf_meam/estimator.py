@@ -1194,9 +1194,10 @@ class PoseEstimator:
         sr = self.config.surface
         nudge = np.radians(sr.nudge_deg) if sr is not None else 0.0
         self._nudges = _box_turns(shape, [nudge, -nudge]) if nudge > 0 else []
-        # The spins, only where they are on (``spin_factor`` and ``spin_deg`` above 0).
-        spin = np.radians(sr.spin_deg) if sr is not None and sr.spin_factor > 0 else 0.0
-        self._spins = _box_turns(shape, [s * k * spin for k in range(1, sr.spin_steps + 1) for s in (1, -1)]) if sr is not None and spin > 0 else []
+        # The spins, only where they are on (``spin_factor`` and ``spin_deg`` above 0): none is the stage off.
+        self._spins = []
+        if sr is not None and sr.spin_factor > 0 and sr.spin_deg > 0:
+            self._spins = _box_turns(shape, [s * k * np.radians(sr.spin_deg) for k in range(1, sr.spin_steps + 1) for s in (1, -1)])
         self._surface_model = None
         # The S2S model serves the hypotheses on the whole scene and the focused votes.
         if self.surface is not None and sr is not None and (sr.surface_candidates > 0 or sr.focus_factor > 0):
@@ -1786,7 +1787,7 @@ class PoseEstimator:
                 explored = self._explored_hypotheses(seeds, pts, tan, scene_surface)
                 ranked = sorted(ranked + self._refine_on_surface(explored, stage, surface), key=lambda x: -x.score)
                 t["surface.explore"] = (time.perf_counter() - t0) * 1e3
-            if surface.spin_factor > 0 and self._spins:
+            if self._spins:
                 t0 = time.perf_counter()
                 spun = self._spun(self._one_per_place(ranked, surface, surface.spin_factor * k_out), stage, surface)
                 ranked = sorted(ranked + self._refine_on_surface(spun, stage, surface, with_turns=False), key=lambda x: -x.score)
