@@ -445,6 +445,55 @@ def test_a_turn_whose_telling_edges_the_image_shows_replaces_the_pose(plate_mode
             assert rot > 170.0, rot
 
 
+@pytest.fixture(scope="module")
+def dark_block_pile():
+    """A bin of 6 drilled blocks under light C with DLED's edges, what its estimate handed the
+    second stage, and the truth (model -> sensor) whose holes the image's contrast shows best:
+    ``(estimator, scene, candidates, stage, settings, truths, best)``."""
+    from ppf_meam.dled import DLED
+
+    part, sim, model, _, scene = _pile_of("drilled_block", seed=2, light="C")
+    pe = PoseEstimator(model, edges=DLED(num_threads=2), surface=part, num_threads=2)
+    detections, stage, sr = _recorded_second_stage(pe, scene)
+    truths = np.array(sim.T_sensor_model)
+    least = np.min(pe._contrast_margins(truths, stage), axis=1)
+    return pe, scene, detections, stage, sr, truths, int(np.nanargmax(least))
+
+
+def test_the_images_contrast_tells_a_blocks_side_in_the_dark(dark_block_pile):
+    # Under light C the image's contrast across the telling edges (hole rims) of the block
+    # that shows its holes best beats each of its half turns' by clear_telling_contrast, and
+    # each half turn's falls as far short; a pose behind the sensor is not judged.
+    pe, scene, _, stage, sr, truths, best = dark_block_pile
+    truth = truths[best]
+    assert len(pe._flips) == 3
+    assert np.all(pe._contrast_margins(truth[None], stage)[0] >= sr.clear_telling_contrast), pe._contrast_margins(truth[None], stage)
+    for f, F in enumerate(pe._flips):
+        assert pe._contrast_margins((truth @ F)[None], stage)[0, f] <= -sr.clear_telling_contrast
+    behind = truth.copy()
+    behind[:3, 3] -= 3 * truth[:3, 3]
+    assert np.all(np.isnan(pe._contrast_margins(behind[None], stage)))
+
+
+def test_a_turn_the_images_contrast_favours_replaces_the_pose(dark_block_pile):
+    # That block posed turned over, each way: with the image edge score's margin out of reach
+    # (flip_margin 0.5) and the telling edges' turns off, the half turn whose telling edges
+    # have the contrast replaces the pose; without the contrast's turns, or with the image
+    # taken as bright enough for the edge map alone (contrast_below 0), it stays turned.
+    pe, scene, detections, stage, _, truths, best = dark_block_pile
+    truth = truths[best]
+    assert stage.brightness < SurfaceRefinement().contrast_below
+    for F in pe._flips:
+        for gap, below, right in ((5.0, 0.3, True), (0.0, 0.3, False), (5.0, 0.0, False)):
+            sr = SurfaceRefinement(flip_margin=0.5, telling_turn_gap=0.0, contrast_turn_gap=gap, contrast_below=below)
+            out = pe._refine_on_surface((replace(detections[0], pose=truth @ F),), stage, sr)[0]
+            rot, trans = pose_error(out.pose, truth)
+            if right:  # the side right; the dark image's edges pull a few degrees
+                assert rot < 10.0 and trans < 0.05 * pe.model.diameter, (rot, trans)
+            else:
+                assert rot > 170.0, rot
+
+
 def _slid_in_plane(pose: np.ndarray, shift_mm: float, turn_deg: float) -> np.ndarray:
     """``pose`` (model -> camera) turned about its line of sight through the part's origin
     and shifted across it, as a pose that slid to fit the wrong edges would be."""

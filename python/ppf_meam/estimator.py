@@ -22,7 +22,7 @@ from scipy.spatial.transform import Rotation
 
 from . import _core
 from ._records import equal_by_value, finite_or_null
-from ._validate import InvalidInputError, as_directions, as_intrinsics, as_matrix, as_points, as_rigid, as_threads, check_gray, check_levels, finite_rows, fraction, in_range, is_number, length_unit, positive, whole
+from ._validate import InvalidInputError, as_directions, as_intrinsics, as_matrix, as_points, as_rigid, as_threads, check_gray, check_levels, finite_rows, flag, fraction, in_range, is_number, length_unit, positive, whole
 from .meam import seen_share
 from .mesh import checked_mesh, even_surface_samples
 from .model import MAX_RESULTS, MAX_SUPPRESSED_ALPHA_BINS, MatchConfig, MatchResult, PPFModel
@@ -338,14 +338,18 @@ def _under_spacing(setting: str, value: float, diameter: float, spacing: float, 
     return f"; {setting} = {value:g} D = {value * diameter:.3g} {units} is under half the {points}' spacing, {spacing:.3g} {units}: raise it"
 
 
+def _projected(pc: np.ndarray, K: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """Image coordinates (u, v) of the points ``pc`` (pinhole frame, in front of it)."""
+    if dist.any():
+        uv, _ = cv2.projectPoints(pc.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K, dist)
+        return uv.reshape(-1, 2)
+    return (pc / pc[:, 2:]) @ K[:2].T  # a plain pinhole: no need for OpenCV's distortion model
+
+
 def _pixels(pc: np.ndarray, K: np.ndarray, dist: np.ndarray, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     """The pixel (flat index into an image of ``shape``) each of the points ``pc`` (pinhole
     frame, in front of it) lands on, rounded, and whether it lands inside the image."""
-    if dist.any():
-        uv, _ = cv2.projectPoints(pc.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K, dist)
-    else:  # a plain pinhole: no need for OpenCV's distortion model
-        uv = (pc / pc[:, 2:]) @ K[:2].T
-    uv = np.round(uv.reshape(-1, 2)).astype(np.int64)
+    uv = np.round(_projected(pc, K, dist)).astype(np.int64)
     h, w = shape
     inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
     return uv[:, 1] * w + uv[:, 0], inside
@@ -472,6 +476,10 @@ class SurfaceRefinement:
     there, is refined and replaces the pose when its final score is higher (0 = off; on the
     20 simulated bins per part under light A this took the ridged plate from 46 to 48 % and the
     pipe tee from 55 to 59 %, the best pose per scene from 45 to 55 % and 75 to 80 %).
+    A pose a nudge replaced faces its half turns again (``turn_recheck``; False = off): a
+    pose turned over, nudged, can outscore the one its half turn would have become, and
+    stayed turned over (on 40 tuning bins of the drilled block, DLED, light B, a block half
+    turned about its long axis, whose half turn refines to 0.60 against its 0.25).
 
     Surface ICP uses at most ``max_icp_points`` of the facing samples (an even share), and
     the point-to-point ICP from far off at most ``coarse_icp_points`` of those (None: all of
@@ -567,7 +575,32 @@ class SurfaceRefinement:
     %, on 60 fresh ones (``--seed 7000``) 93.0 -> 94.7 %; the other parts within one pose.
     First tried with only the unjudged telling share as blind: the same 97.0 %; on the
     README bins Canny B 78 and DLED A-D 94 / 85 / 87 / 63 % against 79 and 93 / 86 / 85 / 66
-    %.) And times
+    %.)
+
+    Contrast in the dark: where the image is dark over the parts (median gray where the
+    cloud's points land below ``contrast_below`` of full scale, as :class:`CloudEdges`
+    weighs it; 1 = every image, 0 = never), the edge map misses faint telling edges (a
+    block's hole rims under DLED or Canny, light B) that the image still shows along their
+    whole length. A pose's contrast is the mean, over its telling edge points (those the
+    telling share counts, at least 5 in the image), of the gray image's gradient (Sobel after
+    a 1 px Gaussian) across the point's projected tangent, in units of the image's median
+    gradient magnitude (its noise: most pixels are flat); its contrast margin against a half
+    turn is its contrast less the turn's. Where every half turn's margin is judged, the least
+    of them, ``c``, makes the pose as sure as a clear turn margin would: the margin's and the
+    telling share's terms of the confidence are at least ``0.5 + 0.5 * min(1, c /
+    clear_telling_contrast)``, and from ``c`` = ``clear_telling_contrast`` on the pose is no
+    blind coin toss (0 = off). And a half turn whose contrast beats the pose's by
+    ``contrast_turn_gap`` is refined and replaces the pose when its final score is at most
+    ``flip_margin`` lower (0 = off). (Candidates of the README's 20 bins of the block, DLED,
+    light B: a margin of 3 or more against every half turn at 65 % of the right ones and 2.7
+    % of those a half turn off the truth; at the right outputs under light C, 2.7-11.7. With
+    both at 5, DLED B / C: drilled block 88 / 86 -> 92 / 88 %, ridged plate 68 / 72 -> 70 /
+    73 %, pipe tee 96 / 96 -> 96 / 95 %, the nudges' recheck below with them. Both at 3:
+    block 90 / 90 %, on 40 tuning bins (``--seed 5000``) 95.5 / 94.0 % against 95.5 / 93.5 %
+    at 5. In every light, on 60 tuning bins per part, light A, Canny, the contrast alone took
+    the ridged plate from 80.7 to 79.7 %; with the recheck and the half turns tried on the
+    focused and spun poses too (not kept: plate 79.7 % by itself), plate 77.3, L bracket 99.3,
+    pipe tee 93.3 -> 95.0, drilled block 97.3 -> 97.0 %: hence only in the dark.) And times
     ``max(0, 1 - free_space_weight * v)``, where ``v`` is the share of the pose's
     sensor-facing surface samples behind which the sensor saw a cloud point more than
     ``free_space_tolerance`` (fraction of D) farther away: it looks through where the pose
@@ -699,6 +732,10 @@ class SurfaceRefinement:
     telling_edges_floor: float = 0.2
     blind_toss_confidence: float = 0.3
     telling_turn_gap: float = 0.3
+    clear_telling_contrast: float = 5.0
+    contrast_turn_gap: float = 5.0
+    contrast_below: float = 0.3
+    turn_recheck: bool = True
     free_space_tolerance: float = 0.1
     free_space_weight: float = 2.0
     surface_candidates: int = 10
@@ -740,7 +777,7 @@ class SurfaceRefinement:
         ranges = {
             "sampling_fraction": (1e-4, 1.0), "coarse_distance": (1e-4, 1.0), "fine_distance": (1e-4, 1.0),
             "surface_weight": (0.0, 1.0), "max_shift": (0.0, 10.0), "max_turn_deg": (0.0, 180.0),
-            "edge_tolerance_px": (0.0, 50.0), "flip_margin": (0.0, 1.0), "flip_align": (0.0, 1.0), "nudge_deg": (0.0, 45.0), "spin_deg": (0.0, 45.0), "clear_margin": (0.0, 1.0), "clear_evidence": (0.0, 1.0), "clear_telling_edges": (0.0, 1.0), "telling_edges_floor": (0.0, 1.0), "blind_toss_confidence": (0.0, 0.5), "telling_turn_gap": (0.0, 1.0),
+            "edge_tolerance_px": (0.0, 50.0), "flip_margin": (0.0, 1.0), "flip_align": (0.0, 1.0), "nudge_deg": (0.0, 45.0), "spin_deg": (0.0, 45.0), "clear_margin": (0.0, 1.0), "clear_evidence": (0.0, 1.0), "clear_telling_edges": (0.0, 1.0), "telling_edges_floor": (0.0, 1.0), "blind_toss_confidence": (0.0, 0.5), "telling_turn_gap": (0.0, 1.0), "clear_telling_contrast": (0.0, 1000.0), "contrast_turn_gap": (0.0, 1000.0), "contrast_below": (0.0, 1.0),
             "free_space_tolerance": (1e-3, 1.0), "free_space_weight": (0.0, 10.0),
             "surface_sampling_fraction": (0.01, 0.5), "surface_d_angle_deg": (0.5, 45.0), "surface_seen_share": (0.0, 1.0),
             "focus_radius": (0.05, 2.0), "explore_radius": (0.05, 2.0), "focus_ref_fraction": (1e-3, 1.0),
@@ -758,6 +795,7 @@ class SurfaceRefinement:
                 f"SurfaceRefinement `clear_telling_edges` must be 0 (off) or above `telling_edges_floor` ({self.telling_edges_floor!r}), got {self.clear_telling_edges!r}"
             )
         whole(self.normal_window, "normal_window", 1, 32)
+        object.__setattr__(self, "turn_recheck", flag(self.turn_recheck, "SurfaceRefinement turn_recheck"))
 
 
 @dataclass(frozen=True)
@@ -940,7 +978,8 @@ class Estimate:
     (``SurfaceRefinement.polish_weight``) moved them. ``edges``: the edge map it worked on, the detector's with the cloud's own edges when
     :class:`CloudEdges` added them (``cloud_edges_added``). ``brightness``: the median gray
     level where the cloud's points land, as a fraction of full scale, which
-    ``CloudEdges.dark_below`` is weighed against (None when not measured). ``empty_reason``:
+    ``CloudEdges.dark_below`` and ``SurfaceRefinement.contrast_below`` are weighed against
+    (None when neither measured it: no CloudEdges threshold, no second stage). ``empty_reason``:
     why there is no pose (no cloud point in the region of interest, too few boundary points,
     no surface for normals, nothing verified in the vote, nothing left after the second
     stage), naming the setting where one is shorter than half the spacing of the points it works
@@ -1072,6 +1111,15 @@ def _box_turns(points: np.ndarray, angles_rad: list[float]) -> list[np.ndarray]:
     return out
 
 
+def _normalised_gradient(gray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Sobel gradient (x, y) of ``gray`` smoothed by a 1 px Gaussian, divided by its median
+    magnitude (at least 1/100 of a gray level, for a flat, noiseless image)."""
+    smooth = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), 1.0)
+    gx, gy = cv2.Sobel(smooth, cv2.CV_32F, 1, 0, ksize=3), cv2.Sobel(smooth, cv2.CV_32F, 0, 1, ksize=3)
+    noise = max(float(np.median(cv2.magnitude(gx, gy))), 0.01)
+    return gx / noise, gy / noise
+
+
 def _even_share(items: np.ndarray, most: int) -> np.ndarray:
     """At most about ``most`` of ``items``, evenly spread (every k-th)."""
     return items[:: max(1, -(-len(items) // most))]
@@ -1103,6 +1151,11 @@ class _SecondStage:
     edges: np.ndarray = field(repr=False)
     # Distance (px) of every image pixel to the nearest edge pixel.
     edge_distance: np.ndarray = field(repr=False)
+    # The gray image's gradient (x, y), in units of its median magnitude (its noise, where
+    # most pixels are flat): the telling features' contrast whatever the light.
+    gradient: tuple[np.ndarray, np.ndarray] = field(repr=False)
+    # The median gray level where the cloud's points land (fraction of full scale).
+    brightness: float
 
 
 _opencv_lock = threading.Lock()
@@ -1186,6 +1239,7 @@ class PoseEstimator:
         # turn: those the turn lands more than 2.5 % of D from every model edge point (a
         # plate's ridge lines, a block's hole rims).
         self._edge_points = model.points.astype(np.float64)
+        self._edge_tangents = model._m.directions.astype(np.float64)
         views = [np.asarray(model.view_points(v)) for v in range(model.n_views)]
         self._telling_edges = []
         for F in self._flips:
@@ -1324,40 +1378,90 @@ class PoseEstimator:
             shares.append(np.mean(facing & unhidden, axis=1))
         return np.min(shares, axis=0)
 
-    def _telling_edges_seen(self, poses: np.ndarray, scene: Scene, edge_distance: np.ndarray, sight: _SightLines | None, tolerance_px: float) -> np.ndarray:
-        """Per pose (model -> sensor): the least, over its half turns, share of its seen view's
-        edge points that tell it from that turn (``_telling_edges``), not hidden behind the
-        cloud (by 0.03 D; everything counts without ``sight``), that project within
-        ``tolerance_px`` of an image edge (``edge_distance``: each pixel's distance to one).
-        NaN where no half turn has 10 such points in front of the camera (nothing to judge)."""
-        n, nf = len(poses), len(self._flips)
-        out = np.full(n, np.nan)
-        if n == 0 or nf == 0:
-            return out
+    def _telling_points(self, poses: np.ndarray, flips: np.ndarray, sight: _SightLines | None, scene: Scene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For each pose ``i`` (model -> sensor) and half turn ``flips[i]``: its seen view's
+        edge points that tell it from that turn (``_telling_edges``), placed, not hidden
+        behind the cloud (by 0.03 D; everything counts without ``sight``) and in front of the
+        camera: their owner ``i``, model point ids and camera-frame positions."""
         poses = np.asarray(poses, dtype=np.float64)
-        # Every (pose, turn) group's telling points, placed at once.
         id_parts, owner_parts = [], []
-        for i, P in enumerate(poses):
-            view = self.model.seen_view(P)
-            for f, per_view in enumerate(self._telling_edges):
-                id_parts.append(per_view[view])
-                owner_parts.append(np.full(len(per_view[view]), i * nf + f))
+        for i, (P, f) in enumerate(zip(poses, flips)):
+            ids = self._telling_edges[int(f)][self.model.seen_view(P)]
+            id_parts.append(ids)
+            owner_parts.append(np.full(len(ids), i))
         ids, owner = np.concatenate(id_parts), np.concatenate(owner_parts)
-        placed = np.einsum("nij,nj->ni", poses[owner // nf, :3, :3], self._edge_points[ids]) + poses[owner // nf, :3, 3]
+        placed = np.einsum("nij,nj->ni", poses[owner, :3, :3], self._edge_points[ids]) + poses[owner, :3, 3]
         keep = np.ones(len(placed), dtype=bool)
         if sight is not None:
             depth, seen = sight.seen_behind(placed)
             keep = ~(np.nan_to_num(seen, nan=np.inf) < depth - 0.03 * self.model.diameter)
         cam = placed @ scene.T_cam_sensor[:3, :3].T + scene.T_cam_sensor[:3, 3]
         keep &= cam[:, 2] > 0
+        return owner[keep], ids[keep], cam[keep]
+
+    def _telling_edges_seen(self, poses: np.ndarray, scene: Scene, edge_distance: np.ndarray, sight: _SightLines | None, tolerance_px: float) -> np.ndarray:
+        """Per pose (model -> sensor): the least, over its half turns, share of its telling
+        edge points (``_telling_points``) that project within ``tolerance_px`` of an image
+        edge (``edge_distance``: each pixel's distance to one). NaN where no half turn has 10
+        such points in front of the camera (nothing to judge)."""
+        n, nf = len(poses), len(self._flips)
+        out = np.full(n, np.nan)
+        if n == 0 or nf == 0:
+            return out
+        # Every (pose, turn) group's telling points, placed at once.
+        owner, _, cam = self._telling_points(np.repeat(np.asarray(poses, dtype=np.float64), nf, axis=0), np.tile(np.arange(nf), n), sight, scene)
         near = np.zeros(len(cam))
-        if keep.any():
-            flat, inside = _pixels(cam[keep], scene.K, scene.dist, edge_distance.shape)
-            near[keep] = inside & (edge_distance.reshape(-1)[np.where(inside, flat, 0)] <= tolerance_px)
-        counts = np.bincount(owner[keep], minlength=n * nf)
+        if len(cam):
+            flat, inside = _pixels(cam, scene.K, scene.dist, edge_distance.shape)
+            near = inside & (edge_distance.reshape(-1)[np.where(inside, flat, 0)] <= tolerance_px)
+        counts = np.bincount(owner, minlength=n * nf)
         shares = np.where(counts >= 10, np.bincount(owner, weights=near, minlength=n * nf) / np.maximum(counts, 1), np.inf).reshape(n, nf)
         least = shares.min(axis=1)
         return np.where(np.isfinite(least), least, np.nan)
+
+    def _telling_contrast(self, poses: np.ndarray, flips: np.ndarray, stage: _SecondStage) -> np.ndarray:
+        """Per pose ``i`` (model -> sensor) and half turn ``flips[i]``: the mean contrast
+        across its telling edge points (``_telling_points``) in the image, the gradient
+        (``stage.gradient``, in units of the image's noise) across each point's projected
+        tangent; NaN where fewer than 10 such points land in the image. Unlike the edge map
+        it needs no threshold: a dark image's hole rims, too faint for the detector, still
+        stand out along a whole rim."""
+        n = len(poses)
+        out = np.full(n, np.nan)
+        if n == 0 or not self._flips:
+            return out
+        scene = stage.scene
+        owner, ids, cam = self._telling_points(poses, flips, stage.sight, scene)
+        if len(cam) == 0:
+            return out
+        poses = np.asarray(poses, dtype=np.float64)
+        R = np.einsum("ij,njk->nik", scene.T_cam_sensor[:3, :3], poses[owner, :3, :3])
+        ahead = cam + 0.01 * self.model.diameter * np.einsum("nij,nj->ni", R, self._edge_tangents[ids])
+        gx, gy = stage.gradient
+        at, inside = _pixels(cam, scene.K, scene.dist, gx.shape)
+        # The projected tangent's direction, from a point a hundredth of D ahead.
+        step = _projected(ahead, scene.K, scene.dist) - _projected(cam, scene.K, scene.dist)
+        length = np.hypot(step[:, 0], step[:, 1])
+        judged = inside & (length > 0)
+        owner, at, step, length = owner[judged], at[judged], step[judged], length[judged]
+        across = np.abs(gx.reshape(-1)[at] * step[:, 1] - gy.reshape(-1)[at] * step[:, 0]) / length
+        counts = np.bincount(owner, minlength=n)
+        sums = np.bincount(owner, weights=across, minlength=n)
+        return np.where(counts >= 5, sums / np.maximum(counts, 1), np.nan)
+
+    def _contrast_margins(self, poses: np.ndarray, stage: _SecondStage) -> np.ndarray:
+        """Per pose (model -> sensor), per half turn: how much more contrast its telling
+        edges find in the image than the turn's own (``_telling_contrast``), (n, turns);
+        NaN where either is not judged."""
+        n, nf = len(poses), len(self._flips)
+        if n == 0 or nf == 0:
+            return np.full((n, nf), np.nan)
+        poses = np.asarray(poses, dtype=np.float64)
+        own = np.repeat(poses, nf, axis=0)
+        turned = np.array([P @ F for P in poses for F in self._flips])
+        which = np.tile(np.arange(nf), n)
+        c = self._telling_contrast(np.concatenate([own, turned]), np.concatenate([which, which]), stage)
+        return (c[: n * nf] - c[n * nf :]).reshape(n, nf)
 
     def _sight_lines(self, given: Scene, used: Scene, view: _CameraView) -> _SightLines:
         """Free space as the sensor measured it, on the whole cloud as given (the bin floor,
@@ -1473,11 +1577,12 @@ class PoseEstimator:
                 found.extend(self.model.match(pts[near], tan[near], cfg, num_threads=self.num_threads).detections)
         return tuple(found) + self._s2s_around(*surface, seeds, sr.explore_radius, sr.explore_surface_candidates, sr)
 
-    def _second_stage(self, surface: tuple[np.ndarray, np.ndarray], scene: Scene, sight: _SightLines | None, edges: np.ndarray, boundary: np.ndarray, tangents: np.ndarray) -> _SecondStage:
+    def _second_stage(self, surface: tuple[np.ndarray, np.ndarray], scene: Scene, sight: _SightLines | None, edges: np.ndarray, boundary: np.ndarray, tangents: np.ndarray, brightness: float) -> _SecondStage:
         """The second stage's inputs for ``scene``: its cloud ``surface`` (points, normals),
-        ``boundary`` points with their ``tangents``, lines of ``sight`` and edge map."""
+        ``boundary`` points with their ``tangents``, lines of ``sight``, edge map and
+        ``brightness`` (where the cloud's points land)."""
         edge_distance = cv2.distanceTransform(np.where(edges, 0, 255).astype(np.uint8), cv2.DIST_L2, 3)
-        return _SecondStage(scene, surface, _core.RefineTargets(*surface, boundary, tangents), sight, edges, edge_distance)
+        return _SecondStage(scene, surface, _core.RefineTargets(*surface, boundary, tangents), sight, edges, edge_distance, _normalised_gradient(scene.gray()), brightness)
 
     def _refine_poses(self, starts: list[np.ndarray], stage: _SecondStage, sr: SurfaceRefinement, *, coarse: bool, image_weight: float, max_turn_deg: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Every pose of ``starts`` through surface ICP (point to point, when ``coarse``) and
@@ -1535,6 +1640,9 @@ class PoseEstimator:
 
 
         telling_measured = sr.clear_telling_edges > 0 or sr.telling_turn_gap > 0
+        # The image's contrast along the telling edges stands in for the edge map only where
+        # the light is too poor for the detector to show them.
+        in_the_dark = stage.brightness < sr.contrast_below
 
         def telling_of(poses: np.ndarray) -> np.ndarray:
             """Their telling edges' share the image shows (NaN when neither its cap nor its
@@ -1570,18 +1678,24 @@ class PoseEstimator:
                     replaced.add(i)
             return replaced
 
-        def turned(turns: list[np.ndarray], align: bool) -> tuple[np.ndarray, np.ndarray]:
-            """Every pose turned by each of ``turns`` (aligned in the image, when ``align``),
-            (n, turns, 4, 4), and their image edge scores, (n, turns)."""
-            out = np.array([T @ F for T in poses for F in turns])
-            if align:
-                out = self._aligned_in_image(out, scene, edges, edge_distance, sr.flip_align)
-            s = self._image_edge_scores(out, scene, edges, edge_distance, sr.edge_tolerance_px)
-            return out.reshape(len(poses), len(turns), 4, 4), s.reshape(len(poses), len(turns))
+        def turned(turns: list[np.ndarray], align: bool, among: list[int]) -> tuple[np.ndarray, np.ndarray]:
+            """The poses ``among`` turned by each of ``turns`` (aligned in the image, when
+            ``align``), (n, turns, 4, 4), and their image edge scores, (n, turns); the other
+            poses' turns score -inf."""
+            out = np.repeat(poses[:, None], len(turns), axis=1)
+            scores = np.full((len(poses), len(turns)), -np.inf)
+            if among:
+                some = np.array([poses[i] @ F for i in among for F in turns])
+                if align:
+                    some = self._aligned_in_image(some, scene, edges, edge_distance, sr.flip_align)
+                out[among] = some.reshape(len(among), len(turns), 4, 4)
+                scores[among] = self._image_edge_scores(some, scene, edges, edge_distance, sr.edge_tolerance_px).reshape(len(among), len(turns))
+            return out, scores
 
-        if self._flips and with_turns:
+        def half_turns(among: list[int]) -> None:
+            """The poses ``among`` against their half turns (see :class:`SurfaceRefinement`)."""
             # A half turn replaces the pose only when it explains the image clearly better.
-            flipped, flip_scores = turned(self._flips, sr.flip_align > 0)
+            flipped, flip_scores = turned(self._flips, sr.flip_align > 0, among)
             replaced = try_turns(flipped, flip_scores, lambda i, best: best > edge[i] - sr.flip_margin, lambda i, e, f, t: e > edge[i] + sr.flip_margin)
             if sr.telling_turn_gap > 0:
                 # ... or when the image shows that turn's telling edges and not the pose's, and
@@ -1589,21 +1703,43 @@ class PoseEstimator:
                 # image best: a plate posed ridges down has its outline for telling edges,
                 # which the image shows whichever side is up.)
                 gap = sr.telling_turn_gap
-                kept = [i for i in range(len(poses)) if i not in replaced]
+                kept = [i for i in among if i not in replaced]
                 best_turn = np.full(len(poses), -np.inf)
                 if kept:
                     chosen = np.argmax(flip_scores[kept], axis=1)
                     best_turn[kept] = np.nan_to_num(telling_of(flipped[kept, chosen]), nan=-np.inf)
                 own = np.nan_to_num(telling, nan=np.inf)
-                try_turns(
+                replaced |= try_turns(
                     flipped, flip_scores, lambda i, best: best_turn[i] >= own[i] + gap,
                     lambda i, e, f, t: t >= own[i] + gap and final_score(e, f) >= final_score(edge[i], fitness[i]) - sr.flip_margin,
                 )
+            if sr.contrast_turn_gap > 0 and in_the_dark:
+                # ... or when the image's contrast along a turn's telling edges beats the
+                # pose's by the gap, and it fits about as well: that turn is tried.
+                kept = [i for i in among if i not in replaced]
+                ahead = np.full(flip_scores.shape, -np.inf)
+                if kept:
+                    ahead[kept] = np.nan_to_num(-self._contrast_margins(poses[kept], stage), nan=-np.inf)
+                try_turns(
+                    flipped, ahead, lambda i, best: best >= sr.contrast_turn_gap,
+                    lambda i, e, f, t: final_score(e, f) >= final_score(edge[i], fitness[i]) - sr.flip_margin,
+                )
+
+        everyone = list(range(len(poses)))
+        if self._flips and with_turns:
+            half_turns(everyone)
         if self._nudges and with_turns:
-            # A pose ICP left a few degrees off: the nudge replaces it when its final score is higher.
-            try_turns(*turned(self._nudges, False), lambda i, best: best > edge[i], lambda i, e, f, t: final_score(e, f) > final_score(edge[i], fitness[i]))
+            # A pose ICP left a few degrees off: the nudge replaces it when its final score is
+            # higher; a pose so nudged faces its half turns again (nudged, a pose turned over
+            # can outscore the truth's side left as it was).
+            nudged = try_turns(*turned(self._nudges, False, everyone), lambda i, best: best > edge[i], lambda i, e, f, t: final_score(e, f) > final_score(edge[i], fitness[i]))
+            if self._flips and sr.turn_recheck:
+                half_turns(sorted(nudged))
         free_space = np.clip(1 - sr.free_space_weight * self._free_space_violations(poses, sight, sr), 0.0, 1.0)
         seen_evidence = self._turn_evidence_seen(poses, sight) if sr.clear_evidence > 0 else np.full(len(poses), np.nan)
+        # The image's contrast along the telling edges, against each half turn's: judged only
+        # where every turn's is (a turn nothing tells from the pose leaves it a coin toss).
+        contrast = self._contrast_margins(poses, stage).min(axis=1, initial=np.inf) if sr.clear_telling_contrast > 0 and in_the_dark and self._flips else np.full(len(poses), np.nan)
         refined = []
         for i, det in enumerate(detections):
             margin = edge[i] - raw[i].max() if raw.shape[1] else float("nan")
@@ -1611,11 +1747,16 @@ class PoseEstimator:
             # view, or its share at most the floor), a pose the surface evidence calls a coin
             # toss is a blind one: its floor is lower.
             blind = telling_measured and not telling[i] > sr.telling_edges_floor
+            # ... unless its contrast tells the side clearly.
+            blind = blind and not contrast[i] >= sr.clear_telling_contrast
             evidence_floor = sr.blind_toss_confidence if blind else 0.5
-            conf = min(
-                _turn_confidence(margin, sr.clear_margin), _turn_confidence(seen_evidence[i], sr.clear_evidence, evidence_floor),
-                _turn_confidence(telling[i] - sr.telling_edges_floor, sr.clear_telling_edges - sr.telling_edges_floor) if sr.clear_telling_edges > 0 else 1.0,
-            )
+            # The image decides a side by its edges (the margin) or by its contrast along the telling ones.
+            decided = _turn_confidence(margin, sr.clear_margin)
+            shown = _turn_confidence(telling[i] - sr.telling_edges_floor, sr.clear_telling_edges - sr.telling_edges_floor) if sr.clear_telling_edges > 0 else 1.0
+            if np.isfinite(contrast[i]):
+                by_contrast = _turn_confidence(contrast[i], sr.clear_telling_contrast)
+                decided, shown = max(decided, by_contrast), max(shown, by_contrast)
+            conf = min(decided, _turn_confidence(seen_evidence[i], sr.clear_evidence, evidence_floor), shown)
             score = final_score(edge[i], fitness[i]) * conf * free_space[i]
             refined.append(
                 replace(det, pose=poses[i], score=float(score), icp_fitness=float(fitness[i]), icp_rmse=float(rmse[i]),
@@ -1770,7 +1911,9 @@ class PoseEstimator:
             # occlusion, only when one of them is on.
             wants_sight = (surface.free_space_weight, surface.clear_evidence, surface.clear_telling_edges, surface.telling_turn_gap)
             sight = self._sight_lines(given, scene, view) if any(w > 0 for w in wants_sight) else None
-            stage = self._second_stage(scene_surface, scene, sight, edges, pts, tan)
+            if brightness is None:
+                brightness = _median_gray(gray, view.flat)
+            stage = self._second_stage(scene_surface, scene, sight, edges, pts, tan, brightness)
             ranked = self._refine_on_surface(res.detections, stage, surface)
             t["surface.refine"] = (time.perf_counter() - t0) * 1e3
             if surface.focus_factor > 0 and self._surface_model is not None:
