@@ -462,17 +462,32 @@ def dark_block_pile():
 
 def test_the_images_contrast_tells_a_blocks_side_in_the_dark(dark_block_pile):
     # Under light C the image's contrast across the telling edges (hole rims) of the block
-    # that shows its holes best beats each of its half turns' by clear_telling_contrast, and
-    # each half turn's falls as far short; a pose behind the sensor is not judged.
+    # that shows its holes best beats each of its half turns' by clear_telling_contrast; the
+    # same pose 0.05 D aside, its rims off the image's, falls short of it; a pose behind the
+    # sensor is not judged.
     pe, scene, _, stage, sr, truths, best = dark_block_pile
     truth = truths[best]
     assert len(pe._flips) == 3
     assert np.all(pe._contrast_margins(truth[None], stage)[0] >= sr.clear_telling_contrast), pe._contrast_margins(truth[None], stage)
-    for f, F in enumerate(pe._flips):
-        assert pe._contrast_margins((truth @ F)[None], stage)[0, f] <= -sr.clear_telling_contrast
+    aside = truth.copy()
+    aside[:3, 3] += 0.05 * pe.model.diameter * np.array([1.0, 0.0, 0.0])
+    assert np.all(pe._contrast_margins(aside[None], stage)[0] < sr.clear_telling_contrast), pe._contrast_margins(aside[None], stage)
     behind = truth.copy()
     behind[:3, 3] -= 3 * truth[:3, 3]
     assert np.all(np.isnan(pe._contrast_margins(behind[None], stage)))
+
+
+def test_the_images_contrast_makes_a_pose_sure_of_its_side_in_the_dark(dark_block_pile):
+    # That block through the second stage: its contrast margins make it sure of its side
+    # (turn confidence 1), which its edge score's margin alone does not; nor does the
+    # contrast where the image counts as bright (contrast_below 0).
+    pe, scene, detections, stage, _, truths, best = dark_block_pile
+    start = (replace(detections[0], pose=truths[best]),)
+    conf = {
+        name: pe._refine_on_surface(start, stage, SurfaceRefinement(**settings), with_turns=False)[0].turn_confidence
+        for name, settings in (("contrast", {}), ("off", {"clear_telling_contrast": 0.0}), ("bright", {"contrast_below": 0.0}))
+    }
+    assert conf["contrast"] == 1.0 and conf["off"] < 0.95 and conf["bright"] == conf["off"], conf
 
 
 def test_a_turn_the_images_contrast_favours_replaces_the_pose(dark_block_pile):

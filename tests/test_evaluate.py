@@ -164,7 +164,8 @@ def test_bin_demo_writes_its_table_and_overlays(tmp_path):
     assert {r.detector for r in rep.results} == {"DLED PPF-MEAM", "PPF-MEAM (Canny)"}
     assert (tmp_path / "results.md").is_file() and len(list((tmp_path / "overlays").glob("*.png"))) == 2
     assert any("light A" in x for x in lines)
-    assert not any(r.cloud_edges_added for r in rep.results) and all(r.brightness is None for r in rep.results)
+    # The brightness is measured all the same: the second stage weighs it (contrast_below).
+    assert not any(r.cloud_edges_added for r in rep.results) and all(r.brightness is not None and r.brightness >= 0.3 for r in rep.results)
 
 
 def test_bin_demo_can_add_the_clouds_edges(tmp_path):

@@ -1113,7 +1113,7 @@ def _box_turns(points: np.ndarray, angles_rad: list[float]) -> list[np.ndarray]:
 
 def _normalised_gradient(gray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Sobel gradient (x, y) of ``gray`` smoothed by a 1 px Gaussian, divided by its median
-    magnitude (at least 1/100 of a gray level, for a flat, noiseless image)."""
+    magnitude (at least 0.01, in the Sobel's units, for a flat, noiseless image)."""
     smooth = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), 1.0)
     gx, gy = cv2.Sobel(smooth, cv2.CV_32F, 1, 0, ksize=3), cv2.Sobel(smooth, cv2.CV_32F, 0, 1, ksize=3)
     noise = max(float(np.median(cv2.magnitude(gx, gy))), 0.01)
@@ -1151,11 +1151,14 @@ class _SecondStage:
     edges: np.ndarray = field(repr=False)
     # Distance (px) of every image pixel to the nearest edge pixel.
     edge_distance: np.ndarray = field(repr=False)
-    # The gray image's gradient (x, y), in units of its median magnitude (its noise, where
-    # most pixels are flat): the telling features' contrast whatever the light.
-    gradient: tuple[np.ndarray, np.ndarray] = field(repr=False)
     # The median gray level where the cloud's points land (fraction of full scale).
     brightness: float
+
+    @functools.cached_property
+    def gradient(self) -> tuple[np.ndarray, np.ndarray]:
+        """The gray image's gradient (x, y), in units of its median magnitude (its noise,
+        where most pixels are flat): made when first asked for (only dark images are)."""
+        return _normalised_gradient(self.scene.gray())
 
 
 _opencv_lock = threading.Lock()
@@ -1423,7 +1426,7 @@ class PoseEstimator:
         """Per pose ``i`` (model -> sensor) and half turn ``flips[i]``: the mean contrast
         across its telling edge points (``_telling_points``) in the image, the gradient
         (``stage.gradient``, in units of the image's noise) across each point's projected
-        tangent; NaN where fewer than 10 such points land in the image. Unlike the edge map
+        tangent; NaN where fewer than 5 such points land in the image. Unlike the edge map
         it needs no threshold: a dark image's hole rims, too faint for the detector, still
         stand out along a whole rim."""
         n = len(poses)
@@ -1582,7 +1585,7 @@ class PoseEstimator:
         ``boundary`` points with their ``tangents``, lines of ``sight``, edge map and
         ``brightness`` (where the cloud's points land)."""
         edge_distance = cv2.distanceTransform(np.where(edges, 0, 255).astype(np.uint8), cv2.DIST_L2, 3)
-        return _SecondStage(scene, surface, _core.RefineTargets(*surface, boundary, tangents), sight, edges, edge_distance, _normalised_gradient(scene.gray()), brightness)
+        return _SecondStage(scene, surface, _core.RefineTargets(*surface, boundary, tangents), sight, edges, edge_distance, brightness)
 
     def _refine_poses(self, starts: list[np.ndarray], stage: _SecondStage, sr: SurfaceRefinement, *, coarse: bool, image_weight: float, max_turn_deg: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Every pose of ``starts`` through surface ICP (point to point, when ``coarse``) and
@@ -1908,8 +1911,8 @@ class PoseEstimator:
             t["surface.voting"] = (time.perf_counter() - t0) * 1e3
             t0 = time.perf_counter()
             # Lines of sight for the free-space check, the turn evidence and the telling edges'
-            # occlusion, only when one of them is on.
-            wants_sight = (surface.free_space_weight, surface.clear_evidence, surface.clear_telling_edges, surface.telling_turn_gap)
+            # occlusion (their share and their contrast), only when one of them is on.
+            wants_sight = (surface.free_space_weight, surface.clear_evidence, surface.clear_telling_edges, surface.telling_turn_gap, surface.clear_telling_contrast, surface.contrast_turn_gap)
             sight = self._sight_lines(given, scene, view) if any(w > 0 for w in wants_sight) else None
             if brightness is None:
                 brightness = _median_gray(gray, view.flat)

@@ -64,7 +64,8 @@ class SceneResult:
     #: Each pose's :attr:`~ppf_meam.model.Detection.turn_confidence` (None where NaN).
     turn_confidences: tuple[float | None, ...] = field(default=(), repr=False)
     #: :attr:`~ppf_meam.estimator.Estimate.cloud_edges_added` and ``brightness``: whether the
-    #: cloud's own edges were added (CloudEdges) and the image brightness that decided it.
+    #: cloud's own edges were added (CloudEdges) and the image brightness that decided it
+    #: (and whether the second stage weighed the image's contrast; None where not measured).
     cloud_edges_added: bool = False
     brightness: float | None = None
     #: How far each right pose (under MSSD) is from its instance: (MSSD / D, rotation error
