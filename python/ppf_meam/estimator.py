@@ -1381,15 +1381,20 @@ class PoseEstimator:
             shares.append(np.mean(facing & unhidden, axis=1))
         return np.min(shares, axis=0)
 
-    def _telling_points(self, poses: np.ndarray, flips: np.ndarray, sight: _SightLines | None, scene: Scene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """For each pose ``i`` (model -> sensor) and half turn ``flips[i]``: its seen view's
-        edge points that tell it from that turn (``_telling_edges``), placed, not hidden
-        behind the cloud (by 0.03 D; everything counts without ``sight``) and in front of the
-        camera: their owner ``i``, model point ids and camera-frame positions."""
+    def _seen_views(self, poses: np.ndarray) -> np.ndarray:
+        """The seen view of each of ``poses`` (model -> sensor; see :meth:`PPFModel.seen_view`)."""
+        return np.array([self.model._m.seen_view(np.ascontiguousarray(P, dtype=np.float64)) for P in poses], dtype=np.int64)
+
+    def _telling_points(self, poses: np.ndarray, flips: np.ndarray, views: np.ndarray, sight: _SightLines | None, scene: Scene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For each pose ``i`` (model -> sensor), half turn ``flips[i]`` and its seen view
+        ``views[i]``: the view's edge points that tell it from that turn
+        (``_telling_edges``), placed, not hidden behind the cloud (by 0.03 D; everything
+        counts without ``sight``) and in front of the camera: their owner ``i``, model point
+        ids and camera-frame positions."""
         poses = np.asarray(poses, dtype=np.float64)
         id_parts, owner_parts = [], []
-        for i, (P, f) in enumerate(zip(poses, flips)):
-            ids = self._telling_edges[int(f)][self.model.seen_view(P)]
+        for i, (f, v) in enumerate(zip(flips, views)):
+            ids = self._telling_edges[int(f)][int(v)]
             id_parts.append(ids)
             owner_parts.append(np.full(len(ids), i))
         ids, owner = np.concatenate(id_parts), np.concatenate(owner_parts)
@@ -1412,7 +1417,8 @@ class PoseEstimator:
         if n == 0 or nf == 0:
             return out
         # Every (pose, turn) group's telling points, placed at once.
-        owner, _, cam = self._telling_points(np.repeat(np.asarray(poses, dtype=np.float64), nf, axis=0), np.tile(np.arange(nf), n), sight, scene)
+        poses = np.asarray(poses, dtype=np.float64)
+        owner, _, cam = self._telling_points(np.repeat(poses, nf, axis=0), np.tile(np.arange(nf), n), np.repeat(self._seen_views(poses), nf), sight, scene)
         near = np.zeros(len(cam))
         if len(cam):
             flat, inside = _pixels(cam, scene.K, scene.dist, edge_distance.shape)
@@ -1422,8 +1428,8 @@ class PoseEstimator:
         least = shares.min(axis=1)
         return np.where(np.isfinite(least), least, np.nan)
 
-    def _telling_contrast(self, poses: np.ndarray, flips: np.ndarray, stage: _SecondStage) -> np.ndarray:
-        """Per pose ``i`` (model -> sensor) and half turn ``flips[i]``: the mean contrast
+    def _telling_contrast(self, poses: np.ndarray, flips: np.ndarray, views: np.ndarray, stage: _SecondStage) -> np.ndarray:
+        """Per pose ``i`` (model -> sensor), half turn ``flips[i]`` and seen view ``views[i]``: the mean contrast
         across its telling edge points (``_telling_points``) in the image, the gradient
         (``stage.gradient``, in units of the image's noise) across each point's projected
         tangent; NaN where fewer than 5 such points land in the image. Unlike the edge map
@@ -1434,7 +1440,7 @@ class PoseEstimator:
         if n == 0 or not self._flips:
             return out
         scene = stage.scene
-        owner, ids, cam = self._telling_points(poses, flips, stage.sight, scene)
+        owner, ids, cam = self._telling_points(poses, flips, views, stage.sight, scene)
         if len(cam) == 0:
             return out
         poses = np.asarray(poses, dtype=np.float64)
@@ -1463,7 +1469,8 @@ class PoseEstimator:
         own = np.repeat(poses, nf, axis=0)
         turned = np.array([P @ F for P in poses for F in self._flips])
         which = np.tile(np.arange(nf), n)
-        c = self._telling_contrast(np.concatenate([own, turned]), np.concatenate([which, which]), stage)
+        views = np.concatenate([np.repeat(self._seen_views(poses), nf), self._seen_views(turned)])
+        c = self._telling_contrast(np.concatenate([own, turned]), np.concatenate([which, which]), views, stage)
         return (c[: n * nf] - c[n * nf :]).reshape(n, nf)
 
     def _sight_lines(self, given: Scene, used: Scene, view: _CameraView) -> _SightLines:
