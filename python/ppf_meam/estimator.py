@@ -600,7 +600,10 @@ class SurfaceRefinement:
     at 5. In every light, on 60 tuning bins per part, light A, Canny, the contrast alone took
     the ridged plate from 80.7 to 79.7 %; with the recheck and the half turns tried on the
     focused and spun poses too (not kept: plate 79.7 % by itself), plate 77.3, L bracket 99.3,
-    pipe tee 93.3 -> 95.0, drilled block 97.3 -> 97.0 %: hence only in the dark.) And times
+    pipe tee 93.3 -> 95.0, drilled block 97.3 -> 97.0 %: hence only in the dark. On the
+    README's bins every scene under light A lies above 0.3 (median gray 103-238 of 255) and
+    every one under B, C and D below (9-53). In the dark it costs 1.08-1.24 of the estimate's
+    time, alternated per scene, light B, DLED: README, Measured.) And times
     ``max(0, 1 - free_space_weight * v)``, where ``v`` is the share of the pose's
     sensor-facing surface samples behind which the sensor saw a cloud point more than
     ``free_space_tolerance`` (fraction of D) farther away: it looks through where the pose
