@@ -349,7 +349,12 @@ def _projected(pc: np.ndarray, K: np.ndarray, dist: np.ndarray) -> np.ndarray:
 def _pixels(pc: np.ndarray, K: np.ndarray, dist: np.ndarray, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     """The pixel (flat index into an image of ``shape``) each of the points ``pc`` (pinhole
     frame, in front of it) lands on, rounded, and whether it lands inside the image."""
-    uv = np.round(_projected(pc, K, dist)).astype(np.int64)
+    return _pixels_at(_projected(pc, K, dist), shape)
+
+
+def _pixels_at(uv: np.ndarray, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_pixels` of image coordinates ``uv`` already projected."""
+    uv = np.round(uv).astype(np.int64)
     h, w = shape
     inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
     return uv[:, 1] * w + uv[:, 0], inside
@@ -1450,9 +1455,10 @@ class PoseEstimator:
         R = np.einsum("ij,njk->nik", scene.T_cam_sensor[:3, :3], poses[owner, :3, :3])
         ahead = cam + 0.01 * self.model.diameter * np.einsum("nij,nj->ni", R, self._edge_tangents[ids])
         gx, gy = stage.gradient
-        at, inside = _pixels(cam, scene.K, scene.dist, gx.shape)
+        uv = _projected(cam, scene.K, scene.dist)
+        at, inside = _pixels_at(uv, gx.shape)
         # The projected tangent's direction, from a point a hundredth of D ahead.
-        step = _projected(ahead, scene.K, scene.dist) - _projected(cam, scene.K, scene.dist)
+        step = _projected(ahead, scene.K, scene.dist) - uv
         length = np.hypot(step[:, 0], step[:, 1])
         judged = inside & (length > 0)
         owner, at, step, length = owner[judged], at[judged], step[judged], length[judged]
@@ -1665,6 +1671,19 @@ class PoseEstimator:
             return self._telling_edges_seen(poses, scene, edge_distance, sight, sr.edge_tolerance_px)
 
         poses, fitness, rmse, iters = polish([det.pose for det in detections], True)
+        # Each pose's contrast margins (dark images only), measured once while it stands:
+        # the contrast's turn and the confidence both ask for them.
+        contrast_rows = np.full((len(poses), len(self._flips)), np.nan)
+        contrast_known = np.zeros(len(poses), dtype=bool)
+
+        def contrast_of(among: list[int]) -> np.ndarray:
+            """``_contrast_margins`` of the poses ``among``, (len(among), turns)."""
+            todo = [i for i in among if not contrast_known[i]]
+            if todo:
+                contrast_rows[todo] = self._contrast_margins(poses[todo], stage)
+                contrast_known[todo] = True
+            return contrast_rows[among]
+
         # Edges are scored again at the refined pose, in the image: two hypotheses for one
         # instance (a plate and its 180-degree flip, alike in outline and surface) differ in
         # the thin features only the camera resolves.
@@ -1688,6 +1707,7 @@ class PoseEstimator:
                 if better(i, t_edge[j], t_fit[j], t_telling[j]):
                     poses[i], edge[i], raw[i], fitness[i], rmse[i], telling[i] = t_poses[j], t_edge[j], t_raw[j], t_fit[j], t_rmse[j], t_telling[j]
                     iters[i] += t_iters[j]
+                    contrast_known[i] = False
                     replaced.add(i)
             return replaced
 
@@ -1732,7 +1752,7 @@ class PoseEstimator:
                 kept = [i for i in among if i not in replaced]
                 ahead = np.full(flip_scores.shape, -np.inf)
                 if kept:
-                    ahead[kept] = np.nan_to_num(-self._contrast_margins(poses[kept], stage), nan=-np.inf)
+                    ahead[kept] = np.nan_to_num(-contrast_of(kept), nan=-np.inf)
                 try_turns(
                     flipped, ahead, lambda i, best: best >= sr.contrast_turn_gap,
                     lambda i, e, f, t: final_score(e, f) >= final_score(edge[i], fitness[i]) - sr.flip_margin,
@@ -1752,7 +1772,7 @@ class PoseEstimator:
         seen_evidence = self._turn_evidence_seen(poses, sight) if sr.clear_evidence > 0 else np.full(len(poses), np.nan)
         # The image's contrast along the telling edges, against each half turn's: judged only
         # where every turn's is (a turn nothing tells from the pose leaves it a coin toss).
-        contrast = self._contrast_margins(poses, stage).min(axis=1, initial=np.inf) if sr.clear_telling_contrast > 0 and in_the_dark and self._flips else np.full(len(poses), np.nan)
+        contrast = contrast_of(everyone).min(axis=1, initial=np.inf) if sr.clear_telling_contrast > 0 and in_the_dark and self._flips else np.full(len(poses), np.nan)
         refined = []
         for i, det in enumerate(detections):
             margin = edge[i] - raw[i].max() if raw.shape[1] else float("nan")
