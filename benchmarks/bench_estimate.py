@@ -12,7 +12,7 @@ two cores are kept busy.
         [--scenes 5] [--repeats 5] [--light A] [--cache /tmp/ppf-meam-bins] [--threads 2]
         [--surface field=value,...] [--match field=value,...] [--cloud-edges on|field=value,...]
         [--against-surface field=value,...] [--against-match field=value,...] [--against-cloud-edges ...]
-        [--edges canny|dled] [--whole]
+        [--edges canny|dled] [--whole] [--against-blas-threads N]
 
 --surface / --match time a SurfaceRefinement / MatchConfig change (as bench_paper_table.py's),
 e.g. --surface focus_factor=0 without focused voting; --cloud-edges on adds the cloud's own
@@ -20,6 +20,10 @@ edges (CloudEdges). --against-surface / --against-match / --against-cloud-edges 
 setting beside it: every scene runs both, alternately, --repeats times each, and
 a last table gives the median over scenes of (second's fastest / first's fastest). The
 machine's speed drifts by tens of per cent between minutes; that ratio does not.
+
+--against-blas-threads N times the same setting beside itself with numpy's BLAS on N threads while
+the estimate runs, where the estimate keeps it on one (what that saves: OpenBLAS's idle threads
+spin and take a core from the vote).
 
 --edges picks the detector whose edges the estimate works on (default canny); --whole times the
 whole estimate, the detector run inside it (its "edges" stage) included: with --edges dled, the
@@ -32,10 +36,13 @@ from __future__ import annotations
 
 import argparse
 import time
+import types
 
 import numpy as np
+from threadpoolctl import ThreadpoolController
 from bench_paper_table import PAPER_PARTS, cached_bins, estimator_config
 
+import ppf_meam.estimator
 from ppf_meam.estimator import CannyEdges, PoseEstimator, time_without_edges_ms
 from ppf_meam.meam import build_meam_model
 
@@ -69,11 +76,17 @@ def main() -> None:
     ap.add_argument("--against-cloud-edges", default="", help="... and the second setting's cloud edges")
     ap.add_argument("--against-surface", default="", help="a second setting timed beside the first, per scene: SurfaceRefinement overrides")
     ap.add_argument("--against-match", default="", help="... and MatchConfig overrides of the second setting")
+    ap.add_argument("--against-blas-threads", type=int, default=0, help="... and the second setting's BLAS threads while it runs (the estimate's own: 1)")
     ap.add_argument("--edges", choices=("canny", "dled"), default="canny", help="the edge detector")
     ap.add_argument("--whole", action="store_true", help="time the whole estimate, edge detection included")
     args = ap.parse_args()
     config = estimator_config(args.surface, args.match, args.cloud_edges)
-    against = bool(args.against_surface or args.against_match or args.against_cloud_edges)
+    against = bool(args.against_surface or args.against_match or args.against_cloud_edges or args.against_blas_threads)
+    blas_threads = [1, args.against_blas_threads or 1]  # per setting
+    if args.against_blas_threads:
+        blas = ThreadpoolController().select(user_api="blas")
+        now = {"threads": 1}
+        ppf_meam.estimator._blas_libraries = lambda: types.SimpleNamespace(limit=lambda limits: blas.limit(limits=now["threads"]))
     config_b = estimator_config(args.against_surface, args.against_match, args.against_cloud_edges) if against else None
     if args.scenes < 1 or args.repeats < 1:
         raise SystemExit("--scenes and --repeats must be positive")
@@ -101,8 +114,10 @@ def main() -> None:
             edges = detector if args.whole else FixedEdges(detector(scene.gray()))
             runs: list[list[dict[str, float]]] = [[] for _ in ests]
             for _ in range(args.repeats):
-                for est, r in zip(ests, runs):  # alternated: both see the same drift
+                for est, r, threads in zip(ests, runs, blas_threads):  # alternated: both see the same drift
                     est.edges = edges
+                    if args.against_blas_threads:
+                        now["threads"] = threads
                     cpu = time.process_time()
                     t = est.estimate(scene).timings_ms
                     cpu = (time.process_time() - cpu) * 1e3
@@ -116,7 +131,7 @@ def main() -> None:
             ratio = float(np.median([y["total"] / x["total"] for x, y in zip(*best)]))
             paired.append(f"| {name} | {a:.0f} | {b:.0f} | {ratio:.3f} |")
     if against:
-        print(f"\nsecond setting (--against-surface {args.against_surface!r} --against-match {args.against_match!r} --against-cloud-edges {args.against_cloud_edges!r}) beside the first, alternated per scene:")
+        print(f"\nsecond setting (--against-surface {args.against_surface!r} --against-match {args.against_match!r} --against-cloud-edges {args.against_cloud_edges!r} --against-blas-threads {args.against_blas_threads}) beside the first, alternated per scene:")
         print("| part | first ms | second ms | second / first, median per scene |")
         print("|---|---|---|---|")
         print("\n".join(paired))

@@ -773,22 +773,30 @@ def test_a_panic_in_the_core_comes_back_as_an_internal_error_not_a_panic_excepti
 
 def test_opencv_keeps_to_the_estimators_thread_count_and_the_callers_comes_back(small_estimator):
     import cv2
+    from threadpoolctl import threadpool_info, threadpool_limits
+
     from ppf_meam.estimator import CannyEdges, PoseEstimator
 
     model, mesh, _ = small_estimator
     seen = []
 
+    def blas_threads() -> list[int]:
+        return [lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"]
+
     def recording_canny(gray):
-        seen.append(cv2.getNumThreads())
+        seen.append((cv2.getNumThreads(), blas_threads()))
         return CannyEdges()(gray)
 
     before = cv2.getNumThreads()
     try:
         cv2.setNumThreads(3)
-        PoseEstimator(model, edges=recording_canny, surface=mesh, num_threads=1).estimate(_patch_scene())
-        assert seen == [1] and cv2.getNumThreads() == 3
-        PoseEstimator(model, edges=recording_canny, surface=mesh).estimate(_patch_scene())  # None: left as it is
-        assert seen == [1, 3] and cv2.getNumThreads() == 3
+        with threadpool_limits(limits=2, user_api="blas"):
+            blas = blas_threads()
+            assert blas, "numpy's BLAS is not seen by threadpoolctl"
+            PoseEstimator(model, edges=recording_canny, surface=mesh, num_threads=1).estimate(_patch_scene())
+            assert seen == [(1, [1] * len(blas))] and cv2.getNumThreads() == 3 and blas_threads() == blas
+            PoseEstimator(model, edges=recording_canny, surface=mesh).estimate(_patch_scene())  # None: left as it is
+            assert seen[1] == (3, [1] * len(blas)) and cv2.getNumThreads() == 3 and blas_threads() == blas
     finally:
         cv2.setNumThreads(before)
 
@@ -929,24 +937,31 @@ def test_pools_of_many_thread_counts_are_not_all_kept():
         pm._core.voxel_downsample(pts, 0.1, 2**31)
 
 
-def test_overlapping_estimates_give_opencv_its_thread_count_back():
+def test_overlapping_estimates_give_opencv_and_blas_their_thread_counts_back():
     # Estimates from several threads at once: each saved and restored OpenCV's (process-wide)
     # count, so one restored the count another had set, and the program's OpenCV work stayed
-    # on one thread after.
+    # on one thread after. numpy's BLAS pool is kept the same way.
     import cv2
+    from threadpoolctl import threadpool_info, threadpool_limits
 
-    from ppf_meam.estimator import _opencv_threads
+    from ppf_meam.estimator import _library_pools
+
+    def blas_threads() -> list[int]:
+        return [lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"]
 
     caller = cv2.getNumThreads()
     cv2.setNumThreads(3)
     try:
-        first, second = _opencv_threads(1), _opencv_threads(1)
-        first.__enter__()
-        second.__enter__()
-        assert cv2.getNumThreads() == 1
-        first.__exit__(None, None, None)
-        second.__exit__(None, None, None)
-        assert cv2.getNumThreads() == 3
+        with threadpool_limits(limits=2, user_api="blas"):
+            blas = blas_threads()
+            first, second = _library_pools(1), _library_pools(1)
+            first.__enter__()
+            second.__enter__()
+            assert cv2.getNumThreads() == 1 and blas_threads() == [1] * len(blas)
+            first.__exit__(None, None, None)
+            assert blas_threads() == [1] * len(blas)  # the second still runs
+            second.__exit__(None, None, None)
+            assert cv2.getNumThreads() == 3 and blas_threads() == blas
     finally:
         cv2.setNumThreads(caller)
 

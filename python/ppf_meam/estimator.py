@@ -19,6 +19,7 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
+from threadpoolctl import ThreadpoolController
 
 from . import _core
 from ._records import equal_by_value, finite_or_null
@@ -1169,31 +1170,47 @@ class _SecondStage:
         return _normalised_gradient(self.scene.gray())
 
 
-_opencv_lock = threading.Lock()
-_opencv_users = 0
+_pools_lock = threading.Lock()
+_pools_users = 0
 _opencv_before = 0
+_blas_limit: Any = None
+_blas_controller: Any = None
+
+
+def _blas_libraries() -> Any:
+    """threadpoolctl's handle on the BLAS libraries loaded in the process (numpy's), found once."""
+    global _blas_controller
+    if _blas_controller is None:
+        _blas_controller = ThreadpoolController().select(user_api="blas")
+    return _blas_controller
 
 
 @contextmanager
-def _opencv_threads(count: int) -> Iterator[None]:
-    """OpenCV's own pool (Canny, dilations, the distance transform) keeps to an estimate's
-    thread count (0: as it is) while the estimate runs. The setting is the process's: the
-    caller's comes back when the last of the estimates running at once ends (each saving and
-    restoring it in turn left a concurrent one's count behind). Its results do not depend on
-    the count."""
-    global _opencv_users, _opencv_before
-    with _opencv_lock:
-        if _opencv_users == 0:
+def _library_pools(count: int) -> Iterator[None]:
+    """While an estimate runs, OpenCV's own pool (Canny, dilations, the distance transform)
+    keeps to its thread count (0: as it is) and numpy's BLAS runs on one thread: OpenBLAS's
+    threads spin for a while after each call, and on 2 cores they took one from the vote
+    that follows (the B2B-TL vote ran 1.4x faster with BLAS on one thread; the estimate 3-5 %,
+    ``benchmarks/bench_estimate.py --against-blas-threads 2``). Both settings are the process's: the
+    caller's come back when the last of the estimates running at once ends (each saving and
+    restoring them in turn left a concurrent one's count behind). Results do not depend on
+    either count."""
+    global _pools_users, _opencv_before, _blas_limit
+    with _pools_lock:
+        if _pools_users == 0:
             _opencv_before = cv2.getNumThreads()
+            _blas_limit = _blas_libraries().limit(limits=1)
         cv2.setNumThreads(count or _opencv_before)
-        _opencv_users += 1  # after the call: one that raised leaves nothing to undo
+        _pools_users += 1  # after the calls: one that raised leaves nothing to undo
     try:
         yield
     finally:
-        with _opencv_lock:
-            _opencv_users -= 1
-            if _opencv_users == 0:
+        with _pools_lock:
+            _pools_users -= 1
+            if _pools_users == 0:
                 cv2.setNumThreads(_opencv_before)
+                _blas_limit.restore_original_limits()
+                _blas_limit = None
 
 
 class PoseEstimator:
@@ -1847,7 +1864,7 @@ class PoseEstimator:
         result where nothing is found: the region of interest holds no point, the edges give
         too few boundary points, or (with the part's surface) the cloud's points lie too far
         apart for any normal."""
-        with _opencv_threads(as_threads(self.num_threads)):
+        with _library_pools(as_threads(self.num_threads)):
             return self._estimate(scene)
 
     def _estimate(self, scene: Scene) -> Estimate:
