@@ -134,6 +134,21 @@ def test_numpy_scalars_are_numbers_in_every_setting():
     assert type(CloudEdges(dark_below=np.float32(0.3)).dark_below) is float
     assert DLED(threshold=np.float32(0.1)).threshold == pytest.approx(0.1)
     assert MEAMParams(crease_angle_deg=np.int64(30)).crease_angle_deg == 30
+    # Every range-checked field keeps a plain int, float or bool: a float32 fraction of D
+    # carried float32 arithmetic into the estimate, and numpy's types into a config's repr.
+    from ppf_meam.estimator import EstimatorConfig, SurfaceRefinement
+
+    made = [
+        (pm.MatchConfig(ref_fraction=np.float32(0.2), max_results=np.int64(3), icp_distance=np.float32(0.05), refine=np.bool_(True)), ("ref_fraction", "max_results", "icp_distance", "refine")),
+        (SurfaceRefinement(coarse_distance=np.float32(0.1), rounds=np.int32(2), coarse_icp_points=np.int64(300), normal_window=np.int64(3)), ("coarse_distance", "rounds", "coarse_icp_points", "normal_window")),
+        (CloudEdges(jump_fraction=np.float32(0.02)), ("jump_fraction",)),
+        (EstimatorConfig(sampling_fraction=np.float32(0.02), tangent_k=np.int64(8), foreground_tolerance=np.float32(0.1), band_px=np.int16(4)), ("sampling_fraction", "tangent_k", "foreground_tolerance", "band_px")),
+        (MEAMParams(n_views=np.int64(10), sampling_fraction=np.float32(0.02), depth_jump_fraction=np.float32(0.02)), ("n_views", "sampling_fraction", "depth_jump_fraction")),
+    ]
+    for config, names in made:
+        for name in names:
+            assert type(getattr(config, name)) in (int, float, bool), (type(config).__name__, name, type(getattr(config, name)))
+    assert pm.MatchConfig(ref_fraction=np.float32(0.2)).ref_fraction == float(np.float32(0.2))
     for bad in (lambda: DLED(threshold=True), lambda: MEAMParams(crease_angle_deg=True)):
         with pytest.raises(InvalidInputError):
             bad()

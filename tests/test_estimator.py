@@ -1201,3 +1201,25 @@ def test_an_empty_estimate_names_the_setting_too_small_for_the_points(bracket_mo
     spacing = _cloud_spacing(simulate_scene(block, 2, rng=np.random.default_rng(1), lights=("A",)).cloud)
     assert SurfaceRefinement().fine_distance * small < spacing
     assert _under_spacing("SurfaceRefinement fine_distance", SurfaceRefinement().fine_distance, small, spacing, "cloud's points", "mm") == ""
+
+
+def test_a_config_assigned_later_estimates_as_one_given_at_construction(bracket_model):
+    # The nudges, the spins and the S2S model are made from the config's surface settings:
+    # assigned anew, they were left as made from the old ones (the spins of a config that
+    # turned them off still ran). The S2S model is built again only where its settings change.
+    part, model = bracket_model
+    scene = scene_alone(part, [0.2, -0.3, 1.0])[0]
+    changed = EstimatorConfig(surface=SurfaceRefinement(spin_factor=0, nudge_deg=0.0, surface_d_angle_deg=6.0))
+    made = PoseEstimator(model, surface=part, config=changed)
+    later = PoseEstimator(model, surface=part)
+    s2s = later._surface_model
+    later.config = EstimatorConfig(surface=SurfaceRefinement(polish_weight=0.0))
+    assert later._surface_model is s2s and later._spins and later._nudges
+    later.config = changed
+    assert later._spins == [] and later._nudges == [] and later._surface_model is not s2s
+    a, b = made.estimate(scene), later.estimate(scene)
+    assert len(a) > 0 and [c.score for c in a.candidates] == [c.score for c in b.candidates]
+    assert all(np.array_equal(x.pose, y.pose) for x, y in zip(a.candidates, b.candidates))
+    assert "surface.spin" not in b.timings_ms
+    with pytest.raises(InvalidInputError, match="`config` must be an EstimatorConfig, got dict"):
+        later.config = {}

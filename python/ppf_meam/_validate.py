@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import stat
 from pathlib import Path
+from collections.abc import Callable, Iterable
 from typing import Any
 
 import numpy as np
@@ -261,6 +262,14 @@ def whole(v: Any, name: str, lowest: int, highest: int = 2**31 - 1) -> int:
     if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) or not lowest <= v <= highest:
         raise InvalidInputError(f"`{name}` must be an int from {lowest} to {highest}, got {v!r}")
     return int(v)
+
+
+def check_fields(obj: Any, check: Callable[..., Any], names: Iterable[str], *args: Any, **kw: Any) -> None:
+    """``check(value, name, *args, **kw)`` on each of the fields ``names`` of the frozen
+    dataclass ``obj``, keeping what it gives back: a plain int, float or bool for numpy's
+    scalars (a float32 setting carried float32 arithmetic into the estimate)."""
+    for name in names:
+        object.__setattr__(obj, name, check(getattr(obj, name), name, *args, **kw))
 
 
 def flag(v: Any, name: str) -> bool:

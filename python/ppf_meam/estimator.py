@@ -23,7 +23,7 @@ from threadpoolctl import ThreadpoolController
 
 from . import _core
 from ._records import equal_by_value, finite_or_null
-from ._validate import InvalidInputError, as_directions, as_intrinsics, as_matrix, as_points, as_rigid, as_threads, check_gray, check_levels, finite_rows, flag, fraction, in_range, is_number, length_unit, positive, whole
+from ._validate import InvalidInputError, as_directions, as_intrinsics, as_matrix, as_points, as_rigid, as_threads, check_fields, check_gray, check_levels, finite_rows, flag, fraction, in_range, is_number, length_unit, positive, whole
 from .meam import seen_share
 from .mesh import checked_mesh, even_surface_samples
 from .model import MAX_RESULTS, MAX_SUPPRESSED_ALPHA_BINS, MatchConfig, MatchResult, PPFModel
@@ -519,7 +519,8 @@ class SurfaceRefinement:
     view-dependent outline, often vote for a part's twin or its neighbour; its faces fix the
     pose otherwise (20 simulated bins under light A, Canny, with ``clear_margin``: drilled
     block 62 -> 86 %, pipe tee 59 -> 71 %). ``surface_match`` holds their voting settings;
-    the S2S model is built once with the estimator (points ``surface_sampling_fraction`` of D
+    the S2S model is built with the estimator (again where a new config
+    changes these; points ``surface_sampling_fraction`` of D
     apart, ``surface_d_angle_deg``), and the scene's surface is sampled as finely for voting.
     0 = off. The S2S model holds only the surface that the model's views show in at least
     ``surface_seen_share`` of those that face it (rendered from the mesh; 0 = all of it): a
@@ -777,9 +778,9 @@ class SurfaceRefinement:
             "coarse_icp_patience": (0, 1000), "spin_factor": (0, 100), "spin_steps": (1, 20), "spin_tries": (1, 100),
         }
         for name, (lowest, highest) in counts.items():
-            whole(getattr(self, name), name, lowest, highest)
+            check_fields(self, whole, (name,), lowest, highest)
         if self.coarse_icp_points is not None:  # None: all the ICP's points
-            whole(self.coarse_icp_points, "coarse_icp_points", 10, 100_000)
+            check_fields(self, whole, ("coarse_icp_points",), 10, 100_000)
         if not isinstance(self.surface_match, MatchConfig):
             raise InvalidInputError(f"SurfaceRefinement `surface_match` must be a MatchConfig, got {type(self.surface_match).__name__}")
         # name: (lowest, highest) allowed, both inclusive.
@@ -794,7 +795,7 @@ class SurfaceRefinement:
             "polish_weight": (0.0, 100.0), "polish_max_turn_deg": (0.0, 180.0),
         }
         for name, (lo, hi) in ranges.items():
-            in_range(getattr(self, name), name, lo, hi, owner="SurfaceRefinement")
+            check_fields(self, in_range, (name,), lo, hi, owner="SurfaceRefinement")
         if self.surface_match.suppress_duplicate_votes and _alpha_bins(self.surface_d_angle_deg) > MAX_SUPPRESSED_ALPHA_BINS:
             # The core's duplicate-vote suppression keeps a bit per alpha bin: found only at the first estimate before.
             raise InvalidInputError(f"SurfaceRefinement `surface_d_angle_deg` must be at least {360 / (MAX_SUPPRESSED_ALPHA_BINS + 0.5):.3f} while `surface_match` suppresses"
@@ -803,7 +804,7 @@ class SurfaceRefinement:
             raise InvalidInputError(
                 f"SurfaceRefinement `clear_telling_edges` must be 0 (off) or above `telling_edges_floor` ({self.telling_edges_floor!r}), got {self.clear_telling_edges!r}"
             )
-        whole(self.normal_window, "normal_window", 1, 32)
+        check_fields(self, whole, ("normal_window",), 1, 32)
         object.__setattr__(self, "turn_recheck", flag(self.turn_recheck, "SurfaceRefinement turn_recheck"))
 
 
@@ -834,7 +835,7 @@ class CloudEdges:
 
     def __post_init__(self) -> None:
         for name, (lo, hi) in {"jump_fraction": (1e-4, 1.0), "crease_angle_deg": (1.0, 180.0)}.items():
-            in_range(getattr(self, name), name, lo, hi, owner="CloudEdges")
+            check_fields(self, in_range, (name,), lo, hi, owner="CloudEdges")
         v = self.dark_below
         if v is not None and (not is_number(v) or not (0.0 < v <= 1.0)):
             raise InvalidInputError(f"CloudEdges `dark_below` must be None (always add them) or a number in (0, 1], got {v!r}")
@@ -896,13 +897,12 @@ class EstimatorConfig:
             raise InvalidInputError(f"EstimatorConfig `match` must be a MatchConfig, got {type(self.match).__name__}")
         if self.surface is not None and not isinstance(self.surface, SurfaceRefinement):
             raise InvalidInputError(f"EstimatorConfig `surface` must be a SurfaceRefinement or None, got {type(self.surface).__name__}")
-        for name in ("tangent_inlier_fraction", "foreground_tolerance", "plane_distance_fraction", "plane_min_fraction"):
-            fraction(getattr(self, name), name)
-        in_range(self.sampling_fraction, "sampling_fraction", 1e-4, 1.0, owner="EstimatorConfig")  # finer voxels than the float's steps
-        whole(self.tangent_k, "tangent_k", 3, MAX_TANGENT_K)
-        whole(self.background_planes, "background_planes", 0, 100)
+        check_fields(self, fraction, ("tangent_inlier_fraction", "foreground_tolerance", "plane_distance_fraction", "plane_min_fraction"))
+        check_fields(self, in_range, ("sampling_fraction",), 1e-4, 1.0, owner="EstimatorConfig")  # finer voxels than the float's steps
+        check_fields(self, whole, ("tangent_k",), 3, MAX_TANGENT_K)
+        check_fields(self, whole, ("background_planes",), 0, 100)
         if self.band_px is not None:
-            whole(self.band_px, "band_px", 0, 64)
+            check_fields(self, whole, ("band_px",), 0, 64)
 
     def with_settings(self, surface: str = "", match: str = "", cloud_edges: str = "") -> EstimatorConfig:
         """This config with :class:`SurfaceRefinement` fields set from ``surface`` and the
@@ -1227,8 +1227,6 @@ class PoseEstimator:
             raise InvalidInputError("`model` must be a boundary PPFModel (e.g. from ppf_meam.meam.build_meam_model)")
         if edges is not None:
             _as_detector(edges)
-        if config is not None and not isinstance(config, EstimatorConfig):
-            raise InvalidInputError(f"`config` must be an EstimatorConfig, got {type(config).__name__}")
         as_threads(num_threads)
         self.model = model
         self.edges = CannyEdges() if edges is None else edges
@@ -1273,28 +1271,56 @@ class PoseEstimator:
         for F in self._flips:
             far = cKDTree(self._edge_points @ F[:3, :3].T + F[:3, 3]).query(self._edge_points)[0] > 0.025 * model.diameter
             self._telling_edges.append([ids[far[ids]] for ids in views])
-        sr = self.config.surface
+        self._shape = shape
+        self._surface_model: PPFModel | None = None
+        self._surface_model_key: tuple | None = None
+        self._prepare(self.config.surface)
+
+    @property
+    def config(self) -> EstimatorConfig:
+        """The estimator's settings. Assigning new ones makes again what the estimator made
+        from the old (the nudges, the spins, the S2S model, where their settings changed)."""
+        return self._config
+
+    @config.setter
+    def config(self, config: EstimatorConfig) -> None:
+        if not isinstance(config, EstimatorConfig):
+            raise InvalidInputError(f"`config` must be an EstimatorConfig, got {type(config).__name__}")
+        first = not hasattr(self, "_config")
+        self._config = config
+        if not first:
+            self._prepare(config.surface)
+
+    def _prepare(self, sr: SurfaceRefinement | None) -> None:
+        """The turns tried and the S2S model that ``sr`` asks for."""
         nudge = np.radians(sr.nudge_deg) if sr is not None else 0.0
-        self._nudges = _box_turns(shape, [nudge, -nudge]) if nudge > 0 else []
+        self._nudges = _box_turns(self._shape, [nudge, -nudge]) if nudge > 0 else []
         # The spins, only where they are on (``spin_factor`` and ``spin_deg`` above 0): none is the stage off.
         self._spins = []
         if sr is not None and sr.spin_factor > 0 and sr.spin_deg > 0:
-            self._spins = _box_turns(shape, [s * k * np.radians(sr.spin_deg) for k in range(1, sr.spin_steps + 1) for s in (1, -1)])
-        self._surface_model = None
-        # The S2S model serves the hypotheses on the whole scene and the focused votes.
-        if self.surface is not None and sr is not None and (sr.surface_candidates > 0 or sr.focus_factor > 0):
-            # Pairs on surface the sensor cannot see (a pipe's bore behind its wall) only vote
-            # for wrong poses: the S2S model holds the samples most views that face them show.
-            voters = self.surface
-            if isinstance(surface, trimesh.Trimesh) and model.n_views > 1 and sr.surface_seen_share > 0:
-                share = seen_share(surface, *self.surface, model.view_directions, diameter=model.diameter, num_threads=as_threads(num_threads))
-                keep = share >= sr.surface_seen_share
-                if keep.sum() >= 10:
-                    voters = (self.surface[0][keep], self.surface[1][keep])
-            self._surface_model = PPFModel.build(
-                *voters, kind="surface", units=model.units, diameter=model.diameter,
-                sampling_fraction=sr.surface_sampling_fraction, d_angle_deg=sr.surface_d_angle_deg, num_threads=num_threads,
-            )
+            self._spins = _box_turns(self._shape, [s * k * np.radians(sr.spin_deg) for k in range(1, sr.spin_steps + 1) for s in (1, -1)])
+        # The S2S model serves the hypotheses on the whole scene and the focused votes: built
+        # again only where a setting it is built from changed (it takes seconds).
+        wanted = sr if self.surface is not None and sr is not None and (sr.surface_candidates > 0 or sr.focus_factor > 0) else None
+        key = None if wanted is None else (wanted.surface_seen_share, wanted.surface_sampling_fraction, wanted.surface_d_angle_deg)
+        if key != self._surface_model_key:
+            self._surface_model, self._surface_model_key = (None if wanted is None else self._s2s_model(wanted)), key
+
+    def _s2s_model(self, sr: SurfaceRefinement) -> PPFModel:
+        assert self.surface is not None, "the S2S model is made from the part's surface (the caller checks)"
+        model, surface = self.model, self._surface_argument
+        # Pairs on surface the sensor cannot see (a pipe's bore behind its wall) only vote
+        # for wrong poses: the S2S model holds the samples most views that face them show.
+        voters = self.surface
+        if isinstance(surface, trimesh.Trimesh) and model.n_views > 1 and sr.surface_seen_share > 0:
+            share = seen_share(surface, *self.surface, model.view_directions, diameter=model.diameter, num_threads=as_threads(self.num_threads))
+            keep = share >= sr.surface_seen_share
+            if keep.sum() >= 10:
+                voters = (self.surface[0][keep], self.surface[1][keep])
+        return PPFModel.build(
+            *voters, kind="surface", units=model.units, diameter=model.diameter,
+            sampling_fraction=sr.surface_sampling_fraction, d_angle_deg=sr.surface_d_angle_deg, num_threads=self.num_threads,
+        )
 
     def __reduce__(self):
         kwargs = {"edges": self.edges, "config": self.config, "surface": self._surface_argument, "num_threads": self.num_threads}

@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 import trimesh
 
-from ._validate import LENGTH_UNITS, InvalidInputError, as_directions, as_points, as_threads, flag, fraction, in_range, is_number, length_unit, positive, whole
+from ._validate import LENGTH_UNITS, InvalidInputError, as_directions, as_points, as_threads, check_fields, flag, fraction, in_range, is_number, length_unit, positive, whole
 from .mesh import checked_mesh, open_border_length
 from .model import PPFModel
 from .pointcloud import MAX_TANGENT_K, organized_edges, sample_edge_points
@@ -67,14 +67,13 @@ class MEAMParams:
     tangent_inlier_fraction: float = 0.5
 
     def __post_init__(self) -> None:
-        whole(self.n_views, "n_views", 1, 10_000)
-        whole(self.image_size, "image_size", 16, 4096)
-        whole(self.tangent_k, "tangent_k", 3, MAX_TANGENT_K)
+        check_fields(self, whole, ("n_views",), 1, 10_000)
+        check_fields(self, whole, ("image_size",), 16, 4096)
+        check_fields(self, whole, ("tangent_k",), 3, MAX_TANGENT_K)
         if not (is_number(self.crease_angle_deg) and 0 < self.crease_angle_deg < 180):
             raise InvalidInputError(f"`crease_angle_deg` must be an angle in (0, 180) degrees, got {self.crease_angle_deg!r}")
-        for name in ("depth_jump_fraction", "tangent_inlier_fraction"):
-            fraction(getattr(self, name), name)
-        in_range(self.sampling_fraction, "sampling_fraction", 1e-4, 1.0, owner="MEAMParams")  # finer voxels than the float's steps
+        check_fields(self, fraction, ("depth_jump_fraction", "tangent_inlier_fraction"))
+        check_fields(self, in_range, ("sampling_fraction",), 1e-4, 1.0, owner="MEAMParams")  # finer voxels than the float's steps
 
 
 def view_directions(n: int) -> np.ndarray:

@@ -19,7 +19,7 @@ import numpy as np
 from . import _core
 from ._atomic import replaceable
 from ._records import equal_by_value
-from ._validate import LENGTH_UNITS, InvalidInputError, as_directions, as_input_file, as_path, as_points, as_pose, as_threads, flag, fraction, in_range, length_unit, positive, whole
+from ._validate import LENGTH_UNITS, InvalidInputError, as_directions, as_input_file, as_path, as_points, as_pose, as_threads, check_fields, flag, fraction, in_range, length_unit, positive, whole
 from ._version import __version__
 
 __all__ = ["PPFModel", "MatchConfig", "Detection", "MatchResult", "ModelFileError"]
@@ -118,26 +118,18 @@ class MatchConfig:
     icp_distance: float = 0.05
 
     def __post_init__(self) -> None:
-        fraction(self.ref_fraction, "ref_fraction")
-        fraction(self.referred_fraction, "referred_fraction")
-        fraction(self.peak_fraction, "peak_fraction", allow_zero=True)
-        fraction(self.scene_sampling_fraction, "scene_sampling_fraction", allow_zero=True)
-        fraction(self.refine_sampling_fraction, "refine_sampling_fraction", allow_zero=True)
-        fraction(self.verify_distance, "verify_distance")
-        fraction(self.min_score, "min_score", allow_zero=True)
-        fraction(self.instance_score_fraction, "instance_score_fraction", allow_zero=True)
-        for name in ("cluster_translation", "icp_distance"):
-            in_range(getattr(self, name), name, 1e-6, 10, owner="MatchConfig")  # fractions of D, as the core takes them
+        check_fields(self, fraction, ("ref_fraction", "referred_fraction", "verify_distance"))
+        check_fields(self, fraction, ("peak_fraction", "scene_sampling_fraction", "refine_sampling_fraction", "min_score", "instance_score_fraction"), allow_zero=True)
+        check_fields(self, in_range, ("cluster_translation", "icp_distance"), 1e-6, 10, owner="MatchConfig")  # fractions of D, as the core takes them
         for name, highest in (("max_direction_angle_deg", 180), ("cluster_rotation_deg", 180), ("sign_tolerance_deg", 90)):
-            in_range(getattr(self, name), name, 0, highest)  # degrees
+            check_fields(self, in_range, (name,), 0, highest)  # degrees
         for name, lowest in (("max_peaks_per_reference", 1), ("verify_points", 1), ("max_clusters", 1), ("max_entries_per_key", 0)):
-            whole(getattr(self, name), name, lowest)
+            check_fields(self, whole, (name,), lowest)
         # The ICP runs its steps until they settle (a few tens): 10^5 took 26 s an estimate, 10^9 days.
-        whole(self.icp_max_iterations, "icp_max_iterations", 1, 1000)
+        check_fields(self, whole, ("icp_max_iterations",), 1, 1000)
         # A bin holds hundreds of parts at most; the estimator asks the vote for a few times K.
-        whole(self.max_results, "max_results", 1, MAX_RESULTS)
-        for name in ("spread_keys", "spread_alpha", "suppress_duplicate_votes", "refine"):
-            flag(getattr(self, name), name)
+        check_fields(self, whole, ("max_results",), 1, MAX_RESULTS)
+        check_fields(self, flag, ("spread_keys", "spread_alpha", "suppress_duplicate_votes", "refine"))
 
     @classmethod
     def for_estimator(cls, **changes: Any) -> MatchConfig:
