@@ -119,7 +119,8 @@ def test_bad_surface_refinement():
                    dict(polish_weight=-0.5), dict(polish_weight=float("inf")), dict(polish_max_turn_deg=-1.0),
                    dict(rounds=10**4), dict(candidate_factor=10**4), dict(focus_candidates=10**4), dict(explore_places=10**4),
                    dict(clear_telling_contrast=-1.0), dict(clear_telling_contrast=float("nan")), dict(contrast_turn_gap=-0.5), dict(contrast_turn_gap=1e4),
-                   dict(turn_recheck="yes"), dict(turn_recheck=1), dict(contrast_below=1.5), dict(contrast_below=-0.1)]:
+                   dict(turn_recheck="yes"), dict(turn_recheck=1), dict(contrast_below=1.5), dict(contrast_below=-0.1),
+                   dict(clear_free_space=-0.1), dict(clear_free_space=1.5), dict(clear_free_space=float("nan"))]:
         with pytest.raises(InvalidInputError, match=next(iter(kwargs))):
             SurfaceRefinement(**kwargs)
     # numpy's scalars are numbers like any other (kept as plain floats, as JSON writes them).

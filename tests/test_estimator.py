@@ -509,6 +509,27 @@ def test_a_turn_the_images_contrast_favours_replaces_the_pose(dark_block_pile):
                 assert rot > 170.0, rot
 
 
+def test_the_free_space_a_half_turn_would_claim_makes_a_pose_sure_of_its_side():
+    # A bin of pipe tees under light A: each true pose's half turns (the branch turned to the
+    # other side) claim space in front of what the sensor saw, the truth none; turned, the
+    # margins change sign. Through the second stage a tee whose image edges leave its side a
+    # coin toss is sure of it with the free space (clear_free_space) and not without.
+    part, sim, model, pe, scene = _pile_of("pipe_tee", seed=3)
+    detections, stage, sr = _recorded_second_stage(pe, scene)
+    truths = np.array(sim.T_sensor_model)
+    margins = pe._free_space_margins(truths, pe._free_space_violations(truths, stage.sight, sr), stage.sight, sr)
+    turned = np.array([T @ pe._flips[0] for T in truths])
+    turned_margins = pe._free_space_margins(turned, pe._free_space_violations(turned, stage.sight, sr), stage.sight, sr)
+    assert np.all(margins >= -0.01) and np.sum(margins >= sr.clear_free_space) >= 3, margins
+    assert np.all(turned_margins <= 0.01) and np.sum(turned_margins <= -sr.clear_free_space) >= 3, turned_margins
+    conf = np.array([[pe._refine_on_surface((replace(detections[0], pose=T),), stage, SurfaceRefinement(clear_free_space=c), with_turns=False)[0].turn_confidence
+                      for c in (SurfaceRefinement().clear_free_space, 0.0)] for T in truths])
+    assert np.all(conf[:, 0] >= conf[:, 1]) and np.any((conf[:, 0] == 1.0) & (conf[:, 1] < 0.6)), conf
+    off = SurfaceRefinement(free_space_weight=0.0)
+    assert np.all(np.isnan(pe._free_space_margins(truths, np.zeros(len(truths)), stage.sight, off)))
+    assert np.all(np.isnan(pe._free_space_margins(truths, np.zeros(len(truths)), None, sr)))
+
+
 def _slid_in_plane(pose: np.ndarray, shift_mm: float, turn_deg: float) -> np.ndarray:
     """``pose`` (model -> camera) turned about its line of sight through the part's origin
     and shifted across it, as a pose that slid to fit the wrong edges would be."""

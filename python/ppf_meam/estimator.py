@@ -621,6 +621,15 @@ class SurfaceRefinement:
     0.17-0.29 (candidate dumps of simulated bins, light A). On 60 simulated bins per part
     (light A, Canny) judging the whole cloud along the sensor's lines of sight, not the
     region of interest along the camera's, took the pipe tee from 70.7 to 76.3 %.
+    The same check tells a pose from its half turns where a turn would claim space the
+    sensor sees through (a pipe tee's branch turned to the other side, in front of the bin
+    floor): the least, over the half turns (unrefined), of the turn's ``v`` less the pose's,
+    ``m``, raises the margin's confidence term to 0.5 + 0.5 min(1, m / ``clear_free_space``)
+    (0 = off; only with ``free_space_weight`` on). (Right poses of the pipe tee that the
+    image's edges left unsure, edge margins 0.05-0.085: their half turns' ``v`` 0.14-0.40,
+    their own 0.00-0.02. At 0.1, on 60 tuning bins per part, light A, Canny: pipe tee 93.7
+    -> 94.3 % (``--seed 5000``), 94.3 -> 95.3 % (``--seed 7000``), the other three parts'
+    unchanged; raising the telling edges' term too cost the ridged plate a pose, 80.7 -> 80.3 %.)
 
     Focused voting: the best ``focus_factor * K`` places the second stage found (one pose
     per place, as below) each get an S2S vote of their own, on the scene's surface within
@@ -748,6 +757,7 @@ class SurfaceRefinement:
     turn_recheck: bool = True
     free_space_tolerance: float = 0.1
     free_space_weight: float = 2.0
+    clear_free_space: float = 0.1
     surface_candidates: int = 10
     surface_sampling_fraction: float = 0.04
     surface_d_angle_deg: float = 3.6
@@ -788,7 +798,7 @@ class SurfaceRefinement:
             "sampling_fraction": (1e-4, 1.0), "coarse_distance": (1e-4, 1.0), "fine_distance": (1e-4, 1.0),
             "surface_weight": (0.0, 1.0), "max_shift": (0.0, 10.0), "max_turn_deg": (0.0, 180.0),
             "edge_tolerance_px": (0.0, 50.0), "flip_margin": (0.0, 1.0), "flip_align": (0.0, 1.0), "nudge_deg": (0.0, 45.0), "spin_deg": (0.0, 45.0), "clear_margin": (0.0, 1.0), "clear_evidence": (0.0, 1.0), "clear_telling_edges": (0.0, 1.0), "telling_edges_floor": (0.0, 1.0), "blind_toss_confidence": (0.0, 0.5), "telling_turn_gap": (0.0, 1.0), "clear_telling_contrast": (0.0, 1000.0), "contrast_turn_gap": (0.0, 1000.0), "contrast_below": (0.0, 1.0),
-            "free_space_tolerance": (1e-3, 1.0), "free_space_weight": (0.0, 10.0),
+            "free_space_tolerance": (1e-3, 1.0), "free_space_weight": (0.0, 10.0), "clear_free_space": (0.0, 1.0),
             "surface_sampling_fraction": (0.01, 0.5), "surface_d_angle_deg": (0.5, 45.0), "surface_seen_share": (0.0, 1.0),
             "focus_radius": (0.05, 2.0), "explore_radius": (0.05, 2.0), "focus_ref_fraction": (1e-3, 1.0),
             "min_turn_confidence": (0.0, 1.0), "image_weight": (0.0, 100.0), "image_reach": (1e-3, 1.0),
@@ -1395,6 +1405,17 @@ class PoseEstimator:
         through = np.bincount(owner[judged], weights=seen[judged] > depth[judged] + tol, minlength=len(poses))
         return np.divide(through, n, out=out, where=n > 0)
 
+    def _free_space_margins(self, poses: np.ndarray, violations: np.ndarray, sight: _SightLines | None, sr: SurfaceRefinement) -> np.ndarray:
+        """Per pose (model -> sensor), whose free-space violations are ``violations``: the least,
+        over its half turns (unrefined), of the turn's violations less the pose's. NaN where
+        it is not judged (no half turns, no lines of sight, the check or ``clear_free_space`` off)."""
+        out = np.full(len(poses), np.nan)
+        if len(poses) == 0 or not self._flips or sight is None or sr.free_space_weight == 0 or sr.clear_free_space == 0:
+            return out
+        nf = len(self._flips)
+        turns = np.einsum("nij,fjk->nfik", np.asarray(poses, dtype=np.float64), np.asarray(self._flips)).reshape(-1, 4, 4)
+        return self._free_space_violations(turns, sight, sr).reshape(len(poses), nf).min(axis=1) - violations
+
     def _turn_evidence_seen(self, poses: np.ndarray, sight: _SightLines | None) -> np.ndarray:
         """Per pose (model -> sensor): the least, over its half turns, share of the samples
         that tell it from that turn which face the sensor (cosine at least 0.2) unhidden (no
@@ -1811,7 +1832,9 @@ class PoseEstimator:
             nudged = try_turns(*turned(self._nudges, False, everyone), lambda i, best: best > edge[i], lambda i, e, f, t: final_score(e, f) > final_score(edge[i], fitness[i]))
             if self._flips and sr.turn_recheck:
                 half_turns(sorted(nudged))
-        free_space = np.clip(1 - sr.free_space_weight * self._free_space_violations(poses, sight, sr), 0.0, 1.0)
+        violations = self._free_space_violations(poses, sight, sr)
+        free_space = np.clip(1 - sr.free_space_weight * violations, 0.0, 1.0)
+        space = self._free_space_margins(poses, violations, sight, sr)
         seen_evidence = self._turn_evidence_seen(poses, sight) if sr.clear_evidence > 0 else np.full(len(poses), np.nan)
         # The image's contrast along the telling edges, against each half turn's: judged only
         # where every turn's is (a turn nothing tells from the pose leaves it a coin toss).
@@ -1832,6 +1855,8 @@ class PoseEstimator:
             if np.isfinite(contrast[i]):
                 by_contrast = _turn_confidence(contrast[i], sr.clear_telling_contrast)
                 decided, shown = max(decided, by_contrast), max(shown, by_contrast)
+            if np.isfinite(space[i]):  # ... or by the free space its half turns would claim
+                decided = max(decided, _turn_confidence(space[i], sr.clear_free_space))
             conf = min(decided, _turn_confidence(seen_evidence[i], sr.clear_evidence, evidence_floor), shown)
             score = final_score(edge[i], fitness[i]) * conf * free_space[i]
             refined.append(
