@@ -13,6 +13,58 @@ use crate::voting::{vote, VotingParams};
 use rayon::prelude::*;
 use std::time::Instant;
 
+/// Greedy multi-instance selection: of the hypotheses whose scores are `initial`, take the
+/// best (of equal scores, the first), let it explain its part of `state` (`explain`), rescore
+/// the rest against it (`rescore`) and go on, up to `max_results`, while the best scores at
+/// least `floor(the first taken's score)` (None before the first). Returns the indices taken,
+/// in order, with their scores when taken.
+///
+/// `rescore` must never give a hypothesis more than it scored before (more explained never
+/// raises a score: a scene point explained no longer counts, and the nearest one does not
+/// change), so a score from an earlier round bounds the score now: only the hypothesis with
+/// the highest bound is rescored, until the highest is a score of this round. The same choice
+/// as rescoring all of them every round, with a fraction of the rescoring.
+pub fn select_instances<S>(
+    initial: &[f32],
+    state: &mut S,
+    max_results: usize,
+    floor: impl Fn(Option<f32>) -> f32,
+    rescore: impl Fn(usize, &S) -> f32,
+    mut explain: impl FnMut(usize, &mut S),
+) -> Vec<(usize, f32)> {
+    // The hypotheses not taken, in order: (index, score, the round it was computed in; the
+    // first round takes `initial`).
+    let mut left: Vec<(usize, f32, usize)> = initial
+        .iter()
+        .enumerate()
+        .map(|(i, &s)| (i, s, 0))
+        .collect();
+    let mut taken: Vec<(usize, f32)> = Vec::new();
+    while taken.len() < max_results && !left.is_empty() {
+        let round = taken.len();
+        let at = loop {
+            let (at, _) = left.iter().enumerate().fold((0, f32::MIN), |acc, (k, h)| {
+                if h.1 > acc.1 {
+                    (k, h.1)
+                } else {
+                    acc
+                }
+            });
+            if left[at].2 == round {
+                break at;
+            }
+            left[at] = (left[at].0, rescore(left[at].0, state), round);
+        };
+        let (i, s, _) = left.remove(at);
+        if s < floor(taken.first().map(|t| t.1)) {
+            break;
+        }
+        explain(i, state);
+        taken.push((i, s));
+    }
+    taken
+}
+
 /// Matching options. Lengths are fractions of the model diameter D unless named otherwise.
 #[derive(Clone, Debug, PartialEq)]
 pub struct MatchParams {
@@ -297,7 +349,7 @@ pub fn detect(
         cluster_votes: u32,
         view: u32,
     }
-    let mut hyps: Vec<Hyp> = clusters
+    let hyps: Vec<Hyp> = clusters
         .iter()
         .take(params.max_clusters)
         .map(|c| {
@@ -336,58 +388,53 @@ pub fn detect(
     // Multi-instance selection: take the best, mark the scene points it explains, rescore.
     let t = Instant::now();
     let mut explained = vec![false; refine_scene.len()];
-    let mut selected: Vec<Hyp> = Vec::new();
-    let mut first_score = None;
-    while selected.len() < params.max_results && !hyps.is_empty() {
-        if !selected.is_empty() {
-            let rescored: Vec<f32> = hyps
-                .par_iter()
-                .map(|h| {
-                    score(
-                        model,
-                        &coarse_pts[h.view as usize],
-                        &h.pose,
-                        &refine_scene,
-                        &rule,
-                        Some(&explained),
-                        None,
-                    )
-                })
-                .collect();
-            for (h, s) in hyps.iter_mut().zip(rescored) {
-                h.score = s;
+    let initial: Vec<f32> = hyps.iter().map(|h| h.score).collect();
+    let chosen = select_instances(
+        &initial,
+        &mut explained,
+        params.max_results,
+        |first| {
+            first.map_or(params.min_score, |f| {
+                (f * params.instance_score_fraction).max(params.min_score)
+            })
+        },
+        |i, explained| {
+            let h = &hyps[i];
+            score(
+                model,
+                &coarse_pts[h.view as usize],
+                &h.pose,
+                &refine_scene,
+                &rule,
+                Some(explained),
+                None,
+            )
+        },
+        |i, explained| {
+            let h = &hyps[i];
+            let mut matched = Vec::new();
+            score(
+                model,
+                &view_pts[h.view as usize],
+                &h.pose,
+                &refine_scene,
+                &rule,
+                None,
+                Some(&mut matched),
+            );
+            for j in matched {
+                explained[j] = true;
             }
-        }
-        let (bi, _) = hyps.iter().enumerate().fold((0, f32::MIN), |acc, (i, h)| {
-            if h.score > acc.1 {
-                (i, h.score)
-            } else {
-                acc
-            }
-        });
-        let best = hyps.remove(bi);
-        let floor = first_score.map_or(params.min_score, |f: f32| {
-            (f * params.instance_score_fraction).max(params.min_score)
-        });
-        if best.score < floor {
-            break;
-        }
-        first_score.get_or_insert(best.score);
-        let mut matched = Vec::new();
-        score(
-            model,
-            &view_pts[best.view as usize],
-            &best.pose,
-            &refine_scene,
-            &rule,
-            None,
-            Some(&mut matched),
-        );
-        for j in matched {
-            explained[j] = true;
-        }
-        selected.push(best);
-    }
+        },
+    );
+    let mut taken: Vec<Option<Hyp>> = hyps.into_iter().map(Some).collect();
+    let selected: Vec<Hyp> = chosen
+        .iter()
+        .map(|&(i, s)| Hyp {
+            score: s,
+            ..taken[i].take().expect("each hypothesis is selected once")
+        })
+        .collect();
     out.timings.selection_ms = ms(t);
 
     let t = Instant::now();
@@ -449,4 +496,100 @@ pub fn detect(
     out.detections = dets;
     out.timings.total_ms = ms(t_all);
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// Hypotheses that each cover some of `n` points: a score is the share of its points not
+    /// yet explained (few points, so that many scores tie).
+    fn covers(rng: &mut ChaCha8Rng, hyps: usize, n: usize) -> Vec<Vec<usize>> {
+        (0..hyps)
+            .map(|_| (0..n).filter(|_| rng.random_bool(0.3)).collect())
+            .collect()
+    }
+
+    fn share(cover: &[usize], explained: &[bool], n: usize) -> f32 {
+        cover.iter().filter(|&&j| !explained[j]).count() as f32 / n as f32
+    }
+
+    /// The selection as it was: every hypothesis rescored every round.
+    fn rescoring_all(
+        covers: &[Vec<usize>],
+        n: usize,
+        max_results: usize,
+        floor: impl Fn(Option<f32>) -> f32,
+    ) -> Vec<(usize, f32)> {
+        let mut explained = vec![false; n];
+        let mut left: Vec<(usize, f32)> = covers
+            .iter()
+            .enumerate()
+            .map(|(i, c)| (i, share(c, &explained, n)))
+            .collect();
+        let mut taken: Vec<(usize, f32)> = Vec::new();
+        while taken.len() < max_results && !left.is_empty() {
+            if !taken.is_empty() {
+                for h in left.iter_mut() {
+                    h.1 = share(&covers[h.0], &explained, n);
+                }
+            }
+            let (at, _) = left.iter().enumerate().fold((0, f32::MIN), |acc, (k, h)| {
+                if h.1 > acc.1 {
+                    (k, h.1)
+                } else {
+                    acc
+                }
+            });
+            let (i, s) = left.remove(at);
+            if s < floor(taken.first().map(|t| t.1)) {
+                break;
+            }
+            for &j in &covers[i] {
+                explained[j] = true;
+            }
+            taken.push((i, s));
+        }
+        taken
+    }
+
+    #[test]
+    fn rescoring_only_the_best_bound_selects_as_rescoring_all() {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let mut rescored = 0usize;
+        for case in 0..300 {
+            let (hyps, n) = (rng.random_range(0..40), rng.random_range(1..30));
+            let covers = covers(&mut rng, hyps, n);
+            let max_results = rng.random_range(1..12);
+            let fraction = [0.0f32, 0.5, 0.9][case % 3];
+            let floor = |first: Option<f32>| first.map_or(0.05, |f: f32| (f * fraction).max(0.05));
+            let initial: Vec<f32> = covers
+                .iter()
+                .map(|c| share(c, &vec![false; n], n))
+                .collect();
+            let mut explained = vec![false; n];
+            let calls = std::cell::Cell::new(0usize);
+            let lazy = select_instances(
+                &initial,
+                &mut explained,
+                max_results,
+                floor,
+                |i, e: &Vec<bool>| {
+                    calls.set(calls.get() + 1);
+                    share(&covers[i], e, n)
+                },
+                |i, e: &mut Vec<bool>| covers[i].iter().for_each(|&j| e[j] = true),
+            );
+            assert_eq!(
+                lazy,
+                rescoring_all(&covers, n, max_results, floor),
+                "case {case}"
+            );
+            rescored += calls.get();
+        }
+        // It rescored something (the rounds after the first), so the bound was put to use.
+        assert!(rescored > 0);
+    }
 }
