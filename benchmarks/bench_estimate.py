@@ -80,6 +80,8 @@ def main() -> None:
     ap.add_argument("--edges", choices=("canny", "dled"), default="canny", help="the edge detector")
     ap.add_argument("--whole", action="store_true", help="time the whole estimate, edge detection included")
     args = ap.parse_args()
+    if args.against_blas_threads < 0:
+        raise SystemExit("--against-blas-threads must be a thread count (0: no second setting)")
     config = estimator_config(args.surface, args.match, args.cloud_edges)
     against = bool(args.against_surface or args.against_match or args.against_cloud_edges or args.against_blas_threads)
     blas_threads = [1, args.against_blas_threads or 1]  # per setting

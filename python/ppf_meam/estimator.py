@@ -1104,6 +1104,13 @@ def _surface_samples(surface, diameter: float) -> tuple[np.ndarray, np.ndarray]:
     return pts, (nrm / np.linalg.norm(nrm, axis=1, keepdims=True)).astype(np.float32)
 
 
+def _each_turned(poses: np.ndarray, turns: list[np.ndarray]) -> np.ndarray:
+    """Every pose (model -> sensor) turned by each of ``turns`` (model frame), pose by pose:
+    (len(poses) * len(turns), 4, 4)."""
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
+    return (poses[:, None] @ np.asarray(turns, dtype=np.float64).reshape(-1, 4, 4)[None]).reshape(-1, 4, 4)
+
+
 def _principal_turns(points: np.ndarray, angle_rad: float) -> list[np.ndarray]:
     """Turns by ``angle_rad`` about the axes of the part's tightest box through its centre
     (model frame). Half turns about them are the poses that look most like the true one (a
@@ -1223,6 +1230,12 @@ def _library_pools(count: int) -> Iterator[None]:
                 _blas_limit = None
 
 
+def _as_config(config: Any) -> EstimatorConfig:
+    if not isinstance(config, EstimatorConfig):
+        raise InvalidInputError(f"`config` must be an EstimatorConfig, got {type(config).__name__}")
+    return config
+
+
 class PoseEstimator:
     """PPF-MEAM: ``PoseEstimator(model, edges=CannyEdges(), surface=mesh).estimate(scene)``.
 
@@ -1240,7 +1253,7 @@ class PoseEstimator:
         as_threads(num_threads)
         self.model = model
         self.edges = CannyEdges() if edges is None else edges
-        self.config = EstimatorConfig() if config is None else config
+        self._config = _as_config(EstimatorConfig() if config is None else config)
         self.num_threads = num_threads
         # A pickle (multiprocessing, a process pool) remakes the estimator from these: the
         # same surface argument gives the same samples, bit for bit.
@@ -1294,12 +1307,8 @@ class PoseEstimator:
 
     @config.setter
     def config(self, config: EstimatorConfig) -> None:
-        if not isinstance(config, EstimatorConfig):
-            raise InvalidInputError(f"`config` must be an EstimatorConfig, got {type(config).__name__}")
-        first = not hasattr(self, "_config")
-        self._config = config
-        if not first:
-            self._prepare(config.surface)
+        self._config = _as_config(config)
+        self._prepare(config.surface)
 
     def _prepare(self, sr: SurfaceRefinement | None) -> None:
         """The turns tried and the S2S model that ``sr`` asks for."""
@@ -1412,9 +1421,8 @@ class PoseEstimator:
         out = np.full(len(poses), np.nan)
         if len(poses) == 0 or not self._flips or sight is None or sr.free_space_weight == 0 or sr.clear_free_space == 0:
             return out
-        nf = len(self._flips)
-        turns = np.einsum("nij,fjk->nfik", np.asarray(poses, dtype=np.float64), np.asarray(self._flips)).reshape(-1, 4, 4)
-        return self._free_space_violations(turns, sight, sr).reshape(len(poses), nf).min(axis=1) - violations
+        turns = _each_turned(poses, self._flips)
+        return self._free_space_violations(turns, sight, sr).reshape(len(poses), len(self._flips)).min(axis=1) - violations
 
     def _turn_evidence_seen(self, poses: np.ndarray, sight: _SightLines | None) -> np.ndarray:
         """Per pose (model -> sensor): the least, over its half turns, share of the samples
@@ -1540,7 +1548,7 @@ class PoseEstimator:
             return np.full((n, nf), np.nan)
         poses = np.asarray(poses, dtype=np.float64)
         own = np.repeat(poses, nf, axis=0)
-        turned = np.array([P @ F for P in poses for F in self._flips])
+        turned = _each_turned(poses, self._flips)
         which = np.tile(np.arange(nf), n)
         views = np.concatenate([np.repeat(self._seen_views(poses), nf), self._seen_views(turned)])
         c = self._telling_contrast(np.concatenate([own, turned]), np.concatenate([which, which]), views, stage)
@@ -1714,8 +1722,7 @@ class PoseEstimator:
         def scored(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             """Image edge scores of ``poses`` and, per pose, of its half turns."""
             n, nf = len(poses), len(self._flips)
-            turns = [T @ F for T in poses for F in self._flips]
-            sc = self._image_edge_scores(np.array(list(poses) + turns).reshape(-1, 4, 4), scene, edges, edge_distance, sr.edge_tolerance_px)
+            sc = self._image_edge_scores(np.concatenate([poses, _each_turned(poses, self._flips)]), scene, edges, edge_distance, sr.edge_tolerance_px)
             return sc[:n], sc[n:].reshape(n, nf)
 
         def final_score(edge_score, surface_fitness):
@@ -1782,7 +1789,7 @@ class PoseEstimator:
             out = np.repeat(poses[:, None], len(turns), axis=1)
             scores = np.full((len(poses), len(turns)), -np.inf)
             if among:
-                some = np.array([poses[i] @ F for i in among for F in turns])
+                some = _each_turned(poses[among], turns)
                 if align:
                     some = self._aligned_in_image(some, scene, edges, edge_distance, sr.flip_align)
                 out[among] = some.reshape(len(among), len(turns), 4, 4)
@@ -1871,7 +1878,7 @@ class PoseEstimator:
         if not places:
             return ()
         n = len(self._spins)
-        out = np.array([det.pose @ F for det in places for F in self._spins])
+        out = _each_turned(np.array([det.pose for det in places]), self._spins)
         s = self._image_edge_scores(out, stage.scene, stage.edges, stage.edge_distance, sr.edge_tolerance_px).reshape(len(places), n)
         picked = []
         for i, det in enumerate(places):
